@@ -18,10 +18,18 @@ file, the key, the allowed values and what was given) for any bad input.
 from __future__ import annotations
 
 import hashlib
+import json
 import math
+import re
 import tomllib
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from simcore.io.meshfile import MeshFileError, load_triangle_mesh
 
 Vec3 = tuple[float, float, float]
 
@@ -33,7 +41,7 @@ MESH_SUFFIXES = (".obj", ".ply", ".stl")
 
 
 class SceneError(ValueError):
-    """Bad scene input. ``str(err)`` is one line: ``FILE: KEY: problem (allowed ...; got ...)``."""
+    """Bad scene input. ``str(err)`` is one line: ``FILE: KEY: problem; allowed: ...; got: ...``."""
 
     def __init__(self, path: Path | str, key: str, message: str):
         self.path = str(path)
@@ -154,6 +162,367 @@ class Scene:
     colliders: tuple[Collider, ...] = ()
 
 
+
 def load_scene(path: str | Path) -> Scene:
     """Read, validate and return the scene at ``path``; raise :class:`SceneError` on bad input."""
-    raise NotImplementedError
+    shown = str(path)
+    abs_path = Path(path).absolute()
+    try:
+        raw = abs_path.read_bytes()
+    except FileNotFoundError:
+        raise SceneError(shown, "(file)", "not found") from None
+    except OSError as exc:
+        raise SceneError(shown, "(file)", f"cannot read ({exc.strerror or exc})") from None
+    try:
+        data = tomllib.loads(raw.decode("utf-8"))
+    except (UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
+        raise SceneError(shown, "(syntax)", _one_line(str(exc))) from None
+
+    top = _Table(shown, abs_path.parent, "", data)
+    top.check_keys(_TOP_KEYS, problem="unknown top-level table")
+    info = _read_info(top.table("scene"), default_name=abs_path.stem)
+    domain = _read_domain(top.table("domain", required=True))
+    solver = _read_solver(top.table("solver"))
+    materials = _read_materials(top)
+    emitters = tuple(_read_emitter(t, info, domain, materials) for t in top.tables("emitters", required=True))
+    colliders = tuple(_read_collider(t) for t in top.tables("colliders"))
+    return Scene(
+        path=abs_path,
+        sha256=hashlib.sha256(raw).hexdigest(),
+        info=info,
+        domain=domain,
+        solver=solver,
+        materials=materials,
+        emitters=emitters,
+        colliders=colliders,
+    )
+
+
+# --- sections -------------------------------------------------------------------------------
+
+_TOP_KEYS = ("scene", "domain", "solver", "materials", "emitters", "colliders")
+_TRANSFORM_KEYS = ("location", "rotation_euler", "scale")
+_SHAPE_KEYS = {"box": ("min", "max"), "sphere": ("center", "radius"), "mesh": ("path",)}
+_NAME_RE = re.compile(r"[A-Za-z0-9_-]+")
+_BOUNDS_TOL = 1e-6  # an emitter may touch the domain's walls up to this much (meters)
+
+
+def _read_info(t: _Table, default_name: str) -> SceneInfo:
+    t.check_keys(("name", "fps", "frames", "gravity"))
+    return SceneInfo(
+        name=t.string("name", default_name),
+        fps=t.number("fps", 24.0, _Range(0, 1000, lo_open=True)),
+        frames=t.integer("frames", 48, _Range(1, 100000)),
+        gravity=t.vec3("gravity", (0.0, 0.0, -9.81)),
+    )
+
+
+def _read_domain(t: _Table) -> Domain:
+    t.check_keys(("min", "max", "resolution", "wall_friction"))
+    lo = t.vec3("min")
+    hi = t.vec3("max")
+    if any(b <= a for a, b in zip(lo, hi)):
+        raise t.error("max", "must be greater than domain.min on every axis", f"> {_vec(lo)} per axis", _vec(hi))
+    return Domain(
+        min=lo,
+        max=hi,
+        resolution=t.integer("resolution", 64, _Range(4, 1024)),
+        wall_friction=t.number("wall_friction", 0.3, _Range(0, 10)),
+    )
+
+
+def _read_solver(t: _Table) -> SolverSettings:
+    t.check_keys(("transfer", "flip_blend", "cfl", "max_substeps", "pressure_tolerance", "arch"))
+    return SolverSettings(
+        transfer=t.choice("transfer", TRANSFERS, "apic"),
+        flip_blend=t.number("flip_blend", 0.97, _Range(0, 1)),
+        cfl=t.number("cfl", 2.0, _Range(0, 10, lo_open=True)),
+        max_substeps=t.integer("max_substeps", 64, _Range(1, 10000)),
+        pressure_tolerance=t.number("pressure_tolerance", 1e-6, _Range(0, 0.1, lo_open=True)),
+        arch=t.choice("arch", ARCHES, "auto"),
+    )
+
+
+def _read_materials(top: _Table) -> dict[str, Material]:
+    mats = top.table("materials", required=True)
+    if not mats.data:
+        raise top.error("materials", "at least one material required", "one or more [materials.NAME] tables", "none")
+    materials = {}
+    for name in mats.data:
+        if not _NAME_RE.fullmatch(name):
+            raise mats.error(name, "invalid material name", "letters, digits, '_' and '-'", _show(name))
+        t = mats.table(name, required=True)
+        t.check_keys(("kind", "density", "particles_per_cell"))
+        materials[name] = Material(
+            name=name,
+            kind=t.choice("kind", MATERIAL_KINDS),
+            density=t.number("density", 1000.0, _Range(0, 100000, lo_open=True)),
+            particles_per_cell=t.integer("particles_per_cell", 8, _Range(1, 64)),
+        )
+    return materials
+
+
+def _read_emitter(t: _Table, info: SceneInfo, domain: Domain, materials: dict[str, Material]) -> Emitter:
+    shape, mesh_points = _read_shape(t, extra_keys=("material", "velocity", "start_frame", "end_frame"))
+    material = t.string("material")
+    if material not in materials:
+        raise t.error("material", "undefined material", ", ".join(map(_show, materials)), _show(material))
+    velocity = t.vec3("velocity", (0.0, 0.0, 0.0))
+    start = t.integer("start_frame", 1, _Range(1, info.frames))
+    end = t.integer("end_frame", start, _Range(start, None))
+    lo, hi = _world_bounds(shape, mesh_points)
+    if np.any(lo < np.subtract(domain.min, _BOUNDS_TOL)) or np.any(hi > np.add(domain.max, _BOUNDS_TOL)):
+        raise t.error(
+            None,
+            "lies outside the domain",
+            f"within the domain {_vec(domain.min)} .. {_vec(domain.max)}",
+            f"bounds {_vec(lo)} .. {_vec(hi)}",
+        )
+    return Emitter(material=material, shape=shape, velocity=velocity, start_frame=start, end_frame=end)
+
+
+def _read_collider(t: _Table) -> Collider:
+    shape, _ = _read_shape(t, extra_keys=("friction", "keyframes"))
+    friction = t.number("friction", 0.3, _Range(0, 10))
+    keyframes: list[Keyframe] = []
+    written = None  # the previous key's frame as written, for the message
+    for k in t.tables("keyframes"):
+        k.check_keys(("frame", *_TRANSFORM_KEYS))
+        frame = k.number("frame")
+        if keyframes and frame <= keyframes[-1].frame:
+            raise k.error("frame", "keyframes must have strictly increasing frames",
+                          str(_Range(written, None, lo_open=True)), _show(k.data["frame"]))
+        written = k.data["frame"]
+        keyframes.append(Keyframe(frame, _read_transform(k, default=shape.transform)))
+    return Collider(shape=shape, friction=friction, keyframes=tuple(keyframes))
+
+
+def _read_transform(t: _Table, default: Transform = Transform()) -> Transform:
+    return Transform(
+        location=t.vec3("location", default.location),
+        rotation_euler=t.vec3("rotation_euler", default.rotation_euler),
+        scale=t.vec3("scale", default.scale, positive=True),
+    )
+
+
+def _read_shape(t: _Table, extra_keys: Sequence[str]) -> tuple[Shape, np.ndarray | None]:
+    """The shape keys of an emitter or collider table, and a mesh's local points (else None)."""
+    kind = t.choice("shape", SHAPE_KINDS)
+    foreign = {key: f"not a key of a {kind} shape" for keys in _SHAPE_KEYS.values() for key in keys}
+    t.check_keys(("shape", *_SHAPE_KEYS[kind], *_TRANSFORM_KEYS, *extra_keys), hints=foreign)
+    transform = _read_transform(t)
+    if kind == "box":
+        lo, hi = t.vec3("min"), t.vec3("max")
+        if any(b <= a for a, b in zip(lo, hi)):
+            raise t.error("max", "must be greater than min on every axis", f"> {_vec(lo)} per axis", _vec(hi))
+        return Shape(kind, min=lo, max=hi, transform=transform), None
+    if kind == "sphere":
+        center = t.vec3("center")
+        radius = t.number("radius", within=_Range(0, None, lo_open=True))
+        return Shape(kind, center=center, radius=radius, transform=transform), None
+    path, points = _read_mesh(t)
+    return Shape(kind, path=path, transform=transform), points
+
+
+def _read_mesh(t: _Table) -> tuple[Path, np.ndarray]:
+    """Resolve, check and load the ``path`` of a mesh shape: (absolute path, local points)."""
+    given = t.string("path")
+    path = (t.folder / given).resolve()
+    allowed = "an existing " + "/".join(MESH_SUFFIXES) + " file"
+    if path.suffix.lower() not in MESH_SUFFIXES:
+        raise t.error("path", "unsupported mesh file type", ", ".join(MESH_SUFFIXES), _show(given))
+    if not path.is_file():
+        raise t.error("path", "mesh file not found", allowed, _show(str(path)))
+    try:
+        points, _ = load_triangle_mesh(path)
+    except MeshFileError as exc:
+        raise t.error("path", f"cannot load mesh ({_one_line(str(exc))})", allowed + " with faces",
+                      _show(str(path))) from None
+    return path, points
+
+
+# --- geometry -------------------------------------------------------------------------------
+
+
+def _transform_matrix(transform: Transform) -> np.ndarray:
+    """The 4x4 matrix ``T(location) @ Rz @ Ry @ Rx @ S(scale)`` (Blender's XYZ euler order)."""
+    rx, ry, rz = transform.rotation_euler
+    cx, sx, cy, sy, cz, sz = math.cos(rx), math.sin(rx), math.cos(ry), math.sin(ry), math.cos(rz), math.sin(rz)
+    r_x = np.array([[1, 0, 0], [0, cx, -sx], [0, sx, cx]])
+    r_y = np.array([[cy, 0, sy], [0, 1, 0], [-sy, 0, cy]])
+    r_z = np.array([[cz, -sz, 0], [sz, cz, 0], [0, 0, 1]])
+    m = np.eye(4)
+    m[:3, :3] = r_z @ r_y @ r_x @ np.diag(transform.scale)
+    m[:3, 3] = transform.location
+    return m
+
+
+def _world_bounds(shape: Shape, mesh_points: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+    """World-space axis-aligned bounds (lo, hi) of a transformed shape."""
+    m = _transform_matrix(shape.transform)
+    if shape.kind == "sphere":
+        center = m[:3, :3] @ shape.center + m[:3, 3]
+        r = shape.radius * max(shape.transform.scale)
+        return center - r, center + r
+    if shape.kind == "box":
+        points = np.array([[(shape.min, shape.max)[(i >> a) & 1][a] for a in range(3)] for i in range(8)])
+    else:
+        points = mesh_points
+    world = points @ m[:3, :3].T + m[:3, 3]
+    return world.min(axis=0), world.max(axis=0)
+
+
+# --- typed reading of TOML tables -----------------------------------------------------------
+
+_REQUIRED: Any = object()
+
+
+@dataclass(frozen=True)
+class _Range:
+    """A closed, open or half-bounded interval; ``str`` is ``[lo, hi]``, ``(lo, hi]``, ``>= lo``..."""
+
+    lo: float | None = None
+    hi: float | None = None
+    lo_open: bool = False
+    hi_open: bool = False
+
+    def __contains__(self, x: float) -> bool:
+        above = self.lo is None or (x > self.lo if self.lo_open else x >= self.lo)
+        below = self.hi is None or (x < self.hi if self.hi_open else x <= self.hi)
+        return above and below
+
+    def __str__(self) -> str:
+        if self.hi is None:
+            return f"{'>' if self.lo_open else '>='} {_show(self.lo)}"
+        if self.lo is None:
+            return f"{'<' if self.hi_open else '<='} {_show(self.hi)}"
+        return f"{'(' if self.lo_open else '['}{_show(self.lo)}, {_show(self.hi)}{')' if self.hi_open else ']'}"
+
+
+class _Table:
+    """A TOML table at a dotted key; its typed readers raise :class:`SceneError` naming the key."""
+
+    def __init__(self, file: str, folder: Path, key: str, data: dict):
+        self.file = file  # the scene file as given, for error messages
+        self.folder = folder  # the scene file's folder, for relative mesh paths
+        self.key = key
+        self.data = data
+
+    def dotted(self, name: str | None) -> str:
+        if name is None:
+            return self.key
+        part = name if _NAME_RE.fullmatch(name) else json.dumps(name, ensure_ascii=False)
+        return f"{self.key}.{part}" if self.key else part
+
+    def error(self, name: str | None, problem: str, allowed: str, got: str) -> SceneError:
+        """A SceneError for key ``name`` of this table (``None``: the table itself)."""
+        return SceneError(self.file, self.dotted(name), _one_line(f"{problem}; allowed: {allowed}; got: {got}"))
+
+    def check_keys(self, allowed: Sequence[str], problem: str = "unknown key", hints: dict | None = None) -> None:
+        """Reject keys not in ``allowed``; ``hints`` gives a better problem text for some keys."""
+        for name in self.data:
+            if name not in allowed:
+                raise self.error(name, (hints or {}).get(name, problem), ", ".join(allowed), _show(name))
+
+    def _get(self, name: str, default: Any, allowed: str) -> Any:
+        if name in self.data:
+            return self.data[name]
+        if default is _REQUIRED:
+            raise self.error(name, "missing required key", allowed, "nothing")
+        return default
+
+    def number(self, name: str, default: Any = _REQUIRED, within: _Range | None = None) -> float:
+        allowed = f"a number {within}" if within else "a number"
+        value = self._get(name, default, allowed)
+        if not _is_number(value):
+            raise self.error(name, "must be a number", allowed, _typed(value))
+        if not math.isfinite(value):
+            raise self.error(name, "must be finite", allowed, _show(value))
+        if within is not None and value not in within:
+            raise self.error(name, "out of range", allowed, _show(value))
+        return float(value)
+
+    def integer(self, name: str, default: Any = _REQUIRED, within: _Range | None = None) -> int:
+        allowed = f"an integer {within}" if within else "an integer"
+        value = self._get(name, default, allowed)
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise self.error(name, "must be an integer", allowed, _typed(value))
+        if within is not None and value not in within:
+            raise self.error(name, "out of range", allowed, _show(value))
+        return value
+
+    def string(self, name: str, default: Any = _REQUIRED) -> str:
+        value = self._get(name, default, "a non-empty string")
+        if not isinstance(value, str) or not value:
+            raise self.error(name, "must be a non-empty string", "a non-empty string", _typed(value))
+        return value
+
+    def choice(self, name: str, choices: Sequence[str], default: Any = _REQUIRED) -> str:
+        allowed = ", ".join(map(_show, choices))
+        value = self._get(name, default, allowed)
+        if not isinstance(value, str) or value not in choices:
+            raise self.error(name, "unknown value", allowed, _typed(value))
+        return value
+
+    def vec3(self, name: str, default: Any = _REQUIRED, positive: bool = False) -> Vec3:
+        allowed = "an array of 3 numbers" + (", each > 0" if positive else "")
+        value = self._get(name, default, allowed)
+        if not isinstance(value, (list, tuple)) or len(value) != 3 or not all(map(_is_number, value)):
+            raise self.error(name, "must be an array of 3 numbers", allowed, _typed(value))
+        if not all(map(math.isfinite, value)):
+            raise self.error(name, "must be finite", allowed, _show(value))
+        if positive and min(value) <= 0:
+            raise self.error(name, "must be > 0 on every axis", allowed, _show(value))
+        return tuple(float(x) for x in value)
+
+    def table(self, name: str, required: bool = False) -> _Table:
+        """The sub-table ``[name]``; an empty one when it is optional and absent."""
+        value = self._get(name, _REQUIRED if required else {}, f"a table [{self.dotted(name)}]")
+        if not isinstance(value, dict):
+            raise self.error(name, "must be a table", f"a table [{self.dotted(name)}]", _typed(value))
+        return _Table(self.file, self.folder, self.dotted(name), value)
+
+    def tables(self, name: str, required: bool = False) -> list[_Table]:
+        """The array of tables ``[[name]]``; at least one when ``required``."""
+        allowed = f"one or more [[{self.dotted(name)}]] tables" if required else f"[[{self.dotted(name)}]] tables"
+        value = self._get(name, _REQUIRED if required else [], allowed)
+        if not isinstance(value, list) or not all(isinstance(v, dict) for v in value):
+            raise self.error(name, "must be an array of tables", allowed, _typed(value))
+        if required and not value:
+            raise self.error(name, "at least one table required", allowed, "none")
+        return [_Table(self.file, self.folder, f"{self.dotted(name)}[{i}]", v) for i, v in enumerate(value)]
+
+
+def _is_number(value: Any) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool)
+
+
+def _show(value: Any, limit: int = 80) -> str:
+    """``value`` as one line of TOML-like text, cut to about ``limit`` characters."""
+    if isinstance(value, bool):
+        text = "true" if value else "false"
+    elif isinstance(value, str):
+        text = json.dumps(value, ensure_ascii=False)
+    elif isinstance(value, float) and not math.isfinite(value):
+        text = "nan" if math.isnan(value) else ("inf" if value > 0 else "-inf")
+    elif isinstance(value, (list, tuple)):
+        text = "[" + ", ".join(_show(v) for v in value) + "]"
+    elif isinstance(value, dict):
+        text = "{" + ", ".join(f"{k} = {_show(v)}" for k, v in value.items()) + "}"
+    else:
+        text = str(value)
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+def _typed(value: Any) -> str:
+    """``value`` followed by its TOML type, for wrong-type messages."""
+    kinds = {bool: "boolean", int: "integer", float: "float", str: "string", list: "array", dict: "table"}
+    return f"{_show(value)} ({kinds.get(type(value), 'date/time')})"
+
+
+def _vec(v: Sequence[float]) -> str:
+    return "[" + ", ".join(f"{float(x):.6g}" for x in v) + "]"
+
+
+def _one_line(text: str) -> str:
+    return " ".join(text.split())

@@ -1,0 +1,276 @@
+"""Render one cached frame of a simcore bake to a PNG with Blender (bpy) and Cycles on the CPU.
+
+    python scenes/render_preview.py CACHE_DIR --frame N --output out.png \
+        [--resolution 640x360] [--samples 16]
+
+The particles of ``particles/particles_NNNN.ply`` become spheres of their ``radius``
+attribute (Geometry Nodes point cloud), water-blue brightening with speed, above a floor at
+the domain's bottom and inside the domain's wireframe box, seen in a 3/4 view from -Y.
+Blender-side code: reads the manifest with ``json`` and never imports simcore or taichi.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from pathlib import Path
+
+FORMAT_NAME = "simcore-cache"
+PARTICLE_PATTERN = "particles/particles_{frame:04d}.ply"
+
+
+class PreviewError(Exception):
+    """A cache or frame that cannot be previewed (reported in one line)."""
+
+
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("cache_dir", type=Path, help="bake folder holding manifest.json")
+    parser.add_argument("--frame", type=int, help="scene frame (default: the last complete one)")
+    parser.add_argument("--output", type=Path, required=True, help="PNG file to write")
+    parser.add_argument("--resolution", default="640x360", type=_resolution, help="WIDTHxHEIGHT")
+    parser.add_argument("--samples", type=int, default=16, help="Cycles samples per pixel")
+    args = parser.parse_args(argv)
+    if args.samples < 1:
+        parser.error("--samples must be at least 1")
+    return args
+
+
+def _resolution(text: str) -> tuple[int, int]:
+    try:
+        width, height = (int(part) for part in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected WIDTHxHEIGHT, got {text!r}") from None
+    if width < 1 or height < 1:
+        raise argparse.ArgumentTypeError(f"resolution must be positive, got {text!r}")
+    return width, height
+
+
+def locate_frame(cache_dir: Path, frame: int | None) -> tuple[dict, int, Path]:
+    """Read the manifest and return ``(manifest, frame, particle file)``; raise PreviewError."""
+    manifest_path = cache_dir / "manifest.json"
+    if not manifest_path.is_file():
+        raise PreviewError(f"no simcore cache at {cache_dir} ({manifest_path.name} not found)")
+    try:
+        manifest = json.loads(manifest_path.read_text(encoding="utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise PreviewError(f"{manifest_path} is not valid JSON: {exc}") from None
+    if not isinstance(manifest, dict) or manifest.get("format") != FORMAT_NAME:
+        raise PreviewError(f"{manifest_path} is not a {FORMAT_NAME} manifest")
+    if frame is None:
+        frame = manifest.get("last_frame")
+        if frame is None:
+            raise PreviewError(f"the cache at {cache_dir} has no complete frame yet")
+    pattern = manifest.get("layers", {}).get("particles", PARTICLE_PATTERN)
+    path = cache_dir / pattern.format(frame=frame)
+    if not path.is_file():
+        done = manifest.get("frame_start"), manifest.get("last_frame")
+        raise PreviewError(f"frame {frame} is not in the cache ({path} not found; frames {done[0]}..{done[1]} baked)")
+    return manifest, frame, path
+
+
+def domain_bounds(manifest: dict) -> tuple[tuple[float, ...], tuple[float, ...]]:
+    """The domain's ``(min, max)`` corners from the manifest."""
+    try:
+        low = tuple(float(v) for v in manifest["domain"]["min"])
+        high = tuple(float(v) for v in manifest["domain"]["max"])
+    except (KeyError, TypeError, ValueError):
+        raise PreviewError("the manifest lacks domain.min / domain.max") from None
+    if len(low) != 3 or len(high) != 3 or any(h <= l for l, h in zip(low, high)):
+        raise PreviewError(f"bad domain bounds in the manifest: {low} .. {high}")
+    return low, high
+
+
+# --- Blender scene --------------------------------------------------------------------------
+
+
+def import_particles(bpy, path: Path):
+    """Import the PLY with Blender's importer; add a normalised ``speed`` attribute."""
+    import numpy as np
+
+    with open(path, "rb") as handle:  # Blender's importer refuses files without vertices
+        empty = b"\nelement vertex 0\n" in handle.read(4096).split(b"end_header")[0]
+    if empty:
+        return bpy.data.objects.new("particles", bpy.data.meshes.new("particles"))
+    try:
+        bpy.ops.wm.ply_import(filepath=str(path), import_attributes=True)
+    except RuntimeError as exc:
+        raise PreviewError(f"Blender cannot import {path}: {str(exc).strip().splitlines()[-1]}") from None
+    obj = bpy.context.selected_objects[0]
+    mesh = obj.data
+    count = len(mesh.vertices)
+    velocity = np.zeros((3, count), dtype=np.float32)
+    for axis, name in enumerate(("vx", "vy", "vz")):
+        if name in mesh.attributes:
+            mesh.attributes[name].data.foreach_get("value", velocity[axis])
+    speed = np.linalg.norm(velocity, axis=0)
+    top = float(speed.max()) if count else 0.0
+    mesh.attributes.new("speed", "FLOAT", "POINT").data.foreach_set(
+        "value", speed / top if top > 0 else speed
+    )
+    if "radius" not in mesh.attributes:
+        raise PreviewError(f"{path} has no 'radius' vertex property")
+    return obj
+
+
+def water_material(bpy):
+    """Water blue, lighter where the ``speed`` attribute (0..1) is higher."""
+    mat = bpy.data.materials.new("simcore_particles")
+    tree = mat.node_tree
+    bsdf = tree.nodes["Principled BSDF"]
+    bsdf.inputs["Roughness"].default_value = 0.35
+    attribute = tree.nodes.new("ShaderNodeAttribute")
+    attribute.attribute_name = "speed"
+    ramp = tree.nodes.new("ShaderNodeValToRGB")
+    ramp.color_ramp.elements[0].color = (0.005, 0.05, 0.35, 1.0)
+    ramp.color_ramp.elements[1].color = (0.2, 0.6, 1.0, 1.0)
+    tree.links.new(attribute.outputs["Fac"], ramp.inputs["Fac"])
+    tree.links.new(ramp.outputs["Color"], bsdf.inputs["Base Color"])
+    return mat
+
+
+def points_modifier(bpy, obj, material) -> None:
+    """Geometry Nodes: Mesh to Points with the ``radius`` attribute, then Set Material."""
+    group = bpy.data.node_groups.new("simcore_points", "GeometryNodeTree")
+    group.interface.new_socket("Geometry", in_out="INPUT", socket_type="NodeSocketGeometry")
+    group.interface.new_socket("Geometry", in_out="OUTPUT", socket_type="NodeSocketGeometry")
+    nodes, links = group.nodes, group.links
+    group_in = nodes.new("NodeGroupInput")
+    group_out = nodes.new("NodeGroupOutput")
+    radius = nodes.new("GeometryNodeInputNamedAttribute")
+    radius.data_type = "FLOAT"
+    radius.inputs["Name"].default_value = "radius"
+    to_points = nodes.new("GeometryNodeMeshToPoints")
+    set_material = nodes.new("GeometryNodeSetMaterial")
+    set_material.inputs["Material"].default_value = material
+    links.new(group_in.outputs[0], to_points.inputs["Mesh"])
+    links.new(radius.outputs["Attribute"], to_points.inputs["Radius"])
+    links.new(to_points.outputs["Points"], set_material.inputs["Geometry"])
+    links.new(set_material.outputs["Geometry"], group_out.inputs[0])
+    obj.modifiers.new("simcore_points", "NODES").node_group = group
+
+
+def add_object(bpy, name: str, vertices, faces, color, edges=()):
+    """Link a new mesh object with a plain diffuse material of ``color``."""
+    mesh = bpy.data.meshes.new(name)
+    mesh.from_pydata(vertices, list(edges), faces)
+    mat = bpy.data.materials.new(name)
+    mat.node_tree.nodes["Principled BSDF"].inputs["Base Color"].default_value = (*color, 1.0)
+    mesh.materials.append(mat)
+    obj = bpy.data.objects.new(name, mesh)
+    bpy.context.scene.collection.objects.link(obj)
+    return obj
+
+
+def build_stage(bpy, low, high) -> None:
+    """Floor at the domain bottom, the domain box as a thin wireframe, sun and world."""
+    size = max(h - l for l, h in zip(low, high))
+    (x0, y0, z0), (x1, y1, z1) = low, high
+    pad = 2.0 * size
+    add_object(bpy, "floor", [(x0 - pad, y0 - pad, z0), (x1 + pad, y0 - pad, z0),
+                              (x1 + pad, y1 + pad, z0), (x0 - pad, y1 + pad, z0)],
+               [(0, 1, 2, 3)], (0.55, 0.52, 0.48))
+    corners = [(x, y, z) for z in (z0, z1) for y in (y0, y1) for x in (x0, x1)]
+    cube_faces = [(0, 1, 3, 2), (4, 6, 7, 5), (0, 4, 5, 1), (2, 3, 7, 6), (0, 2, 6, 4), (1, 5, 7, 3)]
+    box = add_object(bpy, "domain", corners, cube_faces, (0.08, 0.08, 0.08))
+    wire = box.modifiers.new("wire", "WIREFRAME")
+    wire.thickness = 0.004 * size
+    wire.use_even_offset = False
+    sun_data = bpy.data.lights.new("sun", "SUN")
+    sun_data.energy = 3.5
+    sun_data.angle = math.radians(5.0)
+    sun = bpy.data.objects.new("sun", sun_data)
+    sun.rotation_euler = (math.radians(40.0), math.radians(10.0), math.radians(-30.0))
+    bpy.context.scene.collection.objects.link(sun)
+    world = bpy.data.worlds.new("simcore_world")
+    world.node_tree.nodes["Background"].inputs["Color"].default_value = (0.62, 0.72, 0.85, 1.0)
+    world.node_tree.nodes["Background"].inputs["Strength"].default_value = 0.6
+    bpy.context.scene.world = world
+
+
+def add_camera(bpy, low, high, aspect: float) -> None:
+    """A camera framing the domain box from -Y, 3/4 view, +Z up, aimed at the centre."""
+    from mathutils import Vector
+
+    centre = Vector([(l + h) / 2 for l, h in zip(low, high)])
+    radius = (Vector(high) - Vector(low)).length / 2
+    direction = Vector((math.sin(math.radians(35)), -math.cos(math.radians(35)), 0.6)).normalized()
+    cam_data = bpy.data.cameras.new("camera")
+    cam_data.lens = 40.0
+    cam_data.sensor_fit = "AUTO"
+    # AUTO fit: ``angle`` spans the longer image side; fit the sphere in the shorter one
+    half_fov = math.atan(math.tan(cam_data.angle / 2) / max(aspect, 1 / aspect))
+    distance = 1.05 * radius / math.sin(half_fov)
+    cam_data.clip_end = max(100.0, 4 * distance)
+    cam = bpy.data.objects.new("camera", cam_data)
+    cam.location = centre + direction * distance
+    cam.rotation_euler = (-direction).to_track_quat("-Z", "Y").to_euler()
+    bpy.context.scene.collection.objects.link(cam)
+    bpy.context.scene.camera = cam
+
+
+def configure_render(bpy, output: Path, resolution: tuple[int, int], samples: int) -> None:
+    """Cycles on the CPU, few samples, OIDN denoising where this build has it, PNG out."""
+    scene = bpy.context.scene
+    scene.render.engine = "CYCLES"
+    scene.cycles.device = "CPU"
+    scene.cycles.samples = samples
+    scene.cycles.use_adaptive_sampling = False
+    scene.cycles.max_bounces = 4
+    try:
+        import _cycles
+
+        scene.cycles.use_denoising = bool(getattr(_cycles, "with_openimagedenoise", False))
+    except ImportError:
+        scene.cycles.use_denoising = False
+    scene.render.resolution_x, scene.render.resolution_y = resolution
+    scene.render.resolution_percentage = 100
+    scene.render.image_settings.file_format = "PNG"
+    scene.render.image_settings.color_mode = "RGB"
+    scene.render.image_settings.color_depth = "8"
+    scene.render.filepath = str(output)
+
+
+def render_preview(args: argparse.Namespace) -> Path:
+    """Build the scene for ``args`` and render it; return the PNG's path."""
+    cache_dir = args.cache_dir.resolve()
+    manifest, frame, ply_path = locate_frame(cache_dir, args.frame)
+    low, high = domain_bounds(manifest)
+    output = args.output.resolve()
+    output.parent.mkdir(parents=True, exist_ok=True)
+
+    import bpy
+
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    particles = import_particles(bpy, ply_path)
+    if particles.name not in bpy.context.scene.collection.all_objects:
+        bpy.context.scene.collection.objects.link(particles)
+    points_modifier(bpy, particles, water_material(bpy))
+    build_stage(bpy, low, high)
+    add_camera(bpy, low, high, args.resolution[0] / args.resolution[1])
+    configure_render(bpy, output, args.resolution, args.samples)
+    bpy.context.scene.frame_set(frame)
+    bpy.ops.render.render(write_still=True)
+    if not output.is_file():
+        raise PreviewError(f"Blender did not write {output}")
+    return output
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
+    start = time.perf_counter()
+    try:
+        output = render_preview(args)
+    except PreviewError as exc:
+        print(f"render_preview: error: {exc}", file=sys.stderr)
+        return 1
+    print(f"render_preview: wrote {output} in {time.perf_counter() - start:.1f} s")
+    print(output)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,329 @@
+"""Solid boundaries: collider SDFs on the grid, solid faces, frictional walls (Eq. 22),
+velocity extrapolation and particle projection out of solids.
+
+The solid signed distance ``phi`` (negative inside) is the minimum of the domain walls and
+every collider, rasterised at cell centres together with the velocity and friction of the
+nearest solid. Domain walls are exact planes; everything outside the grid is solid.
+"""
+
+import numpy as np
+import taichi as ti
+
+from .shapes import ColliderGeometry, velocity_matrix
+from .state import AIR, FLUID, NEIGHBOURS, SOLID, MacGrid, face_offset
+
+BOX, SPHERE, MESH = 0, 1, 2
+KINDS = {"box": BOX, "sphere": SPHERE, "mesh": MESH}
+
+
+# -- signed distances -------------------------------------------------------------------------
+@ti.func
+def box_sdf(q, half):
+    """Exact SDF of an axis-aligned box of half extents ``half`` centred at the origin."""
+    d = ti.abs(q) - half
+    return ti.max(d, 0.0).norm() + ti.min(ti.max(d[0], ti.max(d[1], d[2])), 0.0)
+
+
+@ti.func
+def sample_dense(values: ti.template(), origin, h, q):
+    """Trilinear sample of a dense local SDF; outside it, the distance to its box is added."""
+    g = (q - origin) / h
+    hi = ti.Vector([values.shape[0] - 1, values.shape[1] - 1, values.shape[2] - 1], ti.f32)
+    gc = ti.min(ti.max(g, 0.0), hi - 1e-4)
+    base = ti.cast(ti.floor(gc), ti.i32)
+    f = gc - base
+    result = 0.0
+    for di, dj, dk in ti.static(ti.ndrange(2, 2, 2)):
+        w = (f[0] if di else 1.0 - f[0]) * (f[1] if dj else 1.0 - f[1]) * (f[2] if dk else 1.0 - f[2])
+        result += w * values[base + ti.Vector([di, dj, dk])]
+    return result + (g - gc).norm() * h
+
+
+@ti.func
+def wall_phi(grid: ti.template(), x):
+    """Distance to the nearest domain wall (positive inside the grid)."""
+    lo = (x - grid.origin).min()
+    hi = (grid.origin + ti.Vector(grid.label.shape, ti.f32) * grid.dx - x).min()
+    return ti.min(lo, hi)
+
+
+@ti.func
+def cell_center(grid: ti.template(), I):
+    return grid.origin + (I + 0.5) * grid.dx
+
+
+@ti.func
+def sample_cells(field: ti.template(), grid: ti.template(), x):
+    """Trilinear interpolation of a cell-centred field at world position x (clamped to the grid)."""
+    g = (x - grid.origin) / grid.dx - 0.5
+    n = ti.Vector(field.shape, ti.f32)
+    gc = ti.min(ti.max(g, 0.0), n - 1.0001)
+    base = ti.cast(ti.floor(gc), ti.i32)
+    f = gc - base
+    result = field[base] * 0.0
+    for di, dj, dk in ti.static(ti.ndrange(2, 2, 2)):
+        w = (f[0] if di else 1.0 - f[0]) * (f[1] if dj else 1.0 - f[1]) * (f[2] if dk else 1.0 - f[2])
+        result += w * field[base + ti.Vector([di, dj, dk])]
+    return result
+
+
+@ti.func
+def solid_phi_at(grid: ti.template(), x):
+    return ti.min(wall_phi(grid, x), sample_cells(grid.solid_phi, grid, x))
+
+
+@ti.func
+def solid_normal_at(grid: ti.template(), x):
+    """Unit outward normal of the solid, by central differences of phi."""
+    eps = 0.5 * grid.dx
+    n = ti.math.vec3(0.0)
+    for a in ti.static(range(3)):
+        e = ti.Vector.unit(3, a, ti.f32) * eps
+        n[a] = solid_phi_at(grid, x + e) - solid_phi_at(grid, x - e)
+    return n.normalized(1e-12)
+
+
+# -- rasterising colliders ---------------------------------------------------------------------
+@ti.kernel
+def _rasterize_walls(grid: ti.template(), mu: ti.f32):
+    for I in ti.grouped(grid.solid_phi):
+        grid.solid_phi[I] = wall_phi(grid, cell_center(grid, I))
+        grid.solid_v[I] = ti.math.vec3(0.0)
+        grid.solid_mu[I] = mu
+
+
+@ti.kernel
+def _rasterize_collider(grid: ti.template(), kind: ti.template(), values: ti.template(),
+                        to_local: ti.math.mat4, vel: ti.math.mat4, p0: ti.math.vec3,
+                        p1: ti.math.vec3, h: ti.f32, scale: ti.f32, mu: ti.f32):
+    """Union (min) of one collider into phi; p0/p1: box centre/half, sphere centre/radius,
+    mesh lattice origin; ``scale`` converts local distances to world ones."""
+    for I in ti.grouped(grid.solid_phi):
+        x = cell_center(grid, I)
+        xh = ti.math.vec4(x, 1.0)
+        q = (to_local @ xh).xyz
+        d = 0.0
+        if ti.static(kind == BOX):
+            d = box_sdf(q - p0, p1)
+        elif ti.static(kind == SPHERE):
+            d = (q - p0).norm() - p1[0]
+        else:
+            d = sample_dense(values, p0, h, q)
+        d *= scale
+        if d < grid.solid_phi[I]:
+            grid.solid_phi[I] = d
+            grid.solid_v[I] = (vel @ xh).xyz
+            grid.solid_mu[I] = mu
+
+
+@ti.data_oriented
+class ColliderSet:
+    """All colliders of a scene, rasterised onto one grid."""
+
+    def __init__(self, colliders, grid: MacGrid, wall_friction: float, fps: float):
+        self.grid = grid
+        self.wall_friction = float(wall_friction)
+        self.fps = float(fps)
+        self.geometry = [ColliderGeometry(c, grid.dx) for c in colliders]
+        self.level_sets = []
+        self._dummy = ti.field(ti.f32, shape=(2, 2, 2))
+        for geo in self.geometry:
+            field = self._dummy
+            if geo.level_set is not None:
+                field = ti.field(ti.f32, shape=geo.level_set.values.shape)
+                field.from_numpy(geo.level_set.values)
+            self.level_sets.append(field)
+        self.rasterized = False
+
+    @property
+    def animated(self) -> bool:
+        return any(g.animated for g in self.geometry)
+
+    def update(self, frame_old: float, frame_new: float, dt: float) -> None:
+        """Rasterise walls and colliders at ``frame_new``; velocities from the motion over dt."""
+        if self.rasterized and not self.animated:
+            return
+        _rasterize_walls(self.grid, self.wall_friction)
+        for geo, values in zip(self.geometry, self.level_sets):
+            m_new = geo.matrix_at(frame_new)
+            vel = velocity_matrix(geo.matrix_at(frame_old), m_new, dt)
+            shape = geo.shape
+            scale = float(min(abs(s) for s in geo.transform_at(frame_new).scale))
+            p0 = p1 = (0.0, 0.0, 0.0)
+            h = 1.0
+            if shape.kind == "box":
+                lo, hi = np.asarray(shape.min), np.asarray(shape.max)
+                p0, p1 = tuple((lo + hi) / 2), tuple((hi - lo) / 2)
+            elif shape.kind == "sphere":
+                p0, p1 = shape.center, (shape.radius, 0.0, 0.0)
+            else:
+                p0, h = tuple(geo.level_set.origin), geo.level_set.h
+            _rasterize_collider(self.grid, KINDS[shape.kind], values,
+                                ti.math.mat4(np.linalg.inv(m_new).tolist()), ti.math.mat4(vel.tolist()),
+                                ti.math.vec3(*p0), ti.math.vec3(*p1), h, scale, geo.friction)
+        self.rasterized = True
+
+
+@ti.kernel
+def classify_cells(grid: ti.template()):
+    """Label a non-solid cell FLUID when it holds at least one particle, AIR otherwise."""
+    for I in ti.grouped(grid.label):
+        if grid.solid_phi[I] < 0.0:
+            grid.label[I] = SOLID
+        elif grid.particle_count[I] > 0:
+            grid.label[I] = FLUID
+        else:
+            grid.label[I] = AIR
+
+
+# -- velocity boundary conditions --------------------------------------------------------------
+@ti.func
+def face_neighbour_labels(grid: ti.template(), a: ti.template(), I):
+    """Labels of the two cells that share face I of axis a (outside the grid: SOLID)."""
+    e = ti.Vector.unit(3, a, ti.i32)
+    lo, hi = ti.cast(SOLID, ti.i8), ti.cast(SOLID, ti.i8)
+    n = grid.label.shape
+    if I[a] - 1 >= 0:
+        lo = grid.label[I - e]
+    if I[a] < n[a]:
+        hi = grid.label[I]
+    return lo, hi
+
+
+@ti.kernel
+def enforce_solid_faces(grid: ti.template()):
+    """Faces touching a solid cell or a wall carry the solid's normal velocity (no flux)."""
+    for a in ti.static(range(3)):
+        for I in ti.grouped(grid.u[a]):
+            lo, hi = face_neighbour_labels(grid, a, I)
+            if lo == SOLID or hi == SOLID:
+                v = 0.0
+                e = ti.Vector.unit(3, a, ti.i32)
+                if 0 < I[a] < grid.label.shape[a]:
+                    vs = 0.0
+                    cnt = 0.0
+                    if lo == SOLID:
+                        vs += grid.solid_v[I - e][a]
+                        cnt += 1.0
+                    if hi == SOLID:
+                        vs += grid.solid_v[I][a]
+                        cnt += 1.0
+                    v = vs / cnt
+                grid.u[a][I] = v
+
+
+@ti.func
+def face_velocity(grid: ti.template(), a: ti.template(), I):
+    """Full velocity vector at face I of axis a: own component, others averaged from 4 faces."""
+    v = ti.math.vec3(0.0)
+    v[a] = grid.u[a][I]
+    for b in ti.static(range(3)):
+        if ti.static(b != a):
+            eb = ti.Vector.unit(3, b, ti.i32)
+            ea = ti.Vector.unit(3, a, ti.i32)
+            s = 0.0
+            cnt = 0.0
+            for da, db in ti.static(ti.ndrange(2, 2)):
+                J = I - ea * (1 - da) + eb * db
+                if 0 <= J[0] < grid.u[b].shape[0] and 0 <= J[1] < grid.u[b].shape[1] \
+                        and 0 <= J[2] < grid.u[b].shape[2]:
+                    s += grid.u[b][J]
+                    cnt += 1.0
+            if cnt > 0:
+                v[b] = s / cnt
+    return v
+
+
+@ti.kernel
+def _friction(grid: ti.template()):
+    """Eq. 22 on faces within one cell of a solid: remove the approach velocity u.n < 0 and
+    shrink the tangential velocity, u_T <- max(0, 1 - mu |u.n| / |u_T|) u_T (relative to the
+    solid's own velocity). Writes u_next; the caller swaps."""
+    for a in ti.static(range(3)):
+        for I in ti.grouped(grid.u[a]):
+            grid.u_next[a][I] = grid.u[a][I]
+            lo, hi = face_neighbour_labels(grid, a, I)
+            if (lo == FLUID or hi == FLUID) and lo != SOLID and hi != SOLID:
+                x = grid.origin + (I + face_offset(a)) * grid.dx
+                if solid_phi_at(grid, x) < grid.dx:
+                    n = solid_normal_at(grid, x)
+                    vs = sample_cells(grid.solid_v, grid, x)
+                    mu = sample_cells(grid.solid_mu, grid, x)
+                    rel = face_velocity(grid, a, I) - vs
+                    un = rel.dot(n)
+                    if un < 0.0:
+                        ut = rel - un * n
+                        ut_norm = ut.norm()
+                        scale = 0.0
+                        if ut_norm > 1e-12:
+                            scale = ti.max(0.0, 1.0 - mu * ti.abs(un) / ut_norm)
+                        grid.u_next[a][I] = vs[a] + scale * ut[a]
+
+
+def apply_friction(grid: MacGrid) -> None:
+    _friction(grid)
+    for a in range(3):
+        grid.u[a].copy_from(grid.u_next[a])
+
+
+# -- extrapolation ----------------------------------------------------------------------------
+@ti.kernel
+def _mark_valid(grid: ti.template()):
+    """Valid faces: those next to a fluid cell (set by P2G and the projection)."""
+    for a in ti.static(range(3)):
+        for I in ti.grouped(grid.u[a]):
+            lo, hi = face_neighbour_labels(grid, a, I)
+            grid.valid[a][I] = 1 if (lo == FLUID or hi == FLUID) else 0
+
+
+@ti.kernel
+def _extrapolate_layer(grid: ti.template()):
+    for a in ti.static(range(3)):
+        for I in ti.grouped(grid.u[a]):
+            grid.valid_next[a][I] = grid.valid[a][I]
+            grid.u_next[a][I] = grid.u[a][I]
+            if grid.valid[a][I] == 0:
+                s = 0.0
+                cnt = 0
+                for k in ti.static(range(6)):
+                    J = I + ti.Vector(NEIGHBOURS[k])
+                    if 0 <= J[0] < grid.u[a].shape[0] and 0 <= J[1] < grid.u[a].shape[1] \
+                            and 0 <= J[2] < grid.u[a].shape[2]:
+                        if grid.valid[a][J]:
+                            s += grid.u[a][J]
+                            cnt += 1
+                if cnt > 0:
+                    grid.u_next[a][I] = s / cnt
+                    grid.valid_next[a][I] = 1
+
+
+def extrapolate_velocity(grid: MacGrid, layers: int = 2) -> None:
+    """Extend fluid velocities into air faces, ``layers`` faces deep (for G2P near the surface)."""
+    _mark_valid(grid)
+    for _ in range(layers):
+        _extrapolate_layer(grid)
+        for a in range(3):
+            grid.u[a].copy_from(grid.u_next[a])
+            grid.valid[a].copy_from(grid.valid_next[a])
+
+
+# -- particles --------------------------------------------------------------------------------
+@ti.kernel
+def project_particles(particles: ti.template(), grid: ti.template()):
+    """Move particles that ended inside a solid back to its surface and drop their velocity
+    into it (relative to the solid); clamp into the domain. Particles never end inside."""
+    margin = 0.02 * grid.dx
+    for p in range(particles.count[None]):
+        x = particles.x[p]
+        phi = solid_phi_at(grid, x)
+        if phi < margin:
+            n = solid_normal_at(grid, x)
+            x += (margin - phi) * n
+            vs = sample_cells(grid.solid_v, grid, x)
+            rel = particles.v[p] - vs
+            un = rel.dot(n)
+            if un < 0.0:
+                particles.v[p] -= un * n
+        lo = grid.origin + margin
+        hi = grid.origin + ti.Vector(grid.label.shape, ti.f32) * grid.dx - margin
+        particles.x[p] = ti.min(ti.max(x, lo), hi)

@@ -1,0 +1,88 @@
+"""The cache folder's index (``manifest.json``), its per-frame layer paths and ``stats.jsonl``.
+
+See ``docs/cache-format.md`` for the meaning of every key.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from .atomic import atomic_write_text
+
+MANIFEST_NAME = "manifest.json"
+STATS_NAME = "stats.jsonl"
+CHECKPOINT_NAME = "checkpoint/state.npz"
+FORMAT_NAME = "simcore-cache"
+FORMAT_VERSION = 1
+
+#: Per-frame file patterns, relative to the cache folder. Only ``particles`` is written
+#: today; ``dust`` (an OpenVDB density grid) and ``liquid`` are reserved.
+LAYERS = {
+    "particles": "particles/particles_{frame:04d}.ply",
+    "dust": "dust/dust_{frame:04d}.vdb",
+    "liquid": "liquid/liquid_{frame:04d}.ply",
+}
+WRITTEN_LAYERS = ("particles",)
+
+
+class CacheError(ValueError):
+    """A cache folder whose manifest or stats are missing or not readable as ours."""
+
+
+def layer_path(cache_dir: str | Path, layer: str, frame: int) -> Path:
+    """The file of ``layer`` for scene frame ``frame`` inside ``cache_dir``."""
+    try:
+        pattern = LAYERS[layer]
+    except KeyError:
+        raise ValueError(f"unknown cache layer {layer!r} (known: {', '.join(LAYERS)})") from None
+    return Path(cache_dir) / pattern.format(frame=int(frame))
+
+
+def write_manifest(cache_dir: str | Path, manifest: dict) -> Path:
+    """Write ``manifest`` as ``cache_dir/manifest.json`` atomically, stamped with this format."""
+    data = {**manifest, "format": FORMAT_NAME, "format_version": FORMAT_VERSION}
+    text = json.dumps(data, indent=2, sort_keys=True, allow_nan=False) + "\n"
+    return atomic_write_text(Path(cache_dir) / MANIFEST_NAME, text)
+
+
+def read_manifest(cache_dir: str | Path) -> dict:
+    """Read and check ``cache_dir/manifest.json``; raise :class:`CacheError` when unusable."""
+    path = Path(cache_dir) / MANIFEST_NAME
+    if not path.is_file():
+        raise CacheError(f"no cache manifest: {path} not found")
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise CacheError(f"{path} is not valid JSON: {exc}") from None
+    if not isinstance(data, dict) or data.get("format") != FORMAT_NAME:
+        found = data.get("format") if isinstance(data, dict) else type(data).__name__
+        raise CacheError(f"{path} is not a {FORMAT_NAME} manifest (format: {found!r})")
+    if data.get("format_version") != FORMAT_VERSION:
+        raise CacheError(
+            f"{path} has format_version {data.get('format_version')!r}; "
+            f"this simcore reads version {FORMAT_VERSION}"
+        )
+    return data
+
+
+def write_stats(cache_dir: str | Path, rows: list[dict]) -> Path:
+    """Atomically rewrite ``cache_dir/stats.jsonl`` with one JSON object per row."""
+    text = "".join(json.dumps(row, sort_keys=True, allow_nan=False) + "\n" for row in rows)
+    return atomic_write_text(Path(cache_dir) / STATS_NAME, text)
+
+
+def read_stats(cache_dir: str | Path) -> list[dict]:
+    """The rows of ``cache_dir/stats.jsonl`` (empty when the file does not exist yet)."""
+    path = Path(cache_dir) / STATS_NAME
+    if not path.is_file():
+        return []
+    rows = []
+    for number, line in enumerate(path.read_text(encoding="utf-8").splitlines(), start=1):
+        if not line.strip():
+            continue
+        try:
+            rows.append(json.loads(line))
+        except json.JSONDecodeError as exc:
+            raise CacheError(f"{path} line {number} is not valid JSON: {exc}") from None
+    return rows

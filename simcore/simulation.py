@@ -1,0 +1,186 @@
+"""A simulation built from a scene: state, phases and the frame loop (the "Integrator").
+
+``Simulation`` owns the device state and the phase objects that step.py calls; it knows
+frames and emission, and hands plain numpy arrays to the cache writer and the checkpoint.
+Taichi must be initialised (device.init_taichi) before one is built.
+"""
+
+import io
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import taichi as ti
+
+from . import step
+from .boundary import ColliderSet
+from .emitters import EmitterSource, append_particles, count_particles, emission_mask
+from .pressure import PressureSolver
+from .scene import Scene
+from .state import DUST, GRANULAR, LIQUID, MacGrid, Particles, State
+from .timestep import cfl_substep, max_speed
+from .transfer import Transfer
+
+CHECKPOINT_VERSION = 1
+
+
+class SimulationError(RuntimeError):
+    """The simulation cannot go on (for instance it blew up); the message is one line."""
+
+
+@dataclass
+class FrameStats:
+    frame: int
+    time: float
+    substeps: int = 0
+    wall_seconds: float = 0.0
+    pressure_iterations: int = 0
+    pressure_iterations_max: int = 0
+    max_speed: float = 0.0
+    phase_seconds: dict = field(default_factory=dict)
+
+
+class Simulation:
+    def __init__(self, scene: Scene, frame_start: int = 1, max_speed_limit: float | None = None):
+        self.scene = scene
+        self.frame_start = frame_start
+        domain = scene.domain
+        self.dx = domain.dx
+        self.fps = scene.info.fps
+        self.gravity = ti.math.vec3(*scene.info.gravity)
+        self.gravity_norm = float(np.linalg.norm(scene.info.gravity))
+        # A speed no physical scene reaches in this domain: 1000 domain lengths per second.
+        self.max_speed_limit = max_speed_limit or 1000.0 * max(np.subtract(domain.max, domain.min))
+        grid = MacGrid(domain.shape, domain.min, self.dx)
+        self.emitters = [EmitterSource(i, e, scene.materials[e.material], domain.min, self.dx, domain.shape)
+                         for i, e in enumerate(scene.emitters)]
+        self.state = State(Particles(self._initial_capacity()), grid)
+        self.colliders = ColliderSet(scene.colliders, grid, domain.wall_friction, self.fps)
+        self.transfer = Transfer(scene.solver.transfer, scene.solver.flip_blend)
+        self.pressure = PressureSolver(domain.shape, scene.solver.pressure_tolerance)
+        self._speed = ti.field(ti.f32, shape=())
+        self.frame = frame_start
+        self.colliders.update(frame_start, frame_start, 0.0)
+        self._emit_one_shot(frame_start, first=True)
+
+    # -- clock --------------------------------------------------------------------------
+    def frame_at(self, t: float) -> float:
+        return self.frame_start + t * self.fps
+
+    def time_of(self, frame: int) -> float:
+        return (frame - self.frame_start) / self.fps
+
+    # -- emission -----------------------------------------------------------------------
+    def _initial_capacity(self) -> int:
+        counts = [len(e.candidates((0, 0))) * (4 if e.emitter.continuous else 1) for e in self.emitters]
+        return max(1024, int(sum(counts) * 1.1))
+
+    def _ensure_capacity(self, n: int) -> None:
+        old = self.state.particles
+        if n <= old.capacity:
+            return
+        grown = Particles(max(n, 2 * old.capacity))
+        grown.from_numpy(old.to_numpy())
+        grown.next_id = old.next_id
+        self.state.particles = grown
+
+    def _emit(self, source: EmitterSource, seed: tuple, only_empty_cells: bool) -> None:
+        points = source.candidates(seed)
+        if len(points) == 0:
+            return
+        mask = np.zeros(len(points), dtype=np.int32)
+        emission_mask(self.state.grid, points, mask, int(only_empty_cells))
+        points = np.ascontiguousarray(points[mask == 1])
+        if len(points) == 0:
+            return
+        p = self.state.particles
+        self._ensure_capacity(p.n + len(points))
+        p = self.state.particles
+        append_particles(p, points, ti.math.vec3(*source.emitter.velocity), source.mass,
+                         source.radius, source.phase, p.next_id)
+        p.next_id += len(points)
+
+    def _emit_one_shot(self, frame: int, first: bool = False) -> None:
+        """Fill the emitters that start at ``frame``; the first frame also fills those that
+        started earlier and are still due (a one-shot fill, or an inflow still running)."""
+        for source in self.emitters:
+            e = source.emitter
+            due = e.start_frame == frame or (
+                first and e.start_frame < frame and (not e.continuous or frame <= e.end_frame))
+            if due:
+                self._emit(source, seed=(0, frame), only_empty_cells=False)
+
+    def emit_inflow(self, frame: float) -> None:
+        """Continuous emitters refill the empty cells of their shape."""
+        sources = [s for s in self.emitters if s.emitter.continuous and s.active(frame)]
+        if sources:
+            count_particles(self.state.particles, self.state.grid)
+        for source in sources:
+            self._emit(source, seed=(1, self.state.substep), only_empty_cells=True)
+
+    # -- the frame loop -----------------------------------------------------------------
+    def advance_frame(self) -> FrameStats:
+        """Substep to the next frame; return its statistics."""
+        t_end = self.time_of(self.frame + 1)
+        frame_dt = 1.0 / self.fps
+        stats = FrameStats(frame=self.frame + 1, time=t_end)
+        start = time.perf_counter()
+        while t_end - self.state.time > 1e-9 * frame_dt:
+            v = float(max_speed(self.state.particles, self._speed))
+            if not v < self.max_speed_limit:
+                raise SimulationError(
+                    f"the simulation became unstable in frame {self.frame + 1} (max speed {v:.3g} m/s); "
+                    "lower solver.cfl or raise solver.max_substeps")
+            dt = cfl_substep(v, self.dx, self.gravity_norm, self.scene.solver.cfl,
+                             t_end - self.state.time, frame_dt / self.scene.solver.max_substeps)
+            iterations = step.substep(self, dt)
+            stats.substeps += 1
+            stats.pressure_iterations += iterations
+            stats.pressure_iterations_max = max(stats.pressure_iterations_max, iterations)
+        self.state.time = t_end
+        self.frame += 1
+        self._emit_one_shot(self.frame)
+        stats.max_speed = float(max_speed(self.state.particles, self._speed))
+        stats.wall_seconds = time.perf_counter() - start
+        return stats
+
+    # -- output -------------------------------------------------------------------------
+    def particle_arrays(self) -> dict:
+        """The cache layer's arrays (simcore.io.ply.write_particles)."""
+        a = self.state.particles.to_numpy()
+        return {"position": a["x"], "velocity": a["v"], "radius": a["radius"], "mass": a["mass"],
+                "moisture": a["moisture"], "phase": a["phase"], "id": a["id"]}
+
+    @staticmethod
+    def phase_totals(arrays: dict) -> tuple[dict, dict]:
+        """Particle counts and masses (kg) per phase, plus the cloud and discarded masses."""
+        phase, mass = arrays["phase"], arrays["mass"].astype(np.float64)
+        names = {"granular": GRANULAR, "dust_particles": DUST, "liquid": LIQUID}
+        counts = {k: int(np.count_nonzero(phase == v)) for k, v in names.items()}
+        masses = {k: float(mass[phase == v].sum()) for k, v in names.items()}
+        masses.update(cloud=0.0, discarded=0.0)
+        return counts, masses
+
+    # -- checkpoint ---------------------------------------------------------------------
+    def checkpoint_bytes(self) -> bytes:
+        p = self.state.particles
+        buf = io.BytesIO()
+        np.savez(buf, version=CHECKPOINT_VERSION, frame=self.frame, time=self.state.time,
+                 substep=self.state.substep, next_id=p.next_id, pressure=self.pressure.s.to_numpy(),
+                 **{f"particle_{k}": v for k, v in p.to_numpy().items()})
+        return buf.getvalue()
+
+    def restore(self, data: bytes) -> None:
+        with np.load(io.BytesIO(data)) as z:
+            if int(z["version"]) != CHECKPOINT_VERSION:
+                raise SimulationError("the checkpoint was written by another simcore version")
+            arrays = {k[len("particle_"):]: z[k] for k in z.files if k.startswith("particle_")}
+            self._ensure_capacity(len(arrays["x"]))
+            self.state.particles.from_numpy(arrays)
+            self.state.particles.next_id = int(z["next_id"])
+            self.pressure.s.from_numpy(z["pressure"])
+            self.frame = int(z["frame"])
+            self.state.time = float(z["time"])
+            self.state.substep = int(z["substep"])
+        self.colliders.rasterized = False
+        self.colliders.update(self.frame_at(self.state.time), self.frame_at(self.state.time), 0.0)

@@ -1,0 +1,113 @@
+"""Particle and MAC-grid fields on the device (the "State").
+
+Fields are declared once per simulation; kernels in the phase modules (transfer, pressure,
+boundary, ...) read and write them. Python only orchestrates launches.
+
+Grid layout (a staggered MAC grid with origin ``o`` = the domain's min corner and cell size
+``dx``): cell ``(i, j, k)`` has its centre at ``o + (i + 1/2, j + 1/2, k + 1/2) dx``; the
+velocity component along axis ``a`` lives on the faces normal to ``a``, at the cell centre
+shifted by ``-dx/2`` along ``a``. ``face_offset(a)`` gives that offset in cell units.
+"""
+
+import taichi as ti
+
+# Particle phases (the cache's ``phase`` property).
+GRANULAR, DUST, LIQUID = 0, 1, 2
+# Cell labels.
+AIR, FLUID, SOLID = 0, 1, 2
+# The six face neighbours of a cell.
+NEIGHBOURS = ((1, 0, 0), (-1, 0, 0), (0, 1, 0), (0, -1, 0), (0, 0, 1), (0, 0, -1))
+
+
+@ti.func
+def face_offset(a: ti.template()) -> ti.math.vec3:
+    """Position of the axis-``a`` face (0, 0, 0) in cell units: 1/2 on the other axes."""
+    off = ti.math.vec3(0.5, 0.5, 0.5)
+    off[a] = 0.0
+    return off
+
+
+@ti.data_oriented
+class Particles:
+    """Lagrangian particles. ``c[p]`` holds the APIC affine vectors c_a (row ``a``), Eq. 4-6."""
+
+    def __init__(self, capacity: int):
+        self.capacity = capacity
+        self.count = ti.field(ti.i32, shape=())
+        self.x = ti.Vector.field(3, ti.f32, shape=capacity)
+        self.v = ti.Vector.field(3, ti.f32, shape=capacity)
+        self.c = ti.Matrix.field(3, 3, ti.f32, shape=capacity)
+        self.mass = ti.field(ti.f32, shape=capacity)
+        self.radius = ti.field(ti.f32, shape=capacity)
+        self.moisture = ti.field(ti.f32, shape=capacity)
+        self.phase = ti.field(ti.u8, shape=capacity)
+        self.id = ti.field(ti.i32, shape=capacity)
+        # Host-side counter of ids handed out; stable across frames and resumes.
+        self.next_id = 0
+
+    @property
+    def n(self) -> int:
+        return int(self.count[None])
+
+    def to_numpy(self) -> dict:
+        """Live particles as host arrays (the checkpoint and the cache read these)."""
+        n = self.n
+        return {
+            name: getattr(self, name).to_numpy()[:n]
+            for name in ("x", "v", "c", "mass", "radius", "moisture", "phase", "id")
+        }
+
+    def from_numpy(self, arrays: dict) -> None:
+        """Replace the live particles with ``arrays`` (as produced by :meth:`to_numpy`)."""
+        n = len(arrays["x"])
+        if n > self.capacity:
+            raise ValueError(f"{n} particles exceed the capacity {self.capacity}")
+        for name, values in arrays.items():
+            field = getattr(self, name)
+            full = field.to_numpy()
+            full[:n] = values
+            field.from_numpy(full)
+        self.count[None] = n
+
+
+@ti.data_oriented
+class MacGrid:
+    """Face velocities, transfer weights, cell labels and the collider description."""
+
+    def __init__(self, shape: tuple[int, int, int], origin, dx: float):
+        self.shape = tuple(int(s) for s in shape)
+        self.origin = ti.math.vec3(*origin)
+        self.dx = float(dx)
+        nx, ny, nz = self.shape
+        face_shapes = [(nx + 1, ny, nz), (nx, ny + 1, nz), (nx, ny, nz + 1)]
+        # Velocity u_a, mass m_a (Eq. 3-4), the P2G velocity kept for FLIP, and a validity mask
+        # for extrapolation: one field per axis a.
+        self.u = [ti.field(ti.f32, shape=s) for s in face_shapes]
+        self.m = [ti.field(ti.f32, shape=s) for s in face_shapes]
+        self.u_p2g = [ti.field(ti.f32, shape=s) for s in face_shapes]
+        self.valid = [ti.field(ti.i8, shape=s) for s in face_shapes]
+        self.valid_next = [ti.field(ti.i8, shape=s) for s in face_shapes]
+        self.u_next = [ti.field(ti.f32, shape=s) for s in face_shapes]
+        # Cells.
+        self.label = ti.field(ti.i8, shape=self.shape)
+        self.particle_count = ti.field(ti.i32, shape=self.shape)
+        # Colliders and walls rasterised at cell centres: signed distance (negative inside a
+        # solid), the solid's velocity and its friction coefficient (mu of Eq. 22).
+        self.solid_phi = ti.field(ti.f32, shape=self.shape)
+        self.solid_v = ti.Vector.field(3, ti.f32, shape=self.shape)
+        self.solid_mu = ti.field(ti.f32, shape=self.shape)
+
+    @property
+    def cell_count(self) -> int:
+        nx, ny, nz = self.shape
+        return nx * ny * nz
+
+
+class State:
+    """Everything that evolves: particles, grid and the simulation clock."""
+
+    def __init__(self, particles: Particles, grid: MacGrid):
+        self.particles = particles
+        self.grid = grid
+        self.time = 0.0
+        self.substep = 0  # substeps taken since the start (seeds the inflow jitter)

@@ -1,0 +1,125 @@
+"""Particle <-> MAC-grid transfers: APIC (paper Eq. 3-6), with FLIP and PIC as alternatives.
+
+All three schemes share one P2G and one G2P kernel; the scheme is a compile-time switch, so
+the difference between them is exactly the affine term (APIC) or the grid delta (FLIP):
+
+- APIC: P2G carries ``u_a + c_a . (x_a - x_p)`` (Eq. 4); G2P sets ``u_p`` by Eq. 5 and
+  ``c_a`` to the gradient of the trilinear interpolant (Eq. 6).
+- PIC: no affine term; ``u_p`` = interpolated grid velocity.
+- FLIP: ``u_p <- b (u_p + interp(u - u_p2g)) + (1 - b) interp(u)`` with blend ``b``.
+
+Weights are trilinear, ``w = N(x_a - x_p)`` (Eq. 3); each axis ``a`` uses its own face lattice.
+"""
+
+import taichi as ti
+
+from .state import MacGrid, Particles, face_offset
+
+SCHEMES = {"apic": 0, "pic": 1, "flip": 2}
+APIC, PIC, FLIP = 0, 1, 2
+
+
+@ti.func
+def trilinear_stencil(x, origin, inv_dx, a: ti.template()):
+    """Base node, fractional position and weights of the axis-``a`` face lattice around ``x``."""
+    g = (x - origin) * inv_dx - face_offset(a)
+    base = ti.floor(g, ti.i32)
+    f = g - base
+    w = [1.0 - f, f]  # per-axis linear weights of nodes base and base + 1
+    return base, f, w
+
+
+@ti.func
+def in_bounds(I, shape) -> bool:
+    return 0 <= I[0] < shape[0] and 0 <= I[1] < shape[1] and 0 <= I[2] < shape[2]
+
+
+@ti.data_oriented
+class Transfer:
+    """The transfer scheme: one swappable piece of the time step."""
+
+    def __init__(self, scheme: str, flip_blend: float = 0.97):
+        if scheme not in SCHEMES:
+            raise ValueError(f"unknown transfer scheme {scheme!r}; allowed: {', '.join(SCHEMES)}")
+        self.scheme = scheme
+        self.mode = SCHEMES[scheme]
+        self.flip_blend = float(flip_blend)
+
+    def p2g(self, particles: Particles, grid: MacGrid) -> None:
+        """Eq. 3-4: face masses and momenta, normalised to velocities; counts particles per cell."""
+        for a in range(3):
+            grid.u[a].fill(0.0)
+            grid.m[a].fill(0.0)
+        grid.particle_count.fill(0)
+        _p2g(particles, grid, self.mode)
+        for a in range(3):
+            _normalise(grid.u[a], grid.m[a], grid.u_p2g[a])
+
+    def g2p(self, particles: Particles, grid: MacGrid) -> None:
+        """Eq. 5-6 (APIC), or the PIC / FLIP update."""
+        _g2p(particles, grid, self.mode, self.flip_blend)
+
+
+@ti.kernel
+def _p2g(particles: ti.template(), grid: ti.template(), mode: ti.template()):
+    inv_dx = 1.0 / grid.dx
+    for p in range(particles.count[None]):
+        xp = particles.x[p]
+        mp = particles.mass[p]
+        cell = ti.floor((xp - grid.origin) * inv_dx, ti.i32)
+        if in_bounds(cell, grid.label.shape):
+            grid.particle_count[cell] += 1
+        for a in ti.static(range(3)):
+            base, f, w = trilinear_stencil(xp, grid.origin, inv_dx, a)
+            for di, dj, dk in ti.static(ti.ndrange(2, 2, 2)):
+                I = base + ti.Vector([di, dj, dk])
+                if in_bounds(I, grid.u[a].shape):
+                    weight = w[di][0] * w[dj][1] * w[dk][2]
+                    ua = particles.v[p][a]
+                    if ti.static(mode == APIC):
+                        dpos = (ti.Vector([di, dj, dk]) - f) * grid.dx  # x_a - x_p
+                        ua += particles.c[p][a, :].dot(dpos)
+                    grid.m[a][I] += weight * mp
+                    grid.u[a][I] += weight * mp * ua
+
+
+@ti.kernel
+def _normalise(u: ti.template(), m: ti.template(), u_p2g: ti.template()):
+    for I in ti.grouped(u):
+        if m[I] > 0:
+            u[I] /= m[I]
+        u_p2g[I] = u[I]
+
+
+@ti.kernel
+def _g2p(particles: ti.template(), grid: ti.template(), mode: ti.template(), blend: ti.f32):
+    inv_dx = 1.0 / grid.dx
+    for p in range(particles.count[None]):
+        xp = particles.x[p]
+        v_pic = ti.math.vec3(0.0)
+        dv = ti.math.vec3(0.0)
+        c = ti.math.mat3(0.0)
+        for a in ti.static(range(3)):
+            base, f, w = trilinear_stencil(xp, grid.origin, inv_dx, a)
+            for di, dj, dk in ti.static(ti.ndrange(2, 2, 2)):
+                I = base + ti.Vector([di, dj, dk])
+                if in_bounds(I, grid.u[a].shape):
+                    wx, wy, wz = w[di][0], w[dj][1], w[dk][2]
+                    ua = grid.u[a][I]
+                    v_pic[a] += wx * wy * wz * ua
+                    if ti.static(mode == FLIP):
+                        dv[a] += wx * wy * wz * (ua - grid.u_p2g[a][I])
+                    if ti.static(mode == APIC):
+                        # Eq. 6: gradient of the trilinear interpolant with respect to x_p.
+                        sx = 1.0 if di == 1 else -1.0
+                        sy = 1.0 if dj == 1 else -1.0
+                        sz = 1.0 if dk == 1 else -1.0
+                        grad = ti.math.vec3(sx * wy * wz, wx * sy * wz, wx * wy * sz) * inv_dx
+                        c[a, 0] += grad[0] * ua
+                        c[a, 1] += grad[1] * ua
+                        c[a, 2] += grad[2] * ua
+        if ti.static(mode == FLIP):
+            particles.v[p] = blend * (particles.v[p] + dv) + (1.0 - blend) * v_pic
+        else:
+            particles.v[p] = v_pic
+        particles.c[p] = c
