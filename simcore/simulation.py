@@ -12,13 +12,13 @@ from dataclasses import dataclass, field
 import numpy as np
 import taichi as ti
 
-from . import step
+from . import step, timestep
 from .boundary import ColliderSet
 from .emitters import EmitterSource, append_particles, count_particles, emission_mask
 from .pressure import PressureSolver
+from .profiling import PhaseTimers
 from .scene import Scene
 from .state import DUST, GRANULAR, LIQUID, MacGrid, Particles, State
-from .timestep import cfl_substep, max_speed
 from .transfer import Transfer
 
 CHECKPOINT_VERSION = 1
@@ -41,8 +41,10 @@ class FrameStats:
 
 
 class Simulation:
-    def __init__(self, scene: Scene, frame_start: int = 1, max_speed_limit: float | None = None):
+    def __init__(self, scene: Scene, frame_start: int = 1, max_speed_limit: float | None = None,
+                 profile: bool = False):
         self.scene = scene
+        self.timers = PhaseTimers(profile)
         self.frame_start = frame_start
         domain = scene.domain
         self.dx = domain.dx
@@ -119,6 +121,13 @@ class Simulation:
             self._emit(source, seed=(1, self.state.substep), only_empty_cells=True)
 
     # -- the frame loop -----------------------------------------------------------------
+    def max_speed(self) -> float:
+        return float(timestep.max_speed(self.state.particles, self._speed))
+
+    def initial_stats(self) -> FrameStats:
+        """Statistics of the current state, for the first frame (no substeps taken)."""
+        return FrameStats(frame=self.frame, time=self.state.time, max_speed=self.max_speed())
+
     def advance_frame(self) -> FrameStats:
         """Substep to the next frame; return its statistics."""
         t_end = self.time_of(self.frame + 1)
@@ -126,12 +135,12 @@ class Simulation:
         stats = FrameStats(frame=self.frame + 1, time=t_end)
         start = time.perf_counter()
         while t_end - self.state.time > 1e-9 * frame_dt:
-            v = float(max_speed(self.state.particles, self._speed))
+            v = self.max_speed()
             if not v < self.max_speed_limit:
                 raise SimulationError(
                     f"the simulation became unstable in frame {self.frame + 1} (max speed {v:.3g} m/s); "
                     "lower solver.cfl or raise solver.max_substeps")
-            dt = cfl_substep(v, self.dx, self.gravity_norm, self.scene.solver.cfl,
+            dt = timestep.cfl_substep(v, self.dx, self.gravity_norm, self.scene.solver.cfl,
                              t_end - self.state.time, frame_dt / self.scene.solver.max_substeps)
             iterations = step.substep(self, dt)
             stats.substeps += 1
@@ -140,7 +149,7 @@ class Simulation:
         self.state.time = t_end
         self.frame += 1
         self._emit_one_shot(self.frame)
-        stats.max_speed = float(max_speed(self.state.particles, self._speed))
+        stats.max_speed = self.max_speed()
         stats.wall_seconds = time.perf_counter() - start
         return stats
 

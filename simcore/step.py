@@ -5,33 +5,36 @@ transitions (lines 5-10, 19-22) and moisture (lines 17-18, 24-27) slot in where 
 their phases land; with them absent this is the paper's Fig. 9(c) case, an APIC liquid.
 """
 
-from __future__ import annotations
-
 from . import boundary, forces
 from .advection import advect_particles
 
 
 def substep(sim, dt: float) -> int:
     """Advance ``sim`` by ``dt`` seconds; return the pressure solver's CG iterations."""
-    p, grid = sim.state.particles, sim.state.grid
+    p, grid, timed = sim.state.particles, sim.state.grid, sim.timers
     frame_old = sim.frame_at(sim.state.time)
     frame_new = sim.frame_at(sim.state.time + dt)
 
-    sim.colliders.update(frame_old, frame_new, dt)  # moving solids at the end of the substep
-    advect_particles(p, dt)  # line 1
-    boundary.project_particles(p, grid)
-    sim.emit_inflow(frame_new)
-    forces.apply_gravity(p, sim.gravity * dt)  # line 2
-    sim.transfer.p2g(p, grid)  # line 3 (Eq. 3-4)
-    boundary.classify_cells(grid)
-    boundary.enforce_solid_faces(grid)
-    # Line 16 (Eq. 22) acts on the velocity that moves into a solid, before the projection
-    # turns that approach into pressure, so that friction sees the full normal impulse.
-    boundary.apply_friction(grid)
-    iterations = sim.pressure.project(grid)  # line 4
-    # Lines 5-15 (transitions, yield condition) arrive with the granular and dust phases.
-    boundary.extrapolate_velocity(grid)
-    sim.transfer.g2p(p, grid)  # line 23 (Eq. 5-6)
+    with timed("advect"):
+        sim.colliders.update(frame_old, frame_new, dt)  # moving solids at the end of the substep
+        advect_particles(p, dt)  # line 1
+        boundary.project_particles(p, grid)
+        sim.emit_inflow(frame_new)
+        p = sim.state.particles  # emission may have grown the particle arrays
+        forces.apply_gravity(p, sim.gravity * dt)  # line 2
+    with timed("p2g"):
+        sim.transfer.p2g(p, grid)  # line 3 (Eq. 3-4)
+    with timed("projection"):
+        boundary.classify_cells(grid)
+        boundary.enforce_solid_faces(grid)
+        # Line 16 (Eq. 22) acts on the velocity that moves into a solid, before the projection
+        # turns that approach into pressure, so that friction sees the full normal impulse.
+        boundary.apply_friction(grid)
+        iterations = sim.pressure.project(grid)  # line 4
+        # Lines 5-15 (transitions, yield condition) arrive with the granular and dust phases.
+    with timed("g2p"):
+        boundary.extrapolate_velocity(grid)
+        sim.transfer.g2p(p, grid)  # line 23 (Eq. 5-6)
 
     sim.state.time += dt
     sim.state.substep += 1

@@ -1,0 +1,251 @@
+"""The bake: run a simulation frame by frame into a cache folder (docs/cache-format.md).
+
+Crash safety: each frame's files are written atomically, then the stats and the
+checkpoint, and the manifest last (the commit point). SIGINT/SIGTERM stop the bake after
+the frame in progress is safely written; ``resume=True`` continues from the checkpoint and
+never touches a finished frame.
+"""
+
+from __future__ import annotations
+
+import json
+import signal
+import sys
+import time
+from contextlib import contextmanager
+from dataclasses import asdict
+from pathlib import Path
+
+from . import __version__
+from .io.atomic import atomic_write_bytes, remove_stale_temporaries
+from .io.manifest import (CHECKPOINT_NAME, LAYERS, STATS_NAME, WRITTEN_LAYERS, CacheError,
+                          layer_path, read_manifest, read_stats, write_manifest, write_stats)
+from .io.ply import write_particles
+from .scene import Scene
+
+EXIT_OK, EXIT_BAD_INPUT, EXIT_FAILED, EXIT_INTERRUPTED = 0, 2, 3, 130
+
+
+class BakeError(RuntimeError):
+    """A bake that cannot start or go on; ``exit_code`` is the CLI's exit status."""
+
+    def __init__(self, message: str, exit_code: int = EXIT_BAD_INPUT):
+        super().__init__(message)
+        self.exit_code = exit_code
+
+
+# -- progress -----------------------------------------------------------------------------------
+class Progress:
+    """Reports frames as a bar (stderr), JSON lines (stdout, for the add-on) or not at all."""
+
+    def __init__(self, mode: str, first: int, last: int):
+        self.mode, self.first, self.last = mode, first, last
+        self.start = time.perf_counter()
+        self.done = 0
+
+    def emit(self, **event) -> None:
+        if self.mode == "json":
+            print(json.dumps(event), flush=True)
+
+    def message(self, text: str) -> None:
+        if self.mode == "json":
+            self.emit(event="message", message=text)
+        elif self.mode == "bar":
+            print(text, file=sys.stderr, flush=True)
+
+    def frame(self, frame: int, substeps: int, simulated_frames: int) -> None:
+        self.done += simulated_frames
+        remaining = self.last - frame
+        per_frame = (time.perf_counter() - self.start) / max(self.done, 1)
+        eta = round(remaining * per_frame, 2) if self.done else None
+        if self.mode == "json":
+            self.emit(event="frame", frame=frame, of=self.last, substeps=substeps, eta_s=eta)
+        elif self.mode == "bar":
+            total = self.last - self.first + 1
+            fraction = (frame - self.first + 1) / total
+            bar = "#" * int(30 * fraction)
+            eta_text = f"{eta:.0f}s" if eta is not None else "?"
+            end = "\n" if frame == self.last else ""
+            print(f"\rframe {frame}/{self.last} [{bar:<30}] {100 * fraction:5.1f}%  "
+                  f"substeps {substeps:3d}  eta {eta_text}   ", end=end, file=sys.stderr, flush=True)
+
+
+# -- stopping ---------------------------------------------------------------------------------
+class StopFlag:
+    def __init__(self):
+        self.signal = None
+
+    def __bool__(self) -> bool:
+        return self.signal is not None
+
+
+@contextmanager
+def stop_on_signals():
+    """SIGINT/SIGTERM set the flag instead of killing the process mid-write."""
+    flag = StopFlag()
+
+    def handler(signum, _frame):
+        flag.signal = signum
+
+    previous = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield flag
+    finally:
+        for s, h in previous.items():
+            signal.signal(s, h)
+
+
+# -- the cache --------------------------------------------------------------------------------
+def free_cache(out: Path) -> list[str]:
+    """Delete exactly the files a previous bake listed in its manifest (and its manifest)."""
+    try:
+        manifest = read_manifest(out)
+    except CacheError:
+        return []
+    removed = []
+    for rel in manifest.get("files", []):
+        path = out / rel
+        if path.is_file():
+            path.unlink()
+            removed.append(rel)
+    (out / "manifest.json").unlink(missing_ok=True)
+    for folder in sorted({(out / rel).parent for rel in manifest.get("files", [])}, reverse=True):
+        if folder != out and folder.is_dir() and not any(folder.iterdir()):
+            folder.rmdir()
+    return removed
+
+
+class CacheWriter:
+    """Writes frames, stats, checkpoint and manifest in the crash-safe order."""
+
+    def __init__(self, out: Path, scene: Scene, frame_start: int, frame_end: int, arch: str):
+        self.out = out
+        self.rows: list[dict] = []
+        self.files: list[str] = []
+        domain = scene.domain
+        self.manifest = {
+            "simcore_version": __version__,
+            "scene": {"name": scene.info.name, "path": str(scene.path), "sha256": scene.sha256},
+            "fps": scene.info.fps,
+            "frame_start": frame_start,
+            "frame_end": frame_end,
+            "frames_completed": 0,
+            "last_frame": None,
+            "domain": {"min": list(domain.min), "max": list(domain.max), "dx": domain.dx,
+                       "shape": list(domain.shape)},
+            "arch": arch,
+            "layers": {name: LAYERS[name] for name in WRITTEN_LAYERS},
+            "stats": STATS_NAME,
+            "checkpoint": CHECKPOINT_NAME,
+            "files": self.files,
+        }
+
+    def adopt(self, manifest: dict, rows: list[dict]) -> None:
+        """Continue an existing cache: keep its finished frames and their stats."""
+        last = manifest["last_frame"]
+        self.rows = [r for r in rows if last is not None and r["frame"] <= last]
+        self.files[:] = list(manifest.get("files", []))
+        for key in ("frames_completed", "last_frame", "arch"):
+            self.manifest[key] = manifest[key] if key != "arch" else self.manifest["arch"]
+
+    def _record(self, path: Path) -> None:
+        rel = path.relative_to(self.out).as_posix()
+        if rel not in self.files:
+            self.files.append(rel)
+
+    def write_frame(self, frame: int, arrays: dict, stats_row: dict, checkpoint: bytes) -> None:
+        self._record(write_particles(layer_path(self.out, "particles", frame), arrays,
+                                     comment=f"simcore {__version__} frame {frame}"))
+        self.rows.append(stats_row)
+        self._record(write_stats(self.out, self.rows))
+        self._record(atomic_write_bytes(self.out / CHECKPOINT_NAME, checkpoint))
+        self.manifest["last_frame"] = frame
+        self.manifest["frames_completed"] = frame - self.manifest["frame_start"] + 1
+        write_manifest(self.out, self.manifest)
+
+
+def stats_row(frame_stats, counts: dict, masses: dict, wall_seconds: float) -> dict:
+    row = asdict(frame_stats)
+    phase_seconds = row.pop("phase_seconds")
+    row.update(wall_seconds=round(wall_seconds, 4), counts=counts, mass_kg=masses)
+    if phase_seconds:
+        row["phase_seconds"] = phase_seconds
+    return row
+
+
+# -- the bake ---------------------------------------------------------------------------------
+def bake(scene: Scene, out: str | Path, frames: tuple[int, int] | None = None, arch: str | None = None,
+         resume: bool = False, progress: str = "bar") -> int:
+    """Bake ``scene`` into ``out``; return the exit status (0 done, 130 stopped by a signal)."""
+    from .device import ArchError, init_taichi
+
+    out = Path(out)
+    manifest = None
+    if resume:
+        try:
+            manifest = read_manifest(out)
+        except CacheError as exc:
+            raise BakeError(f"cannot resume: {exc}") from None
+        if manifest["scene"]["sha256"] != scene.sha256:
+            raise BakeError(f"cannot resume: {scene.path} changed since the bake in {out} "
+                            f"(scene SHA-256 {scene.sha256[:12]}… is not {manifest['scene']['sha256'][:12]}…); "
+                            "bake again without --resume")
+        first = manifest["frame_start"]
+        last = frames[1] if frames else manifest["frame_end"]
+        if frames and frames[0] != first:
+            raise BakeError(f"cannot resume: the cache in {out} starts at frame {first}, not {frames[0]}")
+    else:
+        first, last = frames or (1, scene.info.frames)
+
+    try:
+        arch_name = init_taichi(arch or scene.solver.arch)
+    except ArchError as exc:
+        raise BakeError(str(exc)) from None
+    from .simulation import Simulation, SimulationError
+
+    report = Progress(progress, first, last)
+    report.message(f"simcore {__version__}: baking {scene.info.name} frames {first}-{last} on {arch_name}")
+    report.emit(event="start", arch=arch_name, frame_start=first, frame_end=last)
+    if any(m.kind == "granular" for m in scene.materials.values()):
+        report.message("note: granular materials are simulated as liquid until the granular phase lands")
+
+    out.mkdir(parents=True, exist_ok=True)
+    remove_stale_temporaries(out)
+    sim = Simulation(scene, frame_start=first)
+    writer = CacheWriter(out, scene, first, last, arch_name)
+    if manifest is not None and manifest["last_frame"] is not None:
+        writer.adopt(manifest, read_stats(out))
+        try:
+            sim.restore((out / CHECKPOINT_NAME).read_bytes())
+        except (OSError, ValueError, KeyError) as exc:
+            raise BakeError(f"cannot resume: the checkpoint in {out} is unreadable ({exc})") from None
+        writer.manifest["frame_end"] = last
+        write_manifest(out, writer.manifest)
+        report.message(f"resuming after frame {sim.frame}")
+    else:
+        free_cache(out)
+        _write(writer, sim, sim.initial_stats(), 0.0)
+        report.frame(first, 0, 0)
+
+    with stop_on_signals() as stop:
+        while sim.frame < last:
+            if stop:
+                report.message(f"stopped after frame {sim.frame}; continue with --resume")
+                report.emit(event="stopped", frame=sim.frame)
+                return EXIT_INTERRUPTED
+            start = time.perf_counter()
+            try:
+                frame_stats = sim.advance_frame()
+            except SimulationError as exc:
+                raise BakeError(f"{exc} (frames up to {sim.frame} are kept)", EXIT_FAILED) from None
+            _write(writer, sim, frame_stats, time.perf_counter() - start)
+            report.frame(sim.frame, frame_stats.substeps, 1)
+    report.emit(event="done", frame=sim.frame)
+    return EXIT_OK
+
+
+def _write(writer: CacheWriter, sim, frame_stats, wall_seconds: float) -> None:
+    arrays = sim.particle_arrays()
+    counts, masses = sim.phase_totals(arrays)
+    writer.write_frame(sim.frame, arrays, stats_row(frame_stats, counts, masses, wall_seconds),
+                       sim.checkpoint_bytes())

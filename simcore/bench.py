@@ -1,0 +1,124 @@
+"""``simcore bench``: time the solver on a falling block of water.
+
+Prints ms per substep split by phase (advect + emit, P2G, projection, G2P), the PLY write
+time per frame (I/O), substeps per 1/24 s frame and seconds per frame, with the backend.
+The first frame (kernel compilation) is excluded from the figures.
+"""
+
+import argparse
+import math
+import tempfile
+import time
+from pathlib import Path
+
+BENCH_SCENE = """
+[scene]
+name = "bench_water_block"
+fps = 24
+frames = {frames}
+
+[domain]
+min = [0.0, 0.0, 0.0]
+max = [1.0, 1.0, 1.0]
+resolution = {resolution}
+wall_friction = 0.0
+
+[solver]
+transfer = "{transfer}"
+cfl = {cfl}
+
+[materials.water]
+kind = "liquid"
+particles_per_cell = 8
+
+[[emitters]]
+material = "water"
+shape = "box"
+min = [{lo_xy}, {lo_xy}, {lo_z}]
+max = [{hi_xy}, {hi_xy}, {hi_z}]
+"""
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--particles", type=int, default=200_000, help="particles in the block (default 200k)")
+    parser.add_argument("--resolution", type=int, default=64, help="cells per axis (default 64)")
+    parser.add_argument("--frames", type=int, default=6, help="timed frames after one warm-up frame")
+    parser.add_argument("--arch", default="auto", help="auto, cpu, cuda, vulkan or metal")
+    parser.add_argument("--transfer", default="apic", choices=("apic", "flip", "pic"))
+    parser.add_argument("--cfl", type=float, default=2.0)
+
+
+def bench_scene_text(particles: int, resolution: int, frames: int, transfer: str, cfl: float) -> str:
+    """A cube domain with a block of water (8 per cell) lifted a little off the floor."""
+    dx = 1.0 / resolution
+    side = (particles / 8) ** (1 / 3) * dx
+    if side > 0.9:
+        raise ValueError(f"{particles} particles do not fit a {resolution}^3 grid at 8 per cell")
+    lo = 0.5 - side / 2
+    return BENCH_SCENE.format(frames=frames + 2, resolution=resolution, transfer=transfer, cfl=cfl,
+                              lo_xy=lo, hi_xy=lo + side, lo_z=0.05, hi_z=0.05 + side)
+
+
+def run(args) -> int:
+    from .device import init_taichi
+    from .io.ply import particles_to_bytes
+    from .scene import load_scene
+
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "bench.toml"
+        path.write_text(bench_scene_text(args.particles, args.resolution, args.frames, args.transfer, args.cfl))
+        scene = load_scene(path)
+        arch = init_taichi(args.arch)
+        from .simulation import Simulation
+
+        sim = Simulation(scene, profile=True)
+        device = _device_name(arch)
+        n = sim.state.particles.n
+        print(f"simcore bench: {n} particles, grid {'x'.join(map(str, scene.domain.shape))}, "
+              f"{args.transfer}, arch {arch} ({device})")
+        t0 = time.perf_counter()
+        sim.advance_frame()
+        print(f"warm-up frame (compiles kernels): {time.perf_counter() - t0:.2f} s")
+        sim.timers.reset()
+        substeps, io_seconds, iterations = 0, 0.0, 0
+        t0 = time.perf_counter()
+        for _ in range(args.frames):
+            stats = sim.advance_frame()
+            substeps += stats.substeps
+            iterations += stats.pressure_iterations
+            t_io = time.perf_counter()
+            particles_to_bytes(sim.particle_arrays())
+            io_seconds += time.perf_counter() - t_io
+        wall = time.perf_counter() - t0
+    phases = dict(sim.timers.seconds)
+    print(f"{'phase':<12}{'ms/substep':>12}")
+    for name in ("advect", "p2g", "projection", "g2p"):
+        print(f"{name:<12}{1e3 * phases.get(name, 0.0) / substeps:>12.2f}")
+    step_ms = 1e3 * sum(phases.values()) / substeps
+    print(f"{'substep':<12}{step_ms:>12.2f}")
+    print(f"{'I/O':<12}{1e3 * io_seconds / args.frames:>12.2f}  (ms per frame, PLY encode)")
+    print(f"substeps per 1/24 s frame: {substeps / args.frames:.2f}")
+    print(f"pressure iterations per substep: {iterations / substeps:.1f}")
+    print(f"seconds per frame: {wall / args.frames:.3f}")
+    return 0
+
+
+def _device_name(arch: str) -> str:
+    if arch == "cuda":
+        try:
+            import subprocess
+
+            return subprocess.run(["nvidia-smi", "--query-gpu=name", "--format=csv,noheader"],
+                                  capture_output=True, text=True, timeout=10).stdout.strip() or "CUDA GPU"
+        except (OSError, subprocess.SubprocessError):
+            return "CUDA GPU"
+    import os
+    import platform
+
+    return f"{platform.processor() or platform.machine()}, {os.cpu_count()} threads"
+
+
+if __name__ == "__main__":
+    p = argparse.ArgumentParser(prog="python -m simcore.bench", description=__doc__.splitlines()[0])
+    add_arguments(p)
+    raise SystemExit(run(p.parse_args()))

@@ -1,0 +1,140 @@
+"""The ``simcore`` command: bake, validate, info, bench.
+
+Bad input prints one ``error: ...`` line (naming the file, the key, the allowed values and
+what was given) and exits with status 2, having written nothing.
+"""
+
+from __future__ import annotations
+
+import argparse
+import re
+import sys
+from pathlib import Path
+
+from . import __version__
+from .scene import ARCHES, SceneError, load_scene
+
+PROGRESS = ("bar", "json", "none")
+
+
+class UsageError(ValueError):
+    pass
+
+
+def parse_frames(text: str) -> tuple[int, int]:
+    """``N`` -> frames 1..N; ``A-B`` -> frames A..B (1 <= A <= B)."""
+    m = re.fullmatch(r"\s*(\d+)\s*(?:-\s*(\d+)\s*)?", text)
+    if not m:
+        raise UsageError(f"--frames: expected N or A-B (frames are 1-based); got {text!r}")
+    a, b = (1, int(m[1])) if m[2] is None else (int(m[1]), int(m[2]))
+    if not 1 <= a <= b:
+        raise UsageError(f"--frames: need 1 <= A <= B; got {text!r}")
+    return a, b
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="simcore", description=__doc__.splitlines()[0])
+    parser.add_argument("--version", action="version", version=f"simcore {__version__}")
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    bake = sub.add_parser("bake", help="simulate a scene into a cache folder")
+    bake.add_argument("scene", help="scene file (TOML, docs/scene-format.md)")
+    bake.add_argument("--out", required=True, help="cache folder (docs/cache-format.md)")
+    bake.add_argument("--frames", help="N (frames 1..N) or A-B; default: the scene's frames")
+    bake.add_argument("--arch", choices=ARCHES, help="compute backend; default: the scene's solver.arch")
+    bake.add_argument("--resume", action="store_true", help="continue an interrupted bake")
+    bake.add_argument("--progress", choices=PROGRESS, default="bar",
+                      help="bar (stderr), json (one object per line on stdout) or none")
+
+    validate = sub.add_parser("validate", help="check a scene file and summarise it")
+    validate.add_argument("scene")
+
+    info = sub.add_parser("info", help="describe a cache folder")
+    info.add_argument("cache")
+    info.add_argument("--json", action="store_true", help="print the manifest as JSON")
+
+    bench = sub.add_parser("bench", help="time the solver on a block of water")
+    from .bench import add_arguments
+
+    add_arguments(bench)
+    return parser
+
+
+def _summary(scene) -> str:
+    d = scene.domain
+    lines = [
+        f"{scene.path}: ok",
+        f"scene {scene.info.name!r}: {scene.info.frames} frames at {scene.info.fps:g} fps",
+        f"domain {list(d.min)} .. {list(d.max)}, grid {d.shape[0]}x{d.shape[1]}x{d.shape[2]}, dx {d.dx:.4g} m",
+        f"solver {scene.solver.transfer}, cfl {scene.solver.cfl:g}, arch {scene.solver.arch}",
+        f"materials: {', '.join(f'{m.name} ({m.kind})' for m in scene.materials.values())}",
+        f"emitters: {len(scene.emitters)}, colliders: {len(scene.colliders)}",
+    ]
+    return "\n".join(lines)
+
+
+def _info(cache: str, as_json: bool) -> int:
+    import json
+
+    from .io.manifest import CacheError, read_manifest, read_stats
+
+    try:
+        manifest = read_manifest(cache)
+        rows = read_stats(cache)
+    except CacheError as exc:
+        raise UsageError(str(exc)) from None
+    if as_json:
+        print(json.dumps(manifest, indent=2, sort_keys=True))
+        return 0
+    d = manifest["domain"]
+    print(f"{Path(cache)}: {manifest['format']} v{manifest['format_version']} by simcore {manifest['simcore_version']}")
+    print(f"scene {manifest['scene']['name']!r} ({manifest['scene']['path']})")
+    print(f"frames {manifest['frame_start']}-{manifest['frame_end']}, completed {manifest['frames_completed']}"
+          f" (last {manifest['last_frame']}), {manifest['fps']:g} fps, arch {manifest['arch']}")
+    print(f"grid {'x'.join(map(str, d['shape']))}, dx {d['dx']:.4g} m")
+    print(f"layers: {', '.join(f'{k} {v}' for k, v in manifest['layers'].items())}")
+    if rows:
+        last = rows[-1]
+        wall = sum(r["wall_seconds"] for r in rows)
+        print(f"last frame: {sum(last['counts'].values())} particles, max speed {last['max_speed']:.3g} m/s; "
+              f"total wall time {wall:.1f} s")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    try:
+        if args.command == "validate":
+            print(_summary(load_scene(args.scene)))
+            return 0
+        if args.command == "info":
+            return _info(args.cache, args.json)
+        if args.command == "bench":
+            from .bench import run
+
+            return run(args)
+        from .bake import BakeError, bake
+
+        frames = parse_frames(args.frames) if args.frames else None
+        scene = load_scene(args.scene)
+        try:
+            return bake(scene, args.out, frames=frames, arch=args.arch, resume=args.resume,
+                        progress=args.progress)
+        except BakeError as exc:
+            _error(str(exc), args.progress)
+            return exc.exit_code
+    except (SceneError, UsageError) as exc:
+        _error(str(exc), getattr(args, "progress", "bar"))
+        return 2
+
+
+def _error(message: str, progress: str) -> None:
+    if progress == "json":
+        import json
+
+        print(json.dumps({"event": "error", "message": message}), flush=True)
+    print(f"error: {message}", file=sys.stderr)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
