@@ -92,28 +92,59 @@ def _rasterize_walls(grid: ti.template(), mu: ti.f32):
         grid.solid_mu[I] = mu
 
 
+@ti.func
+def collider_sdf(kind: ti.template(), values: ti.template(), to_local, p0, p1, h, scale, x):
+    """World-space signed distance of one collider at x. p0/p1: box centre/half extents,
+    sphere centre/radius, or mesh lattice origin; ``scale`` maps local distances to world."""
+    q = (to_local @ ti.math.vec4(x, 1.0)).xyz
+    d = 0.0
+    if ti.static(kind == BOX):
+        d = box_sdf(q - p0, p1)
+    elif ti.static(kind == SPHERE):
+        d = (q - p0).norm() - p1[0]
+    else:
+        d = sample_dense(values, p0, h, q)
+    return d * scale
+
+
 @ti.kernel
 def _rasterize_collider(grid: ti.template(), kind: ti.template(), values: ti.template(),
                         to_local: ti.math.mat4, vel: ti.math.mat4, p0: ti.math.vec3,
                         p1: ti.math.vec3, h: ti.f32, scale: ti.f32, mu: ti.f32):
-    """Union (min) of one collider into phi; p0/p1: box centre/half, sphere centre/radius,
-    mesh lattice origin; ``scale`` converts local distances to world ones."""
+    """Union (min) of one collider into the cell-centred phi, with its velocity and mu."""
     for I in ti.grouped(grid.solid_phi):
         x = cell_center(grid, I)
-        xh = ti.math.vec4(x, 1.0)
-        q = (to_local @ xh).xyz
-        d = 0.0
-        if ti.static(kind == BOX):
-            d = box_sdf(q - p0, p1)
-        elif ti.static(kind == SPHERE):
-            d = (q - p0).norm() - p1[0]
-        else:
-            d = sample_dense(values, p0, h, q)
-        d *= scale
+        d = collider_sdf(kind, values, to_local, p0, p1, h, scale, x)
         if d < grid.solid_phi[I]:
             grid.solid_phi[I] = d
-            grid.solid_v[I] = (vel @ xh).xyz
+            grid.solid_v[I] = (vel @ ti.math.vec4(x, 1.0)).xyz
             grid.solid_mu[I] = mu
+
+
+@ti.kernel
+def _project_out_of_collider(particles: ti.template(), kind: ti.template(), values: ti.template(),
+                             to_local: ti.math.mat4, vel: ti.math.mat4, p0: ti.math.vec3,
+                             p1: ti.math.vec3, h: ti.f32, scale: ti.f32, margin: ti.f32):
+    """Particles inside the collider (exact SDF, not the grid's) move to its surface along
+    the SDF gradient and lose the velocity component into it, relative to the solid."""
+    for p in range(particles.count[None]):
+        x = particles.x[p]
+        phi = collider_sdf(kind, values, to_local, p0, p1, h, scale, x)
+        for _ in range(3):  # a few Newton steps: one is exact for planes, corners need more
+            if phi < margin:
+                n = ti.math.vec3(0.0)
+                for a in ti.static(range(3)):
+                    e = ti.Vector.unit(3, a, ti.f32) * (0.5 * margin)
+                    n[a] = collider_sdf(kind, values, to_local, p0, p1, h, scale, x + e) \
+                        - collider_sdf(kind, values, to_local, p0, p1, h, scale, x - e)
+                n = n.normalized(1e-12)
+                x += (margin - phi) * n
+                rel = particles.v[p] - (vel @ ti.math.vec4(x, 1.0)).xyz
+                un = rel.dot(n)
+                if un < 0.0:
+                    particles.v[p] -= un * n
+                phi = collider_sdf(kind, values, to_local, p0, p1, h, scale, x)
+        particles.x[p] = x
 
 
 @ti.data_oriented
@@ -134,39 +165,55 @@ class ColliderSet:
                 field.from_numpy(geo.level_set.values)
             self.level_sets.append(field)
         self.rasterized = False
+        self._motion = (0.0, 0.0, 0.0)
 
     @property
     def animated(self) -> bool:
         return any(g.animated for g in self.geometry)
 
+    def _arguments(self, geo: ColliderGeometry, values, frame_old: float, frame_new: float, dt: float):
+        """Kernel arguments of one collider at frame_new, moving since frame_old."""
+        m_new = geo.matrix_at(frame_new)
+        vel = velocity_matrix(geo.matrix_at(frame_old), m_new, dt)
+        shape = geo.shape
+        scale = float(min(abs(s) for s in geo.transform_at(frame_new).scale))
+        p0 = p1 = (0.0, 0.0, 0.0)
+        h = 1.0
+        if shape.kind == "box":
+            lo, hi = np.asarray(shape.min), np.asarray(shape.max)
+            p0, p1 = tuple((lo + hi) / 2), tuple((hi - lo) / 2)
+        elif shape.kind == "sphere":
+            p0, p1 = shape.center, (shape.radius, 0.0, 0.0)
+        else:
+            p0, h = tuple(geo.level_set.origin), geo.level_set.h
+        return (KINDS[shape.kind], values, ti.math.mat4(np.linalg.inv(m_new).tolist()),
+                ti.math.mat4(vel.tolist()), ti.math.vec3(*p0), ti.math.vec3(*p1), h, scale)
+
     def update(self, frame_old: float, frame_new: float, dt: float) -> None:
         """Rasterise walls and colliders at ``frame_new``; velocities from the motion over dt."""
+        self._motion = (frame_old, frame_new, dt)
         if self.rasterized and not self.animated:
             return
         _rasterize_walls(self.grid, self.wall_friction)
         for geo, values in zip(self.geometry, self.level_sets):
-            m_new = geo.matrix_at(frame_new)
-            vel = velocity_matrix(geo.matrix_at(frame_old), m_new, dt)
-            shape = geo.shape
-            scale = float(min(abs(s) for s in geo.transform_at(frame_new).scale))
-            p0 = p1 = (0.0, 0.0, 0.0)
-            h = 1.0
-            if shape.kind == "box":
-                lo, hi = np.asarray(shape.min), np.asarray(shape.max)
-                p0, p1 = tuple((lo + hi) / 2), tuple((hi - lo) / 2)
-            elif shape.kind == "sphere":
-                p0, p1 = shape.center, (shape.radius, 0.0, 0.0)
-            else:
-                p0, h = tuple(geo.level_set.origin), geo.level_set.h
-            _rasterize_collider(self.grid, KINDS[shape.kind], values,
-                                ti.math.mat4(np.linalg.inv(m_new).tolist()), ti.math.mat4(vel.tolist()),
-                                ti.math.vec3(*p0), ti.math.vec3(*p1), h, scale, geo.friction)
+            _rasterize_collider(self.grid, *self._arguments(geo, values, frame_old, frame_new, dt),
+                                geo.friction)
         self.rasterized = True
+
+    def project_particles(self, particles) -> None:
+        """Keep particles out of every collider (at the pose of the last update) and inside
+        the domain walls."""
+        frame_old, frame_new, dt = self._motion
+        margin = 0.02 * self.grid.dx
+        for geo, values in zip(self.geometry, self.level_sets):
+            _project_out_of_collider(particles, *self._arguments(geo, values, frame_old, frame_new, dt),
+                                     margin)
+        _clamp_to_walls(particles, self.grid, margin)
 
 
 @ti.kernel
 def classify_cells(grid: ti.template()):
-    """Label a non-solid cell FLUID when it holds at least one particle, AIR otherwise."""
+    """Label a cell SOLID inside a solid, else FLUID when it holds a particle, else AIR."""
     for I in ti.grouped(grid.label):
         if grid.solid_phi[I] < 0.0:
             grid.label[I] = SOLID
@@ -309,21 +356,17 @@ def extrapolate_velocity(grid: MacGrid, layers: int = 2) -> None:
 
 # -- particles --------------------------------------------------------------------------------
 @ti.kernel
-def project_particles(particles: ti.template(), grid: ti.template()):
-    """Move particles that ended inside a solid back to its surface and drop their velocity
-    into it (relative to the solid); clamp into the domain. Particles never end inside."""
-    margin = 0.02 * grid.dx
+def _clamp_to_walls(particles: ti.template(), grid: ti.template(), margin: ti.f32):
+    """Particles stay inside the domain; velocity into a wall is removed."""
+    lo = grid.origin + margin
+    hi = grid.origin + ti.Vector(grid.label.shape, ti.f32) * grid.dx - margin
     for p in range(particles.count[None]):
         x = particles.x[p]
-        phi = solid_phi_at(grid, x)
-        if phi < margin:
-            n = solid_normal_at(grid, x)
-            x += (margin - phi) * n
-            vs = sample_cells(grid.solid_v, grid, x)
-            rel = particles.v[p] - vs
-            un = rel.dot(n)
-            if un < 0.0:
-                particles.v[p] -= un * n
-        lo = grid.origin + margin
-        hi = grid.origin + ti.Vector(grid.label.shape, ti.f32) * grid.dx - margin
-        particles.x[p] = ti.min(ti.max(x, lo), hi)
+        for a in ti.static(range(3)):
+            if x[a] < lo[a]:
+                x[a] = lo[a]
+                particles.v[p][a] = ti.max(particles.v[p][a], 0.0)
+            elif x[a] > hi[a]:
+                x[a] = hi[a]
+                particles.v[p][a] = ti.min(particles.v[p][a], 0.0)
+        particles.x[p] = x

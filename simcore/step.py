@@ -18,7 +18,7 @@ def substep(sim, dt: float) -> int:
     with timed("advect"):
         sim.colliders.update(frame_old, frame_new, dt)  # moving solids at the end of the substep
         advect_particles(p, dt)  # line 1
-        boundary.project_particles(p, grid)
+        sim.colliders.project_particles(p)
         sim.emit_inflow(frame_new)
         p = sim.state.particles  # emission may have grown the particle arrays
         forces.apply_gravity(p, sim.gravity * dt)  # line 2

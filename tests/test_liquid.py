@@ -1,0 +1,176 @@
+"""The APIC liquid (paper Fig. 9(c)): still water, angular momentum, a dam break.
+
+Physical checks with stated tolerances, on Taichi's CPU backend.
+"""
+
+import textwrap
+
+import numpy as np
+import pytest
+
+from simcore.device import init_taichi
+from simcore.scene import load_scene
+
+
+@pytest.fixture(scope="module")
+def taichi_cpu():
+    init_taichi("cpu")
+    from simcore.simulation import Simulation
+
+    return Simulation
+
+
+def make_scene(tmp_path, text: str, name: str = "scene.toml"):
+    path = tmp_path / name
+    path.write_text(textwrap.dedent(text))
+    return load_scene(path)
+
+
+TANK = """
+[scene]
+name = "tank"
+fps = 24
+frames = 25
+gravity = {gravity}
+
+[domain]
+min = [0.0, 0.0, 0.0]
+max = [1.0, 1.0, 1.0]
+resolution = 16
+wall_friction = 0.0
+
+[solver]
+transfer = "{transfer}"
+
+[materials.water]
+kind = "liquid"
+
+[[emitters]]
+material = "water"
+shape = "{shape}"
+{shape_keys}
+"""
+
+
+def tank(tmp_path, transfer="apic", gravity="[0.0, 0.0, -9.81]", shape="box",
+         shape_keys="min = [0.0, 0.0, 0.0]\nmax = [1.0, 1.0, 0.375]"):
+    return make_scene(tmp_path, TANK.format(transfer=transfer, gravity=gravity, shape=shape,
+                                            shape_keys=shape_keys), f"tank_{transfer}.toml")
+
+
+def test_still_water_stays_still_and_keeps_its_volume(tmp_path, taichi_cpu):
+    sim = taichi_cpu(tank(tmp_path))
+    z0 = sim.particle_arrays()["position"][:, 2]
+    for _ in range(24):  # 1 s
+        stats = sim.advance_frame()
+    z = sim.particle_arrays()["position"][:, 2]
+    dx = sim.dx
+    # Spurious currents stay far below the speed of a fall through one cell, sqrt(2 g dx) ~ 1.1 m/s.
+    assert stats.max_speed < 0.05
+    # The water level (mean height of the top 5% of particles) moves less than a quarter cell,
+    # and the column's mean height (its volume, as particles never leave) by less than 2%.
+    top0, top = np.percentile(z0, 95), np.percentile(z, 95)
+    assert abs(top - top0) < 0.25 * dx
+    assert abs(z.mean() - z0.mean()) < 0.02 * z0.mean()
+
+
+def grid_angular_momentum(grid, center) -> np.ndarray:
+    """L = sum over faces of m_a u_a (x_a - c) x e_a (the MAC grid's angular momentum)."""
+    L = np.zeros(3)
+    for a in range(3):
+        m, u = grid.m[a].to_numpy(), grid.u[a].to_numpy()
+        idx = np.stack(np.meshgrid(*[np.arange(n) for n in m.shape], indexing="ij"), -1).astype(float)
+        offset = np.full(3, 0.5)
+        offset[a] = 0.0
+        x = np.asarray(grid.origin) + (idx + offset) * grid.dx - center
+        momentum = np.zeros(x.shape)
+        momentum[..., a] = m * u
+        L += np.cross(x, momentum).reshape(-1, 3).sum(axis=0)
+    return L
+
+
+def spin(sim, omega, center):
+    """Give every particle the rigid rotation u = omega x (x - c), and APIC's matching affine
+    vectors c_a = grad u_a (the rows of the skew matrix of omega)."""
+    p = sim.state.particles
+    arrays = p.to_numpy()
+    r = arrays["x"] - center
+    arrays["v"] = np.cross(omega, r).astype(np.float32)
+    wx, wy, wz = omega
+    skew = np.array([[0, -wz, wy], [wz, 0, -wx], [-wy, wx, 0]], dtype=np.float32)
+    arrays["c"] = np.broadcast_to(skew, arrays["c"].shape).copy()
+    p.from_numpy(arrays)
+
+
+BLOB = "center = [0.5, 0.5, 0.5]\nradius = 0.3"
+
+
+@pytest.mark.parametrize("transfer", ["apic", "pic"])
+def test_transfers_angular_momentum(tmp_path, taichi_cpu, transfer):
+    """P2G -> G2P round trips: APIC conserves the grid's angular momentum to round-off, PIC
+    loses a visible part of it on every transfer."""
+    sim = taichi_cpu(tank(tmp_path, transfer, "[0.0, 0.0, 0.0]", "sphere", BLOB))
+    center = np.array([0.5, 0.5, 0.5])
+    spin(sim, np.array([0.0, 0.0, 2.0]), center)
+    p, grid = sim.state.particles, sim.state.grid
+    sim.transfer.p2g(p, grid)
+    L0 = grid_angular_momentum(grid, center)
+    for _ in range(20):
+        sim.transfer.g2p(p, grid)
+        sim.transfer.p2g(p, grid)
+    L = grid_angular_momentum(grid, center)
+    if transfer == "apic":
+        assert np.abs(L - L0).max() < 1e-5 * np.linalg.norm(L0)
+    else:
+        assert L[2] < 0.85 * L0[2]
+
+
+def particle_angular_momentum(arrays, center) -> float:
+    r = arrays["position"] - center
+    return float((arrays["mass"][:, None] * np.cross(r, arrays["velocity"]))[:, 2].sum())
+
+
+def test_rotating_blob_keeps_spinning_with_apic_not_pic(tmp_path, taichi_cpu):
+    """The full step (with the free-surface projection) for 0.5 s without gravity."""
+    center = np.array([0.5, 0.5, 0.5])
+    kept = {}
+    for transfer in ("apic", "pic"):
+        sim = taichi_cpu(tank(tmp_path, transfer, "[0.0, 0.0, 0.0]", "sphere", BLOB))
+        spin(sim, np.array([0.0, 0.0, 2.0]), center)
+        L0 = particle_angular_momentum(sim.particle_arrays(), center)
+        for _ in range(12):
+            sim.advance_frame()
+        kept[transfer] = particle_angular_momentum(sim.particle_arrays(), center) / L0
+    assert kept["apic"] > 0.95
+    assert kept["pic"] < kept["apic"] - 0.15
+
+
+def box_sdf(points, lo, hi):
+    c, h = (np.asarray(lo) + hi) / 2, (np.asarray(hi) - lo) / 2
+    d = np.abs(points - c) - h
+    return np.linalg.norm(np.maximum(d, 0), axis=1) + np.minimum(d.max(axis=1), 0)
+
+
+def test_dam_break_front_advances_and_nothing_leaks(taichi_cpu):
+    """The shipped default scene: the front (the farthest 0.1% of the water) moves forward
+    monotonically until it reaches the far wall; no particle is ever outside the domain or
+    inside the obstacle."""
+    from pathlib import Path
+
+    scene = load_scene(Path(__file__).resolve().parents[1] / "scenes" / "dam_break.toml")
+    sim = taichi_cpu(scene)
+    lo, hi = np.asarray(scene.domain.min), np.asarray(scene.domain.max)
+    obstacle = scene.colliders[0].shape
+    dx = sim.dx
+    fronts = []
+    for _ in range(20):
+        sim.advance_frame()
+        x = sim.particle_arrays()["position"]
+        assert np.all(x >= lo) and np.all(x <= hi)
+        assert box_sdf(x, obstacle.min, obstacle.max).min() > -0.05 * dx
+        fronts.append(np.percentile(x[:, 0], 99.9))
+    at_wall = next((i for i, f in enumerate(fronts) if f > hi[0] - 2 * dx), len(fronts))
+    advancing = fronts[:at_wall]
+    assert len(advancing) >= 8
+    assert np.all(np.diff(advancing) > -0.25 * dx)
+    assert advancing[-1] - fronts[0] > 0.5  # it really travelled
