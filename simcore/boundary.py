@@ -10,7 +10,7 @@ import numpy as np
 import taichi as ti
 
 from .shapes import ColliderGeometry, velocity_matrix
-from .state import AIR, FLUID, NEIGHBOURS, SOLID, MacGrid, face_offset
+from .state import AIR, FLUID, NEIGHBOURS, SOLID, Box, MacGrid, face_offset
 
 BOX, SPHERE, MESH = 0, 1, 2
 KINDS = {"box": BOX, "sphere": SPHERE, "mesh": MESH}
@@ -70,17 +70,6 @@ def sample_cells(field: ti.template(), grid: ti.template(), x):
 @ti.func
 def solid_phi_at(grid: ti.template(), x):
     return ti.min(wall_phi(grid, x), sample_cells(grid.solid_phi, grid, x))
-
-
-@ti.func
-def solid_normal_at(grid: ti.template(), x):
-    """Unit outward normal of the solid, by central differences of phi."""
-    eps = 0.5 * grid.dx
-    n = ti.math.vec3(0.0)
-    for a in ti.static(range(3)):
-        e = ti.Vector.unit(3, a, ti.f32) * eps
-        n[a] = solid_phi_at(grid, x + e) - solid_phi_at(grid, x - e)
-    return n.normalized(1e-12)
 
 
 # -- rasterising colliders ---------------------------------------------------------------------
@@ -147,6 +136,20 @@ def _project_out_of_collider(particles: ti.template(), kind: ti.template(), valu
         particles.x[p] = x
 
 
+@ti.kernel
+def _solid_normals(grid: ti.template()):
+    """Outward unit normals of the solids at cell centres: central differences of phi."""
+    n = grid.label.shape
+    for I in ti.grouped(grid.solid_phi):
+        g = ti.math.vec3(0.0)
+        for a in ti.static(range(3)):
+            e = ti.Vector.unit(3, a, ti.i32)
+            hi = ti.min(I + e, ti.Vector(n) - 1)
+            lo = ti.max(I - e, 0)
+            g[a] = (grid.solid_phi[hi] - grid.solid_phi[lo]) / ti.max(hi[a] - lo[a], 1)
+        grid.solid_n[I] = g.normalized(1e-12)
+
+
 @ti.data_oriented
 class ColliderSet:
     """All colliders of a scene, rasterised onto one grid."""
@@ -198,6 +201,7 @@ class ColliderSet:
         for geo, values in zip(self.geometry, self.level_sets):
             _rasterize_collider(self.grid, *self._arguments(geo, values, frame_old, frame_new, dt),
                                 geo.friction)
+        _solid_normals(self.grid)
         self.rasterized = True
 
     def project_particles(self, particles) -> None:
@@ -212,15 +216,39 @@ class ColliderSet:
 
 
 @ti.kernel
-def classify_cells(grid: ti.template()):
-    """Label a cell SOLID inside a solid, else FLUID when it holds a particle, else AIR."""
-    for I in ti.grouped(grid.label):
-        if grid.solid_phi[I] < 0.0:
-            grid.label[I] = SOLID
-        elif grid.particle_count[I] > 0:
-            grid.label[I] = FLUID
-        else:
-            grid.label[I] = AIR
+def _classify_cells(grid: ti.template()):
+    n = grid.label.shape
+    grid.fluid_box[None] = ti.Vector([n[0], n[1], n[2], 0, 0, 0])
+    for i, j in ti.ndrange(n[0], n[1]):
+        k_lo, k_hi = n[2], 0  # this column's fluid extent
+        for k in range(n[2]):
+            I = ti.Vector([i, j, k])
+            if grid.solid_phi[I] < 0.0:
+                grid.label[I] = SOLID
+            elif grid.particle_count[I] > 0:
+                grid.label[I] = FLUID
+                k_lo = ti.min(k_lo, k)
+                k_hi = k + 1
+            else:
+                grid.label[I] = AIR
+        if k_hi > 0:
+            ti.atomic_min(grid.fluid_box[None][0], i)
+            ti.atomic_min(grid.fluid_box[None][1], j)
+            ti.atomic_min(grid.fluid_box[None][2], k_lo)
+            ti.atomic_max(grid.fluid_box[None][3], i + 1)
+            ti.atomic_max(grid.fluid_box[None][4], j + 1)
+            ti.atomic_max(grid.fluid_box[None][5], k_hi)
+
+
+def classify_cells(grid: MacGrid, pad: int = 2):
+    """Label a cell SOLID inside a solid, else FLUID when it holds a particle, else AIR.
+    Returns the fluid cells' bounding box grown by ``pad`` cells (lo xyz, hi xyz), within
+    which every later phase of the substep works."""
+    _classify_cells(grid)
+    box = grid.fluid_box.to_numpy()
+    lo = np.maximum(box[:3] - pad, 0)
+    hi = np.minimum(box[3:] + pad, grid.shape)
+    return tuple(int(v) for v in (*lo, *np.maximum(hi, lo)))
 
 
 # -- velocity boundary conditions --------------------------------------------------------------
@@ -238,25 +266,27 @@ def face_neighbour_labels(grid: ti.template(), a: ti.template(), I):
 
 
 @ti.kernel
-def enforce_solid_faces(grid: ti.template()):
+def enforce_solid_faces(grid: ti.template(), box: Box):
     """Faces touching a solid cell or a wall carry the solid's normal velocity (no flux)."""
     for a in ti.static(range(3)):
-        for I in ti.grouped(grid.u[a]):
-            lo, hi = face_neighbour_labels(grid, a, I)
-            if lo == SOLID or hi == SOLID:
-                v = 0.0
-                e = ti.Vector.unit(3, a, ti.i32)
-                if 0 < I[a] < grid.label.shape[a]:
-                    vs = 0.0
-                    cnt = 0.0
-                    if lo == SOLID:
-                        vs += grid.solid_v[I - e][a]
-                        cnt += 1.0
-                    if hi == SOLID:
-                        vs += grid.solid_v[I][a]
-                        cnt += 1.0
-                    v = vs / cnt
-                grid.u[a][I] = v
+        e = ti.Vector.unit(3, a, ti.i32)
+        for i, j in ti.ndrange((box[0], box[3] + e[0]), (box[1], box[4] + e[1])):
+            for k in range(box[2], box[5] + e[2]):
+                I = ti.Vector([i, j, k])
+                lo, hi = face_neighbour_labels(grid, a, I)
+                if lo == SOLID or hi == SOLID:
+                    v = 0.0
+                    if 0 < I[a] < grid.label.shape[a]:
+                        vs = 0.0
+                        cnt = 0.0
+                        if lo == SOLID:
+                            vs += grid.solid_v[I - e][a]
+                            cnt += 1.0
+                        if hi == SOLID:
+                            vs += grid.solid_v[I][a]
+                            cnt += 1.0
+                        v = vs / cnt
+                    grid.u[a][I] = v
 
 
 @ti.func
@@ -282,76 +312,79 @@ def face_velocity(grid: ti.template(), a: ti.template(), I):
 
 
 @ti.kernel
-def _friction(grid: ti.template()):
+def _friction(grid: ti.template(), box: Box):
     """Eq. 22 on faces within one cell of a solid: remove the approach velocity u.n < 0 and
     shrink the tangential velocity, u_T <- max(0, 1 - mu |u.n| / |u_T|) u_T (relative to the
     solid's own velocity). Writes u_next; the caller swaps."""
     for a in ti.static(range(3)):
-        for I in ti.grouped(grid.u[a]):
-            grid.u_next[a][I] = grid.u[a][I]
-            lo, hi = face_neighbour_labels(grid, a, I)
-            if (lo == FLUID or hi == FLUID) and lo != SOLID and hi != SOLID:
-                x = grid.origin + (I + face_offset(a)) * grid.dx
-                if solid_phi_at(grid, x) < grid.dx:
-                    n = solid_normal_at(grid, x)
-                    vs = sample_cells(grid.solid_v, grid, x)
-                    mu = sample_cells(grid.solid_mu, grid, x)
-                    rel = face_velocity(grid, a, I) - vs
-                    un = rel.dot(n)
-                    if un < 0.0:
-                        ut = rel - un * n
-                        ut_norm = ut.norm()
-                        scale = 0.0
-                        if ut_norm > 1e-12:
-                            scale = ti.max(0.0, 1.0 - mu * ti.abs(un) / ut_norm)
-                        grid.u_next[a][I] = vs[a] + scale * ut[a]
+        e = ti.Vector.unit(3, a, ti.i32)
+        for i, j in ti.ndrange((box[0], box[3] + e[0]), (box[1], box[4] + e[1])):
+            for k in range(box[2], box[5] + e[2]):
+                I = ti.Vector([i, j, k])
+                grid.u_next[a][I] = grid.u[a][I]
+                lo, hi = face_neighbour_labels(grid, a, I)
+                if (lo == FLUID or hi == FLUID) and lo != SOLID and hi != SOLID:
+                    # The face sees the solid through its two cells (their mean).
+                    c0 = ti.max(I - e, 0)
+                    c1 = ti.min(I, ti.Vector(grid.label.shape) - 1)
+                    if 0.5 * (grid.solid_phi[c0] + grid.solid_phi[c1]) < grid.dx:
+                        n = (grid.solid_n[c0] + grid.solid_n[c1]).normalized(1e-12)
+                        vs = 0.5 * (grid.solid_v[c0] + grid.solid_v[c1])
+                        mu = 0.5 * (grid.solid_mu[c0] + grid.solid_mu[c1])
+                        rel = face_velocity(grid, a, I) - vs
+                        un = rel.dot(n)
+                        if un < 0.0:
+                            ut = rel - un * n
+                            ut_norm = ut.norm()
+                            scale = 0.0
+                            if ut_norm > 1e-12:
+                                scale = ti.max(0.0, 1.0 - mu * ti.abs(un) / ut_norm)
+                            grid.u_next[a][I] = vs[a] + scale * ut[a]
 
 
-def apply_friction(grid: MacGrid) -> None:
-    _friction(grid)
+def apply_friction(grid: MacGrid, box) -> None:
+    _friction(grid, box)
     for a in range(3):
-        grid.u[a].copy_from(grid.u_next[a])
+        _copy_faces(grid.u_next[a], grid.u[a], a, box)
 
 
 # -- extrapolation ----------------------------------------------------------------------------
-@ti.kernel
-def _mark_valid(grid: ti.template()):
-    """Valid faces: those next to a fluid cell (set by P2G and the projection)."""
-    for a in ti.static(range(3)):
-        for I in ti.grouped(grid.u[a]):
-            lo, hi = face_neighbour_labels(grid, a, I)
-            grid.valid[a][I] = 1 if (lo == FLUID or hi == FLUID) else 0
+@ti.func
+def next_to_fluid(grid: ti.template(), a: ti.template(), I) -> bool:
+    lo, hi = face_neighbour_labels(grid, a, I)
+    return lo == FLUID or hi == FLUID
 
 
 @ti.kernel
-def _extrapolate_layer(grid: ti.template()):
+def extrapolate_velocity(grid: ti.template(), box: Box):
+    """Faces not next to a fluid cell take the mean of their face neighbours that are. G2P
+    runs on particles in fluid cells, whose stencils reach one face beyond them, so this one
+    layer is all it needs. In place: it writes only faces it never reads."""
     for a in ti.static(range(3)):
-        for I in ti.grouped(grid.u[a]):
-            grid.valid_next[a][I] = grid.valid[a][I]
-            grid.u_next[a][I] = grid.u[a][I]
-            if grid.valid[a][I] == 0:
-                s = 0.0
-                cnt = 0
-                for k in ti.static(range(6)):
-                    J = I + ti.Vector(NEIGHBOURS[k])
-                    if 0 <= J[0] < grid.u[a].shape[0] and 0 <= J[1] < grid.u[a].shape[1] \
-                            and 0 <= J[2] < grid.u[a].shape[2]:
-                        if grid.valid[a][J]:
-                            s += grid.u[a][J]
-                            cnt += 1
-                if cnt > 0:
-                    grid.u_next[a][I] = s / cnt
-                    grid.valid_next[a][I] = 1
+        e = ti.Vector.unit(3, a, ti.i32)
+        for i, j in ti.ndrange((box[0], box[3] + e[0]), (box[1], box[4] + e[1])):
+            for k in range(box[2], box[5] + e[2]):
+                I = ti.Vector([i, j, k])
+                if not next_to_fluid(grid, a, I):
+                    s = 0.0
+                    cnt = 0
+                    for q in ti.static(range(6)):
+                        J = I + ti.Vector(NEIGHBOURS[q])
+                        if 0 <= J[0] < grid.u[a].shape[0] and 0 <= J[1] < grid.u[a].shape[1] \
+                                and 0 <= J[2] < grid.u[a].shape[2]:
+                            if next_to_fluid(grid, a, J):
+                                s += grid.u[a][J]
+                                cnt += 1
+                    if cnt > 0:
+                        grid.u[a][I] = s / cnt
 
 
-def extrapolate_velocity(grid: MacGrid, layers: int = 2) -> None:
-    """Extend fluid velocities into air faces, ``layers`` faces deep (for G2P near the surface)."""
-    _mark_valid(grid)
-    for _ in range(layers):
-        _extrapolate_layer(grid)
-        for a in range(3):
-            grid.u[a].copy_from(grid.u_next[a])
-            grid.valid[a].copy_from(grid.valid_next[a])
+@ti.kernel
+def _copy_faces(src: ti.template(), dst: ti.template(), a: ti.template(), box: Box):
+    e = ti.Vector.unit(3, a, ti.i32)
+    for i, j in ti.ndrange((box[0], box[3] + e[0]), (box[1], box[4] + e[1])):
+        for k in range(box[2], box[5] + e[2]):
+            dst[i, j, k] = src[i, j, k]
 
 
 # -- particles --------------------------------------------------------------------------------

@@ -115,7 +115,7 @@ def main(argv: list[str] | None = None) -> int:
             return run(args)
         from .bake import BakeError, bake
 
-        frames = parse_frames(args.frames) if args.frames else None
+        frames = parse_frames(args.frames) if args.frames is not None else None
         scene = load_scene(args.scene)
         try:
             return bake(scene, args.out, frames=frames, arch=args.arch, resume=args.resume,

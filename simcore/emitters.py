@@ -12,6 +12,7 @@ import math
 import numpy as np
 import taichi as ti
 
+from .binning import cell_of
 from .boundary import solid_phi_at
 from .scene import Emitter, Material
 from .shapes import local_sdf, matrix_world, mesh_level_set, world_bounds
@@ -80,9 +81,7 @@ def emission_mask(grid: ti.template(), points: ti.types.ndarray(), mask: ti.type
         x = ti.math.vec3(points[i, 0], points[i, 1], points[i, 2])
         ok = solid_phi_at(grid, x) > 0.0
         if only_empty_cells:
-            cell = ti.floor((x - grid.origin) / grid.dx, ti.i32)
-            cell = ti.min(ti.max(cell, 0), ti.Vector(grid.label.shape) - 1)
-            ok = ok and grid.particle_count[cell] == 0
+            ok = ok and grid.particle_count[cell_of(grid, x)] == 0
         mask[i] = 1 if ok else 0
 
 
@@ -102,13 +101,3 @@ def append_particles(particles: ti.template(), points: ti.types.ndarray(), veloc
         particles.id[p] = first_id + i
     particles.count[None] = start + points.shape[0]
 
-
-@ti.kernel
-def count_particles(particles: ti.template(), grid: ti.template()):
-    """grid.particle_count = particles per cell (inflow fills only empty cells)."""
-    for I in ti.grouped(grid.particle_count):
-        grid.particle_count[I] = 0
-    for p in range(particles.count[None]):
-        cell = ti.floor((particles.x[p] - grid.origin) / grid.dx, ti.i32)
-        cell = ti.min(ti.max(cell, 0), ti.Vector(grid.label.shape) - 1)
-        grid.particle_count[cell] += 1

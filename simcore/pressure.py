@@ -13,14 +13,16 @@ V-cycle (McAdams et al. 2010): coarse cells are air if any child is air, else fl
 child is fluid, else solid; symmetric red-black Gauss-Seidel smoothing; restriction
 ``0.5 * sum of children`` and piecewise-constant prolongation, so the V-cycle is symmetric
 and CG stays valid. Dot products accumulate in float64. The previous solution warm-starts
-the next solve.
+the next solve. Every loop runs over the fluid's bounding box (and its coarse images), so
+the cost follows the liquid rather than the domain, and each multigrid level is one fused
+kernel launch down and one up.
 """
 
 import math
 
 import taichi as ti
 
-from .state import AIR, FLUID, NEIGHBOURS, SOLID, MacGrid
+from .state import AIR, FLUID, NEIGHBOURS, SOLID, Box, MacGrid
 
 
 @ti.func
@@ -58,190 +60,245 @@ class PressureSolver:
         while max(shapes[-1]) > 8 and min(shapes[-1]) > 2:
             shapes.append(tuple(math.ceil(n / 2) for n in shapes[-1]))
         self.shapes = shapes
-        self.label = [ti.field(ti.i8, shape=s) for s in shapes]
+        # Level 0 is the grid's own labels (set in project); coarse levels are ours.
+        self.label = [None] + [ti.field(ti.i8, shape=s) for s in shapes[1:]]
         self.r = [ti.field(ti.f32, shape=s) for s in shapes]
         self.z = [ti.field(ti.f32, shape=s) for s in shapes]
         self.s = ti.field(ti.f32, shape=shape)  # solution, kept between solves (warm start)
         self.d = ti.field(ti.f32, shape=shape)  # CG search direction
         self.q = ti.field(ti.f32, shape=shape)  # A d
         self.acc = ti.field(ti.f64, shape=2)  # float64 reduction accumulators
+        self.boxes = []
         self.last_iterations = 0
         self.last_residual = 0.0
 
-    # -- the solve ---------------------------------------------------------------------
-    def project(self, grid: MacGrid) -> int:
-        """Make the face velocities of ``grid`` divergence-free; return the CG iterations."""
-        _copy_labels(grid.label, self.label[0])
-        for l in range(len(self.shapes) - 1):
-            _coarsen_labels(self.label[l], self.label[l + 1])
-        b_norm2 = _rhs_and_residual(grid, self.label[0], self.s, self.r[0], self.acc)
+    def project(self, grid: MacGrid, box) -> int:
+        """Make the face velocities of ``grid`` divergence-free; return the CG iterations.
+
+        ``box`` (lo xyz, hi xyz) must hold every fluid cell with at least one cell of margin."""
+        self.label[0] = grid.label
+        self.boxes = [tuple(box)]
+        for l in range(1, len(self.shapes)):
+            lo, hi = self.boxes[-1][:3], self.boxes[-1][3:]
+            self.boxes.append(tuple(max(v // 2 - 1, 0) for v in lo) +
+                              tuple(min((v - 1) // 2 + 2, m) for v, m in zip(hi, self.shapes[l])))
+            _coarsen_labels(self.label[l - 1], self.label[l], self.boxes[l])
+        b0, label = self.boxes[0], self.label[0]
+        b_norm2, r_norm2 = _residual(grid, label, self.s, self.r[0], self.acc, b0)
+        target = (self.tolerance**2) * b_norm2
         iterations = 0
-        r_norm2 = self._dot(self.r[0], self.r[0])
-        if b_norm2 > 0.0 and r_norm2 > (self.tolerance**2) * b_norm2:
-            self._v_cycle()
-            _copy(self.z[0], self.d)
-            rz = self._dot(self.r[0], self.z[0])
+        if b_norm2 > 0.0 and r_norm2 > target:
+            rz = self._v_cycle()
+            _copy(self.z[0], self.d, b0)
             while iterations < self.max_iterations:
                 iterations += 1
-                _apply_a(self.label[0], self.d, self.q)
-                alpha = rz / max(self._dot(self.d, self.q), 1e-300)
-                r_norm2 = _cg_update(self.label[0], self.s, self.r[0], self.d, self.q, alpha, self.acc)
-                if r_norm2 <= (self.tolerance**2) * b_norm2:
+                alpha = rz / max(_apply_a(label, self.d, self.q, self.acc, b0), 1e-300)
+                r_norm2 = _cg_update(label, self.s, self.r[0], self.d, self.q, alpha, self.acc, b0)
+                if r_norm2 <= target:
                     break
-                self._v_cycle()
-                rz_new = self._dot(self.r[0], self.z[0])
-                _cg_direction(self.z[0], self.d, rz_new / rz)
+                rz_new = self._v_cycle()
+                _cg_direction(self.z[0], self.d, rz_new / rz, b0)
                 rz = rz_new
         self.last_iterations = iterations
         self.last_residual = math.sqrt(r_norm2 / b_norm2) if b_norm2 > 0.0 else 0.0
-        _subtract_gradient(grid, self.label[0], self.s)
+        _subtract_gradient(grid, label, self.s, b0)
         return iterations
 
-    def _dot(self, a, b) -> float:
-        return float(_dot(self.label[0], a, b, self.acc))
-
-    def _v_cycle(self) -> None:
-        """z[0] = M^-1 r[0]: one symmetric multigrid V-cycle."""
+    def _v_cycle(self) -> float:
+        """z[0] = M^-1 r[0] by one symmetric V-cycle; returns r[0] . z[0]."""
         top = len(self.shapes) - 1
         for l in range(top):
-            self.z[l].fill(0.0)
-            for _ in range(self.pre_smooth):
-                _smooth(self.label[l], self.r[l], self.z[l], 0)
-                _smooth(self.label[l], self.r[l], self.z[l], 1)
-            self.r[l + 1].fill(0.0)
-            _restrict(self.label[l], self.r[l], self.z[l], self.r[l + 1])
-        self.z[top].fill(0.0)
-        for _ in range(self.bottom_smooth):
-            _smooth(self.label[top], self.r[top], self.z[top], 0)
-            _smooth(self.label[top], self.r[top], self.z[top], 1)
-        for l in reversed(range(top)):
-            _prolongate(self.label[l], self.z[l + 1], self.z[l])
-            for _ in range(self.post_smooth):
-                _smooth(self.label[l], self.r[l], self.z[l], 1)
-                _smooth(self.label[l], self.r[l], self.z[l], 0)
+            _down(self.label[l], self.r[l], self.z[l], self.r[l + 1], self.boxes[l], self.boxes[l + 1],
+                  self.pre_smooth)
+        _bottom(self.label[top], self.r[top], self.z[top], self.boxes[top], self.bottom_smooth)
+        for l in reversed(range(1, top)):
+            _up(self.label[l], self.r[l], self.z[l], self.z[l + 1], self.boxes[l], self.post_smooth,
+                self.acc)
+        return float(_up(self.label[0], self.r[0], self.z[0], self.z[1], self.boxes[0],
+                         self.post_smooth, self.acc))
+
+
+# Each kernel loops over a box of cells: (i, j) in parallel, k serially (contiguous in memory).
+@ti.kernel
+def _coarsen_labels(fine: ti.template(), coarse: ti.template(), box: Box):
+    for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
+        for k in range(box[2], box[5]):
+            I = ti.Vector([i, j, k])
+            has_air, has_fluid = 0, 0
+            for di, dj, dk in ti.static(ti.ndrange(2, 2, 2)):
+                J = 2 * I + ti.Vector([di, dj, dk])
+                if J[0] < fine.shape[0] and J[1] < fine.shape[1] and J[2] < fine.shape[2]:
+                    if fine[J] == AIR:
+                        has_air = 1
+                    elif fine[J] == FLUID:
+                        has_fluid = 1
+            coarse[I] = AIR if has_air else (FLUID if has_fluid else SOLID)
 
 
 @ti.kernel
-def _copy_labels(src: ti.template(), dst: ti.template()):
-    for I in ti.grouped(src):
-        dst[I] = src[I]
-
-
-@ti.kernel
-def _coarsen_labels(fine: ti.template(), coarse: ti.template()):
-    for I in ti.grouped(coarse):
-        has_air, has_fluid = 0, 0
-        for di, dj, dk in ti.static(ti.ndrange(2, 2, 2)):
-            J = 2 * I + ti.Vector([di, dj, dk])
-            if 0 <= J[0] < fine.shape[0] and 0 <= J[1] < fine.shape[1] and 0 <= J[2] < fine.shape[2]:
-                if fine[J] == AIR:
-                    has_air = 1
-                elif fine[J] == FLUID:
-                    has_fluid = 1
-        coarse[I] = AIR if has_air else (FLUID if has_fluid else SOLID)
-
-
-@ti.kernel
-def _rhs_and_residual(grid: ti.template(), label: ti.template(), s: ti.template(),
-                      r: ti.template(), acc: ti.template()) -> ti.f64:
-    """r = b - A s with b = -div u (fluid cells); returns |b|^2. Zeroes s outside the fluid."""
+def _residual(grid: ti.template(), label: ti.template(), s: ti.template(), r: ti.template(),
+              acc: ti.template(), box: Box) -> ti.math.vec2:
+    """r = b - A s with b = -div u on fluid cells; returns (|b|^2, |r|^2). Zeroes s elsewhere."""
     acc[0] = 0.0
-    for I in ti.grouped(label):
-        if label[I] != FLUID:
-            s[I] = 0.0
-    for I in ti.grouped(label):
-        r[I] = 0.0
-        if label[I] == FLUID:
-            div = 0.0
-            for a in ti.static(range(3)):
-                e = ti.Vector.unit(3, a, ti.i32)
-                div += grid.u[a][I + e] - grid.u[a][I]
-            diag, nsum = stencil(label, s, I)
-            r[I] = -div - (diag * s[I] - nsum)
-            acc[0] += ti.cast(div, ti.f64) ** 2
+    acc[1] = 0.0
+    for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
+        for k in range(box[2], box[5]):
+            I = ti.Vector([i, j, k])
+            if label[I] != FLUID:
+                s[I] = 0.0
+    for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
+        b2, r2 = ti.f64(0.0), ti.f64(0.0)  # per column, then one atomic add each
+        for k in range(box[2], box[5]):
+            I = ti.Vector([i, j, k])
+            r[I] = 0.0
+            if label[I] == FLUID:
+                div = 0.0
+                for a in ti.static(range(3)):
+                    div += grid.u[a][I + ti.Vector.unit(3, a, ti.i32)] - grid.u[a][I]
+                diag, nsum = stencil(label, s, I)
+                r[I] = -div - (diag * s[I] - nsum)
+                b2 += ti.cast(div, ti.f64) ** 2
+                r2 += ti.cast(r[I], ti.f64) ** 2
+        acc[0] += b2
+        acc[1] += r2
+    return ti.math.vec2(acc[0], acc[1])
+
+
+@ti.func
+def gauss_seidel(label: ti.template(), r: ti.template(), z: ti.template(), box, parity):
+    """One red-black Gauss-Seidel half sweep (cells with (i + j + k) % 2 == parity)."""
+    for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
+        k0 = box[2] + (i + j + box[2] + parity) % 2
+        for h in range((box[5] - k0 + 1) // 2):
+            I = ti.Vector([i, j, k0 + 2 * h])
+            if label[I] == FLUID:
+                diag, nsum = stencil(label, z, I)
+                z[I] = (r[I] + nsum) / diag
+
+
+@ti.kernel
+def _down(label: ti.template(), r: ti.template(), z: ti.template(), r_coarse: ti.template(),
+          box: Box, box_coarse: Box, sweeps: ti.template()):
+    """Pre-smooth from z = 0 (red then black), then restrict the residual: r_H = 0.5 sum r_h."""
+    for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
+        for k in range(box[2], box[5]):
+            z[i, j, k] = 0.0
+    for _ in ti.static(range(sweeps)):
+        gauss_seidel(label, r, z, box, 0)
+        gauss_seidel(label, r, z, box, 1)
+    for i, j in ti.ndrange((box_coarse[0], box_coarse[3]), (box_coarse[1], box_coarse[4])):
+        for k in range(box_coarse[2], box_coarse[5]):
+            r_coarse[i, j, k] = 0.0
+    for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
+        for k in range(box[2], box[5]):
+            I = ti.Vector([i, j, k])
+            if label[I] == FLUID:
+                diag, nsum = stencil(label, z, I)
+                r_coarse[I // 2] += 0.5 * (r[I] - (diag * z[I] - nsum))
+
+
+@ti.kernel
+def _bottom(label: ti.template(), r: ti.template(), z: ti.template(), box: Box, sweeps: ti.i32):
+    """Coarsest level: symmetric red-black Gauss-Seidel sweeps from z = 0 (serial; tiny)."""
+    ti.loop_config(serialize=True)
+    for it in range(2 * sweeps + 1):
+        for i, j, k in ti.ndrange((box[0], box[3]), (box[1], box[4]), (box[2], box[5])):
+            I = ti.Vector([i, j, k])
+            if it == 0:
+                z[I] = 0.0
+            elif label[I] == FLUID:
+                colour = (it - 1) % 2 if it <= sweeps else it % 2  # red-black, then black-red
+                if (i + j + k) % 2 == colour:
+                    diag, nsum = stencil(label, z, I)
+                    z[I] = (r[I] + nsum) / diag
+
+
+@ti.kernel
+def _up(label: ti.template(), r: ti.template(), z: ti.template(), z_coarse: ti.template(),
+        box: Box, sweeps: ti.template(), acc: ti.template()) -> ti.f64:
+    """Prolongate (z += z_H), post-smooth (black then red); returns r . z."""
+    for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
+        for k in range(box[2], box[5]):
+            I = ti.Vector([i, j, k])
+            if label[I] == FLUID:
+                z[I] += z_coarse[I // 2]
+    for _ in ti.static(range(sweeps)):
+        gauss_seidel(label, r, z, box, 1)
+        gauss_seidel(label, r, z, box, 0)
+    acc[0] = 0.0
+    for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
+        rz = ti.f64(0.0)
+        for k in range(box[2], box[5]):
+            I = ti.Vector([i, j, k])
+            if label[I] == FLUID:
+                rz += ti.cast(r[I], ti.f64) * ti.cast(z[I], ti.f64)
+        acc[0] += rz
     return acc[0]
 
 
 @ti.kernel
-def _apply_a(label: ti.template(), x: ti.template(), out: ti.template()):
-    for I in ti.grouped(label):
-        out[I] = 0.0
-        if label[I] == FLUID:
-            diag, nsum = stencil(label, x, I)
-            out[I] = diag * x[I] - nsum
-
-
-@ti.kernel
-def _dot(label: ti.template(), a: ti.template(), b: ti.template(), acc: ti.template()) -> ti.f64:
+def _apply_a(label: ti.template(), d: ti.template(), q: ti.template(), acc: ti.template(),
+             box: Box) -> ti.f64:
+    """q = A d; returns d . q."""
     acc[1] = 0.0
-    for I in ti.grouped(label):
-        if label[I] == FLUID:
-            acc[1] += ti.cast(a[I], ti.f64) * ti.cast(b[I], ti.f64)
+    for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
+        dq = ti.f64(0.0)
+        for k in range(box[2], box[5]):
+            I = ti.Vector([i, j, k])
+            q[I] = 0.0
+            if label[I] == FLUID:
+                diag, nsum = stencil(label, d, I)
+                q[I] = diag * d[I] - nsum
+                dq += ti.cast(d[I], ti.f64) * ti.cast(q[I], ti.f64)
+        acc[1] += dq
     return acc[1]
 
 
 @ti.kernel
 def _cg_update(label: ti.template(), s: ti.template(), r: ti.template(), d: ti.template(),
-               q: ti.template(), alpha: ti.f64, acc: ti.template()) -> ti.f64:
+               q: ti.template(), alpha: ti.f64, acc: ti.template(), box: Box) -> ti.f64:
     """s += alpha d; r -= alpha q; returns |r|^2."""
     acc[0] = 0.0
-    for I in ti.grouped(label):
-        if label[I] == FLUID:
-            s[I] += ti.cast(alpha * d[I], ti.f32)
-            r[I] -= ti.cast(alpha * q[I], ti.f32)
-            acc[0] += ti.cast(r[I], ti.f64) ** 2
+    for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
+        r2 = ti.f64(0.0)
+        for k in range(box[2], box[5]):
+            I = ti.Vector([i, j, k])
+            if label[I] == FLUID:
+                s[I] += ti.cast(alpha * d[I], ti.f32)
+                r[I] -= ti.cast(alpha * q[I], ti.f32)
+                r2 += ti.cast(r[I], ti.f64) ** 2
+        acc[0] += r2
     return acc[0]
 
 
 @ti.kernel
-def _cg_direction(z: ti.template(), d: ti.template(), beta: ti.f64):
-    for I in ti.grouped(z):
-        d[I] = z[I] + ti.cast(beta, ti.f32) * d[I]
+def _cg_direction(z: ti.template(), d: ti.template(), beta: ti.f64, box: Box):
+    for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
+        for k in range(box[2], box[5]):
+            d[i, j, k] = z[i, j, k] + ti.cast(beta, ti.f32) * d[i, j, k]
 
 
 @ti.kernel
-def _copy(src: ti.template(), dst: ti.template()):
-    for I in ti.grouped(src):
-        dst[I] = src[I]
+def _copy(src: ti.template(), dst: ti.template(), box: Box):
+    for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
+        for k in range(box[2], box[5]):
+            dst[i, j, k] = src[i, j, k]
 
 
 @ti.kernel
-def _smooth(label: ti.template(), r: ti.template(), z: ti.template(), parity: ti.i32):
-    """One red-black Gauss-Seidel half sweep on cells with (i + j + k) % 2 == parity."""
-    for I in ti.grouped(label):
-        if (I[0] + I[1] + I[2]) & 1 == parity and label[I] == FLUID:
-            diag, nsum = stencil(label, z, I)
-            if diag > 0.0:
-                z[I] = (r[I] + nsum) / diag
-
-
-@ti.kernel
-def _restrict(label: ti.template(), r: ti.template(), z: ti.template(), r_coarse: ti.template()):
-    for I in ti.grouped(label):
-        if label[I] == FLUID:
-            diag, nsum = stencil(label, z, I)
-            r_coarse[I // 2] += 0.5 * (r[I] - (diag * z[I] - nsum))
-
-
-@ti.kernel
-def _prolongate(label: ti.template(), z_coarse: ti.template(), z: ti.template()):
-    for I in ti.grouped(label):
-        if label[I] == FLUID:
-            z[I] += z_coarse[I // 2]
-
-
-@ti.kernel
-def _subtract_gradient(grid: ti.template(), label: ti.template(), s: ti.template()):
+def _subtract_gradient(grid: ti.template(), label: ti.template(), s: ti.template(), box: Box):
     """u_a -= s_i - s_{i - e_a} on faces between two non-solid cells next to fluid."""
     for a in ti.static(range(3)):
-        for I in ti.grouped(grid.u[a]):
-            e = ti.Vector.unit(3, a, ti.i32)
-            lo = label_at(label, I - e)
-            hi = label_at(label, I)
-            if lo != SOLID and hi != SOLID and (lo == FLUID or hi == FLUID):
-                ds = 0.0
-                if hi == FLUID:
-                    ds += s[I]
-                if lo == FLUID:
-                    ds -= s[I - e]
-                grid.u[a][I] -= ds
+        e = ti.Vector.unit(3, a, ti.i32)
+        for i, j in ti.ndrange((box[0], box[3] + e[0]), (box[1], box[4] + e[1])):
+            for k in range(box[2], box[5] + e[2]):
+                I = ti.Vector([i, j, k])
+                lo = label_at(label, I - e)
+                hi = label_at(label, I)
+                if lo != SOLID and hi != SOLID and (lo == FLUID or hi == FLUID):
+                    ds = 0.0
+                    if hi == FLUID:
+                        ds += s[I]
+                    if lo == FLUID:
+                        ds -= s[I - e]
+                    grid.u[a][I] -= ds

@@ -14,7 +14,8 @@ import taichi as ti
 
 from . import step, timestep
 from .boundary import ColliderSet
-from .emitters import EmitterSource, append_particles, count_particles, emission_mask
+from .binning import count_particles
+from .emitters import EmitterSource, append_particles, emission_mask
 from .pressure import PressureSolver
 from .profiling import PhaseTimers
 from .scene import Scene

@@ -19,6 +19,10 @@ AIR, FLUID, SOLID = 0, 1, 2
 NEIGHBOURS = ((1, 0, 0), (-1, 0, 0), (0, 1, 0), (0, -1, 0), (0, 0, 1), (0, 0, -1))
 
 
+# A box of cells: (lo x, lo y, lo z, hi x, hi y, hi z), hi exclusive.
+Box = ti.types.vector(6, ti.i32)
+
+
 @ti.func
 def face_offset(a: ti.template()) -> ti.math.vec3:
     """Position of the axis-``a`` face (0, 0, 0) in cell units: 1/2 on the other axes."""
@@ -42,6 +46,9 @@ class Particles:
         self.moisture = ti.field(ti.f32, shape=capacity)
         self.phase = ti.field(ti.u8, shape=capacity)
         self.id = ti.field(ti.i32, shape=capacity)
+        # Binning (binning.py): rank within its cell, and particle indices sorted by cell.
+        self.slot = ti.field(ti.i32, shape=capacity)
+        self.sorted = ti.field(ti.i32, shape=capacity)
         # Host-side counter of ids handed out; stable across frames and resumes.
         self.next_id = 0
 
@@ -80,21 +87,22 @@ class MacGrid:
         self.dx = float(dx)
         nx, ny, nz = self.shape
         face_shapes = [(nx + 1, ny, nz), (nx, ny + 1, nz), (nx, ny, nz + 1)]
-        # Velocity u_a, mass m_a (Eq. 3-4), the P2G velocity kept for FLIP, and a validity mask
-        # for extrapolation: one field per axis a.
+        # Velocity u_a, mass m_a (Eq. 3-4), the P2G velocity kept for FLIP and a scratch copy:
+        # one field per axis a.
         self.u = [ti.field(ti.f32, shape=s) for s in face_shapes]
         self.m = [ti.field(ti.f32, shape=s) for s in face_shapes]
         self.u_p2g = [ti.field(ti.f32, shape=s) for s in face_shapes]
-        self.valid = [ti.field(ti.i8, shape=s) for s in face_shapes]
-        self.valid_next = [ti.field(ti.i8, shape=s) for s in face_shapes]
         self.u_next = [ti.field(ti.f32, shape=s) for s in face_shapes]
         # Cells.
         self.label = ti.field(ti.i8, shape=self.shape)
         self.particle_count = ti.field(ti.i32, shape=self.shape)
+        self.cell_start = ti.field(ti.i32, shape=nx * ny * nz + 1)  # binning.py
+        self.fluid_box = ti.Vector.field(6, ti.i32, shape=())  # bounds of the FLUID cells
         # Colliders and walls rasterised at cell centres: signed distance (negative inside a
         # solid), the solid's velocity and its friction coefficient (mu of Eq. 22).
         self.solid_phi = ti.field(ti.f32, shape=self.shape)
         self.solid_v = ti.Vector.field(3, ti.f32, shape=self.shape)
+        self.solid_n = ti.Vector.field(3, ti.f32, shape=self.shape)  # outward unit normal
         self.solid_mu = ti.field(ti.f32, shape=self.shape)
 
     @property

@@ -25,15 +25,15 @@ def substep(sim, dt: float) -> int:
     with timed("p2g"):
         sim.transfer.p2g(p, grid)  # line 3 (Eq. 3-4)
     with timed("projection"):
-        boundary.classify_cells(grid)
-        boundary.enforce_solid_faces(grid)
+        box = boundary.classify_cells(grid)  # the fluid's bounds: later phases work inside
+        boundary.enforce_solid_faces(grid, box)
         # Line 16 (Eq. 22) acts on the velocity that moves into a solid, before the projection
         # turns that approach into pressure, so that friction sees the full normal impulse.
-        boundary.apply_friction(grid)
-        iterations = sim.pressure.project(grid)  # line 4
+        boundary.apply_friction(grid, box)
+        iterations = sim.pressure.project(grid, box)  # line 4
         # Lines 5-15 (transitions, yield condition) arrive with the granular and dust phases.
     with timed("g2p"):
-        boundary.extrapolate_velocity(grid)
+        boundary.extrapolate_velocity(grid, box)
         sim.transfer.g2p(p, grid)  # line 23 (Eq. 5-6)
 
     sim.state.time += dt

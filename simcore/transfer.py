@@ -11,8 +11,10 @@ the difference between them is exactly the affine term (APIC) or the grid delta 
 Weights are trilinear, ``w = N(x_a - x_p)`` (Eq. 3); each axis ``a`` uses its own face lattice.
 """
 
+import numpy as np
 import taichi as ti
 
+from .binning import bin_particles, flat
 from .state import MacGrid, Particles, face_offset
 
 SCHEMES = {"apic": 0, "pic": 1, "flip": 2}
@@ -46,12 +48,17 @@ class Transfer:
         self.flip_blend = float(flip_blend)
 
     def p2g(self, particles: Particles, grid: MacGrid) -> None:
-        """Eq. 3-4: face masses and momenta, normalised to velocities; counts particles per cell."""
+        """Eq. 3-4: face masses and momenta, normalised to velocities.
+
+        Particles are binned by cell first; a particle in cell c only touches faces within
+        one cell of c, so cells 3 apart never share a face and each of the 27 classes
+        ``c % 3`` scatters without atomics (and sets ``grid.particle_count``)."""
         for a in range(3):
             grid.u[a].fill(0.0)
             grid.m[a].fill(0.0)
-        grid.particle_count.fill(0)
-        _p2g(particles, grid, self.mode)
+        bin_particles(particles, grid)
+        for color in np.ndindex(3, 3, 3):
+            _p2g_cells(particles, grid, self.mode, ti.Vector(color))
         for a in range(3):
             _normalise(grid.u[a], grid.m[a], grid.u_p2g[a])
 
@@ -60,27 +67,38 @@ class Transfer:
         _g2p(particles, grid, self.mode, self.flip_blend)
 
 
-@ti.kernel
-def _p2g(particles: ti.template(), grid: ti.template(), mode: ti.template()):
+@ti.func
+def scatter_particle(particles: ti.template(), grid: ti.template(), mode: ti.template(), p):
+    """Add particle p's mass and (affine, Eq. 4) momentum to its 8 faces of each axis.
+    Plain read-modify-write: the caller guarantees no other thread touches these faces."""
     inv_dx = 1.0 / grid.dx
-    for p in range(particles.count[None]):
-        xp = particles.x[p]
-        mp = particles.mass[p]
-        cell = ti.floor((xp - grid.origin) * inv_dx, ti.i32)
-        if in_bounds(cell, grid.label.shape):
-            grid.particle_count[cell] += 1
-        for a in ti.static(range(3)):
-            base, f, w = trilinear_stencil(xp, grid.origin, inv_dx, a)
-            for di, dj, dk in ti.static(ti.ndrange(2, 2, 2)):
-                I = base + ti.Vector([di, dj, dk])
-                if in_bounds(I, grid.u[a].shape):
-                    weight = w[di][0] * w[dj][1] * w[dk][2]
-                    ua = particles.v[p][a]
-                    if ti.static(mode == APIC):
-                        dpos = (ti.Vector([di, dj, dk]) - f) * grid.dx  # x_a - x_p
-                        ua += particles.c[p][a, :].dot(dpos)
-                    grid.m[a][I] += weight * mp
-                    grid.u[a][I] += weight * mp * ua
+    xp = particles.x[p]
+    mp = particles.mass[p]
+    for a in ti.static(range(3)):
+        base, f, w = trilinear_stencil(xp, grid.origin, inv_dx, a)
+        for di, dj, dk in ti.static(ti.ndrange(2, 2, 2)):
+            I = base + ti.Vector([di, dj, dk])
+            if in_bounds(I, grid.u[a].shape):
+                weight = w[di][0] * w[dj][1] * w[dk][2]
+                ua = particles.v[p][a]
+                if ti.static(mode == APIC):
+                    dpos = (ti.Vector([di, dj, dk]) - f) * grid.dx  # x_a - x_p
+                    ua += particles.c[p][a, :].dot(dpos)
+                grid.m[a][I] = grid.m[a][I] + weight * mp
+                grid.u[a][I] = grid.u[a][I] + weight * mp * ua
+
+
+@ti.kernel
+def _p2g_cells(particles: ti.template(), grid: ti.template(), mode: ti.template(),
+               color: ti.types.vector(3, ti.i32)):
+    """Scatter the particles of every cell c with c % 3 == color."""
+    n = grid.label.shape
+    for I in ti.grouped(ti.ndrange((n[0] + 2) // 3, (n[1] + 2) // 3, (n[2] + 2) // 3)):
+        cell = 3 * I + color
+        if cell[0] < n[0] and cell[1] < n[1] and cell[2] < n[2]:
+            start = grid.cell_start[flat(grid, cell)]
+            for k in range(start, start + grid.particle_count[cell]):
+                scatter_particle(particles, grid, mode, particles.sorted[k])
 
 
 @ti.kernel
