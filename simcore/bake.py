@@ -140,13 +140,16 @@ class CacheWriter:
             "files": self.files,
         }
 
-    def adopt(self, manifest: dict, rows: list[dict]) -> None:
-        """Continue an existing cache: keep its finished frames and their stats."""
-        last = manifest["last_frame"]
-        self.rows = [r for r in rows if last is not None and r["frame"] <= last]
+    def adopt(self, manifest: dict, rows: list[dict], last_frame: int) -> None:
+        """Continue an existing cache whose frames up to ``last_frame`` are finished (the
+        manifest's last frame, or one more when a crash hit between checkpoint and manifest)."""
+        self.rows = [r for r in rows if r["frame"] <= last_frame]
         self.files[:] = list(manifest.get("files", []))
-        for key in ("frames_completed", "last_frame", "arch"):
-            self.manifest[key] = manifest[key] if key != "arch" else self.manifest["arch"]
+        for frame in range(self.manifest["frame_start"], last_frame + 1):
+            self._record(layer_path(self.out, "particles", frame))
+        self.manifest["last_frame"] = last_frame
+        self.manifest["frames_completed"] = last_frame - self.manifest["frame_start"] + 1
+        write_manifest(self.out, self.manifest)
 
     def _record(self, path: Path) -> None:
         rel = path.relative_to(self.out).as_posix()
@@ -197,37 +200,31 @@ def bake(scene: Scene, out: str | Path, frames: tuple[int, int] | None = None, a
     else:
         first, last = frames or (1, scene.info.frames)
 
-    try:
-        arch_name = init_taichi(arch or scene.solver.arch)
-    except ArchError as exc:
-        raise BakeError(str(exc)) from None
-    from .simulation import Simulation, SimulationError
-
-    report = Progress(progress, first, last)
-    report.message(f"simcore {__version__}: baking {scene.info.name} frames {first}-{last} on {arch_name}")
-    report.emit(event="start", arch=arch_name, frame_start=first, frame_end=last)
-    if any(m.kind == "granular" for m in scene.materials.values()):
-        report.message("note: granular materials are simulated as liquid until the granular phase lands")
-
-    out.mkdir(parents=True, exist_ok=True)
-    remove_stale_temporaries(out)
-    sim = Simulation(scene, frame_start=first)
-    writer = CacheWriter(out, scene, first, last, arch_name)
-    if manifest is not None and manifest["last_frame"] is not None:
-        writer.adopt(manifest, read_stats(out))
+    with stop_on_signals() as stop:  # from here on a signal means: stop at a safe point
         try:
-            sim.restore((out / CHECKPOINT_NAME).read_bytes())
-        except (OSError, ValueError, KeyError) as exc:
-            raise BakeError(f"cannot resume: the checkpoint in {out} is unreadable ({exc})") from None
-        writer.manifest["frame_end"] = last
-        write_manifest(out, writer.manifest)
-        report.message(f"resuming after frame {sim.frame}")
-    else:
-        free_cache(out)
-        _write(writer, sim, sim.initial_stats(), 0.0)
-        report.frame(first, 0, 0)
+            arch_name = init_taichi(arch or scene.solver.arch)
+        except ArchError as exc:
+            raise BakeError(str(exc)) from None
+        from .simulation import Simulation, SimulationError
 
-    with stop_on_signals() as stop:
+        report = Progress(progress, first, last)
+        report.emit(event="start", arch=arch_name, frame_start=first, frame_end=last)
+        report.message(f"simcore {__version__}: baking {scene.info.name} frames {first}-{last} on {arch_name}")
+        if any(m.kind == "granular" for m in scene.materials.values()):
+            report.message("note: granular materials are simulated as liquid until the granular phase lands")
+
+        out.mkdir(parents=True, exist_ok=True)
+        remove_stale_temporaries(out)
+        sim = Simulation(scene, frame_start=first)
+        writer = CacheWriter(out, scene, first, last, arch_name)
+        if manifest is not None and manifest["last_frame"] is not None:
+            _resume(writer, sim, manifest, out)
+            report.message(f"resuming after frame {sim.frame}")
+        else:
+            free_cache(out)
+            _write(writer, sim, sim.initial_stats(), 0.0)
+            report.frame(first, 0, 0)
+
         while sim.frame < last:
             if stop:
                 report.message(f"stopped after frame {sim.frame}; continue with --resume")
@@ -242,6 +239,22 @@ def bake(scene: Scene, out: str | Path, frames: tuple[int, int] | None = None, a
             report.frame(sim.frame, frame_stats.substeps, 1)
     report.emit(event="done", frame=sim.frame)
     return EXIT_OK
+
+
+def _resume(writer: CacheWriter, sim, manifest: dict, out: Path) -> None:
+    """Load the checkpoint and adopt the finished frames. The checkpoint is written just
+    before the manifest, so it may be one frame ahead of it: that frame's files are
+    complete (they were written first) and are kept."""
+    try:
+        sim.restore((out / CHECKPOINT_NAME).read_bytes())
+    except (OSError, ValueError, KeyError) as exc:
+        raise BakeError(f"cannot resume: the checkpoint in {out} is unreadable ({exc})") from None
+    last = manifest["last_frame"]
+    ahead = sim.frame == last + 1 and layer_path(out, "particles", sim.frame).is_file()
+    if sim.frame != last and not ahead:
+        raise BakeError(f"cannot resume: the checkpoint in {out} is for frame {sim.frame}, "
+                        f"the manifest's last frame is {last}; bake again without --resume")
+    writer.adopt(manifest, read_stats(out), sim.frame)
 
 
 def _write(writer: CacheWriter, sim, frame_stats, wall_seconds: float) -> None:

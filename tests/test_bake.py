@@ -320,9 +320,6 @@ def test_stop_by_signal_then_resume(tmp_path, signum):
     assert_complete(out, scene)
 
 
-@pytest.mark.xfail(strict=True, reason="bake.py installs the SIGINT/SIGTERM handlers only after frame 1 "
-                   "is written: a signal during start-up (Taichi init, kernel compilation, the first "
-                   "frame) kills the process (-15) instead of exiting 130")
 def test_stop_during_startup_exits_130(tmp_path):
     scene = write_scene(tmp_path)
     out = tmp_path / "cache"
@@ -357,10 +354,6 @@ def test_resume_extends_the_frame_range(baked, tmp_path):
     assert_complete(out, scene, 1, FRAMES + 2)
 
 
-@pytest.mark.xfail(strict=True, reason="a crash after the checkpoint of frame K+1 is written but before "
-                   "the manifest commits it: --resume restores the checkpoint (frame K+1) but keeps the "
-                   "manifest's files and stats of frame K, so frame K+1's stats row and its file in "
-                   "manifest['files'] are lost")
 def test_resume_after_crash_between_checkpoint_and_manifest(tmp_path):
     scene = write_scene(tmp_path)
     out = tmp_path / "cache"
