@@ -1,12 +1,15 @@
 """Render one cached frame of a simcore bake to a PNG with Blender (bpy) and Cycles on the CPU.
 
     python scenes/render_preview.py CACHE_DIR --frame N --output out.png \
-        [--resolution 640x360] [--samples 16]
+        [--resolution 640x360] [--samples 16] [--no-colliders] [--save-blend scene.blend]
 
 The particles of ``particles/particles_NNNN.ply`` become spheres of their ``radius``
 attribute (Geometry Nodes point cloud), water-blue brightening with speed, above a floor at
 the domain's bottom and inside the domain's wireframe box, seen in a 3/4 view from -Y.
-Blender-side code: reads the manifest with ``json`` and never imports simcore or taichi.
+The ``[[colliders]]`` of the scene file named in the manifest are drawn as solid grey
+objects, posed at the rendered frame (a missing or unreadable scene file only warns).
+Blender-side code: reads the manifest with ``json`` and the scene with ``tomllib``, and
+never imports simcore or taichi.
 """
 
 from __future__ import annotations
@@ -16,10 +19,20 @@ import json
 import math
 import sys
 import time
+import tomllib
 from pathlib import Path
 
 FORMAT_NAME = "simcore-cache"
 PARTICLE_PATTERN = "particles/particles_{frame:04d}.ply"
+COLLIDER_GREY = (0.42, 0.42, 0.42)
+CUBE_FACES = [(0, 1, 3, 2), (4, 6, 7, 5), (0, 4, 5, 1), (2, 3, 7, 6), (0, 2, 6, 4), (1, 5, 7, 3)]
+TRANSFORM = (("location", (0.0, 0.0, 0.0)), ("rotation_euler", (0.0, 0.0, 0.0)), ("scale", (1.0, 1.0, 1.0)))
+# Blender's importers, told not to convert axes: the scene's mesh coordinates are used as-is
+MESH_IMPORTERS = {
+    ".obj": ("obj_import", {"forward_axis": "Y", "up_axis": "Z", "use_split_objects": False}),
+    ".ply": ("ply_import", {"forward_axis": "Y", "up_axis": "Z"}),
+    ".stl": ("stl_import", {"forward_axis": "Y", "up_axis": "Z"}),
+}
 
 
 class PreviewError(Exception):
@@ -33,6 +46,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--output", type=Path, required=True, help="PNG file to write")
     parser.add_argument("--resolution", default="640x360", type=_resolution, help="WIDTHxHEIGHT")
     parser.add_argument("--samples", type=int, default=16, help="Cycles samples per pixel")
+    parser.add_argument("--no-colliders", action="store_true", help="do not draw the scene's colliders")
+    parser.add_argument("--save-blend", type=Path, metavar="PATH", help="also save the set-up scene as a .blend")
     args = parser.parse_args(argv)
     if args.samples < 1:
         parser.error("--samples must be at least 1")
@@ -82,6 +97,54 @@ def domain_bounds(manifest: dict) -> tuple[tuple[float, ...], tuple[float, ...]]
     if len(low) != 3 or len(high) != 3 or any(h <= l for l, h in zip(low, high)):
         raise PreviewError(f"bad domain bounds in the manifest: {low} .. {high}")
     return low, high
+
+
+def warn(message: str) -> None:
+    print(f"render_preview: warning: {message}", file=sys.stderr)
+
+
+def read_colliders(manifest: dict) -> tuple[list[dict], Path]:
+    """The ``[[colliders]]`` tables of the manifest's scene file and that file's folder.
+
+    Warns and returns no colliders when the scene file is not named, missing or unreadable.
+    """
+    try:
+        path = Path(manifest["scene"]["path"])
+    except (KeyError, TypeError):
+        warn("the manifest names no scene file (scene.path); drawing no colliders")
+        return [], Path()
+    try:
+        with open(path, "rb") as handle:
+            colliders = tomllib.load(handle).get("colliders", [])
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
+        reason = exc.strerror if isinstance(exc, OSError) and exc.strerror else str(exc).splitlines()[0]
+        warn(f"cannot read the scene file {path} ({reason}); drawing no colliders")
+        return [], Path()
+    if not isinstance(colliders, list) or not all(isinstance(c, dict) for c in colliders):
+        warn(f"{path}: colliders is not an array of tables; drawing no colliders")
+        return [], Path()
+    return colliders, path.parent
+
+
+def collider_pose(collider: dict, frame: float) -> list[tuple[float, ...]]:
+    """``[location, rotation_euler, scale]`` of ``collider`` at ``frame``.
+
+    Keyframes are interpolated linearly and held before the first and after the last; a key
+    without a transform key takes the collider's own.
+    """
+    own = [tuple(float(v) for v in collider.get(key, default)) for key, default in TRANSFORM]
+    names = [key for key, _ in TRANSFORM]
+    keys = [(float(k["frame"]), [tuple(float(v) for v in k.get(key, base)) for key, base in zip(names, own)])
+            for k in collider.get("keyframes", [])]
+    if not keys:
+        return own
+    if frame <= keys[0][0]:
+        return keys[0][1]
+    for (f0, pose0), (f1, pose1) in zip(keys, keys[1:]):
+        if frame <= f1:
+            t = (frame - f0) / (f1 - f0)
+            return [tuple(a + t * (b - a) for a, b in zip(v0, v1)) for v0, v1 in zip(pose0, pose1)]
+    return keys[-1][1]
 
 
 # --- Blender scene --------------------------------------------------------------------------
@@ -153,29 +216,37 @@ def points_modifier(bpy, obj, material) -> None:
     obj.modifiers.new("simcore_points", "NODES").node_group = group
 
 
-def add_object(bpy, name: str, vertices, faces, color, edges=()):
-    """Link a new mesh object with a plain diffuse material of ``color``."""
-    mesh = bpy.data.meshes.new(name)
-    mesh.from_pydata(vertices, list(edges), faces)
+def plain_material(bpy, name: str, color):
+    """A plain diffuse material of ``color``."""
     mat = bpy.data.materials.new(name)
     mat.node_tree.nodes["Principled BSDF"].inputs["Base Color"].default_value = (*color, 1.0)
-    mesh.materials.append(mat)
+    return mat
+
+
+def link_mesh(bpy, name: str, mesh, material):
+    """Link a new object of ``mesh``, with ``material``, into the scene."""
+    mesh.materials.append(material)
     obj = bpy.data.objects.new(name, mesh)
     bpy.context.scene.collection.objects.link(obj)
     return obj
 
 
+def add_object(bpy, name: str, vertices, faces, color, edges=()):
+    """Link a new mesh object with a plain diffuse material of ``color``."""
+    mesh = bpy.data.meshes.new(name)
+    mesh.from_pydata(vertices, list(edges), faces)
+    return link_mesh(bpy, name, mesh, plain_material(bpy, name, color))
+
+
 def build_stage(bpy, low, high) -> None:
     """Floor at the domain bottom, the domain box as a thin wireframe, sun and world."""
     size = max(h - l for l, h in zip(low, high))
-    (x0, y0, z0), (x1, y1, z1) = low, high
+    (x0, y0, z0), (x1, y1, _) = low, high
     pad = 2.0 * size
     add_object(bpy, "floor", [(x0 - pad, y0 - pad, z0), (x1 + pad, y0 - pad, z0),
                               (x1 + pad, y1 + pad, z0), (x0 - pad, y1 + pad, z0)],
                [(0, 1, 2, 3)], (0.55, 0.52, 0.48))
-    corners = [(x, y, z) for z in (z0, z1) for y in (y0, y1) for x in (x0, x1)]
-    cube_faces = [(0, 1, 3, 2), (4, 6, 7, 5), (0, 4, 5, 1), (2, 3, 7, 6), (0, 2, 6, 4), (1, 5, 7, 3)]
-    box = add_object(bpy, "domain", corners, cube_faces, (0.08, 0.08, 0.08))
+    box = add_object(bpy, "domain", box_corners(low, high), CUBE_FACES, (0.08, 0.08, 0.08))
     wire = box.modifiers.new("wire", "WIREFRAME")
     wire.thickness = 0.004 * size
     wire.use_even_offset = False
@@ -189,6 +260,81 @@ def build_stage(bpy, low, high) -> None:
     world.node_tree.nodes["Background"].inputs["Color"].default_value = (0.62, 0.72, 0.85, 1.0)
     world.node_tree.nodes["Background"].inputs["Strength"].default_value = 0.6
     bpy.context.scene.world = world
+
+
+def box_corners(low, high) -> list[tuple[float, float, float]]:
+    """The 8 corners of an axis-aligned box, in the order CUBE_FACES expects."""
+    return [(x, y, z) for z in (low[2], high[2]) for y in (low[1], high[1]) for x in (low[0], high[0])]
+
+
+def box_mesh(bpy, name: str, collider: dict):
+    """A box collider's cube, from its ``min``/``max`` corners."""
+    mesh = bpy.data.meshes.new(name)
+    mesh.from_pydata(box_corners(collider["min"], collider["max"]), [], CUBE_FACES)
+    return mesh
+
+
+def sphere_mesh(bpy, name: str, collider: dict):
+    """A sphere collider as a smooth-shaded UV sphere of its ``center`` and ``radius``."""
+    import bmesh
+    from mathutils import Matrix
+
+    bm = bmesh.new()
+    bmesh.ops.create_uvsphere(bm, u_segments=48, v_segments=24, radius=float(collider["radius"]),
+                              matrix=Matrix.Translation(collider["center"]))
+    mesh = bpy.data.meshes.new(name)
+    bm.to_mesh(mesh)
+    bm.free()
+    mesh.shade_smooth()
+    return mesh
+
+
+def import_mesh(bpy, name: str, path: Path):
+    """Import an OBJ/PLY/STL file with Blender's importer, coordinates unchanged; return its mesh."""
+    if path.suffix.lower() not in MESH_IMPORTERS:
+        raise ValueError(f"{path.name}: not an .obj, .ply or .stl file")
+    if not path.is_file():
+        raise ValueError(f"{path} not found")
+    operator, options = MESH_IMPORTERS[path.suffix.lower()]
+    try:
+        getattr(bpy.ops.wm, operator)(filepath=str(path), **options)
+    except RuntimeError as exc:
+        raise ValueError(f"Blender cannot import {path}: {str(exc).strip().splitlines()[-1]}") from None
+    imported = bpy.context.selected_objects
+    if len(imported) != 1 or imported[0].type != "MESH":
+        raise ValueError(f"{path} did not import as one mesh")
+    mesh = imported[0].data
+    bpy.data.objects.remove(imported[0])
+    mesh.name = name
+    mesh.materials.clear()
+    return mesh
+
+
+def collider_mesh(bpy, name: str, collider: dict, scene_dir: Path):
+    """The collider's shape as a mesh in its local frame."""
+    shape = collider.get("shape")
+    if shape == "box":
+        return box_mesh(bpy, name, collider)
+    if shape == "sphere":
+        return sphere_mesh(bpy, name, collider)
+    if shape == "mesh":
+        return import_mesh(bpy, name, scene_dir / collider["path"])
+    raise ValueError(f"unknown shape {shape!r}")
+
+
+def add_colliders(bpy, colliders: list[dict], scene_dir: Path, frame: float) -> None:
+    """One solid grey object per collider, posed at ``frame``; a broken entry is skipped with a warning."""
+    material = plain_material(bpy, "simcore_collider", COLLIDER_GREY)
+    for index, collider in enumerate(colliders):
+        name = f"collider_{index}"
+        try:
+            pose = collider_pose(collider, frame)
+            mesh = collider_mesh(bpy, name, collider, scene_dir)
+        except (KeyError, IndexError, TypeError, ValueError) as exc:
+            warn(f"colliders[{index}] not drawn: {'missing key ' if isinstance(exc, KeyError) else ''}{exc}")
+            continue
+        obj = link_mesh(bpy, name, mesh, material)
+        obj.location, obj.rotation_euler, obj.scale = pose
 
 
 def add_camera(bpy, low, high, aspect: float) -> None:
@@ -250,9 +396,14 @@ def render_preview(args: argparse.Namespace) -> Path:
         bpy.context.scene.collection.objects.link(particles)
     points_modifier(bpy, particles, water_material(bpy))
     build_stage(bpy, low, high)
+    if not args.no_colliders:
+        add_colliders(bpy, *read_colliders(manifest), frame)
     add_camera(bpy, low, high, args.resolution[0] / args.resolution[1])
     configure_render(bpy, output, args.resolution, args.samples)
     bpy.context.scene.frame_set(frame)
+    if args.save_blend:
+        args.save_blend.parent.mkdir(parents=True, exist_ok=True)
+        bpy.ops.wm.save_as_mainfile(filepath=str(args.save_blend.resolve()), copy=True)
     bpy.ops.render.render(write_still=True)
     if not output.is_file():
         raise PreviewError(f"Blender did not write {output}")

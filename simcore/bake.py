@@ -18,8 +18,18 @@ from pathlib import Path
 
 from . import __version__
 from .io.atomic import atomic_write_bytes, remove_stale_temporaries
-from .io.manifest import (CHECKPOINT_NAME, LAYERS, STATS_NAME, WRITTEN_LAYERS, CacheError,
-                          layer_path, read_manifest, read_stats, write_manifest, write_stats)
+from .io.manifest import (
+    CHECKPOINT_NAME,
+    LAYERS,
+    STATS_NAME,
+    WRITTEN_LAYERS,
+    CacheError,
+    layer_path,
+    read_manifest,
+    read_stats,
+    write_manifest,
+    write_stats,
+)
 from .io.ply import write_particles
 from .scene import Scene
 

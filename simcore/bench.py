@@ -6,7 +6,6 @@ The first frame (kernel compilation) is excluded from the figures.
 """
 
 import argparse
-import math
 import tempfile
 import time
 from pathlib import Path

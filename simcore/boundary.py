@@ -10,7 +10,7 @@ import numpy as np
 import taichi as ti
 
 from .shapes import ColliderGeometry, velocity_matrix
-from .state import AIR, FLUID, NEIGHBOURS, SOLID, Box, MacGrid, face_offset
+from .state import AIR, FLUID, NEIGHBOURS, SOLID, Box, MacGrid
 
 BOX, SPHERE, MESH = 0, 1, 2
 KINDS = {"box": BOX, "sphere": SPHERE, "mesh": MESH}
@@ -82,8 +82,8 @@ def _rasterize_walls(grid: ti.template(), mu: ti.f32):
 
 
 @ti.func
-def collider_sdf(kind: ti.template(), values: ti.template(), to_local, p0, p1, h, scale, x):
-    """World-space signed distance of one collider at x. p0/p1: box centre/half extents,
+def shape_sdf(kind: ti.template(), values: ti.template(), to_local, p0, p1, h, scale, x):
+    """World-space signed distance of one shape at x. p0/p1: box centre/half extents,
     sphere centre/radius, or mesh lattice origin; ``scale`` maps local distances to world."""
     q = (to_local @ ti.math.vec4(x, 1.0)).xyz
     d = 0.0
@@ -103,7 +103,7 @@ def _rasterize_collider(grid: ti.template(), kind: ti.template(), values: ti.tem
     """Union (min) of one collider into the cell-centred phi, with its velocity and mu."""
     for I in ti.grouped(grid.solid_phi):
         x = cell_center(grid, I)
-        d = collider_sdf(kind, values, to_local, p0, p1, h, scale, x)
+        d = shape_sdf(kind, values, to_local, p0, p1, h, scale, x)
         if d < grid.solid_phi[I]:
             grid.solid_phi[I] = d
             grid.solid_v[I] = (vel @ ti.math.vec4(x, 1.0)).xyz
@@ -118,21 +118,21 @@ def _project_out_of_collider(particles: ti.template(), kind: ti.template(), valu
     the SDF gradient and lose the velocity component into it, relative to the solid."""
     for p in range(particles.count[None]):
         x = particles.x[p]
-        phi = collider_sdf(kind, values, to_local, p0, p1, h, scale, x)
+        phi = shape_sdf(kind, values, to_local, p0, p1, h, scale, x)
         for _ in range(3):  # a few Newton steps: one is exact for planes, corners need more
             if phi < margin:
                 n = ti.math.vec3(0.0)
                 for a in ti.static(range(3)):
                     e = ti.Vector.unit(3, a, ti.f32) * (0.5 * margin)
-                    n[a] = collider_sdf(kind, values, to_local, p0, p1, h, scale, x + e) \
-                        - collider_sdf(kind, values, to_local, p0, p1, h, scale, x - e)
+                    n[a] = shape_sdf(kind, values, to_local, p0, p1, h, scale, x + e) \
+                        - shape_sdf(kind, values, to_local, p0, p1, h, scale, x - e)
                 n = n.normalized(1e-12)
                 x += (margin - phi) * n
                 rel = particles.v[p] - (vel @ ti.math.vec4(x, 1.0)).xyz
                 un = rel.dot(n)
                 if un < 0.0:
                     particles.v[p] -= un * n
-                phi = collider_sdf(kind, values, to_local, p0, p1, h, scale, x)
+                phi = shape_sdf(kind, values, to_local, p0, p1, h, scale, x)
         particles.x[p] = x
 
 
@@ -150,6 +150,35 @@ def _solid_normals(grid: ti.template()):
         grid.solid_n[I] = g.normalized(1e-12)
 
 
+class DeviceShape:
+    """A shape's SDF for the kernels: its kind, its mesh level set on the device (a tiny
+    stand-in for analytic shapes) and the pose-dependent arguments of ``shape_sdf``."""
+
+    def __init__(self, shape, level_set=None):
+        self.shape = shape
+        self.level_set = level_set
+        values = level_set.values if level_set is not None else np.zeros((2, 2, 2), np.float32)
+        self.values = ti.field(ti.f32, shape=values.shape)
+        self.values.from_numpy(values)
+
+    def arguments(self, matrix: np.ndarray, scale: float, velocity: np.ndarray | None = None):
+        """(kind, values, to_local, vel, p0, p1, h, scale) at world matrix ``matrix``;
+        ``velocity`` is the affine map x -> v(x) of the moving shape (zero if omitted)."""
+        shape = self.shape
+        p0 = p1 = (0.0, 0.0, 0.0)
+        h = 1.0
+        if shape.kind == "box":
+            lo, hi = np.asarray(shape.min), np.asarray(shape.max)
+            p0, p1 = tuple((lo + hi) / 2), tuple((hi - lo) / 2)
+        elif shape.kind == "sphere":
+            p0, p1 = shape.center, (shape.radius, 0.0, 0.0)
+        else:
+            p0, h = tuple(self.level_set.origin), self.level_set.h
+        vel = np.zeros((4, 4)) if velocity is None else velocity
+        return (KINDS[shape.kind], self.values, ti.math.mat4(np.linalg.inv(matrix).tolist()),
+                ti.math.mat4(vel.tolist()), ti.math.vec3(*p0), ti.math.vec3(*p1), h, float(scale))
+
+
 @ti.data_oriented
 class ColliderSet:
     """All colliders of a scene, rasterised onto one grid."""
@@ -159,14 +188,7 @@ class ColliderSet:
         self.wall_friction = float(wall_friction)
         self.fps = float(fps)
         self.geometry = [ColliderGeometry(c, grid.dx) for c in colliders]
-        self.level_sets = []
-        self._dummy = ti.field(ti.f32, shape=(2, 2, 2))
-        for geo in self.geometry:
-            field = self._dummy
-            if geo.level_set is not None:
-                field = ti.field(ti.f32, shape=geo.level_set.values.shape)
-                field.from_numpy(geo.level_set.values)
-            self.level_sets.append(field)
+        self.device = [DeviceShape(g.shape, g.level_set) for g in self.geometry]
         self.rasterized = False
         self._motion = (0.0, 0.0, 0.0)
 
@@ -174,23 +196,12 @@ class ColliderSet:
     def animated(self) -> bool:
         return any(g.animated for g in self.geometry)
 
-    def _arguments(self, geo: ColliderGeometry, values, frame_old: float, frame_new: float, dt: float):
-        """Kernel arguments of one collider at frame_new, moving since frame_old."""
+    def _arguments(self, i: int, frame_old: float, frame_new: float, dt: float):
+        """Kernel arguments of collider i at frame_new, moving since frame_old."""
+        geo = self.geometry[i]
         m_new = geo.matrix_at(frame_new)
-        vel = velocity_matrix(geo.matrix_at(frame_old), m_new, dt)
-        shape = geo.shape
-        scale = float(min(abs(s) for s in geo.transform_at(frame_new).scale))
-        p0 = p1 = (0.0, 0.0, 0.0)
-        h = 1.0
-        if shape.kind == "box":
-            lo, hi = np.asarray(shape.min), np.asarray(shape.max)
-            p0, p1 = tuple((lo + hi) / 2), tuple((hi - lo) / 2)
-        elif shape.kind == "sphere":
-            p0, p1 = shape.center, (shape.radius, 0.0, 0.0)
-        else:
-            p0, h = tuple(geo.level_set.origin), geo.level_set.h
-        return (KINDS[shape.kind], values, ti.math.mat4(np.linalg.inv(m_new).tolist()),
-                ti.math.mat4(vel.tolist()), ti.math.vec3(*p0), ti.math.vec3(*p1), h, scale)
+        scale = min(abs(s) for s in geo.transform_at(frame_new).scale)
+        return self.device[i].arguments(m_new, scale, velocity_matrix(geo.matrix_at(frame_old), m_new, dt))
 
     def update(self, frame_old: float, frame_new: float, dt: float) -> None:
         """Rasterise walls and colliders at ``frame_new``; velocities from the motion over dt."""
@@ -198,9 +209,8 @@ class ColliderSet:
         if self.rasterized and not self.animated:
             return
         _rasterize_walls(self.grid, self.wall_friction)
-        for geo, values in zip(self.geometry, self.level_sets):
-            _rasterize_collider(self.grid, *self._arguments(geo, values, frame_old, frame_new, dt),
-                                geo.friction)
+        for i, geo in enumerate(self.geometry):
+            _rasterize_collider(self.grid, *self._arguments(i, frame_old, frame_new, dt), geo.friction)
         _solid_normals(self.grid)
         self.rasterized = True
 
@@ -209,9 +219,8 @@ class ColliderSet:
         the domain walls."""
         frame_old, frame_new, dt = self._motion
         margin = 0.02 * self.grid.dx
-        for geo, values in zip(self.geometry, self.level_sets):
-            _project_out_of_collider(particles, *self._arguments(geo, values, frame_old, frame_new, dt),
-                                     margin)
+        for i in range(len(self.geometry)):
+            _project_out_of_collider(particles, *self._arguments(i, frame_old, frame_new, dt), margin)
         _clamp_to_walls(particles, self.grid, margin)
 
 

@@ -87,7 +87,8 @@ def _info(cache: str, as_json: bool) -> int:
         print(json.dumps(manifest, indent=2, sort_keys=True))
         return 0
     d = manifest["domain"]
-    print(f"{Path(cache)}: {manifest['format']} v{manifest['format_version']} by simcore {manifest['simcore_version']}")
+    print(f"{Path(cache)}: {manifest['format']} v{manifest['format_version']} "
+          f"by simcore {manifest['simcore_version']}")
     print(f"scene {manifest['scene']['name']!r} ({manifest['scene']['path']})")
     print(f"frames {manifest['frame_start']}-{manifest['frame_end']}, completed {manifest['frames_completed']}"
           f" (last {manifest['last_frame']}), {manifest['fps']:g} fps, arch {manifest['arch']}")

@@ -1,9 +1,11 @@
 """Emitters: fill shapes with particles, once (a one-shot fill) or every substep (inflow).
 
 Seeding is jittered-stratified: ``particles_per_cell = k^3`` puts one point in each of the
-k^3 sub-cells of every grid cell (uniform random points otherwise), keeping those inside the
-shape and outside every solid. An inflow emitter refills only the cells of its shape that
-hold no particle. The jitter is seeded by the emitter's index and the substep, so a bake is
+k^3 sub-cells of every grid cell (uniform random points otherwise, with k = 1), keeping those
+inside the shape and outside every solid. An inflow emitter refills exactly the sub-cells of
+its shape that no particle occupies, so it keeps its volume at the seeding density and its
+flux follows how fast the material leaves it; particles inside an active inflow take its
+velocity. The jitter is seeded by the emitter's index and the substep, so a bake is
 reproducible and a resumed bake continues the same sequence.
 """
 
@@ -12,8 +14,7 @@ import math
 import numpy as np
 import taichi as ti
 
-from .binning import cell_of
-from .boundary import solid_phi_at
+from .boundary import DeviceShape, shape_sdf, solid_phi_at
 from .scene import Emitter, Material
 from .shapes import local_sdf, matrix_world, mesh_level_set, world_bounds
 from .state import GRANULAR, LIQUID
@@ -42,14 +43,29 @@ class EmitterSource:
         if emitter.shape.kind == "mesh":
             scale = max(abs(s) for s in emitter.shape.transform.scale)
             self.level_set = mesh_level_set(emitter.shape, dx / scale / 2)
+        self.device = DeviceShape(emitter.shape, self.level_set)
         lo, hi = world_bounds(emitter.shape, self.matrix, self.level_set)
         origin = np.asarray(origin, float)
         self.cell_lo = np.clip(np.floor((lo - origin) / dx).astype(int), 0, np.array(shape) - 1)
         self.cell_hi = np.clip(np.ceil((hi - origin) / dx).astype(int), 1, np.array(shape))
         self.origin = origin
+        ppc = material.particles_per_cell
+        self.k = round(ppc ** (1.0 / 3.0)) if round(ppc ** (1.0 / 3.0)) ** 3 == ppc else 1
+        # Sub-cell occupancy over the emitter's cells (inflow only; a 1-cell stand-in otherwise).
+        self.sub_origin = ti.math.vec3(*(origin + self.cell_lo * dx))
+        self.sub_h = dx / self.k
+        occupancy_shape = tuple((self.cell_hi - self.cell_lo) * self.k) if emitter.continuous else (1, 1, 1)
+        self.occupied = ti.field(ti.i8, shape=occupancy_shape)
         self.mass = particle_mass(material, dx)
         self.radius = particle_radius(material, dx)
         self.phase = PHASE_OF_KIND[material.kind]
+
+    def constrain_velocity(self, particles) -> None:
+        """Particles inside an inflow take its velocity, so that its flux is |v| A whatever
+        else acts on them (gravity would otherwise drain it faster)."""
+        scale = min(abs(s) for s in self.emitter.shape.transform.scale)
+        _constrain_velocity(particles, *self.device.arguments(self.matrix, scale),
+                            ti.math.vec3(*self.emitter.velocity))
 
     def active(self, frame: float) -> bool:
         return self.emitter.start_frame <= frame <= self.emitter.end_frame
@@ -58,11 +74,10 @@ class EmitterSource:
         """Jittered sample points (float32, world) inside the shape, ``ppc`` per grid cell;
         ``seed`` (non-negative integers) picks the jitter."""
         rng = np.random.default_rng([self.index, *seed])
-        ppc = self.material.particles_per_cell
-        k = round(ppc ** (1.0 / 3.0))
+        ppc, k = self.material.particles_per_cell, self.k
         cells = np.stack(np.meshgrid(*[np.arange(a, b) for a, b in zip(self.cell_lo, self.cell_hi)],
                                      indexing="ij"), axis=-1).reshape(-1, 1, 3)
-        if k**3 == ppc:
+        if k > 1:
             sub = np.stack(np.meshgrid(*[np.arange(k)] * 3, indexing="ij"), axis=-1).reshape(1, -1, 3)
             local = (sub + rng.random((len(cells), ppc, 3))) / k
         else:
@@ -73,15 +88,34 @@ class EmitterSource:
         return points[inside].astype(np.float32)
 
 
+@ti.func
+def sub_cell(x, origin, h, shape):
+    s = ti.floor((x - origin) / h, ti.i32)
+    inside = 0 <= s[0] < shape[0] and 0 <= s[1] < shape[1] and 0 <= s[2] < shape[2]
+    return s, inside
+
+
+@ti.kernel
+def mark_occupied(particles: ti.template(), occupied: ti.template(), origin: ti.math.vec3, h: ti.f32):
+    """occupied[s] = 1 for every sub-cell s of the emitter that holds a particle."""
+    for I in ti.grouped(occupied):
+        occupied[I] = 0
+    for p in range(particles.count[None]):
+        s, inside = sub_cell(particles.x[p], origin, h, occupied.shape)
+        if inside:
+            occupied[s] = 1
+
+
 @ti.kernel
 def emission_mask(grid: ti.template(), points: ti.types.ndarray(), mask: ti.types.ndarray(),
-                  only_empty_cells: ti.i32):
-    """mask[i] = 1 where point i is outside every solid (and, for inflow, in an empty cell)."""
+                  occupied: ti.template(), origin: ti.math.vec3, h: ti.f32, inflow: ti.i32):
+    """mask[i] = 1 where point i is outside every solid (and, for inflow, its sub-cell is free)."""
     for i in range(points.shape[0]):
         x = ti.math.vec3(points[i, 0], points[i, 1], points[i, 2])
         ok = solid_phi_at(grid, x) > 0.0
-        if only_empty_cells:
-            ok = ok and grid.particle_count[cell_of(grid, x)] == 0
+        if inflow:
+            s, inside = sub_cell(x, origin, h, occupied.shape)
+            ok = ok and not (inside and occupied[s] == 1)
         mask[i] = 1 if ok else 0
 
 
@@ -101,3 +135,13 @@ def append_particles(particles: ti.template(), points: ti.types.ndarray(), veloc
         particles.id[p] = first_id + i
     particles.count[None] = start + points.shape[0]
 
+
+
+@ti.kernel
+def _constrain_velocity(particles: ti.template(), kind: ti.template(), values: ti.template(),
+                        to_local: ti.math.mat4, vel: ti.math.mat4, p0: ti.math.vec3, p1: ti.math.vec3,
+                        h: ti.f32, scale: ti.f32, velocity: ti.math.vec3):
+    for p in range(particles.count[None]):
+        if shape_sdf(kind, values, to_local, p0, p1, h, scale, particles.x[p]) < 0.0:
+            particles.v[p] = velocity
+            particles.c[p] = ti.math.mat3(0.0)

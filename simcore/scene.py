@@ -246,7 +246,8 @@ def _read_solver(t: _Table) -> SolverSettings:
 def _read_materials(top: _Table) -> dict[str, Material]:
     mats = top.table("materials", required=True)
     if not mats.data:
-        raise top.error("materials", "at least one material required", "one or more [materials.NAME] tables", "none")
+        raise top.error("materials", "at least one material required",
+                        "one or more [materials.NAME] tables", "none")
     materials = {}
     for name in mats.data:
         if not _NAME_RE.fullmatch(name):

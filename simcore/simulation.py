@@ -14,8 +14,7 @@ import taichi as ti
 
 from . import step, timestep
 from .boundary import ColliderSet
-from .binning import count_particles
-from .emitters import EmitterSource, append_particles, emission_mask
+from .emitters import EmitterSource, append_particles, emission_mask, mark_occupied
 from .pressure import PressureSolver
 from .profiling import PhaseTimers
 from .scene import Scene
@@ -87,12 +86,15 @@ class Simulation:
         grown.next_id = old.next_id
         self.state.particles = grown
 
-    def _emit(self, source: EmitterSource, seed: tuple, only_empty_cells: bool) -> None:
+    def _emit(self, source: EmitterSource, seed: tuple, inflow: bool) -> None:
         points = source.candidates(seed)
         if len(points) == 0:
             return
         mask = np.zeros(len(points), dtype=np.int32)
-        emission_mask(self.state.grid, points, mask, int(only_empty_cells))
+        if inflow:
+            mark_occupied(self.state.particles, source.occupied, source.sub_origin, source.sub_h)
+        emission_mask(self.state.grid, points, mask, source.occupied, source.sub_origin, source.sub_h,
+                      int(inflow))
         points = np.ascontiguousarray(points[mask == 1])
         if len(points) == 0:
             return
@@ -111,15 +113,14 @@ class Simulation:
             due = e.start_frame == frame or (
                 first and e.start_frame < frame and (not e.continuous or frame <= e.end_frame))
             if due:
-                self._emit(source, seed=(0, frame), only_empty_cells=False)
+                self._emit(source, seed=(0, frame), inflow=False)
 
     def emit_inflow(self, frame: float) -> None:
-        """Continuous emitters refill the empty cells of their shape."""
-        sources = [s for s in self.emitters if s.emitter.continuous and s.active(frame)]
-        if sources:
-            count_particles(self.state.particles, self.state.grid)
-        for source in sources:
-            self._emit(source, seed=(1, self.state.substep), only_empty_cells=True)
+        """Continuous emitters refill the free sub-cells of their shape."""
+        for source in self.emitters:
+            if source.emitter.continuous and source.active(frame):
+                self._emit(source, seed=(1, self.state.substep), inflow=True)
+                source.constrain_velocity(self.state.particles)
 
     # -- the frame loop -----------------------------------------------------------------
     def max_speed(self) -> float:

@@ -11,8 +11,8 @@ import textwrap
 import numpy as np
 import pytest
 
-from simcore.io import atomic, manifest as mf, ply
-from simcore.io import openvdb_shim
+from simcore.io import atomic, openvdb_shim, ply
+from simcore.io import manifest as mf
 
 FIELDS = ("vx", "vy", "vz", "radius", "mass", "moisture", "phase", "id")
 
@@ -102,7 +102,8 @@ def test_ply_reader_rejects_foreign_files(tmp_path):
     good = ply.particles_to_bytes(random_arrays(5))
     cases = {
         "ascii.ply": good.replace(b"binary_little_endian", b"ascii", 1),
-        "face.ply": good.replace(b"end_header\n", b"element face 0\nproperty list uchar int vertex_indices\nend_header\n"),
+        "face.ply": good.replace(
+            b"end_header\n", b"element face 0\nproperty list uchar int vertex_indices\nend_header\n"),
         "short.ply": good[:-1],
         "other.ply": good.replace(b"property float moisture", b"property float wetness"),
         "obj.ply": b"# not a ply\n",

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import importlib.util
+import json
 import struct
 import subprocess
 import sys
@@ -20,8 +21,11 @@ SCRIPT = Path(__file__).resolve().parents[1] / "scenes" / "render_preview.py"
 pytestmark = pytest.mark.skipif(importlib.util.find_spec("bpy") is None, reason="needs bpy (Blender as a module)")
 
 
-def make_cache(folder: Path, frame: int = 1, count: int = 300) -> Path:
-    """A manifest and one particle frame: a block of particles in the lower half of a 1 m box."""
+def make_cache(folder: Path, frame: int = 1, count: int = 300, scene: Path | None = None) -> Path:
+    """A manifest and one particle frame: a block of particles in the lower half of a 1 m box.
+
+    ``scene`` is the scene file the manifest names (none when not given).
+    """
     rng = np.random.default_rng(2)
     position = rng.uniform((0.2, 0.2, 0.02), (0.8, 0.8, 0.5), (count, 3))
     write_particles(mf.layer_path(folder, "particles", frame), {
@@ -37,8 +41,107 @@ def make_cache(folder: Path, frame: int = 1, count: int = 300) -> Path:
         "fps": 24.0, "frame_start": 1, "frame_end": frame, "frames_completed": frame, "last_frame": frame,
         "domain": {"min": [0, 0, 0], "max": [1, 1, 1], "dx": 0.05, "shape": [20, 20, 20]},
         "layers": {"particles": mf.LAYERS["particles"]},
+        **({"scene": {"name": scene.stem, "path": str(scene), "sha256": "0" * 64}} if scene else {}),
     })
     return folder
+
+
+SCENE_TOML = """
+[domain]
+min = [0, 0, 0]
+max = [1, 1, 1]
+
+[materials.water]
+kind = "liquid"
+
+[[emitters]]
+material = "water"
+shape = "box"
+min = [0.2, 0.2, 0.02]
+max = [0.8, 0.8, 0.5]
+
+# scaled first (x: 0.2..0.6), then turned 90 degrees about Z, then moved
+[[colliders]]
+shape = "box"
+min = [0.1, 0.1, 0.0]
+max = [0.3, 0.3, 0.2]
+location = [0.8, 0.2, 0.0]
+rotation_euler = [0.0, 0.0, 1.5707963267948966]
+scale = [2.0, 1.0, 1.0]
+
+# moves and grows from frame 1 to 5: at frame 3 centred at (0.4, 0.5, 0.7), radius 0.15
+[[colliders]]
+shape = "sphere"
+center = [0.0, 0.0, 0.0]
+radius = 0.1
+
+[[colliders.keyframes]]
+frame = 1
+location = [0.2, 0.5, 0.5]
+
+[[colliders.keyframes]]
+frame = 5
+location = [0.6, 0.5, 0.9]
+scale = [2.0, 2.0, 2.0]
+
+# an OBJ from the scene's folder, taken with its coordinates as they are (Z up)
+[[colliders]]
+shape = "mesh"
+path = "assets/wedge.obj"
+location = [0.0, 0.0, 0.1]
+"""
+
+WEDGE_OBJ = """v 0.1 0.6 0.0
+v 0.3 0.6 0.0
+v 0.1 0.9 0.0
+v 0.1 0.6 0.4
+f 1 3 2
+f 1 2 4
+f 1 4 3
+f 2 3 4
+"""
+
+EXPECTED_BOUNDS = {  # world-space (min, max) of the colliders at frame 3
+    "collider_0": ((0.5, 0.4, 0.0), (0.7, 0.8, 0.2)),
+    "collider_1": ((0.25, 0.35, 0.55), (0.55, 0.65, 0.85)),
+    "collider_2": ((0.1, 0.6, 0.1), (0.3, 0.9, 0.5)),
+}
+
+BOUNDS_SCRIPT = """
+import json, sys
+import bpy
+from mathutils import Vector
+bpy.ops.wm.open_mainfile(filepath=sys.argv[1])
+bounds = {}
+for obj in bpy.data.objects:
+    if obj.name.startswith("collider_"):
+        assert obj.type == "MESH" and len(obj.data.polygons) > 0 and not obj.hide_render, obj.name
+        assert [m.name for m in obj.data.materials] == ["simcore_collider"], obj.name
+        points = [obj.matrix_world @ Vector(corner) for corner in obj.bound_box]
+        bounds[obj.name] = [[min(p[i] for p in points) for i in range(3)],
+                            [max(p[i] for p in points) for i in range(3)]]
+print("BOUNDS=" + json.dumps(bounds))
+"""
+
+
+def make_scene(folder: Path) -> Path:
+    (folder / "assets").mkdir(parents=True)
+    (folder / "assets" / "wedge.obj").write_text(WEDGE_OBJ)
+    path = folder / "scene.toml"
+    path.write_text(SCENE_TOML)
+    return path
+
+
+def collider_bounds(blend: Path) -> dict:
+    """The world-space bounds of the ``collider_*`` objects in ``blend`` (bpy in a subprocess).
+
+    Also checks that each is a rendered mesh with faces and the grey collider material.
+    """
+    proc = subprocess.run([sys.executable, "-c", BOUNDS_SCRIPT, str(blend)], capture_output=True, text=True,
+                          timeout=120)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    line = next(line for line in proc.stdout.splitlines() if line.startswith("BOUNDS="))
+    return json.loads(line.removeprefix("BOUNDS="))
 
 
 def read_png(path: Path) -> np.ndarray:
@@ -104,3 +207,35 @@ def test_render_preview_reports_missing_inputs(tmp_path, frame, message):
     assert proc.returncode == 1
     assert message in proc.stderr and "Traceback" not in proc.stderr
     assert not (tmp_path / "x.png").exists()
+
+
+def test_render_preview_draws_the_scene_colliders(tmp_path):
+    cache = make_cache(tmp_path / "cache", frame=3, scene=make_scene(tmp_path / "scene"))
+    output, blend = tmp_path / "preview.png", tmp_path / "preview.blend"
+    proc = run_preview(str(cache), "--frame", "3", "--output", str(output), "--resolution", "160x90",
+                       "--samples", "4", "--save-blend", str(blend))
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert "warning" not in proc.stderr
+    bounds = collider_bounds(blend)
+    assert sorted(bounds) == sorted(EXPECTED_BOUNDS)
+    for name, expected in EXPECTED_BOUNDS.items():
+        np.testing.assert_allclose(bounds[name], expected, atol=1e-4, err_msg=name)
+    assert read_png(output).shape[:2] == (90, 160)
+
+
+def test_render_preview_without_colliders(tmp_path):
+    cache = make_cache(tmp_path / "cache", scene=make_scene(tmp_path / "scene"))
+    blend = tmp_path / "preview.blend"
+    proc = run_preview(str(cache), "--output", str(tmp_path / "x.png"), "--resolution", "32x18", "--samples", "1",
+                       "--no-colliders", "--save-blend", str(blend))
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert collider_bounds(blend) == {}
+
+
+def test_render_preview_warns_about_a_missing_scene_file(tmp_path):
+    cache = make_cache(tmp_path / "cache", scene=tmp_path / "gone.toml")
+    proc = run_preview(str(cache), "--output", str(tmp_path / "x.png"), "--resolution", "32x18", "--samples", "1")
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    warnings = [line for line in proc.stderr.splitlines() if "render_preview: warning" in line]
+    assert len(warnings) == 1 and "gone.toml" in warnings[0] and "Traceback" not in proc.stderr
+    assert (tmp_path / "x.png").is_file()

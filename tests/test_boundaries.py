@@ -1,0 +1,199 @@
+"""Colliders, emitters and frictional walls: moving and mesh SDFs, inflow, Eq. 22."""
+
+import textwrap
+
+import numpy as np
+import pytest
+
+from simcore.device import init_taichi
+from simcore.scene import load_scene
+
+CUBE_OBJ = """\
+v -0.5 -0.5 -0.5
+v 0.5 -0.5 -0.5
+v 0.5 0.5 -0.5
+v -0.5 0.5 -0.5
+v -0.5 -0.5 0.5
+v 0.5 -0.5 0.5
+v 0.5 0.5 0.5
+v -0.5 0.5 0.5
+f 1 4 3 2
+f 5 6 7 8
+f 1 2 6 5
+f 2 3 7 6
+f 3 4 8 7
+f 4 1 5 8
+"""
+
+BASE = """
+[scene]
+name = "boundaries"
+fps = 24
+frames = 48
+gravity = {gravity}
+
+[domain]
+min = [0.0, 0.0, 0.0]
+max = [1.0, 1.0, 1.0]
+resolution = 16
+wall_friction = {wall_friction}
+
+[materials.water]
+kind = "liquid"
+"""
+
+
+@pytest.fixture(scope="module")
+def Simulation():
+    init_taichi("cpu")
+    from simcore.simulation import Simulation
+
+    return Simulation
+
+
+def scene(tmp_path, body: str, wall_friction: float = 0.0, name: str = "scene.toml",
+          gravity: str = "[0.0, 0.0, -9.81]"):
+    path = tmp_path / name
+    path.write_text(BASE.format(wall_friction=wall_friction, gravity=gravity) + textwrap.dedent(body))
+    return load_scene(path)
+
+
+def box_sdf(points, center, half):
+    d = np.abs(points - np.asarray(center)) - np.asarray(half)
+    return np.linalg.norm(np.maximum(d, 0), axis=1) + np.minimum(d.max(axis=1), 0)
+
+
+def test_moving_sphere_pushes_water_and_stays_empty(tmp_path, Simulation):
+    """A keyframed sphere sweeps through a pool: no particle is ever inside it, and the
+    water just ahead of it is pushed along (its velocity enters the boundary condition)."""
+    sim = Simulation(scene(tmp_path, """
+        [[emitters]]
+        material = "water"
+        shape = "box"
+        min = [0.0, 0.0, 0.0]
+        max = [1.0, 1.0, 0.5]
+
+        [[colliders]]
+        shape = "sphere"
+        center = [0.0, 0.0, 0.0]
+        radius = 0.15
+        [[colliders.keyframes]]
+        frame = 1
+        location = [0.2, 0.5, 0.3]
+        [[colliders.keyframes]]
+        frame = 13
+        location = [0.8, 0.5, 0.3]
+        """))
+    dx = sim.dx
+    for frame in range(2, 14):
+        sim.advance_frame()
+        a = sim.particle_arrays()
+        center = np.array([0.2 + 0.6 * (frame - 1) / 12, 0.5, 0.3])
+        assert np.linalg.norm(a["position"] - center, axis=1).min() > 0.15 - 0.05 * dx
+        if frame == 7:  # the sphere moves at 0.6 m / 0.5 s = 1.2 m/s
+            r = a["position"] - center
+            ahead = ((r[:, 0] > 0.15) & (r[:, 0] < 0.15 + 2 * dx)
+                     & (np.abs(r[:, 1]) < 0.1) & (np.abs(r[:, 2]) < 0.1))
+            assert ahead.sum() > 10
+            assert a["velocity"][ahead, 0].mean() > 0.4
+
+
+def test_mesh_collider_through_openvdb(tmp_path, Simulation):
+    """A mesh cube (OBJ, made a level set by OpenVDB) placed, scaled and rotated in the
+    water's way: the water never enters it."""
+    (tmp_path / "cube.obj").write_text(CUBE_OBJ)
+    sim = Simulation(scene(tmp_path, """
+        [[emitters]]
+        material = "water"
+        shape = "box"
+        min = [0.0, 0.0, 0.5]
+        max = [1.0, 1.0, 0.8]
+
+        [[colliders]]
+        shape = "mesh"
+        path = "cube.obj"
+        location = [0.5, 0.5, 0.2]
+        rotation_euler = [0.0, 0.0, 0.7853981634]
+        scale = [0.4, 0.4, 0.4]
+        """))
+    c, s = np.cos(np.pi / 4), np.sin(np.pi / 4)
+    rot = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
+    for _ in range(12):
+        sim.advance_frame()
+        x = sim.particle_arrays()["position"]
+        local = (x - [0.5, 0.5, 0.2]) @ rot  # into the cube's frame (R^T x)
+        assert box_sdf(local, [0, 0, 0], [0.2, 0.2, 0.2]).min() > -0.1 * sim.dx
+    # The water came down around the cube and rests on the floor beside it.
+    assert x[:, 2].min() < 0.1
+
+
+def test_mesh_emitter_fills_its_volume(tmp_path, Simulation):
+    """A mesh emitter fills its inside: particles * (dx^3 / ppc) is the mesh's volume."""
+    (tmp_path / "cube.obj").write_text(CUBE_OBJ)
+    sim = Simulation(scene(tmp_path, """
+        [[emitters]]
+        material = "water"
+        shape = "mesh"
+        path = "cube.obj"
+        location = [0.5, 0.5, 0.5]
+        scale = [0.5, 0.3, 0.4]
+        """))
+    a = sim.particle_arrays()
+    volume = len(a["id"]) * sim.dx**3 / 8
+    assert volume == pytest.approx(0.5 * 0.3 * 0.4, rel=0.05)
+    local = a["position"] - 0.5
+    assert box_sdf(local, [0, 0, 0], [0.25, 0.15, 0.2]).max() < 1e-6
+    assert a["mass"].sum() == pytest.approx(1000.0 * 0.5 * 0.3 * 0.4, rel=0.05)
+
+
+def test_continuous_inflow_rate_and_stop(tmp_path, Simulation):
+    """Without gravity, an inflow at 1 m/s through a 0.25 x 0.25 m box adds ppc |v| A / dx^3
+    particles per second while it is active (frames 1-12), and none after."""
+    sim = Simulation(scene(tmp_path, gravity="[0.0, 0.0, 0.0]", body="""
+        [[emitters]]
+        material = "water"
+        shape = "box"
+        min = [0.0, 0.375, 0.375]
+        max = [0.125, 0.625, 0.625]
+        velocity = [1.0, 0.0, 0.0]
+        start_frame = 1
+        end_frame = 12
+        """, name="inflow.toml"))
+    dx = sim.dx
+    n0 = sim.state.particles.n
+    for _ in range(11):  # to frame 12: 11/24 s of inflow
+        sim.advance_frame()
+    n12 = sim.state.particles.n
+    rate = (n12 - n0) / (11 / 24)
+    expected = 8 * 1.0 * 0.25 * 0.25 / dx**3
+    assert rate == pytest.approx(expected, rel=0.15)
+    for _ in range(6):
+        sim.advance_frame()
+    assert sim.state.particles.n == n12
+    ids = sim.particle_arrays()["id"]
+    assert len(np.unique(ids)) == len(ids)  # ids stay unique as the arrays grow
+
+
+def bottom_layer_speed(tmp_path, Simulation, mu: float) -> float:
+    sim = Simulation(scene(tmp_path, """
+        [[emitters]]
+        material = "water"
+        shape = "box"
+        min = [0.0, 0.0, 0.0]
+        max = [0.4, 1.0, 0.125]
+        velocity = [1.0, 0.0, 0.0]
+        """, wall_friction=mu, name=f"slab_{mu}.toml"))
+    for _ in range(6):  # 0.25 s
+        sim.advance_frame()
+    a = sim.particle_arrays()
+    bottom = a["position"][:, 2] < 1.0 * sim.dx
+    return float(a["velocity"][bottom, 0].mean())
+
+
+def test_wall_friction_eq22_slows_the_water_on_the_floor(tmp_path, Simulation):
+    """Eq. 22 on the floor: with mu = 1 the water touching the floor is held back by the
+    Coulomb limit mu |u.n|; with mu = 0 it keeps sliding."""
+    free = bottom_layer_speed(tmp_path, Simulation, 0.0)
+    held = bottom_layer_speed(tmp_path, Simulation, 1.0)
+    assert free > 0.5
+    assert held < 0.6 * free
