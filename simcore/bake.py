@@ -268,7 +268,8 @@ def _resume(writer: CacheWriter, sim, manifest: dict, out: Path) -> None:
 
 
 def _write(writer: CacheWriter, sim, frame_stats, wall_seconds: float) -> None:
-    arrays = sim.particle_arrays()
+    raw = sim.state.particles.to_numpy()
+    arrays = sim.particle_arrays(raw)
     counts, masses = sim.phase_totals(arrays)
     writer.write_frame(sim.frame, arrays, stats_row(frame_stats, counts, masses, wall_seconds),
-                       sim.checkpoint_bytes())
+                       sim.checkpoint_bytes(raw))

@@ -77,6 +77,7 @@ def run(args) -> int:
               f"{args.transfer}, arch {arch} ({device})")
         t0 = time.perf_counter()
         sim.advance_frame()
+        particles_to_bytes(sim.particle_arrays())
         print(f"warm-up frame (compiles kernels): {time.perf_counter() - t0:.2f} s")
         sim.timers.reset()
         substeps, io_seconds, iterations = 0, 0.0, 0
@@ -86,7 +87,7 @@ def run(args) -> int:
             substeps += stats.substeps
             iterations += stats.pressure_iterations
             t_io = time.perf_counter()
-            particles_to_bytes(sim.particle_arrays())
+            particles_to_bytes(sim.particle_arrays())  # download + encode, as a bake does
             io_seconds += time.perf_counter() - t_io
         wall = time.perf_counter() - t0
     phases = dict(sim.timers.seconds)

@@ -24,6 +24,8 @@ import taichi as ti
 
 from .state import AIR, FLUID, NEIGHBOURS, SOLID, Box, MacGrid
 
+SERIAL_BELOW_CELLS = 32768  # boxes smaller than this run single-threaded on the CPU
+
 
 @ti.func
 def label_at(label: ti.template(), I) -> ti.i8:
@@ -52,7 +54,7 @@ def stencil(label: ti.template(), x: ti.template(), I):
 @ti.data_oriented
 class PressureSolver:
     def __init__(self, shape: tuple[int, int, int], tolerance: float, max_iterations: int = 400,
-                 pre_smooth: int = 2, post_smooth: int = 2, bottom_smooth: int = 32):
+                 pre_smooth: int = 2, post_smooth: int = 2, bottom_smooth: int = 16):
         self.tolerance = float(tolerance)
         self.max_iterations = int(max_iterations)
         self.pre_smooth, self.post_smooth, self.bottom_smooth = pre_smooth, post_smooth, bottom_smooth
@@ -69,6 +71,7 @@ class PressureSolver:
         self.q = ti.field(ti.f32, shape=shape)  # A d
         self.acc = ti.field(ti.f64, shape=2)  # float64 reduction accumulators
         self.boxes = []
+        self.cpu = ti.lang.impl.current_cfg().arch in (ti.x64, ti.arm64)
         self.last_iterations = 0
         self.last_residual = 0.0
 
@@ -82,45 +85,53 @@ class PressureSolver:
             lo, hi = self.boxes[-1][:3], self.boxes[-1][3:]
             self.boxes.append(tuple(max(v // 2 - 1, 0) for v in lo) +
                               tuple(min((v - 1) // 2 + 2, m) for v, m in zip(hi, self.shapes[l])))
-            _coarsen_labels(self.label[l - 1], self.label[l], self.boxes[l])
+            _coarsen_labels(self.label[l - 1], self.label[l], self.boxes[l], self._serial(self.boxes[l]))
         b0, label = self.boxes[0], self.label[0]
-        b_norm2, r_norm2 = _residual(grid, label, self.s, self.r[0], self.acc, b0)
+        serial = self._serial(b0)
+        b_norm2, r_norm2 = _residual(grid, label, self.s, self.r[0], self.acc, b0, serial)
         target = (self.tolerance**2) * b_norm2
         iterations = 0
         if b_norm2 > 0.0 and r_norm2 > target:
             rz = self._v_cycle()
-            _copy(self.z[0], self.d, b0)
+            _copy(self.z[0], self.d, b0, serial)
             while iterations < self.max_iterations:
                 iterations += 1
-                alpha = rz / max(_apply_a(label, self.d, self.q, self.acc, b0), 1e-300)
-                r_norm2 = _cg_update(label, self.s, self.r[0], self.d, self.q, alpha, self.acc, b0)
+                alpha = rz / max(_apply_a(label, self.d, self.q, self.acc, b0, serial), 1e-300)
+                r_norm2 = _cg_update(label, self.s, self.r[0], self.d, self.q, alpha, self.acc, b0, serial)
                 if r_norm2 <= target:
                     break
                 rz_new = self._v_cycle()
-                _cg_direction(self.z[0], self.d, rz_new / rz, b0)
+                _cg_direction(self.z[0], self.d, rz_new / rz, b0, serial)
                 rz = rz_new
         self.last_iterations = iterations
         self.last_residual = math.sqrt(r_norm2 / b_norm2) if b_norm2 > 0.0 else 0.0
-        _subtract_gradient(grid, label, self.s, b0)
+        _subtract_gradient(grid, label, self.s, b0, serial)
         return iterations
+
+    def _serial(self, box) -> bool:
+        """Run a box's loops on one thread? On the CPU a parallel loop costs tens of
+        microseconds to dispatch, more than a small box takes to sweep serially."""
+        cells = (box[3] - box[0]) * (box[4] - box[1]) * (box[5] - box[2])
+        return self.cpu and cells < SERIAL_BELOW_CELLS
 
     def _v_cycle(self) -> float:
         """z[0] = M^-1 r[0] by one symmetric V-cycle; returns r[0] . z[0]."""
         top = len(self.shapes) - 1
         for l in range(top):
             _down(self.label[l], self.r[l], self.z[l], self.r[l + 1], self.boxes[l], self.boxes[l + 1],
-                  self.pre_smooth)
+                  self.pre_smooth, self._serial(self.boxes[l]))
         _bottom(self.label[top], self.r[top], self.z[top], self.boxes[top], self.bottom_smooth)
         for l in reversed(range(1, top)):
             _up(self.label[l], self.r[l], self.z[l], self.z[l + 1], self.boxes[l], self.post_smooth,
-                self.acc)
+                self.acc, self._serial(self.boxes[l]))
         return float(_up(self.label[0], self.r[0], self.z[0], self.z[1], self.boxes[0],
-                         self.post_smooth, self.acc))
+                         self.post_smooth, self.acc, self._serial(self.boxes[0])))
 
 
 # Each kernel loops over a box of cells: (i, j) in parallel, k serially (contiguous in memory).
 @ti.kernel
-def _coarsen_labels(fine: ti.template(), coarse: ti.template(), box: Box):
+def _coarsen_labels(fine: ti.template(), coarse: ti.template(), box: Box, serial: ti.template()):
+    ti.loop_config(serialize=serial)
     for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
         for k in range(box[2], box[5]):
             I = ti.Vector([i, j, k])
@@ -137,15 +148,17 @@ def _coarsen_labels(fine: ti.template(), coarse: ti.template(), box: Box):
 
 @ti.kernel
 def _residual(grid: ti.template(), label: ti.template(), s: ti.template(), r: ti.template(),
-              acc: ti.template(), box: Box) -> ti.math.vec2:
+              acc: ti.template(), box: Box, serial: ti.template()) -> ti.math.vec2:
     """r = b - A s with b = -div u on fluid cells; returns (|b|^2, |r|^2). Zeroes s elsewhere."""
     acc[0] = 0.0
     acc[1] = 0.0
+    ti.loop_config(serialize=serial)
     for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
         for k in range(box[2], box[5]):
             I = ti.Vector([i, j, k])
             if label[I] != FLUID:
                 s[I] = 0.0
+    ti.loop_config(serialize=serial)
     for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
         b2, r2 = ti.f64(0.0), ti.f64(0.0)  # per column, then one atomic add each
         for k in range(box[2], box[5]):
@@ -165,8 +178,9 @@ def _residual(grid: ti.template(), label: ti.template(), s: ti.template(), r: ti
 
 
 @ti.func
-def gauss_seidel(label: ti.template(), r: ti.template(), z: ti.template(), box, parity):
+def gauss_seidel(label: ti.template(), r: ti.template(), z: ti.template(), box, parity, serial: ti.template()):
     """One red-black Gauss-Seidel half sweep (cells with (i + j + k) % 2 == parity)."""
+    ti.loop_config(serialize=serial)
     for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
         k0 = box[2] + (i + j + box[2] + parity) % 2
         for h in range((box[5] - k0 + 1) // 2):
@@ -178,17 +192,20 @@ def gauss_seidel(label: ti.template(), r: ti.template(), z: ti.template(), box, 
 
 @ti.kernel
 def _down(label: ti.template(), r: ti.template(), z: ti.template(), r_coarse: ti.template(),
-          box: Box, box_coarse: Box, sweeps: ti.template()):
+          box: Box, box_coarse: Box, sweeps: ti.template(), serial: ti.template()):
     """Pre-smooth from z = 0 (red then black), then restrict the residual: r_H = 0.5 sum r_h."""
+    ti.loop_config(serialize=serial)
     for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
         for k in range(box[2], box[5]):
             z[i, j, k] = 0.0
     for _ in ti.static(range(sweeps)):
-        gauss_seidel(label, r, z, box, 0)
-        gauss_seidel(label, r, z, box, 1)
+        gauss_seidel(label, r, z, box, 0, serial)
+        gauss_seidel(label, r, z, box, 1, serial)
+    ti.loop_config(serialize=serial)
     for i, j in ti.ndrange((box_coarse[0], box_coarse[3]), (box_coarse[1], box_coarse[4])):
         for k in range(box_coarse[2], box_coarse[5]):
             r_coarse[i, j, k] = 0.0
+    ti.loop_config(serialize=serial)
     for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
         for k in range(box[2], box[5]):
             I = ti.Vector([i, j, k])
@@ -215,17 +232,19 @@ def _bottom(label: ti.template(), r: ti.template(), z: ti.template(), box: Box, 
 
 @ti.kernel
 def _up(label: ti.template(), r: ti.template(), z: ti.template(), z_coarse: ti.template(),
-        box: Box, sweeps: ti.template(), acc: ti.template()) -> ti.f64:
+        box: Box, sweeps: ti.template(), acc: ti.template(), serial: ti.template()) -> ti.f64:
     """Prolongate (z += z_H), post-smooth (black then red); returns r . z."""
+    ti.loop_config(serialize=serial)
     for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
         for k in range(box[2], box[5]):
             I = ti.Vector([i, j, k])
             if label[I] == FLUID:
                 z[I] += z_coarse[I // 2]
     for _ in ti.static(range(sweeps)):
-        gauss_seidel(label, r, z, box, 1)
-        gauss_seidel(label, r, z, box, 0)
+        gauss_seidel(label, r, z, box, 1, serial)
+        gauss_seidel(label, r, z, box, 0, serial)
     acc[0] = 0.0
+    ti.loop_config(serialize=serial)
     for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
         rz = ti.f64(0.0)
         for k in range(box[2], box[5]):
@@ -238,9 +257,10 @@ def _up(label: ti.template(), r: ti.template(), z: ti.template(), z_coarse: ti.t
 
 @ti.kernel
 def _apply_a(label: ti.template(), d: ti.template(), q: ti.template(), acc: ti.template(),
-             box: Box) -> ti.f64:
+             box: Box, serial: ti.template()) -> ti.f64:
     """q = A d; returns d . q."""
     acc[1] = 0.0
+    ti.loop_config(serialize=serial)
     for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
         dq = ti.f64(0.0)
         for k in range(box[2], box[5]):
@@ -256,9 +276,10 @@ def _apply_a(label: ti.template(), d: ti.template(), q: ti.template(), acc: ti.t
 
 @ti.kernel
 def _cg_update(label: ti.template(), s: ti.template(), r: ti.template(), d: ti.template(),
-               q: ti.template(), alpha: ti.f64, acc: ti.template(), box: Box) -> ti.f64:
+               q: ti.template(), alpha: ti.f64, acc: ti.template(), box: Box, serial: ti.template()) -> ti.f64:
     """s += alpha d; r -= alpha q; returns |r|^2."""
     acc[0] = 0.0
+    ti.loop_config(serialize=serial)
     for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
         r2 = ti.f64(0.0)
         for k in range(box[2], box[5]):
@@ -272,24 +293,28 @@ def _cg_update(label: ti.template(), s: ti.template(), r: ti.template(), d: ti.t
 
 
 @ti.kernel
-def _cg_direction(z: ti.template(), d: ti.template(), beta: ti.f64, box: Box):
+def _cg_direction(z: ti.template(), d: ti.template(), beta: ti.f64, box: Box, serial: ti.template()):
+    ti.loop_config(serialize=serial)
     for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
         for k in range(box[2], box[5]):
             d[i, j, k] = z[i, j, k] + ti.cast(beta, ti.f32) * d[i, j, k]
 
 
 @ti.kernel
-def _copy(src: ti.template(), dst: ti.template(), box: Box):
+def _copy(src: ti.template(), dst: ti.template(), box: Box, serial: ti.template()):
+    ti.loop_config(serialize=serial)
     for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
         for k in range(box[2], box[5]):
             dst[i, j, k] = src[i, j, k]
 
 
 @ti.kernel
-def _subtract_gradient(grid: ti.template(), label: ti.template(), s: ti.template(), box: Box):
+def _subtract_gradient(grid: ti.template(), label: ti.template(), s: ti.template(), box: Box,
+                       serial: ti.template()):
     """u_a -= s_i - s_{i - e_a} on faces between two non-solid cells next to fluid."""
     for a in ti.static(range(3)):
         e = ti.Vector.unit(3, a, ti.i32)
+        ti.loop_config(serialize=serial)
         for i, j in ti.ndrange((box[0], box[3] + e[0]), (box[1], box[4] + e[1])):
             for k in range(box[2], box[5] + e[2]):
                 I = ti.Vector([i, j, k])

@@ -156,9 +156,10 @@ class Simulation:
         return stats
 
     # -- output -------------------------------------------------------------------------
-    def particle_arrays(self) -> dict:
-        """The cache layer's arrays (simcore.io.ply.write_particles)."""
-        a = self.state.particles.to_numpy()
+    def particle_arrays(self, raw: dict | None = None) -> dict:
+        """The cache layer's arrays (simcore.io.ply.write_particles), from ``raw``
+        (Particles.to_numpy) when the caller already has it."""
+        a = raw if raw is not None else self.state.particles.to_numpy()
         return {"position": a["x"], "velocity": a["v"], "radius": a["radius"], "mass": a["mass"],
                 "moisture": a["moisture"], "phase": a["phase"], "id": a["id"]}
 
@@ -173,12 +174,13 @@ class Simulation:
         return counts, masses
 
     # -- checkpoint ---------------------------------------------------------------------
-    def checkpoint_bytes(self) -> bytes:
+    def checkpoint_bytes(self, raw: dict | None = None) -> bytes:
         p = self.state.particles
+        raw = raw if raw is not None else p.to_numpy()
         buf = io.BytesIO()
         np.savez(buf, version=CHECKPOINT_VERSION, frame=self.frame, time=self.state.time,
                  substep=self.state.substep, next_id=p.next_id, pressure=self.pressure.s.to_numpy(),
-                 **{f"particle_{k}": v for k, v in p.to_numpy().items()})
+                 **{f"particle_{k}": v for k, v in raw.items()})
         return buf.getvalue()
 
     def restore(self, data: bytes) -> None:

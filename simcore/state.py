@@ -9,6 +9,7 @@ velocity component along axis ``a`` lives on the faces normal to ``a``, at the c
 shifted by ``-dx/2`` along ``a``. ``face_offset(a)`` gives that offset in cell units.
 """
 
+import numpy as np
 import taichi as ti
 
 # Particle phases (the cache's ``phase`` property).
@@ -35,6 +36,10 @@ def face_offset(a: ti.template()) -> ti.math.vec3:
 class Particles:
     """Lagrangian particles. ``c[p]`` holds the APIC affine vectors c_a (row ``a``), Eq. 4-6."""
 
+    LAYOUT = {"x": ((3,), np.float32), "v": ((3,), np.float32), "c": ((3, 3), np.float32),
+              "mass": ((), np.float32), "radius": ((), np.float32), "moisture": ((), np.float32),
+              "phase": ((), np.uint8), "id": ((), np.int32)}
+
     def __init__(self, capacity: int):
         self.capacity = capacity
         self.count = ti.field(ti.i32, shape=())
@@ -57,12 +62,13 @@ class Particles:
         return int(self.count[None])
 
     def to_numpy(self) -> dict:
-        """Live particles as host arrays (the checkpoint and the cache read these)."""
+        """Live particles as host arrays (the checkpoint and the cache read these), copied
+        out by one kernel launch."""
         n = self.n
-        return {
-            name: getattr(self, name).to_numpy()[:n]
-            for name in ("x", "v", "c", "mass", "radius", "moisture", "phase", "id")
-        }
+        out = {name: np.empty((n, *shape), dtype) for name, (shape, dtype) in self.LAYOUT.items()}
+        if n:
+            _export(self, *out.values())
+        return out
 
     def from_numpy(self, arrays: dict) -> None:
         """Replace the live particles with ``arrays`` (as produced by :meth:`to_numpy`)."""
@@ -75,6 +81,23 @@ class Particles:
             full[:n] = values
             field.from_numpy(full)
         self.count[None] = n
+
+
+@ti.kernel
+def _export(particles: ti.template(), x: ti.types.ndarray(), v: ti.types.ndarray(), c: ti.types.ndarray(),
+            mass: ti.types.ndarray(), radius: ti.types.ndarray(), moisture: ti.types.ndarray(),
+            phase: ti.types.ndarray(), pid: ti.types.ndarray()):
+    for p in range(particles.count[None]):
+        for a in ti.static(range(3)):
+            x[p, a] = particles.x[p][a]
+            v[p, a] = particles.v[p][a]
+            for b in ti.static(range(3)):
+                c[p, a, b] = particles.c[p][a, b]
+        mass[p] = particles.mass[p]
+        radius[p] = particles.radius[p]
+        moisture[p] = particles.moisture[p]
+        phase[p] = particles.phase[p]
+        pid[p] = particles.id[p]
 
 
 @ti.data_oriented
