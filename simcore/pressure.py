@@ -25,6 +25,7 @@ import taichi as ti
 from .state import AIR, FLUID, NEIGHBOURS, SOLID, Box, MacGrid
 
 SERIAL_BELOW_CELLS = 32768  # boxes smaller than this run single-threaded on the CPU
+SELF_FLUID = 1 << 16  # stencil word flag: the cell itself is fluid
 
 
 @ti.func
@@ -37,18 +38,40 @@ def label_at(label: ti.template(), I) -> ti.i8:
 
 
 @ti.func
-def stencil(label: ti.template(), x: ti.template(), I):
-    """Diagonal (non-solid neighbours) and the sum of x over fluid neighbours of cell I."""
-    diag = 0.0
+def is_fluid(info: ti.template(), I) -> bool:
+    return (info[I] & SELF_FLUID) != 0
+
+
+@ti.func
+def stencil(info: ti.template(), x: ti.template(), I):
+    """Diagonal (non-solid neighbours) and the sum of x over the fluid neighbours of cell I,
+    from the cell's precomputed stencil word (no label reads, no bounds checks)."""
+    code = info[I]
     nsum = 0.0
     for k in ti.static(range(6)):
-        J = I + ti.Vector(NEIGHBOURS[k])
-        lab = label_at(label, J)
-        if lab != SOLID:
-            diag += 1.0
-        if lab == FLUID:
-            nsum += x[J]
-    return diag, nsum
+        if code & (1 << k):
+            nsum += x[I + ti.Vector(NEIGHBOURS[k])]
+    return ti.cast((code >> 8) & 7, ti.f32), nsum
+
+
+@ti.kernel
+def _stencil_info(label: ti.template(), info: ti.template(), box: Box, serial: ti.template()):
+    """Per cell: bit k = neighbour k is fluid, bits 8-10 = non-solid neighbours, SELF_FLUID."""
+    ti.loop_config(serialize=serial)
+    for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
+        for k in range(box[2], box[5]):
+            I = ti.Vector([i, j, k])
+            code = 0
+            if label[I] == FLUID:
+                diag = 0
+                for q in ti.static(range(6)):
+                    lab = label_at(label, I + ti.Vector(NEIGHBOURS[q]))
+                    if lab == FLUID:
+                        code |= 1 << q
+                    if lab != SOLID:
+                        diag += 1
+                code |= (diag << 8) | SELF_FLUID
+            info[I] = code
 
 
 @ti.data_oriented
@@ -64,6 +87,7 @@ class PressureSolver:
         self.shapes = shapes
         # Level 0 is the grid's own labels (set in project); coarse levels are ours.
         self.label = [None] + [ti.field(ti.i8, shape=s) for s in shapes[1:]]
+        self.info = [ti.field(ti.i32, shape=s) for s in shapes]  # stencil words (_stencil_info)
         self.r = [ti.field(ti.f32, shape=s) for s in shapes]
         self.z = [ti.field(ti.f32, shape=s) for s in shapes]
         self.s = ti.field(ti.f32, shape=shape)  # solution, kept between solves (warm start)
@@ -86,9 +110,11 @@ class PressureSolver:
             self.boxes.append(tuple(max(v // 2 - 1, 0) for v in lo) +
                               tuple(min((v - 1) // 2 + 2, m) for v, m in zip(hi, self.shapes[l])))
             _coarsen_labels(self.label[l - 1], self.label[l], self.boxes[l], self._serial(self.boxes[l]))
-        b0, label = self.boxes[0], self.label[0]
+        for l, box in enumerate(self.boxes):
+            _stencil_info(self.label[l], self.info[l], box, self._serial(box))
+        b0, info = self.boxes[0], self.info[0]
         serial = self._serial(b0)
-        b_norm2, r_norm2 = _residual(grid, label, self.s, self.r[0], self.acc, b0, serial)
+        b_norm2, r_norm2 = _residual(grid, info, self.s, self.r[0], self.acc, b0, serial)
         target = (self.tolerance**2) * b_norm2
         iterations = 0
         if b_norm2 > 0.0 and r_norm2 > target:
@@ -96,8 +122,8 @@ class PressureSolver:
             _copy(self.z[0], self.d, b0, serial)
             while iterations < self.max_iterations:
                 iterations += 1
-                alpha = rz / max(_apply_a(label, self.d, self.q, self.acc, b0, serial), 1e-300)
-                r_norm2 = _cg_update(label, self.s, self.r[0], self.d, self.q, alpha, self.acc, b0, serial)
+                alpha = rz / max(_apply_a(info, self.d, self.q, self.acc, b0, serial), 1e-300)
+                r_norm2 = _cg_update(info, self.s, self.r[0], self.d, self.q, alpha, self.acc, b0, serial)
                 if r_norm2 <= target:
                     break
                 rz_new = self._v_cycle()
@@ -105,7 +131,7 @@ class PressureSolver:
                 rz = rz_new
         self.last_iterations = iterations
         self.last_residual = math.sqrt(r_norm2 / b_norm2) if b_norm2 > 0.0 else 0.0
-        _subtract_gradient(grid, label, self.s, b0, serial)
+        _subtract_gradient(grid, self.label[0], self.s, b0, serial)
         return iterations
 
     def _serial(self, box) -> bool:
@@ -118,13 +144,13 @@ class PressureSolver:
         """z[0] = M^-1 r[0] by one symmetric V-cycle; returns r[0] . z[0]."""
         top = len(self.shapes) - 1
         for l in range(top):
-            _down(self.label[l], self.r[l], self.z[l], self.r[l + 1], self.boxes[l], self.boxes[l + 1],
+            _down(self.info[l], self.r[l], self.z[l], self.r[l + 1], self.boxes[l], self.boxes[l + 1],
                   self.pre_smooth, self._serial(self.boxes[l]))
-        _bottom(self.label[top], self.r[top], self.z[top], self.boxes[top], self.bottom_smooth)
+        _bottom(self.info[top], self.r[top], self.z[top], self.boxes[top], self.bottom_smooth)
         for l in reversed(range(1, top)):
-            _up(self.label[l], self.r[l], self.z[l], self.z[l + 1], self.boxes[l], self.post_smooth,
+            _up(self.info[l], self.r[l], self.z[l], self.z[l + 1], self.boxes[l], self.post_smooth,
                 self.acc, self._serial(self.boxes[l]))
-        return float(_up(self.label[0], self.r[0], self.z[0], self.z[1], self.boxes[0],
+        return float(_up(self.info[0], self.r[0], self.z[0], self.z[1], self.boxes[0],
                          self.post_smooth, self.acc, self._serial(self.boxes[0])))
 
 
@@ -147,7 +173,7 @@ def _coarsen_labels(fine: ti.template(), coarse: ti.template(), box: Box, serial
 
 
 @ti.kernel
-def _residual(grid: ti.template(), label: ti.template(), s: ti.template(), r: ti.template(),
+def _residual(grid: ti.template(), info: ti.template(), s: ti.template(), r: ti.template(),
               acc: ti.template(), box: Box, serial: ti.template()) -> ti.math.vec2:
     """r = b - A s with b = -div u on fluid cells; returns (|b|^2, |r|^2). Zeroes s elsewhere."""
     acc[0] = 0.0
@@ -156,7 +182,7 @@ def _residual(grid: ti.template(), label: ti.template(), s: ti.template(), r: ti
     for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
         for k in range(box[2], box[5]):
             I = ti.Vector([i, j, k])
-            if label[I] != FLUID:
+            if not is_fluid(info, I):
                 s[I] = 0.0
     ti.loop_config(serialize=serial)
     for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
@@ -164,58 +190,76 @@ def _residual(grid: ti.template(), label: ti.template(), s: ti.template(), r: ti
         for k in range(box[2], box[5]):
             I = ti.Vector([i, j, k])
             r[I] = 0.0
-            if label[I] == FLUID:
+            if is_fluid(info, I):
                 div = 0.0
                 for a in ti.static(range(3)):
                     div += grid.u[a][I + ti.Vector.unit(3, a, ti.i32)] - grid.u[a][I]
-                diag, nsum = stencil(label, s, I)
-                r[I] = -div - (diag * s[I] - nsum)
-                b2 += ti.cast(div, ti.f64) ** 2
-                r2 += ti.cast(r[I], ti.f64) ** 2
+                diag, nsum = stencil(info, s, I)
+                res = -div - (diag * s[I] - nsum)
+                r[I] = res
+                b2 += ti.cast(div, ti.f64) * ti.cast(div, ti.f64)
+                r2 += ti.cast(res, ti.f64) * ti.cast(res, ti.f64)
         acc[0] += b2
         acc[1] += r2
     return ti.math.vec2(acc[0], acc[1])
 
 
 @ti.func
-def gauss_seidel(label: ti.template(), r: ti.template(), z: ti.template(), box, parity, serial: ti.template()):
+def relax(info: ti.template(), r: ti.template(), z: ti.template(), I):
+    """Gauss-Seidel update of one fluid cell: z_i = (r_i + sum of fluid neighbours' z) / diag."""
+    diag, nsum = stencil(info, z, I)
+    z[I] = (r[I] + nsum) / diag
+
+
+@ti.func
+def gauss_seidel(info: ti.template(), r: ti.template(), z: ti.template(), box, parity, serial: ti.template()):
     """One red-black Gauss-Seidel half sweep (cells with (i + j + k) % 2 == parity)."""
     ti.loop_config(serialize=serial)
     for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
         k0 = box[2] + (i + j + box[2] + parity) % 2
         for h in range((box[5] - k0 + 1) // 2):
             I = ti.Vector([i, j, k0 + 2 * h])
-            if label[I] == FLUID:
-                diag, nsum = stencil(label, z, I)
-                z[I] = (r[I] + nsum) / diag
+            if is_fluid(info, I):
+                relax(info, r, z, I)
+
+
+@ti.func
+def in_box(I, box) -> bool:
+    return box[0] <= I[0] < box[3] and box[1] <= I[1] < box[4] and box[2] <= I[2] < box[5]
 
 
 @ti.kernel
-def _down(label: ti.template(), r: ti.template(), z: ti.template(), r_coarse: ti.template(),
+def _down(info: ti.template(), r: ti.template(), z: ti.template(), r_coarse: ti.template(),
           box: Box, box_coarse: Box, sweeps: ti.template(), serial: ti.template()):
-    """Pre-smooth from z = 0 (red then black), then restrict the residual: r_H = 0.5 sum r_h."""
+    """Pre-smooth from z = 0 (red then black), then restrict the residual, r_H = 0.5 sum r_h,
+    gathered per coarse cell (no atomics, no clearing pass)."""
     ti.loop_config(serialize=serial)
     for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
-        for k in range(box[2], box[5]):
-            z[i, j, k] = 0.0
-    for _ in ti.static(range(sweeps)):
-        gauss_seidel(label, r, z, box, 0, serial)
-        gauss_seidel(label, r, z, box, 1, serial)
+        for k in range(box[2], box[5]):  # the first red half sweep, from z = 0
+            I = ti.Vector([i, j, k])
+            z[I] = 0.0
+            if (i + j + k) % 2 == 0 and is_fluid(info, I):
+                z[I] = r[I] / ti.cast((info[I] >> 8) & 7, ti.f32)
+    gauss_seidel(info, r, z, box, 1, serial)
+    for _ in ti.static(range(sweeps - 1)):
+        gauss_seidel(info, r, z, box, 0, serial)
+        gauss_seidel(info, r, z, box, 1, serial)
     ti.loop_config(serialize=serial)
     for i, j in ti.ndrange((box_coarse[0], box_coarse[3]), (box_coarse[1], box_coarse[4])):
         for k in range(box_coarse[2], box_coarse[5]):
-            r_coarse[i, j, k] = 0.0
-    ti.loop_config(serialize=serial)
-    for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
-        for k in range(box[2], box[5]):
-            I = ti.Vector([i, j, k])
-            if label[I] == FLUID:
-                diag, nsum = stencil(label, z, I)
-                r_coarse[I // 2] += 0.5 * (r[I] - (diag * z[I] - nsum))
+            C = ti.Vector([i, j, k])
+            res = 0.0
+            for di, dj, dk in ti.static(ti.ndrange(2, 2, 2)):
+                I = 2 * C + ti.Vector([di, dj, dk])
+                if in_box(I, box):
+                    if is_fluid(info, I):
+                        diag, nsum = stencil(info, z, I)
+                        res += r[I] - (diag * z[I] - nsum)
+            r_coarse[C] = 0.5 * res
 
 
 @ti.kernel
-def _bottom(label: ti.template(), r: ti.template(), z: ti.template(), box: Box, sweeps: ti.i32):
+def _bottom(info: ti.template(), r: ti.template(), z: ti.template(), box: Box, sweeps: ti.i32):
     """Coarsest level: symmetric red-black Gauss-Seidel sweeps from z = 0 (serial; tiny)."""
     ti.loop_config(serialize=True)
     for it in range(2 * sweeps + 1):
@@ -223,40 +267,43 @@ def _bottom(label: ti.template(), r: ti.template(), z: ti.template(), box: Box, 
             I = ti.Vector([i, j, k])
             if it == 0:
                 z[I] = 0.0
-            elif label[I] == FLUID:
+            elif is_fluid(info, I):
                 colour = (it - 1) % 2 if it <= sweeps else it % 2  # red-black, then black-red
                 if (i + j + k) % 2 == colour:
-                    diag, nsum = stencil(label, z, I)
-                    z[I] = (r[I] + nsum) / diag
+                    relax(info, r, z, I)
 
 
 @ti.kernel
-def _up(label: ti.template(), r: ti.template(), z: ti.template(), z_coarse: ti.template(),
+def _up(info: ti.template(), r: ti.template(), z: ti.template(), z_coarse: ti.template(),
         box: Box, sweeps: ti.template(), acc: ti.template(), serial: ti.template()) -> ti.f64:
-    """Prolongate (z += z_H), post-smooth (black then red); returns r . z."""
+    """Prolongate (z += z_H), post-smooth (black then red); returns r . z, summed in the last
+    (red) half sweep: it writes red cells and reads black ones, which no longer change."""
     ti.loop_config(serialize=serial)
     for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
         for k in range(box[2], box[5]):
             I = ti.Vector([i, j, k])
-            if label[I] == FLUID:
+            if is_fluid(info, I):
                 z[I] += z_coarse[I // 2]
-    for _ in ti.static(range(sweeps)):
-        gauss_seidel(label, r, z, box, 1, serial)
-        gauss_seidel(label, r, z, box, 0, serial)
+    for _ in ti.static(range(sweeps - 1)):
+        gauss_seidel(info, r, z, box, 1, serial)
+        gauss_seidel(info, r, z, box, 0, serial)
+    gauss_seidel(info, r, z, box, 1, serial)
     acc[0] = 0.0
     ti.loop_config(serialize=serial)
     for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
         rz = ti.f64(0.0)
         for k in range(box[2], box[5]):
             I = ti.Vector([i, j, k])
-            if label[I] == FLUID:
+            if is_fluid(info, I):
+                if (i + j + k) % 2 == 0:
+                    relax(info, r, z, I)
                 rz += ti.cast(r[I], ti.f64) * ti.cast(z[I], ti.f64)
         acc[0] += rz
     return acc[0]
 
 
 @ti.kernel
-def _apply_a(label: ti.template(), d: ti.template(), q: ti.template(), acc: ti.template(),
+def _apply_a(info: ti.template(), d: ti.template(), q: ti.template(), acc: ti.template(),
              box: Box, serial: ti.template()) -> ti.f64:
     """q = A d; returns d . q."""
     acc[1] = 0.0
@@ -266,8 +313,8 @@ def _apply_a(label: ti.template(), d: ti.template(), q: ti.template(), acc: ti.t
         for k in range(box[2], box[5]):
             I = ti.Vector([i, j, k])
             q[I] = 0.0
-            if label[I] == FLUID:
-                diag, nsum = stencil(label, d, I)
+            if is_fluid(info, I):
+                diag, nsum = stencil(info, d, I)
                 q[I] = diag * d[I] - nsum
                 dq += ti.cast(d[I], ti.f64) * ti.cast(q[I], ti.f64)
         acc[1] += dq
@@ -275,29 +322,32 @@ def _apply_a(label: ti.template(), d: ti.template(), q: ti.template(), acc: ti.t
 
 
 @ti.kernel
-def _cg_update(label: ti.template(), s: ti.template(), r: ti.template(), d: ti.template(),
+def _cg_update(info: ti.template(), s: ti.template(), r: ti.template(), d: ti.template(),
                q: ti.template(), alpha: ti.f64, acc: ti.template(), box: Box, serial: ti.template()) -> ti.f64:
     """s += alpha d; r -= alpha q; returns |r|^2."""
     acc[0] = 0.0
+    a = ti.cast(alpha, ti.f32)
     ti.loop_config(serialize=serial)
     for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
         r2 = ti.f64(0.0)
         for k in range(box[2], box[5]):
             I = ti.Vector([i, j, k])
-            if label[I] == FLUID:
-                s[I] += ti.cast(alpha * d[I], ti.f32)
-                r[I] -= ti.cast(alpha * q[I], ti.f32)
-                r2 += ti.cast(r[I], ti.f64) ** 2
+            if is_fluid(info, I):
+                s[I] += a * d[I]
+                rr = ti.cast(r[I] - a * q[I], ti.f64)
+                r[I] = ti.cast(rr, ti.f32)
+                r2 += rr * rr
         acc[0] += r2
     return acc[0]
 
 
 @ti.kernel
 def _cg_direction(z: ti.template(), d: ti.template(), beta: ti.f64, box: Box, serial: ti.template()):
+    b = ti.cast(beta, ti.f32)
     ti.loop_config(serialize=serial)
     for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
         for k in range(box[2], box[5]):
-            d[i, j, k] = z[i, j, k] + ti.cast(beta, ti.f32) * d[i, j, k]
+            d[i, j, k] = z[i, j, k] + b * d[i, j, k]
 
 
 @ti.kernel

@@ -50,14 +50,15 @@ class Transfer:
     def p2g(self, particles: Particles, grid: MacGrid) -> None:
         """Eq. 3-4: face masses and momenta, normalised to velocities.
 
-        Particles are binned by cell first; a particle in cell c only touches faces within
-        one cell of c, so cells 3 apart never share a face and each of the 27 classes
-        ``c % 3`` scatters without atomics (and sets ``grid.particle_count``)."""
+        Particles are binned by cell first (which also sets ``grid.particle_count``). A
+        particle in cell c touches faces within one cell of c only, so 2x2x2 blocks of cells
+        two blocks apart never share a face: each of the 8 classes of blocks ``B % 2``
+        scatters in parallel without atomics."""
         for a in range(3):
             grid.u[a].fill(0.0)
             grid.m[a].fill(0.0)
         bin_particles(particles, grid)
-        for color in np.ndindex(3, 3, 3):
+        for color in np.ndindex(2, 2, 2):
             _p2g_cells(particles, grid, self.mode, ti.Vector(color))
         for a in range(3):
             _normalise(grid.u[a], grid.m[a], grid.u_p2g[a])
@@ -91,14 +92,16 @@ def scatter_particle(particles: ti.template(), grid: ti.template(), mode: ti.tem
 @ti.kernel
 def _p2g_cells(particles: ti.template(), grid: ti.template(), mode: ti.template(),
                color: ti.types.vector(3, ti.i32)):
-    """Scatter the particles of every cell c with c % 3 == color."""
+    """Scatter the particles of every 2x2x2 block of cells B with B % 2 == color."""
     n = grid.label.shape
-    for I in ti.grouped(ti.ndrange((n[0] + 2) // 3, (n[1] + 2) // 3, (n[2] + 2) // 3)):
-        cell = 3 * I + color
-        if cell[0] < n[0] and cell[1] < n[1] and cell[2] < n[2]:
-            start = grid.cell_start[flat(grid, cell)]
-            for k in range(start, start + grid.particle_count[cell]):
-                scatter_particle(particles, grid, mode, particles.sorted[k])
+    for I in ti.grouped(ti.ndrange((n[0] + 3) // 4, (n[1] + 3) // 4, (n[2] + 3) // 4)):
+        block = 2 * (2 * I + color)
+        for c in range(8):  # a dynamic loop: unrolling it would octuple the kernel's code
+            cell = block + ti.Vector([c // 4, (c // 2) % 2, c % 2])
+            if cell[0] < n[0] and cell[1] < n[1] and cell[2] < n[2]:
+                start = grid.cell_start[flat(grid, cell)]
+                for k in range(start, start + grid.particle_count[cell]):
+                    scatter_particle(particles, grid, mode, particles.sorted[k])
 
 
 @ti.kernel
