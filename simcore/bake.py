@@ -50,8 +50,8 @@ class Progress:
 
     def __init__(self, mode: str, first: int, last: int):
         self.mode, self.first, self.last = mode, first, last
-        self.start = time.perf_counter()
-        self.done = 0
+        self.tick = time.perf_counter()
+        self.durations: list[float] = []  # wall seconds of the frames simulated so far
 
     def emit(self, **event) -> None:
         if self.mode == "json":
@@ -63,11 +63,15 @@ class Progress:
         elif self.mode == "bar":
             print(text, file=sys.stderr, flush=True)
 
-    def frame(self, frame: int, substeps: int, simulated_frames: int) -> None:
-        self.done += simulated_frames
-        remaining = self.last - frame
-        per_frame = (time.perf_counter() - self.start) / max(self.done, 1)
-        eta = round(remaining * per_frame, 2) if self.done else None
+    def frame(self, frame: int, substeps: int, simulated: bool) -> None:
+        """Report a written frame; the ETA is from the last few frames, leaving out the first
+        one simulated (it compiles the kernels) once there are others."""
+        now = time.perf_counter()
+        if simulated:
+            self.durations.append(now - self.tick)
+        self.tick = now
+        recent = self.durations[1:][-5:] or self.durations
+        eta = round((self.last - frame) * sum(recent) / len(recent), 2) if recent else None
         if self.mode == "json":
             self.emit(event="frame", frame=frame, of=self.last, substeps=substeps, eta_s=eta)
         elif self.mode == "bar":
@@ -179,10 +183,7 @@ class CacheWriter:
 
 def stats_row(frame_stats, counts: dict, masses: dict, wall_seconds: float) -> dict:
     row = asdict(frame_stats)
-    phase_seconds = row.pop("phase_seconds")
     row.update(wall_seconds=round(wall_seconds, 4), counts=counts, mass_kg=masses)
-    if phase_seconds:
-        row["phase_seconds"] = phase_seconds
     return row
 
 
@@ -233,7 +234,7 @@ def bake(scene: Scene, out: str | Path, frames: tuple[int, int] | None = None, a
         else:
             free_cache(out)
             _write(writer, sim, sim.initial_stats(), 0.0)
-            report.frame(first, 0, 0)
+            report.frame(first, 0, simulated=False)
 
         while sim.frame < last:
             if stop:
@@ -246,7 +247,7 @@ def bake(scene: Scene, out: str | Path, frames: tuple[int, int] | None = None, a
             except SimulationError as exc:
                 raise BakeError(f"{exc} (frames up to {sim.frame} are kept)", EXIT_FAILED) from None
             _write(writer, sim, frame_stats, time.perf_counter() - start)
-            report.frame(sim.frame, frame_stats.substeps, 1)
+            report.frame(sim.frame, frame_stats.substeps, simulated=True)
     report.emit(event="done", frame=sim.frame)
     return EXIT_OK
 

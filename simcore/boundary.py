@@ -25,18 +25,25 @@ def box_sdf(q, half):
 
 
 @ti.func
-def sample_dense(values: ti.template(), origin, h, q):
-    """Trilinear sample of a dense local SDF; outside it, the distance to its box is added."""
-    g = (q - origin) / h
-    hi = ti.Vector([values.shape[0] - 1, values.shape[1] - 1, values.shape[2] - 1], ti.f32)
-    gc = ti.min(ti.max(g, 0.0), hi - 1e-4)
+def trilinear(values: ti.template(), g):
+    """Trilinear interpolation of a 3-D field at fractional index g, clamped into the field;
+    returns the value and the clamped index."""
+    gc = ti.min(ti.max(g, 0.0), ti.Vector(values.shape, ti.f32) - 1.0001)
     base = ti.cast(ti.floor(gc), ti.i32)
     f = gc - base
-    result = 0.0
+    result = values[base] * 0.0
     for di, dj, dk in ti.static(ti.ndrange(2, 2, 2)):
         w = (f[0] if di else 1.0 - f[0]) * (f[1] if dj else 1.0 - f[1]) * (f[2] if dk else 1.0 - f[2])
         result += w * values[base + ti.Vector([di, dj, dk])]
-    return result + (g - gc).norm() * h
+    return result, gc
+
+
+@ti.func
+def sample_dense(values: ti.template(), origin, h, q):
+    """A dense local SDF at local point q; outside its lattice, the distance to it is added."""
+    g = (q - origin) / h
+    value, gc = trilinear(values, g)
+    return value + (g - gc).norm() * h
 
 
 @ti.func
@@ -54,21 +61,14 @@ def cell_center(grid: ti.template(), I):
 
 @ti.func
 def sample_cells(field: ti.template(), grid: ti.template(), x):
-    """Trilinear interpolation of a cell-centred field at world position x (clamped to the grid)."""
-    g = (x - grid.origin) / grid.dx - 0.5
-    n = ti.Vector(field.shape, ti.f32)
-    gc = ti.min(ti.max(g, 0.0), n - 1.0001)
-    base = ti.cast(ti.floor(gc), ti.i32)
-    f = gc - base
-    result = field[base] * 0.0
-    for di, dj, dk in ti.static(ti.ndrange(2, 2, 2)):
-        w = (f[0] if di else 1.0 - f[0]) * (f[1] if dj else 1.0 - f[1]) * (f[2] if dk else 1.0 - f[2])
-        result += w * field[base + ti.Vector([di, dj, dk])]
-    return result
+    """A cell-centred field at world position x (trilinear, clamped to the grid)."""
+    value, _ = trilinear(field, (x - grid.origin) / grid.dx - 0.5)
+    return value
 
 
 @ti.func
 def solid_phi_at(grid: ti.template(), x):
+    """Signed distance to the nearest solid: walls (exact) or colliders (from the grid)."""
     return ti.min(wall_phi(grid, x), sample_cells(grid.solid_phi, grid, x))
 
 
@@ -183,10 +183,9 @@ class DeviceShape:
 class ColliderSet:
     """All colliders of a scene, rasterised onto one grid."""
 
-    def __init__(self, colliders, grid: MacGrid, wall_friction: float, fps: float):
+    def __init__(self, colliders, grid: MacGrid, wall_friction: float):
         self.grid = grid
         self.wall_friction = float(wall_friction)
-        self.fps = float(fps)
         self.geometry = [ColliderGeometry(c, grid.dx) for c in colliders]
         self.device = [DeviceShape(g.shape, g.level_set) for g in self.geometry]
         self.rasterized = False

@@ -7,7 +7,7 @@ Taichi must be initialised (device.init_taichi) before one is built.
 
 import io
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 import taichi as ti
@@ -37,7 +37,6 @@ class FrameStats:
     pressure_iterations: int = 0
     pressure_iterations_max: int = 0
     max_speed: float = 0.0
-    phase_seconds: dict = field(default_factory=dict)
 
 
 class Simulation:
@@ -57,7 +56,7 @@ class Simulation:
         self.emitters = [EmitterSource(i, e, scene.materials[e.material], domain.min, self.dx, domain.shape)
                          for i, e in enumerate(scene.emitters)]
         self.state = State(Particles(self._initial_capacity()), grid)
-        self.colliders = ColliderSet(scene.colliders, grid, domain.wall_friction, self.fps)
+        self.colliders = ColliderSet(scene.colliders, grid, domain.wall_friction)
         self.transfer = Transfer(scene.solver.transfer, scene.solver.flip_blend)
         self.pressure = PressureSolver(domain.shape, scene.solver.pressure_tolerance)
         self._speed = ti.field(ti.f32, shape=())
