@@ -2,11 +2,12 @@
 
 Seeding is jittered-stratified: ``particles_per_cell = k^3`` puts one point in each of the
 k^3 sub-cells of every grid cell (uniform random points otherwise, with k = 1), keeping those
-inside the shape and outside every solid. An inflow emitter refills exactly the sub-cells of
-its shape that no particle occupies, so it keeps its volume at the seeding density and its
-flux follows how fast the material leaves it; particles inside an active inflow take its
-velocity. The jitter is seeded by the emitter's index and the substep, so a bake is
-reproducible and a resumed bake continues the same sequence.
+inside the shape, outside every solid and in sub-cells that no particle occupies yet (a
+fill never doubles material already there). An inflow emitter refills its shape that way
+every substep, so it keeps its volume at the seeding density and its flux follows how fast
+the material leaves it; particles inside an active inflow take its velocity. The jitter is
+seeded by the emitter's index and the substep, so a resumed bake continues the same
+sequence.
 """
 
 import math
@@ -51,11 +52,10 @@ class EmitterSource:
         self.origin = origin
         ppc = material.particles_per_cell
         self.k = round(ppc ** (1.0 / 3.0)) if round(ppc ** (1.0 / 3.0)) ** 3 == ppc else 1
-        # Sub-cell occupancy over the emitter's cells (inflow only; a 1-cell stand-in otherwise).
+        # Sub-cell occupancy over the emitter's cells: a fill never doubles existing material.
         self.sub_origin = ti.math.vec3(*(origin + self.cell_lo * dx))
         self.sub_h = dx / self.k
-        occupancy_shape = tuple((self.cell_hi - self.cell_lo) * self.k) if emitter.continuous else (1, 1, 1)
-        self.occupied = ti.field(ti.i8, shape=occupancy_shape)
+        self.occupied = ti.field(ti.i8, shape=tuple((self.cell_hi - self.cell_lo) * self.k))
         self.mass = particle_mass(material, dx)
         self.radius = particle_radius(material, dx)
         self.phase = PHASE_OF_KIND[material.kind]
@@ -108,14 +108,12 @@ def mark_occupied(particles: ti.template(), occupied: ti.template(), origin: ti.
 
 @ti.kernel
 def emission_mask(grid: ti.template(), points: ti.types.ndarray(), mask: ti.types.ndarray(),
-                  occupied: ti.template(), origin: ti.math.vec3, h: ti.f32, inflow: ti.i32):
-    """mask[i] = 1 where point i is outside every solid (and, for inflow, its sub-cell is free)."""
+                  occupied: ti.template(), origin: ti.math.vec3, h: ti.f32):
+    """mask[i] = 1 where point i is outside every solid and its sub-cell holds no particle."""
     for i in range(points.shape[0]):
         x = ti.math.vec3(points[i, 0], points[i, 1], points[i, 2])
-        ok = solid_phi_at(grid, x) > 0.0
-        if inflow:
-            s, inside = sub_cell(x, origin, h, occupied.shape)
-            ok = ok and not (inside and occupied[s] == 1)
+        s, inside = sub_cell(x, origin, h, occupied.shape)
+        ok = solid_phi_at(grid, x) > 0.0 and not (inside and occupied[s] == 1)
         mask[i] = 1 if ok else 0
 
 

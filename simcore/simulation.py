@@ -85,15 +85,14 @@ class Simulation:
         grown.next_id = old.next_id
         self.state.particles = grown
 
-    def _emit(self, source: EmitterSource, seed: tuple, inflow: bool) -> None:
+    def _emit(self, source: EmitterSource, seed: tuple) -> None:
+        """Fill the free sub-cells of the source's shape (all of them, the first time)."""
         points = source.candidates(seed)
         if len(points) == 0:
             return
         mask = np.zeros(len(points), dtype=np.int32)
-        if inflow:
-            mark_occupied(self.state.particles, source.occupied, source.sub_origin, source.sub_h)
-        emission_mask(self.state.grid, points, mask, source.occupied, source.sub_origin, source.sub_h,
-                      int(inflow))
+        mark_occupied(self.state.particles, source.occupied, source.sub_origin, source.sub_h)
+        emission_mask(self.state.grid, points, mask, source.occupied, source.sub_origin, source.sub_h)
         points = np.ascontiguousarray(points[mask == 1])
         if len(points) == 0:
             return
@@ -112,13 +111,13 @@ class Simulation:
             due = e.start_frame == frame or (
                 first and e.start_frame < frame and (not e.continuous or frame <= e.end_frame))
             if due:
-                self._emit(source, seed=(0, frame), inflow=False)
+                self._emit(source, seed=(0, frame))
 
     def emit_inflow(self, frame: float) -> None:
         """Continuous emitters refill the free sub-cells of their shape."""
         for source in self.emitters:
             if source.emitter.continuous and source.active(frame):
-                self._emit(source, seed=(1, self.state.substep), inflow=True)
+                self._emit(source, seed=(1, self.state.substep))
                 source.constrain_velocity(self.state.particles)
 
     # -- the frame loop -----------------------------------------------------------------

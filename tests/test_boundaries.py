@@ -197,3 +197,18 @@ def test_wall_friction_eq22_slows_the_water_on_the_floor(tmp_path, Simulation):
     held = bottom_layer_speed(tmp_path, Simulation, 1.0)
     assert free > 0.5
     assert held < 0.6 * free
+
+
+def test_overlapping_fills_never_double_the_material(tmp_path, Simulation):
+    """A second emitter over material that is already there only fills free sub-cells."""
+    box = """
+        [[emitters]]
+        material = "water"
+        shape = "box"
+        min = [0.25, 0.25, 0.25]
+        max = [0.75, 0.75, 0.75]
+        """
+    one = Simulation(scene(tmp_path, box, name="one.toml")).state.particles.n
+    two = Simulation(scene(tmp_path, box + box.replace("0.75", "0.5"), name="two.toml")).state.particles.n
+    assert one == 8 * 8**3  # 8 cells of 1/16 m per axis, 8 particles each
+    assert two == one
