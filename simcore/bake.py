@@ -118,6 +118,8 @@ def free_cache(out: Path) -> list[str]:
         return []
     removed = []
     for rel in manifest.get("files", []):
+        if Path(rel).is_absolute() or ".." in Path(rel).parts:
+            continue  # never outside the cache, whatever a manifest says
         path = out / rel
         if path.is_file():
             path.unlink()
@@ -170,9 +172,11 @@ class CacheWriter:
         if rel not in self.files:
             self.files.append(rel)
 
-    def write_frame(self, frame: int, arrays: dict, stats_row: dict, checkpoint: bytes) -> None:
+    def write_frame(self, frame: int, arrays: dict, stats_row: dict, checkpoint: bytes,
+                    started: float) -> None:
         self._record(write_particles(layer_path(self.out, "particles", frame), arrays,
                                      comment=f"simcore {__version__} frame {frame}"))
+        stats_row["wall_seconds"] = round(time.perf_counter() - started, 4)
         self.rows.append(stats_row)
         self._record(write_stats(self.out, self.rows))
         self._record(atomic_write_bytes(self.out / CHECKPOINT_NAME, checkpoint))
@@ -181,9 +185,9 @@ class CacheWriter:
         write_manifest(self.out, self.manifest)
 
 
-def stats_row(frame_stats, counts: dict, masses: dict, wall_seconds: float) -> dict:
+def stats_row(frame_stats, counts: dict, masses: dict) -> dict:
     row = asdict(frame_stats)
-    row.update(wall_seconds=round(wall_seconds, 4), counts=counts, mass_kg=masses)
+    row.update(counts=counts, mass_kg=masses)
     return row
 
 
@@ -208,6 +212,10 @@ def bake(scene: Scene, out: str | Path, frames: tuple[int, int] | None = None, a
         last = frames[1] if frames else manifest["frame_end"]
         if frames and frames[0] != first:
             raise BakeError(f"cannot resume: the cache in {out} starts at frame {first}, not {frames[0]}")
+        done = manifest["last_frame"]
+        if done is not None and last < done:
+            raise BakeError(f"cannot resume to frame {last}: the cache in {out} already holds frames "
+                            f"{first}-{done}")
     else:
         first, last = frames or (1, scene.info.frames)
 
@@ -224,16 +232,24 @@ def bake(scene: Scene, out: str | Path, frames: tuple[int, int] | None = None, a
         if any(m.kind == "granular" for m in scene.materials.values()):
             report.message("note: granular materials are simulated as liquid until the granular phase lands")
 
-        out.mkdir(parents=True, exist_ok=True)
-        remove_stale_temporaries(out)
-        sim = Simulation(scene, frame_start=first)
+        try:
+            out.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise BakeError(f"cannot create the cache folder {out}: {exc.strerror or exc}") from None
+        remove_stale_temporaries(out, names=("manifest.json.", "stats.jsonl."), recursive=False)
+        remove_stale_temporaries(out / "particles", names=("particles_",), recursive=False)
+        remove_stale_temporaries(out / "checkpoint", names=("state.npz.",), recursive=False)
+        try:
+            sim = Simulation(scene, frame_start=first)
+        except ImportError as exc:  # e.g. no OpenVDB bindings for a mesh shape
+            raise BakeError(str(exc).splitlines()[0]) from None
         writer = CacheWriter(out, scene, first, last, arch_name)
         if manifest is not None and manifest["last_frame"] is not None:
             _resume(writer, sim, manifest, out)
             report.message(f"resuming after frame {sim.frame}")
         else:
             free_cache(out)
-            _write(writer, sim, sim.initial_stats(), 0.0)
+            _write(writer, sim, sim.initial_stats(), time.perf_counter())
             report.frame(first, 0, simulated=False)
 
         while sim.frame < last:
@@ -246,7 +262,10 @@ def bake(scene: Scene, out: str | Path, frames: tuple[int, int] | None = None, a
                 frame_stats = sim.advance_frame()
             except SimulationError as exc:
                 raise BakeError(f"{exc} (frames up to {sim.frame} are kept)", EXIT_FAILED) from None
-            _write(writer, sim, frame_stats, time.perf_counter() - start)
+            except Exception as exc:  # a solver bug must still leave one line and the finished frames
+                raise BakeError(f"internal error in frame {sim.frame + 1}: {type(exc).__name__}: {exc} "
+                                f"(frames up to {sim.frame} are kept; please report this)", EXIT_FAILED) from None
+            _write(writer, sim, frame_stats, start)
             report.frame(sim.frame, frame_stats.substeps, simulated=True)
     report.emit(event="done", frame=sim.frame)
     return EXIT_OK
@@ -256,9 +275,11 @@ def _resume(writer: CacheWriter, sim, manifest: dict, out: Path) -> None:
     """Load the checkpoint and adopt the finished frames. The checkpoint is written just
     before the manifest, so it may be one frame ahead of it: that frame's files are
     complete (they were written first) and are kept."""
+    from .simulation import SimulationError
+
     try:
         sim.restore((out / CHECKPOINT_NAME).read_bytes())
-    except (OSError, ValueError, KeyError) as exc:
+    except (OSError, ValueError, KeyError, SimulationError) as exc:
         raise BakeError(f"cannot resume: the checkpoint in {out} is unreadable ({exc})") from None
     last = manifest["last_frame"]
     ahead = sim.frame == last + 1 and layer_path(out, "particles", sim.frame).is_file()
@@ -268,9 +289,14 @@ def _resume(writer: CacheWriter, sim, manifest: dict, out: Path) -> None:
     writer.adopt(manifest, read_stats(out), sim.frame)
 
 
-def _write(writer: CacheWriter, sim, frame_stats, wall_seconds: float) -> None:
+def _write(writer: CacheWriter, sim, frame_stats, started: float) -> None:
+    """Write the current frame; its wall time runs from ``started`` to its particle file."""
     raw = sim.state.particles.to_numpy()
     arrays = sim.particle_arrays(raw)
     counts, masses = sim.phase_totals(arrays)
-    writer.write_frame(sim.frame, arrays, stats_row(frame_stats, counts, masses, wall_seconds),
-                       sim.checkpoint_bytes(raw))
+    try:
+        writer.write_frame(sim.frame, arrays, stats_row(frame_stats, counts, masses), sim.checkpoint_bytes(raw),
+                           started)
+    except OSError as exc:
+        raise BakeError(f"cannot write frame {sim.frame} to {writer.out}: {exc.strerror or exc} "
+                        f"(frames up to {writer.manifest['last_frame']} are kept)", EXIT_FAILED) from None

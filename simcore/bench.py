@@ -10,6 +10,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from .scene import ARCHES
+
 BENCH_SCENE = """
 [scene]
 name = "bench_water_block"
@@ -39,12 +41,19 @@ max = [{hi_xy}, {hi_xy}, {hi_z}]
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--particles", type=int, default=200_000, help="particles in the block (default 200k)")
-    parser.add_argument("--resolution", type=int, default=64, help="cells per axis (default 64)")
-    parser.add_argument("--frames", type=int, default=6, help="timed frames after one warm-up frame")
-    parser.add_argument("--arch", default="auto", help="auto, cpu, cuda, vulkan or metal")
+    parser.add_argument("--particles", type=_positive, default=200_000, help="particles in the block")
+    parser.add_argument("--resolution", type=_positive, default=64, help="cells per axis (default 64)")
+    parser.add_argument("--frames", type=_positive, default=6, help="timed frames after one warm-up frame")
+    parser.add_argument("--arch", default="auto", choices=ARCHES, help="compute backend")
     parser.add_argument("--transfer", default="apic", choices=("apic", "flip", "pic"))
     parser.add_argument("--cfl", type=float, default=2.0)
+
+
+def _positive(text: str) -> int:
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be a positive integer; got {text}")
+    return value
 
 
 def bench_scene_text(particles: int, resolution: int, frames: int, transfer: str, cfl: float) -> str:

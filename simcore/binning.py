@@ -2,8 +2,7 @@
 
 After ``bin_particles``: ``grid.particle_count[c]`` particles lie in cell ``c``; their indices
 are ``particles.sorted[grid.cell_start[c] : grid.cell_start[c] + particle_count[c]]``
-(``c`` flattened in C order). P2G uses this to scatter without atomics (transfer.py) and
-inflow uses the counts to find empty cells.
+(``c`` flattened in C order). P2G uses this to scatter without atomics (transfer.py).
 """
 
 import taichi as ti

@@ -275,7 +275,8 @@ def face_neighbour_labels(grid: ti.template(), a: ti.template(), I):
 
 @ti.kernel
 def enforce_solid_faces(grid: ti.template(), box: Box):
-    """Faces touching a solid cell or a wall carry the solid's normal velocity (no flux)."""
+    """Faces touching a solid cell or a wall carry the solid's velocity component along the
+    face's axis (no flux through a solid)."""
     for a in ti.static(range(3)):
         e = ti.Vector.unit(3, a, ti.i32)
         for i, j in ti.ndrange((box[0], box[3] + e[0]), (box[1], box[4] + e[1])):
@@ -323,7 +324,7 @@ def face_velocity(grid: ti.template(), a: ti.template(), I):
 def _friction(grid: ti.template(), box: Box):
     """Eq. 22 on faces within one cell of a solid: remove the approach velocity u.n < 0 and
     shrink the tangential velocity, u_T <- max(0, 1 - mu |u.n| / |u_T|) u_T (relative to the
-    solid's own velocity). Writes u_next; the caller swaps."""
+    solid's own velocity). Writes u_next; the caller copies it back."""
     for a in ti.static(range(3)):
         e = ti.Vector.unit(3, a, ti.i32)
         for i, j in ti.ndrange((box[0], box[3] + e[0]), (box[1], box[4] + e[1])):
@@ -366,8 +367,9 @@ def next_to_fluid(grid: ti.template(), a: ti.template(), I) -> bool:
 @ti.kernel
 def extrapolate_velocity(grid: ti.template(), box: Box):
     """Faces not next to a fluid cell take the mean of their face neighbours that are. G2P
-    runs on particles in fluid cells, whose stencils reach one face beyond them, so this one
-    layer is all it needs. In place: it writes only faces it never reads."""
+    runs on particles in fluid cells (a particle in a solid-labelled cell is pushed out the
+    next substep), whose stencils reach one face beyond them, so one layer is what it needs.
+    In place: it writes only faces it never reads."""
     for a in ti.static(range(3)):
         e = ti.Vector.unit(3, a, ti.i32)
         for i, j in ti.ndrange((box[0], box[3] + e[0]), (box[1], box[4] + e[1])):

@@ -112,8 +112,12 @@ def main(argv: list[str] | None = None) -> int:
             return _info(args.cache, args.json)
         if args.command == "bench":
             from .bench import run
+            from .device import ArchError
 
-            return run(args)
+            try:
+                return run(args)
+            except (ArchError, ValueError) as exc:
+                raise UsageError(str(exc).splitlines()[0]) from None
         from .bake import BakeError, bake
 
         frames = parse_frames(args.frames) if args.frames is not None else None

@@ -61,8 +61,8 @@ class EmitterSource:
         self.phase = PHASE_OF_KIND[material.kind]
 
     def constrain_velocity(self, particles) -> None:
-        """Particles inside an inflow take its velocity, so that its flux is |v| A whatever
-        else acts on them (gravity would otherwise drain it faster)."""
+        """Particles inside an inflow take its velocity, so that its flux is about |v| A
+        (gravity, added right after, drains its lower side a little faster)."""
         scale = min(abs(s) for s in self.emitter.shape.transform.scale)
         _constrain_velocity(particles, *self.device.arguments(self.matrix, scale),
                             ti.math.vec3(*self.emitter.velocity))
@@ -113,7 +113,10 @@ def emission_mask(grid: ti.template(), points: ti.types.ndarray(), mask: ti.type
     for i in range(points.shape[0]):
         x = ti.math.vec3(points[i, 0], points[i, 1], points[i, 2])
         s, inside = sub_cell(x, origin, h, occupied.shape)
-        ok = solid_phi_at(grid, x) > 0.0 and not (inside and occupied[s] == 1)
+        ok = solid_phi_at(grid, x) > 0.0
+        if inside:  # nested, not `and`: Taichi evaluates both operands of `and`
+            if occupied[s] == 1:
+                ok = False
         mask[i] = 1 if ok else 0
 
 

@@ -82,7 +82,7 @@ class PressureSolver:
         self.max_iterations = int(max_iterations)
         self.pre_smooth, self.post_smooth, self.bottom_smooth = pre_smooth, post_smooth, bottom_smooth
         shapes = [tuple(shape)]
-        while max(shapes[-1]) > 8 and min(shapes[-1]) > 2:
+        while len(shapes) < 2 or (max(shapes[-1]) > 8 and min(shapes[-1]) > 2):
             shapes.append(tuple(math.ceil(n / 2) for n in shapes[-1]))
         self.shapes = shapes
         # Level 0 is the grid's own labels (set in project); coarse levels are ours.
@@ -96,7 +96,6 @@ class PressureSolver:
         self.acc = ti.field(ti.f64, shape=2)  # float64 reduction accumulators
         self.boxes = []
         self.cpu = ti.lang.impl.current_cfg().arch in (ti.x64, ti.arm64)
-        self.last_iterations = 0
         self.last_residual = 0.0
 
     def project(self, grid: MacGrid, box) -> int:
@@ -109,7 +108,10 @@ class PressureSolver:
             lo, hi = self.boxes[-1][:3], self.boxes[-1][3:]
             self.boxes.append(tuple(max(v // 2 - 1, 0) for v in lo) +
                               tuple(min((v - 1) // 2 + 2, m) for v, m in zip(hi, self.shapes[l])))
-            _coarsen_labels(self.label[l - 1], self.label[l], self.boxes[l], self._serial(self.boxes[l]))
+            # Over the whole coarse grid (it is small): its cells outside the box are read as
+            # neighbours one level down, so they must not keep labels from earlier solves.
+            whole = (0, 0, 0) + self.shapes[l]
+            _coarsen_labels(self.label[l - 1], self.label[l], whole, self._serial(whole))
         for l, box in enumerate(self.boxes):
             _stencil_info(self.label[l], self.info[l], box, self._serial(box))
         b0, info = self.boxes[0], self.info[0]
@@ -129,7 +131,6 @@ class PressureSolver:
                 rz_new = self._v_cycle()
                 _cg_direction(self.z[0], self.d, rz_new / rz, b0, serial)
                 rz = rz_new
-        self.last_iterations = iterations
         self.last_residual = math.sqrt(r_norm2 / b_norm2) if b_norm2 > 0.0 else 0.0
         _subtract_gradient(grid, self.label[0], self.s, b0, serial)
         return iterations

@@ -38,6 +38,7 @@ ARCHES = ("auto", "cpu", "cuda", "vulkan", "metal")
 MATERIAL_KINDS = ("liquid", "granular")
 SHAPE_KINDS = ("box", "sphere", "mesh")
 MESH_SUFFIXES = (".obj", ".ply", ".stl")
+MIN_CELLS_PER_AXIS = 3  # the solver's stencils need a cell between the two walls
 
 
 class SceneError(ValueError):
@@ -75,11 +76,6 @@ class Domain:
         """Cells per axis; the domain's max corner is snapped up to whole cells."""
         dx = self.dx
         return tuple(max(1, math.ceil((b - a) / dx - 1e-6)) for a, b in zip(self.min, self.max))
-
-    @property
-    def grid_max(self) -> Vec3:
-        """Max corner of the grid (``min + shape * dx``), >= ``max``."""
-        return tuple(a + n * self.dx for a, n in zip(self.min, self.shape))
 
 
 @dataclass(frozen=True)
@@ -223,12 +219,18 @@ def _read_domain(t: _Table) -> Domain:
     hi = t.vec3("max")
     if any(b <= a for a, b in zip(lo, hi)):
         raise t.error("max", "must be greater than domain.min on every axis", f"> {_vec(lo)} per axis", _vec(hi))
-    return Domain(
+    domain = Domain(
         min=lo,
         max=hi,
         resolution=t.integer("resolution", 64, _Range(4, 1024)),
         wall_friction=t.number("wall_friction", 0.3, _Range(0, 10)),
     )
+    if min(domain.shape) < MIN_CELLS_PER_AXIS:
+        cells = "x".join(map(str, domain.shape))
+        raise t.error("resolution", f"gives a grid of {cells} cells; every axis needs at least "
+                      f"{MIN_CELLS_PER_AXIS}", "a resolution (or a thicker domain) with "
+                      f">= {MIN_CELLS_PER_AXIS} cells on the shortest axis", str(domain.resolution))
+    return domain
 
 
 def _read_solver(t: _Table) -> SolverSettings:

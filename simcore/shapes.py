@@ -146,7 +146,8 @@ class ColliderGeometry:
 
 
 def velocity_matrix(m_old: np.ndarray, m_new: np.ndarray, dt: float) -> np.ndarray:
-    """Affine map x -> v(x) of a body moving from m_old to m_new in dt: (M_new M_old^-1 - I) / dt."""
+    """Affine map x -> v(x) of a body that moved from m_old to m_new in dt, for points x at
+    the new pose: the point now at x was at M_old M_new^-1 x, so v = (I - M_old M_new^-1) x / dt."""
     if dt <= 0:
         return np.zeros((4, 4))
-    return (m_new @ np.linalg.inv(m_old) - np.eye(4)) / dt
+    return (np.eye(4) - m_old @ np.linalg.inv(m_new)) / dt

@@ -62,7 +62,7 @@ class Simulation:
         self._speed = ti.field(ti.f32, shape=())
         self.frame = frame_start
         self.colliders.update(frame_start, frame_start, 0.0)
-        self._emit_one_shot(frame_start, first=True)
+        self._emit_starting(frame_start, first=True)
 
     # -- clock --------------------------------------------------------------------------
     def frame_at(self, t: float) -> float:
@@ -86,7 +86,7 @@ class Simulation:
         self.state.particles = grown
 
     def _emit(self, source: EmitterSource, seed: tuple) -> None:
-        """Fill the free sub-cells of the source's shape (all of them, the first time)."""
+        """Fill the sub-cells of the source's shape that no particle occupies."""
         points = source.candidates(seed)
         if len(points) == 0:
             return
@@ -103,7 +103,7 @@ class Simulation:
                          source.radius, source.phase, p.next_id)
         p.next_id += len(points)
 
-    def _emit_one_shot(self, frame: int, first: bool = False) -> None:
+    def _emit_starting(self, frame: int, first: bool = False) -> None:
         """Fill the emitters that start at ``frame``; the first frame also fills those that
         started earlier and are still due (a one-shot fill, or an inflow still running)."""
         for source in self.emitters:
@@ -146,10 +146,14 @@ class Simulation:
             stats.substeps += 1
             stats.pressure_iterations += iterations
             stats.pressure_iterations_max = max(stats.pressure_iterations_max, iterations)
+        stats.max_speed = self.max_speed()
+        if not stats.max_speed < self.max_speed_limit:  # a blow-up in the frame's last substep
+            raise SimulationError(
+                f"the simulation became unstable in frame {self.frame + 1} (max speed {stats.max_speed:.3g} m/s); "
+                "lower solver.cfl or raise solver.max_substeps")
         self.state.time = t_end
         self.frame += 1
-        self._emit_one_shot(self.frame)
-        stats.max_speed = self.max_speed()
+        self._emit_starting(self.frame)
         stats.wall_seconds = time.perf_counter() - start
         return stats
 

@@ -128,11 +128,6 @@ class MacGrid:
         self.solid_n = ti.Vector.field(3, ti.f32, shape=self.shape)  # outward unit normal
         self.solid_mu = ti.field(ti.f32, shape=self.shape)
 
-    @property
-    def cell_count(self) -> int:
-        nx, ny, nz = self.shape
-        return nx * ny * nz
-
 
 class State:
     """Everything that evolves: particles, grid and the simulation clock."""

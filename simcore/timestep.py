@@ -20,9 +20,9 @@ def max_speed(particles: ti.template(), out: ti.template()) -> ti.f32:
 def cfl_substep(v_max: float, dx: float, gravity: float, cfl: float, remaining: float,
                 min_dt: float) -> float:
     """Substep length: a particle moves at most ``cfl`` cells, counting the speed gravity can
-    add within one cell (Bridson's u_max + sqrt(5 dx |g|)); never below ``min_dt`` (the
-    frame over max_substeps) and never past the frame's end. A step that would leave a sliver
-    shorter than itself is split in two halves instead."""
+    add within one cell (Bridson's u_max + sqrt(5 dx |g|)); not below ``min_dt`` (the frame
+    over max_substeps) and never past the frame's end. A step that would leave a sliver
+    shorter than itself is split in two halves instead (so the last two may be shorter)."""
     speed = v_max + math.sqrt(5.0 * dx * gravity)
     dt = cfl * dx / speed if speed > 0 else remaining
     dt = max(dt, min_dt)

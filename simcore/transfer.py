@@ -123,22 +123,23 @@ def _g2p(particles: ti.template(), grid: ti.template(), mode: ti.template(), ble
         for a in ti.static(range(3)):
             base, f, w = trilinear_stencil(xp, grid.origin, inv_dx, a)
             for di, dj, dk in ti.static(ti.ndrange(2, 2, 2)):
-                I = base + ti.Vector([di, dj, dk])
-                if in_bounds(I, grid.u[a].shape):
-                    wx, wy, wz = w[di][0], w[dj][1], w[dk][2]
-                    ua = grid.u[a][I]
-                    v_pic[a] += wx * wy * wz * ua
-                    if ti.static(mode == FLIP):
-                        dv[a] += wx * wy * wz * (ua - grid.u_p2g[a][I])
-                    if ti.static(mode == APIC):
-                        # Eq. 6: gradient of the trilinear interpolant with respect to x_p.
-                        sx = 1.0 if di == 1 else -1.0
-                        sy = 1.0 if dj == 1 else -1.0
-                        sz = 1.0 if dk == 1 else -1.0
-                        grad = ti.math.vec3(sx * wy * wz, wx * sy * wz, wx * wy * sz) * inv_dx
-                        c[a, 0] += grad[0] * ua
-                        c[a, 1] += grad[1] * ua
-                        c[a, 2] += grad[2] * ua
+                # A node past a wall (tangential axes, within dx/2 of it) takes the value of
+                # the face inside: a free-slip ghost, so walls are only as sticky as Eq. 22 says.
+                I = ti.min(ti.max(base + ti.Vector([di, dj, dk]), 0), ti.Vector(grid.u[a].shape) - 1)
+                wx, wy, wz = w[di][0], w[dj][1], w[dk][2]
+                ua = grid.u[a][I]
+                v_pic[a] += wx * wy * wz * ua
+                if ti.static(mode == FLIP):
+                    dv[a] += wx * wy * wz * (ua - grid.u_p2g[a][I])
+                if ti.static(mode == APIC):
+                    # Eq. 6: gradient of the trilinear interpolant with respect to x_p.
+                    sx = 1.0 if di == 1 else -1.0
+                    sy = 1.0 if dj == 1 else -1.0
+                    sz = 1.0 if dk == 1 else -1.0
+                    grad = ti.math.vec3(sx * wy * wz, wx * sy * wz, wx * wy * sz) * inv_dx
+                    c[a, 0] += grad[0] * ua
+                    c[a, 1] += grad[1] * ua
+                    c[a, 2] += grad[2] * ua
         if ti.static(mode == FLIP):
             particles.v[p] = blend * (particles.v[p] + dv) + (1.0 - blend) * v_pic
         else:

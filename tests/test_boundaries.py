@@ -35,7 +35,7 @@ gravity = {gravity}
 [domain]
 min = [0.0, 0.0, 0.0]
 max = [1.0, 1.0, 1.0]
-resolution = 16
+resolution = {resolution}
 wall_friction = {wall_friction}
 
 [materials.water]
@@ -52,9 +52,10 @@ def Simulation():
 
 
 def scene(tmp_path, body: str, wall_friction: float = 0.0, name: str = "scene.toml",
-          gravity: str = "[0.0, 0.0, -9.81]"):
+          gravity: str = "[0.0, 0.0, -9.81]", resolution: int = 16):
     path = tmp_path / name
-    path.write_text(BASE.format(wall_friction=wall_friction, gravity=gravity) + textwrap.dedent(body))
+    text = BASE.format(wall_friction=wall_friction, gravity=gravity, resolution=resolution)
+    path.write_text(text + textwrap.dedent(body))
     return load_scene(path)
 
 
@@ -195,8 +196,8 @@ def test_wall_friction_eq22_slows_the_water_on_the_floor(tmp_path, Simulation):
     Coulomb limit mu |u.n|; with mu = 0 it keeps sliding."""
     free = bottom_layer_speed(tmp_path, Simulation, 0.0)
     held = bottom_layer_speed(tmp_path, Simulation, 1.0)
-    assert free > 0.5
-    assert held < 0.6 * free
+    assert free > 0.9  # mu = 0 is a free-slip wall: the floor itself adds no drag
+    assert held < 0.5 * free
 
 
 def test_overlapping_fills_never_double_the_material(tmp_path, Simulation):
@@ -212,3 +213,18 @@ def test_overlapping_fills_never_double_the_material(tmp_path, Simulation):
     two = Simulation(scene(tmp_path, box + box.replace("0.75", "0.5"), name="two.toml")).state.particles.n
     assert one == 8 * 8**3  # 8 cells of 1/16 m per axis, 8 particles each
     assert two == one
+
+
+def test_small_grid_bakes(tmp_path, Simulation):
+    """The coarsest grid the scene format allows (4 cells a side) still gets a working
+    multigrid and keeps still water still."""
+    sim = Simulation(scene(tmp_path, """
+        [[emitters]]
+        material = "water"
+        shape = "box"
+        min = [0.0, 0.0, 0.0]
+        max = [1.0, 1.0, 0.5]
+        """, name="small.toml", resolution=4))
+    for _ in range(3):
+        stats = sim.advance_frame()
+    assert stats.max_speed < 0.5

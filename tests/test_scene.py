@@ -656,3 +656,11 @@ def test_cli_bake_bad_scene_creates_nothing(cli_main, capsys, tmp_path):
         assert err.strip() == expected
         assert "Traceback" not in out + err
         assert not out_dir.exists()
+
+
+def test_a_grid_too_thin_for_the_solver(tmp_path):
+    """1 x 1 x 0.05 m at 16 cells on the longest axis is one cell thick: refused."""
+    path = scene_with(tmp_path, {"domain.max": [1, 1, 0.05], "domain.min": [0, 0, 0], "domain.resolution": 16,
+                                 "emitters": [{"material": "water", "shape": "box", "min": [0.1, 0.1, 0.0],
+                                               "max": [0.5, 0.5, 0.05]}], "colliders": DELETE})
+    assert_error(path, "domain.resolution", "16x16x1 cells", "at least 3", "got: 16")

@@ -41,13 +41,19 @@ def atomic_write_text(path: str | Path, text: str, encoding: str = "utf-8") -> P
     return atomic_write_bytes(path, text.encode(encoding))
 
 
-def remove_stale_temporaries(folder: str | Path) -> list[Path]:
-    """Delete leftover ``.*.tmp`` files under ``folder`` (recursively); return what was removed."""
+def remove_stale_temporaries(folder: str | Path, names: tuple[str, ...] | None = None,
+                             recursive: bool = True) -> list[Path]:
+    """Delete leftover temporaries under ``folder``; return what was removed. With ``names``,
+    only those of files whose final name starts with one of them (a temporary of ``NAME`` is
+    ``.NAME.XXXX.tmp``), so that a user's own ``.*.tmp`` files are left alone."""
     folder = Path(folder)
     if not folder.is_dir():
         return []
     removed = []
-    for tmp in sorted(folder.rglob(f".*{TEMP_SUFFIX}")):
+    candidates = folder.rglob(f".*{TEMP_SUFFIX}") if recursive else folder.glob(f".*{TEMP_SUFFIX}")
+    for tmp in sorted(candidates):
+        if names is not None and not tmp.name[1:].startswith(names):
+            continue
         if tmp.is_file():
             tmp.unlink(missing_ok=True)
             removed.append(tmp)

@@ -24,6 +24,8 @@ LAYERS = {
     "liquid": "liquid/liquid_{frame:04d}.ply",
 }
 WRITTEN_LAYERS = ("particles",)
+REQUIRED_KEYS = ("simcore_version", "scene", "fps", "frame_start", "frame_end", "frames_completed",
+                 "last_frame", "domain", "arch", "layers")
 
 
 class CacheError(ValueError):
@@ -63,6 +65,9 @@ def read_manifest(cache_dir: str | Path) -> dict:
             f"{path} has format_version {data.get('format_version')!r}; "
             f"this simcore reads version {FORMAT_VERSION}"
         )
+    missing = [key for key in REQUIRED_KEYS if key not in data]
+    if missing or not isinstance(data.get("scene"), dict) or "sha256" not in data["scene"]:
+        raise CacheError(f"{path} is incomplete (missing: {', '.join(missing) or 'scene.sha256'})")
     return data
 
 
