@@ -17,7 +17,7 @@ import taichi as ti
 
 from .boundary import DeviceShape, shape_sdf, solid_phi_at
 from .scene import Emitter, Material
-from .shapes import local_sdf, matrix_world, mesh_level_set, world_bounds
+from .shapes import local_sdf, mesh_level_set, world_bounds
 from .state import GRANULAR, LIQUID
 
 PHASE_OF_KIND = {"liquid": LIQUID, "granular": GRANULAR}
@@ -38,7 +38,7 @@ class EmitterSource:
         self.emitter = emitter
         self.material = material
         self.dx = dx
-        self.matrix = matrix_world(emitter.shape.transform)
+        self.matrix = emitter.shape.transform.matrix()
         self.to_local = np.linalg.inv(self.matrix)
         self.level_set = None
         if emitter.shape.kind == "mesh":

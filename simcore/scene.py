@@ -102,6 +102,19 @@ class Transform:
     rotation_euler: Vec3 = (0.0, 0.0, 0.0)  # radians, XYZ order (Blender's default)
     scale: Vec3 = (1.0, 1.0, 1.0)
 
+    def matrix(self) -> np.ndarray:
+        """The 4x4 world matrix ``T(location) @ Rz @ Ry @ Rx @ S(scale)``: Blender's
+        ``matrix_world`` for the XYZ euler order."""
+        rx, ry, rz = self.rotation_euler
+        cx, sx, cy, sy, cz, sz = math.cos(rx), math.sin(rx), math.cos(ry), math.sin(ry), math.cos(rz), math.sin(rz)
+        r_x = np.array([[1, 0, 0], [0, cx, -sx], [0, sx, cx]])
+        r_y = np.array([[cy, 0, sy], [0, 1, 0], [-sy, 0, cy]])
+        r_z = np.array([[cz, -sz, 0], [sz, cz, 0], [0, 0, 1]])
+        m = np.eye(4)
+        m[:3, :3] = r_z @ r_y @ r_x @ np.diag(self.scale)
+        m[:3, 3] = self.location
+        return m
+
 
 @dataclass(frozen=True)
 class Shape:
@@ -347,22 +360,9 @@ def _read_mesh(t: _Table) -> tuple[Path, np.ndarray]:
 # --- geometry -------------------------------------------------------------------------------
 
 
-def _transform_matrix(transform: Transform) -> np.ndarray:
-    """The 4x4 matrix ``T(location) @ Rz @ Ry @ Rx @ S(scale)`` (Blender's XYZ euler order)."""
-    rx, ry, rz = transform.rotation_euler
-    cx, sx, cy, sy, cz, sz = math.cos(rx), math.sin(rx), math.cos(ry), math.sin(ry), math.cos(rz), math.sin(rz)
-    r_x = np.array([[1, 0, 0], [0, cx, -sx], [0, sx, cx]])
-    r_y = np.array([[cy, 0, sy], [0, 1, 0], [-sy, 0, cy]])
-    r_z = np.array([[cz, -sz, 0], [sz, cz, 0], [0, 0, 1]])
-    m = np.eye(4)
-    m[:3, :3] = r_z @ r_y @ r_x @ np.diag(transform.scale)
-    m[:3, 3] = transform.location
-    return m
-
-
 def _world_bounds(shape: Shape, mesh_points: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
     """World-space axis-aligned bounds (lo, hi) of a transformed shape."""
-    m = _transform_matrix(shape.transform)
+    m = shape.transform.matrix()
     if shape.kind == "sphere":
         center = m[:3, :3] @ shape.center + m[:3, 3]
         r = shape.radius * max(shape.transform.scale)

@@ -18,24 +18,6 @@ from .io.openvdb_shim import import_openvdb
 from .scene import Collider, Keyframe, Shape, Transform
 
 
-def euler_xyz(rotation) -> np.ndarray:
-    """Blender's XYZ Euler rotation: R = Rz @ Ry @ Rx (radians)."""
-    rx, ry, rz = rotation
-    cx, sx, cy, sy, cz, sz = np.cos(rx), np.sin(rx), np.cos(ry), np.sin(ry), np.cos(rz), np.sin(rz)
-    Rx = np.array([[1, 0, 0], [0, cx, -sx], [0, sx, cx]])
-    Ry = np.array([[cy, 0, sy], [0, 1, 0], [-sy, 0, cy]])
-    Rz = np.array([[cz, -sz, 0], [sz, cz, 0], [0, 0, 1]])
-    return Rz @ Ry @ Rx
-
-
-def matrix_world(t: Transform) -> np.ndarray:
-    """T(location) @ R(rotation_euler) @ S(scale), as Blender's ``matrix_world``."""
-    m = np.eye(4)
-    m[:3, :3] = euler_xyz(t.rotation_euler) * np.asarray(t.scale, dtype=np.float64)
-    m[:3, 3] = t.location
-    return m
-
-
 def interpolate_transform(keys: tuple[Keyframe, ...], frame: float) -> Transform:
     """Linear interpolation of location, rotation and scale; held outside the keyed range."""
     if frame <= keys[0].frame:
@@ -142,7 +124,7 @@ class ColliderGeometry:
         return self.shape.transform
 
     def matrix_at(self, frame: float) -> np.ndarray:
-        return matrix_world(self.transform_at(frame))
+        return self.transform_at(frame).matrix()
 
 
 def velocity_matrix(m_old: np.ndarray, m_new: np.ndarray, dt: float) -> np.ndarray:
