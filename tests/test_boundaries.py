@@ -1,6 +1,7 @@
 """Colliders, emitters and frictional walls: moving and mesh SDFs, inflow, Eq. 22."""
 
 import textwrap
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -8,22 +9,7 @@ import pytest
 from simcore.device import init_taichi
 from simcore.scene import load_scene
 
-CUBE_OBJ = """\
-v -0.5 -0.5 -0.5
-v 0.5 -0.5 -0.5
-v 0.5 0.5 -0.5
-v -0.5 0.5 -0.5
-v -0.5 -0.5 0.5
-v 0.5 -0.5 0.5
-v 0.5 0.5 0.5
-v -0.5 0.5 0.5
-f 1 4 3 2
-f 5 6 7 8
-f 1 2 6 5
-f 2 3 7 6
-f 3 4 8 7
-f 4 1 5 8
-"""
+CUBE_OBJ = (Path(__file__).parent / "data" / "unit_cube.obj").read_text()
 
 BASE = """
 [scene]

@@ -15,22 +15,7 @@ from simcore.scene import Keyframe, SceneError, Transform, load_scene
 REPO = Path(__file__).resolve().parents[1]
 SHIPPED = sorted((REPO / "scenes").glob("*.toml"))
 
-CUBE_OBJ = """\
-v -0.5 -0.5 -0.5
-v 0.5 -0.5 -0.5
-v 0.5 0.5 -0.5
-v -0.5 0.5 -0.5
-v -0.5 -0.5 0.5
-v 0.5 -0.5 0.5
-v 0.5 0.5 0.5
-v -0.5 0.5 0.5
-f 1 4 3 2
-f 5 6 7 8
-f 1 2 6 5
-f 2 3 7 6
-f 3 4 8 7
-f 4 1 5 8
-"""
+CUBE_OBJ = (Path(__file__).parent / "data" / "unit_cube.obj").read_text()
 
 DELETE = object()  # a value for set_key: remove the key
 
