@@ -179,7 +179,6 @@ class DeviceShape:
                 ti.math.mat4(vel.tolist()), ti.math.vec3(*p0), ti.math.vec3(*p1), h, float(scale))
 
 
-@ti.data_oriented
 class ColliderSet:
     """All colliders of a scene, rasterised onto one grid."""
 

@@ -56,6 +56,7 @@ class EmitterSource:
         self.sub_origin = ti.math.vec3(*(origin + self.cell_lo * dx))
         self.sub_h = dx / self.k
         self.occupied = ti.field(ti.i8, shape=tuple((self.cell_hi - self.cell_lo) * self.k))
+        self.max_particles = int(np.prod(self.cell_hi - self.cell_lo)) * ppc  # its cells, full
         self.mass = particle_mass(material, dx)
         self.radius = particle_radius(material, dx)
         self.phase = PHASE_OF_KIND[material.kind]

@@ -74,7 +74,6 @@ def _stencil_info(label: ti.template(), info: ti.template(), box: Box, serial: t
             info[I] = code
 
 
-@ti.data_oriented
 class PressureSolver:
     def __init__(self, shape: tuple[int, int, int], tolerance: float, max_iterations: int = 400,
                  pre_smooth: int = 2, post_smooth: int = 2, bottom_smooth: int = 16):

@@ -73,8 +73,9 @@ class Simulation:
 
     # -- emission -----------------------------------------------------------------------
     def _initial_capacity(self) -> int:
-        counts = [len(e.candidates((0, 0))) * (4 if e.emitter.continuous else 1) for e in self.emitters]
-        return max(1024, int(sum(counts) * 1.1))
+        """Room for one full seeding of every emitter's cells; inflows grow it as they run
+        (_ensure_capacity doubles it)."""
+        return max(1024, sum(e.max_particles for e in self.emitters))
 
     def _ensure_capacity(self, n: int) -> None:
         old = self.state.particles
@@ -124,6 +125,14 @@ class Simulation:
     def max_speed(self) -> float:
         return float(timestep.max_speed(self.state.particles, self._speed))
 
+    def _check_stable(self, v: float) -> float:
+        """``v`` (the largest particle speed) unless it is NaN or beyond any physical speed."""
+        if not v < self.max_speed_limit:
+            raise SimulationError(
+                f"the simulation became unstable in frame {self.frame + 1} (max speed {v:.3g} m/s); "
+                "lower solver.cfl or raise solver.max_substeps")
+        return v
+
     def initial_stats(self) -> FrameStats:
         """Statistics of the current state, for the first frame (no substeps taken)."""
         return FrameStats(frame=self.frame, time=self.state.time, max_speed=self.max_speed())
@@ -135,22 +144,14 @@ class Simulation:
         stats = FrameStats(frame=self.frame + 1, time=t_end)
         start = time.perf_counter()
         while t_end - self.state.time > 1e-9 * frame_dt:
-            v = self.max_speed()
-            if not v < self.max_speed_limit:
-                raise SimulationError(
-                    f"the simulation became unstable in frame {self.frame + 1} (max speed {v:.3g} m/s); "
-                    "lower solver.cfl or raise solver.max_substeps")
+            v = self._check_stable(self.max_speed())
             dt = timestep.cfl_substep(v, self.dx, self.gravity_norm, self.scene.solver.cfl,
                              t_end - self.state.time, frame_dt / self.scene.solver.max_substeps)
             iterations = step.substep(self, dt)
             stats.substeps += 1
             stats.pressure_iterations += iterations
             stats.pressure_iterations_max = max(stats.pressure_iterations_max, iterations)
-        stats.max_speed = self.max_speed()
-        if not stats.max_speed < self.max_speed_limit:  # a blow-up in the frame's last substep
-            raise SimulationError(
-                f"the simulation became unstable in frame {self.frame + 1} (max speed {stats.max_speed:.3g} m/s); "
-                "lower solver.cfl or raise solver.max_substeps")
+        stats.max_speed = self._check_stable(self.max_speed())  # also after the last substep
         self.state.time = t_end
         self.frame += 1
         self._emit_starting(self.frame)

@@ -36,7 +36,6 @@ def in_bounds(I, shape) -> bool:
     return 0 <= I[0] < shape[0] and 0 <= I[1] < shape[1] and 0 <= I[2] < shape[2]
 
 
-@ti.data_oriented
 class Transfer:
     """The transfer scheme: one swappable piece of the time step."""
 
