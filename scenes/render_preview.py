@@ -83,7 +83,8 @@ def locate_frame(cache_dir: Path, frame: int | None) -> tuple[dict, int, Path]:
     path = cache_dir / pattern.format(frame=frame)
     if not path.is_file():
         done = manifest.get("frame_start"), manifest.get("last_frame")
-        raise PreviewError(f"frame {frame} is not in the cache ({path} not found; frames {done[0]}..{done[1]} baked)")
+        raise PreviewError(f"frame {frame} is not in the cache ({path} not found; "
+                           f"frames {done[0]}..{done[1]} baked)")
     return manifest, frame, path
 
 

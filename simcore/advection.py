@@ -3,8 +3,18 @@
 import taichi as ti
 
 
+@ti.func
+def midpoint_step(v, c, dt):
+    """The displacement over dt by the midpoint rule in the particle's own affine velocity
+    field u(x) = u_p + C_p (x - x_p) (APIC's c vectors, Eq. 6; zero under PIC and FLIP,
+    where this is forward Euler): dt (u_p + dt/2 C_p u_p). Second order, so that a
+    rotation keeps its radius (forward Euler grows it by sqrt(1 + (w dt)^2) every step)."""
+    return dt * (v + 0.5 * dt * (c @ v))
+
+
 @ti.kernel
 def advect_particles(particles: ti.template(), dt: ti.f32):
-    """Algorithm 1, line 1: x_p += dt u_p (boundary.project_particles keeps them out of solids)."""
+    """Algorithm 1, line 1 (boundary.project_particles then keeps particles out of solids;
+    granular.GranularSolver.advect moves the particles of rigid groups exactly)."""
     for p in range(particles.count[None]):
-        particles.x[p] += dt * particles.v[p]
+        particles.x[p] += midpoint_step(particles.v[p], particles.c[p], dt)

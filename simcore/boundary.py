@@ -321,9 +321,10 @@ def face_velocity(grid: ti.template(), a: ti.template(), I):
 
 @ti.kernel
 def _friction(grid: ti.template(), box: Box):
-    """Eq. 22 on faces within one cell of a solid: remove the approach velocity u.n < 0 and
-    shrink the tangential velocity, u_T <- max(0, 1 - mu |u.n| / |u_T|) u_T (relative to the
-    solid's own velocity). Writes u_next; the caller copies it back."""
+    """Eq. 22 on faces of granular cells within one cell of a solid: remove the approach
+    velocity u.n < 0 and shrink the tangential velocity, u_T <- max(0, 1 - mu |u.n| / |u_T|)
+    u_T (relative to the solid's own velocity). Liquid slides freely (the paper applies the
+    frictional condition to sand cells only). Writes u_next; the caller copies it back."""
     for a in ti.static(range(3)):
         e = ti.Vector.unit(3, a, ti.i32)
         for i, j in ti.ndrange((box[0], box[3] + e[0]), (box[1], box[4] + e[1])):
@@ -331,7 +332,12 @@ def _friction(grid: ti.template(), box: Box):
                 I = ti.Vector([i, j, k])
                 grid.u_next[a][I] = grid.u[a][I]
                 lo, hi = face_neighbour_labels(grid, a, I)
-                if (lo == FLUID or hi == FLUID) and lo != SOLID and hi != SOLID:
+                granular = 0
+                if lo == FLUID:  # a FLUID neighbour is inside the grid
+                    granular |= grid.granular[I - e]
+                if hi == FLUID:
+                    granular |= grid.granular[I]
+                if granular and lo != SOLID and hi != SOLID:
                     # The face sees the solid through its two cells (their mean).
                     c0 = ti.max(I - e, 0)
                     c1 = ti.min(I, ti.Vector(grid.label.shape) - 1)

@@ -67,10 +67,18 @@ def _summary(scene) -> str:
         f"scene {scene.info.name!r}: {scene.info.frames} frames at {scene.info.fps:g} fps",
         f"domain {list(d.min)} .. {list(d.max)}, grid {d.shape[0]}x{d.shape[1]}x{d.shape[2]}, dx {d.dx:.4g} m",
         f"solver {scene.solver.transfer}, cfl {scene.solver.cfl:g}, arch {scene.solver.arch}",
-        f"materials: {', '.join(f'{m.name} ({m.kind})' for m in scene.materials.values())}",
+        f"materials: {', '.join(_material(m) for m in scene.materials.values())}",
         f"emitters: {len(scene.emitters)}, colliders: {len(scene.colliders)}",
     ]
     return "\n".join(lines)
+
+
+def _material(m) -> str:
+    if m.kind != "granular":
+        return f"{m.name} ({m.kind}, {m.density:g} kg/m^3)"
+    preset = f"preset {m.preset}, " if m.preset else ""
+    return (f"{m.name} (granular, {preset}{m.density:g} kg/m^3, friction angle {m.friction_angle:g} deg, "
+            f"cohesion {m.cohesion:g} Pa)")
 
 
 def _info(cache: str, as_json: bool) -> int:

@@ -28,13 +28,18 @@ def particle_mass(material: Material, dx: float) -> float:
 
 
 def particle_radius(material: Material, dx: float) -> float:
-    """Radius of the sphere with the particle's share of a cell's volume."""
+    """The material's grain radius, else the radius of the sphere with the particle's share
+    of a cell's volume."""
+    if material.grain_radius is not None:
+        return material.grain_radius
     return (3.0 * dx**3 / (4.0 * math.pi * material.particles_per_cell)) ** (1.0 / 3.0)
 
 
 class EmitterSource:
-    def __init__(self, index: int, emitter: Emitter, material: Material, origin, dx: float, shape):
+    def __init__(self, index: int, emitter: Emitter, material: Material, material_index: int, origin,
+                 dx: float, shape):
         self.index = index
+        self.material_index = material_index
         self.emitter = emitter
         self.material = material
         self.dx = dx
@@ -123,7 +128,7 @@ def emission_mask(grid: ti.template(), points: ti.types.ndarray(), mask: ti.type
 
 @ti.kernel
 def append_particles(particles: ti.template(), points: ti.types.ndarray(), velocity: ti.math.vec3,
-                     mass: ti.f32, radius: ti.f32, phase: ti.i32, first_id: ti.i32):
+                     mass: ti.f32, radius: ti.f32, phase: ti.i32, material: ti.i32, first_id: ti.i32):
     start = particles.count[None]
     for i in range(points.shape[0]):
         p = start + i
@@ -134,6 +139,7 @@ def append_particles(particles: ti.template(), points: ti.types.ndarray(), veloc
         particles.radius[p] = radius
         particles.moisture[p] = 0.0
         particles.phase[p] = ti.cast(phase, ti.u8)
+        particles.material[p] = ti.cast(material, ti.u8)
         particles.id[p] = first_id + i
     particles.count[None] = start + points.shape[0]
 

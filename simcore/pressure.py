@@ -70,7 +70,10 @@ def _stencil_info(label: ti.template(), info: ti.template(), box: Box, serial: t
                         code |= 1 << q
                     if lab != SOLID:
                         diag += 1
-                code |= (diag << 8) | SELF_FLUID
+                if diag > 0:  # a fluid cell walled in on all six sides has no unknown
+                    code |= (diag << 8) | SELF_FLUID
+                else:
+                    code = 0
             info[I] = code
 
 
@@ -97,10 +100,13 @@ class PressureSolver:
         self.cpu = ti.lang.impl.current_cfg().arch in (ti.x64, ti.arm64)
         self.last_residual = 0.0
 
-    def project(self, grid: MacGrid, box) -> int:
+    def project(self, grid: MacGrid, box, s=None) -> int:
         """Make the face velocities of ``grid`` divergence-free; return the CG iterations.
 
-        ``box`` (lo xyz, hi xyz) must hold every fluid cell with at least one cell of margin."""
+        ``box`` (lo xyz, hi xyz) must hold every fluid cell with at least one cell of margin.
+        ``s`` is the solution field, kept as the next solve's warm start (``self.s`` unless
+        given: a second kind of solve keeps its own)."""
+        s = self.s if s is None else s
         self.label[0] = grid.label
         self.boxes = [tuple(box)]
         for l in range(1, len(self.shapes)):
@@ -115,7 +121,7 @@ class PressureSolver:
             _stencil_info(self.label[l], self.info[l], box, self._serial(box))
         b0, info = self.boxes[0], self.info[0]
         serial = self._serial(b0)
-        b_norm2, r_norm2 = _residual(grid, info, self.s, self.r[0], self.acc, b0, serial)
+        b_norm2, r_norm2 = _residual(grid, info, s, self.r[0], self.acc, b0, serial)
         target = (self.tolerance**2) * b_norm2
         iterations = 0
         if b_norm2 > 0.0 and r_norm2 > target:
@@ -124,14 +130,14 @@ class PressureSolver:
             while iterations < self.max_iterations:
                 iterations += 1
                 alpha = rz / max(_apply_a(info, self.d, self.q, self.acc, b0, serial), 1e-300)
-                r_norm2 = _cg_update(info, self.s, self.r[0], self.d, self.q, alpha, self.acc, b0, serial)
+                r_norm2 = _cg_update(info, s, self.r[0], self.d, self.q, alpha, self.acc, b0, serial)
                 if r_norm2 <= target:
                     break
                 rz_new = self._v_cycle()
                 _cg_direction(self.z[0], self.d, rz_new / rz, b0, serial)
                 rz = rz_new
         self.last_residual = math.sqrt(r_norm2 / b_norm2) if b_norm2 > 0.0 else 0.0
-        _subtract_gradient(grid, self.label[0], self.s, b0, serial)
+        _subtract_gradient(grid, self.label[0], s, b0, serial)
         return iterations
 
     def _serial(self, box) -> bool:

@@ -30,6 +30,7 @@ from typing import Any
 import numpy as np
 
 from simcore.io.meshfile import MeshFileError, load_triangle_mesh
+from simcore.presets import PRESETS
 
 Vec3 = tuple[float, float, float]
 
@@ -94,6 +95,11 @@ class Material:
     kind: str  # one of MATERIAL_KINDS
     density: float = 1000.0  # kg/m^3
     particles_per_cell: int = 8
+    # Granular materials only (kind == "granular"):
+    friction_angle: float = 30.0  # degrees: Phi of Eq. 8
+    cohesion: float = 0.0  # Pa: c of Eq. 10
+    grain_radius: float | None = None  # m, the rendered radius; None: the particle's share of a cell
+    preset: str | None = None  # the key of simcore.presets.PRESETS it started from
 
 
 @dataclass(frozen=True)
@@ -267,15 +273,37 @@ def _read_materials(top: _Table) -> dict[str, Material]:
     for name in mats.data:
         if not _NAME_RE.fullmatch(name):
             raise mats.error(name, "invalid material name", "letters, digits, '_' and '-'", _show(name))
-        t = mats.table(name, required=True)
-        t.check_keys(("kind", "density", "particles_per_cell"))
-        materials[name] = Material(
-            name=name,
-            kind=t.choice("kind", MATERIAL_KINDS),
-            density=t.number("density", 1000.0, _Range(0, 100000, lo_open=True)),
-            particles_per_cell=t.integer("particles_per_cell", 8, _Range(1, 64)),
-        )
+        materials[name] = _read_material(name, mats.table(name, required=True))
     return materials
+
+
+_GRANULAR_KEYS = ("friction_angle", "cohesion", "grain_radius")
+
+
+def _read_material(name: str, t: _Table) -> Material:
+    t.check_keys(("kind", "preset", "density", "particles_per_cell", *_GRANULAR_KEYS))
+    preset = None
+    if "preset" in t.data:
+        preset = PRESETS[t.choice("preset", tuple(PRESETS))]
+    kind = t.choice("kind", MATERIAL_KINDS, "granular" if preset else _REQUIRED)
+    if preset and kind != "granular":
+        raise t.error("kind", "a preset is a granular material", '"granular" (or leave kind out)', _show(kind))
+    if kind != "granular":
+        for key in _GRANULAR_KEYS:
+            if key in t.data:
+                raise t.error(key, f"only granular materials have it (this one is {kind})",
+                              'kind = "granular"', f"{key} = {_show(t.data[key])}")
+    return Material(
+        name=name,
+        kind=kind,
+        density=t.number("density", preset.density if preset else 1000.0, _Range(0, 100000, lo_open=True)),
+        particles_per_cell=t.integer("particles_per_cell", 8, _Range(1, 64)),
+        friction_angle=t.number("friction_angle", preset.friction_angle if preset else 30.0, _Range(0, 89)),
+        cohesion=t.number("cohesion", preset.cohesion if preset else 0.0, _Range(0, 1_000_000)),
+        grain_radius=t.number("grain_radius", None, _Range(0, 1, lo_open=True)) if "grain_radius" in t.data
+        else None,
+        preset=t.data.get("preset"),
+    )
 
 
 def _read_emitter(t: _Table, info: SceneInfo, domain: Domain, materials: dict[str, Material]) -> Emitter:

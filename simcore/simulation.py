@@ -15,13 +15,14 @@ import taichi as ti
 from . import step, timestep
 from .boundary import ColliderSet
 from .emitters import EmitterSource, append_particles, emission_mask, mark_occupied
+from .granular import GranularSolver
 from .pressure import PressureSolver
 from .profiling import PhaseTimers
 from .scene import Scene
 from .state import DUST, GRANULAR, LIQUID, MacGrid, Particles, State
 from .transfer import Transfer
 
-CHECKPOINT_VERSION = 1
+CHECKPOINT_VERSION = 2  # 2: particles carry their material index
 
 
 class SimulationError(RuntimeError):
@@ -53,12 +54,16 @@ class Simulation:
         # A speed no physical scene reaches in this domain: 1000 domain lengths per second.
         self.max_speed_limit = max_speed_limit or 1000.0 * max(np.subtract(domain.max, domain.min))
         grid = MacGrid(domain.shape, domain.min, self.dx)
-        self.emitters = [EmitterSource(i, e, scene.materials[e.material], domain.min, self.dx, domain.shape)
-                         for i, e in enumerate(scene.emitters)]
+        order = list(scene.materials)
+        self.emitters = [EmitterSource(i, e, scene.materials[e.material], order.index(e.material), domain.min,
+                                       self.dx, domain.shape) for i, e in enumerate(scene.emitters)]
         self.state = State(Particles(self._initial_capacity()), grid)
         self.colliders = ColliderSet(scene.colliders, grid, domain.wall_friction)
         self.transfer = Transfer(scene.solver.transfer, scene.solver.flip_blend)
         self.pressure = PressureSolver(domain.shape, scene.solver.pressure_tolerance)
+        materials = list(scene.materials.values())
+        self.granular = (GranularSolver(grid, materials, domain.wall_friction)
+                         if any(m.kind == "granular" for m in materials) else None)
         self._speed = ti.field(ti.f32, shape=())
         self.frame = frame_start
         self.colliders.update(frame_start, frame_start, 0.0)
@@ -101,7 +106,7 @@ class Simulation:
         self._ensure_capacity(p.n + len(points))
         p = self.state.particles
         append_particles(p, points, ti.math.vec3(*source.emitter.velocity), source.mass,
-                         source.radius, source.phase, p.next_id)
+                         source.radius, source.phase, source.material_index, p.next_id)
         p.next_id += len(points)
 
     def _emit_starting(self, frame: int, first: bool = False) -> None:

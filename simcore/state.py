@@ -38,7 +38,7 @@ class Particles:
 
     LAYOUT = {"x": ((3,), np.float32), "v": ((3,), np.float32), "c": ((3, 3), np.float32),
               "mass": ((), np.float32), "radius": ((), np.float32), "moisture": ((), np.float32),
-              "phase": ((), np.uint8), "id": ((), np.int32)}
+              "phase": ((), np.uint8), "material": ((), np.uint8), "id": ((), np.int32)}
 
     def __init__(self, capacity: int):
         self.capacity = capacity
@@ -50,6 +50,7 @@ class Particles:
         self.radius = ti.field(ti.f32, shape=capacity)
         self.moisture = ti.field(ti.f32, shape=capacity)
         self.phase = ti.field(ti.u8, shape=capacity)
+        self.material = ti.field(ti.u8, shape=capacity)  # index into Scene.materials (in order)
         self.id = ti.field(ti.i32, shape=capacity)
         # Binning (binning.py): rank within its cell, and particle indices sorted by cell.
         self.slot = ti.field(ti.i32, shape=capacity)
@@ -86,7 +87,7 @@ class Particles:
 @ti.kernel
 def _export(particles: ti.template(), x: ti.types.ndarray(), v: ti.types.ndarray(), c: ti.types.ndarray(),
             mass: ti.types.ndarray(), radius: ti.types.ndarray(), moisture: ti.types.ndarray(),
-            phase: ti.types.ndarray(), pid: ti.types.ndarray()):
+            phase: ti.types.ndarray(), material: ti.types.ndarray(), pid: ti.types.ndarray()):
     for p in range(particles.count[None]):
         for a in ti.static(range(3)):
             x[p, a] = particles.x[p][a]
@@ -97,6 +98,7 @@ def _export(particles: ti.template(), x: ti.types.ndarray(), v: ti.types.ndarray
         radius[p] = particles.radius[p]
         moisture[p] = particles.moisture[p]
         phase[p] = particles.phase[p]
+        material[p] = particles.material[p]
         pid[p] = particles.id[p]
 
 
@@ -119,6 +121,8 @@ class MacGrid:
         # Cells.
         self.label = ti.field(ti.i8, shape=self.shape)
         self.particle_count = ti.field(ti.i32, shape=self.shape)
+        # 1 where a FLUID cell is granular (granular.py): the yield step and Eq. 22 act there.
+        self.granular = ti.field(ti.i8, shape=self.shape)
         self.cell_start = ti.field(ti.i32, shape=nx * ny * nz + 1)  # binning.py
         self.fluid_box = ti.Vector.field(6, ti.i32, shape=())  # bounds of the FLUID cells
         # Colliders and walls rasterised at cell centres: signed distance (negative inside a

@@ -177,13 +177,14 @@ def bottom_layer_speed(tmp_path, Simulation, mu: float) -> float:
     return float(a["velocity"][bottom, 0].mean())
 
 
-def test_wall_friction_eq22_slows_the_water_on_the_floor(tmp_path, Simulation):
-    """Eq. 22 on the floor: with mu = 1 the water touching the floor is held back by the
-    Coulomb limit mu |u.n|; with mu = 0 it keeps sliding."""
+def test_liquid_slides_freely_on_frictional_walls(tmp_path, Simulation):
+    """The frictional condition (Eq. 22) is the granular phase's (paper §6.2); a liquid
+    slides along a wall as freely with mu = 1 as with mu = 0 (the granular side is in
+    test_granular.py)."""
     free = bottom_layer_speed(tmp_path, Simulation, 0.0)
-    held = bottom_layer_speed(tmp_path, Simulation, 1.0)
-    assert free > 0.9  # mu = 0 is a free-slip wall: the floor itself adds no drag
-    assert held < 0.5 * free
+    rough = bottom_layer_speed(tmp_path, Simulation, 1.0)
+    assert free > 0.9  # a free-slip wall: the floor itself adds no drag
+    assert rough == pytest.approx(free, rel=0.02)
 
 
 def test_overlapping_fills_never_double_the_material(tmp_path, Simulation):

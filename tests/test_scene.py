@@ -327,7 +327,8 @@ ALLOWED_TOP = "scene, domain, solver, materials, emitters, colliders"
     ({"domain.size": 1}, "domain.size", ["unknown key", "min, max, resolution, wall_friction", '"size"']),
     ({"solver.substeps": 1}, "solver.substeps", ["unknown key", "max_substeps", '"substeps"']),
     ({"materials.water.viscosity": 1}, "materials.water.viscosity",
-     ["unknown key", "kind, density, particles_per_cell", '"viscosity"']),
+     ["unknown key", "kind, preset, density, particles_per_cell, friction_angle, cohesion, grain_radius",
+      '"viscosity"']),
     ({"emitters[0].colour": "red"}, "emitters[0].colour", ["unknown key", "material", '"colour"']),
     ({"colliders[0].velocity": [0, 0, 0]}, "colliders[0].velocity", ["unknown key", "friction", '"velocity"']),
     ({"colliders[0].keyframes[1].value": 1}, "colliders[0].keyframes[1].value",
@@ -649,3 +650,53 @@ def test_a_grid_too_thin_for_the_solver(tmp_path):
                                  "emitters": [{"material": "water", "shape": "box", "min": [0.1, 0.1, 0.0],
                                                "max": [0.5, 0.5, 0.05]}], "colliders": DELETE})
     assert_error(path, "domain.resolution", "16x16x1 cells", "at least 3", "got: 16")
+
+
+# --- granular materials ----------------------------------------------------------------------
+
+
+def test_granular_preset_sets_defaults_and_keys_override(tmp_path):
+    from simcore.presets import PRESETS
+
+    s = load_scene(scene_with(tmp_path, {"materials.sand": {"preset": "gravel", "cohesion": 7.5}}))
+    sand = s.materials["sand"]
+    gravel = PRESETS["gravel"]
+    assert (sand.kind, sand.preset) == ("granular", "gravel")
+    assert (sand.density, sand.friction_angle, sand.cohesion) == (gravel.density, gravel.friction_angle, 7.5)
+    assert sand.grain_radius is None
+
+
+def test_granular_keys_and_their_defaults(tmp_path):
+    s = load_scene(scene_with(tmp_path, {"materials.sand": {"kind": "granular", "friction_angle": 40,
+                                                            "grain_radius": 0.002}}))
+    sand = s.materials["sand"]
+    assert (sand.friction_angle, sand.cohesion, sand.grain_radius, sand.density) == (40.0, 0.0, 0.002, 1000.0)
+
+
+@pytest.mark.parametrize("changes, key, fragments", [
+    ({"materials.water.friction_angle": 30}, "materials.water.friction_angle",
+     ["only granular materials have it (this one is liquid)", 'kind = "granular"', "friction_angle = 30"]),
+    ({"materials.water.cohesion": 1}, "materials.water.cohesion", ["only granular materials"]),
+    ({"materials.sand": {"preset": "wet_clay"}}, "materials.sand.preset",
+     ["unknown value", '"dry_sand", "fine_powder", "gravel", "frictionless"', '"wet_clay" (string)']),
+    ({"materials.sand": {"preset": "dry_sand", "kind": "liquid"}}, "materials.sand.kind",
+     ["a preset is a granular material", '"liquid"']),
+    ({"materials.sand": {"kind": "granular", "friction_angle": 90}}, "materials.sand.friction_angle",
+     ["out of range", "[0, 89]", "90"]),
+    ({"materials.sand": {"kind": "granular", "friction_angle": -1}}, "materials.sand.friction_angle",
+     ["out of range", "[0, 89]"]),
+    ({"materials.sand": {"kind": "granular", "cohesion": -5}}, "materials.sand.cohesion",
+     ["out of range", "[0, 1000000]"]),
+    ({"materials.sand": {"kind": "granular", "grain_radius": 0}}, "materials.sand.grain_radius",
+     ["out of range", "(0, 1]"]),
+    ({"materials.sand": {"kind": "granular", "friction_angle": "steep"}}, "materials.sand.friction_angle",
+     ["must be a number", '"steep" (string)']),
+])
+def test_bad_granular_values(tmp_path, changes, key, fragments):
+    assert_error(scene_with(tmp_path, changes), key, *fragments)
+
+
+def test_shipped_granular_scenes_are_valid():
+    for name in ("sand_horse", "sand_pour", "silo"):
+        scene = load_scene(Path(__file__).parent.parent / "scenes" / f"{name}.toml")
+        assert any(m.kind == "granular" for m in scene.materials.values())

@@ -1,0 +1,636 @@
+"""The granular phase: rigid-plastic Drucker-Prager flow (paper §4.1, after Zhu & Bridson 2005).
+
+Algorithm 1, lines 11-15, in every cell that holds granular material (``grid.granular``),
+around a second pressure projection (step.py):
+
+1. After the first projection (every material a liquid), the yield test:
+   Eq. 7, the strain rate ``D = (grad u + grad u^T) / 2`` by central differences;
+   Eq. 8, the frictional stress ``|sigma_f|_F = k p`` from the projection's pressure ``p``
+   (clamped at 0: grains carry no tension; ``k``: friction_coefficient);
+   Eq. 9, the stress that would stop the cell's deformation in one step,
+   ``|sigma_r|_F = rho |D|_F dx^2 / dt``;
+   Eq. 10, rigid when ``|sigma_r|_F < |sigma_f|_F + c``. A strain rate below float32
+   round-off (``|D| dt < RIGID_STRAIN``) is rigid too: material at rest or in free fall.
+2. Rigid cells are grouped into 6-connected components by a lock-free union-find (each
+   cell hooks the root of its group onto the smaller root with ``atomic_min``, then points
+   at its root; the root is the group's smallest cell index, so the labelling is
+   deterministic). Flowing cells sealed in by rigid ones and solids (no air next to them)
+   join the groups: incompressible and enclosed, they cannot flow. Each group's faces take
+   one rigid motion (Eq. 11) ``u(x) = v + w x (x - x_c)``, with ``v`` and ``w = I^-1 L``
+   from the group's mass, momentum, angular momentum and true inertia tensor (each cell a
+   uniform cube): the projection conserves linear and angular momentum. (The paper writes
+   ``(x - x_c) x w``: the same motion with ``w`` negated.) A group touching a static solid
+   with friction (a wall or a still collider) is held still, as in Zhu & Bridson.
+3. Every other face goes back to its velocity before the first projection and is projected
+   again with the rigid groups as moving solids: the flowing material stays
+   incompressible against them, and the second pressure is the one that carries it on them.
+4. Eq. 12, ``u += dt / rho div sigma_f``, on the faces of flowing cells, with ``sigma_f =
+   nu D`` and ``nu = k p / |D|_F`` from the second pressure. Normal stresses live at cell
+   centres and shear stresses on cell edges (a staggered stress, so that a flowing layer
+   one cell thick feels the friction at its base; free-surface edges carry none); rigid
+   cells resist their neighbours' sliding as much as Eq. 10 lets them. ``nu`` is at most
+   ``dx^2 / dt`` (Eq. 10 says so for flowing cells), applied in FLOW_ITERATIONS explicit
+   sweeps so that no sweep reverses a shear.
+
+Signs: Eq. 8-9 carry the paper's soil-mechanics sign (compression positive). Eq. 12 adds
+``div sigma`` to the velocity, which dissipates only with the Cauchy sign: a stress that
+resists the deformation D points along +D, like a viscous one. So ``sigma = +nu D`` here;
+with the paper's minus signs Eq. 12 would amplify shear.
+
+Units: pressure.py solves for ``s = p dt / (rho dx)``, so ``p / rho = s dx / dt``; the
+stresses here are divided by the density (m^2/s^2), and so is the cohesion.
+"""
+
+import math
+from contextlib import contextmanager
+
+import numpy as np
+import taichi as ti
+
+from .advection import midpoint_step
+from .binning import cell_of, flat
+from .state import AIR, FLUID, GRANULAR, NEIGHBOURS, SOLID, Box, MacGrid, Particles, face_offset
+
+REPOSE_CALIBRATION = 0.9  # see friction_coefficient
+NU_MAX = 1.0  # the frictional viscosity's cap, in dx^2 / dt: what Eq. 10 allows a flowing cell
+FLOW_ITERATIONS = 4  # Eq. 12 in this many explicit sweeps of dt / FLOW_ITERATIONS (stable: see flow)
+RIGID_STRAIN = 1e-5  # |D|_F dt below this is round-off: the cell is rigid
+STILL_SOLID = 1e-6  # m/s: a solid moving slower than this holds a rigid group still
+
+
+def friction_coefficient(friction_angle: float) -> float:
+    """The coefficient k of |sigma_f|_F = k p (Eq. 8, where the paper has k = sqrt(3) sin Phi).
+
+    We match the Drucker-Prager cone to Mohr-Coulomb in plane shear, where the shear stress
+    is |sigma_f|_F / sqrt(2): k = sqrt(2) tan(Phi) makes a sheared layer slide exactly when
+    tau / p = tan(Phi), so that Phi is the angle of repose an artist asks for, scaled by
+    REPOSE_CALIBRATION = 0.9, measured with the poured heap of tests/test_granular.py at 64
+    cells (docs/granular.md): the rigid test (Eq. 10) freezes slow avalanches a little early,
+    which steepens heaps by about 2 degrees. With it heaps settle within 2 degrees of Phi
+    for Phi = 30 and 40; with the paper's sqrt(3) sin(Phi) they would settle at about 35 and
+    37 degrees, too steep for loose sand and too flat for gravel.
+    """
+    return REPOSE_CALIBRATION * math.sqrt(2.0) * math.tan(math.radians(friction_angle))
+
+
+@ti.func
+def unflat(shape, f: ti.i32):
+    return ti.Vector([f // (shape[1] * shape[2]), (f // shape[2]) % shape[1], f % shape[2]])
+
+
+@ti.func
+def inside(shape, I) -> bool:
+    return 0 <= I[0] < shape[0] and 0 <= I[1] < shape[1] and 0 <= I[2] < shape[2]
+
+
+@ti.func
+def cell_velocity(grid: ti.template(), I):
+    """The velocity at the centre of cell I: the mean of its two faces per axis."""
+    v = ti.math.vec3(0.0)
+    for a in ti.static(range(3)):
+        v[a] = 0.5 * (grid.u[a][I] + grid.u[a][I + ti.Vector.unit(3, a, ti.i32)])
+    return v
+
+
+@ti.func
+def find(parent: ti.template(), f: ti.i32) -> ti.i32:
+    """The root of cell f's group (no path compression: other threads may be hooking)."""
+    g = f
+    while parent[g] != g:
+        g = parent[g]
+    return g
+
+
+class GranularSolver:
+    """Per-cell granular properties, the yield test, rigid groups and frictional flow of one grid."""
+
+    def __init__(self, grid: MacGrid, materials, wall_friction: float):
+        shape = grid.shape
+        cells = shape[0] * shape[1] * shape[2]
+        # Per material (Scene.materials order): sin(Phi) and c / rho; liquids have zeros.
+        self.friction_of = ti.field(ti.f32, shape=max(1, len(materials)))
+        self.cohesion_of = ti.field(ti.f32, shape=max(1, len(materials)))
+        self.friction_of.from_numpy(np.array(
+            [friction_coefficient(m.friction_angle) if m.kind == "granular" else 0.0 for m in materials]
+            or [0.0], np.float32))
+        self.cohesion_of.from_numpy(np.array(
+            [m.cohesion / m.density if m.kind == "granular" else 0.0 for m in materials] or [0.0], np.float32))
+        self.wall_holds = wall_friction > 0.0
+        # Per cell: the mass-weighted sin(Phi) and c / rho of its granular particles, its
+        # particle mass, the rigid flag and the frictional viscosity nu = |sigma| / |D|.
+        self.friction = ti.field(ti.f32, shape=shape)
+        self.cohesion = ti.field(ti.f32, shape=shape)
+        self.mass = ti.field(ti.f32, shape=shape)
+        self.rigid = ti.field(ti.i8, shape=shape)
+        self.nu = ti.field(ti.f32, shape=shape)
+        # The velocities before the first projection, which the second one starts from.
+        self.u_star = [ti.field(ti.f32, shape=u.shape) for u in grid.u]
+        # The kinematic pressure of the second projection (rigid groups as solids), kept as
+        # its warm start.
+        self.s_flow = ti.field(ti.f32, shape=shape)
+        # Rigid groups, indexed by flat cell index (a group lives at its root cell): the
+        # union-find parent, then the group's sums (positions in cells relative to the root)
+        # and finally its rigid motion.
+        self.parent = ti.field(ti.i32, shape=cells)
+        self.g_mass = ti.field(ti.f64, shape=cells)
+        self.g_mr = ti.Vector.field(3, ti.f64, shape=cells)  # sum m r, then the centre
+        self.g_mu = ti.Vector.field(3, ti.f64, shape=cells)  # sum m u, then the velocity v
+        self.g_mrxu = ti.Vector.field(3, ti.f64, shape=cells)  # sum m r x u, then w (per cell)
+        self.g_mrr = ti.Matrix.field(3, 3, ti.f64, shape=cells)  # sum m r r^T
+        self.g_held = ti.field(ti.i32, shape=cells)
+        # Components of the flowing cells, and whether each touches air (_seal_pockets).
+        self.pocket = ti.field(ti.i32, shape=cells)
+        self.vented = ti.field(ti.i32, shape=cells)
+        self._count = ti.field(ti.i32, shape=2)
+
+    def mark_cells(self, particles: Particles, grid: MacGrid, box) -> None:
+        """Set ``grid.granular`` and the cells' granular properties from the binned particles
+        (after P2G and classify_cells)."""
+        _mark_cells(particles, grid, self.friction_of, self.cohesion_of, self.friction, self.cohesion,
+                    self.mass, box)
+
+    def save_predicted(self, grid: MacGrid, box) -> None:
+        """Keep the velocities about to be projected (after gravity and the walls)."""
+        for a in range(3):
+            _copy_faces(grid.u[a], self.u_star[a], a, box)
+
+    def rigidify(self, grid: MacGrid, s: ti.template(), dt: float, box) -> None:
+        """Lines 11-13 on the projected velocities of ``grid`` (``s``: the projection's
+        kinematic pressure): the yield test, the rigid groups and their motion (Eq. 7, 9-11).
+        The faces of rigid groups take their motion; every other face goes back to its
+        velocity before the projection, for the second projection (rigid_as_solid)."""
+        _yield_test(grid, s, self.friction, self.cohesion, self.rigid, self.parent, self.g_mass, self.g_mr,
+                    self.g_mu, self.g_mrxu, self.g_mrr, self.g_held, dt, box)
+        _flowing_cells(grid, self.rigid, self.pocket, self.vented, box)
+        _components(grid, self.pocket, AHEAD_6, box)
+        _seal_pockets(grid, self.rigid, self.parent, self.pocket, self.vented, self.g_mass, self.g_mr,
+                      self.g_mu, self.g_mrxu, self.g_mrr, self.g_held, box)
+        _components(grid, self.parent, AHEAD_6, box)
+        _accumulate(grid, self.rigid, self.parent, self.mass, self.g_mass, self.g_mr, self.g_mu,
+                    self.g_mrxu, self.g_mrr, self.g_held, int(self.wall_holds), box)
+        _rigid_motion(grid, self.rigid, self.parent, self.g_mass, self.g_mr, self.g_mu, self.g_mrxu,
+                      self.g_mrr, self.g_held, box)
+        for a in range(3):
+            _rigid_faces(grid, a, self.u_star[a], self.rigid, self.parent, self.g_mr, self.g_mu, self.g_mrxu, box)
+
+    @contextmanager
+    def rigid_as_solid(self, grid: MacGrid, box):
+        """Within the block, rigid cells are labelled SOLID (their faces carry the groups'
+        rigid motion), so that a second projection makes the flowing material incompressible
+        against them and gives the pressure that carries it; on exit they are FLUID again."""
+        _relabel_rigid(grid.label, self.rigid, SOLID, box)
+        try:
+            yield
+        finally:
+            _relabel_rigid(grid.label, self.rigid, FLUID, box)
+
+    def flow(self, grid: MacGrid, s: ti.template(), dt: float, box) -> None:
+        """Lines 14-15: the frictional stress (Eq. 8) from the second projection's pressure
+        ``s`` decelerates the flowing material (Eq. 12)."""
+        _viscosity(grid, s, self.friction, self.rigid, self.nu, dt, box)
+        for _ in range(FLOW_ITERATIONS):
+            for a in range(3):
+                _frictional_flow(grid, a, self.rigid, self.nu, dt / FLOW_ITERATIONS, box)
+            for a in range(3):
+                _copy_faces(grid.u_next[a], grid.u[a], a, box)
+
+    def move_rigid_particles(self, particles: Particles, grid: MacGrid) -> None:
+        """After G2P: particles in a rigid cell take its group's motion exactly (Eq. 11 at
+        the particle, and its gradient as APIC's c), rather than an interpolation that near
+        the group's surface would mix in extrapolated air faces."""
+        _move_rigid_particles(particles, grid, self.rigid, self.parent, self.g_mr, self.g_mu, self.g_mrxu)
+
+    def advect(self, particles: Particles, grid: MacGrid, dt: float) -> None:
+        """Algorithm 1, line 1: particles of the last substep's rigid groups turn and move
+        with their group exactly (their cells and groups are still those of that substep:
+        nothing has moved since); the others by advection.midpoint_step."""
+        _advect(particles, grid, self.rigid, self.parent, self.g_mr, self.g_mu, self.g_mrxu, dt)
+
+    def count_rigid(self, grid: MacGrid, box) -> tuple[int, int]:
+        """(rigid cells, rigid groups) of the last step, for tests and statistics."""
+        _count_rigid(self.rigid, self.parent, self._count, box)
+        return int(self._count[0]), int(self._count[1])
+
+
+# Each kernel loops over a box of cells: (i, j) in parallel, k serially.
+@ti.kernel
+def _mark_cells(particles: ti.template(), grid: ti.template(), friction_of: ti.template(),
+                cohesion_of: ti.template(), friction: ti.template(), cohesion: ti.template(),
+                mass: ti.template(), box: Box):
+    """A FLUID cell is granular when granular particles carry at least half its mass."""
+    for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
+        for k in range(box[2], box[5]):
+            I = ti.Vector([i, j, k])
+            m_all, m_gran, m_fric, m_coh = 0.0, 0.0, 0.0, 0.0
+            if grid.label[I] == FLUID:
+                start = grid.cell_start[flat(grid, I)]
+                for q in range(start, start + grid.particle_count[I]):
+                    p = particles.sorted[q]
+                    m = particles.mass[p]
+                    m_all += m
+                    if particles.phase[p] == GRANULAR:
+                        mat = ti.cast(particles.material[p], ti.i32)
+                        m_gran += m
+                        m_fric += m * friction_of[mat]
+                        m_coh += m * cohesion_of[mat]
+            granular = m_gran > 0.0 and 2.0 * m_gran >= m_all
+            grid.granular[I] = 1 if granular else 0
+            mass[I] = m_all
+            friction[I] = m_fric / m_gran if granular else 0.0
+            cohesion[I] = m_coh / m_gran if granular else 0.0
+
+
+@ti.func
+def velocity_gradient(grid: ti.template(), I):
+    """grad[a, b] = d u_a / d x_b at the centre of cell I. Diagonal terms are exact MAC
+    differences; the cross derivatives are central differences of cell-centred velocities,
+    one-sided where a neighbour is not fluid, zero where neither is."""
+    v0 = cell_velocity(grid, I)
+    top = ti.Vector(grid.label.shape) - 1
+    grad = ti.math.mat3(0.0)
+    for b in ti.static(range(3)):
+        e = ti.Vector.unit(3, b, ti.i32)
+        grad[b, b] = (grid.u[b][I + e] - grid.u[b][I]) / grid.dx
+        up = inside(grid.label.shape, I + e) and grid.label[ti.min(I + e, top)] == FLUID
+        dn = inside(grid.label.shape, I - e) and grid.label[ti.max(I - e, 0)] == FLUID
+        if up or dn:
+            vp, vm, h = v0, v0, 0.0
+            if up:
+                vp = cell_velocity(grid, I + e)
+                h += 1.0
+            if dn:
+                vm = cell_velocity(grid, I - e)
+                h += 1.0
+            for a in ti.static(range(3)):
+                if ti.static(a != b):
+                    grad[a, b] = (vp[a] - vm[a]) / (h * grid.dx)
+    return grad
+
+
+@ti.func
+def strain_rate(grid: ti.template(), I):
+    """Eq. 7 at the centre of cell I."""
+    grad = velocity_gradient(grid, I)
+    return 0.5 * (grad + grad.transpose())
+
+
+@ti.kernel
+def _yield_test(grid: ti.template(), s: ti.template(), friction: ti.template(), cohesion: ti.template(),
+                rigid: ti.template(), parent: ti.template(), g_mass: ti.template(), g_mr: ti.template(),
+                g_mu: ti.template(), g_mrxu: ti.template(), g_mrr: ti.template(), g_held: ti.template(),
+                dt: ti.f32, box: Box):
+    """Eq. 7, 9 and 10 per granular cell: rigid when |sigma_r| < |sigma_f| + c. A rigid cell
+    starts as its own group (parent = itself, zero sums)."""
+    for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
+        for k in range(box[2], box[5]):
+            I = ti.Vector([i, j, k])
+            f = flat(grid, I)
+            is_rigid = 0
+            if grid.granular[I] == 1:
+                d_norm = strain_rate(grid, I).norm()  # Eq. 7
+                p = ti.max(s[I], 0.0) * grid.dx / dt  # p / rho
+                sigma_r = d_norm * grid.dx * grid.dx / dt  # |sigma_r|_F of Eq. 9
+                sigma_f = friction[I] * p  # |sigma_f|_F of Eq. 8
+                if d_norm * dt < RIGID_STRAIN or sigma_r < sigma_f + cohesion[I]:  # Eq. 10
+                    is_rigid = 1
+            rigid[I] = is_rigid
+            parent[f] = -1
+            if is_rigid:
+                start_group(f, parent, g_mass, g_mr, g_mu, g_mrxu, g_mrr, g_held)
+
+
+@ti.func
+def start_group(f, parent: ti.template(), g_mass: ti.template(), g_mr: ti.template(), g_mu: ti.template(),
+                g_mrxu: ti.template(), g_mrr: ti.template(), g_held: ti.template()):
+    """Rigid cell f as a group of its own: its own parent, zero sums."""
+    parent[f] = f
+    g_mass[f] = 0.0
+    g_mr[f] = ti.Vector.zero(ti.f64, 3)
+    g_mu[f] = ti.Vector.zero(ti.f64, 3)
+    g_mrxu[f] = ti.Vector.zero(ti.f64, 3)
+    g_mrr[f] = ti.Matrix.zero(ti.f64, 3, 3)
+    g_held[f] = 0
+
+
+@ti.func
+def union(parent: ti.template(), a: ti.i32, b: ti.i32):
+    """Join the groups of cells a and b: hook the larger root onto the smaller one. If the
+    larger root was hooked meanwhile (atomic_min returns another parent), the link it had
+    may have been replaced, so its old parent is joined with b in turn."""
+    x, y = a, b
+    while True:
+        rx, ry = find(parent, x), find(parent, y)
+        if rx == ry:
+            break
+        hi, lo = ti.max(rx, ry), ti.min(rx, ry)
+        old = ti.atomic_min(parent[hi], lo)
+        if old == hi:
+            break
+        x, y = old, lo
+
+
+AHEAD_6 = ((1, 0, 0), (0, 1, 0), (0, 0, 1))  # with each pair visited from its first cell: 6-connected
+
+
+@ti.kernel
+def _components(grid: ti.template(), parent: ti.template(), ahead: ti.template(), box: Box):
+    """Connected components of the cells with parent >= 0 (each started as its own root),
+    linked through the offsets ``ahead``; afterwards every member points at its root. Rigid
+    groups, like the pressure's flux, connect through faces: cells meeting at an edge or a
+    corner only are two groups (a 26-connected labelling glues flowing grains to the heap
+    and steepens it by several degrees)."""
+    for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
+        for k in range(box[2], box[5]):
+            I = ti.Vector([i, j, k])
+            f = flat(grid, I)
+            if parent[f] >= 0:
+                for q in ti.static(range(len(ahead))):
+                    J = I + ti.Vector(ahead[q])
+                    if box[0] <= J[0] < box[3] and box[1] <= J[1] < box[4] and box[2] <= J[2] < box[5]:
+                        g = flat(grid, ti.min(ti.max(J, 0), ti.Vector(grid.label.shape) - 1))
+                        if parent[g] >= 0:
+                            union(parent, f, g)
+    for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
+        for k in range(box[2], box[5]):
+            f = flat(grid, ti.Vector([i, j, k]))
+            if parent[f] >= 0:
+                parent[f] = find(parent, f)
+
+
+@ti.kernel
+def _flowing_cells(grid: ti.template(), rigid: ti.template(), pocket: ti.template(), vented: ti.template(),
+                   box: Box):
+    """Start the components of the fluid cells that are not rigid."""
+    for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
+        for k in range(box[2], box[5]):
+            f = flat(grid, ti.Vector([i, j, k]))
+            pocket[f] = f if grid.label[i, j, k] == FLUID and rigid[i, j, k] == 0 else -1
+            vented[f] = 0
+
+
+@ti.kernel
+def _seal_pockets(grid: ti.template(), rigid: ti.template(), parent: ti.template(), pocket: ti.template(),
+                  vented: ti.template(), g_mass: ti.template(), g_mr: ti.template(), g_mu: ti.template(),
+                  g_mrxu: ti.template(), g_mrr: ti.template(), g_held: ti.template(), box: Box):
+    """A component of flowing cells with no air cell next to it is sealed in by rigid cells
+    and solids: it cannot flow (it is incompressible), and the second projection would be
+    singular there (no pressure level is fixed). Its cells become rigid, joining the group
+    around them."""
+    for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
+        for k in range(box[2], box[5]):
+            I = ti.Vector([i, j, k])
+            f = flat(grid, I)
+            if pocket[f] >= 0:
+                for q in ti.static(range(6)):
+                    J = I + ti.Vector(NEIGHBOURS[q])
+                    if inside(grid.label.shape, J):
+                        if grid.label[J] == AIR:
+                            vented[pocket[f]] = 1
+    for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
+        for k in range(box[2], box[5]):
+            f = flat(grid, ti.Vector([i, j, k]))
+            if pocket[f] >= 0:
+                if vented[pocket[f]] == 0:
+                    rigid[i, j, k] = 1
+                    start_group(f, parent, g_mass, g_mr, g_mu, g_mrxu, g_mrr, g_held)
+
+
+@ti.kernel
+def _accumulate(grid: ti.template(), rigid: ti.template(), parent: ti.template(), mass: ti.template(),
+                g_mass: ti.template(), g_mr: ti.template(), g_mu: ti.template(), g_mrxu: ti.template(),
+                g_mrr: ti.template(), g_held: ti.template(), wall_holds: ti.i32, box: Box):
+    """Each group's mass, first and second moments, momentum and angular momentum (positions
+    in cells relative to the root cell, so float64 sums stay exact), and whether it touches
+    a static solid with friction."""
+    n = grid.label.shape
+    for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
+        for k in range(box[2], box[5]):
+            I = ti.Vector([i, j, k])
+            if rigid[I] == 1:
+                root = parent[flat(grid, I)]
+                r = ti.cast(I - unflat(n, root), ti.f64)
+                m = ti.cast(mass[I], ti.f64)
+                u = ti.cast(cell_velocity(grid, I), ti.f64)
+                g_mass[root] += m
+                g_mr[root] += m * r
+                g_mu[root] += m * u
+                # Orbital angular momentum about the root, plus the cell's own spin: a uniform
+                # cube turning at w = curl(u) / 2 has (m / 6) w (in cells, as the inertia).
+                grad = velocity_gradient(grid, I) * grid.dx
+                spin = 0.5 * ti.Vector([grad[2, 1] - grad[1, 2], grad[0, 2] - grad[2, 0], grad[1, 0] - grad[0, 1]])
+                g_mrxu[root] += m * r.cross(u) + (m / 6.0) * ti.cast(spin, ti.f64)
+                g_mrr[root] += m * r.outer_product(r)
+                held = 0
+                for q in ti.static(range(6)):
+                    J = I + ti.Vector(NEIGHBOURS[q])
+                    if not inside(n, J):
+                        held |= wall_holds
+                    elif grid.label[J] == SOLID:
+                        if grid.solid_mu[J] > 0.0 and grid.solid_v[J].norm() < STILL_SOLID:
+                            held = 1
+                if held:
+                    ti.atomic_max(g_held[root], 1)
+
+
+@ti.kernel
+def _rigid_motion(grid: ti.template(), rigid: ti.template(), parent: ti.template(), g_mass: ti.template(),
+                  g_mr: ti.template(), g_mu: ti.template(), g_mrxu: ti.template(), g_mrr: ti.template(),
+                  g_held: ti.template(), box: Box):
+    """Eq. 11 at every root: the centre c, velocity v and angular velocity w (in m/s per
+    cell) of the rigid motion with the group's momentum and angular momentum about c,
+    w = I^-1 L with I = tr(S) 1 - S + M/6 1 (S = sum m (r - c)(r - c)^T; M/6 per axis is
+    the cells' own inertia as unit cubes). Held groups get v = w = 0."""
+    for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
+        for k in range(box[2], box[5]):
+            f = flat(grid, ti.Vector([i, j, k]))
+            if rigid[i, j, k] == 1 and parent[f] == f:
+                M = g_mass[f]
+                c = ti.Vector.zero(ti.f64, 3)
+                v = ti.Vector.zero(ti.f64, 3)
+                w = ti.Vector.zero(ti.f64, 3)
+                if M > 0.0:
+                    c = g_mr[f] / M
+                    if g_held[f] == 0:
+                        v = g_mu[f] / M
+                        L = g_mrxu[f] - M * c.cross(v)
+                        S = g_mrr[f] - M * c.outer_product(c)
+                        inertia = (S.trace() + M / 6.0) * ti.Matrix.identity(ti.f64, 3) - S
+                        w = inertia.inverse() @ L
+                g_mr[f] = c
+                g_mu[f] = v
+                g_mrxu[f] = w
+
+
+@ti.kernel
+def _rigid_faces(grid: ti.template(), a: ti.template(), u_star: ti.template(), rigid: ti.template(),
+                 parent: ti.template(), g_c: ti.template(), g_v: ti.template(), g_w: ti.template(), box: Box):
+    """Faces of a rigid group's cells take its motion (Eq. 11): inside the group, at its
+    surface and where other material meets it (which must not flow into it). Other faces
+    not on a solid go back to u_star."""
+    n = grid.label.shape
+    e = ti.Vector.unit(3, a, ti.i32)
+    for i, j in ti.ndrange((box[0], box[3] + e[0]), (box[1], box[4] + e[1])):
+        for k in range(box[2], box[5] + e[2]):
+            I = ti.Vector([i, j, k])
+            if inside(n, I) and inside(n, I - e):
+                lo, hi = I - e, I
+                if grid.label[lo] != SOLID and grid.label[hi] != SOLID:
+                    root = -1
+                    if rigid[lo] == 1:
+                        root = parent[flat(grid, lo)]
+                    elif rigid[hi] == 1:
+                        root = parent[flat(grid, hi)]
+                    if root >= 0:
+                        x = ti.cast(I, ti.f64) + ti.cast(face_offset(a), ti.f64) - 0.5
+                        r = x - ti.cast(unflat(n, root), ti.f64) - g_c[root]
+                        grid.u[a][I] = ti.cast((g_v[root] + g_w[root].cross(r))[a], ti.f32)
+                    else:
+                        grid.u[a][I] = u_star[I]
+
+
+@ti.kernel
+def _viscosity(grid: ti.template(), s: ti.template(), friction: ti.template(), rigid: ti.template(),
+               nu: ti.template(), dt: ti.f32, box: Box):
+    """The frictional stress of Eq. 8 as sigma_f = nu D with nu = sqrt(3) sin(Phi) p / |D|_F,
+    capped at NU_MAX dx^2 / dt (the explicit Eq. 12 then never reverses a shear in one step).
+    Rigid cells resist their neighbours' sliding as much as the cap allows; air, liquid and
+    solid cells carry no stress."""
+    for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
+        for k in range(box[2], box[5]):
+            I = ti.Vector([i, j, k])
+            cap = NU_MAX * grid.dx * grid.dx / dt
+            value = 0.0
+            if rigid[I] == 1:
+                value = cap
+            elif grid.granular[I] == 1 and grid.label[I] == FLUID:
+                d_norm = strain_rate(grid, I).norm()
+                p = ti.max(s[I], 0.0) * grid.dx / dt  # p / rho
+                value = cap
+                if friction[I] * p < cap * d_norm:
+                    value = friction[I] * p / d_norm
+            nu[I] = value
+
+
+@ti.func
+def edge_stress(grid: ti.template(), nu: ti.template(), a: ti.template(), b: ti.template(), J):
+    """sigma_ab = nu D_ab on the edge along the third axis at the corner J shared by cells
+    J, J - e_a, J - e_b and J - e_a - e_b: D_ab from the four faces around the edge, nu the
+    cells' mean. An edge touching air or the outside is a free surface (no shear stress)."""
+    ea = ti.Vector.unit(3, a, ti.i32)
+    eb = ti.Vector.unit(3, b, ti.i32)
+    n = grid.label.shape
+    result = 0.0
+    if inside(n, J) and inside(n, J - ea - eb):
+        cells = (J, J - ea, J - eb, J - ea - eb)
+        free = False
+        mean = 0.0
+        for q in ti.static(range(4)):
+            free |= grid.label[cells[q]] == AIR
+            mean += 0.25 * nu[cells[q]]
+        if not free and mean > 0.0:
+            d_ab = 0.5 * (grid.u[a][J] - grid.u[a][J - eb] + grid.u[b][J] - grid.u[b][J - ea]) / grid.dx
+            result = mean * d_ab
+    return result
+
+
+@ti.kernel
+def _frictional_flow(grid: ti.template(), a: ti.template(), rigid: ti.template(), nu: ti.template(),
+                     dt: ti.f32, box: Box):
+    """Eq. 12, u_a += dt (div sigma)_a, on the faces of flowing granular cells (not on a
+    solid, not on a rigid group). The normal stress lives at cell centres, the shear stress
+    on edges, so that a flowing layer one cell thick still feels the friction at its base."""
+    n = grid.label.shape
+    ea = ti.Vector.unit(3, a, ti.i32)
+    for i, j in ti.ndrange((box[0], box[3] + ea[0]), (box[1], box[4] + ea[1])):
+        for k in range(box[2], box[5] + ea[2]):
+            I = ti.Vector([i, j, k])
+            u = grid.u[a][I]
+            if inside(n, I) and inside(n, I - ea):
+                lo, hi = I - ea, I
+                if grid.label[lo] != SOLID and grid.label[hi] != SOLID and rigid[lo] == 0 and rigid[hi] == 0 \
+                        and (grid.granular[lo] == 1 or grid.granular[hi] == 1):
+                    d_hi = (grid.u[a][hi + ea] - grid.u[a][hi]) / grid.dx
+                    d_lo = (grid.u[a][I] - grid.u[a][lo]) / grid.dx
+                    div = (nu[hi] * d_hi - nu[lo] * d_lo) / grid.dx
+                    for b in ti.static(range(3)):
+                        if ti.static(b != a):
+                            eb = ti.Vector.unit(3, b, ti.i32)
+                            div += (edge_stress(grid, nu, a, b, I + eb) - edge_stress(grid, nu, a, b, I)) / grid.dx
+                    u += dt * div
+            grid.u_next[a][I] = u
+
+
+@ti.kernel
+def _copy_faces(src: ti.template(), dst: ti.template(), a: ti.template(), box: Box):
+    e = ti.Vector.unit(3, a, ti.i32)
+    for i, j in ti.ndrange((box[0], box[3] + e[0]), (box[1], box[4] + e[1])):
+        for k in range(box[2], box[5] + e[2]):
+            dst[i, j, k] = src[i, j, k]
+
+
+@ti.kernel
+def _count_rigid(rigid: ti.template(), parent: ti.template(), count: ti.template(), box: Box):
+    count[0] = 0
+    count[1] = 0
+    n = rigid.shape
+    for i, j, k in ti.ndrange((box[0], box[3]), (box[1], box[4]), (box[2], box[5])):
+        if rigid[i, j, k] == 1:
+            count[0] += 1
+            if parent[(i * n[1] + j) * n[2] + k] == (i * n[1] + j) * n[2] + k:
+                count[1] += 1
+
+
+@ti.kernel
+def _relabel_rigid(label: ti.template(), rigid: ti.template(), value: ti.i8, box: Box):
+    for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
+        for k in range(box[2], box[5]):
+            if rigid[i, j, k] == 1:
+                label[i, j, k] = value
+
+
+@ti.kernel
+def _move_rigid_particles(particles: ti.template(), grid: ti.template(), rigid: ti.template(),
+                          parent: ti.template(), g_c: ti.template(), g_v: ti.template(), g_w: ti.template()):
+    n = grid.label.shape
+    for p in range(particles.count[None]):
+        I = cell_of(grid, particles.x[p])
+        if rigid[I] == 1:
+            root = parent[flat(grid, I)]
+            x = ti.cast((particles.x[p] - grid.origin) / grid.dx - 0.5, ti.f64)  # in cells
+            r = x - ti.cast(unflat(n, root), ti.f64) - g_c[root]
+            w = g_w[root]
+            particles.v[p] = ti.cast(g_v[root] + w.cross(r), ti.f32)
+            # grad (w x r) = [w]_x, per cell: divide by dx for per meter.
+            skew = ti.Matrix([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]], ti.f64)
+            particles.c[p] = ti.cast(skew / grid.dx, ti.f32)
+
+
+@ti.func
+def rotate(r, axis_angle):
+    """r turned by the rotation vector axis_angle (Rodrigues' formula)."""
+    theta = axis_angle.norm()
+    result = r
+    if theta > 1e-12:
+        k = axis_angle / theta
+        result = r * ti.cos(theta) + k.cross(r) * ti.sin(theta) + k * k.dot(r) * (1.0 - ti.cos(theta))
+    return result
+
+
+@ti.kernel
+def _advect(particles: ti.template(), grid: ti.template(), rigid: ti.template(), parent: ti.template(),
+            g_c: ti.template(), g_v: ti.template(), g_w: ti.template(), dt: ti.f32):
+    n = grid.label.shape
+    for p in range(particles.count[None]):
+        I = cell_of(grid, particles.x[p])
+        if rigid[I] == 1:
+            # x_new = c + v dt + R(w dt) (x - c): a rigid motion, exact for any turn per step
+            # (the midpoint rule would lose a fraction (w dt)^2 / 2 of its angular momentum).
+            root = parent[flat(grid, I)]
+            centre = grid.origin + (ti.cast(unflat(n, root), ti.f32) + 0.5 + ti.cast(g_c[root], ti.f32)) * grid.dx
+            w = ti.cast(g_w[root], ti.f32) / grid.dx  # rad/s
+            v = ti.cast(g_v[root], ti.f32)
+            r = rotate(particles.x[p] - centre, w * dt)
+            particles.x[p] = centre + v * dt + r
+            particles.v[p] = v + w.cross(r)
+        else:
+            particles.x[p] += midpoint_step(particles.v[p], particles.c[p], dt)
