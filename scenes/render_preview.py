@@ -4,8 +4,9 @@
         [--resolution 640x360] [--samples 16] [--no-colliders] [--save-blend scene.blend]
 
 The particles of ``particles/particles_NNNN.ply`` become spheres of their ``radius``
-attribute (Geometry Nodes point cloud), water-blue brightening with speed, above a floor at
-the domain's bottom and inside the domain's wireframe box, seen in a 3/4 view from -Y.
+attribute (Geometry Nodes point cloud), sand-coloured (granular) or water-blue (liquid),
+brightening with speed, above a floor at the domain's bottom and inside the domain's
+wireframe box, seen in a 3/4 view from -Y.
 The ``[[colliders]]`` of the scene file named in the manifest are drawn as solid grey
 objects, posed at the rendered frame (a missing or unreadable scene file only warns).
 Blender-side code: reads the manifest with ``json`` and the scene with ``tomllib``, and
@@ -180,19 +181,39 @@ def import_particles(bpy, path: Path):
     return obj
 
 
-def water_material(bpy):
-    """Water blue, lighter where the ``speed`` attribute (0..1) is higher."""
+PHASE_COLOURS = {  # the cache's phase: (slow, fast) colours, lighter with speed
+    0: ((0.35, 0.22, 0.09, 1.0), (0.85, 0.68, 0.42, 1.0)),  # granular: sand
+    2: ((0.005, 0.05, 0.35, 1.0), (0.2, 0.6, 1.0, 1.0)),  # liquid: water blue
+}
+
+
+def particle_material(bpy):
+    """Sand-coloured granular particles and water-blue liquid ones (the ``phase``
+    attribute), lighter where the ``speed`` attribute (0..1) is higher."""
     mat = bpy.data.materials.new("simcore_particles")
     tree = mat.node_tree
     bsdf = tree.nodes["Principled BSDF"]
     bsdf.inputs["Roughness"].default_value = 0.35
-    attribute = tree.nodes.new("ShaderNodeAttribute")
-    attribute.attribute_name = "speed"
-    ramp = tree.nodes.new("ShaderNodeValToRGB")
-    ramp.color_ramp.elements[0].color = (0.005, 0.05, 0.35, 1.0)
-    ramp.color_ramp.elements[1].color = (0.2, 0.6, 1.0, 1.0)
-    tree.links.new(attribute.outputs["Fac"], ramp.inputs["Fac"])
-    tree.links.new(ramp.outputs["Color"], bsdf.inputs["Base Color"])
+    speed = tree.nodes.new("ShaderNodeAttribute")
+    speed.attribute_name = "speed"
+    phase = tree.nodes.new("ShaderNodeAttribute")
+    phase.attribute_name = "phase"
+    is_liquid = tree.nodes.new("ShaderNodeMath")
+    is_liquid.operation = "GREATER_THAN"
+    is_liquid.inputs[1].default_value = 1.5
+    tree.links.new(phase.outputs["Fac"], is_liquid.inputs[0])
+    ramps = []
+    for kind in (0, 2):
+        ramp = tree.nodes.new("ShaderNodeValToRGB")
+        ramp.color_ramp.elements[0].color, ramp.color_ramp.elements[1].color = PHASE_COLOURS[kind]
+        tree.links.new(speed.outputs["Fac"], ramp.inputs["Fac"])
+        ramps.append(ramp)
+    mix = tree.nodes.new("ShaderNodeMix")
+    mix.data_type = "RGBA"
+    tree.links.new(is_liquid.outputs["Value"], mix.inputs["Factor"])
+    tree.links.new(ramps[0].outputs["Color"], mix.inputs["A"])
+    tree.links.new(ramps[1].outputs["Color"], mix.inputs["B"])
+    tree.links.new(mix.outputs["Result"], bsdf.inputs["Base Color"])
     return mat
 
 
@@ -395,7 +416,7 @@ def render_preview(args: argparse.Namespace) -> Path:
     particles = import_particles(bpy, ply_path)
     if particles.name not in bpy.context.scene.collection.all_objects:
         bpy.context.scene.collection.objects.link(particles)
-    points_modifier(bpy, particles, water_material(bpy))
+    points_modifier(bpy, particles, particle_material(bpy))
     build_stage(bpy, low, high)
     if not args.no_colliders:
         add_colliders(bpy, *read_colliders(manifest), frame)

@@ -19,8 +19,11 @@ around a second pressure projection (step.py):
    one rigid motion (Eq. 11) ``u(x) = v + w x (x - x_c)``, with ``v`` and ``w = I^-1 L``
    from the group's mass, momentum, angular momentum and true inertia tensor (each cell a
    uniform cube): the projection conserves linear and angular momentum. (The paper writes
-   ``(x - x_c) x w``: the same motion with ``w`` negated.) A group touching a static solid
-   with friction (a wall or a still collider) is held still, as in Zhu & Bridson.
+   ``(x - x_c) x w``: the same motion with ``w`` negated.) A group resting on a still solid
+   that can carry its weight (a floor, the top of a ball: the weight lies inside the
+   contact's friction cone) is held still, as in Zhu & Bridson. A cohesionless cell of a held
+   group with nothing under it (over an opening) hangs only by the group's rigidity: it
+   flows instead, so that sand runs out of a silo rather than bridging it as one body.
 3. Every other face goes back to its velocity before the first projection and is projected
    again with the rigid groups as moving solids: the flowing material stays
    incompressible against them, and the second pressure is the one that carries it on them.
@@ -104,7 +107,7 @@ def find(parent: ti.template(), f: ti.i32) -> ti.i32:
 class GranularSolver:
     """Per-cell granular properties, the yield test, rigid groups and frictional flow of one grid."""
 
-    def __init__(self, grid: MacGrid, materials, wall_friction: float):
+    def __init__(self, grid: MacGrid, materials, wall_friction: float, gravity):
         shape = grid.shape
         cells = shape[0] * shape[1] * shape[2]
         # Per material (Scene.materials order): sin(Phi) and c / rho; liquids have zeros.
@@ -115,7 +118,13 @@ class GranularSolver:
             or [0.0], np.float32))
         self.cohesion_of.from_numpy(np.array(
             [m.cohesion / m.density if m.kind == "granular" else 0.0 for m in materials] or [0.0], np.float32))
-        self.wall_holds = wall_friction > 0.0
+        self.wall_friction = float(wall_friction)
+        g = np.asarray(gravity, float)
+        self.down = ti.math.vec3(*(g / np.linalg.norm(g) if np.linalg.norm(g) > 0 else g))
+        # The grid axis closest to gravity and the step along it (-1 for -Z), for _support.
+        self.down_axis = int(np.argmax(np.abs(g))) if np.linalg.norm(g) > 0 else -1
+        self.down_step = int(np.sign(g[self.down_axis])) if self.down_axis >= 0 else 0
+        self.supported = ti.field(ti.i8, shape=shape)
         # Per cell: the mass-weighted sin(Phi) and c / rho of its granular particles, its
         # particle mass, the rigid flag and the frictional viscosity nu = |sigma| / |D|.
         self.friction = ti.field(ti.f32, shape=shape)
@@ -159,19 +168,28 @@ class GranularSolver:
         kinematic pressure): the yield test, the rigid groups and their motion (Eq. 7, 9-11).
         The faces of rigid groups take their motion; every other face goes back to its
         velocity before the projection, for the second projection (rigid_as_solid)."""
-        _yield_test(grid, s, self.friction, self.cohesion, self.rigid, self.parent, self.g_mass, self.g_mr,
-                    self.g_mu, self.g_mrxu, self.g_mrr, self.g_held, dt, box)
+        _yield_test(grid, s, self.friction, self.cohesion, self.rigid, dt, box)
+        self._label_groups(grid, box)
+        if self.down_axis >= 0:
+            _support(grid, self.rigid, self.supported, self.down, self.wall_friction, self.down_axis,
+                     self.down_step, box)
+            _release_unsupported(grid, self.rigid, self.supported, self.parent, self.g_held, self.cohesion, box)
         _flowing_cells(grid, self.rigid, self.pocket, self.vented, box)
         _components(grid, self.pocket, AHEAD_6, box)
-        _seal_pockets(grid, self.rigid, self.parent, self.pocket, self.vented, self.g_mass, self.g_mr,
-                      self.g_mu, self.g_mrxu, self.g_mrr, self.g_held, box)
-        _components(grid, self.parent, AHEAD_6, box)
-        _accumulate(grid, self.rigid, self.parent, self.mass, self.g_mass, self.g_mr, self.g_mu,
-                    self.g_mrxu, self.g_mrr, self.g_held, int(self.wall_holds), box)
+        _seal_pockets(grid, self.rigid, self.pocket, self.vented, box)
+        self._label_groups(grid, box)
         _rigid_motion(grid, self.rigid, self.parent, self.g_mass, self.g_mr, self.g_mu, self.g_mrxu,
                       self.g_mrr, self.g_held, box)
         for a in range(3):
             _rigid_faces(grid, a, self.u_star[a], self.rigid, self.parent, self.g_mr, self.g_mu, self.g_mrxu, box)
+
+    def _label_groups(self, grid: MacGrid, box) -> None:
+        """The rigid cells' groups, their sums and whether each is held."""
+        _start_groups(grid, self.rigid, self.parent, self.g_mass, self.g_mr, self.g_mu, self.g_mrxu, self.g_mrr,
+                      self.g_held, box)
+        _components(grid, self.parent, AHEAD_6, box)
+        _accumulate(grid, self.rigid, self.parent, self.mass, self.g_mass, self.g_mr, self.g_mu,
+                    self.g_mrxu, self.g_mrr, self.g_held, self.down, self.wall_friction, box)
 
     @contextmanager
     def rigid_as_solid(self, grid: MacGrid, box):
@@ -276,15 +294,11 @@ def strain_rate(grid: ti.template(), I):
 
 @ti.kernel
 def _yield_test(grid: ti.template(), s: ti.template(), friction: ti.template(), cohesion: ti.template(),
-                rigid: ti.template(), parent: ti.template(), g_mass: ti.template(), g_mr: ti.template(),
-                g_mu: ti.template(), g_mrxu: ti.template(), g_mrr: ti.template(), g_held: ti.template(),
-                dt: ti.f32, box: Box):
-    """Eq. 7, 9 and 10 per granular cell: rigid when |sigma_r| < |sigma_f| + c. A rigid cell
-    starts as its own group (parent = itself, zero sums)."""
+                rigid: ti.template(), dt: ti.f32, box: Box):
+    """Eq. 7, 9 and 10 per granular cell: rigid when |sigma_r| < |sigma_f| + c."""
     for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
         for k in range(box[2], box[5]):
             I = ti.Vector([i, j, k])
-            f = flat(grid, I)
             is_rigid = 0
             if grid.granular[I] == 1:
                 d_norm = strain_rate(grid, I).norm()  # Eq. 7
@@ -294,8 +308,18 @@ def _yield_test(grid: ti.template(), s: ti.template(), friction: ti.template(), 
                 if d_norm * dt < RIGID_STRAIN or sigma_r < sigma_f + cohesion[I]:  # Eq. 10
                     is_rigid = 1
             rigid[I] = is_rigid
+
+
+@ti.kernel
+def _start_groups(grid: ti.template(), rigid: ti.template(), parent: ti.template(), g_mass: ti.template(),
+                  g_mr: ti.template(), g_mu: ti.template(), g_mrxu: ti.template(), g_mrr: ti.template(),
+                  g_held: ti.template(), box: Box):
+    """Every rigid cell a group of its own (parent = itself, zero sums); others no group."""
+    for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
+        for k in range(box[2], box[5]):
+            f = flat(grid, ti.Vector([i, j, k]))
             parent[f] = -1
-            if is_rigid:
+            if rigid[i, j, k] == 1:
                 start_group(f, parent, g_mass, g_mr, g_mu, g_mrxu, g_mrr, g_held)
 
 
@@ -369,9 +393,8 @@ def _flowing_cells(grid: ti.template(), rigid: ti.template(), pocket: ti.templat
 
 
 @ti.kernel
-def _seal_pockets(grid: ti.template(), rigid: ti.template(), parent: ti.template(), pocket: ti.template(),
-                  vented: ti.template(), g_mass: ti.template(), g_mr: ti.template(), g_mu: ti.template(),
-                  g_mrxu: ti.template(), g_mrr: ti.template(), g_held: ti.template(), box: Box):
+def _seal_pockets(grid: ti.template(), rigid: ti.template(), pocket: ti.template(), vented: ti.template(),
+                  box: Box):
     """A component of flowing cells with no air cell next to it is sealed in by rigid cells
     and solids: it cannot flow (it is incompressible), and the second projection would be
     singular there (no pressure level is fixed). Its cells become rigid, joining the group
@@ -392,16 +415,69 @@ def _seal_pockets(grid: ti.template(), rigid: ti.template(), parent: ti.template
             if pocket[f] >= 0:
                 if vented[pocket[f]] == 0:
                     rigid[i, j, k] = 1
-                    start_group(f, parent, g_mass, g_mr, g_mu, g_mrxu, g_mrr, g_held)
+
+
+@ti.kernel
+def _support(grid: ti.template(), rigid: ti.template(), supported: ti.template(), down: ti.math.vec3,
+             wall_mu: ti.f32, axis: ti.template(), step: ti.i32, box: Box):
+    """supported = a rigid cell with a column of supported rigid cells beneath it (along
+    gravity) standing on a solid that carries its weight (supports). One serial scan per
+    column, from its lowest cell up."""
+    n = grid.label.shape
+    b = ti.static((axis + 1) % 3)
+    c = ti.static((axis + 2) % 3)
+    e = ti.Vector.unit(3, axis, ti.i32) * step  # one cell down
+    for u, v in ti.ndrange((box[b], box[3 + b]), (box[c], box[3 + c])):
+        for h in range(box[3 + axis] - box[axis]):
+            I = ti.Vector([0, 0, 0])
+            I[axis] = box[axis] + h if step < 0 else box[3 + axis] - 1 - h
+            I[b] = u
+            I[c] = v
+            value = 0
+            if rigid[I] == 1:
+                J = I + e
+                if not inside(n, J):
+                    value = 1 if supports(-ti.cast(e, ti.f32), down, wall_mu) else 0
+                else:
+                    K = ti.min(ti.max(J, 0), ti.Vector(n) - 1)
+                    if grid.label[K] == SOLID:
+                        if grid.solid_v[K].norm() < STILL_SOLID:
+                            value = 1 if supports(grid.solid_n[K], down, grid.solid_mu[K]) else 0
+                    elif rigid[K] == 1:
+                        value = ti.cast(supported[K], ti.i32)
+            supported[I] = value
+
+
+@ti.kernel
+def _release_unsupported(grid: ti.template(), rigid: ti.template(), supported: ti.template(),
+                         parent: ti.template(), g_held: ti.template(), cohesion: ti.template(), box: Box):
+    """A rigid cell of a held group with nothing under it (over an opening, on the steep
+    side of a ball) hangs only by the group's rigidity; without the cohesion to carry its
+    own weight (c / rho < g dx) it flows instead."""
+    g_dx = 9.81 * grid.dx
+    for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
+        for k in range(box[2], box[5]):
+            if rigid[i, j, k] == 1 and supported[i, j, k] == 0 and cohesion[i, j, k] < g_dx:
+                if g_held[parent[flat(grid, ti.Vector([i, j, k]))]] == 1:
+                    rigid[i, j, k] = 0
+
+
+@ti.func
+def supports(normal, down, mu) -> bool:
+    """Can a still solid surface with outward normal ``normal`` and friction ``mu`` hold a
+    rigid group up against gravity (direction ``down``)? When the weight lies inside the
+    contact's friction cone: -down . n >= cos(atan(mu)). A floor does, a wall or the
+    underside of a ball does not; without gravity nothing is held."""
+    return mu > 0.0 and -down.dot(normal) * ti.sqrt(1.0 + mu * mu) >= 1.0
 
 
 @ti.kernel
 def _accumulate(grid: ti.template(), rigid: ti.template(), parent: ti.template(), mass: ti.template(),
                 g_mass: ti.template(), g_mr: ti.template(), g_mu: ti.template(), g_mrxu: ti.template(),
-                g_mrr: ti.template(), g_held: ti.template(), wall_holds: ti.i32, box: Box):
+                g_mrr: ti.template(), g_held: ti.template(), down: ti.math.vec3, wall_mu: ti.f32, box: Box):
     """Each group's mass, first and second moments, momentum and angular momentum (positions
-    in cells relative to the root cell, so float64 sums stay exact), and whether it touches
-    a static solid with friction."""
+    in cells relative to the root cell, so float64 sums stay exact), and whether it rests on
+    a still solid that holds it (supports)."""
     n = grid.label.shape
     for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
         for k in range(box[2], box[5]):
@@ -420,14 +496,14 @@ def _accumulate(grid: ti.template(), rigid: ti.template(), parent: ti.template()
                 spin = 0.5 * ti.Vector([grad[2, 1] - grad[1, 2], grad[0, 2] - grad[2, 0], grad[1, 0] - grad[0, 1]])
                 g_mrxu[root] += m * r.cross(u) + (m / 6.0) * ti.cast(spin, ti.f64)
                 g_mrr[root] += m * r.outer_product(r)
-                held = 0
+                held = False
                 for q in ti.static(range(6)):
                     J = I + ti.Vector(NEIGHBOURS[q])
-                    if not inside(n, J):
-                        held |= wall_holds
+                    if not inside(n, J):  # a domain wall, facing into the grid
+                        held |= supports(-ti.Vector(NEIGHBOURS[q], ti.f32), down, wall_mu)
                     elif grid.label[J] == SOLID:
-                        if grid.solid_mu[J] > 0.0 and grid.solid_v[J].norm() < STILL_SOLID:
-                            held = 1
+                        if grid.solid_v[J].norm() < STILL_SOLID:
+                            held |= supports(grid.solid_n[J], down, grid.solid_mu[J])
                 if held:
                     ti.atomic_max(g_held[root], 1)
 

@@ -62,7 +62,7 @@ class Simulation:
         self.transfer = Transfer(scene.solver.transfer, scene.solver.flip_blend)
         self.pressure = PressureSolver(domain.shape, scene.solver.pressure_tolerance)
         materials = list(scene.materials.values())
-        self.granular = (GranularSolver(grid, materials, domain.wall_friction)
+        self.granular = (GranularSolver(grid, materials, domain.wall_friction, scene.info.gravity)
                          if any(m.kind == "granular" for m in materials) else None)
         self._speed = ti.field(ti.f32, shape=())
         self.frame = frame_start
