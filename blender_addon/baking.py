@@ -1,0 +1,116 @@
+"""A bake as the panel and the background command run it.
+
+A :class:`BakeSession` exports the domain's scene (or, to resume, reuses the exported
+one, whose SHA-256 the cache checks), starts ``simcore bake`` as a separate process,
+copies its progress into the domain's settings for the panel and the status bar, and
+loads the cache as frames arrive, so the viewport shows the bake growing. The modal
+operator and the blocking one (``operators.py``) both drive it by calling
+:meth:`BakeSession.update` until it returns False.
+"""
+
+from __future__ import annotations
+
+import bpy
+
+from . import cache, engine, export, loader, paths, preferences
+
+#: The bakes running in this Blender, by domain object name.
+SESSIONS: dict[str, BakeSession] = {}
+
+
+class BakeError(RuntimeError):
+    """A bake that cannot start (one line for the UI)."""
+
+
+class BakeSession:
+    def __init__(self, context, domain, resume: bool = False):
+        if domain.name in SESSIONS:
+            raise BakeError(f'"{domain.name}" is already baking')
+        settings = domain.simcore.domain
+        folder = paths.cache_folder(domain)
+        try:
+            command = preferences.solver_command(context)
+            if resume:
+                manifest = cache.read_manifest(folder)
+                scene_file = folder / cache.SCENE_NAME
+                if not scene_file.is_file():
+                    raise BakeError(f"cannot resume: {scene_file} is missing; bake again")
+                self.export = export.Export(scene_file, (manifest["frame_start"], settings.frame_end))
+            else:
+                self.export = export.export_scene(context, domain)
+        except (engine.SolverError, cache.CacheError, export.ExportError, OSError) as exc:
+            raise BakeError(str(exc)) from None
+        backend = settings.backend.lower()
+        arch = preferences.preferences(context).backend if backend == "default" else backend
+        args = engine.bake_arguments(command, self.export.scene_path, folder, self.export.frames, arch, resume)
+        try:
+            self.process = engine.BakeProcess(args, self.export.frames, cwd=folder)
+        except engine.SolverError as exc:
+            raise BakeError(str(exc)) from None
+        self.domain_name = domain.name
+        self.loaded = False
+        if not resume:  # the engine starts by freeing the old bake: stop showing it
+            loader.show_frames(domain, (self.export.frames[0], self.export.frames[0] - 1))
+        SESSIONS[self.domain_name] = self
+        self._publish(domain)
+
+    @property
+    def status(self) -> engine.BakeStatus:
+        return self.process.status
+
+    def domain(self):
+        """The domain object, or None if it was deleted or renamed meanwhile."""
+        obj = bpy.data.objects.get(self.domain_name)
+        return obj if obj is not None and obj.simcore.role == "DOMAIN" else None
+
+    def update(self, context) -> bool:
+        """Take in the engine's progress; return whether the bake is still running."""
+        events = self.process.poll()
+        domain = self.domain()
+        if domain is not None and (events or self.status.finished):
+            self._publish(domain)
+            if self.status.frame is not None:
+                self._show(context, domain)
+        if self.status.finished:
+            SESSIONS.pop(self.domain_name, None)
+            return False
+        return True
+
+    def cancel(self) -> None:
+        """Stop after the frame being written (the engine keeps every finished frame)."""
+        self.process.cancel()
+
+    def summary(self) -> str:
+        """One line for the status bar and the background log."""
+        status = self.status
+        if status.finished:
+            frames = f"frames {status.frame_start}-{status.frame}" if status.frame is not None else "no frames"
+            return f"{self.domain_name}: {status.state}, {frames}"
+        if status.frame is None:
+            return f"{self.domain_name}: starting the solver"
+        eta = f", {status.eta_s:.0f} s left" if status.eta_s is not None else ""
+        return f"{self.domain_name}: frame {status.frame} of {status.frame_start}-{status.frame_end}{eta}"
+
+    def error(self) -> str:
+        """The engine's error line, with the objects behind its scene keys named."""
+        return self.export.describe(self.status.error) if self.status.error else ""
+
+    def _publish(self, domain) -> None:
+        """Copy the status into the domain's settings, which the panel draws."""
+        settings, status = domain.simcore.domain, self.status
+        settings.bake_state = status.state
+        settings.bake_frame = status.frame or 0
+        settings.bake_fraction = status.fraction
+        settings.bake_eta = -1.0 if status.eta_s is None else float(status.eta_s)
+        settings.bake_message = status.message
+        settings.bake_error = self.error()
+
+    def _show(self, context, domain) -> None:
+        """Load the cache at its first frame, then widen the frames shown as the bake grows."""
+        if not self.loaded:
+            try:
+                loader.load_cache(context, domain)
+                self.loaded = True
+            except cache.CacheError:
+                return  # the manifest of the first frame is not there yet
+        loader.show_frames(domain, (self.status.frame_start, self.status.frame))

@@ -1,0 +1,284 @@
+"""Export: the Blender scene as a simcore scene file (docs/scene-format.md).
+
+The domain, emitter and collider objects become ``CACHE/scene.toml``, and the meshes of
+the mesh-shaped ones ``CACHE/meshes/*.obj`` next to it. Static shapes are written in world
+space, so any transform (parenting and shear included) is exact. A collider that moves
+(an animation, a parent's, a constraint or a driver) is sampled at every frame of the
+bake: its mesh is written in its own frame and its pose at each frame becomes a
+``[[colliders.keyframes]]`` entry, which the engine interpolates linearly.
+"""
+
+from __future__ import annotations
+
+import io
+import os
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import bpy
+import numpy as np
+
+from . import cache, paths, toml_writer
+
+MESH_FOLDER = "meshes"
+
+#: The material keys the engine's scene schema accepts, each read from the emitter's
+#: material settings (None: leave the key out and take the engine's default).
+MATERIAL_KEYS = {
+    "kind": lambda m: m.kind.lower(),
+    "density": lambda m: m.density,
+    "particles_per_cell": lambda m: m.particles_per_cell,
+}
+#: Settings the add-on already stores for the engine's coming phases; each moves into
+#: the tables above (or a domain key) when the engine's schema accepts it.
+NOT_YET_EXPORTED = {
+    "material": ("friction_angle", "cohesion", "grain_radius", "moisture",  # granular phase, moisture
+                 "u_max_th", "u_rel_th", "rho_th", "u_min_th"),  # transitions (Table 1 of the paper)
+    "domain": ("use_dust", "use_transitions", "use_moisture"),
+}
+
+
+class ExportError(ValueError):
+    """The Blender scene cannot become a scene file (one line, naming the object)."""
+
+
+@dataclass
+class Export:
+    """An exported scene: its file, its frames, and which object each scene key came from."""
+
+    scene_path: Path
+    frames: tuple[int, int]
+    objects: dict[str, str] = field(default_factory=dict)  # "emitters[0]" -> object name
+
+    def describe(self, message: str) -> str:
+        """The engine's error ``message`` with the object behind its first key named."""
+        def name(match):
+            key = match[0]
+            return f'{key} (object "{self.objects[key]}")' if key in self.objects else key
+
+        return re.sub(r"\b(?:emitters|colliders)\[\d+\]|\bmaterials\.[A-Za-z0-9_-]+|\bdomain\b",
+                      name, message, count=1)
+
+
+def export_scene(context, domain) -> Export:
+    """Write the scene file and meshes of ``domain``'s simulation into its cache folder."""
+    settings = domain.simcore.domain
+    first, last = settings.frame_start, settings.frame_end
+    if last < first:
+        raise ExportError(f'domain "{domain.name}": the end frame {last} is before the start frame {first}')
+    scene = context.scene
+    objects = [obj for obj in scene.objects if obj.simcore.role in ("EMITTER", "COLLIDER")]
+    emitters = [obj for obj in objects if obj.simcore.role == "EMITTER"]
+    colliders = [obj for obj in objects if obj.simcore.role == "COLLIDER"]
+    if not emitters:
+        raise ExportError("no emitter: mark an object as a simcore Emitter (Properties > Physics)")
+    folder = paths.cache_folder(domain)
+    result = Export(folder / cache.SCENE_NAME, (first, last), {"domain": domain.name})
+
+    original = (scene.frame_current, scene.frame_subframe)
+    try:
+        motion = _sample_motion(scene, colliders, first, last)
+        scene.frame_set(first)
+        depsgraph = context.evaluated_depsgraph_get()
+        materials = {}
+        emitter_tables = []
+        for index, obj in enumerate(emitters):
+            name = _unique(re.sub(r"[^A-Za-z0-9_-]+", "_", obj.name).strip("_") or "material", materials)
+            materials[name] = _material(obj.simcore.emitter.material)
+            emitter_tables.append(_emitter(obj, depsgraph, name, folder / MESH_FOLDER / f"emitter_{index}.obj"))
+            result.objects[f"emitters[{index}]"] = obj.name
+            result.objects[f"materials.{name}"] = obj.name
+        collider_tables = []
+        for index, obj in enumerate(colliders):
+            collider_tables.append(_collider(obj, depsgraph, motion.get(obj.name),
+                                             folder / MESH_FOLDER / f"collider_{index}.obj"))
+            result.objects[f"colliders[{index}]"] = obj.name
+        document = {
+            "scene": _scene_table(scene, domain, last),
+            "domain": _domain_table(domain, depsgraph),
+            "solver": _solver_table(settings),
+            "materials": materials,
+            "emitters": emitter_tables,
+        }
+        if collider_tables:
+            document["colliders"] = collider_tables
+    finally:
+        scene.frame_set(original[0], subframe=original[1])
+    source = bpy.path.basename(bpy.data.filepath) or "an unsaved file"
+    header = (f'simcore scene exported by the Blender add-on from {source}, domain "{domain.name}".\n'
+              "Edit the objects in Blender rather than this file: the next bake overwrites it.")
+    _write_text(result.scene_path, toml_writer.dumps(document, header=header))
+    return result
+
+
+# -- tables -----------------------------------------------------------------------------------------
+def _scene_table(scene, domain, frames: int) -> dict:
+    gravity = tuple(scene.gravity) if scene.use_gravity else (0.0, 0.0, 0.0)
+    return {"name": domain.name, "fps": scene.render.fps / scene.render.fps_base, "frames": frames,
+            "gravity": list(gravity)}
+
+
+def _domain_table(domain, depsgraph) -> dict:
+    settings = domain.simcore.domain
+    corners = _world_corners(domain.evaluated_get(depsgraph))
+    return {"min": list(corners.min(axis=0)), "max": list(corners.max(axis=0)),
+            "resolution": settings.resolution, "wall_friction": settings.wall_friction}
+
+
+def _solver_table(settings) -> dict:
+    table = {"transfer": settings.transfer.lower()}
+    if settings.transfer == "FLIP":
+        table["flip_blend"] = settings.flip_blend
+    table.update(cfl=settings.cfl, max_substeps=settings.max_substeps)
+    return table
+
+
+def _material(material) -> dict:
+    table = {key: read(material) for key, read in MATERIAL_KEYS.items()}
+    return {key: value for key, value in table.items() if value is not None}
+
+
+def _emitter(obj, depsgraph, material: str, mesh_path: Path) -> dict:
+    settings = obj.simcore.emitter
+    table = {"material": material, **_static_shape(obj, depsgraph, settings.shape, mesh_path)}
+    table["velocity"] = list(settings.velocity)
+    table["start_frame"] = settings.start_frame
+    if settings.behavior == "CONTINUOUS":
+        if settings.end_frame <= settings.start_frame:
+            raise ExportError(f'emitter "{obj.name}": a continuous emission needs an end frame after its start '
+                              f"frame {settings.start_frame}; got {settings.end_frame}")
+        table["end_frame"] = settings.end_frame
+    return table
+
+
+def _collider(obj, depsgraph, poses: list[tuple[int, object]] | None, mesh_path: Path) -> dict:
+    settings = obj.simcore.collider
+    if poses is None:
+        table = _static_shape(obj, depsgraph, settings.shape, mesh_path)
+    else:  # moving: the shape in its own frame, posed by keyframes
+        table = _local_shape(obj, depsgraph, settings.shape, mesh_path)
+        keys, euler = [], None
+        for frame, matrix in poses:
+            pose, euler = _pose(obj, matrix, euler)
+            keys.append({"frame": frame, **pose})
+        table.update({key: keys[0][key] for key in ("location", "rotation_euler", "scale")})
+        table["keyframes"] = keys
+    table["friction"] = settings.friction
+    return table
+
+
+# -- shapes -----------------------------------------------------------------------------------------
+def _static_shape(obj, depsgraph, shape: str, mesh_path: Path) -> dict:
+    """The shape where it is now: a world-space mesh, or a box or sphere with its transform."""
+    evaluated = obj.evaluated_get(depsgraph)
+    if shape == "MESH":
+        vertices, triangles = _triangles(obj, evaluated)
+        matrix = np.array(evaluated.matrix_world)
+        _write_obj(mesh_path, vertices @ matrix[:3, :3].T + matrix[:3, 3], triangles)
+        return {"shape": "mesh", "path": f"{MESH_FOLDER}/{mesh_path.name}"}
+    pose, _ = _pose(obj, evaluated.matrix_world, None)
+    return {**_local_shape(obj, depsgraph, shape, mesh_path), **pose}
+
+
+def _local_shape(obj, depsgraph, shape: str, mesh_path: Path) -> dict:
+    """The shape in the object's own frame (its transform not applied)."""
+    evaluated = obj.evaluated_get(depsgraph)
+    if shape == "MESH":
+        _write_obj(mesh_path, *_triangles(obj, evaluated))
+        return {"shape": "mesh", "path": f"{MESH_FOLDER}/{mesh_path.name}"}
+    corners = np.array([tuple(corner) for corner in evaluated.bound_box])
+    low, high = corners.min(axis=0), corners.max(axis=0)
+    if np.any(high - low <= 0.0):
+        raise ExportError(f'"{obj.name}": its bounding box is flat; use a solid object or the Mesh shape')
+    if shape == "BOX":
+        return {"shape": "box", "min": list(low), "max": list(high)}
+    return {"shape": "sphere", "center": list((low + high) / 2), "radius": float((high - low).max() / 2)}
+
+
+def _pose(obj, matrix, previous_euler) -> tuple[dict, object]:
+    """``matrix`` as the scene format's location, XYZ Euler rotation and scale; each Euler is
+    chosen closest to the previous one, so that interpolating two keys never spins around."""
+    location, rotation, scale = matrix.decompose()
+    if min(scale) <= 1e-9:
+        raise ExportError(f'"{obj.name}": a mirrored or zero scale {tuple(round(s, 4) for s in scale)} cannot '
+                          "be a simcore transform; apply the scale (Ctrl+A) or use the Mesh shape")
+    euler = rotation.to_euler("XYZ", previous_euler) if previous_euler is not None else rotation.to_euler("XYZ")
+    return {"location": list(location), "rotation_euler": list(euler), "scale": list(scale)}, euler
+
+
+def _triangles(obj, evaluated) -> tuple[np.ndarray, np.ndarray]:
+    """The evaluated object's vertices (local space) and triangles."""
+    mesh = evaluated.to_mesh()
+    try:
+        mesh.calc_loop_triangles()
+        vertices = np.empty(len(mesh.vertices) * 3, dtype=np.float64)
+        mesh.vertices.foreach_get("co", vertices)
+        triangles = np.empty(len(mesh.loop_triangles) * 3, dtype=np.int64)
+        mesh.loop_triangles.foreach_get("vertices", triangles)
+    finally:
+        evaluated.to_mesh_clear()
+    if not len(triangles):
+        raise ExportError(f'"{obj.name}" has no faces: a mesh shape must be a closed surface')
+    return vertices.reshape(-1, 3), triangles.reshape(-1, 3)
+
+
+def _world_corners(evaluated) -> np.ndarray:
+    matrix = np.array(evaluated.matrix_world)
+    corners = np.array([tuple(corner) for corner in evaluated.bound_box])
+    return corners @ matrix[:3, :3].T + matrix[:3, 3]
+
+
+# -- motion -----------------------------------------------------------------------------------------
+def _sample_motion(scene, colliders, first: int, last: int) -> dict[str, list]:
+    """``{name: [(frame, world matrix), ...]}`` for the colliders that move during the bake."""
+    candidates = [obj for obj in colliders if may_move(obj)]
+    if not candidates:
+        return {}
+    samples = {obj.name: [] for obj in candidates}
+    for frame in range(first, last + 1):
+        scene.frame_set(frame)
+        for obj in candidates:
+            samples[obj.name].append((frame, obj.matrix_world.copy()))
+    return {name: poses for name, poses in samples.items()
+            if any(_differs(matrix, poses[0][1]) for _, matrix in poses)}
+
+
+def may_move(obj) -> bool:
+    """Whether anything could animate ``obj``'s transform: an action or drivers, or
+    constraints, on it or on a parent."""
+    while obj is not None:
+        if obj.animation_data is not None or len(obj.constraints):
+            return True
+        obj = obj.parent
+    return False
+
+
+def _differs(a, b) -> bool:
+    return any(abs(x - y) > 1e-7 for row_a, row_b in zip(a, b) for x, y in zip(row_a, row_b))
+
+
+# -- files ------------------------------------------------------------------------------------------
+def _unique(name: str, taken) -> str:
+    candidate, number = name, 1
+    while candidate in taken:
+        number += 1
+        candidate = f"{name}_{number}"
+    return candidate
+
+
+def _write_obj(path: Path, vertices: np.ndarray, triangles: np.ndarray) -> None:
+    text = io.StringIO()
+    text.write("# simcore collider/emitter mesh exported by the Blender add-on (meters, Z up)\n")
+    np.savetxt(text, vertices, fmt="v %.7g %.7g %.7g")
+    np.savetxt(text, triangles + 1, fmt="f %d %d %d")
+    _write_text(path, text.getvalue())
+
+
+def _write_text(path: Path, text: str) -> None:
+    """Write through a temporary file, so a crash never leaves a half-written scene."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    temporary = path.with_name(f".{path.name}.tmp")
+    temporary.write_text(text, encoding="utf-8")
+    os.replace(temporary, path)
+

@@ -1,0 +1,264 @@
+"""The Blender side of the add-on tests: one Blender session (bpy as a module) per call.
+
+    python tests/addon_session.py STEP '{"json": "arguments"}'
+
+runs ``STEP`` and prints its result as one line ``SESSION-RESULT {json}``. Every session is
+its own process, as Blender's state would leak from one test into the next otherwise. The
+add-on is enabled from the extension the tests installed (``BLENDER_USER_RESOURCES``),
+except by ``render``, which can run without it, as on a render farm.
+
+The scene (``build_scene``) is also the user guide's: ``docs-images`` renders
+docs/images/ from it (``python tests/addon_session.py docs-images '{"out": "docs/images"}'``).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+import traceback
+from pathlib import Path
+
+import bpy
+
+ADDON = "bl_ext.user_default.simcore"
+MARKER = "SESSION-RESULT "
+PRESET = "Dry_Sand.py"
+
+
+def enable_addon(solver: str) -> None:
+    import addon_utils
+
+    addon_utils.enable(ADDON, default_set=True, handle_error=_raise)
+    bpy.context.preferences.addons[ADDON].preferences.solver_path = solver
+
+
+def _raise(exc):
+    raise exc
+
+
+def open_blend(path: str, addon: bool = True, solver: str = sys.executable) -> None:
+    bpy.ops.wm.open_mainfile(filepath=path)
+    if addon:
+        enable_addon(solver)
+
+
+def save(path: str) -> None:
+    bpy.ops.wm.save_as_mainfile(filepath=str(path))
+
+
+# -- the scene ----------------------------------------------------------------------------------------
+def box(name: str, location, scale, rotation=(0.0, 0.0, 0.0)):
+    bpy.ops.mesh.primitive_cube_add(size=2.0, location=location, rotation=rotation)
+    obj = bpy.context.active_object
+    obj.name = name
+    obj.scale = scale
+    return obj
+
+
+def material(name: str, color):
+    mat = bpy.data.materials.new(name)
+    mat.node_tree.nodes["Principled BSDF"].inputs["Base Color"].default_value = (*color, 1.0)
+    return mat
+
+
+def build_scene(blend: str, resolution: int = 14, frames: int = 6, cache: str = "//cache",
+                emitter_offset: float = 0.0) -> dict:
+    """A 1 m domain on the floor; a sphere of dry sand falls onto a tilted ramp while a
+    paddle (a moving collider, keyframed) sweeps in from +X."""
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    enable_addon(sys.executable)
+    scene = bpy.context.scene
+    scene.frame_start, scene.frame_end = 1, frames
+
+    domain = box("Domain", (0.0, 0.0, 0.5), (0.5, 0.5, 0.5))
+    domain.simcore.role = "DOMAIN"
+    settings = domain.simcore.domain
+    settings.resolution = resolution
+    settings.frame_start, settings.frame_end = 1, frames
+    settings.cache_directory = cache
+    settings.backend = "CPU"
+
+    bpy.ops.mesh.primitive_uv_sphere_add(radius=0.2, location=(-0.15 + emitter_offset, 0.0, 0.62),
+                                         segments=24, ring_count=12)
+    sand = bpy.context.active_object
+    sand.name = "Sand"
+    sand.simcore.role = "EMITTER"
+    sand.simcore.emitter.velocity = (0.6, 0.0, 0.0)
+    bpy.ops.script.execute_preset(filepath=str(preset_path(PRESET)), menu_idname="SIMCORE_MT_material_presets")
+
+    ramp = box("Ramp", (0.1, 0.0, 0.22), (0.3, 0.42, 0.03), rotation=(0.0, math.radians(20.0), 0.0))
+    ramp.simcore.role = "COLLIDER"
+    ramp.simcore.collider.friction = 0.5
+    ramp.data.materials.append(material("Ramp", (0.35, 0.35, 0.37)))
+
+    paddle = box("Paddle", (0.42, 0.0, 0.12), (0.03, 0.3, 0.1))
+    paddle.simcore.role = "COLLIDER"
+    paddle.simcore.collider.shape = "BOX"
+    paddle.keyframe_insert("location", frame=1)
+    paddle.location.x = 0.3
+    paddle.keyframe_insert("location", frame=frames)
+    paddle.data.materials.append(material("Paddle", (0.3, 0.32, 0.36)))
+
+    stage(scene)
+    bpy.context.view_layer.objects.active = domain
+    scene.frame_set(1)
+    save(blend)
+    return {"blend": blend}
+
+
+def preset_path(name: str) -> Path:
+    from bl_ext.user_default.simcore import presets
+
+    return presets.BUNDLED / name
+
+
+def stage(scene) -> None:
+    """Floor, sun, sky and a camera on the domain from the front left."""
+    from mathutils import Vector
+
+    bpy.ops.mesh.primitive_plane_add(size=6.0, location=(0.0, 0.0, 0.0))
+    floor = bpy.context.active_object
+    floor.name = "Floor"
+    floor.data.materials.append(material("Floor", (0.5, 0.5, 0.5)))
+    sun = bpy.data.objects.new("Sun", bpy.data.lights.new("Sun", "SUN"))
+    sun.data.energy = 3.0
+    sun.rotation_euler = (math.radians(35.0), math.radians(15.0), math.radians(-40.0))
+    scene.collection.objects.link(sun)
+    world = bpy.data.worlds.new("Sky")
+    world.node_tree.nodes["Background"].inputs["Color"].default_value = (0.45, 0.55, 0.75, 1.0)
+    world.node_tree.nodes["Background"].inputs["Strength"].default_value = 0.7
+    scene.world = world
+    camera = bpy.data.objects.new("Camera", bpy.data.cameras.new("Camera"))
+    camera.location = (1.3, -1.9, 1.25)
+    camera.rotation_euler = (Vector((0.0, 0.0, 0.35)) - camera.location).to_track_quat("-Z", "Y").to_euler()
+    camera.data.lens = 38.0
+    scene.collection.objects.link(camera)
+    scene.camera = camera
+
+
+# -- steps --------------------------------------------------------------------------------------------
+def step_build(args: dict) -> dict:
+    return build_scene(**args)
+
+
+def step_export(args: dict) -> dict:
+    """Export and validate with the add-on's operator; report the scene file."""
+    open_blend(args["blend"])
+    bpy.ops.simcore.export_scene(domain="Domain")
+    domain = bpy.data.objects["Domain"]
+    from bl_ext.user_default.simcore import paths
+
+    return {"scene": str(paths.cache_folder(domain) / "scene.toml"), "message": domain.simcore.domain.bake_message}
+
+
+def step_bake(args: dict) -> dict:
+    """The blocking bake operator, as ``blender -b`` runs it; save the file with the loaded cache."""
+    open_blend(args["blend"])
+    domain = bpy.data.objects["Domain"]
+    for key, value in args.get("settings", {}).items():
+        setattr(domain.simcore.domain, key, value)
+    error = ""
+    try:
+        bpy.ops.simcore.bake(domain="Domain", resume=args.get("resume", False))
+    except RuntimeError as exc:
+        error = str(exc).strip()
+    save(args["blend"])
+    return {**bake_state(domain), "operator_error": error}
+
+
+def bake_state(domain) -> dict:
+    settings = domain.simcore.domain
+    return {"state": settings.bake_state, "frame": settings.bake_frame, "error": settings.bake_error,
+            "fraction": settings.bake_fraction,
+            "particles": settings.particles_object.name if settings.particles_object else None}
+
+
+def step_inspect(args: dict) -> dict:
+    """Step the frames; report the particle object's evaluated points and attributes."""
+    open_blend(args["blend"], addon=args.get("addon", True))
+    scene = bpy.context.scene
+    obj = bpy.data.objects[args.get("object", "Domain Particles")]
+    modifier = obj.modifiers["simcore Cache"]
+    files = modifier[modifier.node_group.interface.items_tree["Files"].identifier]
+    frames = {}
+    for frame in args["frames"]:
+        scene.frame_set(frame)
+        evaluated = obj.evaluated_get(bpy.context.evaluated_depsgraph_get())
+        frames[frame] = geometry_summary(evaluated, args.get("attributes", ()))
+    return {"files": files, "frames": frames}
+
+
+def geometry_summary(evaluated, attributes) -> dict:
+    """The evaluated object's geometry: for each part (the instances' point clouds, or the
+    mesh) its size, material and attribute names; the named point attributes of all parts."""
+    import numpy as np
+
+    geometry = evaluated.evaluated_geometry()  # holds the data below alive
+    parts = [ref for ref in geometry.instance_references() if isinstance(ref, bpy.types.GeometrySet)]
+    summary = {"parts": [], **{name: [] for name in attributes}}
+    for part in parts or [geometry]:
+        data = part.pointcloud or part.mesh
+        if data is None:
+            continue
+        points = data.attributes
+        count = len(points["position"].data)
+        entry = {"type": "POINTCLOUD" if part.pointcloud else "MESH", "count": count,
+                 "materials": [m.name for m in data.materials if m],
+                 "attributes": sorted(a.name for a in points if not a.name.startswith("."))}
+        if part.pointcloud is None:
+            entry["faces"] = len(data.polygons)
+            entry["smooth"] = all(polygon.use_smooth for polygon in data.polygons)
+        summary["parts"].append(entry)
+        for name in attributes:
+            attribute = points.get(name)
+            if attribute is None or attribute.domain != "POINT":
+                continue
+            width = 3 if attribute.data_type == "FLOAT_VECTOR" else 1
+            values = np.empty(count * width, dtype=np.float64)
+            attribute.data.foreach_get("vector" if width == 3 else "value", values)
+            summary[name] += values.reshape(count, width).tolist() if width == 3 else values.tolist()
+    summary["count"] = sum(part["count"] for part in summary["parts"])
+    return summary
+
+
+def step_render(args: dict) -> dict:
+    """Render one frame with Cycles on the CPU; with ``addon`` false the add-on is not even
+    installed (``BLENDER_USER_RESOURCES`` of the caller) and never enabled."""
+    open_blend(args["blend"], addon=args.get("addon", False))
+    scene = bpy.context.scene
+    scene.render.engine = "CYCLES"
+    scene.cycles.device = "CPU"
+    scene.cycles.samples = args.get("samples", 4)
+    scene.cycles.use_adaptive_sampling = False
+    scene.cycles.use_denoising = args.get("denoise", False)
+    scene.render.resolution_x, scene.render.resolution_y = args.get("size", (96, 96))
+    scene.render.resolution_percentage = 100
+    scene.render.image_settings.file_format = "PNG"
+    scene.render.filepath = args["out"]
+    scene.frame_set(args["frame"])
+    bpy.ops.render.render(write_still=True)
+    import addon_utils
+
+    enabled = [m for m in bpy.context.preferences.addons.keys() if "simcore" in m]
+    return {"out": args["out"], "enabled": enabled, "registered": hasattr(bpy.types, "SIMCORE_OT_bake"),
+            "loaded_addons": [m.__name__ for m in addon_utils.modules() if "simcore" in m.__name__]}
+
+
+STEPS = {"build": step_build, "export": step_export, "bake": step_bake, "inspect": step_inspect,
+         "render": step_render}
+
+
+def main() -> int:
+    step, args = sys.argv[1], json.loads(sys.argv[2]) if len(sys.argv) > 2 else {}
+    try:
+        result = STEPS[step](args)
+    except Exception as exc:  # the test shows it
+        traceback.print_exc()
+        result = {"exception": f"{type(exc).__name__}: {exc}"}
+    print(MARKER + json.dumps(result), flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
