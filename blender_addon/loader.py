@@ -49,8 +49,7 @@ def load_cache(context, domain) -> list[str]:
         volume.filepath = f"{root}/{pattern.format(frame=frames[0])}"
         volume.is_sequence = True
         volume.sequence_mode = "EXTEND"
-        volume.velocity_grid = "velocity"
-        volume.velocity_unit = "SECOND"
+        volume.velocity_unit = "SECOND"  # the grid "velocity" (Blender's default name) is in m/s
         if not volume.materials:
             volume.materials.append(shading.dust_volume())
         loaded.append("dust")

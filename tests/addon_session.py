@@ -180,7 +180,11 @@ def step_inspect(args: dict) -> dict:
     scene = bpy.context.scene
     obj = bpy.data.objects[args.get("object", "Domain Particles")]
     modifier = obj.modifiers["simcore Cache"]
-    files = modifier[modifier.node_group.interface.items_tree["Files"].identifier]
+    inputs = modifier.node_group.interface.items_tree
+    for name, value in args.get("inputs", {}).items():
+        modifier[inputs[name].identifier] = value
+    obj.update_tag()
+    files = modifier[inputs["Files"].identifier]
     frames = {}
     for frame in args["frames"]:
         scene.frame_set(frame)
@@ -223,8 +227,11 @@ def geometry_summary(evaluated, attributes) -> dict:
 
 
 def step_render(args: dict) -> dict:
-    """Render one frame with Cycles on the CPU; with ``addon`` false the add-on is not even
-    installed (``BLENDER_USER_RESOURCES`` of the caller) and never enabled."""
+    """Render one frame with Cycles on the CPU, and again with ``hide`` objects hidden; with
+    ``addon`` false (the default) the add-on is never enabled, as on a render farm. Returns
+    both images' pixels (RGB, 0..1, rows from the bottom)."""
+    import addon_utils
+
     open_blend(args["blend"], addon=args.get("addon", False))
     scene = bpy.context.scene
     scene.render.engine = "CYCLES"
@@ -235,18 +242,116 @@ def step_render(args: dict) -> dict:
     scene.render.resolution_x, scene.render.resolution_y = args.get("size", (96, 96))
     scene.render.resolution_percentage = 100
     scene.render.image_settings.file_format = "PNG"
-    scene.render.filepath = args["out"]
     scene.frame_set(args["frame"])
+    images = {"with": render(scene, args["out"])}
+    if args.get("hide"):
+        for name in args["hide"]:
+            bpy.data.objects[name].hide_render = True
+        images["without"] = render(scene, str(Path(args["out"]).with_suffix(".hidden.png")))
+    return {**images,
+            "addons": [name for name in bpy.context.preferences.addons.keys() if "simcore" in name],
+            "registered": hasattr(bpy.types, "SIMCORE_OT_bake"),
+            "importable": [m.__name__ for m in addon_utils.modules() if "simcore" in m.__name__]}
+
+
+def render(scene, path: str) -> list:
+    scene.render.filepath = path
     bpy.ops.render.render(write_still=True)
+    image = bpy.data.images.load(path)
+    width, height = image.size
+    pixels = list(image.pixels)
+    return [[pixels[(y * width + x) * 4: (y * width + x) * 4 + 3] for x in range(width)] for y in range(height)]
+
+
+def step_load(args: dict) -> dict:
+    """Load the domain's cache with the operator, then save."""
+    open_blend(args["blend"])
+    domain = bpy.data.objects["Domain"]
+    if "cache" in args:
+        domain.simcore.domain.cache_directory = args["cache"]
+    bpy.ops.simcore.load_cache(domain="Domain")
+    save(args["blend"])
+    settings = domain.simcore.domain
+    return {layer: getattr(settings, f"{layer}_object").name
+            for layer in ("particles", "dust", "liquid") if getattr(settings, f"{layer}_object")}
+
+
+def step_volume(args: dict) -> dict:
+    """The dust object's file, grids and material at each frame."""
+    open_blend(args["blend"], addon=False)
+    scene = bpy.context.scene
+    obj = bpy.data.objects[args["object"]]
+    frames = {}
+    for frame in args["frames"]:
+        scene.frame_set(frame)
+        volume = obj.evaluated_get(bpy.context.evaluated_depsgraph_get()).data
+        volume.grids.load()
+        frames[frame] = {"file": Path(volume.grids.frame_filepath).name if volume.grids.is_loaded else None,
+                         "grids": sorted(grid.name for grid in volume.grids)}
+    material = obj.active_material
+    node = material.node_tree.nodes["Dust"]
+    return {"frames": frames, "filepath": obj.data.filepath, "material": material.name,
+            "density_attribute": node.inputs["Density Attribute"].default_value,
+            "velocity": [obj.data.velocity_grid, obj.data.velocity_unit]}
+
+
+def step_presets(args: dict) -> dict:
+    """Apply each shipped preset to an emitter; then save, change and re-apply a user preset."""
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    enable_addon(sys.executable)
+    bpy.ops.mesh.primitive_cube_add()
+    emitter = bpy.context.active_object
+    emitter.simcore.role = "EMITTER"
+    material = emitter.simcore.emitter.material
+    names = ("kind", "density", "friction_angle", "cohesion", "moisture", "u_max_th", "u_rel_th", "rho_th",
+             "u_min_th")
+    menu = bpy.types.SIMCORE_MT_material_presets
+    applied = {}
+    for path in sorted(preset_path("").glob("*.py")):
+        bpy.ops.script.execute_preset(filepath=str(path), menu_idname=menu.__name__)
+        applied[menu.bl_label] = {name: getattr(material, name) for name in names}
+    material.density, material.cohesion = 1234.0, 56.0
+    bpy.ops.simcore.material_preset_add(name="My Sand")
+    material.density = material.cohesion = 0.0
+    user = Path(bpy.utils.preset_paths("simcore/material")[0]) / "My_Sand.py"
+    bpy.ops.script.execute_preset(filepath=str(user), menu_idname=menu.__name__)
+    return {"applied": applied, "user_preset": user.name, "restored": [material.density, material.cohesion]}
+
+
+def step_register(args: dict) -> dict:
+    """Enable the add-on as ``args["module"]`` (an extension or a legacy add-on) and report
+    what registered."""
     import addon_utils
 
-    enabled = [m for m in bpy.context.preferences.addons.keys() if "simcore" in m]
-    return {"out": args["out"], "enabled": enabled, "registered": hasattr(bpy.types, "SIMCORE_OT_bake"),
-            "loaded_addons": [m.__name__ for m in addon_utils.modules() if "simcore" in m.__name__]}
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    module = addon_utils.enable(args["module"], default_set=True, handle_error=_raise)
+    preferences = bpy.context.preferences.addons[args["module"]].preferences
+    registered = sorted(name for name in dir(bpy.types) if name.startswith(("SIMCORE_", "Simcore")))
+    addon_utils.disable(args["module"], default_set=True, handle_error=_raise)
+    return {"file": module.__file__, "preferences": type(preferences).__name__, "registered": registered,
+            "after_disable": sorted(name for name in dir(bpy.types) if name.startswith("SIMCORE_")),
+            "bl_info": getattr(module, "bl_info", {}).get("blender")}
+
+
+def step_paths(args: dict) -> dict:
+    """Where an unsaved file's domain caches, then the same after saving."""
+    from bl_ext.user_default.simcore import paths
+
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    enable_addon(sys.executable)
+    bpy.ops.mesh.primitive_cube_add()
+    domain = bpy.context.active_object
+    domain.name = "My Domain"
+    domain.simcore.role = "DOMAIN"
+    unsaved = str(paths.cache_folder(domain))
+    save(args["blend"])
+    return {"unsaved": unsaved, "saved": str(paths.cache_folder(domain)),
+            "display": [domain.display_type, domain.hide_render]}
 
 
 STEPS = {"build": step_build, "export": step_export, "bake": step_bake, "inspect": step_inspect,
-         "render": step_render}
+         "render": step_render, "load": step_load, "volume": step_volume, "presets": step_presets,
+         "register": step_register, "paths": step_paths}
 
 
 def main() -> int:

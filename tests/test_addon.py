@@ -1,0 +1,376 @@
+"""The Blender add-on end to end, headless (bpy as a module) and on the CPU.
+
+The extension zip is built with Blender's own builder and installed into a private user
+folder; every Blender session is a subprocess (tests/addon_session.py). The main scene
+(a sphere of dry sand, a ramp and a keyframed paddle) is exported, validated with
+``simcore validate``, baked through the real solver process, loaded, stepped frame by frame
+against the PLY files, and rendered with Cycles by a Blender without the add-on.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import tomllib
+import zipfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from simcore.io.ply import read_particles
+
+ROOT = Path(__file__).resolve().parents[1]
+SESSION = Path(__file__).with_name("addon_session.py")
+MARKER = "SESSION-RESULT "
+EXTENSION = "bl_ext.user_default.simcore"
+FRAMES = 6
+
+pytestmark = pytest.mark.skipif(importlib.util.find_spec("bpy") is None, reason="needs bpy (Blender as a module)")
+
+
+# -- running Blender --------------------------------------------------------------------------------
+def session(home: Path, step: str, expect_error: bool = False, **args) -> dict:
+    """Run one step of tests/addon_session.py in a fresh Blender whose user folder is ``home``."""
+    proc = subprocess.run([sys.executable, str(SESSION), step, json.dumps(args)], capture_output=True, text=True,
+                          env=blender_env(home), timeout=600)
+    return session_result(proc.stdout, proc.stderr, expect_error)
+
+
+def blender_env(home: Path, **extra) -> dict:
+    return {**os.environ, "BLENDER_USER_RESOURCES": str(home), **extra}
+
+
+def session_result(stdout: str, stderr: str, expect_error: bool = False) -> dict:
+    lines = [line for line in stdout.splitlines() if line.startswith(MARKER)]
+    assert lines, f"no result from Blender:\n{stdout[-3000:]}\n{stderr[-3000:]}"
+    result = json.loads(lines[-1].removeprefix(MARKER))
+    assert expect_error or "exception" not in result, f"{result.get('exception')}\n{stderr[-3000:]}"
+    return result
+
+
+@pytest.fixture(scope="module")
+def zip_path(tmp_path_factory) -> Path:
+    """The extension zip, built by the repository's build command."""
+    out = tmp_path_factory.mktemp("dist")
+    proc = subprocess.run([sys.executable, str(ROOT / "scripts" / "build_addon.py"), "--output-dir", str(out)],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    return Path(proc.stdout.strip().splitlines()[-1])
+
+
+@pytest.fixture(scope="module")
+def home(tmp_path_factory, zip_path) -> Path:
+    """A Blender user folder with the extension installed (as Install from Disk does)."""
+    folder = tmp_path_factory.mktemp("blender_home")
+    script = ("import bpy, sys\n"
+              "result = bpy.ops.extensions.package_install_files(filepath=sys.argv[1], repo='user_default',"
+              " enable_on_install=True)\n"
+              f"print('{MARKER}' + '{{\"result\": \"%s\"}}' % sorted(result)[0])\n")
+    proc = subprocess.run([sys.executable, "-c", script, str(zip_path)], capture_output=True, text=True,
+                          env=blender_env(folder), timeout=120)
+    assert session_result(proc.stdout, proc.stderr) == {"result": "FINISHED"}
+    assert (folder / "extensions" / "user_default" / "simcore" / "blender_manifest.toml").is_file()
+    return folder
+
+
+@pytest.fixture(scope="module")
+def baked(home, tmp_path_factory) -> dict:
+    """The main scene: built, exported, baked by the blocking operator, saved with the cache loaded."""
+    folder = tmp_path_factory.mktemp("shot")
+    blend = str(folder / "shot.blend")
+    session(home, "build", blend=blend, resolution=14, frames=FRAMES)
+    exported = session(home, "export", blend=blend)
+    bake = session(home, "bake", blend=blend)
+    return {"blend": blend, "cache": folder / "cache", "export": exported, "bake": bake}
+
+
+# -- packaging --------------------------------------------------------------------------------------
+def test_extension_zip_holds_the_manifest_and_the_presets(zip_path):
+    with zipfile.ZipFile(zip_path) as archive:
+        names = set(archive.namelist())
+        manifest = tomllib.loads(archive.read("blender_manifest.toml").decode())
+    assert {"__init__.py", "engine.py", "presets/material/Dry_Sand.py"} <= names
+    assert not any("__pycache__" in name for name in names)
+    assert manifest["id"] == "simcore" and manifest["type"] == "add-on"
+    assert manifest["blender_version_min"] == "5.0.0"
+    assert set(manifest["permissions"]) == {"files"}
+    assert zip_path.name == f"simcore-{manifest['version']}.zip"
+
+
+def test_installed_extension_registers_and_unregisters(home):
+    result = session(home, "register", module=EXTENSION)
+    assert result["file"].startswith(str(home / "extensions" / "user_default" / "simcore"))
+    assert result["preferences"] == "SimcorePreferences"
+    assert {"SIMCORE_OT_bake", "SIMCORE_OT_cancel_bake", "SIMCORE_OT_free_bake", "SIMCORE_OT_load_cache",
+            "SIMCORE_PT_physics", "SIMCORE_PT_sidebar", "SIMCORE_MT_material_presets"} <= set(result["registered"])
+    assert result["after_disable"] == []
+
+
+def test_the_same_folder_is_a_legacy_addon(tmp_path):
+    """Copied into scripts/addons, it registers through ``bl_info`` under its folder's name."""
+    scripts = tmp_path / "scripts"
+    shutil.copytree(ROOT / "blender_addon", scripts / "addons" / "simcore_legacy",
+                    ignore=shutil.ignore_patterns("__pycache__"))
+    proc = subprocess.run([sys.executable, str(SESSION), "register", json.dumps({"module": "simcore_legacy"})],
+                          capture_output=True, text=True, timeout=120,
+                          env=blender_env(tmp_path / "home", BLENDER_USER_SCRIPTS=str(scripts)))
+    result = session_result(proc.stdout, proc.stderr)
+    assert result["preferences"] == "SimcorePreferences" and result["bl_info"] == [5, 0, 0]
+    assert "SIMCORE_OT_bake" in result["registered"]
+
+
+# -- scene setup and export -------------------------------------------------------------------------
+def test_export_writes_a_scene_that_validates(baked):
+    scene_file = Path(baked["export"]["scene"])
+    assert scene_file == baked["cache"] / "scene.toml"
+    assert baked["export"]["message"] == f"{scene_file}: ok"
+    proc = subprocess.run([sys.executable, "-m", "simcore", "validate", str(scene_file)], capture_output=True,
+                          text=True, timeout=60)
+    assert proc.returncode == 0, proc.stderr
+    scene = tomllib.loads(scene_file.read_text())
+    assert scene["scene"] == {"name": "Domain", "fps": 24.0, "frames": FRAMES, "gravity": [0.0, 0.0, -9.81]}
+    assert scene["domain"] == {"min": [-0.5, -0.5, 0.0], "max": [0.5, 0.5, 1.0], "resolution": 14,
+                               "wall_friction": 0.3}
+    assert scene["materials"]["Sand"]["kind"] == "granular"
+    assert scene["materials"]["Sand"]["density"] == 1600.0  # the Dry Sand preset
+
+    (emitter,) = scene["emitters"]
+    assert emitter["shape"] == "mesh" and emitter["velocity"] == [0.6, 0.0, 0.0]
+    vertices = obj_vertices(scene_file.parent / emitter["path"])
+    assert np.allclose(vertices.min(axis=0), [-0.35, -0.2, 0.42], atol=0.01)  # world space
+    assert np.allclose(vertices.max(axis=0), [0.05, 0.2, 0.82], atol=0.01)
+
+    ramp, paddle = scene["colliders"]
+    assert ramp["shape"] == "mesh" and ramp["friction"] == 0.5 and "keyframes" not in ramp
+    ramp_vertices = obj_vertices(scene_file.parent / ramp["path"])
+    tilt = np.ptp(ramp_vertices[:, 2])  # a 20 degree tilt of a 0.6 m long, 0.06 m thick slab
+    assert tilt == pytest.approx(0.6 * np.sin(np.radians(20)) + 0.06 * np.cos(np.radians(20)), abs=1e-4)
+
+    assert paddle["shape"] == "box" and paddle["min"] == [-1.0, -1.0, -1.0] and paddle["max"] == [1.0, 1.0, 1.0]
+    keys = paddle["keyframes"]
+    assert [key["frame"] for key in keys] == list(range(1, FRAMES + 1))  # sampled every frame
+    xs = [key["location"][0] for key in keys]
+    assert xs[0] == pytest.approx(0.42) and xs[-1] == pytest.approx(0.3)
+    assert all(a > b for a, b in zip(xs, xs[1:]))  # Blender's eased keyframes, sampled
+    assert paddle["location"] == keys[0]["location"] and keys[0]["scale"] == pytest.approx([0.03, 0.3, 0.1])
+
+
+def obj_vertices(path: Path) -> np.ndarray:
+    return np.array([[float(v) for v in line.split()[1:]] for line in path.read_text().splitlines()
+                     if line.startswith("v ")])
+
+
+def test_unsaved_files_cache_in_a_temporary_folder(home, tmp_path):
+    result = session(home, "paths", blend=str(tmp_path / "saved.blend"))
+    import tempfile
+
+    assert result["unsaved"] == str(Path(tempfile.gettempdir()) / "simcore" / "My_Domain")
+    assert result["saved"] == str(tmp_path / "simcore_cache")
+    assert result["display"] == ["WIRE", True]  # a domain is drawn as a wireframe, never rendered
+
+
+def test_presets_carry_the_papers_thresholds(home):
+    result = session(home, "presets")
+    applied = result["applied"]
+    assert sorted(applied) == ["Concrete", "Dry Sand", "Flour Powder", "Gravel", "Mud", "Wet Sand"]
+    table_1 = {  # Gao et al., Table 1: u_max^th, u_rel^th, rho^th, u_min^th
+        "Dry Sand": (2.0, 0.2, 0.02, 0.03),  # "Interaction 2", the sand pour of Fig. 6
+        "Flour Powder": (1.0, 0.2, 0.05, 0.05),  # "Horse 1"
+        "Mud": (2.0, 0.2, 0.1, 0.01),  # "Mudslide"
+        "Concrete": (2.0, 0.2, 0.08, 0.02),  # "Concrete mixture"
+    }
+    for name, thresholds in table_1.items():
+        values = applied[name]
+        assert (values["u_max_th"], values["u_rel_th"], values["rho_th"], values["u_min_th"]) == \
+            pytest.approx(thresholds), name
+    assert all(values["kind"] == "GRANULAR" for values in applied.values())
+    assert applied["Dry Sand"]["friction_angle"] == pytest.approx(np.radians(32.0), abs=1e-6)
+    assert applied["Wet Sand"]["moisture"] > 0 and applied["Dry Sand"]["moisture"] == 0
+    assert result["user_preset"] == "My_Sand.py" and result["restored"] == [1234.0, 56.0]
+
+
+# -- baking and loading -----------------------------------------------------------------------------
+def test_bake_loads_every_frame_as_in_the_ply_files(baked, home):
+    assert baked["bake"] == {"state": "done", "frame": FRAMES, "error": "", "fraction": 1.0,
+                             "particles": "Domain Particles", "operator_error": ""}
+    frames = [0, 1, 3, FRAMES, FRAMES + 3]
+    result = session(home, "inspect", blend=baked["blend"], frames=frames,
+                     attributes=["position", "velocity", "radius", "moisture", "id", "phase"])
+    assert result["files"] == "//cache/particles/particles_{frame:04d}.ply"  # blend-relative, portable
+    for frame in frames:
+        shown = result["frames"][str(frame)]
+        ply = read_particles(baked["cache"] / "particles" / f"particles_{min(max(frame, 1), FRAMES):04d}.ply")
+        assert shown["count"] == len(ply) > 300, frame
+        assert [part["materials"] for part in shown["parts"]] == [["simcore Granular"]]  # all phase 0
+        assert {"velocity", "radius", "moisture", "id", "phase"} <= set(shown["parts"][0]["attributes"])
+        order = np.argsort(shown["id"])
+        ply = ply[np.argsort(ply["id"])]
+        assert np.array_equal(np.asarray(shown["id"])[order], ply["id"])
+        position = np.asarray(shown["position"])[order]
+        assert np.allclose(position, np.stack([ply["x"], ply["y"], ply["z"]], axis=1), atol=1e-6)
+        velocity = np.asarray(shown["velocity"])[order]
+        assert np.allclose(velocity, np.stack([ply["vx"], ply["vy"], ply["vz"]], axis=1), atol=1e-6)
+        assert np.allclose(np.asarray(shown["radius"])[order], ply["radius"])
+        assert np.allclose(np.asarray(shown["moisture"])[order], ply["moisture"])
+        assert np.array_equal(np.asarray(shown["phase"])[order], ply["phase"])
+    first, last = (np.asarray(result["frames"][str(f)]["position"]) for f in (1, FRAMES))
+    assert last[:, 2].mean() < first[:, 2].mean() - 0.05  # the sand fell
+
+
+def test_display_fraction_shows_a_stable_subset(baked, home):
+    result = session(home, "inspect", blend=baked["blend"], frames=[2, FRAMES], attributes=["id"],
+                     inputs={"Display Fraction": 0.5})
+    total = len(read_particles(baked["cache"] / "particles" / "particles_0002.ply"))
+    shown = [set(result["frames"][str(f)]["id"]) for f in (2, FRAMES)]
+    assert 0.4 * total < len(shown[0]) < 0.6 * total
+    assert shown[0] == shown[1]  # the same particles on every frame: chosen by id
+
+
+def test_render_without_the_addon_shows_the_particles(baked, tmp_path):
+    """A farm machine: Blender and the cache, no add-on installed, none enabled."""
+    bare = tmp_path / "bare_home"
+    bare.mkdir()
+    result = session(bare, "render", blend=baked["blend"], out=str(tmp_path / "frame.png"), frame=FRAMES,
+                     hide=["Domain Particles"])
+    assert result["addons"] == [] and not result["registered"] and result["importable"] == []
+    with_particles, without = np.asarray(result["with"]), np.asarray(result["without"])
+    changed = np.abs(with_particles - without).max(axis=2) > 0.1
+    assert changed.mean() > 0.02, changed.mean()
+    red, _, blue = with_particles[changed].mean(axis=0)
+    assert red > blue + 0.03  # sand (and its shadow) where the sky and floor were
+
+
+def test_engine_errors_reach_the_ui_as_one_line(home, tmp_path):
+    blend = str(tmp_path / "outside.blend")
+    session(home, "build", blend=blend, resolution=14, frames=3, emitter_offset=-0.5)
+    result = session(home, "bake", blend=blend)
+    scene_file = tmp_path / "cache" / "scene.toml"
+    expected = f'{scene_file}: emitters[0] (object "Sand"): lies outside the domain; '
+    assert result["state"] == "failed" and result["error"].startswith(expected)
+    assert "\n" not in result["error"]
+    assert result["operator_error"] == f"Error: simcore: {result['error']}"
+    assert not (tmp_path / "cache" / "manifest.json").exists()
+
+
+def test_background_bake_stops_on_ctrl_c_and_resumes(home, tmp_path):
+    """``blender -b``: Ctrl+C (SIGINT to Blender) stops the solver after a written frame."""
+    blend = str(tmp_path / "long.blend")
+    session(home, "build", blend=blend, resolution=14, frames=400)
+    proc = subprocess.Popen([sys.executable, str(SESSION), "bake", json.dumps({"blend": blend})],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=blender_env(home))
+    lines = []
+    for line in proc.stdout:
+        lines.append(line)
+        if line.startswith("simcore: Domain: frame ") and int(line.split()[3]) >= 2:
+            proc.send_signal(signal.SIGINT)
+            break
+    stdout, stderr = proc.communicate(timeout=300)
+    result = session_result("".join(lines) + stdout, stderr)
+    assert result["state"] == "stopped" and result["error"] == "" and 2 <= result["frame"] < 400
+    assert "simcore: stopping after the current frame" in stdout
+    manifest = json.loads((tmp_path / "cache" / "manifest.json").read_text())
+    assert manifest["last_frame"] == result["frame"]
+
+    resumed = session(home, "bake", blend=blend, resume=True, settings={"frame_end": result["frame"] + 2})
+    assert (resumed["state"], resumed["frame"]) == ("done", result["frame"] + 2)
+    manifest = json.loads((tmp_path / "cache" / "manifest.json").read_text())
+    assert (manifest["frame_start"], manifest["last_frame"]) == (1, result["frame"] + 2)
+
+
+# -- the other layers, from caches written here ----------------------------------------------------
+def write_manifest(folder: Path, layers: dict, first: int, last: int, files: list[str]) -> None:
+    manifest = {"format": "simcore-cache", "format_version": 1, "frame_start": first, "frame_end": last,
+                "last_frame": last, "frames_completed": last - first + 1, "layers": layers, "files": files,
+                "fps": 24.0}
+    (folder / "manifest.json").write_text(json.dumps(manifest))
+
+
+VDB_WRITER = """
+import sys
+import numpy as np
+from simcore.io.openvdb_shim import import_openvdb
+vdb = import_openvdb()
+folder = sys.argv[1]
+for frame in (2, 3, 4):
+    density = np.zeros((16, 16, 12), np.float32)
+    density[2:14, 2:14, frame - 1:frame + 5] = 10.0 * frame  # a dense block, rising frame by frame
+    grid = vdb.FloatGrid()
+    grid.copyFromArray(density)
+    grid.name = "density"
+    matrix = [[0.05, 0, 0, 0], [0, 0.05, 0, 0], [0, 0, 0.05, 0], [-0.4, -0.4, 0.1, 1]]  # index to world
+    grid.transform = vdb.createLinearTransform(matrix)
+    velocity = vdb.Vec3SGrid()
+    velocity.copyFromArray(np.tile(np.float32([0.0, 0.0, 1.2]), (16, 16, 12, 1)))  # rising, 1.2 m/s
+    velocity.name = "velocity"
+    velocity.transform = vdb.createLinearTransform(matrix)
+    vdb.write(f"{folder}/dust/dust_{frame:04d}.vdb", grids=[grid, velocity])
+"""
+
+
+def test_dust_volume_maps_file_n_to_frame_n_and_renders_without_the_addon(home, tmp_path):
+    cache = tmp_path / "dust_cache"
+    (cache / "dust").mkdir(parents=True)
+    proc = subprocess.run([sys.executable, "-c", VDB_WRITER, str(cache)], capture_output=True, text=True,
+                          timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    write_manifest(cache, {"dust": "dust/dust_{frame:04d}.vdb"}, 2, 4,
+                   [f"dust/dust_{frame:04d}.vdb" for frame in (2, 3, 4)])
+    blend = str(tmp_path / "dust.blend")
+    session(home, "build", blend=blend, frames=4)
+    assert session(home, "load", blend=blend, cache=str(cache)) == {"dust": "Domain Dust"}
+
+    result = session(home, "volume", blend=blend, object="Domain Dust", frames=[1, 2, 3, 4, 5])
+    files = {int(frame): state["file"] for frame, state in result["frames"].items()}
+    assert files == {1: "dust_0002.vdb", 2: "dust_0002.vdb", 3: "dust_0003.vdb", 4: "dust_0004.vdb",
+                     5: "dust_0004.vdb"}  # file N at frame N, held before and after
+    assert result["frames"]["3"]["grids"] == ["density", "velocity"]
+    assert (result["material"], result["density_attribute"], result["velocity"]) == \
+        ("simcore Dust", "density", ["velocity", "SECOND"])  # motion blur from the grid, in m/s
+
+    rendered = session(tmp_path / "bare_home", "render", blend=blend, out=str(tmp_path / "dust.png"), frame=3,
+                       hide=["Domain Dust"], samples=8)
+    assert not rendered["registered"]
+    changed = np.abs(np.asarray(rendered["with"]) - np.asarray(rendered["without"])).max(axis=2) > 0.05
+    assert changed.mean() > 0.03, changed.mean()
+
+
+def write_mesh_ply(path: Path, vertices: np.ndarray, faces: list[tuple[int, ...]]) -> None:
+    lines = ["ply", "format ascii 1.0", f"element vertex {len(vertices)}", "property float x",
+             "property float y", "property float z", f"element face {len(faces)}",
+             "property list uchar int vertex_indices", "end_header"]
+    lines += [" ".join(f"{c:.6f}" for c in v) for v in vertices]
+    lines += [" ".join(map(str, (len(f), *f))) for f in faces]
+    path.write_text("\n".join(lines) + "\n")
+
+
+def write_mesh_obj(path: Path, vertices: np.ndarray, faces: list[tuple[int, ...]]) -> None:
+    lines = [f"v {x:.6f} {y:.6f} {z:.6f}" for x, y, z in vertices]
+    lines += ["f " + " ".join(str(i + 1) for i in face) for face in faces]
+    path.write_text("\n".join(lines) + "\n")
+
+
+@pytest.mark.parametrize("suffix", [".ply", ".obj"])
+def test_liquid_meshes_load_per_frame_smooth(home, tmp_path, suffix):
+    cache = tmp_path / "liquid_cache"
+    (cache / "liquid").mkdir(parents=True)
+    writer = write_mesh_ply if suffix == ".ply" else write_mesh_obj
+    tetrahedron = np.array([[0, 0, 0.2], [0.3, 0, 0.2], [0, 0.3, 0.2], [0, 0, 0.5]])
+    writer(cache / "liquid" / f"liquid_0001{suffix}", tetrahedron, [(0, 2, 1), (0, 1, 3), (0, 3, 2), (1, 2, 3)])
+    cube = np.array([[x, y, z] for z in (0.1, 0.4) for y in (-0.2, 0.2) for x in (-0.2, 0.2)])
+    writer(cache / "liquid" / f"liquid_0002{suffix}", cube,
+           [(0, 2, 3, 1), (4, 5, 7, 6), (0, 1, 5, 4), (2, 6, 7, 3), (0, 4, 6, 2), (1, 3, 7, 5)])
+    write_manifest(cache, {"liquid": f"liquid/liquid_{{frame:04d}}{suffix}"}, 1, 2, [])
+    blend = str(tmp_path / "liquid.blend")
+    session(home, "build", blend=blend, frames=2)
+    assert session(home, "load", blend=blend, cache=str(cache)) == {"liquid": "Domain Liquid"}
+    result = session(home, "inspect", blend=blend, object="Domain Liquid", frames=[1, 2], addon=False)
+    parts = {frame: state["parts"] for frame, state in result["frames"].items()}
+    assert [(p["count"], p["faces"], p["smooth"], p["materials"]) for p in parts["1"]] == \
+        [(4, 4, True, ["simcore Liquid"])]
+    assert [(p["count"], p["faces"], p["smooth"]) for p in parts["2"]] == [(8, 6, True)]

@@ -1,0 +1,191 @@
+"""The add-on's Blender-free core against the real engine: the TOML writer, the solver
+command and handshake, a bake's progress, cancellation and errors, and Free Bake.
+
+These modules (``blender_addon.engine``, ``.cache``, ``.toml_writer``) import without
+bpy, so they run here in the test process; the solver runs as a real subprocess.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+import time
+import tomllib
+from pathlib import Path
+
+import pytest
+
+import simcore
+from blender_addon import cache, engine, toml_writer
+from simcore.io.manifest import read_manifest as engine_read_manifest
+from simcore.io.ply import read_particles
+from simcore.scene import load_scene
+
+# -- TOML -------------------------------------------------------------------------------------------
+
+
+def test_toml_writer_round_trips_a_scene_shaped_document():
+    document = {
+        "scene": {"name": 'sand "pour" \\ \t\n\x7f é', "fps": 24.0, "frames": 48, "gravity": [0.0, 0.0, -9.81]},
+        "domain": {"min": [-0.5, -0.5, 0.0], "max": [0.5, 0.5, 1.0], "resolution": 32},
+        "materials": {"dry-sand": {"kind": "granular", "density": 1600.0}, "water": {"kind": "liquid"}},
+        "emitters": [{"material": "dry-sand", "shape": "sphere", "center": [0.0, 0.0, 0.5], "radius": 0.2}],
+        "colliders": [{"shape": "box", "min": [0, 0, 0], "max": [1, 1, 1], "friction": 0.5,
+                       "keyframes": [{"frame": 1, "location": [0.0, 0.0, 0.0]}, {"frame": 2.5}]},
+                      {"shape": "mesh", "path": "meshes/collider_1.obj", "solid": True}],
+    }
+    text = toml_writer.dumps(document, header="exported\nby a test")
+    assert text.startswith("# exported\n# by a test\n")
+    assert tomllib.loads(text) == document
+
+
+def test_toml_writer_floats_are_short_and_stable():
+    values = {"a": 0.30000001192092896, "b": 1e-06, "c": -0.0, "d": 123456789.0, "e": 2.0}
+    text = toml_writer.dumps(values)
+    assert text == "a = 0.3\nb = 1e-06\nc = 0.0\nd = 123456800.0\ne = 2.0\n"
+    assert toml_writer.dumps(values) == text
+    with pytest.raises(ValueError, match="finite"):
+        toml_writer.dumps({"x": math.inf})
+
+
+# -- the solver command -----------------------------------------------------------------------------
+
+
+def test_solver_command_forms(tmp_path):
+    assert engine.solver_command(sys.executable) == [sys.executable, "-m", "simcore"]
+    executable = tmp_path / "simcore.exe"
+    executable.write_text("")
+    assert engine.solver_command(str(executable)) == [str(executable)]
+    with pytest.raises(engine.SolverError, match="solver not found: .*nowhere"):
+        engine.solver_command(str(tmp_path / "nowhere" / "python"))
+
+
+def test_handshake_returns_the_solver_version():
+    assert engine.handshake(engine.solver_command(sys.executable)) == simcore.__version__
+
+
+def test_handshake_rejects_a_python_without_simcore(tmp_path):
+    fake = tmp_path / "python"
+    fake.write_text("#!/bin/sh\necho 'No module named simcore' >&2\nexit 1\n")
+    fake.chmod(0o755)
+    with pytest.raises(engine.SolverError, match="is not a working simcore: No module named simcore"):
+        engine.handshake(engine.solver_command(str(fake)))
+
+
+# -- a bake -----------------------------------------------------------------------------------------
+SCENE = {
+    "scene": {"name": "engine_test", "frames": 400},
+    "domain": {"min": [0.0, 0.0, 0.0], "max": [1.0, 1.0, 1.0], "resolution": 12},
+    "solver": {"cfl": 0.5},
+    "materials": {"sand": {"kind": "granular"}},
+    "emitters": [{"material": "sand", "shape": "box", "min": [0.3, 0.3, 0.4], "max": [0.7, 0.7, 0.8]}],
+}
+
+
+def write_scene(folder: Path, document: dict) -> Path:
+    path = folder / cache.SCENE_NAME
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(toml_writer.dumps(document), encoding="utf-8")
+    return path
+
+
+def start_bake(folder: Path, frames: tuple[int, int], resume: bool = False) -> engine.BakeProcess:
+    args = engine.bake_arguments(engine.solver_command(sys.executable), folder / cache.SCENE_NAME, folder,
+                                 frames, arch="cpu", resume=resume)
+    return engine.BakeProcess(args, frames, cwd=folder)
+
+
+def wait_for(process: engine.BakeProcess, condition, timeout: float = 240.0) -> None:
+    deadline = time.monotonic() + timeout
+    while not condition(process.status):
+        assert time.monotonic() < deadline, f"timed out; status {process.status}"
+        process.poll()
+        time.sleep(0.02)
+
+
+def test_cancel_stops_after_a_written_frame_and_resume_finishes(tmp_path):
+    write_scene(tmp_path, SCENE)
+    assert load_scene(tmp_path / cache.SCENE_NAME).info.frames == 400
+    bake = start_bake(tmp_path, (1, 400))
+    wait_for(bake, lambda s: s.frame is not None and s.frame >= 2)
+    assert bake.status.state == "running" and bake.status.arch == "x64"
+    bake.cancel()
+    status = bake.wait(timeout=120)
+    assert (status.state, status.exit_code, status.error) == ("stopped", engine.EXIT_STOPPED, "")
+    stopped = status.frame
+    assert 2 <= stopped < 400 and status.fraction == pytest.approx(stopped / 400)
+    manifest = cache.read_manifest(tmp_path)
+    assert cache.completed_frames(manifest) == (1, stopped)
+    counts = {len(read_particles(tmp_path / manifest["layers"]["particles"].format(frame=f)))
+              for f in range(1, stopped + 1)}
+    assert len(counts) == 1 and counts.pop() > 0
+
+    resumed = start_bake(tmp_path, (1, stopped + 2), resume=True).wait(timeout=240)
+    assert (resumed.state, resumed.exit_code, resumed.frame) == ("done", engine.EXIT_OK, stopped + 2)
+    assert resumed.fraction == 1.0
+    assert engine_read_manifest(tmp_path)["last_frame"] == stopped + 2
+
+
+def test_engine_error_is_its_one_line_message(tmp_path):
+    outside = json.loads(json.dumps(SCENE))
+    outside["emitters"][0]["max"] = [0.7, 0.7, 1.3]
+    write_scene(tmp_path, outside)
+    status = start_bake(tmp_path, (1, 3)).wait(timeout=120)
+    assert (status.state, status.exit_code) == ("failed", engine.EXIT_BAD_INPUT)
+    assert status.error.startswith(f"{tmp_path / cache.SCENE_NAME}: emitters[0]: lies outside the domain; ")
+    assert "\n" not in status.error
+    assert not (tmp_path / cache.MANIFEST_NAME).exists()
+
+
+def test_a_missing_solver_program_is_one_line(tmp_path):
+    with pytest.raises(engine.SolverError, match="cannot start"):
+        engine.BakeProcess([str(tmp_path / "gone")], (1, 2))
+
+
+def test_exit_codes_without_an_error_line_are_explained():
+    status = engine.BakeStatus(1, 10)
+    status.end(-9, ["Traceback (most recent call last):", "MemoryError"])
+    assert (status.state, status.error) == ("failed", "the solver was killed by signal 9")
+    status = engine.BakeStatus(1, 10)
+    status.end(1, ["", "ModuleNotFoundError: No module named 'taichi'", ""])
+    assert status.error == "the solver exited with status 1: ModuleNotFoundError: No module named 'taichi'"
+    status = engine.BakeStatus(1, 10)
+    status.end(3, ["error: the simulation blew up at frame 4 (frames up to 3 are kept)"])
+    assert status.error == "the simulation blew up at frame 4 (frames up to 3 are kept)"
+
+
+# -- the cache --------------------------------------------------------------------------------------
+
+
+def test_free_bake_deletes_only_the_listed_files(tmp_path):
+    write_scene(tmp_path, SCENE)
+    assert start_bake(tmp_path, (1, 2)).wait(timeout=120).state == "done"
+    notes = tmp_path / "particles" / "notes.txt"
+    notes.write_text("mine")
+    listed = cache.read_manifest(tmp_path)["files"]
+    assert "particles/particles_0002.ply" in listed
+    removed = cache.free_bake(tmp_path)
+    assert sorted(removed) == sorted(listed)
+    assert sorted(p.relative_to(tmp_path).as_posix() for p in tmp_path.rglob("*") if p.is_file()) == \
+        ["particles/notes.txt", "scene.toml"]
+    assert not (tmp_path / "checkpoint").exists()
+    with pytest.raises(cache.CacheError, match="no simcore cache"):
+        cache.free_bake(tmp_path)
+
+
+def test_manifest_reader_refuses_other_formats(tmp_path):
+    (tmp_path / cache.MANIFEST_NAME).write_text(json.dumps({"format": "simcore-cache", "format_version": 2}))
+    with pytest.raises(cache.CacheError, match="format version 2; this add-on reads version 1"):
+        cache.read_manifest(tmp_path)
+    (tmp_path / cache.MANIFEST_NAME).write_text("{")
+    with pytest.raises(cache.CacheError, match="unreadable"):
+        cache.read_manifest(tmp_path)
+
+
+def test_the_addon_never_imports_taichi_or_simcore():
+    """The solver is a separate process: Blender's Python never loads it."""
+    for source in Path(engine.__file__).parent.rglob("*.py"):
+        text = source.read_text(encoding="utf-8")
+        imports = [f"{verb} {name}" for verb in ("import", "from") for name in ("taichi", "simcore")]
+        assert not any(line in text for line in imports), source
