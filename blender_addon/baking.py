@@ -100,8 +100,6 @@ class BakeSession:
         settings, status = domain.simcore.domain, self.status
         settings.bake_state = status.state
         settings.bake_frame = status.frame or 0
-        settings.bake_fraction = status.fraction
-        settings.bake_eta = -1.0 if status.eta_s is None else float(status.eta_s)
         settings.bake_message = status.message
         settings.bake_error = self.error()
 

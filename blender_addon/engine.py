@@ -51,19 +51,33 @@ def solver_command(path: str) -> list[str]:
 
 def handshake(command: list[str], timeout: float = HANDSHAKE_TIMEOUT_S) -> str:
     """Run ``simcore --version`` through ``command``; return the version or raise SolverError."""
-    try:
-        done = subprocess.run([*command, "--version"], capture_output=True, text=True, timeout=timeout,
-                              stdin=subprocess.DEVNULL, **_no_console())
-    except OSError as exc:
-        raise SolverError(f"cannot run {command[0]}: {exc.strerror or exc}") from None
-    except subprocess.TimeoutExpired:
-        raise SolverError(f"{' '.join(command)} --version did not answer within {timeout:g} s") from None
-    said = (done.stdout + done.stderr).strip()
+    done = _run([*command, "--version"], timeout)
     match = _VERSION.search(done.stdout)
     if done.returncode != 0 or match is None:
-        last = said.splitlines()[-1] if said else f"exit status {done.returncode}"
-        raise SolverError(f"{' '.join(command)} is not a working simcore: {last}")
+        said = (done.stdout + done.stderr).strip().splitlines()
+        raise SolverError(f"{' '.join(command)} is not a working simcore: "
+                          f"{said[-1] if said else f'exit status {done.returncode}'}")
     return match[1]
+
+
+def validate(command: list[str], scene: Path, timeout: float = HANDSHAKE_TIMEOUT_S) -> str:
+    """Run ``simcore validate``; return its summary or raise SolverError with its error line."""
+    done = _run([*command, "validate", str(scene)], timeout)
+    if done.returncode != 0:
+        said = done.stderr.strip().splitlines()
+        raise SolverError(said[-1].removeprefix("error: ") if said else f"exit status {done.returncode}")
+    return done.stdout.strip()
+
+
+def _run(args: list[str], timeout: float) -> subprocess.CompletedProcess:
+    """A short solver command (no shell), its output captured; failures as SolverError."""
+    try:
+        return subprocess.run(args, capture_output=True, text=True, timeout=timeout, stdin=subprocess.DEVNULL,
+                              **_no_console())
+    except OSError as exc:
+        raise SolverError(f"cannot run {args[0]}: {exc.strerror or exc}") from None
+    except subprocess.TimeoutExpired:
+        raise SolverError(f"{' '.join(args)} did not answer within {timeout:g} s") from None
 
 
 def bake_arguments(command: list[str], scene: Path, cache: Path, frames: tuple[int, int],
@@ -185,10 +199,6 @@ class BakeProcess:
         for line in self._process.stderr:
             self._stderr.append(line.rstrip("\n"))
 
-    @property
-    def pid(self) -> int:
-        return self._process.pid
-
     def poll(self) -> list[dict]:
         """Apply the events that arrived since the last call and return them; once the process
         has exited and its output is read, :attr:`status` holds the outcome."""
@@ -227,17 +237,3 @@ def _no_console() -> dict:
     """On Windows, keep the solver from opening a console window of its own."""
     return {"creationflags": subprocess.CREATE_NO_WINDOW} if os.name == "nt" else {}
 
-
-def validate(command: list[str], scene: Path, timeout: float = HANDSHAKE_TIMEOUT_S) -> str:
-    """Run ``simcore validate``; return its summary or raise SolverError with its error line."""
-    try:
-        done = subprocess.run([*command, "validate", str(scene)], capture_output=True, text=True,
-                              timeout=timeout, stdin=subprocess.DEVNULL, **_no_console())
-    except OSError as exc:
-        raise SolverError(f"cannot run {command[0]}: {exc.strerror or exc}") from None
-    except subprocess.TimeoutExpired:
-        raise SolverError(f"simcore validate did not answer within {timeout:g} s") from None
-    if done.returncode != 0:
-        lines = done.stderr.strip().splitlines() or [f"exit status {done.returncode}"]
-        raise SolverError(lines[-1].removeprefix("error: "))
-    return done.stdout.strip()

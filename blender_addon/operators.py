@@ -109,7 +109,8 @@ class SIMCORE_OT_bake(_DomainOperator, bpy.types.Operator):
         try:
             return baking.BakeSession(context, domain, resume=self.resume)
         except baking.BakeError as exc:
-            domain.simcore.domain.bake_error = str(exc)
+            settings = domain.simcore.domain
+            settings.bake_state, settings.bake_error = "failed", str(exc)
             self.report({"ERROR"}, str(exc))
             return None
 
@@ -163,7 +164,7 @@ class SIMCORE_OT_free_bake(_DomainOperator, bpy.types.Operator):
             return {"CANCELLED"}
         loader.show_frames(domain, (manifest["frame_start"], manifest["frame_start"] - 1))
         settings = domain.simcore.domain
-        settings.bake_state, settings.bake_frame, settings.bake_fraction = "", 0, 0.0
+        settings.bake_state, settings.bake_frame = "", 0
         settings.bake_message, settings.bake_error = f"freed: {len(removed)} files deleted", ""
         self.report({"INFO"}, f"simcore: deleted {len(removed)} files of {folder}")
         return {"FINISHED"}

@@ -122,8 +122,6 @@ class SimcoreDomain(bpy.types.PropertyGroup):
     # The last bake's outcome, as the panel shows it (saved with the file).
     bake_state: StringProperty(name="Bake State", description="starting, running, done, stopped or failed")
     bake_frame: IntProperty(name="Baked Frame", description="The last frame written")
-    bake_fraction: FloatProperty(name="Progress", subtype="FACTOR", min=0.0, max=1.0)
-    bake_eta: FloatProperty(name="ETA", default=-1.0, description="Seconds left (negative: unknown)")
     bake_message: StringProperty(name="Message")
     bake_error: StringProperty(name="Error")
     # The objects that show this domain's cache (see loader.py).

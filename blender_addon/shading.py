@@ -72,9 +72,7 @@ def liquid_particles():
 
 
 def liquid_surface():
-    material = plain(LIQUID_SURFACE, (0.8, 0.9, 1.0, 1.0), 0.02, transmission=1.0)
-    material.surface_render_method = "DITHERED"
-    return material
+    return plain(LIQUID_SURFACE, (0.8, 0.9, 1.0, 1.0), 0.02, transmission=1.0)
 
 
 def dust_volume():

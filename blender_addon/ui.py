@@ -40,7 +40,9 @@ def draw_bake(layout, domain) -> None:
         return
     row = col.row(align=True)
     row.operator("simcore.bake", text="Bake", icon="PHYSICS").domain = domain.name
-    resume = row.operator("simcore.bake", text="Resume", icon="PLAY")
+    sub = row.row(align=True)
+    sub.enabled = settings.bake_frame > 0  # a bake wrote frames: continue it (or extend it to a new end)
+    resume = sub.operator("simcore.bake", text="Resume", icon="PLAY")
     resume.domain, resume.resume = domain.name, True
     row = col.row(align=True)
     row.operator("simcore.free_bake", icon="TRASH").domain = domain.name

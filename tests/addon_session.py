@@ -170,7 +170,6 @@ def step_bake(args: dict) -> dict:
 def bake_state(domain) -> dict:
     settings = domain.simcore.domain
     return {"state": settings.bake_state, "frame": settings.bake_frame, "error": settings.bake_error,
-            "fraction": settings.bake_fraction,
             "particles": settings.particles_object.name if settings.particles_object else None}
 
 
@@ -349,9 +348,119 @@ def step_paths(args: dict) -> dict:
             "display": [domain.display_type, domain.hide_render]}
 
 
+def step_errors(args: dict) -> dict:
+    """The one-line errors of set-ups that cannot bake, as the operators report them."""
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    enable_addon(sys.executable)
+    bpy.ops.mesh.primitive_cube_add()
+    domain = bpy.context.active_object
+    domain.name = "Domain"
+    domain.simcore.role = "DOMAIN"
+    domain.simcore.domain.cache_directory = args["cache"]
+    errors = {"no emitter": operator_error(bpy.ops.simcore.bake)}
+    bpy.ops.mesh.primitive_uv_sphere_add(radius=0.3)
+    bpy.context.active_object.simcore.role = "EMITTER"
+    bpy.ops.mesh.primitive_plane_add(size=0.5, location=(0.0, 0.0, -0.5))
+    floor = bpy.context.active_object
+    floor.name = "Flat"
+    floor.simcore.role = "COLLIDER"
+    floor.simcore.collider.shape = "BOX"
+    errors["flat box"] = operator_error(bpy.ops.simcore.export_scene)
+    floor.simcore.collider.shape = "MESH"
+    bpy.context.preferences.addons[ADDON].preferences.solver_path = args["missing_solver"]
+    errors["no solver"] = operator_error(bpy.ops.simcore.bake)
+    errors["state"] = [domain.simcore.domain.bake_state, domain.simcore.domain.bake_error]
+    errors["check"] = operator_error(bpy.ops.simcore.check_solver)
+    return errors
+
+
+class Layout:
+    """Stands in for Blender's UILayout (which exists only while a window draws): records
+    what a panel draws, and fails on a property its data lacks, an operator or menu that is
+    not registered, or an operator property that does not exist."""
+
+    def __init__(self, log: list):
+        object.__setattr__(self, "log", log)
+
+    FLAGS = {"use_property_split", "use_property_decorate", "active", "enabled", "alert", "emboss"}
+
+    def __setattr__(self, name, value):
+        assert name in self.FLAGS, name
+
+    def _sub(self, *_args, **_kwargs):
+        return Layout(self.log)
+
+    row = column = box = split = _sub
+
+    def prop(self, data, name, text=None, **_kwargs):
+        if name.startswith('["'):  # a custom property, such as a Geometry Nodes modifier's input
+            assert name[2:-2] in data.keys(), (data, name)
+        else:
+            assert name in data.bl_rna.properties, (data, name)
+            text = data.bl_rna.properties[name].name if text is None else text
+        self.log.append(["prop", text])
+
+    def operator(self, idname, text=None, **_kwargs):
+        module, name = idname.split(".")
+        rna = getattr(getattr(bpy.ops, module), name).get_rna_type()
+        self.log.append(["operator", idname, text])
+        return _OperatorProperties(rna)
+
+    def label(self, text="", **_kwargs):
+        self.log.append(["label", text])
+
+    def menu(self, menu, text="", **_kwargs):
+        assert hasattr(bpy.types, menu), menu
+        self.log.append(["menu", menu, text])
+
+    def progress(self, factor=0.0, type="", text=""):
+        self.log.append(["progress", factor, text])
+
+    def separator(self, **_kwargs):
+        pass
+
+
+class _OperatorProperties:
+    def __init__(self, rna):
+        object.__setattr__(self, "rna", rna)
+
+    def __setattr__(self, name, value):
+        assert name in self.rna.properties, (self.rna.identifier, name)
+
+
+def step_panels(args: dict) -> dict:
+    """Draw every simcore panel that polls true for each named object; return what they drew."""
+    import types
+
+    open_blend(args["blend"])
+    from bl_ext.user_default.simcore import ui
+
+    drawn = {}
+    for name in args["objects"]:
+        bpy.context.view_layer.objects.active = bpy.data.objects[name]
+        drawn[name] = {}
+        for cls in ui.CLASSES:
+            if not cls.poll(bpy.context):
+                continue
+            panel = types.SimpleNamespace(layout=Layout([]))
+            if hasattr(cls, "setup"):
+                panel.setup = types.MethodType(cls.setup, panel)
+            cls.draw(panel, bpy.context)
+            drawn[name][cls.__name__] = panel.layout.log
+    return drawn
+
+
+def operator_error(operator) -> str:
+    try:
+        operator()
+    except RuntimeError as exc:
+        return str(exc).strip()
+    return ""
+
+
 STEPS = {"build": step_build, "export": step_export, "bake": step_bake, "inspect": step_inspect,
          "render": step_render, "load": step_load, "volume": step_volume, "presets": step_presets,
-         "register": step_register, "paths": step_paths}
+         "register": step_register, "paths": step_paths, "errors": step_errors, "panels": step_panels}
 
 
 def main() -> int:

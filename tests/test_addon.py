@@ -166,6 +166,27 @@ def obj_vertices(path: Path) -> np.ndarray:
                      if line.startswith("v ")])
 
 
+def test_panels_draw_each_role(baked, home):
+    """Every panel that polls true draws with properties, operators and menus that exist."""
+    drawn = session(home, "panels", blend=baked["blend"], objects=["Domain", "Sand", "Paddle", "Ramp", "Floor"])
+    assert sorted(drawn["Domain"]) == ["SIMCORE_PT_domain_bake", "SIMCORE_PT_domain_display",
+                                       "SIMCORE_PT_domain_phases", "SIMCORE_PT_domain_settings",
+                                       "SIMCORE_PT_physics", "SIMCORE_PT_sidebar"]
+    assert ["label", "Cell size 0.0714 m"] in drawn["Domain"]["SIMCORE_PT_domain_settings"]
+    bake = drawn["Domain"]["SIMCORE_PT_domain_bake"]
+    assert [entry[2] for entry in bake if entry[:2] == ["operator", "simcore.bake"]] == ["Bake", "Resume"]
+    assert ["label", f"Baked: frames 1-{FRAMES}"] in bake
+    assert drawn["Domain"]["SIMCORE_PT_domain_display"] == [["prop", "Display Fraction"], ["prop", "Radius Scale"]]
+    assert sorted(drawn["Sand"]) == ["SIMCORE_PT_emitter", "SIMCORE_PT_emitter_material",
+                                     "SIMCORE_PT_emitter_transitions", "SIMCORE_PT_physics", "SIMCORE_PT_sidebar"]
+    material = drawn["Sand"]["SIMCORE_PT_emitter_material"]
+    assert material[0] == ["menu", "SIMCORE_MT_material_presets", "Material Presets"]  # as Blender labels it
+    animated = ["label", "Animated: its motion is sampled every frame"]
+    assert animated in drawn["Paddle"]["SIMCORE_PT_collider"]
+    assert animated not in drawn["Ramp"]["SIMCORE_PT_collider"]
+    assert drawn["Floor"] == {"SIMCORE_PT_physics": [["prop", "Type"]], "SIMCORE_PT_sidebar": [["prop", ""]]}
+
+
 def test_unsaved_files_cache_in_a_temporary_folder(home, tmp_path):
     result = session(home, "paths", blend=str(tmp_path / "saved.blend"))
     import tempfile
@@ -197,8 +218,8 @@ def test_presets_carry_the_papers_thresholds(home):
 
 # -- baking and loading -----------------------------------------------------------------------------
 def test_bake_loads_every_frame_as_in_the_ply_files(baked, home):
-    assert baked["bake"] == {"state": "done", "frame": FRAMES, "error": "", "fraction": 1.0,
-                             "particles": "Domain Particles", "operator_error": ""}
+    assert baked["bake"] == {"state": "done", "frame": FRAMES, "error": "", "particles": "Domain Particles",
+                             "operator_error": ""}
     frames = [0, 1, 3, FRAMES, FRAMES + 3]
     result = session(home, "inspect", blend=baked["blend"], frames=frames,
                      attributes=["position", "velocity", "radius", "moisture", "id", "phase"])
@@ -256,6 +277,17 @@ def test_engine_errors_reach_the_ui_as_one_line(home, tmp_path):
     assert "\n" not in result["error"]
     assert result["operator_error"] == f"Error: simcore: {result['error']}"
     assert not (tmp_path / "cache" / "manifest.json").exists()
+
+
+def test_setups_that_cannot_bake_say_why_in_one_line(home, tmp_path):
+    missing = tmp_path / "no" / "python"
+    errors = session(home, "errors", cache=str(tmp_path / "cache"), missing_solver=str(missing))
+    assert errors["no emitter"] == "Error: no emitter: mark an object as a simcore Emitter (Properties > Physics)"
+    assert errors["flat box"] == ('Error: "Flat": its bounding box is flat; use a solid object or the Mesh shape')
+    solver = f"solver not found: {missing} is not a file (see the add-on's preferences)"
+    assert errors["no solver"] == f"Error: {solver}"
+    assert errors["state"] == ["failed", solver]
+    assert errors["check"] == f"Error: {solver}"
 
 
 def test_background_bake_stops_on_ctrl_c_and_resumes(home, tmp_path):
