@@ -450,6 +450,38 @@ def step_panels(args: dict) -> dict:
     return drawn
 
 
+def step_docs_images(args: dict) -> dict:
+    """The user guide's pictures: the tests' scene, baked finer and longer, rendered larger.
+    ``{"out": "docs/images", "work": "/tmp/simcore_docs", "resolution": 24, "frames": 36}``"""
+    out, work = Path(args["out"]).resolve(), Path(args.get("work", "/tmp/simcore_docs"))
+    frames = args.get("frames", 36)
+    out.mkdir(parents=True, exist_ok=True)
+    blend = str(work / "shot.blend")
+    work.mkdir(parents=True, exist_ok=True)
+    build_scene(blend, resolution=args.get("resolution", 24), frames=frames)
+    bpy.ops.simcore.bake(domain="Domain")
+    save(blend)
+    written = []
+    for frame in args.get("shots", (1, frames // 2, frames)):
+        written.append(render_still(blend, out / f"addon_shot_{frame:03d}.png", frame))
+    return {"images": written}
+
+
+def render_still(blend: str, path: Path, frame: int) -> str:
+    open_blend(blend, addon=False)
+    scene = bpy.context.scene
+    scene.render.engine = "CYCLES"
+    scene.cycles.device = "CPU"
+    scene.cycles.samples = 32
+    scene.cycles.use_denoising = True
+    scene.render.resolution_x, scene.render.resolution_y = 640, 400
+    scene.render.image_settings.file_format = "PNG"
+    scene.frame_set(frame)
+    scene.render.filepath = str(path)
+    bpy.ops.render.render(write_still=True)
+    return str(path)
+
+
 def operator_error(operator) -> str:
     try:
         operator()
@@ -460,7 +492,8 @@ def operator_error(operator) -> str:
 
 STEPS = {"build": step_build, "export": step_export, "bake": step_bake, "inspect": step_inspect,
          "render": step_render, "load": step_load, "volume": step_volume, "presets": step_presets,
-         "register": step_register, "paths": step_paths, "errors": step_errors, "panels": step_panels}
+         "register": step_register, "paths": step_paths, "errors": step_errors, "panels": step_panels,
+         "docs-images": step_docs_images}
 
 
 def main() -> int:
