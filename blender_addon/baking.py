@@ -69,8 +69,7 @@ class BakeSession:
         domain = self.domain()
         if domain is not None and (events or self.status.finished):
             self._publish(domain)
-            if self.status.frame is not None:
-                self._show(context, domain)
+            self._show(context, domain)
         if self.status.finished:
             SESSIONS.pop(self.domain_name, None)
             return False
@@ -104,11 +103,16 @@ class BakeSession:
         settings.bake_error = self.error()
 
     def _show(self, context, domain) -> None:
-        """Load the cache at its first frame, then widen the frames shown as the bake grows."""
+        """Show the frames written so far: load the cache at its first frame, then widen the
+        range as the bake grows. A bake refused before writing shows the old one again."""
+        status = self.status
+        if status.frame is None and not status.finished:
+            return
         if not self.loaded:
             try:
-                loader.load_cache(context, domain)
-                self.loaded = True
+                loader.load_cache(context, domain)  # shows the frames its manifest holds
             except cache.CacheError:
-                return  # the manifest of the first frame is not there yet
-        loader.show_frames(domain, (self.status.frame_start, self.status.frame))
+                return  # no manifest (yet)
+            self.loaded = True
+        if status.frame is not None:
+            loader.show_frames(domain, (status.frame_start, status.frame))

@@ -52,13 +52,16 @@ class Export:
     objects: dict[str, str] = field(default_factory=dict)  # "emitters[0]" -> object name
 
     def describe(self, message: str) -> str:
-        """The engine's error ``message`` with the object behind its first key named."""
+        """The engine's error (``FILE: KEY: problem ...``) with the object behind KEY named."""
         def name(match):
             key = match[0]
             return f'{key} (object "{self.objects[key]}")' if key in self.objects else key
 
-        return re.sub(r"\b(?:emitters|colliders)\[\d+\]|\bmaterials\.[A-Za-z0-9_-]+|\bdomain\b",
-                      name, message, count=1)
+        return _KEY.sub(name, message, count=1)
+
+
+#: The object-level part of a scene key, where the engine's error names it.
+_KEY = re.compile(r"(?<=: )(?:(?:emitters|colliders)\[\d+\]|materials\.[A-Za-z0-9_-]+|domain)(?=[.:\[])")
 
 
 def export_scene(context, domain) -> Export:
@@ -202,7 +205,7 @@ def _pose(obj, matrix, previous_euler) -> tuple[dict, object]:
     location, rotation, scale = matrix.decompose()
     if min(scale) <= 1e-9:
         raise ExportError(f'"{obj.name}": a mirrored or zero scale {tuple(round(s, 4) for s in scale)} cannot '
-                          "be a simcore transform; apply the scale (Ctrl+A) or use the Mesh shape")
+                          "be a simcore transform; apply the scale (Ctrl+A)")
     euler = rotation.to_euler("XYZ", previous_euler) if previous_euler is not None else rotation.to_euler("XYZ")
     return {"location": list(location), "rotation_euler": list(euler), "scale": list(scale)}, euler
 
