@@ -10,12 +10,21 @@ operator and the blocking one (``operators.py``) both drive it by calling
 
 from __future__ import annotations
 
+import atexit
+
 import bpy
 
 from . import cache, engine, export, loader, paths, preferences
 
 #: The bakes running in this Blender, by domain object name.
 SESSIONS: dict[str, BakeSession] = {}
+
+
+@atexit.register
+def _stop_all() -> None:
+    """Blender is quitting: let every solver finish its frame and stop, not bake on unseen."""
+    for session in list(SESSIONS.values()):
+        session.cancel()
 
 
 class BakeError(RuntimeError):

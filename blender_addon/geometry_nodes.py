@@ -3,7 +3,7 @@
 The file of frame N is ``Files`` with ``{frame:04d}`` replaced by N (a Format String node
 fed by the scene's frame, clamped to the baked frames), so nothing but built-in nodes runs
 at render time: a .blend renders on a machine without the add-on. Each group is built
-once per file and shared; the objects' modifiers hold their own inputs.
+once per .blend and shared; the objects' modifiers hold their own inputs.
 
 * ``simcore Particles``: Import PLY, then points of the ``radius`` attribute (times
   Radius Scale), a vector ``velocity`` attribute from ``vx vy vz`` (m/s, which Cycles uses

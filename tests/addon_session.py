@@ -359,7 +359,13 @@ def step_errors(args: dict) -> dict:
     domain.simcore.domain.cache_directory = args["cache"]
     errors = {"no emitter": operator_error(bpy.ops.simcore.bake)}
     bpy.ops.mesh.primitive_uv_sphere_add(radius=0.3)
-    bpy.context.active_object.simcore.role = "EMITTER"
+    emitter = bpy.context.active_object
+    emitter.name = "Tap"
+    emitter.simcore.role = "EMITTER"
+    emitter.simcore.emitter.behavior = "CONTINUOUS"
+    emitter.simcore.emitter.start_frame = emitter.simcore.emitter.end_frame = 5
+    errors["instant inflow"] = operator_error(bpy.ops.simcore.export_scene)
+    emitter.simcore.emitter.end_frame = 20
     bpy.ops.mesh.primitive_plane_add(size=0.5, location=(0.0, 0.0, -0.5))
     floor = bpy.context.active_object
     floor.name = "Flat"

@@ -283,6 +283,8 @@ def test_setups_that_cannot_bake_say_why_in_one_line(home, tmp_path):
     missing = tmp_path / "no" / "python"
     errors = session(home, "errors", cache=str(tmp_path / "cache"), missing_solver=str(missing))
     assert errors["no emitter"] == "Error: no emitter: mark an object as a simcore Emitter (Properties > Physics)"
+    assert errors["instant inflow"] == ('Error: emitter "Tap": a continuous emission needs an end frame after its '
+                                        "start frame 5; got 5")
     assert errors["flat box"] == ('Error: "Flat": its bounding box is flat; use a solid object or the Mesh shape')
     solver = f"solver not found: {missing} is not a file (see the add-on's preferences)"
     assert errors["no solver"] == f"Error: {solver}"
