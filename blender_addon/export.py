@@ -11,6 +11,7 @@ bake: its mesh is written in its own frame and its pose at each frame becomes a
 from __future__ import annotations
 
 import io
+import math
 import os
 import re
 from dataclasses import dataclass, field
@@ -30,11 +31,17 @@ MATERIAL_KEYS = {
     "density": lambda m: m.density,
     "particles_per_cell": lambda m: m.particles_per_cell,
 }
-#: Settings the add-on already stores for the engine's coming phases; each moves into
-#: the tables above (or a domain key) when the engine's schema accepts it.
+#: The keys of granular materials only (the engine refuses them on a liquid).
+GRANULAR_KEYS = {
+    "friction_angle": lambda m: math.degrees(m.friction_angle),  # the engine's is in degrees
+    "cohesion": lambda m: m.cohesion,
+    "grain_radius": lambda m: m.grain_radius or None,  # 0: derived from the grid
+}
+#: Settings the add-on already stores for the engine's coming phases (moisture, dust,
+#: transitions); each moves into the tables above (or a domain key) when the engine's
+#: schema accepts it.
 NOT_YET_EXPORTED = {
-    "material": ("friction_angle", "cohesion", "grain_radius", "moisture",  # granular phase, moisture
-                 "u_max_th", "u_rel_th", "rho_th", "u_min_th"),  # transitions (Table 1 of the paper)
+    "material": ("moisture", "u_max_th", "u_rel_th", "rho_th", "u_min_th"),  # thresholds: Table 1
     "domain": ("use_dust", "use_transitions", "use_moisture"),
 }
 
@@ -138,7 +145,8 @@ def _solver_table(settings) -> dict:
 
 
 def _material(material) -> dict:
-    table = {key: read(material) for key, read in MATERIAL_KEYS.items()}
+    keys = {**MATERIAL_KEYS, **(GRANULAR_KEYS if material.kind == "GRANULAR" else {})}
+    table = {key: read(material) for key, read in keys.items()}
     return {key: value for key, value in table.items() if value is not None}
 
 

@@ -51,8 +51,9 @@ class SimcoreMaterial(bpy.types.PropertyGroup):
                                   description="Internal friction angle: the steepest slope a heap keeps")
     cohesion: FloatProperty(name="Cohesion", description="Cohesion, Pa: how strongly grains stick together",
                             default=0.0, min=0.0, max=1e6, soft_max=10000.0)
-    grain_radius: FloatProperty(name="Grain Radius", subtype="DISTANCE", default=0.0, min=0.0, soft_max=0.05,
-                                precision=4, description="Radius of the rendered grains; 0: derived from the grid")
+    grain_radius: FloatProperty(name="Grain Radius", subtype="DISTANCE", default=0.0, min=0.0, max=1.0,
+                                soft_max=0.05, precision=4,
+                                description="Radius of the rendered grains; 0: derived from the grid")
     moisture: FloatProperty(name="Moisture", default=0.0, min=0.0, max=1.0,
                             description="Initial moisture content (0 dry); wet grains stick and turn muddy")
     # The transition thresholds of Table 1 of Gao et al. (the paper's symbols in brackets).

@@ -373,6 +373,13 @@ def step_errors(args: dict) -> dict:
     floor.simcore.collider.shape = "BOX"
     errors["flat box"] = operator_error(bpy.ops.simcore.export_scene)
     floor.simcore.collider.shape = "MESH"
+    emitter.simcore.emitter.material.kind = "LIQUID"
+    bpy.ops.simcore.export_scene()
+    import tomllib
+
+    scene_file = Path(args["cache"]) / "scene.toml"
+    materials = tomllib.loads(scene_file.read_text())["materials"]
+    errors["liquid export"] = [domain.simcore.domain.bake_message, materials]
     bpy.context.preferences.addons[ADDON].preferences.solver_path = args["missing_solver"]
     errors["no solver"] = operator_error(bpy.ops.simcore.bake)
     errors["state"] = [domain.simcore.domain.bake_state, domain.simcore.domain.bake_error]

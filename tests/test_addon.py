@@ -137,8 +137,8 @@ def test_export_writes_a_scene_that_validates(baked):
     assert scene["scene"] == {"name": "Domain", "fps": 24.0, "frames": FRAMES, "gravity": [0.0, 0.0, -9.81]}
     assert scene["domain"] == {"min": [-0.5, -0.5, 0.0], "max": [0.5, 0.5, 1.0], "resolution": 14,
                                "wall_friction": 0.3}
-    assert scene["materials"]["Sand"]["kind"] == "granular"
-    assert scene["materials"]["Sand"]["density"] == 1600.0  # the Dry Sand preset
+    assert scene["materials"] == {"Sand": {"kind": "granular", "density": 1600.0, "particles_per_cell": 8,
+                                           "friction_angle": 32.0, "cohesion": 0.0}}  # the Dry Sand preset
 
     (emitter,) = scene["emitters"]
     assert emitter["shape"] == "mesh" and emitter["velocity"] == [0.6, 0.0, 0.0]
@@ -286,6 +286,9 @@ def test_setups_that_cannot_bake_say_why_in_one_line(home, tmp_path):
     assert errors["instant inflow"] == ('Error: emitter "Tap": a continuous emission needs an end frame after its '
                                         "start frame 5; got 5")
     assert errors["flat box"] == ('Error: "Flat": its bounding box is flat; use a solid object or the Mesh shape')
+    message, materials = errors["liquid export"]
+    assert message == f"{tmp_path / 'cache' / 'scene.toml'}: ok"
+    assert materials == {"Tap": {"kind": "liquid", "density": 1600.0, "particles_per_cell": 8}}  # no granular keys
     solver = f"solver not found: {missing} is not a file (see the add-on's preferences)"
     assert errors["no solver"] == f"Error: {solver}"
     assert errors["state"] == ["failed", solver]
