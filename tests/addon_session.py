@@ -488,7 +488,8 @@ def render_still(blend: str, path: Path, frame: int) -> str:
     scene.cycles.samples = 32
     scene.cycles.use_denoising = True
     scene.render.resolution_x, scene.render.resolution_y = 640, 400
-    scene.render.image_settings.file_format = "PNG"
+    settings = scene.render.image_settings
+    settings.file_format, settings.color_mode, settings.compression = "PNG", "RGB", 100
     scene.frame_set(frame)
     scene.render.filepath = str(path)
     bpy.ops.render.render(write_still=True)
