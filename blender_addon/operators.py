@@ -3,7 +3,9 @@ resume, free, load, and export-and-validate."""
 
 from __future__ import annotations
 
+import signal
 import sys
+import threading
 import time
 
 import bpy
@@ -90,15 +92,25 @@ class SIMCORE_OT_bake(_DomainOperator, bpy.types.Operator):
         if session is None:
             return {"CANCELLED"}
         shown = None
+        # Ctrl+C sets a flag rather than raising KeyboardInterrupt, which Blender may swallow
+        # when it lands inside one of its own calls (loading a frame, say).
+        interrupted = threading.Event()
         try:
+            previous = signal.signal(signal.SIGINT, lambda *_: interrupted.set())
+        except ValueError:  # not the main thread: no signal handling here
+            previous = None
+        try:
+            stopping = False
             while session.update(context):
+                if interrupted.is_set() and not stopping:
+                    print("simcore: stopping after the current frame", flush=True)
+                    session.cancel()
+                    stopping = True
                 shown = _print_once(session.summary(), shown)
                 time.sleep(POLL_SECONDS)
-        except KeyboardInterrupt:
-            print("simcore: stopping after the current frame", flush=True)
-            session.cancel()
-            while session.update(context):
-                time.sleep(POLL_SECONDS)
+        finally:
+            if previous is not None:
+                signal.signal(signal.SIGINT, previous)
         _print_once(session.summary(), shown)
         return self._finish(session)
 

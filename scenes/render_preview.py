@@ -153,7 +153,8 @@ def collider_pose(collider: dict, frame: float) -> list[tuple[float, ...]]:
 
 
 def import_particles(bpy, path: Path):
-    """Import the PLY with Blender's importer; add a normalised ``speed`` attribute."""
+    """Import the PLY with Blender's importer; add a normalised ``speed`` attribute and the
+    ``phase`` as a float ``phase_value`` (for the shader)."""
     import numpy as np
 
     with open(path, "rb") as handle:  # Blender's importer refuses files without vertices
@@ -176,13 +177,20 @@ def import_particles(bpy, path: Path):
     mesh.attributes.new("speed", "FLOAT", "POINT").data.foreach_set(
         "value", speed / top if top > 0 else speed
     )
+    # The shader reads float attributes: the phase (uint8 in the file) as one.
+    phase = np.zeros(count, dtype=np.float32)
+    if "phase" in mesh.attributes:
+        values = np.zeros(count, dtype=np.int32 if mesh.attributes["phase"].data_type == "INT" else np.float32)
+        mesh.attributes["phase"].data.foreach_get("value", values)
+        phase[:] = values
+    mesh.attributes.new("phase_value", "FLOAT", "POINT").data.foreach_set("value", phase)
     if "radius" not in mesh.attributes:
         raise PreviewError(f"{path} has no 'radius' vertex property")
     return obj
 
 
 PHASE_COLOURS = {  # the cache's phase: (slow, fast) colours, lighter with speed
-    0: ((0.35, 0.22, 0.09, 1.0), (0.85, 0.68, 0.42, 1.0)),  # granular: sand
+    0: ((0.30, 0.15, 0.04, 1.0), (0.80, 0.52, 0.20, 1.0)),  # granular: sand
     2: ((0.005, 0.05, 0.35, 1.0), (0.2, 0.6, 1.0, 1.0)),  # liquid: water blue
 }
 
@@ -197,7 +205,7 @@ def particle_material(bpy):
     speed = tree.nodes.new("ShaderNodeAttribute")
     speed.attribute_name = "speed"
     phase = tree.nodes.new("ShaderNodeAttribute")
-    phase.attribute_name = "phase"
+    phase.attribute_name = "phase_value"
     is_liquid = tree.nodes.new("ShaderNodeMath")
     is_liquid.operation = "GREATER_THAN"
     is_liquid.inputs[1].default_value = 1.5
@@ -210,10 +218,11 @@ def particle_material(bpy):
         ramps.append(ramp)
     mix = tree.nodes.new("ShaderNodeMix")
     mix.data_type = "RGBA"
-    tree.links.new(is_liquid.outputs["Value"], mix.inputs["Factor"])
-    tree.links.new(ramps[0].outputs["Color"], mix.inputs["A"])
-    tree.links.new(ramps[1].outputs["Color"], mix.inputs["B"])
-    tree.links.new(mix.outputs["Result"], bsdf.inputs["Base Color"])
+    socket = {s.identifier: s for s in (*mix.inputs, *mix.outputs)}  # names repeat per data type
+    tree.links.new(is_liquid.outputs["Value"], socket["Factor_Float"])
+    tree.links.new(ramps[0].outputs["Color"], socket["A_Color"])
+    tree.links.new(ramps[1].outputs["Color"], socket["B_Color"])
+    tree.links.new(socket["Result_Color"], bsdf.inputs["Base Color"])
     return mat
 
 

@@ -54,7 +54,7 @@ from .advection import midpoint_step
 from .binning import cell_of, flat
 from .state import AIR, FLUID, GRANULAR, NEIGHBOURS, SOLID, Box, MacGrid, Particles, face_offset
 
-REPOSE_CALIBRATION = 0.9  # see friction_coefficient
+REPOSE_CALIBRATION = 0.82  # see friction_coefficient
 NU_MAX = 1.0  # the frictional viscosity's cap, in dx^2 / dt: what Eq. 10 allows a flowing cell
 FLOW_ITERATIONS = 4  # Eq. 12 in this many explicit sweeps of dt / FLOW_ITERATIONS (stable: see flow)
 RIGID_STRAIN = 1e-5  # |D|_F dt below this is round-off: the cell is rigid
@@ -67,11 +67,11 @@ def friction_coefficient(friction_angle: float) -> float:
     We match the Drucker-Prager cone to Mohr-Coulomb in plane shear, where the shear stress
     is |sigma_f|_F / sqrt(2): k = sqrt(2) tan(Phi) makes a sheared layer slide exactly when
     tau / p = tan(Phi), so that Phi is the angle of repose an artist asks for, scaled by
-    REPOSE_CALIBRATION = 0.9, measured with the poured heap of tests/test_granular.py at 64
-    cells (docs/granular.md): the rigid test (Eq. 10) freezes slow avalanches a little early,
-    which steepens heaps by about 2 degrees. With it heaps settle within 2 degrees of Phi
-    for Phi = 30 and 40; with the paper's sqrt(3) sin(Phi) they would settle at about 35 and
-    37 degrees, too steep for loose sand and too flat for gravel.
+    REPOSE_CALIBRATION, measured with the poured heap of tests/test_granular.py at 64 cells
+    (docs/granular.md, *Calibration*): the rigid test (Eq. 10) freezes slow avalanches a
+    little early, which steepens heaps. With it heaps settle within about 1 degree of Phi
+    for Phi = 30 and 40; with the paper's sqrt(3) sin(Phi) they come out several degrees
+    too steep for Phi = 30.
     """
     return REPOSE_CALIBRATION * math.sqrt(2.0) * math.tan(math.radians(friction_angle))
 

@@ -57,8 +57,8 @@ friction_angle = {phi}
 [[emitters]]
 material = "sand"
 shape = "box"
-min = [0.45, 0.0, 0.30]
-max = [0.55, 0.125, 0.35]
+min = [0.45, 0.0, 0.36]
+max = [0.55, 0.125, 0.41]
 velocity = [0.0, 0.0, -0.5]
 end_frame = 48
 

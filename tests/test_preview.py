@@ -28,13 +28,14 @@ def make_cache(folder: Path, frame: int = 1, count: int = 300, scene: Path | Non
     """
     rng = np.random.default_rng(2)
     position = rng.uniform((0.2, 0.2, 0.02), (0.8, 0.8, 0.5), (count, 3))
+    phase = np.where(position[:, 0] < 0.5, 0, 2)  # sand on the left, water on the right
     write_particles(mf.layer_path(folder, "particles", frame), {
         "position": position,
         "velocity": rng.normal(0, 1, (count, 3)),
         "radius": np.full(count, 0.02),
         "mass": np.full(count, 1e-3),
         "moisture": np.zeros(count),
-        "phase": np.zeros(count),
+        "phase": phase,
         "id": np.arange(count),
     })
     mf.write_manifest(folder, {
@@ -195,8 +196,9 @@ def test_render_preview_writes_a_png(tmp_path):
     assert image.shape[:2] == (90, 160)
     rgb = image[..., :3].reshape(-1, 3).astype(int)
     assert len(np.unique(rgb, axis=0)) > 50 and rgb.std(axis=0).max() > 10
-    blue = rgb[:, 2] - rgb[:, 0]  # the water-blue particles show up as strongly blue pixels
+    blue = rgb[:, 2] - rgb[:, 0]  # liquid particles show up as strongly blue pixels,
     assert (blue > 60).sum() > 100
+    assert (-blue > 30).sum() > 50  # granular ones as sand (more red than blue)
 
 
 @pytest.mark.parametrize("frame, message", [("9", "frame 9 is not in the cache"), (None, "no simcore cache")])
