@@ -359,7 +359,7 @@ def _friction(grid: ti.template(), box: Box):
 def apply_friction(grid: MacGrid, box) -> None:
     _friction(grid, box)
     for a in range(3):
-        _copy_faces(grid.u_next[a], grid.u[a], a, box)
+        copy_faces(grid.u_next[a], grid.u[a], a, box)
 
 
 # -- extrapolation ----------------------------------------------------------------------------
@@ -395,7 +395,7 @@ def extrapolate_velocity(grid: ti.template(), box: Box):
 
 
 @ti.kernel
-def _copy_faces(src: ti.template(), dst: ti.template(), a: ti.template(), box: Box):
+def copy_faces(src: ti.template(), dst: ti.template(), a: ti.template(), box: Box):
     e = ti.Vector.unit(3, a, ti.i32)
     for i, j in ti.ndrange((box[0], box[3] + e[0]), (box[1], box[4] + e[1])):
         for k in range(box[2], box[5] + e[2]):

@@ -52,6 +52,7 @@ import taichi as ti
 
 from .advection import midpoint_step
 from .binning import cell_of, flat
+from .boundary import copy_faces
 from .state import AIR, FLUID, GRANULAR, NEIGHBOURS, SOLID, Box, MacGrid, Particles, face_offset
 
 REPOSE_CALIBRATION = 0.82  # see friction_coefficient
@@ -161,7 +162,7 @@ class GranularSolver:
     def save_predicted(self, grid: MacGrid, box) -> None:
         """Keep the velocities about to be projected (after gravity and the walls)."""
         for a in range(3):
-            _copy_faces(grid.u[a], self.u_star[a], a, box)
+            copy_faces(grid.u[a], self.u_star[a], a, box)
 
     def rigidify(self, grid: MacGrid, s: ti.template(), dt: float, box) -> None:
         """Lines 11-13 on the projected velocities of ``grid`` (``s``: the projection's
@@ -210,7 +211,7 @@ class GranularSolver:
             for a in range(3):
                 _frictional_flow(grid, a, self.rigid, self.nu, dt / FLOW_ITERATIONS, box)
             for a in range(3):
-                _copy_faces(grid.u_next[a], grid.u[a], a, box)
+                copy_faces(grid.u_next[a], grid.u[a], a, box)
 
     def move_rigid_particles(self, particles: Particles, grid: MacGrid) -> None:
         """After G2P: particles in a rigid cell take its group's motion exactly (Eq. 11 at
@@ -634,14 +635,6 @@ def _frictional_flow(grid: ti.template(), a: ti.template(), rigid: ti.template()
                             div += (edge_stress(grid, nu, a, b, I + eb) - edge_stress(grid, nu, a, b, I)) / grid.dx
                     u += dt * div
             grid.u_next[a][I] = u
-
-
-@ti.kernel
-def _copy_faces(src: ti.template(), dst: ti.template(), a: ti.template(), box: Box):
-    e = ti.Vector.unit(3, a, ti.i32)
-    for i, j in ti.ndrange((box[0], box[3] + e[0]), (box[1], box[4] + e[1])):
-        for k in range(box[2], box[5] + e[2]):
-            dst[i, j, k] = src[i, j, k]
 
 
 @ti.kernel
