@@ -170,7 +170,7 @@ class GranularSolver:
         The faces of rigid groups take their motion; every other face goes back to its
         velocity before the projection, for the second projection (rigid_as_solid)."""
         _yield_test(grid, s, self.friction, self.cohesion, self.rigid, dt, box)
-        self._label_groups(grid, box)
+        self._label_groups(grid, box, moments=False)  # which groups are held
         if self.down_axis >= 0:
             _support(grid, self.rigid, self.supported, self.down, self.wall_friction, self.down_axis,
                      self.down_step, box)
@@ -184,13 +184,13 @@ class GranularSolver:
         for a in range(3):
             _rigid_faces(grid, a, self.u_star[a], self.rigid, self.parent, self.g_mr, self.g_mu, self.g_mrxu, box)
 
-    def _label_groups(self, grid: MacGrid, box) -> None:
-        """The rigid cells' groups, their sums and whether each is held."""
+    def _label_groups(self, grid: MacGrid, box, moments: bool = True) -> None:
+        """The rigid cells' groups, whether each is held and (``moments``) their sums."""
         _start_groups(grid, self.rigid, self.parent, self.g_mass, self.g_mr, self.g_mu, self.g_mrxu, self.g_mrr,
                       self.g_held, box)
         _components(grid, self.parent, AHEAD_6, box)
         _accumulate(grid, self.rigid, self.parent, self.mass, self.g_mass, self.g_mr, self.g_mu,
-                    self.g_mrxu, self.g_mrr, self.g_held, self.down, self.wall_friction, box)
+                    self.g_mrxu, self.g_mrr, self.g_held, self.down, self.wall_friction, moments, box)
 
     @contextmanager
     def rigid_as_solid(self, grid: MacGrid, box):
@@ -472,31 +472,57 @@ def supports(normal, down, mu) -> bool:
     return mu > 0.0 and -down.dot(normal) * ti.sqrt(1.0 + mu * mu) >= 1.0
 
 
+@ti.func
+def flush(root, sums, g_mass: ti.template(), g_mr: ti.template(), g_mu: ti.template(), g_mrxu: ti.template(),
+          g_mrr: ti.template()):
+    g_mass[root] += sums[0]
+    for a in ti.static(range(3)):
+        g_mr[root][a] += sums[1 + a]
+        g_mu[root][a] += sums[4 + a]
+        g_mrxu[root][a] += sums[7 + a]
+        for b in ti.static(range(3)):
+            g_mrr[root][a, b] += sums[10 + 3 * a + b]
+
+
 @ti.kernel
 def _accumulate(grid: ti.template(), rigid: ti.template(), parent: ti.template(), mass: ti.template(),
                 g_mass: ti.template(), g_mr: ti.template(), g_mu: ti.template(), g_mrxu: ti.template(),
-                g_mrr: ti.template(), g_held: ti.template(), down: ti.math.vec3, wall_mu: ti.f32, box: Box):
-    """Each group's mass, first and second moments, momentum and angular momentum (positions
-    in cells relative to the root cell, so float64 sums stay exact), and whether it rests on
-    a still solid that holds it (supports)."""
+                g_mrr: ti.template(), g_held: ti.template(), down: ti.math.vec3, wall_mu: ti.f32,
+                moments: ti.template(), box: Box):
+    """Whether each group rests on a still solid that holds it (supports) and, with
+    ``moments``, its mass, first and second moments, momentum and angular momentum
+    (positions in cells relative to the root cell, so float64 sums stay exact). A column's
+    run of cells in one group is summed locally and added to the group once."""
     n = grid.label.shape
     for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
+        run_root = -1
+        sums = ti.Vector.zero(ti.f64, 19)  # m, m r, m u, m r x u + spin, m r r^T
         for k in range(box[2], box[5]):
             I = ti.Vector([i, j, k])
             if rigid[I] == 1:
                 root = parent[flat(grid, I)]
-                r = ti.cast(I - unflat(n, root), ti.f64)
-                m = ti.cast(mass[I], ti.f64)
-                u = ti.cast(cell_velocity(grid, I), ti.f64)
-                g_mass[root] += m
-                g_mr[root] += m * r
-                g_mu[root] += m * u
-                # Orbital angular momentum about the root, plus the cell's own spin: a uniform
-                # cube turning at w = curl(u) / 2 has (m / 6) w (in cells, as the inertia).
-                grad = velocity_gradient(grid, I) * grid.dx
-                spin = 0.5 * ti.Vector([grad[2, 1] - grad[1, 2], grad[0, 2] - grad[2, 0], grad[1, 0] - grad[0, 1]])
-                g_mrxu[root] += m * r.cross(u) + (m / 6.0) * ti.cast(spin, ti.f64)
-                g_mrr[root] += m * r.outer_product(r)
+                if ti.static(moments):
+                    if root != run_root:
+                        if run_root >= 0:
+                            flush(run_root, sums, g_mass, g_mr, g_mu, g_mrxu, g_mrr)
+                        run_root = root
+                        sums = ti.Vector.zero(ti.f64, 19)
+                    r = ti.cast(I - unflat(n, root), ti.f64)
+                    m = ti.cast(mass[I], ti.f64)
+                    u = ti.cast(cell_velocity(grid, I), ti.f64)
+                    # Orbital angular momentum about the root, plus the cell's own spin: a
+                    # uniform cube turning at w = curl(u) / 2 has (m / 6) w (in cells).
+                    grad = velocity_gradient(grid, I) * grid.dx
+                    spin = 0.5 * ti.Vector([grad[2, 1] - grad[1, 2], grad[0, 2] - grad[2, 0],
+                                            grad[1, 0] - grad[0, 1]])
+                    L = m * r.cross(u) + (m / 6.0) * ti.cast(spin, ti.f64)
+                    sums[0] += m
+                    for a in ti.static(range(3)):
+                        sums[1 + a] += m * r[a]
+                        sums[4 + a] += m * u[a]
+                        sums[7 + a] += L[a]
+                        for b in ti.static(range(3)):
+                            sums[10 + 3 * a + b] += m * r[a] * r[b]
                 held = False
                 for q in ti.static(range(6)):
                     J = I + ti.Vector(NEIGHBOURS[q])
@@ -507,6 +533,9 @@ def _accumulate(grid: ti.template(), rigid: ti.template(), parent: ti.template()
                             held |= supports(grid.solid_n[J], down, grid.solid_mu[J])
                 if held:
                     ti.atomic_max(g_held[root], 1)
+        if ti.static(moments):
+            if run_root >= 0:
+                flush(run_root, sums, g_mass, g_mr, g_mu, g_mrxu, g_mrr)
 
 
 @ti.kernel
