@@ -111,6 +111,8 @@ def run(args) -> int:
     phases = dict(sim.timers.seconds)
     print(f"{'phase':<12}{'ms/substep':>12}")
     for name in ("advect", "p2g", "projection", "yield", "g2p"):
+        if name not in phases:  # the yield step runs only with a granular material
+            continue
         print(f"{name:<12}{1e3 * phases.get(name, 0.0) / substeps:>12.2f}")
     step_ms = 1e3 * sum(phases.values()) / substeps
     print(f"{'substep':<12}{step_ms:>12.2f}")
