@@ -111,7 +111,8 @@ class GranularSolver:
     def __init__(self, grid: MacGrid, materials, wall_friction: float, gravity):
         shape = grid.shape
         cells = shape[0] * shape[1] * shape[2]
-        # Per material (Scene.materials order): sin(Phi) and c / rho; liquids have zeros.
+        # Per material (Scene.materials order): the friction coefficient k (Eq. 8) and c / rho;
+        # liquids have zeros.
         self.friction_of = ti.field(ti.f32, shape=max(1, len(materials)))
         self.cohesion_of = ti.field(ti.f32, shape=max(1, len(materials)))
         self.friction_of.from_numpy(np.array(
@@ -126,7 +127,7 @@ class GranularSolver:
         self.down_axis = int(np.argmax(np.abs(g))) if np.linalg.norm(g) > 0 else -1
         self.down_step = int(np.sign(g[self.down_axis])) if self.down_axis >= 0 else 0
         self.supported = ti.field(ti.i8, shape=shape)
-        # Per cell: the mass-weighted sin(Phi) and c / rho of its granular particles, its
+        # Per cell: the mass-weighted k and c / rho of its granular particles, its
         # particle mass, the rigid flag and the frictional viscosity nu = |sigma| / |D|.
         self.friction = ti.field(ti.f32, shape=shape)
         self.cohesion = ti.field(ti.f32, shape=shape)
@@ -227,7 +228,7 @@ class GranularSolver:
 
     def count_rigid(self, grid: MacGrid, box) -> tuple[int, int]:
         """(rigid cells, rigid groups) of the last step, for tests and statistics."""
-        _count_rigid(self.rigid, self.parent, self._count, box)
+        _count_rigid(grid, self.rigid, self.parent, self._count, box)
         return int(self._count[0]), int(self._count[1])
 
 
@@ -567,6 +568,14 @@ def _rigid_motion(grid: ti.template(), rigid: ti.template(), parent: ti.template
                 g_mrxu[f] = w
 
 
+@ti.func
+def group_velocity(grid: ti.template(), root, g_c: ti.template(), g_v: ti.template(), g_w: ti.template(), x):
+    """Eq. 11: the velocity of group ``root`` at ``x`` (float64, in cells from the grid's
+    origin, a cell centre at i + 1/2), and w (per cell)."""
+    r = x - (ti.cast(unflat(grid.label.shape, root), ti.f64) + 0.5) - g_c[root]
+    return g_v[root] + g_w[root].cross(r), g_w[root]
+
+
 @ti.kernel
 def _rigid_faces(grid: ti.template(), a: ti.template(), u_star: ti.template(), rigid: ti.template(),
                  parent: ti.template(), g_c: ti.template(), g_v: ti.template(), g_w: ti.template(), box: Box):
@@ -587,9 +596,9 @@ def _rigid_faces(grid: ti.template(), a: ti.template(), u_star: ti.template(), r
                     elif rigid[hi] == 1:
                         root = parent[flat(grid, hi)]
                     if root >= 0:
-                        x = ti.cast(I, ti.f64) + ti.cast(face_offset(a), ti.f64) - 0.5
-                        r = x - ti.cast(unflat(n, root), ti.f64) - g_c[root]
-                        grid.u[a][I] = ti.cast((g_v[root] + g_w[root].cross(r))[a], ti.f32)
+                        x = ti.cast(I, ti.f64) + ti.cast(face_offset(a), ti.f64)
+                        v, _ = group_velocity(grid, root, g_c, g_v, g_w, x)
+                        grid.u[a][I] = ti.cast(v[a], ti.f32)
                     else:
                         grid.u[a][I] = u_star[I]
 
@@ -597,14 +606,14 @@ def _rigid_faces(grid: ti.template(), a: ti.template(), u_star: ti.template(), r
 @ti.kernel
 def _viscosity(grid: ti.template(), s: ti.template(), friction: ti.template(), rigid: ti.template(),
                nu: ti.template(), dt: ti.f32, box: Box):
-    """The frictional stress of Eq. 8 as sigma_f = nu D with nu = sqrt(3) sin(Phi) p / |D|_F,
+    """The frictional stress of Eq. 8 as sigma_f = nu D with nu = k p / |D|_F,
     capped at NU_MAX dx^2 / dt (the explicit Eq. 12 then never reverses a shear in one step).
     Rigid cells resist their neighbours' sliding as much as the cap allows; air, liquid and
     solid cells carry no stress."""
+    cap = NU_MAX * grid.dx * grid.dx / dt
     for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
         for k in range(box[2], box[5]):
             I = ti.Vector([i, j, k])
-            cap = NU_MAX * grid.dx * grid.dx / dt
             value = 0.0
             if rigid[I] == 1:
                 value = cap
@@ -667,14 +676,14 @@ def _frictional_flow(grid: ti.template(), a: ti.template(), rigid: ti.template()
 
 
 @ti.kernel
-def _count_rigid(rigid: ti.template(), parent: ti.template(), count: ti.template(), box: Box):
+def _count_rigid(grid: ti.template(), rigid: ti.template(), parent: ti.template(), count: ti.template(), box: Box):
     count[0] = 0
     count[1] = 0
-    n = rigid.shape
     for i, j, k in ti.ndrange((box[0], box[3]), (box[1], box[4]), (box[2], box[5])):
         if rigid[i, j, k] == 1:
+            f = flat(grid, ti.Vector([i, j, k]))
             count[0] += 1
-            if parent[(i * n[1] + j) * n[2] + k] == (i * n[1] + j) * n[2] + k:
+            if parent[f] == f:
                 count[1] += 1
 
 
@@ -689,15 +698,13 @@ def _relabel_rigid(label: ti.template(), rigid: ti.template(), value: ti.i8, box
 @ti.kernel
 def _move_rigid_particles(particles: ti.template(), grid: ti.template(), rigid: ti.template(),
                           parent: ti.template(), g_c: ti.template(), g_v: ti.template(), g_w: ti.template()):
-    n = grid.label.shape
     for p in range(particles.count[None]):
         I = cell_of(grid, particles.x[p])
         if rigid[I] == 1:
             root = parent[flat(grid, I)]
-            x = ti.cast((particles.x[p] - grid.origin) / grid.dx - 0.5, ti.f64)  # in cells
-            r = x - ti.cast(unflat(n, root), ti.f64) - g_c[root]
-            w = g_w[root]
-            particles.v[p] = ti.cast(g_v[root] + w.cross(r), ti.f32)
+            x = ti.cast((particles.x[p] - grid.origin) / grid.dx, ti.f64)  # in cells
+            v, w = group_velocity(grid, root, g_c, g_v, g_w, x)
+            particles.v[p] = ti.cast(v, ti.f32)
             # grad (w x r) = [w]_x, per cell: divide by dx for per meter.
             skew = ti.Matrix([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]], ti.f64)
             particles.c[p] = ti.cast(skew / grid.dx, ti.f32)
