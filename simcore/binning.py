@@ -21,6 +21,12 @@ def flat(grid: ti.template(), c) -> ti.i32:
     return (c[0] * n[1] + c[1]) * n[2] + c[2]
 
 
+@ti.func
+def unflat(shape, f: ti.i32):
+    """The cell of flat (C order) index f: the inverse of ``flat``."""
+    return ti.Vector([f // (shape[1] * shape[2]), (f // shape[2]) % shape[1], f % shape[2]])
+
+
 @ti.kernel
 def count_particles(particles: ti.template(), grid: ti.template()):
     """grid.particle_count per cell; particles.slot = each particle's rank in its cell."""
@@ -37,8 +43,7 @@ def _prefix_sum(grid: ti.template()):
     total = 0
     ti.loop_config(serialize=True)
     for i in range(grid.cell_start.shape[0] - 1):
-        n = grid.label.shape
-        c = ti.Vector([i // (n[1] * n[2]), (i // n[2]) % n[1], i % n[2]])
+        c = unflat(grid.label.shape, i)
         grid.cell_start[i] = total
         total += grid.particle_count[c]
     grid.cell_start[grid.cell_start.shape[0] - 1] = total

@@ -51,9 +51,10 @@ import numpy as np
 import taichi as ti
 
 from .advection import midpoint_step
-from .binning import cell_of, flat
+from .binning import cell_of, flat, unflat
 from .boundary import copy_faces
 from .state import AIR, FLUID, GRANULAR, NEIGHBOURS, SOLID, Box, MacGrid, Particles, face_offset
+from .transfer import in_bounds
 
 REPOSE_CALIBRATION = 0.82  # see friction_coefficient
 NU_MAX = 1.0  # the frictional viscosity's cap, in dx^2 / dt: what Eq. 10 allows a flowing cell
@@ -75,16 +76,6 @@ def friction_coefficient(friction_angle: float) -> float:
     too steep for Phi = 30.
     """
     return REPOSE_CALIBRATION * math.sqrt(2.0) * math.tan(math.radians(friction_angle))
-
-
-@ti.func
-def unflat(shape, f: ti.i32):
-    return ti.Vector([f // (shape[1] * shape[2]), (f // shape[2]) % shape[1], f % shape[2]])
-
-
-@ti.func
-def inside(shape, I) -> bool:
-    return 0 <= I[0] < shape[0] and 0 <= I[1] < shape[1] and 0 <= I[2] < shape[2]
 
 
 @ti.func
@@ -204,10 +195,10 @@ class GranularSolver:
         finally:
             _relabel_rigid(grid.label, self.rigid, FLUID, box)
 
-    def flow(self, grid: MacGrid, s: ti.template(), dt: float, box) -> None:
+    def flow(self, grid: MacGrid, dt: float, box) -> None:
         """Lines 14-15: the frictional stress (Eq. 8) from the second projection's pressure
-        ``s`` decelerates the flowing material (Eq. 12)."""
-        _viscosity(grid, s, self.friction, self.rigid, self.nu, dt, box)
+        (``s_flow``) decelerates the flowing material (Eq. 12)."""
+        _viscosity(grid, self.s_flow, self.friction, self.rigid, self.nu, dt, box)
         for _ in range(FLOW_ITERATIONS):
             for a in range(3):
                 _frictional_flow(grid, a, self.rigid, self.nu, dt / FLOW_ITERATIONS, box)
@@ -271,8 +262,8 @@ def velocity_gradient(grid: ti.template(), I):
     for b in ti.static(range(3)):
         e = ti.Vector.unit(3, b, ti.i32)
         grad[b, b] = (grid.u[b][I + e] - grid.u[b][I]) / grid.dx
-        up = inside(grid.label.shape, I + e) and grid.label[ti.min(I + e, top)] == FLUID
-        dn = inside(grid.label.shape, I - e) and grid.label[ti.max(I - e, 0)] == FLUID
+        up = in_bounds(I + e, grid.label.shape) and grid.label[ti.min(I + e, top)] == FLUID
+        dn = in_bounds(I - e, grid.label.shape) and grid.label[ti.max(I - e, 0)] == FLUID
         if up or dn:
             vp, vm, h = v0, v0, 0.0
             if up:
@@ -408,7 +399,7 @@ def _seal_pockets(grid: ti.template(), rigid: ti.template(), pocket: ti.template
             if pocket[f] >= 0:
                 for q in ti.static(range(6)):
                     J = I + ti.Vector(NEIGHBOURS[q])
-                    if inside(grid.label.shape, J):
+                    if in_bounds(J, grid.label.shape):
                         if grid.label[J] == AIR:
                             vented[pocket[f]] = 1
     for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
@@ -438,7 +429,7 @@ def _support(grid: ti.template(), rigid: ti.template(), supported: ti.template()
             value = 0
             if rigid[I] == 1:
                 J = I + e
-                if not inside(n, J):
+                if not in_bounds(J, n):
                     value = 1 if supports(-ti.cast(e, ti.f32), down, wall_mu) else 0
                 else:
                     K = ti.min(ti.max(J, 0), ti.Vector(n) - 1)
@@ -527,7 +518,7 @@ def _accumulate(grid: ti.template(), rigid: ti.template(), parent: ti.template()
                 held = False
                 for q in ti.static(range(6)):
                     J = I + ti.Vector(NEIGHBOURS[q])
-                    if not inside(n, J):  # a domain wall, facing into the grid
+                    if not in_bounds(J, n):  # a domain wall, facing into the grid
                         held |= supports(-ti.Vector(NEIGHBOURS[q], ti.f32), down, wall_mu)
                     elif grid.label[J] == SOLID:
                         if grid.solid_v[J].norm() < STILL_SOLID:
@@ -587,7 +578,7 @@ def _rigid_faces(grid: ti.template(), a: ti.template(), u_star: ti.template(), r
     for i, j in ti.ndrange((box[0], box[3] + e[0]), (box[1], box[4] + e[1])):
         for k in range(box[2], box[5] + e[2]):
             I = ti.Vector([i, j, k])
-            if inside(n, I) and inside(n, I - e):
+            if in_bounds(I, n) and in_bounds(I - e, n):
                 lo, hi = I - e, I
                 if grid.label[lo] != SOLID and grid.label[hi] != SOLID:
                     root = -1
@@ -635,7 +626,7 @@ def edge_stress(grid: ti.template(), nu: ti.template(), a: ti.template(), b: ti.
     eb = ti.Vector.unit(3, b, ti.i32)
     n = grid.label.shape
     result = 0.0
-    if inside(n, J) and inside(n, J - ea - eb):
+    if in_bounds(J, n) and in_bounds(J - ea - eb, n):
         cells = (J, J - ea, J - eb, J - ea - eb)
         free = False
         mean = 0.0
@@ -660,7 +651,7 @@ def _frictional_flow(grid: ti.template(), a: ti.template(), rigid: ti.template()
         for k in range(box[2], box[5] + ea[2]):
             I = ti.Vector([i, j, k])
             u = grid.u[a][I]
-            if inside(n, I) and inside(n, I - ea):
+            if in_bounds(I, n) and in_bounds(I - ea, n):
                 lo, hi = I - ea, I
                 if grid.label[lo] != SOLID and grid.label[hi] != SOLID and rigid[lo] == 0 and rigid[hi] == 0 \
                         and (grid.granular[lo] == 1 or grid.granular[hi] == 1):

@@ -50,7 +50,7 @@ def substep(sim, dt: float) -> int:
             with sim.granular.rigid_as_solid(grid, box):
                 iterations += sim.pressure.project(grid, box, sim.granular.s_flow)
         with timed("yield"):
-            sim.granular.flow(grid, sim.granular.s_flow, dt, box)  # lines 14-15 (Eq. 8, 12)
+            sim.granular.flow(grid, dt, box)  # lines 14-15 (Eq. 8, 12)
     with timed("g2p"):
         boundary.extrapolate_velocity(grid, box)
         sim.transfer.g2p(p, grid)  # line 23 (Eq. 5-6)
