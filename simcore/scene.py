@@ -166,6 +166,75 @@ class Collider:
 
 
 @dataclass(frozen=True)
+class DustSettings:
+    """``[dust]``: the Eulerian dust cloud (paper §4.2, Eq. 13-14)."""
+
+    enabled: bool = False  # True when the table is written, unless it says otherwise
+    diffusion: float = 1e-3  # lambda of Eq. 14, m^2/s
+    dissipation: float = 0.0  # d of Eq. 14, 1/s (0 in all of the paper's scenes)
+    air_drag: float = 2.0  # 1/s: the rate at which the cloud's velocity relaxes to the wind
+    settling_speed: float = 0.05  # m/s along gravity: the net of gravity and buoyancy on fine dust
+
+
+@dataclass(frozen=True)
+class TransitionSettings:
+    """``[transitions]``: grains to cloud and dust particles and back (paper §5.1-5.3).
+    A threshold of None switches its test off (Table 2 writes it as "-")."""
+
+    enabled: bool = False  # True when the table is written, unless it says otherwise
+    u_max: float | None = None  # u_th^max, m/s: any grain or dust particle this fast becomes cloud
+    u_rel: float | None = None  # u_th^rel, m/s: the relative speed of Eq. 16 that breaks a grain
+    rho_th: float | None = None  # rho_th, kg/m^3: the gathered density (Eq. 17) that condenses
+    u_min: float = 0.05  # u_th^min, m/s: condensation needs a cloud slower than this
+    beta: float = 1.0  # beta of Eq. 17-18, in (1/N, 1]
+    neighbourhood: int = 27  # N of Eq. 17: 8 or 27 cells
+    alpha_min: float = 0.25  # the range of alpha (Eq. 15): a grain breaks into 1/alpha dust particles
+    alpha_max: float = 0.5
+
+
+@dataclass(frozen=True)
+class Wind:
+    """A uniform air velocity from ``start_frame`` to ``end_frame``."""
+
+    velocity: Vec3 = (2.0, 0.0, 0.0)
+    start_frame: float = 1.0
+    end_frame: float = math.inf
+    particle_drag: float = 1.0  # 1/s: drag rate on a grain of the material's radius at the surface
+
+
+@dataclass(frozen=True)
+class Vortex:
+    """The spiral tornado wind of Fig. 8: a Rankine vortex about ``axis`` through ``center``
+    (tangential ``speed`` at ``radius``), an ``updraft`` along the axis in its core and an
+    ``inflow`` toward the axis."""
+
+    center: Vec3 = (0.0, 0.0, 0.0)
+    axis: Vec3 = (0.0, 0.0, 1.0)  # unit length after reading
+    speed: float = 3.0
+    radius: float = 0.25
+    updraft: float = 1.0
+    inflow: float = 0.5
+    start_frame: float = 1.0
+    end_frame: float = math.inf
+    particle_drag: float = 1.0
+
+
+@dataclass(frozen=True)
+class Explosion:
+    """A radial velocity impulse on particles and air at ``frame`` (Fig. 7): ``strength`` m/s
+    at the centre, falling linearly to zero at ``radius``."""
+
+    center: Vec3 = (0.0, 0.0, 0.0)
+    frame: int = 1
+    strength: float = 5.0
+    radius: float = 0.25
+
+
+Force = Wind | Vortex | Explosion
+FORCE_KINDS = {"wind": Wind, "vortex": Vortex, "explosion": Explosion}
+
+
+@dataclass(frozen=True)
 class Scene:
     path: Path  # absolute path of the scene file
     sha256: str  # of the file's bytes
@@ -175,7 +244,9 @@ class Scene:
     materials: dict[str, Material]
     emitters: tuple[Emitter, ...]
     colliders: tuple[Collider, ...] = ()
-
+    dust: DustSettings = DustSettings()
+    transitions: TransitionSettings = TransitionSettings()
+    forces: tuple[Force, ...] = ()
 
 
 def load_scene(path: str | Path) -> Scene:
@@ -201,6 +272,9 @@ def load_scene(path: str | Path) -> Scene:
     materials = _read_materials(top)
     emitters = tuple(_read_emitter(t, info, domain, materials) for t in top.tables("emitters", required=True))
     colliders = tuple(_read_collider(t) for t in top.tables("colliders"))
+    dust = _read_dust(top.table("dust"))
+    transitions = _read_transitions(top.table("transitions"), materials)
+    forces = tuple(_read_force(t, info, domain) for t in top.tables("forces"))
     return Scene(
         path=abs_path,
         sha256=hashlib.sha256(raw).hexdigest(),
@@ -210,12 +284,16 @@ def load_scene(path: str | Path) -> Scene:
         materials=materials,
         emitters=emitters,
         colliders=colliders,
+        dust=dust,
+        transitions=transitions,
+        forces=forces,
     )
 
 
 # --- sections -------------------------------------------------------------------------------
 
-_TOP_KEYS = ("scene", "domain", "solver", "materials", "emitters", "colliders")
+_TOP_KEYS = ("scene", "domain", "solver", "materials", "emitters", "colliders", "dust", "transitions",
+             "forces")
 _TRANSFORM_KEYS = ("location", "rotation_euler", "scale")
 _SHAPE_KEYS = {"box": ("min", "max"), "sphere": ("center", "radius"), "mesh": ("path",)}
 _NAME_RE = re.compile(r"[A-Za-z0-9_-]+")
@@ -339,6 +417,81 @@ def _read_collider(t: _Table) -> Collider:
         written = k.data["frame"]
         keyframes.append(Keyframe(frame, _read_transform(k, default=shape.transform)))
     return Collider(shape=shape, friction=friction, keyframes=tuple(keyframes))
+
+
+def _read_dust(t: _Table) -> DustSettings:
+    t.check_keys(("enabled", "diffusion", "dissipation", "air_drag", "settling_speed"))
+    d = DustSettings()
+    return DustSettings(
+        enabled=t.boolean("enabled", bool(t.data)),
+        diffusion=t.number("diffusion", d.diffusion, _Range(0, 10)),
+        dissipation=t.number("dissipation", d.dissipation, _Range(0, 1000)),
+        air_drag=t.number("air_drag", d.air_drag, _Range(0, 1000)),
+        settling_speed=t.number("settling_speed", d.settling_speed, _Range(0, 100)),
+    )
+
+
+def _read_transitions(t: _Table, materials: dict[str, Material]) -> TransitionSettings:
+    t.check_keys(("enabled", "u_max", "u_rel", "rho_th", "u_min", "beta", "neighbourhood", "alpha_min",
+                  "alpha_max"))
+    d = TransitionSettings()
+    speed = _Range(0, 10000, lo_open=True)
+    neighbourhood = t.integer("neighbourhood", d.neighbourhood)
+    if neighbourhood not in (8, 27):
+        raise t.error("neighbourhood", "must be 8 or 27 cells (N of Eq. 17)", "8, 27", _show(neighbourhood))
+    alpha_min = t.number("alpha_min", d.alpha_min, _Range(0, 0.5, lo_open=True))
+    settings = TransitionSettings(
+        enabled=t.boolean("enabled", bool(t.data)),
+        u_max=t.number("u_max", None, speed) if "u_max" in t.data else None,
+        u_rel=t.number("u_rel", None, speed) if "u_rel" in t.data else None,
+        rho_th=t.number("rho_th", None, _Range(0, 1e5, lo_open=True)) if "rho_th" in t.data else None,
+        u_min=t.number("u_min", d.u_min, speed),
+        beta=t.number("beta", d.beta, _Range(1.0 / neighbourhood, 1, lo_open=True)),
+        neighbourhood=neighbourhood,
+        alpha_min=alpha_min,
+        alpha_max=t.number("alpha_max", max(d.alpha_max, alpha_min), _Range(alpha_min, 0.5)),
+    )
+    if settings.enabled and not any(m.kind == "granular" for m in materials.values()):
+        raise t.error("enabled", "transitions need a granular material", 'a [materials.NAME] with '
+                      'kind = "granular", or enabled = false', "only liquids")
+    return settings
+
+
+def _read_force(t: _Table, info: SceneInfo, domain: Domain):
+    kind = t.choice("kind", tuple(FORCE_KINDS))
+    keys = {"wind": ("velocity", "start_frame", "end_frame", "particle_drag"),
+            "vortex": ("center", "axis", "speed", "radius", "updraft", "inflow", "start_frame", "end_frame",
+                       "particle_drag"),
+            "explosion": ("center", "frame", "strength", "radius")}[kind]
+    t.check_keys(("kind", *keys))
+    lo, hi = np.array(domain.min), np.array(domain.max)
+    centre = tuple(float(v) for v in 0.5 * (lo + hi))
+    extent = float(min(hi - lo))
+    if kind == "explosion":
+        return Explosion(
+            center=t.vec3("center", centre),
+            frame=t.integer("frame", 1, _Range(1, info.frames)),
+            strength=t.number("strength", Explosion.strength, _Range(0, 10000)),
+            radius=t.number("radius", 0.25 * extent, _Range(0, None, lo_open=True)),
+        )
+    start = t.number("start_frame", 1.0, _Range(1, info.frames))
+    timing = dict(start_frame=start, end_frame=t.number("end_frame", float(info.frames), _Range(start, None)),
+                  particle_drag=t.number("particle_drag", Wind.particle_drag, _Range(0, 1000)))
+    if kind == "wind":
+        return Wind(velocity=t.vec3("velocity", Wind.velocity), **timing)
+    axis = t.vec3("axis", Vortex.axis)
+    norm = math.sqrt(sum(a * a for a in axis))
+    if norm == 0.0:
+        raise t.error("axis", "must not be the zero vector", "an array of 3 numbers, not all 0", _show(list(axis)))
+    return Vortex(
+        center=t.vec3("center", (centre[0], centre[1], domain.min[2])),
+        axis=tuple(a / norm for a in axis),
+        speed=t.number("speed", Vortex.speed, _Range(0, 10000)),
+        radius=t.number("radius", 0.25 * extent, _Range(0, None, lo_open=True)),
+        updraft=t.number("updraft", Vortex.updraft, _Range(-10000, 10000)),
+        inflow=t.number("inflow", Vortex.inflow, _Range(-10000, 10000)),
+        **timing,
+    )
 
 
 def _read_transform(t: _Table, default: Transform = Transform()) -> Transform:
@@ -480,6 +633,12 @@ class _Table:
             raise self.error(name, "must be an integer", allowed, _typed(value))
         if within is not None and value not in within:
             raise self.error(name, "out of range", allowed, _show(value))
+        return value
+
+    def boolean(self, name: str, default: Any = _REQUIRED) -> bool:
+        value = self._get(name, default, "true or false")
+        if not isinstance(value, bool):
+            raise self.error(name, "must be true or false", "true, false", _typed(value))
         return value
 
     def string(self, name: str, default: Any = _REQUIRED) -> str:
