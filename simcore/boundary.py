@@ -283,18 +283,26 @@ def enforce_solid_faces(grid: ti.template(), box: Box):
                 I = ti.Vector([i, j, k])
                 lo, hi = face_neighbour_labels(grid, a, I)
                 if lo == SOLID or hi == SOLID:
-                    v = 0.0
-                    if 0 < I[a] < grid.label.shape[a]:
-                        vs = 0.0
-                        cnt = 0.0
-                        if lo == SOLID:
-                            vs += grid.solid_v[I - e][a]
-                            cnt += 1.0
-                        if hi == SOLID:
-                            vs += grid.solid_v[I][a]
-                            cnt += 1.0
-                        v = vs / cnt
-                    grid.u[a][I] = v
+                    grid.u[a][I] = solid_face_velocity(grid, a, I, lo, hi)
+
+
+@ti.func
+def solid_face_velocity(grid: ti.template(), a: ti.template(), I, lo, hi):
+    """The axis-``a`` velocity of face I next to a solid: the mean of its solid cells'
+    velocity (a domain wall is still)."""
+    e = ti.Vector.unit(3, a, ti.i32)
+    v = 0.0
+    if 0 < I[a] < grid.label.shape[a]:
+        vs = 0.0
+        cnt = 0.0
+        if lo == SOLID:
+            vs += grid.solid_v[I - e][a]
+            cnt += 1.0
+        if hi == SOLID:
+            vs += grid.solid_v[I][a]
+            cnt += 1.0
+        v = vs / cnt
+    return v
 
 
 @ti.func
@@ -360,6 +368,19 @@ def apply_friction(grid: MacGrid, box) -> None:
     _friction(grid, box)
     for a in range(3):
         copy_faces(grid.u_next[a], grid.u[a], a, box)
+
+
+@ti.func
+def next_to_air(grid: ti.template(), c) -> bool:
+    """Whether cell c or one of its 26 neighbours is an AIR cell: a particle in c is at the
+    material's surface (the transitions' air-neighbour test, and where the wind reaches)."""
+    found = False
+    for off in ti.grouped(ti.ndrange((-1, 2), (-1, 2), (-1, 2))):
+        J = c + off
+        if 0 <= J[0] < grid.label.shape[0] and 0 <= J[1] < grid.label.shape[1] and 0 <= J[2] < grid.label.shape[2]:
+            if grid.label[J] == AIR:
+                found = True
+    return found
 
 
 # -- extrapolation ----------------------------------------------------------------------------

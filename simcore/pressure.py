@@ -8,7 +8,11 @@ which turns the system into the integer 7-point stencil
 
     sum_{n not solid} (s_i - s_n) = -sum_a (u_a[i + e_a] - u_a[i])        (A s = b)
 
-and the update into ``u_a -= s_i - s_{i - e_a}``. The preconditioner is one multigrid
+and the update into ``u_a -= s_i - s_{i - e_a}``. The same MGPCG solves the screened
+Poisson problems of implicit diffusion (``diffuse``: ``(c + A) x = c x_old`` with
+``c = dx^2 / (lambda dt)``, every non-solid cell an unknown, zero flux through solids): the
+shift ``c`` is one more diagonal term, ``c 4^l`` on multigrid level ``l`` (the coarse cells
+are twice as wide). The preconditioner is one multigrid
 V-cycle (McAdams et al. 2010): coarse cells are air if any child is air, else fluid if any
 child is fluid, else solid; symmetric red-black Gauss-Seidel smoothing; restriction
 ``0.5 * sum of children`` and piecewise-constant prolongation, so the V-cycle is symmetric
@@ -95,6 +99,8 @@ class PressureSolver:
         self.s = ti.field(ti.f32, shape=shape)  # solution, kept between solves (warm start)
         self.d = ti.field(ti.f32, shape=shape)  # CG search direction
         self.q = ti.field(ti.f32, shape=shape)  # A d
+        self.b = ti.field(ti.f32, shape=shape)  # right-hand side
+        self.shift = 0.0  # of the solve in progress
         self.acc = ti.field(ti.f64, shape=2)  # float64 reduction accumulators
         self.boxes = []
         self.cpu = ti.lang.impl.current_cfg().arch in (ti.x64, ti.arm64)
@@ -107,7 +113,24 @@ class PressureSolver:
         ``s`` is the solution field, kept as the next solve's warm start (``self.s`` unless
         given: a second kind of solve keeps its own)."""
         s = self.s if s is None else s
-        self.label[0] = grid.label
+        self._levels(grid.label, box)
+        _negative_divergence(grid, self.info[0], self.b, self.boxes[0], self._serial(self.boxes[0]))
+        iterations = self._solve(s, 0.0)
+        _subtract_gradient(grid, self.label[0], s, self.boxes[0], self._serial(self.boxes[0]))
+        return iterations
+
+    def diffuse(self, values: ti.template(), label: ti.template(), shift: float, box) -> int:
+        """One backward-Euler diffusion step of the cell field ``values``, in place:
+        ``(I - lambda dt laplacian) x = x_old``, scaled by ``shift = dx^2 / (lambda dt)``.
+        The FLUID cells of ``label`` are the unknowns; all others are walls (zero flux), so
+        the sum of ``values`` is kept up to the solver's tolerance. Returns the CG iterations."""
+        self._levels(label, box)
+        _scaled(values, self.b, shift, self.info[0], self.boxes[0], self._serial(self.boxes[0]))
+        return self._solve(values, shift)
+
+    def _levels(self, label: ti.template(), box) -> None:
+        """The multigrid hierarchy of ``label`` over ``box``: coarse labels and stencil words."""
+        self.label[0] = label
         self.boxes = [tuple(box)]
         for l in range(1, len(self.shapes)):
             lo, hi = self.boxes[-1][:3], self.boxes[-1][3:]
@@ -117,11 +140,16 @@ class PressureSolver:
             # neighbours one level down, so they must not keep labels from earlier solves.
             whole = (0, 0, 0) + self.shapes[l]
             _coarsen_labels(self.label[l - 1], self.label[l], whole, self._serial(whole))
-        for l, box in enumerate(self.boxes):
-            _stencil_info(self.label[l], self.info[l], box, self._serial(box))
+        for l, level_box in enumerate(self.boxes):
+            _stencil_info(self.label[l], self.info[l], level_box, self._serial(level_box))
+
+    def _solve(self, s: ti.template(), shift: float) -> int:
+        """CG on ``(shift + A) s = b`` (``self.b``), preconditioned by one V-cycle, from the
+        warm start ``s``; returns the iterations."""
         b0, info = self.boxes[0], self.info[0]
         serial = self._serial(b0)
-        b_norm2, r_norm2 = _residual(grid, info, s, self.r[0], self.acc, b0, serial)
+        self.shift = float(shift)
+        b_norm2, r_norm2 = _residual(info, self.b, s, self.r[0], self.acc, self.shift, b0, serial)
         target = (self.tolerance**2) * b_norm2
         iterations = 0
         if b_norm2 > 0.0 and r_norm2 > target:
@@ -129,7 +157,7 @@ class PressureSolver:
             _copy(self.z[0], self.d, b0, serial)
             while iterations < self.max_iterations:
                 iterations += 1
-                alpha = rz / max(_apply_a(info, self.d, self.q, self.acc, b0, serial), 1e-300)
+                alpha = rz / max(_apply_a(info, self.d, self.q, self.acc, self.shift, b0, serial), 1e-300)
                 r_norm2 = _cg_update(info, s, self.r[0], self.d, self.q, alpha, self.acc, b0, serial)
                 if r_norm2 <= target:
                     break
@@ -137,7 +165,6 @@ class PressureSolver:
                 _cg_direction(self.z[0], self.d, rz_new / rz, b0, serial)
                 rz = rz_new
         self.last_residual = math.sqrt(r_norm2 / b_norm2) if b_norm2 > 0.0 else 0.0
-        _subtract_gradient(grid, self.label[0], s, b0, serial)
         return iterations
 
     def _serial(self, box) -> bool:
@@ -149,15 +176,16 @@ class PressureSolver:
     def _v_cycle(self) -> float:
         """z[0] = M^-1 r[0] by one symmetric V-cycle; returns r[0] . z[0]."""
         top = len(self.shapes) - 1
+        shift = [self.shift * 4.0**l for l in range(top + 1)]  # coarse cells are 2^l wide
         for l in range(top):
             _down(self.info[l], self.r[l], self.z[l], self.r[l + 1], self.boxes[l], self.boxes[l + 1],
-                  self.pre_smooth, self._serial(self.boxes[l]))
-        _bottom(self.info[top], self.r[top], self.z[top], self.boxes[top], self.bottom_smooth)
+                  self.pre_smooth, shift[l], self._serial(self.boxes[l]))
+        _bottom(self.info[top], self.r[top], self.z[top], self.boxes[top], self.bottom_smooth, shift[top])
         for l in reversed(range(1, top)):
-            _up(self.info[l], self.r[l], self.z[l], self.z[l + 1], self.boxes[l], self.post_smooth,
+            _up(self.info[l], self.r[l], self.z[l], self.z[l + 1], self.boxes[l], self.post_smooth, shift[l],
                 self.acc, self._serial(self.boxes[l]))
         return float(_up(self.info[0], self.r[0], self.z[0], self.z[1], self.boxes[0],
-                         self.post_smooth, self.acc, self._serial(self.boxes[0])))
+                         self.post_smooth, shift[0], self.acc, self._serial(self.boxes[0])))
 
 
 # Each kernel loops over a box of cells: (i, j) in parallel, k serially (contiguous in memory).
@@ -179,9 +207,35 @@ def _coarsen_labels(fine: ti.template(), coarse: ti.template(), box: Box, serial
 
 
 @ti.kernel
-def _residual(grid: ti.template(), info: ti.template(), s: ti.template(), r: ti.template(),
-              acc: ti.template(), box: Box, serial: ti.template()) -> ti.math.vec2:
-    """r = b - A s with b = -div u on fluid cells; returns (|b|^2, |r|^2). Zeroes s elsewhere."""
+def _negative_divergence(grid: ti.template(), info: ti.template(), b: ti.template(), box: Box,
+                         serial: ti.template()):
+    """b = -div u on the fluid cells (the projection's right-hand side), 0 elsewhere."""
+    ti.loop_config(serialize=serial)
+    for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
+        for k in range(box[2], box[5]):
+            I = ti.Vector([i, j, k])
+            div = 0.0
+            if is_fluid(info, I):
+                for a in ti.static(range(3)):
+                    div += grid.u[a][I + ti.Vector.unit(3, a, ti.i32)] - grid.u[a][I]
+            b[I] = -div
+
+
+@ti.kernel
+def _scaled(x: ti.template(), b: ti.template(), c: ti.f32, info: ti.template(), box: Box,
+            serial: ti.template()):
+    """b = c x on the fluid cells (implicit diffusion's right-hand side), 0 elsewhere."""
+    ti.loop_config(serialize=serial)
+    for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
+        for k in range(box[2], box[5]):
+            I = ti.Vector([i, j, k])
+            b[I] = c * x[I] if is_fluid(info, I) else 0.0
+
+
+@ti.kernel
+def _residual(info: ti.template(), b: ti.template(), s: ti.template(), r: ti.template(),
+              acc: ti.template(), shift: ti.f32, box: Box, serial: ti.template()) -> ti.math.vec2:
+    """r = b - (shift + A) s on fluid cells; returns (|b|^2, |r|^2). Zeroes s elsewhere."""
     acc[0] = 0.0
     acc[1] = 0.0
     ti.loop_config(serialize=serial)
@@ -197,13 +251,10 @@ def _residual(grid: ti.template(), info: ti.template(), s: ti.template(), r: ti.
             I = ti.Vector([i, j, k])
             r[I] = 0.0
             if is_fluid(info, I):
-                div = 0.0
-                for a in ti.static(range(3)):
-                    div += grid.u[a][I + ti.Vector.unit(3, a, ti.i32)] - grid.u[a][I]
                 diag, nsum = stencil(info, s, I)
-                res = -div - (diag * s[I] - nsum)
+                res = b[I] - ((diag + shift) * s[I] - nsum)
                 r[I] = res
-                b2 += ti.cast(div, ti.f64) * ti.cast(div, ti.f64)
+                b2 += ti.cast(b[I], ti.f64) * ti.cast(b[I], ti.f64)
                 r2 += ti.cast(res, ti.f64) * ti.cast(res, ti.f64)
         acc[0] += b2
         acc[1] += r2
@@ -211,14 +262,15 @@ def _residual(grid: ti.template(), info: ti.template(), s: ti.template(), r: ti.
 
 
 @ti.func
-def relax(info: ti.template(), r: ti.template(), z: ti.template(), I):
+def relax(info: ti.template(), r: ti.template(), z: ti.template(), I, shift):
     """Gauss-Seidel update of one fluid cell: z_i = (r_i + sum of fluid neighbours' z) / diag."""
     diag, nsum = stencil(info, z, I)
-    z[I] = (r[I] + nsum) / diag
+    z[I] = (r[I] + nsum) / (diag + shift)
 
 
 @ti.func
-def gauss_seidel(info: ti.template(), r: ti.template(), z: ti.template(), box, parity, serial: ti.template()):
+def gauss_seidel(info: ti.template(), r: ti.template(), z: ti.template(), box, parity, shift,
+                 serial: ti.template()):
     """One red-black Gauss-Seidel half sweep (cells with (i + j + k) % 2 == parity)."""
     ti.loop_config(serialize=serial)
     for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
@@ -226,7 +278,7 @@ def gauss_seidel(info: ti.template(), r: ti.template(), z: ti.template(), box, p
         for h in range((box[5] - k0 + 1) // 2):
             I = ti.Vector([i, j, k0 + 2 * h])
             if is_fluid(info, I):
-                relax(info, r, z, I)
+                relax(info, r, z, I, shift)
 
 
 @ti.func
@@ -236,7 +288,7 @@ def in_box(I, box) -> bool:
 
 @ti.kernel
 def _down(info: ti.template(), r: ti.template(), z: ti.template(), r_coarse: ti.template(),
-          box: Box, box_coarse: Box, sweeps: ti.template(), serial: ti.template()):
+          box: Box, box_coarse: Box, sweeps: ti.template(), shift: ti.f32, serial: ti.template()):
     """Pre-smooth from z = 0 (red then black), then restrict the residual, r_H = 0.5 sum r_h,
     gathered per coarse cell (no atomics, no clearing pass)."""
     ti.loop_config(serialize=serial)
@@ -245,11 +297,11 @@ def _down(info: ti.template(), r: ti.template(), z: ti.template(), r_coarse: ti.
             I = ti.Vector([i, j, k])
             z[I] = 0.0
             if (i + j + k) % 2 == 0 and is_fluid(info, I):
-                z[I] = r[I] / ti.cast((info[I] >> 8) & 7, ti.f32)
-    gauss_seidel(info, r, z, box, 1, serial)
+                z[I] = r[I] / (ti.cast((info[I] >> 8) & 7, ti.f32) + shift)
+    gauss_seidel(info, r, z, box, 1, shift, serial)
     for _ in ti.static(range(sweeps - 1)):
-        gauss_seidel(info, r, z, box, 0, serial)
-        gauss_seidel(info, r, z, box, 1, serial)
+        gauss_seidel(info, r, z, box, 0, shift, serial)
+        gauss_seidel(info, r, z, box, 1, shift, serial)
     ti.loop_config(serialize=serial)
     for i, j in ti.ndrange((box_coarse[0], box_coarse[3]), (box_coarse[1], box_coarse[4])):
         for k in range(box_coarse[2], box_coarse[5]):
@@ -260,12 +312,12 @@ def _down(info: ti.template(), r: ti.template(), z: ti.template(), r_coarse: ti.
                 if in_box(I, box):
                     if is_fluid(info, I):
                         diag, nsum = stencil(info, z, I)
-                        res += r[I] - (diag * z[I] - nsum)
+                        res += r[I] - ((diag + shift) * z[I] - nsum)
             r_coarse[C] = 0.5 * res
 
 
 @ti.kernel
-def _bottom(info: ti.template(), r: ti.template(), z: ti.template(), box: Box, sweeps: ti.i32):
+def _bottom(info: ti.template(), r: ti.template(), z: ti.template(), box: Box, sweeps: ti.i32, shift: ti.f32):
     """Coarsest level: symmetric red-black Gauss-Seidel sweeps from z = 0 (serial; tiny)."""
     ti.loop_config(serialize=True)
     for it in range(2 * sweeps + 1):
@@ -276,12 +328,12 @@ def _bottom(info: ti.template(), r: ti.template(), z: ti.template(), box: Box, s
             elif is_fluid(info, I):
                 colour = (it - 1) % 2 if it <= sweeps else it % 2  # red-black, then black-red
                 if (i + j + k) % 2 == colour:
-                    relax(info, r, z, I)
+                    relax(info, r, z, I, shift)
 
 
 @ti.kernel
 def _up(info: ti.template(), r: ti.template(), z: ti.template(), z_coarse: ti.template(),
-        box: Box, sweeps: ti.template(), acc: ti.template(), serial: ti.template()) -> ti.f64:
+        box: Box, sweeps: ti.template(), shift: ti.f32, acc: ti.template(), serial: ti.template()) -> ti.f64:
     """Prolongate (z += z_H), post-smooth (black then red); returns r . z, summed in the last
     (red) half sweep: it writes red cells and reads black ones, which no longer change."""
     ti.loop_config(serialize=serial)
@@ -291,9 +343,9 @@ def _up(info: ti.template(), r: ti.template(), z: ti.template(), z_coarse: ti.te
             if is_fluid(info, I):
                 z[I] += z_coarse[I // 2]
     for _ in ti.static(range(sweeps - 1)):
-        gauss_seidel(info, r, z, box, 1, serial)
-        gauss_seidel(info, r, z, box, 0, serial)
-    gauss_seidel(info, r, z, box, 1, serial)
+        gauss_seidel(info, r, z, box, 1, shift, serial)
+        gauss_seidel(info, r, z, box, 0, shift, serial)
+    gauss_seidel(info, r, z, box, 1, shift, serial)
     acc[0] = 0.0
     ti.loop_config(serialize=serial)
     for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
@@ -302,7 +354,7 @@ def _up(info: ti.template(), r: ti.template(), z: ti.template(), z_coarse: ti.te
             I = ti.Vector([i, j, k])
             if is_fluid(info, I):
                 if (i + j + k) % 2 == 0:
-                    relax(info, r, z, I)
+                    relax(info, r, z, I, shift)
                 rz += ti.cast(r[I], ti.f64) * ti.cast(z[I], ti.f64)
         acc[0] += rz
     return acc[0]
@@ -310,8 +362,8 @@ def _up(info: ti.template(), r: ti.template(), z: ti.template(), z_coarse: ti.te
 
 @ti.kernel
 def _apply_a(info: ti.template(), d: ti.template(), q: ti.template(), acc: ti.template(),
-             box: Box, serial: ti.template()) -> ti.f64:
-    """q = A d; returns d . q."""
+             shift: ti.f32, box: Box, serial: ti.template()) -> ti.f64:
+    """q = (shift + A) d; returns d . q."""
     acc[1] = 0.0
     ti.loop_config(serialize=serial)
     for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
@@ -321,7 +373,7 @@ def _apply_a(info: ti.template(), d: ti.template(), q: ti.template(), acc: ti.te
             q[I] = 0.0
             if is_fluid(info, I):
                 diag, nsum = stencil(info, d, I)
-                q[I] = diag * d[I] - nsum
+                q[I] = (diag + shift) * d[I] - nsum
                 dq += ti.cast(d[I], ti.f64) * ti.cast(q[I], ti.f64)
         acc[1] += dq
     return acc[1]

@@ -14,15 +14,18 @@ import taichi as ti
 
 from . import step, timestep
 from .boundary import ColliderSet
-from .emitters import EmitterSource, append_particles, emission_mask, mark_occupied
+from .dust import DustCloud
+from .emitters import EmitterSource, append_particles, emission_mask, mark_occupied, particle_mass, particle_radius
 from .granular import GranularSolver
 from .pressure import PressureSolver
 from .profiling import PhaseTimers
 from .scene import Scene
 from .state import DUST, GRANULAR, LIQUID, MacGrid, Particles, State
 from .transfer import Transfer
+from .transitions import Transitions
+from .wind import AirForces
 
-CHECKPOINT_VERSION = 2  # 2: particles carry their material index
+CHECKPOINT_VERSION = 3  # 2: particles carry their material index; 3: the dust cloud
 
 
 class SimulationError(RuntimeError):
@@ -64,10 +67,22 @@ class Simulation:
         materials = list(scene.materials.values())
         self.granular = (GranularSolver(grid, materials, domain.wall_friction, scene.info.gravity)
                          if any(m.kind == "granular" for m in materials) else None)
+        self.forces = AirForces(scene.forces, scene.materials, lambda m: particle_radius(m, self.dx))
+        self.cloud = DustCloud(grid, scene.dust, scene.info.gravity) if scene.dust.enabled else None
+        self.transitions = self._transitions(scene)
         self._speed = ti.field(ti.f32, shape=())
         self.frame = frame_start
         self.colliders.update(frame_start, frame_start, 0.0)
         self._emit_starting(frame_start, first=True)
+
+    def _transitions(self, scene: Scene) -> Transitions | None:
+        """The transitions, with the first granular material as the one the cloud condenses
+        into (the cloud does not remember which material it came from)."""
+        if not scene.transitions.enabled:
+            return None
+        index, material = next((i, m) for i, m in enumerate(scene.materials.values()) if m.kind == "granular")
+        return Transitions(scene.transitions, self.state.grid, self.cloud, index,
+                           particle_mass(material, self.dx), particle_radius(material, self.dx))
 
     # -- clock --------------------------------------------------------------------------
     def frame_at(self, t: float) -> float:
@@ -79,10 +94,11 @@ class Simulation:
     # -- emission -----------------------------------------------------------------------
     def _initial_capacity(self) -> int:
         """Room for one full seeding of every emitter's cells; inflows grow it as they run
-        (_ensure_capacity doubles it)."""
+        (ensure_capacity doubles it)."""
         return max(1024, sum(e.max_particles for e in self.emitters))
 
-    def _ensure_capacity(self, n: int) -> None:
+    def ensure_capacity(self, n: int) -> None:
+        """Grow the particle arrays (doubling) to hold ``n``; a new Particles object."""
         old = self.state.particles
         if n <= old.capacity:
             return
@@ -103,7 +119,7 @@ class Simulation:
         if len(points) == 0:
             return
         p = self.state.particles
-        self._ensure_capacity(p.n + len(points))
+        self.ensure_capacity(p.n + len(points))
         p = self.state.particles
         append_particles(p, points, ti.math.vec3(*source.emitter.velocity), source.mass,
                          source.radius, source.phase, source.material_index, p.next_id)
@@ -171,14 +187,15 @@ class Simulation:
         return {"position": a["x"], "velocity": a["v"], "radius": a["radius"], "mass": a["mass"],
                 "moisture": a["moisture"], "phase": a["phase"], "id": a["id"]}
 
-    @staticmethod
-    def phase_totals(arrays: dict) -> tuple[dict, dict]:
-        """Particle counts and masses (kg) per phase, plus the cloud and discarded masses."""
+    def phase_totals(self, arrays: dict) -> tuple[dict, dict]:
+        """Particle counts and masses (kg, summed in float64) per phase, the cloud's mass and
+        the cloud mass discarded so far."""
         phase, mass = arrays["phase"], arrays["mass"].astype(np.float64)
         names = {"granular": GRANULAR, "dust_particles": DUST, "liquid": LIQUID}
         counts = {k: int(np.count_nonzero(phase == v)) for k, v in names.items()}
         masses = {k: float(mass[phase == v].sum()) for k, v in names.items()}
-        masses.update(cloud=0.0, discarded=0.0)
+        masses.update(cloud=self.cloud.mass() if self.cloud else 0.0,
+                      discarded=self.cloud.discarded if self.cloud else 0.0)
         return counts, masses
 
     # -- checkpoint ---------------------------------------------------------------------
@@ -188,20 +205,29 @@ class Simulation:
         buf = io.BytesIO()
         np.savez(buf, version=CHECKPOINT_VERSION, frame=self.frame, time=self.state.time,
                  substep=self.state.substep, next_id=p.next_id, pressure=self.pressure.s.to_numpy(),
-                 **{f"particle_{k}": v for k, v in raw.items()})
+                 **{f"particle_{k}": v for k, v in raw.items()}, **self._phase_states())
         return buf.getvalue()
+
+    def _phase_states(self) -> dict:
+        """The dust cloud's and the transitions' checkpoint arrays, keyed ``cloud_*`` and
+        ``transitions_*``."""
+        parts = (("cloud", self.cloud), ("transitions", self.transitions))
+        return {f"{name}_{k}": v for name, part in parts if part is not None for k, v in part.state().items()}
 
     def restore(self, data: bytes) -> None:
         with np.load(io.BytesIO(data)) as z:
             if int(z["version"]) != CHECKPOINT_VERSION:
                 raise SimulationError("the checkpoint was written by another simcore version")
             arrays = {k[len("particle_"):]: z[k] for k in z.files if k.startswith("particle_")}
-            self._ensure_capacity(len(arrays["x"]))
+            self.ensure_capacity(len(arrays["x"]))
             self.state.particles.from_numpy(arrays)
             self.state.particles.next_id = int(z["next_id"])
             self.pressure.s.from_numpy(z["pressure"])
             self.frame = int(z["frame"])
             self.state.time = float(z["time"])
             self.state.substep = int(z["substep"])
+            for name, part in (("cloud", self.cloud), ("transitions", self.transitions)):
+                if part is not None:
+                    part.restore({k[len(name) + 1:]: z[k] for k in z.files if k.startswith(name + "_")})
         self.colliders.rasterized = False
         self.colliders.update(self.frame_at(self.state.time), self.frame_at(self.state.time), 0.0)

@@ -55,6 +55,12 @@ class Particles:
         # Binning (binning.py): rank within its cell, and particle indices sorted by cell.
         self.slot = ti.field(ti.i32, shape=capacity)
         self.sorted = ti.field(ti.i32, shape=capacity)
+        # Transitions (transitions.py): each particle's fate this substep (REMOVE < 0), and
+        # the holes and movers of the compaction that follows.
+        self.flag = ti.field(ti.i32, shape=capacity)
+        self.hole = ti.field(ti.i32, shape=capacity)
+        self.mover = ti.field(ti.i32, shape=capacity)
+        self.moves = ti.field(ti.i32, shape=2)
         # Host-side counter of ids handed out; stable across frames and resumes.
         self.next_id = 0
 
@@ -82,6 +88,54 @@ class Particles:
             full[:n] = values
             field.from_numpy(full)
         self.count[None] = n
+
+
+    def remove_flagged(self) -> int:
+        """Delete the particles whose ``flag`` is negative, keeping the rest packed at the
+        front (the order changes; ids do not). Returns how many were removed."""
+        removed = _count_removed(self)
+        if removed:
+            _find_moves(self, self.n - removed)
+            _move(self)
+            self.count[None] = self.n - removed
+        return removed
+
+
+@ti.kernel
+def _count_removed(particles: ti.template()) -> ti.i32:
+    n = 0
+    for p in range(particles.count[None]):
+        if particles.flag[p] < 0:
+            n += 1
+    return n
+
+
+@ti.kernel
+def _find_moves(particles: ti.template(), kept: ti.i32):
+    """Holes: removed particles below ``kept``; movers: kept particles at or above it. There
+    are as many of each, and moving mover k into hole k packs the array."""
+    particles.moves[0] = 0
+    particles.moves[1] = 0
+    for p in range(particles.count[None]):
+        if p < kept and particles.flag[p] < 0:
+            particles.hole[ti.atomic_add(particles.moves[0], 1)] = p
+        elif p >= kept and particles.flag[p] >= 0:
+            particles.mover[ti.atomic_add(particles.moves[1], 1)] = p
+
+
+@ti.kernel
+def _move(particles: ti.template()):
+    for k in range(particles.moves[0]):
+        copy_particle(particles, particles.mover[k], particles.hole[k])
+
+
+@ti.func
+def copy_particle(particles: ti.template(), src, dst):
+    """Particle ``dst`` becomes a copy of ``src`` (every field of Particles.LAYOUT)."""
+    for name in ti.static(tuple(Particles.LAYOUT)):
+        field = ti.static(getattr(particles, name))
+        field[dst] = field[src]
+    particles.flag[dst] = particles.flag[src]
 
 
 @ti.kernel

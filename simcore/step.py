@@ -1,12 +1,19 @@
 """One substep of the paper's Algorithm 1, as a pipeline of named phases.
 
 Line numbers refer to Algorithm 1. The granular yield step (lines 11-15) and the frictional
-walls (line 16) run when the scene has a granular material; the dust transitions (lines
-5-10, 19-22) and moisture (lines 17-18, 24-27) slot in where marked, as their phases land.
-With only liquids this is the paper's Fig. 9(c) case, an APIC liquid.
+walls (line 16) run when the scene has a granular material; moisture (lines 17-18, 24-27)
+slots in where marked when it lands. With only liquids this is the paper's Fig. 9(c) case,
+an APIC liquid.
+
+The transitions of lines 5-10 run after G2P (line 23), on the particles' new velocities:
+removing particles between P2G and G2P would leave their mass in the grid's solve. This is
+the same state the next substep's line 5 would see, before its own forces. The dust cloud
+(lines 19-22) follows, on the particles' final grid velocities.
 """
 
-from . import boundary, forces
+import taichi as ti
+
+from . import boundary, forces, wind
 from .advection import advect_particles
 
 
@@ -26,6 +33,11 @@ def substep(sim, dt: float) -> int:
         sim.emit_inflow(frame_new)
         p = sim.state.particles  # emission may have grown the particle arrays
         forces.apply_gravity(p, sim.gravity * dt)  # line 2
+        sim.forces.set_frame(frame_old)
+        for e in sim.forces.explosions_between(frame_old, frame_new):
+            wind.kick_particles(p, ti.math.vec3(*e.center), e.strength, e.radius)
+            if sim.cloud:
+                sim.cloud.kick(e.center, e.strength, e.radius)
     with timed("p2g"):
         sim.transfer.p2g(p, grid)  # line 3 (Eq. 3-4)
     with timed("projection"):
@@ -40,7 +52,6 @@ def substep(sim, dt: float) -> int:
             boundary.apply_friction(grid, box)
             sim.granular.save_predicted(grid, box)
         iterations = sim.pressure.project(grid, box)  # line 4
-        # Lines 5-10 (transitions) arrive with the dust phase.
     if sim.granular:
         with timed("yield"):
             sim.granular.rigidify(grid, sim.pressure.s, dt, box)  # lines 11-13 (Eq. 7, 9-11)
@@ -56,6 +67,18 @@ def substep(sim, dt: float) -> int:
         sim.transfer.g2p(p, grid)  # line 23 (Eq. 5-6)
         if sim.granular:
             sim.granular.move_rigid_particles(p, grid)
+    if sim.forces.any_air_motion:
+        with timed("wind"):
+            wind.drag_particles(p, grid, sim.forces, dt)
+    if sim.transitions:
+        with timed("transitions"):
+            sim.transitions.break_up(sim.state, grid, sim.ensure_capacity)  # lines 5-10 (Eq. 15-16)
+    if sim.cloud and sim.cloud.active:
+        with timed("dust"):
+            iterations += sim.cloud.step(grid, sim.pressure, sim.forces, dt)  # lines 19-20 (Eq. 13-14)
+        if sim.transitions:
+            with timed("transitions"):
+                sim.transitions.condense(sim.state, grid, sim.ensure_capacity)  # lines 21-22 (Eq. 17-18)
 
     sim.state.time += dt
     sim.state.substep += 1

@@ -1,0 +1,385 @@
+"""The dust cloud: an Eulerian density field with its own velocity (paper §4.2, Eq. 13-14).
+
+State on the simulation's grid: the cloud density ``rho`` (kg/m^3, cell centres) and the
+velocity ``u`` of the dust-laden air (MAC faces, like the particles' grid). Each substep
+(Algorithm 1, lines 19-20), after the particles:
+
+1. Eq. 13, the air: ``u`` is advected semi-Lagrangian (RK2 backtrace), relaxes toward the
+   ambient wind ``w(x)`` at the ``air_drag`` rate, ``u += (1 - exp(-k dt)) (w - u)``, and is
+   projected to be divergence free with granular/liquid cells and colliders as obstacles
+   moving with their own velocity. The top layer of cells is open (pressure zero): the sky,
+   where air may enter or leave the box; every other wall is closed.
+2. Eq. 14, the dust: ``rho`` is transported by ``u`` plus the settling velocity (along
+   gravity, between air cells only) with a finite-volume MUSCL scheme (minmod slopes, the
+   upwind face value ``rho_L + (1 - c)/2 minmod``). Every face flux leaves one cell and
+   enters the next, so the transport conserves mass exactly; it is bounded (TVD slopes) and
+   positive (a cell's outflow is scaled down to what it holds), sub-cycled at half a cell
+   per step. No flux crosses a solid or a wall. Then implicit diffusion,
+   ``(I - lambda dt laplacian) rho' = rho`` with zero flux through solids, solved by the
+   project's MGPCG (pressure.PressureSolver.diffuse), and dissipation ``rho *= exp(-d dt)``,
+   whose loss is counted in ``discarded``.
+
+Grains become cloud through :meth:`DustCloud.deposit` (transitions.py): mass splatted
+trilinearly into the non-solid cells around the particle, momentum mixed into ``u``.
+"""
+
+import math
+
+import numpy as np
+import taichi as ti
+
+from .boundary import face_neighbour_labels, solid_face_velocity, trilinear
+from .state import AIR, FLUID, SOLID, MacGrid, face_offset
+from .transfer import in_bounds
+from .wind import explosion_kick
+
+TRANSPORT_CFL = 0.5  # cells per transport sub-step
+
+
+@ti.func
+def minmod(a, b):
+    r = 0.0
+    if a * b > 0.0:
+        r = a if ti.abs(a) < ti.abs(b) else b
+    return r
+
+
+@ti.data_oriented
+class DustCloud:
+    """The cloud's fields on a grid of ``grid.shape`` cells; ``u`` and ``label`` make it a
+    grid the pressure solver can project (the air's own MAC grid)."""
+
+    def __init__(self, grid: MacGrid, settings, gravity):
+        self.settings = settings
+        self.shape = grid.shape
+        self.dx = grid.dx
+        self.origin = grid.origin
+        nx, ny, nz = self.shape
+        face_shapes = [(nx + 1, ny, nz), (nx, ny + 1, nz), (nx, ny, nz + 1)]
+        self.rho = ti.field(ti.f32, shape=self.shape)
+        self.u = [ti.field(ti.f32, shape=s) for s in face_shapes]
+        self.u_old = [ti.field(ti.f32, shape=s) for s in face_shapes]
+        self.flux = [ti.field(ti.f32, shape=s) for s in face_shapes]
+        # The air projection's labels: FLUID = air (an unknown), SOLID = obstacle, AIR = sky.
+        self.label = ti.field(ti.i8, shape=self.shape)
+        self.s_air = ti.field(ti.f32, shape=self.shape)  # its pressure, the next warm start
+        self.open_cells = ti.field(ti.i8, shape=self.shape)  # FLUID where dust may diffuse
+        self.outflow = ti.field(ti.f32, shape=self.shape)  # per cell: the positivity factor
+        # Deposits of the substep: mass (kg) and momentum (kg m/s) per cell.
+        self.add_mass = ti.field(ti.f32, shape=self.shape)
+        self.add_momentum = ti.Vector.field(3, ti.f32, shape=self.shape)
+        self.centre_velocity = ti.Vector.field(3, ti.f32, shape=self.shape)  # for export
+        self.acc = ti.field(ti.f64, shape=2)
+        self.max_face = ti.field(ti.f32, shape=())
+        g = np.asarray(gravity, float)
+        down = g / np.linalg.norm(g) if np.linalg.norm(g) > 0 else np.zeros(3)
+        self.settling = ti.math.vec3(*(settings.settling_speed * down))
+        self.discarded = 0.0  # kg removed by dissipation and by transitions.discard (float64)
+        self.active = False  # whether the cloud holds mass (else its steps are skipped)
+
+    # -- mass ---------------------------------------------------------------------------
+    def mass(self) -> float:
+        """The cloud's total mass, kg (summed in float64)."""
+        return float(_total(self.rho, self.acc)) * self.dx**3
+
+    @ti.func
+    def deposit(self, grid: ti.template(), x, m, v):
+        """Splat mass ``m`` (kg) moving at ``v`` into the 8 cells around ``x`` (trilinear
+        weights over the non-solid cells, renormalised so that all of ``m`` lands)."""
+        g = (x - self.origin) / self.dx - 0.5
+        g = ti.min(ti.max(g, 0.0), ti.Vector(self.shape, ti.f32) - 1.0)
+        base = ti.min(ti.cast(ti.floor(g), ti.i32), ti.Vector(self.shape) - 2)
+        f = g - base
+        total = 0.0
+        for di, dj, dk in ti.static(ti.ndrange(2, 2, 2)):
+            J = base + ti.Vector([di, dj, dk])
+            if grid.label[J] != SOLID:
+                total += (f[0] if di else 1.0 - f[0]) * (f[1] if dj else 1.0 - f[1]) * (f[2] if dk else 1.0 - f[2])
+        nearest = ti.cast(ti.round(g), ti.i32)
+        for di, dj, dk in ti.static(ti.ndrange(2, 2, 2)):
+            J = base + ti.Vector([di, dj, dk])
+            w = (f[0] if di else 1.0 - f[0]) * (f[1] if dj else 1.0 - f[1]) * (f[2] if dk else 1.0 - f[2])
+            share = 0.0
+            if total > 0.0:
+                share = w / total if grid.label[J] != SOLID else 0.0
+            elif (J == nearest).all():  # wholly inside a solid: the nearest cell takes it all
+                share = 1.0
+            if share > 0.0:
+                ti.atomic_add(self.add_mass[J], share * m)
+                ti.atomic_add(self.add_momentum[J], share * m * v)
+
+    def absorb_deposits(self) -> None:
+        """Add the substep's deposits to the cloud: u takes the mass-weighted mean of its
+        velocity and the deposits' (Eq. 13's initial value), then rho grows."""
+        _mix_momentum(self)
+        _add_deposits(self)
+        self.active = True
+
+    # -- Eq. 13-14 ----------------------------------------------------------------------
+    def step(self, grid: MacGrid, pressure, forces, dt: float) -> int:
+        """Lines 19-20 of Algorithm 1 over the whole grid; returns the air solve's CG iterations."""
+        s = self.settings
+        whole = (0, 0, 0) + self.shape
+        for a in range(3):
+            _copy(self.u[a], self.u_old[a])
+        for a in range(3):
+            _advect_face(self, a, dt)
+        _relax_to_wind(self, forces, 1.0 - math.exp(-s.air_drag * dt))
+        _air_labels(grid, self.label, self.open_cells)
+        for a in range(3):
+            _obstacle_faces(grid, self, a)
+        iterations = pressure.project(self, whole, self.s_air)
+        self._transport(grid, dt)
+        if s.diffusion > 0.0:
+            pressure.diffuse(self.rho, self.open_cells, self.dx**2 / (s.diffusion * dt), whole)
+        if s.dissipation > 0.0:
+            self.discarded += float(_dissipate(self.rho, math.exp(-s.dissipation * dt), self.acc)) * self.dx**3
+        return iterations
+
+    def _transport(self, grid: MacGrid, dt: float) -> None:
+        """Eq. 14's advection term, sub-cycled at TRANSPORT_CFL cells per sub-step."""
+        self.max_face[None] = 0.0
+        for a in range(3):
+            _max_transport_speed(grid, self, a)
+        cells = self.max_face[None] * dt / self.dx
+        steps = max(1, math.ceil(cells / TRANSPORT_CFL))
+        h = dt / steps
+        for _ in range(steps):
+            for a in range(3):
+                _face_flux(grid, self, a, h)
+            _outflow_limit(self)
+            _apply_flux(self)
+
+    def kick(self, center, strength: float, radius: float) -> None:
+        """An explosion's radial impulse on the air."""
+        for a in range(3):
+            _kick_faces(self, a, ti.math.vec3(*center), strength, radius)
+
+    # -- output and checkpoint ----------------------------------------------------------
+    def arrays(self) -> tuple[np.ndarray, np.ndarray]:
+        """Density (nx, ny, nz) and cell-centred velocity (nx, ny, nz, 3), float32."""
+        _centre_velocity(self)
+        return self.rho.to_numpy(), self.centre_velocity.to_numpy()
+
+    def state(self) -> dict:
+        return {"rho": self.rho.to_numpy(), "s_air": self.s_air.to_numpy(),
+                **{f"u{a}": self.u[a].to_numpy() for a in range(3)},
+                "discarded": np.float64(self.discarded)}
+
+    def restore(self, state: dict) -> None:
+        self.rho.from_numpy(state["rho"])
+        self.s_air.from_numpy(state["s_air"])
+        for a in range(3):
+            self.u[a].from_numpy(state[f"u{a}"])
+        self.discarded = float(state["discarded"])
+        self.active = self.mass() > 0.0
+
+
+# -- kernels ----------------------------------------------------------------------------------
+@ti.kernel
+def _total(values: ti.template(), acc: ti.template()) -> ti.f64:
+    acc[0] = 0.0
+    for I in ti.grouped(values):
+        acc[0] += ti.cast(values[I], ti.f64)
+    return acc[0]
+
+
+@ti.kernel
+def _copy(src: ti.template(), dst: ti.template()):
+    for I in ti.grouped(src):
+        dst[I] = src[I]
+
+
+@ti.func
+def face_value(cloud: ti.template(), a: ti.template(), x):
+    """The old axis-``a`` velocity at world point x (trilinear on the face lattice)."""
+    g = (x - cloud.origin) / cloud.dx - face_offset(a)
+    value, _ = trilinear(cloud.u_old[a], g)
+    return value
+
+
+@ti.func
+def air_velocity(cloud: ti.template(), x):
+    return ti.math.vec3(face_value(cloud, 0, x), face_value(cloud, 1, x), face_value(cloud, 2, x))
+
+
+@ti.kernel
+def _advect_face(cloud: ti.template(), a: ti.template(), dt: ti.f32):
+    """Semi-Lagrangian advection of u_a by the old velocity, midpoint backtrace."""
+    for I in ti.grouped(cloud.u[a]):
+        x = cloud.origin + (I + face_offset(a)) * cloud.dx
+        mid = x - 0.5 * dt * air_velocity(cloud, x)
+        cloud.u[a][I] = face_value(cloud, a, x - dt * air_velocity(cloud, mid))
+
+
+@ti.kernel
+def _relax_to_wind(cloud: ti.template(), forces: ti.template(), blend: ti.f32):
+    """Air drag: u += (1 - exp(-k dt)) (w - u), per face."""
+    for a in ti.static(range(3)):
+        for I in ti.grouped(cloud.u[a]):
+            x = cloud.origin + (I + face_offset(a)) * cloud.dx
+            cloud.u[a][I] += blend * (forces.velocity(x)[a] - cloud.u[a][I])
+
+
+@ti.kernel
+def _air_labels(grid: ti.template(), label: ti.template(), open_cells: ti.template()):
+    """The air solve's labels (obstacles: solids and cells holding particles; the top layer
+    of air is the open sky), and the cells the dust may diffuse through (all non-solid)."""
+    n = label.shape
+    for I in ti.grouped(label):
+        lab = grid.label[I]
+        label[I] = SOLID if lab != AIR else (AIR if I[2] == n[2] - 1 else FLUID)
+        open_cells[I] = FLUID if lab != SOLID else SOLID
+
+
+@ti.kernel
+def _obstacle_faces(grid: ti.template(), cloud: ti.template(), a: ti.template()):
+    """Faces of an obstacle carry its velocity: the solid's, or the particles' (grid.u)."""
+    for I in ti.grouped(cloud.u[a]):
+        lo, hi = face_neighbour_labels(grid, a, I)
+        if lo == SOLID or hi == SOLID:
+            cloud.u[a][I] = solid_face_velocity(grid, a, I, lo, hi)
+        elif lo == FLUID or hi == FLUID:
+            cloud.u[a][I] = grid.u[a][I]
+
+
+@ti.func
+def transport_velocity(grid: ti.template(), cloud: ti.template(), a: ti.template(), I):
+    """The dust's velocity through face I of axis a: the air's, plus settling between two
+    air cells; zero at solids and walls."""
+    lo, hi = face_neighbour_labels(grid, a, I)
+    v = 0.0
+    if lo != SOLID and hi != SOLID:
+        v = cloud.u[a][I]
+        if lo == AIR and hi == AIR:
+            v += cloud.settling[a]
+    return v
+
+
+@ti.kernel
+def _max_transport_speed(grid: ti.template(), cloud: ti.template(), a: ti.template()):
+    for I in ti.grouped(cloud.u[a]):
+        ti.atomic_max(cloud.max_face[None], ti.abs(transport_velocity(grid, cloud, a, I)))
+
+
+@ti.func
+def rho_at(cloud: ti.template(), I):
+    """The density of cell I, 0 outside the grid."""
+    r = 0.0
+    if in_bounds(I, cloud.shape):
+        r = cloud.rho[I]
+    return r
+
+
+@ti.kernel
+def _face_flux(grid: ti.template(), cloud: ti.template(), a: ti.template(), h: ti.f32):
+    """Eq. 14's advective flux through every axis-a face over h, in kg/m^3 of the upwind cell:
+    c rho_face with c = v h / dx and the MUSCL face value rho_L + (1 - c)/2 minmod."""
+    e = ti.Vector.unit(3, a, ti.i32)
+    for I in ti.grouped(cloud.flux[a]):
+        v = transport_velocity(grid, cloud, a, I)
+        f = 0.0
+        if v != 0.0:
+            c = ti.abs(v) * h / cloud.dx
+            up, down, far = I - e, I, I - 2 * e  # upwind cell, downwind cell, the one behind
+            if v < 0.0:
+                up, down, far = I, I - e, I + e
+            r_up = rho_at(cloud, up)
+            slope = minmod(r_up - rho_at(cloud, far), rho_at(cloud, down) - r_up)
+            f = ti.math.sign(v) * c * (r_up + 0.5 * (1.0 - c) * slope)
+        cloud.flux[a][I] = f
+
+
+@ti.kernel
+def _outflow_limit(cloud: ti.template()):
+    """Per cell, the factor (<= 1) that keeps its outflow within what it holds."""
+    for I in ti.grouped(cloud.rho):
+        out = 0.0
+        for a in ti.static(range(3)):
+            e = ti.Vector.unit(3, a, ti.i32)
+            out += ti.max(cloud.flux[a][I + e], 0.0) + ti.max(-cloud.flux[a][I], 0.0)
+        cloud.outflow[I] = 1.0 if out <= cloud.rho[I] else cloud.rho[I] / out
+
+
+@ti.func
+def limited_flux(cloud: ti.template(), a: ti.template(), I):
+    """Flux through face I (positive along +a), scaled by its upwind cell's factor."""
+    e = ti.Vector.unit(3, a, ti.i32)
+    f = cloud.flux[a][I]
+    result = 0.0
+    if f > 0.0:
+        result = f * cloud.outflow[I - e]
+    elif f < 0.0:
+        result = f * cloud.outflow[I]
+    return result
+
+
+@ti.kernel
+def _apply_flux(cloud: ti.template()):
+    for I in ti.grouped(cloud.rho):
+        change = 0.0
+        for a in ti.static(range(3)):
+            e = ti.Vector.unit(3, a, ti.i32)
+            change += limited_flux(cloud, a, I) - limited_flux(cloud, a, I + e)
+        cloud.rho[I] = ti.max(cloud.rho[I] + change, 0.0)
+
+
+@ti.kernel
+def _dissipate(rho: ti.template(), factor: ti.f32, acc: ti.template()) -> ti.f64:
+    """rho *= exp(-d dt); returns the density removed (summed over cells)."""
+    acc[1] = 0.0
+    for I in ti.grouped(rho):
+        lost = rho[I] * (1.0 - factor)
+        rho[I] -= lost
+        acc[1] += ti.cast(lost, ti.f64)
+    return acc[1]
+
+
+@ti.kernel
+def _mix_momentum(cloud: ti.template()):
+    """u = (rho u + dp) / (rho + dm) per face, with the deposits averaged onto the face."""
+    inv_v = 1.0 / cloud.dx**3
+    for a in ti.static(range(3)):
+        e = ti.Vector.unit(3, a, ti.i32)
+        for I in ti.grouped(cloud.u[a]):
+            rho, dm, dp = 0.0, 0.0, 0.0
+            for side in ti.static(range(2)):
+                J = I - e * side
+                if in_bounds(J, cloud.shape):
+                    rho += 0.5 * cloud.rho[J]
+                    dm += 0.5 * cloud.add_mass[J] * inv_v
+                    dp += 0.5 * cloud.add_momentum[J][a] * inv_v
+            if dm > 0.0:
+                cloud.u[a][I] = (rho * cloud.u[a][I] + dp) / (rho + dm)
+
+
+@ti.kernel
+def _add_deposits(cloud: ti.template()):
+    inv_v = 1.0 / cloud.dx**3
+    for I in ti.grouped(cloud.rho):
+        cloud.rho[I] += cloud.add_mass[I] * inv_v
+        cloud.add_mass[I] = 0.0
+        cloud.add_momentum[I] = ti.math.vec3(0.0)
+
+
+@ti.kernel
+def _kick_faces(cloud: ti.template(), a: ti.template(), center: ti.math.vec3, strength: ti.f32, radius: ti.f32):
+    for I in ti.grouped(cloud.u[a]):
+        x = cloud.origin + (I + face_offset(a)) * cloud.dx
+        cloud.u[a][I] += explosion_kick(x, center, strength, radius)[a]
+
+
+@ti.func
+def centre_velocity(cloud: ti.template(), I):
+    """The air velocity at the centre of cell I: the mean of its two faces per axis."""
+    v = ti.math.vec3(0.0)
+    for a in ti.static(range(3)):
+        e = ti.Vector.unit(3, a, ti.i32)
+        v[a] = 0.5 * (cloud.u[a][I] + cloud.u[a][I + e])
+    return v
+
+
+@ti.kernel
+def _centre_velocity(cloud: ti.template()):
+    for I in ti.grouped(cloud.rho):
+        cloud.centre_velocity[I] = centre_velocity(cloud, I)

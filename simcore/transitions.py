@@ -1,0 +1,297 @@
+"""Transitions between grains, dust particles and the dust cloud (paper §5.1-5.3).
+
+Algorithm 1 lines 5-10 (:meth:`Transitions.break_up`) and 21-22 (:meth:`Transitions.condense`),
+each a module function on the particles and the cloud:
+
+* The air-neighbour test: a particle is exposed when its cell or one of the 26 around it is
+  an air cell (boundary.next_to_air).
+* Eq. 16, the relative velocity to the neighbours within h = dx / sqrt(2), weighted by
+  m_i W(d, h) with W = max(0, 1 - d^2 / h^2) (the particle itself left out).
+* To the cloud (lines 7-8, Algorithm 1 as written): when ``|u_rel| > u_rel`` and it is
+  exposed, or ``|u| > u_max``. The particle is removed and its mass splatted into the cloud
+  with its momentum (dust.DustCloud.deposit).
+* Fragmentation (lines 9-10, Eq. 15): a granular particle with ``|u_rel| > u_rel`` and no air
+  neighbour breaks into ``n = round(1 / alpha)`` dust particles of mass ``m / n``: alpha falls
+  linearly from ``alpha_max`` at the threshold to ``alpha_min`` at twice it, the children keep
+  the parent's velocity, shrink to ``r n^(-1/3)`` (the same volume) and are scattered inside
+  its radius. Dust particles never fragment again. With the cloud off (``[dust]`` disabled)
+  the grains that would become cloud fragment instead: the paper's Fig. 14(b).
+* Condensation (Eq. 17-18): where ``rho_c = beta * sum of the N-cell neighbourhood's rho``
+  reaches ``rho_th`` and the cloud is slower than ``u_min``, the fraction beta of each of
+  the N cells becomes dust particles at the cloud's centre of mass: exactly the removed mass,
+  in pieces no heavier than a seeded grain. Cells are visited in 27 (or 8) passes of
+  disjoint neighbourhoods, so no mass is taken twice.
+* Discarding: still cloud thinner than DISCARD_FRACTION * rho_th per cell can never gather
+  into a particle; the paper drops it. We do too, and count it in ``discarded``.
+
+All masses moved are summed in float64 (``moved``): the bake reports them and the tests check
+that each transition moves exactly the mass it removes.
+"""
+
+import numpy as np
+import taichi as ti
+
+from .binning import bin_particles, cell_of, flat
+from .boundary import next_to_air
+from .dust import DustCloud, centre_velocity
+from .state import DUST, GRANULAR, LIQUID, SOLID, copy_particle
+from .transfer import in_bounds
+
+REMOVE = -1  # a particle's flag: it becomes cloud
+DISCARD_FRACTION = 1e-3  # still cloud below this fraction of rho_th per cell is dropped
+MAX_PIECES = 8  # the most dust particles one condensing neighbourhood makes
+OFF = -1.0  # a threshold that is switched off
+
+
+@ti.func
+def relative_velocity(particles: ti.template(), grid: ti.template(), p, h2):
+    """Eq. 16: u_p minus the m W(d, h)-weighted mean velocity of the particles around it."""
+    x = particles.x[p]
+    c = cell_of(grid, x)
+    sw, swv = 0.0, ti.math.vec3(0.0)
+    for off in ti.grouped(ti.ndrange((-1, 2), (-1, 2), (-1, 2))):
+        J = c + off
+        if in_bounds(J, grid.label.shape):
+            start = grid.cell_start[flat(grid, J)]
+            for q in range(start, start + grid.particle_count[J]):
+                i = particles.sorted[q]
+                w = ti.max(0.0, 1.0 - (particles.x[i] - x).norm_sqr() / h2)
+                if i != p and w > 0.0:
+                    sw += particles.mass[i] * w
+                    swv += particles.mass[i] * w * particles.v[i]
+    u_rel = ti.math.vec3(0.0)
+    if sw > 0.0:
+        u_rel = particles.v[p] - swv / sw
+    return u_rel
+
+
+@ti.func
+def pieces(excess, alpha_min, alpha_max) -> ti.i32:
+    """Eq. 15's 1/alpha: alpha from alpha_max at the threshold (excess = speed / threshold
+    = 1) down to alpha_min at twice it."""
+    alpha = alpha_max - (alpha_max - alpha_min) * ti.min(ti.max(excess - 1.0, 0.0), 1.0)
+    return ti.max(2, ti.cast(ti.round(1.0 / alpha), ti.i32))
+
+
+@ti.kernel
+def _decide(particles: ti.template(), grid: ti.template(), cloud_on: ti.template(), u_max: ti.f32,
+            u_rel: ti.f32, h2: ti.f32, alpha_min: ti.f32, alpha_max: ti.f32) -> ti.i32:
+    """Lines 5-9 per particle: flag = REMOVE (to the cloud), n >= 2 (fragments) or 0.
+    Returns the particles the fragments add."""
+    added = 0
+    for p in range(particles.count[None]):
+        fate = 0
+        phase = particles.phase[p]
+        if phase != LIQUID:
+            speed = particles.v[p].norm()
+            fast = u_max > 0.0 and speed > u_max
+            excess = 0.0
+            if u_rel > 0.0 and not fast:
+                excess = relative_velocity(particles, grid, p, h2).norm() / u_rel
+            rel_fast = excess > 1.0
+            exposed = next_to_air(grid, cell_of(grid, particles.x[p]))
+            to_cloud = fast or (rel_fast and exposed)
+            if ti.static(cloud_on):
+                if to_cloud:
+                    fate = REMOVE
+                elif rel_fast and phase == GRANULAR:
+                    fate = pieces(excess, alpha_min, alpha_max)
+            elif (to_cloud or rel_fast) and phase == GRANULAR:
+                fate = pieces(ti.max(excess, speed / u_max if fast else 0.0), alpha_min, alpha_max)
+        particles.flag[p] = fate
+        if fate > 0:
+            added += fate - 1
+    return added
+
+
+@ti.func
+def random_in_ball(r):
+    d = ti.math.vec3(1.0)
+    while d.norm_sqr() > 1.0:
+        d = 2.0 * ti.math.vec3(ti.random(), ti.random(), ti.random()) - 1.0
+    return r * d
+
+
+@ti.kernel
+def _apply(particles: ti.template(), grid: ti.template(), cloud: ti.template(), cloud_on: ti.template(),
+           n: ti.i32, first_id: ti.i32, moved: ti.template()):
+    """Lines 8 and 10: deposit the REMOVE particles in the cloud, split the fragmenting ones."""
+    for p in range(n):
+        fate = particles.flag[p]
+        m = particles.mass[p]
+        if fate == REMOVE:
+            if ti.static(cloud_on):
+                cloud.deposit(grid, particles.x[p], m, particles.v[p])
+            moved[0] += ti.cast(m, ti.f64)
+        elif fate >= 2:
+            m_child = m / fate
+            r_child = particles.radius[p] * ti.pow(ti.cast(fate, ti.f32), -1.0 / 3.0)
+            for _ in range(fate - 1):
+                q = ti.atomic_add(particles.count[None], 1)
+                copy_particle(particles, p, q)
+                particles.x[q] += random_in_ball(particles.radius[p])
+                particles.mass[q] = m_child
+                particles.radius[q] = r_child
+                particles.phase[q] = ti.cast(DUST, ti.u8)
+                particles.id[q] = first_id + q - n
+                particles.flag[q] = 0
+            particles.mass[p] = m - (fate - 1) * m_child  # the parent is the first child
+            particles.radius[p] = r_child
+            particles.phase[p] = ti.cast(DUST, ti.u8)
+            moved[1] += ti.cast(m, ti.f64)
+
+
+@ti.kernel
+def _condense_pass(cloud: ti.template(), grid: ti.template(), colour: ti.types.vector(3, ti.i32),
+                   reach: ti.template(), beta: ti.f32, rho_th: ti.f32, u_min: ti.f32,
+                   spawn_mass: ti.template(), spawn_x: ti.template(), spawn_v: ti.template()):
+    """Eq. 17-18 at the cells I = colour + span B (neighbourhoods of one pass are disjoint):
+    rho_c = beta sum_N rho; when rho_c >= rho_th and |u_d| < u_min, take beta of each of
+    the N cells (Eq. 18) into a spawn at their centre of mass."""
+    span = 2 if ti.static(reach == 0) else 3
+    lo = 0 if ti.static(reach == 0) else -1
+    m = (ti.Vector(cloud.shape) + span - 1) // span
+    for B in ti.grouped(ti.ndrange(m[0], m[1], m[2])):
+        I = colour + span * B
+        if in_bounds(I, cloud.shape):
+            total, moment = 0.0, ti.math.vec3(0.0)
+            for off in ti.grouped(ti.ndrange((lo, 2), (lo, 2), (lo, 2))):
+                J = I + off
+                if in_bounds(J, cloud.shape):
+                    total += cloud.rho[J]
+                    moment += cloud.rho[J] * (J + 0.5)
+            rho_c = beta * total
+            if rho_c >= rho_th and grid.label[I] != SOLID:
+                v = centre_velocity(cloud, I)
+                if v.norm() < u_min:
+                    taken = 0.0
+                    for off in ti.grouped(ti.ndrange((lo, 2), (lo, 2), (lo, 2))):
+                        J = I + off
+                        if in_bounds(J, cloud.shape):
+                            dm = beta * cloud.rho[J]
+                            cloud.rho[J] -= dm
+                            taken += dm
+                    spawn_mass[I] = taken * cloud.dx**3
+                    spawn_x[I] = cloud.origin + moment / total * cloud.dx
+                    spawn_v[I] = v
+
+
+@ti.kernel
+def _count_pieces(spawn_mass: ti.template(), m_piece: ti.f32) -> ti.i32:
+    total = 0
+    for I in ti.grouped(spawn_mass):
+        if spawn_mass[I] > 0.0:
+            total += ti.min(MAX_PIECES, ti.cast(ti.ceil(spawn_mass[I] / m_piece), ti.i32))
+    return total
+
+
+@ti.kernel
+def _spawn(particles: ti.template(), spawn_mass: ti.template(), spawn_x: ti.template(), spawn_v: ti.template(),
+           m_piece: ti.f32, r_piece: ti.f32, material: ti.i32, first_id: ti.i32, n: ti.i32, dx: ti.f32,
+           moved: ti.template()):
+    """Line 22: the condensed mass of each cell becomes dust particles (at most MAX_PIECES,
+    none heavier than a grain unless capped), scattered within half a cell of its centre of
+    mass, with the cloud's velocity."""
+    for I in ti.grouped(spawn_mass):
+        m = spawn_mass[I]
+        if m > 0.0:
+            k = ti.min(MAX_PIECES, ti.cast(ti.ceil(m / m_piece), ti.i32))
+            m_each = m / k
+            for j in range(k):
+                q = ti.atomic_add(particles.count[None], 1)
+                particles.x[q] = spawn_x[I] + random_in_ball(0.5 * dx)
+                particles.v[q] = spawn_v[I]
+                particles.c[q] = ti.math.mat3(0.0)
+                particles.mass[q] = m - (k - 1) * m_each if j == 0 else m_each
+                particles.radius[q] = r_piece * ti.pow(m_each / m_piece, 1.0 / 3.0)
+                particles.moisture[q] = 0.0
+                particles.phase[q] = ti.cast(DUST, ti.u8)
+                particles.material[q] = ti.cast(material, ti.u8)
+                particles.id[q] = first_id + q - n
+                particles.flag[q] = 0
+            moved[2] += ti.cast(m, ti.f64)
+            spawn_mass[I] = 0.0
+
+
+@ti.kernel
+def _discard(cloud: ti.template(), floor: ti.f32, u_min: ti.f32) -> ti.f64:
+    """Still cloud too thin to ever condense is dropped; returns the density removed."""
+    lost = ti.f64(0.0)
+    for I in ti.grouped(cloud.rho):
+        r = cloud.rho[I]
+        if 0.0 < r < floor:
+            if centre_velocity(cloud, I).norm() < u_min:
+                lost += ti.cast(r, ti.f64)
+                cloud.rho[I] = 0.0
+    return lost
+
+
+class Transitions:
+    """The transition thresholds of a scene and the masses moved so far."""
+
+    def __init__(self, settings, grid, cloud: DustCloud | None, dust_material: int, grain_mass: float,
+                 grain_radius: float):
+        self.settings = settings
+        self.cloud = cloud
+        self.dx = grid.dx
+        self.h2 = 0.5 * grid.dx**2  # h = dx / sqrt(2)
+        self.dust_material = dust_material
+        self.grain_mass, self.grain_radius = float(grain_mass), float(grain_radius)
+        self.moved = ti.field(ti.f64, shape=3)  # kg: to the cloud, fragmented, condensed
+        if cloud is not None and settings.rho_th is not None:
+            self.spawn_mass = ti.field(ti.f32, shape=grid.shape)
+            self.spawn_x = ti.Vector.field(3, ti.f32, shape=grid.shape)
+            self.spawn_v = ti.Vector.field(3, ti.f32, shape=grid.shape)
+
+    @property
+    def masses(self) -> dict:
+        to_cloud, fragmented, condensed = (float(m) for m in self.moved.to_numpy())
+        return {"to_cloud": to_cloud, "fragmented": fragmented, "condensed": condensed}
+
+    def break_up(self, state, grid, ensure_capacity) -> None:
+        """Lines 5-10 on the particles after G2P (binned by this substep's P2G, which their
+        positions still match): grains and dust to the cloud, grains to dust particles."""
+        s = self.settings
+        cloud_on = self.cloud is not None
+        if s.u_max is None and s.u_rel is None:
+            return
+        thresholds = (s.u_max or OFF, s.u_rel or OFF, self.h2, s.alpha_min, s.alpha_max)
+        added = _decide(state.particles, grid, cloud_on, *thresholds)
+        if state.particles.n + added > state.particles.capacity:
+            ensure_capacity(state.particles.n + added)  # a new arrays object: bin and decide again
+            bin_particles(state.particles, grid)
+            _decide(state.particles, grid, cloud_on, *thresholds)
+        p = state.particles
+        n = p.n
+        _apply(p, grid, self.cloud if cloud_on else 0, cloud_on, n, p.next_id, self.moved)
+        p.next_id += p.n - n
+        if cloud_on:
+            self.cloud.absorb_deposits()
+        p.remove_flagged()
+
+    def condense(self, state, grid, ensure_capacity) -> None:
+        """Lines 21-22, then drop the still cloud too thin to ever condense."""
+        s, cloud = self.settings, self.cloud
+        if s.rho_th is None:
+            return
+        reach = 1 if s.neighbourhood == 27 else 0
+        span = 3 if reach else 2
+        for colour in np.ndindex(span, span, span):
+            _condense_pass(cloud, grid, ti.Vector(colour, ti.i32), reach, s.beta, s.rho_th, s.u_min,
+                           self.spawn_mass, self.spawn_x, self.spawn_v)
+        count = _count_pieces(self.spawn_mass, self.grain_mass)
+        if count:
+            ensure_capacity(state.particles.n + count)
+            p = state.particles
+            n = p.n
+            _spawn(p, self.spawn_mass, self.spawn_x, self.spawn_v, self.grain_mass, self.grain_radius,
+                   self.dust_material, p.next_id, n, self.dx, self.moved)
+            p.next_id += p.n - n
+        cloud.discarded += float(_discard(cloud, DISCARD_FRACTION * s.rho_th, s.u_min)) * self.dx**3
+        cloud.active = cloud.mass() > 0.0
+
+    def state(self) -> dict:
+        return {"moved": self.moved.to_numpy()}
+
+    def restore(self, state: dict) -> None:
+        self.moved.from_numpy(state["moved"])

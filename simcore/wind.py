@@ -1,0 +1,137 @@
+"""The scene's ``[[forces]]``: the ambient air's prescribed motion and explosions.
+
+* ``wind``: a uniform air velocity while the force is on.
+* ``vortex``: the spiral tornado of the paper's Fig. 8, a Rankine vortex about an axis:
+  tangential speed ``speed * r / R`` inside the core radius ``R``, ``speed * R / r`` outside,
+  an ``inflow`` toward the axis with the same radial profile, and an ``updraft`` along the
+  axis weighted by ``exp(-(r / R)^2)``.
+* ``explosion``: a radial velocity kick ``strength * (1 - d / radius)`` for ``d < radius``,
+  given to particles and air once, in the substep where the scene reaches its ``frame``.
+
+The air velocity ``w(x)`` is what the dust cloud's velocity relaxes to (``[dust] air_drag``)
+and what surface grains are dragged toward: a particle next to an air cell relaxes to it at
+the rate ``particle_drag * (r_material / r_p)^2`` (Stokes drag: the force grows with the
+radius, the mass with its cube), so the smaller dust particles follow the wind faster.
+"""
+
+import numpy as np
+import taichi as ti
+
+from .binning import cell_of
+from .boundary import next_to_air
+from .scene import Explosion, Vortex, Wind
+from .state import LIQUID
+
+
+@ti.func
+def rankine_profile(r, core):
+    """r / R inside the core, R / r outside: the tangential speed of a Rankine vortex over
+    its peak speed."""
+    return r / core if r < core else core / r
+
+
+@ti.data_oriented
+class AirForces:
+    """The winds, vortices and explosions of a scene, switched on and off by frame."""
+
+    def __init__(self, forces, materials: dict, particle_radius_of):
+        winds = [f for f in forces if isinstance(f, Wind)]
+        vortices = [f for f in forces if isinstance(f, Vortex)]
+        self.explosions = [f for f in forces if isinstance(f, Explosion)]
+        self.winds, self.vortices = winds, vortices
+        n_w, n_v = max(1, len(winds)), max(1, len(vortices))
+        self.wind_v = ti.Vector.field(3, ti.f32, shape=n_w)
+        self.wind_on = ti.field(ti.f32, shape=n_w)  # 1 while the wind blows
+        self.wind_drag = ti.field(ti.f32, shape=n_w)
+        self.vortex = ti.Vector.field(3, ti.f32, shape=(n_v, 2))  # centre, axis
+        self.vortex_shape = ti.Vector.field(4, ti.f32, shape=n_v)  # speed, radius, updraft, inflow
+        self.vortex_on = ti.field(ti.f32, shape=n_v)
+        self.vortex_drag = ti.field(ti.f32, shape=n_v)
+        for i, w in enumerate(winds):
+            self.wind_v[i] = w.velocity
+            self.wind_drag[i] = w.particle_drag
+        for i, v in enumerate(vortices):
+            self.vortex[i, 0] = v.center
+            self.vortex[i, 1] = v.axis
+            self.vortex_shape[i] = (v.speed, v.radius, v.updraft, v.inflow)
+            self.vortex_drag[i] = v.particle_drag
+        self.n_winds, self.n_vortices = len(winds), len(vortices)
+        # r_material per material (Scene.materials order), for the drag law.
+        self.radius_of = ti.field(ti.f32, shape=max(1, len(materials)))
+        self.radius_of.from_numpy(np.array([particle_radius_of(m) for m in materials.values()] or [1.0],
+                                           np.float32))
+
+    @property
+    def any_air_motion(self) -> bool:
+        return bool(self.winds or self.vortices)
+
+    def set_frame(self, frame: float) -> None:
+        """Switch each wind and vortex on for ``start_frame <= frame < end_frame``."""
+        for field, forces in ((self.wind_on, self.winds), (self.vortex_on, self.vortices)):
+            for i, f in enumerate(forces):
+                field[i] = 1.0 if f.start_frame <= frame < f.end_frame else 0.0
+
+    def explosions_between(self, frame_old: float, frame_new: float) -> list[Explosion]:
+        """The explosions whose frame falls in ``[frame_old, frame_new)``: each fires once."""
+        return [e for e in self.explosions if frame_old <= e.frame < frame_new]
+
+    @ti.func
+    def velocity(self, x):
+        """The ambient air velocity w(x) of the forces switched on."""
+        w = ti.math.vec3(0.0)
+        for i in range(self.n_winds):
+            w += self.wind_on[i] * self.wind_v[i]
+        for i in range(self.n_vortices):
+            if self.vortex_on[i] > 0.0:
+                c, axis = self.vortex[i, 0], self.vortex[i, 1]
+                speed, core, updraft, inflow = self.vortex_shape[i]
+                q = x - c
+                radial = q - q.dot(axis) * axis
+                r = radial.norm()
+                if r > 1e-6 * core:
+                    e_r = radial / r
+                    profile = rankine_profile(r, core)
+                    w += speed * profile * axis.cross(e_r) - inflow * profile * e_r
+                w += updraft * ti.exp(-((r / core) ** 2)) * axis
+        return w
+
+    @ti.func
+    def drag_rate(self, material, radius):
+        """The rate (1/s) at which a surface particle relaxes to the wind (Stokes drag)."""
+        rate = 0.0
+        for i in range(self.n_winds):
+            rate = ti.max(rate, self.wind_on[i] * self.wind_drag[i])
+        for i in range(self.n_vortices):
+            rate = ti.max(rate, self.vortex_on[i] * self.vortex_drag[i])
+        r_ref = self.radius_of[ti.cast(material, ti.i32)]
+        return rate * (r_ref / ti.max(radius, 1e-9)) ** 2
+
+
+@ti.func
+def explosion_kick(x, center, strength, radius):
+    """The radial velocity an explosion gives at x: strength (1 - d / radius) outward."""
+    q = x - center
+    d = q.norm()
+    kick = ti.math.vec3(0.0)
+    if d < radius and d > 1e-9:
+        kick = strength * (1.0 - d / radius) * q / d
+    return kick
+
+
+@ti.kernel
+def kick_particles(particles: ti.template(), center: ti.math.vec3, strength: ti.f32, radius: ti.f32):
+    """An explosion's impulse on every particle within its radius."""
+    for p in range(particles.count[None]):
+        particles.v[p] += explosion_kick(particles.x[p], center, strength, radius)
+
+
+@ti.kernel
+def drag_particles(particles: ti.template(), grid: ti.template(), forces: ti.template(), dt: ti.f32):
+    """Surface particles (next to an air cell) relax toward the wind: v += (1 - exp(-k dt)) (w - v)
+    with k = drag_rate (Stokes). Liquid is left to the pressure of the air it displaces."""
+    for p in range(particles.count[None]):
+        if particles.phase[p] != LIQUID and next_to_air(grid, cell_of(grid, particles.x[p])):
+            k = forces.drag_rate(particles.material[p], particles.radius[p])
+            if k > 0.0:
+                x = particles.x[p]
+                particles.v[p] += (1.0 - ti.exp(-k * dt)) * (forces.velocity(x) - particles.v[p])
