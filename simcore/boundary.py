@@ -370,17 +370,22 @@ def apply_friction(grid: MacGrid, box) -> None:
         copy_faces(grid.u_next[a], grid.u[a], a, box)
 
 
-@ti.func
-def next_to_air(grid: ti.template(), c) -> bool:
-    """Whether cell c or one of its 26 neighbours is an AIR cell: a particle in c is at the
-    material's surface (the transitions' air-neighbour test, and where the wind reaches)."""
-    found = False
-    for off in ti.grouped(ti.ndrange((-1, 2), (-1, 2), (-1, 2))):
-        J = c + off
-        if 0 <= J[0] < grid.label.shape[0] and 0 <= J[1] < grid.label.shape[1] and 0 <= J[2] < grid.label.shape[2]:
-            if grid.label[J] == AIR:
-                found = True
-    return found
+@ti.kernel
+def mark_exposed(grid: ti.template(), box: Box):
+    """grid.exposed = 1 where the cell or one of its 26 neighbours is an AIR cell: particles
+    there are at the material's surface (the transitions' air-neighbour test, and where the
+    wind reaches)."""
+    n = grid.label.shape
+    for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
+        for k in range(box[2], box[5]):
+            I = ti.Vector([i, j, k])
+            found = 0
+            for off in ti.static(ti.grouped(ti.ndrange((-1, 2), (-1, 2), (-1, 2)))):
+                J = I + off
+                if 0 <= J[0] < n[0] and 0 <= J[1] < n[1] and 0 <= J[2] < n[2]:
+                    if grid.label[J] == AIR:
+                        found = 1
+            grid.exposed[I] = found
 
 
 # -- extrapolation ----------------------------------------------------------------------------

@@ -7,7 +7,8 @@ velocity ``u`` of the dust-laden air (MAC faces, like the particles' grid). Each
 1. Eq. 13, the air: ``u`` is advected semi-Lagrangian (RK2 backtrace), relaxes toward the
    ambient wind ``w(x)`` at the ``air_drag`` rate, ``u += (1 - exp(-k dt)) (w - u)``, and is
    projected to be divergence free with granular/liquid cells and colliders as obstacles
-   moving with their own velocity. The top layer of cells is open (pressure zero): the sky,
+   moving with their own velocity (to a relative residual of AIR_TOLERANCE: the air only
+   carries the dust, and a visual cloud needs no more). The top layer of cells is open (pressure zero): the sky,
    where air may enter or leave the box; every other wall is closed.
 2. Eq. 14, the dust: ``rho`` is transported by ``u`` plus the settling velocity (along
    gravity, between air cells only) with a finite-volume MUSCL scheme (minmod slopes, the
@@ -34,6 +35,7 @@ from .transfer import in_bounds
 from .wind import explosion_kick
 
 TRANSPORT_CFL = 0.5  # cells per transport sub-step
+AIR_TOLERANCE = 1e-3  # relative residual of the air's projection: it only carries dust
 
 
 @ti.func
@@ -128,7 +130,7 @@ class DustCloud:
         _air_labels(grid, self.label, self.open_cells)
         for a in range(3):
             _obstacle_faces(grid, self, a)
-        iterations = pressure.project(self, whole, self.s_air)
+        iterations = pressure.project(self, whole, self.s_air, AIR_TOLERANCE)
         self._transport(grid, dt)
         if s.diffusion > 0.0:
             pressure.diffuse(self.rho, self.open_cells, self.dx**2 / (s.diffusion * dt), whole)

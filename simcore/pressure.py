@@ -106,16 +106,17 @@ class PressureSolver:
         self.cpu = ti.lang.impl.current_cfg().arch in (ti.x64, ti.arm64)
         self.last_residual = 0.0
 
-    def project(self, grid: MacGrid, box, s=None) -> int:
+    def project(self, grid: MacGrid, box, s=None, tolerance: float | None = None) -> int:
         """Make the face velocities of ``grid`` divergence-free; return the CG iterations.
 
         ``box`` (lo xyz, hi xyz) must hold every fluid cell with at least one cell of margin.
         ``s`` is the solution field, kept as the next solve's warm start (``self.s`` unless
-        given: a second kind of solve keeps its own)."""
+        given: a second kind of solve keeps its own). ``tolerance`` overrides the relative
+        residual the solve stops at."""
         s = self.s if s is None else s
         self._levels(grid.label, box)
         _negative_divergence(grid, self.info[0], self.b, self.boxes[0], self._serial(self.boxes[0]))
-        iterations = self._solve(s, 0.0)
+        iterations = self._solve(s, 0.0, self.tolerance if tolerance is None else tolerance)
         _subtract_gradient(grid, self.label[0], s, self.boxes[0], self._serial(self.boxes[0]))
         return iterations
 
@@ -126,7 +127,7 @@ class PressureSolver:
         the sum of ``values`` is kept up to the solver's tolerance. Returns the CG iterations."""
         self._levels(label, box)
         _scaled(values, self.b, shift, self.info[0], self.boxes[0], self._serial(self.boxes[0]))
-        return self._solve(values, shift)
+        return self._solve(values, shift, self.tolerance)
 
     def _levels(self, label: ti.template(), box) -> None:
         """The multigrid hierarchy of ``label`` over ``box``: coarse labels and stencil words."""
@@ -143,14 +144,14 @@ class PressureSolver:
         for l, level_box in enumerate(self.boxes):
             _stencil_info(self.label[l], self.info[l], level_box, self._serial(level_box))
 
-    def _solve(self, s: ti.template(), shift: float) -> int:
+    def _solve(self, s: ti.template(), shift: float, tolerance: float) -> int:
         """CG on ``(shift + A) s = b`` (``self.b``), preconditioned by one V-cycle, from the
         warm start ``s``; returns the iterations."""
         b0, info = self.boxes[0], self.info[0]
         serial = self._serial(b0)
         self.shift = float(shift)
         b_norm2, r_norm2 = _residual(info, self.b, s, self.r[0], self.acc, self.shift, b0, serial)
-        target = (self.tolerance**2) * b_norm2
+        target = (tolerance**2) * b_norm2
         iterations = 0
         if b_norm2 > 0.0 and r_norm2 > target:
             rz = self._v_cycle()

@@ -177,6 +177,8 @@ class MacGrid:
         self.particle_count = ti.field(ti.i32, shape=self.shape)
         # 1 where a FLUID cell is granular (granular.py): the yield step and Eq. 22 act there.
         self.granular = ti.field(ti.i8, shape=self.shape)
+        # 1 where a cell is at the surface, next to an AIR cell (boundary.mark_exposed).
+        self.exposed = ti.field(ti.i8, shape=self.shape)
         self.cell_start = ti.field(ti.i32, shape=nx * ny * nz + 1)  # binning.py
         self.fluid_box = ti.Vector.field(6, ti.i32, shape=())  # bounds of the FLUID cells
         # Colliders and walls rasterised at cell centres: signed distance (negative inside a

@@ -67,6 +67,8 @@ def substep(sim, dt: float) -> int:
         sim.transfer.g2p(p, grid)  # line 23 (Eq. 5-6)
         if sim.granular:
             sim.granular.move_rigid_particles(p, grid)
+    if sim.forces.any_air_motion or sim.transitions:
+        boundary.mark_exposed(grid, box)
     if sim.forces.any_air_motion:
         with timed("wind"):
             wind.drag_particles(p, grid, sim.forces, dt)

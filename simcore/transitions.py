@@ -4,7 +4,7 @@ Algorithm 1 lines 5-10 (:meth:`Transitions.break_up`) and 21-22 (:meth:`Transiti
 each a module function on the particles and the cloud:
 
 * The air-neighbour test: a particle is exposed when its cell or one of the 26 around it is
-  an air cell (boundary.next_to_air).
+  an air cell (boundary.mark_exposed).
 * Eq. 16, the relative velocity to the neighbours within h = dx / sqrt(2), weighted by
   m_i W(d, h) with W = max(0, 1 - d^2 / h^2) (the particle itself left out).
 * To the cloud (lines 7-8, Algorithm 1 as written): when ``|u_rel| > u_rel`` and it is
@@ -32,7 +32,6 @@ import numpy as np
 import taichi as ti
 
 from .binning import bin_particles, cell_of, flat
-from .boundary import next_to_air
 from .dust import DustCloud, centre_velocity
 from .state import DUST, GRANULAR, LIQUID, SOLID, copy_particle
 from .transfer import in_bounds
@@ -65,6 +64,32 @@ def relative_velocity(particles: ti.template(), grid: ti.template(), p, h2):
     return u_rel
 
 
+@ti.kernel
+def _velocity_bounds(particles: ti.template(), grid: ti.template(), v_lo: ti.template(), v_hi: ti.template()):
+    """Per cell, the bounding box of its particles' velocities."""
+    for I in ti.grouped(v_lo):
+        v_lo[I] = ti.math.vec3(3.0e38)
+        v_hi[I] = ti.math.vec3(-3.0e38)
+    for p in range(particles.count[None]):
+        c = cell_of(grid, particles.x[p])
+        ti.atomic_min(v_lo[c], particles.v[p])
+        ti.atomic_max(v_hi[c], particles.v[p])
+
+
+@ti.func
+def relative_speed_bound(grid: ti.template(), v_lo: ti.template(), v_hi: ti.template(), c, u):
+    """An upper bound of |u_rel| (Eq. 16) for a particle of velocity u in cell c: the farthest
+    corner of its 27 cells' velocity box (a weighted mean lies inside it). It skips the
+    neighbour sums wherever the material moves as one."""
+    lo, hi = u, u
+    for off in ti.grouped(ti.ndrange((-1, 2), (-1, 2), (-1, 2))):
+        J = c + off
+        if in_bounds(J, grid.label.shape):
+            lo = ti.min(lo, v_lo[J])
+            hi = ti.max(hi, v_hi[J])
+    return ti.max(u - lo, hi - u).norm()
+
+
 @ti.func
 def pieces(excess, alpha_min, alpha_max) -> ti.i32:
     """Eq. 15's 1/alpha: alpha from alpha_max at the threshold (excess = speed / threshold
@@ -74,8 +99,9 @@ def pieces(excess, alpha_min, alpha_max) -> ti.i32:
 
 
 @ti.kernel
-def _decide(particles: ti.template(), grid: ti.template(), cloud_on: ti.template(), u_max: ti.f32,
-            u_rel: ti.f32, h2: ti.f32, alpha_min: ti.f32, alpha_max: ti.f32) -> ti.i32:
+def _decide(particles: ti.template(), grid: ti.template(), v_lo: ti.template(), v_hi: ti.template(),
+            cloud_on: ti.template(), u_max: ti.f32, u_rel: ti.f32, h2: ti.f32, alpha_min: ti.f32,
+            alpha_max: ti.f32) -> ti.i32:
     """Lines 5-9 per particle: flag = REMOVE (to the cloud), n >= 2 (fragments) or 0.
     Returns the particles the fragments add."""
     added = 0
@@ -85,11 +111,13 @@ def _decide(particles: ti.template(), grid: ti.template(), cloud_on: ti.template
         if phase != LIQUID:
             speed = particles.v[p].norm()
             fast = u_max > 0.0 and speed > u_max
+            c = cell_of(grid, particles.x[p])
             excess = 0.0
             if u_rel > 0.0 and not fast:
-                excess = relative_velocity(particles, grid, p, h2).norm() / u_rel
+                if relative_speed_bound(grid, v_lo, v_hi, c, particles.v[p]) > u_rel:
+                    excess = relative_velocity(particles, grid, p, h2).norm() / u_rel
             rel_fast = excess > 1.0
-            exposed = next_to_air(grid, cell_of(grid, particles.x[p]))
+            exposed = grid.exposed[c] == 1
             to_cloud = fast or (rel_fast and exposed)
             if ti.static(cloud_on):
                 if to_cloud:
@@ -177,6 +205,25 @@ def _condense_pass(cloud: ti.template(), grid: ti.template(), colour: ti.types.v
 
 
 @ti.kernel
+def _any_condensing(cloud: ti.template(), rho_th: ti.f32, beta: ti.f32, u_min: ti.f32,
+                    reach: ti.template()) -> ti.i32:
+    """Whether some still cell's neighbourhood holds rho_th / beta: one launch that lets
+    the 27 (or 8) ordered passes be skipped when none does."""
+    found = 0
+    lo = 0 if ti.static(reach == 0) else -1
+    for I in ti.grouped(cloud.rho):
+        total = 0.0
+        for off in ti.grouped(ti.ndrange((lo, 2), (lo, 2), (lo, 2))):
+            J = I + off
+            if in_bounds(J, cloud.shape):
+                total += cloud.rho[J]
+        if beta * total >= rho_th:
+            if centre_velocity(cloud, I).norm() < u_min:
+                found = 1
+    return found
+
+
+@ti.kernel
 def _count_pieces(spawn_mass: ti.template(), m_piece: ti.f32) -> ti.i32:
     total = 0
     for I in ti.grouped(spawn_mass):
@@ -238,6 +285,8 @@ class Transitions:
         self.dust_material = dust_material
         self.grain_mass, self.grain_radius = float(grain_mass), float(grain_radius)
         self.moved = ti.field(ti.f64, shape=3)  # kg: to the cloud, fragmented, condensed
+        self.v_lo = ti.Vector.field(3, ti.f32, shape=grid.shape)  # per cell velocity bounds
+        self.v_hi = ti.Vector.field(3, ti.f32, shape=grid.shape)
         if cloud is not None and settings.rho_th is not None:
             self.spawn_mass = ti.field(ti.f32, shape=grid.shape)
             self.spawn_x = ti.Vector.field(3, ti.f32, shape=grid.shape)
@@ -255,12 +304,14 @@ class Transitions:
         cloud_on = self.cloud is not None
         if s.u_max is None and s.u_rel is None:
             return
-        thresholds = (s.u_max or OFF, s.u_rel or OFF, self.h2, s.alpha_min, s.alpha_max)
-        added = _decide(state.particles, grid, cloud_on, *thresholds)
+        thresholds = (cloud_on, s.u_max or OFF, s.u_rel or OFF, self.h2, s.alpha_min, s.alpha_max)
+        if s.u_rel is not None:
+            _velocity_bounds(state.particles, grid, self.v_lo, self.v_hi)
+        added = _decide(state.particles, grid, self.v_lo, self.v_hi, *thresholds)
         if state.particles.n + added > state.particles.capacity:
             ensure_capacity(state.particles.n + added)  # a new arrays object: bin and decide again
             bin_particles(state.particles, grid)
-            _decide(state.particles, grid, cloud_on, *thresholds)
+            _decide(state.particles, grid, self.v_lo, self.v_hi, *thresholds)
         p = state.particles
         n = p.n
         _apply(p, grid, self.cloud if cloud_on else 0, cloud_on, n, p.next_id, self.moved)
@@ -276,6 +327,8 @@ class Transitions:
             return
         reach = 1 if s.neighbourhood == 27 else 0
         span = 3 if reach else 2
+        if not _any_condensing(cloud, s.rho_th, s.beta, s.u_min, reach):
+            span = 0  # nothing to do: skip the passes
         for colour in np.ndindex(span, span, span):
             _condense_pass(cloud, grid, ti.Vector(colour, ti.i32), reach, s.beta, s.rho_th, s.u_min,
                            self.spawn_mass, self.spawn_x, self.spawn_v)

@@ -18,7 +18,6 @@ import numpy as np
 import taichi as ti
 
 from .binning import cell_of
-from .boundary import next_to_air
 from .scene import Explosion, Vortex, Wind
 from .state import LIQUID
 
@@ -130,7 +129,7 @@ def drag_particles(particles: ti.template(), grid: ti.template(), forces: ti.tem
     """Surface particles (next to an air cell) relax toward the wind: v += (1 - exp(-k dt)) (w - v)
     with k = drag_rate (Stokes). Liquid is left to the pressure of the air it displaces."""
     for p in range(particles.count[None]):
-        if particles.phase[p] != LIQUID and next_to_air(grid, cell_of(grid, particles.x[p])):
+        if particles.phase[p] != LIQUID and grid.exposed[cell_of(grid, particles.x[p])] == 1:
             k = forces.drag_rate(particles.material[p], particles.radius[p])
             if k > 0.0:
                 x = particles.x[p]
