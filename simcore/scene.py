@@ -194,7 +194,8 @@ class TransitionSettings:
 
 @dataclass(frozen=True)
 class Wind:
-    """A uniform air velocity from ``start_frame`` to ``end_frame``."""
+    """A uniform air velocity from the time of frame ``start_frame`` to that of ``end_frame``
+    (fractional frames allowed)."""
 
     velocity: Vec3 = (2.0, 0.0, 0.0)
     start_frame: float = 1.0
@@ -221,8 +222,8 @@ class Vortex:
 
 @dataclass(frozen=True)
 class Explosion:
-    """A radial velocity impulse on particles and air at ``frame`` (Fig. 7): ``strength`` m/s
-    at the centre, falling linearly to zero at ``radius``."""
+    """A radial velocity impulse on particles and air at the start of ``frame`` (Fig. 7):
+    ``strength`` m/s at the centre, falling linearly to zero at ``radius``."""
 
     center: Vec3 = (0.0, 0.0, 0.0)
     frame: int = 1
@@ -272,8 +273,8 @@ def load_scene(path: str | Path) -> Scene:
     materials = _read_materials(top)
     emitters = tuple(_read_emitter(t, info, domain, materials) for t in top.tables("emitters", required=True))
     colliders = tuple(_read_collider(t) for t in top.tables("colliders"))
-    dust = _read_dust(top.table("dust"))
-    transitions = _read_transitions(top.table("transitions"), materials)
+    dust = _read_dust(top.table("dust"), written="dust" in top.data)
+    transitions = _read_transitions(top.table("transitions"), "transitions" in top.data, materials)
     forces = tuple(_read_force(t, info, domain) for t in top.tables("forces"))
     return Scene(
         path=abs_path,
@@ -297,7 +298,16 @@ _TOP_KEYS = ("scene", "domain", "solver", "materials", "emitters", "colliders", 
 _TRANSFORM_KEYS = ("location", "rotation_euler", "scale")
 _SHAPE_KEYS = {"box": ("min", "max"), "sphere": ("center", "radius"), "mesh": ("path",)}
 _NAME_RE = re.compile(r"[A-Za-z0-9_-]+")
-_BOUNDS_TOL = 1e-6  # an emitter may touch the domain's walls up to this much (meters)
+_BOUNDS_TOL = 1e-6  # an emitter (or a force's centre) may touch the domain's walls up to this much (meters)
+_DUST_KEYS = ("enabled", "diffusion", "dissipation", "air_drag", "settling_speed")
+_TRANSITION_KEYS = ("enabled", "u_max", "u_rel", "rho_th", "u_min", "beta", "neighbourhood", "alpha_min",
+                    "alpha_max")
+_FORCE_KEYS = {
+    "wind": ("velocity", "start_frame", "end_frame", "particle_drag"),
+    "vortex": ("center", "axis", "speed", "radius", "updraft", "inflow", "start_frame", "end_frame",
+               "particle_drag"),
+    "explosion": ("center", "frame", "strength", "radius"),
+}
 
 
 def _read_info(t: _Table, default_name: str) -> SceneInfo:
@@ -419,11 +429,12 @@ def _read_collider(t: _Table) -> Collider:
     return Collider(shape=shape, friction=friction, keyframes=tuple(keyframes))
 
 
-def _read_dust(t: _Table) -> DustSettings:
-    t.check_keys(("enabled", "diffusion", "dissipation", "air_drag", "settling_speed"))
+def _read_dust(t: _Table, written: bool) -> DustSettings:
+    """``[dust]``; ``written``: the file has the table (then it is enabled unless it says otherwise)."""
+    t.check_keys(_DUST_KEYS)
     d = DustSettings()
     return DustSettings(
-        enabled=t.boolean("enabled", bool(t.data)),
+        enabled=t.boolean("enabled", written),
         diffusion=t.number("diffusion", d.diffusion, _Range(0, 10)),
         dissipation=t.number("dissipation", d.dissipation, _Range(0, 1000)),
         air_drag=t.number("air_drag", d.air_drag, _Range(0, 1000)),
@@ -431,67 +442,106 @@ def _read_dust(t: _Table) -> DustSettings:
     )
 
 
-def _read_transitions(t: _Table, materials: dict[str, Material]) -> TransitionSettings:
-    t.check_keys(("enabled", "u_max", "u_rel", "rho_th", "u_min", "beta", "neighbourhood", "alpha_min",
-                  "alpha_max"))
+def _read_transitions(t: _Table, written: bool, materials: dict[str, Material]) -> TransitionSettings:
+    """``[transitions]``; ``written`` as for :func:`_read_dust`. The ranges are checked whether
+    or not it is enabled, so that switching it on never reveals a bad value."""
+    t.check_keys(_TRANSITION_KEYS)
     d = TransitionSettings()
-    speed = _Range(0, 10000, lo_open=True)
-    neighbourhood = t.integer("neighbourhood", d.neighbourhood)
+    speed = _Range(0, 10000, lo_open=True)  # m/s
+
+    def threshold(name: str, within: _Range) -> float | None:
+        if name not in t.data:
+            return None  # Table 2's "-": the test is off
+        return t.number(name, within=within, allowed=f"a number {within}, or no {name} key (that test off)")
+
+    neighbourhood = t.integer("neighbourhood", d.neighbourhood, _Range(label="8 or 27"))
     if neighbourhood not in (8, 27):
-        raise t.error("neighbourhood", "must be 8 or 27 cells (N of Eq. 17)", "8, 27", _show(neighbourhood))
+        raise t.error("neighbourhood", "must be 8 or 27 cells (N of Eq. 17: the 2x2x2 or 3x3x3 block)",
+                      "8, 27", _show(neighbourhood))
+    beta = t.number("beta", d.beta, _Range(1.0 / neighbourhood, 1, lo_open=True,
+                                           label=f"(1/{neighbourhood}, 1] (beta > 1/N, N = neighbourhood)"))
     alpha_min = t.number("alpha_min", d.alpha_min, _Range(0, 0.5, lo_open=True))
+    alpha_max = t.number("alpha_max", d.alpha_max, _Range(0, 0.5, lo_open=True))
+    if alpha_max < alpha_min:
+        raise t.error("alpha_max", "must not be less than alpha_min", f"a number [{_show(alpha_min)}, 0.5]",
+                      _show(t.data["alpha_max"]))
+    u_max = threshold("u_max", speed)
+    rho_th = threshold("rho_th", _Range(0, 100000, lo_open=True))
+    u_min = t.number("u_min", d.u_min, speed)
+    if u_max is not None and rho_th is not None and u_min >= u_max:
+        shown = _show(t.data["u_min"]) if "u_min" in t.data else f"{_show(u_min)} (the default)"
+        raise t.error("u_min", "must be below u_max (dust condensed from a cloud faster than u_max would "
+                      "turn straight back into cloud)", f"a number (0, {_show(t.data['u_max'])})", shown)
     settings = TransitionSettings(
-        enabled=t.boolean("enabled", bool(t.data)),
-        u_max=t.number("u_max", None, speed) if "u_max" in t.data else None,
-        u_rel=t.number("u_rel", None, speed) if "u_rel" in t.data else None,
-        rho_th=t.number("rho_th", None, _Range(0, 1e5, lo_open=True)) if "rho_th" in t.data else None,
-        u_min=t.number("u_min", d.u_min, speed),
-        beta=t.number("beta", d.beta, _Range(1.0 / neighbourhood, 1, lo_open=True)),
+        enabled=t.boolean("enabled", written),
+        u_max=u_max,
+        u_rel=threshold("u_rel", speed),
+        rho_th=rho_th,
+        u_min=u_min,
+        beta=beta,
         neighbourhood=neighbourhood,
         alpha_min=alpha_min,
-        alpha_max=t.number("alpha_max", max(d.alpha_max, alpha_min), _Range(alpha_min, 0.5)),
+        alpha_max=alpha_max,
     )
-    if settings.enabled and not any(m.kind == "granular" for m in materials.values()):
-        raise t.error("enabled", "transitions need a granular material", 'a [materials.NAME] with '
-                      'kind = "granular", or enabled = false', "only liquids")
+    if not settings.enabled:
+        return settings
+    if settings.u_max is None and settings.u_rel is None and settings.rho_th is None:
+        raise t.error(None, "enabled, but u_max, u_rel and rho_th are all absent, so no transition can happen",
+                      "at least one of u_max, u_rel, rho_th, or enabled = false", "none of them")
+    if not any(m.kind == "granular" for m in materials.values()):
+        liquids = ", ".join(f"{name} ({m.kind})" for name, m in materials.items())
+        raise t.error("enabled" if "enabled" in t.data else None, "enabled, but no material is granular",
+                      'a [materials.NAME] with kind = "granular", or enabled = false', _one_line(liquids))
     return settings
 
 
-def _read_force(t: _Table, info: SceneInfo, domain: Domain):
+def _read_force(t: _Table, info: SceneInfo, domain: Domain) -> Force:
     kind = t.choice("kind", tuple(FORCE_KINDS))
-    keys = {"wind": ("velocity", "start_frame", "end_frame", "particle_drag"),
-            "vortex": ("center", "axis", "speed", "radius", "updraft", "inflow", "start_frame", "end_frame",
-                       "particle_drag"),
-            "explosion": ("center", "frame", "strength", "radius")}[kind]
-    t.check_keys(("kind", *keys))
+    article = "an" if kind[0] in "aeiou" else "a"
+    foreign = {key: f"not a key of {article} {kind} force" for keys in _FORCE_KEYS.values() for key in keys}
+    t.check_keys(("kind", *_FORCE_KEYS[kind]), hints=foreign)
     lo, hi = np.array(domain.min), np.array(domain.max)
-    centre = tuple(float(v) for v in 0.5 * (lo + hi))
-    extent = float(min(hi - lo))
+    middle = 0.5 * (lo + hi)
+    radius = _Range(0, None, lo_open=True)
+    quarter = 0.25 * float(min(hi - lo))  # the default radius: a quarter of the shortest extent
     if kind == "explosion":
         return Explosion(
-            center=t.vec3("center", centre),
+            center=_read_centre(t, domain, tuple(float(v) for v in middle)),
             frame=t.integer("frame", 1, _Range(1, info.frames)),
             strength=t.number("strength", Explosion.strength, _Range(0, 10000)),
-            radius=t.number("radius", 0.25 * extent, _Range(0, None, lo_open=True)),
+            radius=t.number("radius", quarter, radius),
         )
     start = t.number("start_frame", 1.0, _Range(1, info.frames))
-    timing = dict(start_frame=start, end_frame=t.number("end_frame", float(info.frames), _Range(start, None)),
+    end = t.number("end_frame", float(info.frames),
+                   _Range(start, None, label=f">= start_frame ({_show(t.data.get('start_frame', 1))})"))
+    timing = dict(start_frame=start, end_frame=end,
                   particle_drag=t.number("particle_drag", Wind.particle_drag, _Range(0, 1000)))
     if kind == "wind":
         return Wind(velocity=t.vec3("velocity", Wind.velocity), **timing)
     axis = t.vec3("axis", Vortex.axis)
-    norm = math.sqrt(sum(a * a for a in axis))
-    if norm == 0.0:
-        raise t.error("axis", "must not be the zero vector", "an array of 3 numbers, not all 0", _show(list(axis)))
+    length = math.hypot(*axis)
+    if length == 0.0:
+        raise t.error("axis", "must have a non-zero length", "an array of 3 numbers, not all 0",
+                      _show(t.data["axis"]))
     return Vortex(
-        center=t.vec3("center", (centre[0], centre[1], domain.min[2])),
-        axis=tuple(a / norm for a in axis),
+        center=_read_centre(t, domain, (float(middle[0]), float(middle[1]), domain.min[2])),
+        axis=tuple(a / length for a in axis),
         speed=t.number("speed", Vortex.speed, _Range(0, 10000)),
-        radius=t.number("radius", 0.25 * extent, _Range(0, None, lo_open=True)),
+        radius=t.number("radius", quarter, radius),
         updraft=t.number("updraft", Vortex.updraft, _Range(-10000, 10000)),
         inflow=t.number("inflow", Vortex.inflow, _Range(-10000, 10000)),
         **timing,
     )
+
+
+def _read_centre(t: _Table, domain: Domain, default: Vec3) -> Vec3:
+    """A force's ``center``: a point of the domain (its walls included)."""
+    centre = t.vec3("center", default)
+    if any(c < a - _BOUNDS_TOL or c > b + _BOUNDS_TOL for c, a, b in zip(centre, domain.min, domain.max)):
+        raise t.error("center", "must lie within the domain",
+                      f"a point within the domain {_vec(domain.min)} .. {_vec(domain.max)}",
+                      _show(t.data["center"]))
+    return centre
 
 
 def _read_transform(t: _Table, default: Transform = Transform()) -> Transform:
@@ -569,6 +619,7 @@ class _Range:
     hi: float | None = None
     lo_open: bool = False
     hi_open: bool = False
+    label: str | None = None  # shown instead of the bounds (``(1/27, 1]`` rather than ``(0.037037..., 1]``)
 
     def __contains__(self, x: float) -> bool:
         above = self.lo is None or (x > self.lo if self.lo_open else x >= self.lo)
@@ -576,6 +627,8 @@ class _Range:
         return above and below
 
     def __str__(self) -> str:
+        if self.label is not None:
+            return self.label
         if self.hi is None:
             return f"{'>' if self.lo_open else '>='} {_show(self.lo)}"
         if self.lo is None:
@@ -615,8 +668,10 @@ class _Table:
             raise self.error(name, "missing required key", allowed, "nothing")
         return default
 
-    def number(self, name: str, default: Any = _REQUIRED, within: _Range | None = None) -> float:
-        allowed = f"a number {within}" if within else "a number"
+    def number(self, name: str, default: Any = _REQUIRED, within: _Range | None = None,
+               allowed: str | None = None) -> float:
+        """``allowed`` replaces the ``a number RANGE`` text of the messages."""
+        allowed = allowed or (f"a number {within}" if within else "a number")
         value = self._get(name, default, allowed)
         if not _is_number(value):
             raise self.error(name, "must be a number", allowed, _typed(value))
@@ -636,7 +691,7 @@ class _Table:
         return value
 
     def boolean(self, name: str, default: Any = _REQUIRED) -> bool:
-        value = self._get(name, default, "true or false")
+        value = self._get(name, default, "true, false")
         if not isinstance(value, bool):
             raise self.error(name, "must be true or false", "true, false", _typed(value))
         return value

@@ -10,7 +10,17 @@ from pathlib import Path
 
 import pytest
 
-from simcore.scene import Keyframe, SceneError, Transform, load_scene
+from simcore.scene import (
+    DustSettings,
+    Explosion,
+    Keyframe,
+    SceneError,
+    Transform,
+    TransitionSettings,
+    Vortex,
+    Wind,
+    load_scene,
+)
 
 REPO = Path(__file__).resolve().parents[1]
 SHIPPED = sorted((REPO / "scenes").glob("*.toml"))
@@ -319,7 +329,7 @@ def test_shipped_scenes_exist_with_expected_values():
 
 # --- one test per rule -----------------------------------------------------------------------
 
-ALLOWED_TOP = "scene, domain, solver, materials, emitters, colliders"
+ALLOWED_TOP = "scene, domain, solver, materials, emitters, colliders, dust, transitions, forces"
 
 
 @pytest.mark.parametrize("changes, key, fragments", [
@@ -347,9 +357,9 @@ def test_key_of_another_shape_kind(tmp_path, changes, key, fragments):
     assert_error(scene_with(tmp_path, changes), key, *fragments)
 
 
-@pytest.mark.parametrize("table", ["dust", "transitions", "moisture", "forces"])
+@pytest.mark.parametrize("table", ["moisture", "force", "wind"])
 def test_unknown_table(tmp_path, table):
-    value = [{"kind": "wind"}] if table == "forces" else {"amount": 1}
+    value = [{"kind": "wind"}] if table == "force" else {"amount": 1}
     assert_error(scene_with(tmp_path, {table: value}), table, "unknown top-level table", ALLOWED_TOP, f'"{table}"')
 
 
@@ -587,6 +597,10 @@ def test_documented_example_scene_loads(tmp_path):
     s = load_scene(write(tmp_path, example, "tap.toml"))
     assert s.info.name == "tap" and set(s.materials) == {"water", "sand"}
     assert s.emitters[1].continuous and s.colliders[0].animated
+    assert s.dust.enabled and s.dust.diffusion == 1e-3
+    t = s.transitions
+    assert t.enabled and (t.u_max, t.u_rel, t.rho_th, t.u_min) == TABLE_1["interaction-2"]
+    assert s.forces == (Wind(velocity=(0.5, 0.0, 0.0), start_frame=48.0, end_frame=96.0, particle_drag=1.0),)
 
 
 # --- CLI (simcore.cli; its contract is tested here, it may land later) -----------------------
@@ -700,3 +714,315 @@ def test_shipped_granular_scenes_are_valid():
     for name in ("sand_horse", "sand_pour", "silo"):
         scene = load_scene(Path(__file__).parent.parent / "scenes" / f"{name}.toml")
         assert any(m.kind == "granular" for m in scene.materials.values())
+
+
+# --- dust, transitions and forces ([dust], [transitions], [[forces]]) --------------------------
+
+SAND = {"materials.sand": {"preset": "dry_sand"}}  # transitions need a granular material
+
+# Gao et al., Table 1: u_th^max, u_p^rel, rho_th, u_th^min per scene ("-": None, the test off).
+TABLE_1 = {
+    "interaction-1": (1.0, 0.2, 0.1, 0.03),
+    "interaction-2": (2.0, 0.2, 0.02, 0.03),
+    "explosion": (4.0, 0.5, 0.05, 0.05),
+    "sandstorm": (3.5, 0.5, 0.03, 0.05),
+    "horse-1": (1.0, 0.2, 0.05, 0.05),
+    "mudslide": (2.0, 0.2, 0.1, 0.01),
+    "concrete": (2.0, 0.2, 0.08, 0.02),
+}
+# Table 2 (Fig. 12): (b) u_max = 100 and nothing else; (c), (d) every threshold.
+TABLE_2 = {
+    "b": (100.0, None, None, None),
+    "c": (4.0, 0.5, 0.03, 0.03),
+    "d": (1.0, 0.2, 0.03, 0.03),
+}
+
+
+def _thresholds(row) -> dict:
+    return {k: v for k, v in zip(("u_max", "u_rel", "rho_th", "u_min"), row) if v is not None}
+
+
+def test_no_dust_transitions_or_forces_by_default(tmp_path):
+    s = load_scene(scene_with(tmp_path, {}))
+    assert s.dust == DustSettings() and not s.dust.enabled
+    assert s.transitions == TransitionSettings() and not s.transitions.enabled
+    assert s.forces == ()
+
+
+@pytest.mark.parametrize("row", list(TABLE_1.values()) + list(TABLE_2.values()),
+                         ids=[f"table1-{k}" for k in TABLE_1] + [f"table2-{k}" for k in TABLE_2])
+def test_paper_threshold_sets(tmp_path, row):
+    s = load_scene(scene_with(tmp_path, {**SAND, "dust": {}, "transitions": _thresholds(row)}))
+    t = s.transitions
+    u_max, u_rel, rho_th, u_min = row
+    assert t.enabled and s.dust.enabled
+    assert (t.u_max, t.u_rel, t.rho_th) == (u_max, u_rel, rho_th)
+    assert t.u_min == (TransitionSettings.u_min if u_min is None else u_min)
+    assert (t.beta, t.neighbourhood, t.alpha_min, t.alpha_max) == (1.0, 27, 0.25, 0.5)  # the paper's beta = 1
+
+
+def test_table_2_b_has_only_the_absolute_test(tmp_path):
+    t = load_scene(scene_with(tmp_path, {**SAND, "transitions": {"u_max": 100}})).transitions
+    assert t.enabled and t.u_max == 100.0 and isinstance(t.u_max, float)
+    assert t.u_rel is None and t.rho_th is None
+
+
+@pytest.mark.parametrize("changes", [{}, {"transitions": {"enabled": False}},
+                                     {"transitions": {"enabled": False, "u_max": 2.0, "beta": 0.5}}],
+                         ids=["absent", "disabled", "disabled-with-values"])
+def test_table_1_horse_2_and_3_have_no_transitions(tmp_path, changes):
+    """Table 1's all-"-" rows (Fig. 9 b, c): no table, or enabled = false (even with only liquids)."""
+    t = load_scene(scene_with(tmp_path, changes)).transitions
+    assert not t.enabled
+    if "transitions" in changes and "u_max" in changes["transitions"]:
+        assert (t.u_max, t.beta) == (2.0, 0.5)
+
+
+def test_transitions_without_dust_is_allowed(tmp_path):
+    """Fig. 14 (b): grains fragment into dust particles, but no cloud forms or condenses."""
+    for dust in ({}, {"dust": {"enabled": False, "diffusion": 0.01}}):
+        changes = {**SAND, **dust, "transitions": _thresholds(TABLE_1["interaction-2"])}
+        s = load_scene(scene_with(tmp_path, changes))
+        assert s.transitions.enabled and not s.dust.enabled
+        assert (s.transitions.u_max, s.transitions.u_rel, s.transitions.rho_th) == (2.0, 0.2, 0.02)
+
+
+def test_all_transition_keys(tmp_path):
+    t = load_scene(scene_with(tmp_path, {**SAND, "transitions": {
+        "enabled": True, "u_max": 3.5, "u_rel": 0.5, "rho_th": 0.03, "u_min": 0.05, "beta": 0.2,
+        "neighbourhood": 8, "alpha_min": 0.125, "alpha_max": 0.125}})).transitions
+    assert t == TransitionSettings(True, 3.5, 0.5, 0.03, 0.05, 0.2, 8, 0.125, 0.125)
+
+
+def test_dust_keys_and_defaults(tmp_path):
+    assert load_scene(scene_with(tmp_path, {"dust": {}})).dust == DustSettings(enabled=True)
+    d = load_scene(scene_with(tmp_path, {"dust": {"enabled": True, "diffusion": 0.01, "dissipation": 0,
+                                                  "air_drag": 5, "settling_speed": 0.1}})).dust
+    assert d == DustSettings(True, 0.01, 0.0, 5.0, 0.1)
+    assert isinstance(d.air_drag, float)
+    assert load_scene(scene_with(tmp_path, {"dust": {"enabled": False}})).dust == DustSettings(enabled=False)
+
+
+def test_force_defaults(tmp_path):
+    """Domain 2 x 1 x 1 m, 10 frames: centres in the middle (a vortex on the floor), radius 1/4 m."""
+    s = load_scene(scene_with(tmp_path, {"forces": [{"kind": "wind"}, {"kind": "vortex"}, {"kind": "explosion"}]}))
+    wind, vortex, explosion = s.forces
+    assert wind == Wind(velocity=(2.0, 0.0, 0.0), start_frame=1.0, end_frame=10.0, particle_drag=1.0)
+    assert vortex == Vortex(center=(1.0, 0.5, 0.0), axis=(0.0, 0.0, 1.0), speed=3.0, radius=0.25, updraft=1.0,
+                            inflow=0.5, start_frame=1.0, end_frame=10.0, particle_drag=1.0)
+    assert explosion == Explosion(center=(1.0, 0.5, 0.5), frame=1, strength=5.0, radius=0.25)
+
+
+def test_force_keys(tmp_path):
+    s = load_scene(scene_with(tmp_path, {"forces": [
+        {"kind": "wind", "velocity": [0, -1.5, 0], "start_frame": 2.5, "end_frame": 40, "particle_drag": 0},
+        {"kind": "vortex", "center": [0.5, 0.5, 0.2], "axis": [0, 3, 4], "speed": 4, "radius": 0.3,
+         "updraft": -1, "inflow": 0, "start_frame": 3, "end_frame": 3, "particle_drag": 2.5},
+        {"kind": "explosion", "center": [2, 1, 1], "frame": 10, "strength": 8, "radius": 0.5},
+    ]}))
+    wind, vortex, explosion = s.forces
+    assert wind == Wind((0.0, -1.5, 0.0), 2.5, 40.0, 0.0)
+    assert vortex.axis == pytest.approx((0.0, 0.6, 0.8)) and math.hypot(*vortex.axis) == pytest.approx(1.0)
+    assert (vortex.center, vortex.speed, vortex.radius, vortex.updraft, vortex.inflow) == (
+        (0.5, 0.5, 0.2), 4.0, 0.3, -1.0, 0.0)
+    assert (vortex.start_frame, vortex.end_frame, vortex.particle_drag) == (3.0, 3.0, 2.5)
+    assert explosion == Explosion((2.0, 1.0, 1.0), 10, 8.0, 0.5)  # a centre on the domain's corner is inside
+
+
+@pytest.mark.parametrize("axis", [[1e-200, 0, 0], [1e200, 1e200, 0]])
+def test_vortex_axis_of_extreme_length_is_normalised(tmp_path, axis):
+    (vortex,) = load_scene(scene_with(tmp_path, {"forces": [{"kind": "vortex", "axis": axis}]})).forces
+    assert math.hypot(*vortex.axis) == pytest.approx(1.0)
+
+
+_DUST_KEYS = "enabled, diffusion, dissipation, air_drag, settling_speed"
+_TRANSITION_KEYS = "enabled, u_max, u_rel, rho_th, u_min, beta, neighbourhood, alpha_min, alpha_max"
+_WIND_KEYS = "kind, velocity, start_frame, end_frame, particle_drag"
+_VORTEX_KEYS = "kind, center, axis, speed, radius, updraft, inflow, start_frame, end_frame, particle_drag"
+_EXPLOSION_KEYS = "kind, center, frame, strength, radius"
+
+
+def _t(**keys) -> dict:
+    """A valid [transitions] table (Table 1, Interaction 2) with ``keys`` changed."""
+    return {**SAND, "transitions": {**_thresholds(TABLE_1["interaction-2"]), **keys}}
+
+
+def _f(kind: str, **keys) -> dict:
+    return {"forces": [{"kind": kind, **keys}]}
+
+
+BAD_DUST_TRANSITIONS_FORCES = [
+    # [dust]
+    ({"dust": 3}, "dust", ["must be a table", "3 (integer)"]),
+    ({"dust": {"amount": 1}}, "dust.amount", ["unknown key", _DUST_KEYS, '"amount"']),
+    ({"dust": {"enabled": 1}}, "dust.enabled", ["must be true or false", "true, false", "1 (integer)"]),
+    ({"dust": {"enabled": "yes"}}, "dust.enabled", ["must be true or false", '"yes" (string)']),
+    ({"dust": {"diffusion": "0.1"}}, "dust.diffusion", ["must be a number", '"0.1" (string)', "[0, 10]"]),
+    ({"dust": {"diffusion": True}}, "dust.diffusion", ["must be a number", "true (boolean)"]),
+    ({"dust": {"diffusion": math.nan}}, "dust.diffusion", ["must be finite", "nan"]),
+    ({"dust": {"air_drag": math.inf}}, "dust.air_drag", ["must be finite", "inf"]),
+    ({"dust": {"diffusion": -0.1}}, "dust.diffusion", ["out of range", "[0, 10]", "got: -0.1"]),
+    ({"dust": {"diffusion": 11}}, "dust.diffusion", ["out of range", "[0, 10]", "got: 11"]),
+    ({"dust": {"dissipation": -1}}, "dust.dissipation", ["out of range", "[0, 1000]"]),
+    ({"dust": {"air_drag": -1}}, "dust.air_drag", ["out of range", "[0, 1000]"]),
+    ({"dust": {"settling_speed": 101}}, "dust.settling_speed", ["out of range", "[0, 100]"]),
+    ({"dust": {"settling_speed": -0.01}}, "dust.settling_speed", ["out of range", "[0, 100]"]),
+    # [transitions]: types, NaN/inf, ranges
+    ({"transitions": [1]}, "transitions", ["must be a table", "[1] (array)"]),
+    (_t(u_maximum=2), "transitions.u_maximum", ["unknown key", _TRANSITION_KEYS, '"u_maximum"']),
+    (_t(enabled="true"), "transitions.enabled", ["must be true or false", '"true" (string)']),
+    (_t(u_max="2.0"), "transitions.u_max", ["must be a number", '"2.0" (string)', "(0, 10000]",
+                                            "or no u_max key (that test off)"]),
+    (_t(u_rel="-"), "transitions.u_rel", ["must be a number", '"-" (string)', "or no u_rel key"]),
+    (_t(rho_th=False), "transitions.rho_th", ["must be a number", "false (boolean)"]),
+    (_t(u_max=math.nan), "transitions.u_max", ["must be finite", "nan"]),
+    (_t(u_rel=math.inf), "transitions.u_rel", ["must be finite", "inf"]),
+    (_t(rho_th=-math.inf), "transitions.rho_th", ["must be finite", "-inf"]),
+    (_t(u_max=0), "transitions.u_max", ["out of range", "(0, 10000]", "got: 0"]),
+    (_t(u_max=10001), "transitions.u_max", ["out of range", "(0, 10000]", "got: 10001"]),
+    (_t(u_rel=-0.2), "transitions.u_rel", ["out of range", "(0, 10000]", "got: -0.2"]),
+    (_t(rho_th=0), "transitions.rho_th", ["out of range", "(0, 100000]", "got: 0"]),
+    (_t(u_min=0), "transitions.u_min", ["out of range", "(0, 10000]", "got: 0"]),
+    (_t(u_min=math.nan), "transitions.u_min", ["must be finite", "nan"]),
+    (_t(beta=1 / 27), "transitions.beta", ["out of range", "(1/27, 1]", "N = neighbourhood"]),
+    (_t(beta=0.02), "transitions.beta", ["out of range", "(1/27, 1]", "got: 0.02"]),
+    (_t(beta=0.125, neighbourhood=8), "transitions.beta", ["out of range", "(1/8, 1]", "got: 0.125"]),
+    (_t(beta=1.5), "transitions.beta", ["out of range", "(1/27, 1]", "got: 1.5"]),
+    (_t(beta=math.nan), "transitions.beta", ["must be finite", "nan"]),
+    (_t(neighbourhood=9), "transitions.neighbourhood", ["must be 8 or 27", "allowed: 8, 27", "got: 9"]),
+    (_t(neighbourhood=0), "transitions.neighbourhood", ["must be 8 or 27", "got: 0"]),
+    (_t(neighbourhood=27.0), "transitions.neighbourhood", ["must be an integer", "8 or 27", "27.0 (float)"]),
+    (_t(neighbourhood=True), "transitions.neighbourhood", ["must be an integer", "true (boolean)"]),
+    (_t(alpha_min=0), "transitions.alpha_min", ["out of range", "(0, 0.5]", "got: 0"]),
+    (_t(alpha_min=0.6), "transitions.alpha_min", ["out of range", "(0, 0.5]", "got: 0.6"]),
+    (_t(alpha_max=0.75), "transitions.alpha_max", ["out of range", "(0, 0.5]", "got: 0.75"]),
+    (_t(alpha_max="half"), "transitions.alpha_max", ["must be a number", '"half" (string)']),
+    (_t(alpha_min=0.4, alpha_max=0.3), "transitions.alpha_max",
+     ["must not be less than alpha_min", "[0.4, 0.5]", "got: 0.3"]),
+    (_t(alpha_max=0.2), "transitions.alpha_max", ["must not be less than alpha_min", "[0.25, 0.5]", "got: 0.2"]),
+    # [transitions]: rules between keys and tables
+    (_t(u_min=2.0), "transitions.u_min", ["must be below u_max", "(0, 2.0)", "got: 2.0"]),
+    (_t(u_min=3), "transitions.u_min", ["must be below u_max", "got: 3"]),
+    ({**SAND, "transitions": {"u_max": 0.04, "rho_th": 0.02}}, "transitions.u_min",
+     ["must be below u_max", "(0, 0.04)", "got: 0.05 (the default)"]),
+    ({**SAND, "transitions": {}}, "transitions",
+     ["u_max, u_rel and rho_th are all absent", "at least one of u_max, u_rel, rho_th, or enabled = false"]),
+    ({**SAND, "transitions": {"enabled": True, "beta": 0.5}}, "transitions", ["all absent"]),
+    ({"transitions": {"u_max": 2.0}}, "transitions",
+     ["enabled, but no material is granular", 'kind = "granular", or enabled = false', "got: water (liquid)"]),
+    ({"transitions": {"enabled": True, "u_max": 2.0}}, "transitions.enabled",
+     ["enabled, but no material is granular", "got: water (liquid)"]),
+    # [[forces]]
+    ({"forces": {"kind": "wind"}}, "forces", ["must be an array of tables", "[[forces]] tables"]),
+    ({"forces": [{"velocity": [1, 0, 0]}]}, "forces[0].kind",
+     ["missing required key", '"wind", "vortex", "explosion"', "got: nothing"]),
+    (_f("tornado"), "forces[0].kind", ["unknown value", '"wind", "vortex", "explosion"', '"tornado" (string)']),
+    (_f("wind", strength=5), "forces[0].strength", ["not a key of a wind force", _WIND_KEYS, '"strength"']),
+    (_f("wind", center=[1, 0.5, 0.5]), "forces[0].center", ["not a key of a wind force", '"center"']),
+    (_f("wind", frame=3), "forces[0].frame", ["not a key of a wind force", _WIND_KEYS]),
+    (_f("vortex", strength=5), "forces[0].strength", ["not a key of a vortex force", _VORTEX_KEYS]),
+    (_f("vortex", velocity=[1, 0, 0]), "forces[0].velocity", ["not a key of a vortex force"]),
+    (_f("explosion", velocity=[1, 0, 0]), "forces[0].velocity",
+     ["not a key of an explosion force", _EXPLOSION_KEYS]),
+    (_f("explosion", start_frame=2), "forces[0].start_frame", ["not a key of an explosion force"]),
+    (_f("explosion", particle_drag=1), "forces[0].particle_drag", ["not a key of an explosion force"]),
+    (_f("wind", gust=1), "forces[0].gust", ["unknown key", _WIND_KEYS, '"gust"']),
+    (_f("wind", velocity=2), "forces[0].velocity", ["must be an array of 3 numbers", "2 (integer)"]),
+    (_f("wind", velocity=[1, math.inf, 0]), "forces[0].velocity", ["must be finite", "inf"]),
+    (_f("wind", velocity=[1, math.nan, 0]), "forces[0].velocity", ["must be finite", "nan"]),
+    (_f("wind", start_frame=0), "forces[0].start_frame", ["out of range", "[1, 10]", "got: 0"]),
+    (_f("wind", start_frame=10.5), "forces[0].start_frame", ["out of range", "[1, 10]", "got: 10.5"]),
+    (_f("wind", start_frame="1"), "forces[0].start_frame", ["must be a number", '"1" (string)']),
+    (_f("wind", start_frame=5, end_frame=3), "forces[0].end_frame",
+     ["out of range", ">= start_frame (5)", "got: 3"]),
+    (_f("vortex", start_frame=2.5, end_frame=2), "forces[0].end_frame",
+     ["out of range", ">= start_frame (2.5)", "got: 2"]),
+    (_f("wind", end_frame=0.5), "forces[0].end_frame", ["out of range", ">= start_frame (1)", "got: 0.5"]),
+    (_f("wind", end_frame=math.inf), "forces[0].end_frame", ["must be finite", "inf"]),
+    (_f("wind", particle_drag=-1), "forces[0].particle_drag", ["out of range", "[0, 1000]", "got: -1"]),
+    (_f("vortex", particle_drag=1001), "forces[0].particle_drag", ["out of range", "[0, 1000]"]),
+    (_f("vortex", axis=[0, 0, 0]), "forces[0].axis", ["must have a non-zero length", "not all 0", "[0, 0, 0]"]),
+    (_f("vortex", axis=[0.0, -0.0, 0.0]), "forces[0].axis", ["non-zero length"]),
+    (_f("vortex", axis=[0, 1]), "forces[0].axis", ["must be an array of 3 numbers", "[0, 1] (array)"]),
+    (_f("vortex", center=[1, 0.5, -0.1]), "forces[0].center",
+     ["must lie within the domain", "within the domain [0, 0, 0] .. [2, 1, 1]", "got: [1, 0.5, -0.1]"]),
+    (_f("vortex", center=[2.5, 0.5, 0]), "forces[0].center", ["must lie within the domain", "[2.5, 0.5, 0]"]),
+    (_f("explosion", center=[1, 1.01, 0.5]), "forces[0].center", ["must lie within the domain"]),
+    (_f("explosion", center=[1, 0.5, math.nan]), "forces[0].center", ["must be finite"]),
+    (_f("vortex", radius=0), "forces[0].radius", ["out of range", "> 0", "got: 0"]),
+    (_f("explosion", radius=-0.5), "forces[0].radius", ["out of range", "> 0", "got: -0.5"]),
+    (_f("vortex", speed=-1), "forces[0].speed", ["out of range", "[0, 10000]"]),
+    (_f("vortex", speed=math.nan), "forces[0].speed", ["must be finite", "nan"]),
+    (_f("vortex", updraft=20000), "forces[0].updraft", ["out of range", "[-10000, 10000]"]),
+    (_f("vortex", inflow="in"), "forces[0].inflow", ["must be a number", '"in" (string)']),
+    (_f("explosion", frame=11), "forces[0].frame", ["out of range", "an integer [1, 10]", "got: 11"]),
+    (_f("explosion", frame=0), "forces[0].frame", ["out of range", "[1, 10]", "got: 0"]),
+    (_f("explosion", frame=2.5), "forces[0].frame", ["must be an integer", "2.5 (float)"]),
+    (_f("explosion", strength=-1), "forces[0].strength", ["out of range", "[0, 10000]", "got: -1"]),
+    (_f("explosion", strength=math.inf), "forces[0].strength", ["must be finite", "inf"]),
+    ({"forces": [{"kind": "wind"}, {"kind": "explosion", "frame": 20}]}, "forces[1].frame",
+     ["out of range", "[1, 10]", "got: 20"]),
+]
+
+
+@pytest.mark.parametrize("changes, key, fragments", BAD_DUST_TRANSITIONS_FORCES,
+                         ids=[k for _, k, _ in BAD_DUST_TRANSITIONS_FORCES])
+def test_bad_dust_transitions_and_forces(tmp_path, changes, key, fragments):
+    assert_error(scene_with(tmp_path, changes), key, *fragments)
+
+
+@pytest.mark.parametrize("changes, key", [
+    ({"dust": {"diffusion": -1}}, "dust.diffusion"),
+    (_t(alpha_min=0.4, alpha_max=0.3), "transitions.alpha_max"),
+    ({"transitions": {"u_max": 2.0}}, "transitions"),
+    (_f("wind", strength=5), "forces[0].strength"),
+    (_f("explosion", frame=11), "forces[0].frame"),
+    (_f("vortex", center=[1, 0.5, -0.1]), "forces[0].center"),
+])
+def test_cli_validate_bad_dust_transitions_and_forces(cli_main, capsys, tmp_path, changes, key):
+    path = scene_with(tmp_path, changes)
+    expected = _expected_error(path)
+    assert expected.startswith(f"error: {path}: {key}: ")
+    rc = cli_main(["validate", str(path)])
+    out, err = capsys.readouterr()
+    assert rc == 2
+    assert err.strip() == expected
+    assert "Traceback" not in out + err
+
+
+def test_cli_validate_scene_with_dust_transitions_and_forces(cli_main, capsys, tmp_path):
+    path = scene_with(tmp_path, {**_t(), "dust": {}, "forces": [{"kind": "wind"}, {"kind": "vortex"},
+                                                             {"kind": "explosion", "frame": 5}]})
+    rc = cli_main(["validate", str(path)])
+    out, err = capsys.readouterr()
+    assert rc == 0 and out.strip() and "error" not in err
+
+
+def _doc_blocks(heading: str) -> list[str]:
+    """The ```toml blocks of the docs/scene-format.md section that starts with ``heading``."""
+    text = (REPO / "docs" / "scene-format.md").read_text()
+    section = text.split(f"\n{heading}\n", 1)[1].split("\n## ", 1)[0]
+    return [b.split("```", 1)[0] for b in section.split("```toml\n")[1:]]
+
+
+def test_documented_paper_threshold_examples(tmp_path):
+    """The worked examples in the [transitions] section are Table 1 (Interaction 2) and Table 2."""
+    blocks = _doc_blocks("## `[transitions]` (optional)")
+    assert len(blocks) == 4
+    head = to_toml({k: v for k, v in base().items() if k != "colliders"})
+    head += '\n[materials.sand]\npreset = "dry_sand"\n'
+    got = []
+    for i, block in enumerate(blocks):
+        t = load_scene(write(tmp_path, head + "\n" + block, f"doc{i}.toml")).transitions
+        assert t.enabled
+        got.append((t.u_max, t.u_rel, t.rho_th, t.u_min if t.rho_th is not None else None))
+    assert got == [TABLE_1["interaction-2"], *TABLE_2.values()]
+
+
+def test_documented_force_examples(tmp_path):
+    blocks = _doc_blocks("## `[[forces]]` (optional)")
+    assert blocks
+    head = to_toml({k: v for k, v in base().items() if k != "colliders"})
+    for i, block in enumerate(blocks):
+        head_i = head.replace("frames = 10", "frames = 96")
+        assert load_scene(write(tmp_path, head_i + "\n" + block, f"doc{i}.toml")).forces
