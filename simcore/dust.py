@@ -8,8 +8,10 @@ velocity ``u`` of the dust-laden air (MAC faces, like the particles' grid). Each
    ambient wind ``w(x)`` at the ``air_drag`` rate, ``u += (1 - exp(-k dt)) (w - u)``, and is
    projected to be divergence free with granular/liquid cells and colliders as obstacles
    moving with their own velocity (to a relative residual of AIR_TOLERANCE: the air only
-   carries the dust, and a visual cloud needs no more). The top layer of cells is open (pressure zero): the sky,
-   where air may enter or leave the box; every other wall is closed.
+   carries the dust, and a visual cloud needs no more). The outer layer of cells is
+   open air (pressure zero) on the sides and at the top, so a wind blows through the box and
+   a vortex can draw air in and lift it; the floor, the colliders and the material are
+   closed. The dust itself never crosses a wall.
 2. Eq. 14, the dust: ``rho`` is transported by ``u`` plus the settling velocity (along
    gravity, between air cells only) with a finite-volume MUSCL scheme (minmod slopes, the
    upwind face value ``rho_L + (1 - c)/2 minmod``). Every face flux leaves one cell and
@@ -225,12 +227,14 @@ def _relax_to_wind(cloud: ti.template(), forces: ti.template(), blend: ti.f32):
 
 @ti.kernel
 def _air_labels(grid: ti.template(), label: ti.template(), open_cells: ti.template()):
-    """The air solve's labels (obstacles: solids and cells holding particles; the top layer
-    of air is the open sky), and the cells the dust may diffuse through (all non-solid)."""
+    """The air solve's labels (obstacles: solids and cells holding particles; the outer layer
+    of air cells on the sides and the top is open, pressure zero), and the cells the dust may
+    diffuse through (all non-solid)."""
     n = label.shape
     for I in ti.grouped(label):
         lab = grid.label[I]
-        label[I] = SOLID if lab != AIR else (AIR if I[2] == n[2] - 1 else FLUID)
+        outer = I[0] == 0 or I[0] == n[0] - 1 or I[1] == 0 or I[1] == n[1] - 1 or I[2] == n[2] - 1
+        label[I] = SOLID if lab != AIR else (AIR if outer else FLUID)
         open_cells[I] = FLUID if lab != SOLID else SOLID
 
 

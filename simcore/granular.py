@@ -53,7 +53,7 @@ import taichi as ti
 from .advection import midpoint_step
 from .binning import cell_of, flat, unflat
 from .boundary import copy_faces
-from .state import AIR, FLUID, GRANULAR, NEIGHBOURS, SOLID, Box, MacGrid, Particles, face_offset
+from .state import AIR, FLUID, LIQUID, NEIGHBOURS, SOLID, Box, MacGrid, Particles, face_offset
 from .transfer import in_bounds
 
 REPOSE_CALIBRATION = 0.82  # see friction_coefficient
@@ -228,7 +228,8 @@ class GranularSolver:
 def _mark_cells(particles: ti.template(), grid: ti.template(), friction_of: ti.template(),
                 cohesion_of: ti.template(), friction: ti.template(), cohesion: ti.template(),
                 mass: ti.template(), box: Box):
-    """A FLUID cell is granular when granular particles carry at least half its mass."""
+    """A FLUID cell is granular when granular particles (grains and dust particles, phases
+    GRANULAR and DUST) carry at least half its mass."""
     for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
         for k in range(box[2], box[5]):
             I = ti.Vector([i, j, k])
@@ -239,7 +240,7 @@ def _mark_cells(particles: ti.template(), grid: ti.template(), friction_of: ti.t
                     p = particles.sorted[q]
                     m = particles.mass[p]
                     m_all += m
-                    if particles.phase[p] == GRANULAR:
+                    if particles.phase[p] != LIQUID:  # grains and dust particles
                         mat = ti.cast(particles.material[p], ti.i32)
                         m_gran += m
                         m_fric += m * friction_of[mat]

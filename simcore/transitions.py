@@ -7,12 +7,14 @@ each a module function on the particles and the cloud:
   an air cell (boundary.mark_exposed).
 * Eq. 16, the relative velocity to the neighbours within h = dx / sqrt(2), weighted by
   m_i W(d, h) with W = max(0, 1 - d^2 / h^2) (the particle itself left out).
-* To the cloud (lines 7-8, Algorithm 1 as written): when ``|u_rel| > u_rel`` and it is
-  exposed, or ``|u| > u_max``. The particle is removed and its mass splatted into the cloud
-  with its momentum (dust.DustCloud.deposit).
-* Fragmentation (lines 9-10, Eq. 15): a granular particle with ``|u_rel| > u_rel`` and no air
-  neighbour breaks into ``n = round(1 / alpha)`` dust particles of mass ``m / n``: alpha falls
-  linearly from ``alpha_max`` at the threshold to ``alpha_min`` at twice it, the children keep
+* A particle is *fast* when ``|u_rel| > u_rel`` or ``|u| > u_max``.
+* To the cloud (lines 7-8): a fast particle that is exposed. The particle is removed and its
+  mass splatted into the cloud with its momentum (dust.DustCloud.deposit). This follows
+  §5.2's summary ("close to the surface" and either speed test) rather than line 7's
+  grouping, which would turn fast grains deep inside a body into cloud with no air to hold it.
+* Fragmentation (lines 9-10, Eq. 15): a fast granular particle with no air neighbour breaks
+  into ``n = round(1 / alpha)`` dust particles of mass ``m / n``: alpha falls linearly from
+  ``alpha_max`` at the threshold to ``alpha_min`` at twice it, the children keep
   the parent's velocity, shrink to ``r n^(-1/3)`` (the same volume) and are scattered inside
   its radius. Dust particles never fragment again. With the cloud off (``[dust]`` disabled)
   the grains that would become cloud fragment instead: the paper's Fig. 14(b).
@@ -118,14 +120,11 @@ def _decide(particles: ti.template(), grid: ti.template(), v_lo: ti.template(), 
                     excess = relative_velocity(particles, grid, p, h2).norm() / u_rel
             rel_fast = excess > 1.0
             exposed = grid.exposed[c] == 1
-            to_cloud = fast or (rel_fast and exposed)
-            if ti.static(cloud_on):
-                if to_cloud:
+            if rel_fast or fast:
+                if ti.static(cloud_on) and exposed:
                     fate = REMOVE
-                elif rel_fast and phase == GRANULAR:
-                    fate = pieces(excess, alpha_min, alpha_max)
-            elif (to_cloud or rel_fast) and phase == GRANULAR:
-                fate = pieces(ti.max(excess, speed / u_max if fast else 0.0), alpha_min, alpha_max)
+                elif phase == GRANULAR:
+                    fate = pieces(ti.max(excess, speed / u_max if fast else 0.0), alpha_min, alpha_max)
         particles.flag[p] = fate
         if fate > 0:
             added += fate - 1
