@@ -1,8 +1,10 @@
-"""``simcore bench``: time the solver on a falling block of water or of sand.
+"""``simcore bench``: time the solver on a falling block of water or of sand, or on the
+paper's dust scenes (a sandstorm, an explosion).
 
 Prints ms per substep split by phase (advect + emit, P2G, projection, the granular yield
-step, G2P), the PLY write time per frame (I/O), substeps per 1/24 s frame and seconds per
-frame, with the backend. The first frame (kernel compilation) is excluded from the figures.
+step, G2P, the wind's drag, the transitions, the dust cloud), the PLY write time per frame
+(I/O), substeps per 1/24 s frame and seconds per frame, with the backend. The first frame
+(kernel compilation) is excluded from the figures.
 """
 
 import argparse
@@ -49,6 +51,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--cfl", type=float, default=2.0)
     parser.add_argument("--material", default="liquid", choices=tuple(MATERIALS),
                         help="the block: water, or dry sand (the granular phase)")
+    parser.add_argument("--case", default="block", choices=("block", "sandstorm", "explosion"),
+                        help="block: a falling block of --material; sandstorm: a sand bed under a spiral "
+                             "wind (Fig. 8, Table 1's thresholds); explosion: a ball of powder blown apart "
+                             "(Fig. 7)")
 
 
 def _positive(text: str) -> int:
@@ -75,6 +81,72 @@ def bench_scene_text(particles: int, resolution: int, frames: int, transfer: str
                               hi_z=0.05 + side)
 
 
+# The dust cases: Table 1's thresholds for Fig. 8 and Fig. 7; the event starts after the
+# warm-up frame, so the timed frames hold the cloud.
+DUST_CASES = {
+    "sandstorm": """
+[materials.block]
+preset = "dry_sand"
+[[emitters]]
+material = "block"
+shape = "box"
+min = [0.0, 0.0, 0.0]
+max = [1.0, 1.0, {height}]
+[dust]
+diffusion = 0.0005
+[transitions]
+u_max = 3.5
+u_rel = 0.5
+rho_th = 0.03
+u_min = 0.05
+[[forces]]
+kind = "vortex"
+center = [0.5, 0.5, 0.0]
+speed = 4.0
+radius = 0.2
+updraft = 2.0
+inflow = 1.0
+particle_drag = 8.0
+start_frame = 2
+""",
+    "explosion": """
+[materials.block]
+preset = "fine_powder"
+[[emitters]]
+material = "block"
+shape = "sphere"
+center = [0.5, 0.5, {centre_z}]
+radius = {radius}
+[dust]
+diffusion = 0.0005
+[transitions]
+u_max = 4.0
+u_rel = 0.5
+rho_th = 0.05
+u_min = 0.05
+[[forces]]
+kind = "explosion"
+center = [0.5, 0.5, {centre_z}]
+frame = 2
+strength = 6.0
+radius = {blast}
+""",
+}
+
+
+def dust_scene_text(case: str, particles: int, resolution: int, frames: int, transfer: str, cfl: float) -> str:
+    """A unit cube with a sand bed (sandstorm) or a ball of powder (explosion) of about
+    ``particles`` particles at 8 per cell."""
+    volume = particles / 8 / resolution**3
+    radius = (3 * volume / (4 * 3.141592653589793)) ** (1 / 3)
+    if volume > 0.5 or radius > 0.45:
+        raise ValueError(f"{particles} particles do not fit the {case} case on a {resolution}^3 grid")
+    header = BENCH_SCENE[:BENCH_SCENE.index("[materials.block]")].format(
+        frames=frames + 2, resolution=resolution, transfer=transfer, cfl=cfl)
+    return header + DUST_CASES[case].format(height=volume, centre_z=radius + 0.02, radius=radius,
+                                            blast=1.5 * radius)
+
+
 def run(args) -> int:
     from .device import init_taichi
     from .io.ply import particles_to_bytes
@@ -82,8 +154,13 @@ def run(args) -> int:
 
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "bench.toml"
-        path.write_text(bench_scene_text(args.particles, args.resolution, args.frames, args.transfer, args.cfl,
-                                         args.material))
+        if args.case == "block":
+            text = bench_scene_text(args.particles, args.resolution, args.frames, args.transfer, args.cfl,
+                                    args.material)
+        else:
+            text = dust_scene_text(args.case, args.particles, args.resolution, args.frames, args.transfer,
+                                   args.cfl)
+        path.write_text(text)
         scene = load_scene(path)
         arch = init_taichi(args.arch)
         from .simulation import Simulation
@@ -91,7 +168,8 @@ def run(args) -> int:
         sim = Simulation(scene, profile=True)
         device = _device_name(arch)
         n = sim.state.particles.n
-        print(f"simcore bench: {n} {args.material} particles, grid {'x'.join(map(str, scene.domain.shape))}, "
+        what = args.material if args.case == "block" else f"{args.case}:"
+        print(f"simcore bench: {what} {n} particles, grid {'x'.join(map(str, scene.domain.shape))}, "
               f"{args.transfer}, arch {arch} ({device})")
         t0 = time.perf_counter()
         sim.advance_frame()
@@ -110,8 +188,8 @@ def run(args) -> int:
         wall = time.perf_counter() - t0
     phases = dict(sim.timers.seconds)
     print(f"{'phase':<12}{'ms/substep':>12}")
-    for name in ("advect", "p2g", "projection", "yield", "g2p"):
-        if name not in phases:  # the yield step runs only with a granular material
+    for name in ("advect", "p2g", "projection", "yield", "g2p", "wind", "transitions", "dust"):
+        if name not in phases:  # the yield step runs only with a granular material, etc.
             continue
         print(f"{name:<12}{1e3 * phases.get(name, 0.0) / substeps:>12.2f}")
     step_ms = 1e3 * sum(phases.values()) / substeps
@@ -124,6 +202,10 @@ def run(args) -> int:
         cells, groups = sim.granular.count_rigid(sim.state.grid, (0, 0, 0) + sim.state.grid.shape)
         granular = int(sim.state.grid.granular.to_numpy().sum())
         print(f"granular cells at the end: {granular}, rigid {cells} in {groups} groups")
+    if sim.cloud:
+        counts, masses = sim.phase_totals(sim.particle_arrays())
+        print(f"at the end: {counts['dust_particles']} dust particles, cloud {masses['cloud']:.4g} kg "
+              f"of {sum(masses.values()):.4g} kg")
     print(f"seconds per frame: {wall / args.frames:.3f}")
     return 0
 

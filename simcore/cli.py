@@ -53,7 +53,7 @@ def _parser() -> argparse.ArgumentParser:
     info.add_argument("cache")
     info.add_argument("--json", action="store_true", help="print the manifest as JSON")
 
-    bench = sub.add_parser("bench", help="time the solver on a block of water")
+    bench = sub.add_parser("bench", help="time the solver on a block of water or sand, or a dust scene")
     from .bench import add_arguments
 
     add_arguments(bench)
@@ -69,8 +69,44 @@ def _summary(scene) -> str:
         f"solver {scene.solver.transfer}, cfl {scene.solver.cfl:g}, arch {scene.solver.arch}",
         f"materials: {', '.join(_material(m) for m in scene.materials.values())}",
         f"emitters: {len(scene.emitters)}, colliders: {len(scene.colliders)}",
+        _dust(scene.dust),
+        _transitions(scene.transitions, scene.dust.enabled),
+        f"forces: {len(scene.forces)}",
+        *(f"  {_force(f)}" for f in scene.forces),
     ]
     return "\n".join(lines)
+
+
+def _dust(d) -> str:
+    if not d.enabled:
+        return "dust: off"
+    return (f"dust: on, diffusion {d.diffusion:g} m^2/s, dissipation {d.dissipation:g} 1/s, "
+            f"air drag {d.air_drag:g} 1/s, settling {d.settling_speed:g} m/s")
+
+
+def _transitions(t, cloud: bool) -> str:
+    if not t.enabled:
+        return "transitions: off"
+
+    def threshold(value, unit):
+        return "off" if value is None else f"{value:g} {unit}"
+
+    text = (f"transitions: u_max {threshold(t.u_max, 'm/s')}, u_rel {threshold(t.u_rel, 'm/s')}, "
+            f"rho_th {threshold(t.rho_th, 'kg/m^3')} (beta {t.beta:g}, N {t.neighbourhood}), "
+            f"u_min {t.u_min:g} m/s, alpha {t.alpha_min:g}-{t.alpha_max:g}")
+    return text if cloud else text + " (no dust cloud: fast grains only break into dust particles)"
+
+
+def _force(f) -> str:
+    from .scene import Explosion, Vortex
+
+    if isinstance(f, Explosion):
+        return f"explosion at {list(f.center)}, frame {f.frame}: {f.strength:g} m/s, radius {f.radius:g} m"
+    timing = f"frames {f.start_frame:g}-{f.end_frame:g}, particle drag {f.particle_drag:g} 1/s"
+    if isinstance(f, Vortex):
+        return (f"vortex at {list(f.center)} axis {[round(a, 4) for a in f.axis]}: {f.speed:g} m/s at r "
+                f"{f.radius:g} m, updraft {f.updraft:g} m/s, inflow {f.inflow:g} m/s, {timing}")
+    return f"wind {list(f.velocity)} m/s, {timing}"
 
 
 def _material(m) -> str:
@@ -107,6 +143,9 @@ def _info(cache: str, as_json: bool) -> int:
         wall = sum(r["wall_seconds"] for r in rows)
         print(f"last frame: {sum(last['counts'].values())} particles, max speed {last['max_speed']:.3g} m/s; "
               f"total wall time {wall:.1f} s")
+        masses = last["mass_kg"]
+        print("mass (kg): " + ", ".join(f"{k} {v:.6g}" for k, v in masses.items()) +
+              f"; total {sum(masses.values()):.6g}")
     return 0
 
 

@@ -32,11 +32,12 @@ import numpy as np
 import taichi as ti
 
 from .boundary import face_neighbour_labels, solid_face_velocity, trilinear
-from .state import AIR, FLUID, SOLID, MacGrid, face_offset
+from .state import AIR, FLUID, SOLID, Box, MacGrid, face_offset
 from .transfer import in_bounds
 from .wind import explosion_kick
 
 TRANSPORT_CFL = 0.5  # cells per transport sub-step
+BOX_MARGIN = 4  # cells around the dust (plus its travel) that the cloud's steps cover
 AIR_TOLERANCE = 1e-3  # relative residual of the air's projection: it only carries dust
 
 
@@ -74,7 +75,9 @@ class DustCloud:
         self.add_momentum = ti.Vector.field(3, ti.f32, shape=self.shape)
         self.centre_velocity = ti.Vector.field(3, ti.f32, shape=self.shape)  # for export
         self.acc = ti.field(ti.f64, shape=2)
-        self.max_face = ti.field(ti.f32, shape=())
+        self.max_face = ti.field(ti.f32, shape=())  # the fastest transport of the last substep
+        self.bounds = ti.Vector.field(6, ti.i32, shape=())
+        self.last_box = (0, 0, 0) + self.shape  # of the last step: all the dust lies in it
         g = np.asarray(gravity, float)
         down = g / np.linalg.norm(g) if np.linalg.norm(g) > 0 else np.zeros(3)
         self.settling = ti.math.vec3(*(settings.settling_speed * down))
@@ -120,39 +123,53 @@ class DustCloud:
         self.active = True
 
     # -- Eq. 13-14 ----------------------------------------------------------------------
+    def box(self, forces, dt: float) -> tuple[int, ...]:
+        """The cells the cloud's steps work in: those holding dust, grown by as many cells as
+        it can travel this substep (at the fastest of its last speed and the winds) plus
+        BOX_MARGIN for the stencils. Outside it the air is the ambient wind and holds no dust."""
+        _cloud_bounds(self.rho, self.bounds)
+        b = self.bounds[None]
+        speed = max(self.max_face[None], forces.max_speed)
+        pad = BOX_MARGIN + math.ceil(speed * dt / self.dx)
+        lo = [max(int(b[a]) - pad, 0) for a in range(3)]
+        hi = [min(int(b[a + 3]) + pad, self.shape[a]) for a in range(3)]
+        return tuple(lo + [max(h, l) for h, l in zip(hi, lo)])
+
     def step(self, grid: MacGrid, pressure, forces, dt: float) -> int:
-        """Lines 19-20 of Algorithm 1 over the whole grid; returns the air solve's CG iterations."""
+        """Lines 19-20 of Algorithm 1 in the cloud's box; returns the air solve's CG iterations."""
         s = self.settings
-        whole = (0, 0, 0) + self.shape
+        box = self.last_box = self.box(forces, dt)
+        _ambient(self, forces, box)
         for a in range(3):
             _copy(self.u[a], self.u_old[a])
         for a in range(3):
-            _advect_face(self, a, dt)
-        _relax_to_wind(self, forces, 1.0 - math.exp(-s.air_drag * dt))
-        _air_labels(grid, self.label, self.open_cells)
+            _advect_face(self, a, dt, box)
+        _relax_to_wind(self, forces, 1.0 - math.exp(-s.air_drag * dt), box)
+        _air_labels(grid, self.label, self.open_cells, box)
         for a in range(3):
-            _obstacle_faces(grid, self, a)
-        iterations = pressure.project(self, whole, self.s_air, AIR_TOLERANCE)
-        self._transport(grid, dt)
+            _obstacle_faces(grid, self, a, box)
+        iterations = pressure.project(self, box, self.s_air, AIR_TOLERANCE)
+        self._transport(grid, dt, box)
         if s.diffusion > 0.0:
-            pressure.diffuse(self.rho, self.open_cells, self.dx**2 / (s.diffusion * dt), whole)
+            pressure.diffuse(self.rho, self.open_cells, self.dx**2 / (s.diffusion * dt), box)
         if s.dissipation > 0.0:
-            self.discarded += float(_dissipate(self.rho, math.exp(-s.dissipation * dt), self.acc)) * self.dx**3
+            lost = _dissipate(self.rho, math.exp(-s.dissipation * dt), self.acc, box)
+            self.discarded += float(lost) * self.dx**3
         return iterations
 
-    def _transport(self, grid: MacGrid, dt: float) -> None:
+    def _transport(self, grid: MacGrid, dt: float, box) -> None:
         """Eq. 14's advection term, sub-cycled at TRANSPORT_CFL cells per sub-step."""
         self.max_face[None] = 0.0
         for a in range(3):
-            _max_transport_speed(grid, self, a)
+            _max_transport_speed(grid, self, a, box)
         cells = self.max_face[None] * dt / self.dx
         steps = max(1, math.ceil(cells / TRANSPORT_CFL))
         h = dt / steps
         for _ in range(steps):
             for a in range(3):
-                _face_flux(grid, self, a, h)
-            _outflow_limit(self)
-            _apply_flux(self)
+                _face_flux(grid, self, a, h, box)
+            _outflow_limit(self, box)
+            _apply_flux(self, box)
 
     def kick(self, center, strength: float, radius: float) -> None:
         """An explosion's radial impulse on the air."""
@@ -189,6 +206,33 @@ def _total(values: ti.template(), acc: ti.template()) -> ti.f64:
 
 
 @ti.kernel
+def _cloud_bounds(rho: ti.template(), bounds: ti.template()):
+    """The bounding box of the cells holding dust (lo xyz, hi xyz exclusive; empty: lo > hi)."""
+    n = rho.shape
+    bounds[None] = ti.Vector([n[0], n[1], n[2], 0, 0, 0])
+    for I in ti.grouped(rho):
+        if rho[I] > 0.0:
+            for a in ti.static(range(3)):
+                ti.atomic_min(bounds[None][a], I[a])
+                ti.atomic_max(bounds[None][a + 3], I[a] + 1)
+
+
+@ti.kernel
+def _ambient(cloud: ti.template(), forces: ti.template(), box: Box):
+    """Faces outside the box hold the ambient wind (they carry no dust)."""
+    for a in ti.static(range(3)):
+        e = ti.Vector.unit(3, a, ti.i32)
+        for I in ti.grouped(cloud.u[a]):
+            inside = True
+            for b in ti.static(range(3)):
+                if I[b] < box[b] or I[b] > box[b + 3] - 1 + e[b]:
+                    inside = False
+            if not inside:
+                x = cloud.origin + (I + face_offset(a)) * cloud.dx
+                cloud.u[a][I] = forces.velocity(x)[a]
+
+
+@ti.kernel
 def _copy(src: ti.template(), dst: ti.template()):
     for I in ti.grouped(src):
         dst[I] = src[I]
@@ -208,40 +252,50 @@ def air_velocity(cloud: ti.template(), x):
 
 
 @ti.kernel
-def _advect_face(cloud: ti.template(), a: ti.template(), dt: ti.f32):
+def _advect_face(cloud: ti.template(), a: ti.template(), dt: ti.f32, box: Box):
     """Semi-Lagrangian advection of u_a by the old velocity, midpoint backtrace."""
-    for I in ti.grouped(cloud.u[a]):
+    e = ti.Vector.unit(3, a, ti.i32)
+    for I in ti.grouped(ti.ndrange((box[0], box[3] + e[0]), (box[1], box[4] + e[1]), (box[2], box[5] + e[2]))):
         x = cloud.origin + (I + face_offset(a)) * cloud.dx
         mid = x - 0.5 * dt * air_velocity(cloud, x)
         cloud.u[a][I] = face_value(cloud, a, x - dt * air_velocity(cloud, mid))
 
 
 @ti.kernel
-def _relax_to_wind(cloud: ti.template(), forces: ti.template(), blend: ti.f32):
+def _relax_to_wind(cloud: ti.template(), forces: ti.template(), blend: ti.f32, box: Box):
     """Air drag: u += (1 - exp(-k dt)) (w - u), per face."""
     for a in ti.static(range(3)):
-        for I in ti.grouped(cloud.u[a]):
+        e = ti.Vector.unit(3, a, ti.i32)
+        for I in ti.grouped(ti.ndrange((box[0], box[3] + e[0]), (box[1], box[4] + e[1]), (box[2], box[5] + e[2]))):
             x = cloud.origin + (I + face_offset(a)) * cloud.dx
             cloud.u[a][I] += blend * (forces.velocity(x)[a] - cloud.u[a][I])
 
 
 @ti.kernel
-def _air_labels(grid: ti.template(), label: ti.template(), open_cells: ti.template()):
+def _air_labels(grid: ti.template(), label: ti.template(), open_cells: ti.template(), box: Box):
     """The air solve's labels (obstacles: solids and cells holding particles; the outer layer
     of air cells on the sides and the top is open, pressure zero), and the cells the dust may
-    diffuse through (all non-solid)."""
+    diffuse through (all non-solid). Outside the box the air is ambient (open) and the dust
+    walled off: it holds none."""
     n = label.shape
     for I in ti.grouped(label):
         lab = grid.label[I]
+        inside = box[0] <= I[0] < box[3] and box[1] <= I[1] < box[4] and box[2] <= I[2] < box[5]
+        edge = (I[0] == box[0] or I[0] == box[3] - 1 or I[1] == box[1] or I[1] == box[4] - 1
+                or I[2] == box[5] - 1)
         outer = I[0] == 0 or I[0] == n[0] - 1 or I[1] == 0 or I[1] == n[1] - 1 or I[2] == n[2] - 1
-        label[I] = SOLID if lab != AIR else (AIR if outer else FLUID)
-        open_cells[I] = FLUID if lab != SOLID else SOLID
+        label[I] = AIR
+        open_cells[I] = SOLID
+        if inside:
+            label[I] = SOLID if lab != AIR else (AIR if outer or edge else FLUID)
+            open_cells[I] = FLUID if lab != SOLID else SOLID
 
 
 @ti.kernel
-def _obstacle_faces(grid: ti.template(), cloud: ti.template(), a: ti.template()):
+def _obstacle_faces(grid: ti.template(), cloud: ti.template(), a: ti.template(), box: Box):
     """Faces of an obstacle carry its velocity: the solid's, or the particles' (grid.u)."""
-    for I in ti.grouped(cloud.u[a]):
+    e = ti.Vector.unit(3, a, ti.i32)
+    for I in ti.grouped(ti.ndrange((box[0], box[3] + e[0]), (box[1], box[4] + e[1]), (box[2], box[5] + e[2]))):
         lo, hi = face_neighbour_labels(grid, a, I)
         if lo == SOLID or hi == SOLID:
             cloud.u[a][I] = solid_face_velocity(grid, a, I, lo, hi)
@@ -263,8 +317,9 @@ def transport_velocity(grid: ti.template(), cloud: ti.template(), a: ti.template
 
 
 @ti.kernel
-def _max_transport_speed(grid: ti.template(), cloud: ti.template(), a: ti.template()):
-    for I in ti.grouped(cloud.u[a]):
+def _max_transport_speed(grid: ti.template(), cloud: ti.template(), a: ti.template(), box: Box):
+    e = ti.Vector.unit(3, a, ti.i32)
+    for I in ti.grouped(ti.ndrange((box[0], box[3] + e[0]), (box[1], box[4] + e[1]), (box[2], box[5] + e[2]))):
         ti.atomic_max(cloud.max_face[None], ti.abs(transport_velocity(grid, cloud, a, I)))
 
 
@@ -278,14 +333,15 @@ def rho_at(cloud: ti.template(), I):
 
 
 @ti.kernel
-def _face_flux(grid: ti.template(), cloud: ti.template(), a: ti.template(), h: ti.f32):
+def _face_flux(grid: ti.template(), cloud: ti.template(), a: ti.template(), h: ti.f32, box: Box):
     """Eq. 14's advective flux through every axis-a face over h, in kg/m^3 of the upwind cell:
-    c rho_face with c = v h / dx and the MUSCL face value rho_L + (1 - c)/2 minmod."""
+    c rho_face with c = v h / dx and the MUSCL face value rho_L + (1 - c)/2 minmod. None
+    crosses the box's faces."""
     e = ti.Vector.unit(3, a, ti.i32)
-    for I in ti.grouped(cloud.flux[a]):
+    for I in ti.grouped(ti.ndrange((box[0], box[3] + e[0]), (box[1], box[4] + e[1]), (box[2], box[5] + e[2]))):
         v = transport_velocity(grid, cloud, a, I)
         f = 0.0
-        if v != 0.0:
+        if v != 0.0 and box[a] < I[a] < box[a + 3]:
             c = ti.abs(v) * h / cloud.dx
             up, down, far = I - e, I, I - 2 * e  # upwind cell, downwind cell, the one behind
             if v < 0.0:
@@ -297,9 +353,9 @@ def _face_flux(grid: ti.template(), cloud: ti.template(), a: ti.template(), h: t
 
 
 @ti.kernel
-def _outflow_limit(cloud: ti.template()):
+def _outflow_limit(cloud: ti.template(), box: Box):
     """Per cell, the factor (<= 1) that keeps its outflow within what it holds."""
-    for I in ti.grouped(cloud.rho):
+    for I in ti.grouped(ti.ndrange((box[0], box[3]), (box[1], box[4]), (box[2], box[5]))):
         out = 0.0
         for a in ti.static(range(3)):
             e = ti.Vector.unit(3, a, ti.i32)
@@ -321,8 +377,8 @@ def limited_flux(cloud: ti.template(), a: ti.template(), I):
 
 
 @ti.kernel
-def _apply_flux(cloud: ti.template()):
-    for I in ti.grouped(cloud.rho):
+def _apply_flux(cloud: ti.template(), box: Box):
+    for I in ti.grouped(ti.ndrange((box[0], box[3]), (box[1], box[4]), (box[2], box[5]))):
         change = 0.0
         for a in ti.static(range(3)):
             e = ti.Vector.unit(3, a, ti.i32)
@@ -331,10 +387,10 @@ def _apply_flux(cloud: ti.template()):
 
 
 @ti.kernel
-def _dissipate(rho: ti.template(), factor: ti.f32, acc: ti.template()) -> ti.f64:
+def _dissipate(rho: ti.template(), factor: ti.f32, acc: ti.template(), box: Box) -> ti.f64:
     """rho *= exp(-d dt); returns the density removed (summed over cells)."""
     acc[1] = 0.0
-    for I in ti.grouped(rho):
+    for I in ti.grouped(ti.ndrange((box[0], box[3]), (box[1], box[4]), (box[2], box[5]))):
         lost = rho[I] * (1.0 - factor)
         rho[I] -= lost
         acc[1] += ti.cast(lost, ti.f64)

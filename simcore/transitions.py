@@ -35,7 +35,7 @@ import taichi as ti
 
 from .binning import bin_particles, cell_of, flat
 from .dust import DustCloud, centre_velocity
-from .state import DUST, GRANULAR, LIQUID, SOLID, copy_particle
+from .state import DUST, GRANULAR, LIQUID, SOLID, Box, copy_particle
 from .transfer import in_bounds
 
 REMOVE = -1  # a particle's flag: it becomes cloud
@@ -205,12 +205,12 @@ def _condense_pass(cloud: ti.template(), grid: ti.template(), colour: ti.types.v
 
 @ti.kernel
 def _any_condensing(cloud: ti.template(), rho_th: ti.f32, beta: ti.f32, u_min: ti.f32,
-                    reach: ti.template()) -> ti.i32:
+                    reach: ti.template(), box: Box) -> ti.i32:
     """Whether some still cell's neighbourhood holds rho_th / beta: one launch that lets
     the 27 (or 8) ordered passes be skipped when none does."""
     found = 0
     lo = 0 if ti.static(reach == 0) else -1
-    for I in ti.grouped(cloud.rho):
+    for I in ti.grouped(ti.ndrange((box[0], box[3]), (box[1], box[4]), (box[2], box[5]))):
         total = 0.0
         for off in ti.grouped(ti.ndrange((lo, 2), (lo, 2), (lo, 2))):
             J = I + off
@@ -260,10 +260,10 @@ def _spawn(particles: ti.template(), spawn_mass: ti.template(), spawn_x: ti.temp
 
 
 @ti.kernel
-def _discard(cloud: ti.template(), floor: ti.f32, u_min: ti.f32) -> ti.f64:
+def _discard(cloud: ti.template(), floor: ti.f32, u_min: ti.f32, box: Box) -> ti.f64:
     """Still cloud too thin to ever condense is dropped; returns the density removed."""
     lost = ti.f64(0.0)
-    for I in ti.grouped(cloud.rho):
+    for I in ti.grouped(ti.ndrange((box[0], box[3]), (box[1], box[4]), (box[2], box[5]))):
         r = cloud.rho[I]
         if 0.0 < r < floor:
             if centre_velocity(cloud, I).norm() < u_min:
@@ -326,7 +326,7 @@ class Transitions:
             return
         reach = 1 if s.neighbourhood == 27 else 0
         span = 3 if reach else 2
-        if not _any_condensing(cloud, s.rho_th, s.beta, s.u_min, reach):
+        if not _any_condensing(cloud, s.rho_th, s.beta, s.u_min, reach, cloud.last_box):
             span = 0  # nothing to do: skip the passes
         for colour in np.ndindex(span, span, span):
             _condense_pass(cloud, grid, ti.Vector(colour, ti.i32), reach, s.beta, s.rho_th, s.u_min,
@@ -339,7 +339,8 @@ class Transitions:
             _spawn(p, self.spawn_mass, self.spawn_x, self.spawn_v, self.grain_mass, self.grain_radius,
                    self.dust_material, p.next_id, n, self.dx, self.moved)
             p.next_id += p.n - n
-        cloud.discarded += float(_discard(cloud, DISCARD_FRACTION * s.rho_th, s.u_min)) * self.dx**3
+        lost = _discard(cloud, DISCARD_FRACTION * s.rho_th, s.u_min, cloud.last_box)
+        cloud.discarded += float(lost) * self.dx**3
         cloud.active = cloud.mass() > 0.0
 
     def state(self) -> dict:

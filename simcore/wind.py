@@ -61,6 +61,12 @@ class AirForces:
                                            np.float32))
 
     @property
+    def max_speed(self) -> float:
+        """An upper bound of |w(x)| over all times: the winds and vortices together."""
+        return (sum(float(np.linalg.norm(w.velocity)) for w in self.winds)
+                + sum(abs(v.speed) + abs(v.updraft) + abs(v.inflow) for v in self.vortices))
+
+    @property
     def any_air_motion(self) -> bool:
         return bool(self.winds or self.vortices)
 
