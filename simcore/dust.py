@@ -316,13 +316,6 @@ def transport_velocity(grid: ti.template(), cloud: ti.template(), a: ti.template
     return v
 
 
-@ti.kernel
-def _max_transport_speed(grid: ti.template(), cloud: ti.template(), a: ti.template(), box: Box):
-    e = ti.Vector.unit(3, a, ti.i32)
-    for I in ti.grouped(ti.ndrange((box[0], box[3] + e[0]), (box[1], box[4] + e[1]), (box[2], box[5] + e[2]))):
-        ti.atomic_max(cloud.max_face[None], ti.abs(transport_velocity(grid, cloud, a, I)))
-
-
 @ti.func
 def rho_at(cloud: ti.template(), I):
     """The density of cell I, 0 outside the grid."""
@@ -330,6 +323,15 @@ def rho_at(cloud: ti.template(), I):
     if in_bounds(I, cloud.shape):
         r = cloud.rho[I]
     return r
+
+
+@ti.kernel
+def _max_transport_speed(grid: ti.template(), cloud: ti.template(), a: ti.template(), box: Box):
+    """The fastest transport through a face next to dust (it sets the sub-steps)."""
+    e = ti.Vector.unit(3, a, ti.i32)
+    for I in ti.grouped(ti.ndrange((box[0], box[3] + e[0]), (box[1], box[4] + e[1]), (box[2], box[5] + e[2]))):
+        if rho_at(cloud, I) > 0.0 or rho_at(cloud, I - e) > 0.0:
+            ti.atomic_max(cloud.max_face[None], ti.abs(transport_velocity(grid, cloud, a, I)))
 
 
 @ti.kernel
