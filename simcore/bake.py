@@ -22,15 +22,16 @@ from .io.manifest import (
     CHECKPOINT_NAME,
     LAYERS,
     STATS_NAME,
-    WRITTEN_LAYERS,
     CacheError,
     layer_path,
     read_manifest,
     read_stats,
     write_manifest,
     write_stats,
+    written_layers,
 )
 from .io.ply import write_particles
+from .io.vdb import write_dust
 from .scene import Scene
 
 EXIT_OK, EXIT_BAD_INPUT, EXIT_FAILED, EXIT_INTERRUPTED = 0, 2, 3, 130
@@ -138,6 +139,7 @@ class CacheWriter:
         self.out = out
         self.rows: list[dict] = []
         self.files: list[str] = []
+        self.layers = written_layers(scene.dust.enabled)
         domain = scene.domain
         self.manifest = {
             "simcore_version": __version__,
@@ -150,7 +152,7 @@ class CacheWriter:
             "domain": {"min": list(domain.min), "max": list(domain.max), "dx": domain.dx,
                        "shape": list(domain.shape)},
             "arch": arch,
-            "layers": {name: LAYERS[name] for name in WRITTEN_LAYERS},
+            "layers": {name: LAYERS[name] for name in self.layers},
             "stats": STATS_NAME,
             "checkpoint": CHECKPOINT_NAME,
             "files": self.files,
@@ -162,7 +164,8 @@ class CacheWriter:
         self.rows = [r for r in rows if r["frame"] <= last_frame]
         self.files[:] = list(manifest.get("files", []))
         for frame in range(self.manifest["frame_start"], last_frame + 1):
-            self._record(layer_path(self.out, "particles", frame))
+            for layer in self.layers:
+                self._record(layer_path(self.out, layer, frame))
         self.manifest["last_frame"] = last_frame
         self.manifest["frames_completed"] = last_frame - self.manifest["frame_start"] + 1
         write_manifest(self.out, self.manifest)
@@ -172,10 +175,16 @@ class CacheWriter:
         if rel not in self.files:
             self.files.append(rel)
 
-    def write_frame(self, frame: int, arrays: dict, stats_row: dict, checkpoint: bytes,
+    def write_frame(self, frame: int, arrays: dict, cloud, stats_row: dict, checkpoint: bytes,
                     started: float) -> None:
+        """``cloud``: the dust cloud (its density and velocity grids are written) or None."""
         self._record(write_particles(layer_path(self.out, "particles", frame), arrays,
                                      comment=f"simcore {__version__} frame {frame}"))
+        if cloud is not None:
+            density, velocity = cloud.arrays()
+            domain = self.manifest["domain"]
+            self._record(write_dust(layer_path(self.out, "dust", frame), density, velocity, domain["min"],
+                                    domain["dx"]))
         stats_row["wall_seconds"] = round(time.perf_counter() - started, 4)
         self.rows.append(stats_row)
         self._record(write_stats(self.out, self.rows))
@@ -185,9 +194,11 @@ class CacheWriter:
         write_manifest(self.out, self.manifest)
 
 
-def stats_row(frame_stats, counts: dict, masses: dict) -> dict:
+def stats_row(frame_stats, counts: dict, masses: dict, moved: dict | None = None) -> dict:
     row = asdict(frame_stats)
     row.update(counts=counts, mass_kg=masses)
+    if moved is not None:
+        row["moved_kg"] = moved
     return row
 
 
@@ -229,8 +240,6 @@ def bake(scene: Scene, out: str | Path, frames: tuple[int, int] | None = None, a
         report = Progress(progress, first, last)
         report.emit(event="start", arch=arch_name, frame_start=first, frame_end=last)
         report.message(f"simcore {__version__}: baking {scene.info.name} frames {first}-{last} on {arch_name}")
-        if any(m.kind == "granular" for m in scene.materials.values()):
-            report.message("note: granular materials are simulated as liquid until the granular phase lands")
 
         try:
             out.mkdir(parents=True, exist_ok=True)
@@ -238,6 +247,7 @@ def bake(scene: Scene, out: str | Path, frames: tuple[int, int] | None = None, a
             raise BakeError(f"cannot create the cache folder {out}: {exc.strerror or exc}") from None
         remove_stale_temporaries(out, names=("manifest.json.", "stats.jsonl."), recursive=False)
         remove_stale_temporaries(out / "particles", names=("particles_",), recursive=False)
+        remove_stale_temporaries(out / "dust", names=("dust_",), recursive=False)
         remove_stale_temporaries(out / "checkpoint", names=("state.npz.",), recursive=False)
         try:
             sim = Simulation(scene, frame_start=first)
@@ -295,8 +305,9 @@ def _write(writer: CacheWriter, sim, frame_stats, started: float) -> None:
     arrays = sim.particle_arrays(raw)
     counts, masses = sim.phase_totals(arrays)
     try:
-        writer.write_frame(sim.frame, arrays, stats_row(frame_stats, counts, masses), sim.checkpoint_bytes(raw),
-                           started)
+        moved = sim.transitions.masses if sim.transitions else None
+        writer.write_frame(sim.frame, arrays, sim.cloud, stats_row(frame_stats, counts, masses, moved),
+                           sim.checkpoint_bytes(raw), started)
     except OSError as exc:
         raise BakeError(f"cannot write frame {sim.frame} to {writer.out}: {exc.strerror or exc} "
                         f"(frames up to {writer.manifest['last_frame']} are kept)", EXIT_FAILED) from None

@@ -611,3 +611,70 @@ def test_blow_up_exits_3_and_keeps_the_frames_written(tmp_path):
     assert len(records) > 1500 and np.allclose(records["vx"], 1e4)
     for rel in m["files"]:
         assert (out / rel).is_file(), rel
+
+
+# --- the dust layer --------------------------------------------------------------------------
+DUST_SCENE = """\
+# Powder thrown at a wall: cloud, dust particles and condensation in a few frames.
+[scene]
+name = "dusty"
+fps = 24
+frames = 6
+
+[domain]
+min = [0.0, 0.0, 0.0]
+max = [0.5, 0.5, 0.5]
+resolution = 16
+
+[materials.powder]
+preset = "fine_powder"
+
+[[emitters]]
+material = "powder"
+shape = "box"
+min = [0.15, 0.15, 0.05]
+max = [0.3, 0.3, 0.2]
+velocity = [2.0, 1.0, 1.5]
+
+[dust]
+diffusion = 0.0005
+
+[transitions]
+u_max = 1.0
+u_rel = 0.2
+rho_th = 0.03
+u_min = 0.03
+"""
+
+
+def test_dust_bake_writes_a_cloud_per_frame_and_resumes(tmp_path):
+    """With [dust] on, every frame has a VDB whose density holds the cloud mass stats.jsonl
+    reports (to 1e-5), the manifest lists the layer, and a bake killed and resumed keeps its
+    finished frames and ends with the same total mass (1e-6 of it)."""
+    from simcore.io.vdb import read_dust
+
+    scene = write_scene(tmp_path, DUST_SCENE, "dusty.toml")
+    out = tmp_path / "cache"
+    run = Bake(scene, out)
+    run.read_until("frame", 3)
+    run.proc.send_signal(signal.SIGKILL)
+    run.finish()
+    done = manifest(out)["last_frame"]
+    kept = {f: sha(out / f"dust/dust_{f:04d}.vdb") for f in range(1, done + 1)}
+    proc = bake(scene, out, "--resume")
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    m = manifest(out)
+    assert m["layers"]["dust"] == "dust/dust_{frame:04d}.vdb" and m["last_frame"] == 6
+    assert {f: sha(out / f"dust/dust_{f:04d}.vdb") for f in kept} == kept
+    rows = stats(out)
+    dx = m["domain"]["dx"]
+    for row in rows:
+        rel = f"dust/dust_{row['frame']:04d}.vdb"
+        assert rel in m["files"]
+        grids = read_dust(out / rel, tuple(m["domain"]["shape"]))
+        assert grids["density"].sum(dtype=np.float64) * dx**3 == pytest.approx(row["mass_kg"]["cloud"], rel=1e-5,
+                                                                             abs=1e-12)
+    assert total_mass(rows[-1]) == pytest.approx(total_mass(rows[0]), rel=1e-6)
+    assert rows[-1]["moved_kg"]["to_cloud"] > 0 and rows[-1]["mass_kg"]["dust_particles"] > 0
+    info = simcore("info", str(out))
+    assert "cloud" in info.stdout and info.returncode == 0

@@ -16,14 +16,19 @@ CHECKPOINT_NAME = "checkpoint/state.npz"
 FORMAT_NAME = "simcore-cache"
 FORMAT_VERSION = 1
 
-#: Per-frame file patterns, relative to the cache folder. Only ``particles`` is written
-#: today; ``dust`` (an OpenVDB density grid) and ``liquid`` are reserved.
+#: Per-frame file patterns, relative to the cache folder: ``particles`` always, ``dust`` (the
+#: cloud's OpenVDB grids) when the scene has the dust cloud on; ``liquid`` is reserved.
 LAYERS = {
     "particles": "particles/particles_{frame:04d}.ply",
     "dust": "dust/dust_{frame:04d}.vdb",
     "liquid": "liquid/liquid_{frame:04d}.ply",
 }
-WRITTEN_LAYERS = ("particles",)
+
+
+def written_layers(dust: bool) -> tuple[str, ...]:
+    """The layers a bake writes: the particles, and the cloud when it is simulated."""
+    return ("particles", "dust") if dust else ("particles",)
+
 REQUIRED_KEYS = ("simcore_version", "scene", "fps", "frame_start", "frame_end", "frames_completed",
                  "last_frame", "domain", "arch", "layers")
 
