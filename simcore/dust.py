@@ -65,6 +65,7 @@ class DustCloud:
         self.u = [ti.field(ti.f32, shape=s) for s in face_shapes]
         self.u_old = [ti.field(ti.f32, shape=s) for s in face_shapes]
         self.flux = [ti.field(ti.f32, shape=s) for s in face_shapes]
+        self.v_dust = [ti.field(ti.f32, shape=s) for s in face_shapes]  # the dust's transport velocity
         # The air projection's labels: FLUID = air (an unknown), SOLID = obstacle, AIR = sky.
         self.label = ti.field(ti.i8, shape=self.shape)
         self.s_air = ti.field(ti.f32, shape=self.shape)  # its pressure, the next warm start
@@ -161,7 +162,7 @@ class DustCloud:
         """Eq. 14's advection term, sub-cycled at TRANSPORT_CFL cells per sub-step."""
         self.max_face[None] = 0.0
         for a in range(3):
-            _max_transport_speed(grid, self, a, box)
+            _transport_velocity(grid, self, a, box)
         cells = self.max_face[None] * dt / self.dx
         steps = max(1, math.ceil(cells / TRANSPORT_CFL))
         h = dt / steps
@@ -207,14 +208,23 @@ def _total(values: ti.template(), acc: ti.template()) -> ti.f64:
 
 @ti.kernel
 def _cloud_bounds(rho: ti.template(), bounds: ti.template()):
-    """The bounding box of the cells holding dust (lo xyz, hi xyz exclusive; empty: lo > hi)."""
+    """The bounding box of the cells holding dust (lo xyz, hi xyz exclusive; empty: lo > hi),
+    one column at a time (a few atomics per column, not per cell)."""
     n = rho.shape
     bounds[None] = ti.Vector([n[0], n[1], n[2], 0, 0, 0])
-    for I in ti.grouped(rho):
-        if rho[I] > 0.0:
-            for a in ti.static(range(3)):
-                ti.atomic_min(bounds[None][a], I[a])
-                ti.atomic_max(bounds[None][a + 3], I[a] + 1)
+    for i, j in ti.ndrange(n[0], n[1]):
+        k_lo, k_hi = n[2], 0
+        for k in range(n[2]):
+            if rho[i, j, k] > 0.0:
+                k_lo = ti.min(k_lo, k)
+                k_hi = k + 1
+        if k_hi > 0:
+            ti.atomic_min(bounds[None][0], i)
+            ti.atomic_max(bounds[None][3], i + 1)
+            ti.atomic_min(bounds[None][1], j)
+            ti.atomic_max(bounds[None][4], j + 1)
+            ti.atomic_min(bounds[None][2], k_lo)
+            ti.atomic_max(bounds[None][5], k_hi)
 
 
 @ti.kernel
@@ -326,12 +336,14 @@ def rho_at(cloud: ti.template(), I):
 
 
 @ti.kernel
-def _max_transport_speed(grid: ti.template(), cloud: ti.template(), a: ti.template(), box: Box):
-    """The fastest transport through a face next to dust (it sets the sub-steps)."""
+def _transport_velocity(grid: ti.template(), cloud: ti.template(), a: ti.template(), box: Box):
+    """v_dust on the box's axis-a faces, and the fastest next to dust (it sets the sub-steps)."""
     e = ti.Vector.unit(3, a, ti.i32)
     for I in ti.grouped(ti.ndrange((box[0], box[3] + e[0]), (box[1], box[4] + e[1]), (box[2], box[5] + e[2]))):
+        v = transport_velocity(grid, cloud, a, I)
+        cloud.v_dust[a][I] = v
         if rho_at(cloud, I) > 0.0 or rho_at(cloud, I - e) > 0.0:
-            ti.atomic_max(cloud.max_face[None], ti.abs(transport_velocity(grid, cloud, a, I)))
+            ti.atomic_max(cloud.max_face[None], ti.abs(v))
 
 
 @ti.kernel
@@ -341,16 +353,17 @@ def _face_flux(grid: ti.template(), cloud: ti.template(), a: ti.template(), h: t
     crosses the box's faces."""
     e = ti.Vector.unit(3, a, ti.i32)
     for I in ti.grouped(ti.ndrange((box[0], box[3] + e[0]), (box[1], box[4] + e[1]), (box[2], box[5] + e[2]))):
-        v = transport_velocity(grid, cloud, a, I)
+        v = cloud.v_dust[a][I]
         f = 0.0
         if v != 0.0 and box[a] < I[a] < box[a + 3]:
-            c = ti.abs(v) * h / cloud.dx
             up, down, far = I - e, I, I - 2 * e  # upwind cell, downwind cell, the one behind
             if v < 0.0:
                 up, down, far = I, I - e, I + e
-            r_up = rho_at(cloud, up)
-            slope = minmod(r_up - rho_at(cloud, far), rho_at(cloud, down) - r_up)
-            f = ti.math.sign(v) * c * (r_up + 0.5 * (1.0 - c) * slope)
+            r_up = cloud.rho[up]  # inside the grid: the face is inside the box
+            if r_up > 0.0:  # (an empty upwind cell sends nothing: its minmod slope is 0)
+                c = ti.abs(v) * h / cloud.dx
+                slope = minmod(r_up - rho_at(cloud, far), rho_at(cloud, down) - r_up)
+                f = ti.math.sign(v) * c * (r_up + 0.5 * (1.0 - c) * slope)
         cloud.flux[a][I] = f
 
 
