@@ -6,6 +6,10 @@ space, so any transform (parenting and shear included) is exact. A collider that
 (an animation, a parent's, a constraint or a driver) is sampled at every frame of the
 bake: its mesh is written in its own frame and its pose at each frame becomes a
 ``[[colliders.keyframes]]`` entry, which the engine interpolates linearly.
+
+The domain's dust and transition settings become ``[dust]`` and ``[transitions]``. Blender's
+Wind and Vortex force fields and the Empties marked as explosions become ``[[forces]]``,
+taken where they are at the bake's start frame (docs/blender-addon.md, "Forces").
 """
 
 from __future__ import annotations
@@ -37,12 +41,21 @@ GRANULAR_KEYS = {
     "cohesion": lambda m: m.cohesion,
     "grain_radius": lambda m: m.grain_radius or None,  # 0: derived from the grid
 }
-#: Settings the add-on already stores for the engine's coming phases (moisture, dust,
-#: transitions); each moves into the tables above (or a domain key) when the engine's
-#: schema accepts it.
+#: ``[dust]``'s keys, each the domain's dust setting of the same name.
+DUST_KEYS = ("diffusion", "dissipation", "air_drag", "settling_speed")
+#: ``[transitions]``' thresholds that may be absent (their test off), each with its switch.
+OPTIONAL_THRESHOLDS = (("u_max", "use_u_max"), ("u_rel", "use_u_rel"), ("rho_th", "use_rho_th"))
+TRANSITION_KEYS = ("u_min", "beta", "alpha_min", "alpha_max")  # always written (with neighbourhood)
+#: Blender's force-field Strength as simcore's air speed: a Wind of strength S blows at
+#: S * WIND_SPEED_PER_STRENGTH m/s along its object's +Z; a Vortex of strength S turns at
+#: |S| * VORTEX_SPEED_PER_STRENGTH m/s at its core radius.
+WIND_SPEED_PER_STRENGTH = 1.0
+VORTEX_SPEED_PER_STRENGTH = 1.0
+#: Settings the add-on already stores for the engine's coming moisture phase; each moves
+#: into the tables above (or a domain key) when the engine's schema accepts it.
 NOT_YET_EXPORTED = {
-    "material": ("moisture", "u_max_th", "u_rel_th", "rho_th", "u_min_th"),  # thresholds: Table 1
-    "domain": ("use_dust", "use_transitions", "use_moisture"),
+    "material": ("moisture",),
+    "domain": ("use_moisture",),
 }
 
 
@@ -68,7 +81,8 @@ class Export:
 
 
 #: The object-level part of a scene key, where the engine's error names it.
-_KEY = re.compile(r"(?<=: )(?:(?:emitters|colliders)\[\d+\]|materials\.[A-Za-z0-9_-]+|domain)(?=[.:\[])")
+_KEY = re.compile(r"(?<=: )(?:(?:emitters|colliders|forces)\[\d+\]|materials\.[A-Za-z0-9_-]+"
+                  r"|domain|dust|transitions)(?=[.:\[])")
 
 
 def export_scene(context, domain) -> Export:
@@ -84,7 +98,8 @@ def export_scene(context, domain) -> Export:
     if not emitters:
         raise ExportError("no emitter: mark an object as a simcore Emitter (Properties > Physics)")
     folder = paths.cache_folder(domain)
-    result = Export(folder / cache.SCENE_NAME, (first, last), {"domain": domain.name})
+    result = Export(folder / cache.SCENE_NAME, (first, last),
+                    {"domain": domain.name, "dust": domain.name, "transitions": domain.name})
 
     original = (scene.frame_current, scene.frame_subframe)
     try:
@@ -110,9 +125,18 @@ def export_scene(context, domain) -> Export:
             "solver": _solver_table(settings),
             "materials": materials,
             "emitters": emitter_tables,
+            "dust": _dust_table(settings),
+            "transitions": _transitions_table(settings, has_granular_emitter(scene)),
         }
         if collider_tables:
             document["colliders"] = collider_tables
+        force_tables = []
+        for obj in scene.objects:
+            for table in _forces(obj, obj.evaluated_get(depsgraph)):
+                result.objects[f"forces[{len(force_tables)}]"] = obj.name
+                force_tables.append(table)
+        if force_tables:
+            document["forces"] = force_tables
     finally:
         scene.frame_set(original[0], subframe=original[1])
     source = bpy.path.basename(bpy.data.filepath) or "an unsaved file"
@@ -141,6 +165,34 @@ def _solver_table(settings) -> dict:
     if settings.transfer == "FLIP":
         table["flip_blend"] = settings.flip_blend
     table.update(cfl=settings.cfl, max_substeps=settings.max_substeps)
+    return table
+
+
+def _dust_table(settings) -> dict:
+    """``[dust]``: the domain's cloud settings, or ``enabled = false``."""
+    if not settings.use_dust:
+        return {"enabled": False}
+    return {"enabled": True, **{key: getattr(settings.dust, key) for key in DUST_KEYS}}
+
+
+def has_granular_emitter(scene) -> bool:
+    """Whether an emitter of ``scene`` has a granular material: transitions need one (the
+    engine refuses enabled transitions in a scene of liquids only), so without one they are
+    exported as off."""
+    return any(obj.simcore.role == "EMITTER" and obj.simcore.emitter.material.kind == "GRANULAR"
+               for obj in scene.objects)
+
+
+def _transitions_table(settings, granular: bool) -> dict:
+    """``[transitions]``: the domain's thresholds (those switched off left out), or ``enabled = false``
+    when switched off or without a granular material."""
+    if not (settings.use_transitions and granular):
+        return {"enabled": False}
+    values = settings.transitions
+    table = {"enabled": True}
+    table.update({key: getattr(values, key) for key, switch in OPTIONAL_THRESHOLDS if getattr(values, switch)})
+    table.update({key: getattr(values, key) for key in TRANSITION_KEYS})
+    table["neighbourhood"] = int(values.neighbourhood)
     return table
 
 
@@ -177,6 +229,97 @@ def _collider(obj, depsgraph, poses: list[tuple[int, object]] | None, mesh_path:
         table["keyframes"] = keys
     table["friction"] = settings.friction
     return table
+
+
+# -- forces -----------------------------------------------------------------------------------------
+def _forces(obj, evaluated) -> list[dict]:
+    """The ``[[forces]]`` tables of ``obj``: its Wind or Vortex field, and its explosion if it
+    is an Empty marked as one."""
+    settings = obj.simcore.force
+    tables = []
+    kind = field_kind(obj)
+    if kind is not None and settings.export:
+        tables.append(FIELD_FORCES[kind](obj, evaluated, obj.field.strength, settings))
+    if obj.type == "EMPTY" and settings.explosion:
+        tables.append(_explosion(obj, evaluated, settings))
+    return tables
+
+
+def _wind(obj, evaluated, strength: float, settings) -> dict:
+    """A Wind field: a uniform air velocity along the object's +Z, its strength in m/s."""
+    velocity = _z_axis(obj, evaluated) * strength * WIND_SPEED_PER_STRENGTH
+    return {"kind": "wind", "velocity": _floats(velocity), **_timing(settings)}
+
+
+def _vortex(obj, evaluated, strength: float, settings) -> dict:
+    """A Vortex field: turning about the object's +Z axis through its origin, counter-clockwise
+    seen from the tip of +Z for a positive strength (as Blender's field turns). A negative
+    strength turns the other way: the axis is flipped, and with it the updraft's sign, so the
+    updraft still points along the object's +Z."""
+    sign = 1.0 if strength >= 0 else -1.0
+    return {"kind": "vortex", "center": _location(evaluated), "axis": _floats(sign * _z_axis(obj, evaluated)),
+            "speed": abs(strength) * VORTEX_SPEED_PER_STRENGTH, "radius": settings.radius,
+            "updraft": sign * settings.updraft, "inflow": settings.inflow, **_timing(settings)}
+
+
+FIELD_FORCES = {"WIND": _wind, "VORTEX": _vortex}
+SPEED_PER_STRENGTH = {"WIND": WIND_SPEED_PER_STRENGTH, "VORTEX": VORTEX_SPEED_PER_STRENGTH}
+
+
+def field_kind(obj) -> str | None:
+    """``"WIND"`` or ``"VORTEX"`` for an object with such a force field, else None."""
+    field = getattr(obj, "field", None)
+    return field.type if field is not None and field.type in FIELD_FORCES else None
+
+
+def describe_field(obj) -> str:
+    """What the object's field exports as, for the panel: "Wind 2 m/s along +Z"."""
+    kind = field_kind(obj)
+    speed = obj.field.strength * SPEED_PER_STRENGTH[kind]
+    if kind == "WIND":
+        return f"Wind {speed:.3g} m/s along the object's +Z"
+    turn = "counter-clockwise" if speed >= 0 else "clockwise"
+    return f"Vortex {abs(speed):.3g} m/s {turn} about +Z"
+
+
+def explosion_radius(obj) -> float:
+    """An explosion Empty's reach: its display size times its largest scale."""
+    return obj.empty_display_size * max(abs(s) for s in obj.matrix_world.to_scale())
+
+
+def _explosion(obj, evaluated, settings) -> dict:
+    """An explosion Empty: at its location, as far as its (scaled) display size reaches."""
+    radius = explosion_radius(evaluated)
+    if radius <= 0.0:
+        raise ExportError(f'explosion "{obj.name}": its size is 0; give the Empty a size (its blast radius)')
+    return {"kind": "explosion", "center": _location(evaluated), "frame": settings.frame,
+            "strength": settings.strength, "radius": radius}
+
+
+def _timing(settings) -> dict:
+    """A wind's or vortex's frames (left out: the whole bake) and particle drag."""
+    table = {"particle_drag": settings.particle_drag}
+    if settings.use_frame_range:
+        table = {"start_frame": settings.start_frame, "end_frame": settings.end_frame, **table}
+    return table
+
+
+def _location(evaluated) -> list[float]:
+    return _floats(evaluated.matrix_world.translation)
+
+
+def _floats(vector) -> list[float]:
+    """A vector (numpy or mathutils) as Python floats, which the TOML writer takes."""
+    return [float(v) for v in vector]
+
+
+def _z_axis(obj, evaluated) -> np.ndarray:
+    """The object's local +Z in world space, unit length."""
+    axis = np.array(evaluated.matrix_world)[:3, 2]
+    length = float(np.linalg.norm(axis))
+    if length <= 1e-12:
+        raise ExportError(f'force field "{obj.name}": a zero scale leaves it no direction; apply the scale')
+    return axis / length
 
 
 # -- shapes -----------------------------------------------------------------------------------------

@@ -1,9 +1,10 @@
 """The simulation settings stored on Blender objects (``object.simcore``).
 
-An object plays one role: the Domain (the simulated box, its solver and cache settings),
-an Emitter (where a material appears, and that material's settings) or a Collider (a solid
-obstacle). Units and ranges follow docs/scene-format.md; the exporter (``export.py``)
-turns these settings into the scene file.
+An object plays one role: the Domain (the simulated box, its solver, dust, transition and
+cache settings), an Emitter (where a material appears, and that material's settings) or a
+Collider (a solid obstacle). Force fields (Wind, Vortex) and Empties marked as explosions
+carry their simcore settings in ``object.simcore.force``. Units and ranges follow
+docs/scene-format.md; the exporter (``export.py``) turns these settings into the scene file.
 """
 
 from __future__ import annotations
@@ -56,16 +57,6 @@ class SimcoreMaterial(bpy.types.PropertyGroup):
                                 description="Radius of the rendered grains; 0: derived from the grid")
     moisture: FloatProperty(name="Moisture", default=0.0, min=0.0, max=1.0,
                             description="Initial moisture content (0 dry); wet grains stick and turn muddy")
-    # The transition thresholds of Table 1 of Gao et al. (the paper's symbols in brackets).
-    u_max_th: FloatProperty(name="Lift-Off Speed", unit="VELOCITY", default=2.0, min=0.0,
-                            description="Granular to dust: grains faster than this may become dust (u_max^th)")
-    u_rel_th: FloatProperty(name="Relative Speed", unit="VELOCITY", default=0.2, min=0.0,
-                            description="Granular to dust: the least speed of grains relative to the air "
-                                        "(u_rel^th)")
-    rho_th: FloatProperty(name="Deposit Density", default=0.02, min=0.0, precision=3,
-                          description="Dust to granular: dust denser than this may deposit (rho^th)")
-    u_min_th: FloatProperty(name="Settle Speed", unit="VELOCITY", default=0.03, min=0.0, precision=3,
-                            description="Dust to granular: dust slower than this may deposit (u_min^th)")
 
 
 class SimcoreEmitter(bpy.types.PropertyGroup):
@@ -85,6 +76,55 @@ class SimcoreCollider(bpy.types.PropertyGroup):
     friction: FloatProperty(name="Friction", default=0.3, min=0.0, max=10.0, soft_max=2.0,
                             description="Coulomb friction coefficient of the surface (0: free slip)")
     shape: EnumProperty(name="Shape", items=SHAPES, default="MESH")
+
+
+class SimcoreDust(bpy.types.PropertyGroup):
+    """``[dust]``: the Eulerian dust cloud (paper §4.2, Eq. 14)."""
+
+    diffusion: FloatProperty(name="Diffusion", default=1e-3, min=0.0, max=10.0, soft_max=0.1, precision=4,
+                             description="Diffusion coefficient of the cloud, m²/s (lambda of Eq. 14)")
+    dissipation: FloatProperty(name="Dissipation", default=0.0, min=0.0, max=1000.0, soft_max=10.0,
+                               description="Rate at which the cloud fades, 1/s (d of Eq. 14; 0 in the paper)")
+    air_drag: FloatProperty(name="Air Drag", default=2.0, min=0.0, max=1000.0, soft_max=50.0,
+                            description="Rate, 1/s, at which the cloud's velocity relaxes toward the wind's")
+    settling_speed: FloatProperty(name="Settling Speed", unit="VELOCITY", default=0.05, min=0.0, max=100.0,
+                                  soft_max=1.0, precision=3,
+                                  description="Speed at which the cloud sinks: gravity less buoyancy, m/s")
+
+
+class SimcoreTransitions(bpy.types.PropertyGroup):
+    """``[transitions]``: grains to dust and cloud and back, global to the scene (paper §5,
+    thresholds of Table 1). A threshold whose switch is off is left out: its test is off."""
+
+    use_u_max: BoolProperty(name="Lift-Off", default=True, description="Test the lift-off speed (u_th^max)")
+    u_max: FloatProperty(name="Lift-Off Speed", unit="VELOCITY", default=2.0, min=1e-6, max=10000.0,
+                         soft_max=20.0, description="Particle to cloud: any grain or dust particle at the "
+                                                    "surface faster than this becomes cloud (u_th^max)")
+    use_u_rel: BoolProperty(name="Breakup", default=True, description="Test the relative speed (u_th^rel)")
+    u_rel: FloatProperty(name="Relative Speed", unit="VELOCITY", default=0.2, min=1e-6, max=10000.0,
+                         soft_max=5.0, description="Particle to cloud or dust particles: the speed relative "
+                                                   "to its neighbours (Eq. 16) that breaks a grain (u_th^rel)")
+    use_rho_th: BoolProperty(name="Condensation", default=True,
+                             description="Let the cloud condense into dust particles (rho_th)")
+    rho_th: FloatProperty(name="Condense Density", default=0.02, min=1e-6, max=100000.0, soft_max=1.0,
+                          precision=3, description="Cloud to dust particles: the gathered density (Eq. 17), "
+                                                   "kg/m³, above which the cloud condenses (rho_th)")
+    u_min: FloatProperty(name="Settle Speed", unit="VELOCITY", default=0.03, min=1e-6, max=10000.0, soft_max=1.0,
+                         precision=3, description="The cloud condenses only where it is slower than this "
+                                                  "(u_th^min); below the lift-off speed")
+    beta: FloatProperty(name="Beta", default=1.0, min=0.04, max=1.0, precision=3,
+                        description="Share of the gathered cloud that condenses (beta of Eq. 17-18, "
+                                    "above 1/Neighbourhood; 1 conserves mass)")
+    neighbourhood: EnumProperty(name="Neighbourhood", default="27", items=[
+        ("8", "2×2×2", "Gather the cloud over 8 cells"),
+        ("27", "3×3×3", "Gather the cloud over 27 cells (the paper's)"),
+    ], description="The cells the cloud is gathered over (N of Eq. 17)")
+    alpha_min: FloatProperty(name="Alpha Min", default=0.25, min=0.001, max=0.5, precision=3,
+                             description="Smallest mass fraction of a dust particle broken from a grain "
+                                         "(alpha of Eq. 15)")
+    alpha_max: FloatProperty(name="Alpha Max", default=0.5, min=0.001, max=0.5, precision=3,
+                             description="Largest mass fraction of a dust particle broken from a grain; "
+                                         "at least Alpha Min")
 
 
 class SimcoreDomain(bpy.types.PropertyGroup):
@@ -115,9 +155,12 @@ class SimcoreDomain(bpy.types.PropertyGroup):
                                     options={"PATH_SUPPORTS_BLEND_RELATIVE"},
                                     description="Folder of the bake ('//' is the .blend file's folder; an unsaved "
                                                 "file bakes into a temporary folder)")
-    use_dust: BoolProperty(name="Dust", default=True, description="Simulate the Eulerian dust cloud")
-    use_transitions: BoolProperty(name="Transitions", default=True,
-                                  description="Let grains become dust and dust deposit as grains")
+    use_dust: BoolProperty(name="Dust", default=False, description="Simulate the Eulerian dust cloud")
+    dust: PointerProperty(type=SimcoreDust)
+    use_transitions: BoolProperty(name="Transitions", default=False,
+                                  description="Let grains become dust and the cloud condense into dust particles "
+                                              "(needs a granular emitter)")
+    transitions: PointerProperty(type=SimcoreTransitions)
     use_moisture: BoolProperty(name="Moisture", default=False,
                                description="Let moisture spread and turn wet material muddy")
     # The last bake's outcome, as the panel shows it (saved with the file).
@@ -129,6 +172,41 @@ class SimcoreDomain(bpy.types.PropertyGroup):
     particles_object: PointerProperty(type=bpy.types.Object, name="Particles")
     dust_object: PointerProperty(type=bpy.types.Object, name="Dust")
     liquid_object: PointerProperty(type=bpy.types.Object, name="Liquid")
+
+
+def _explosion_changed(settings, _context):
+    """An explosion's Empty is drawn as a sphere: its size is the blast's radius."""
+    obj = settings.id_data
+    if settings.explosion and obj.type == "EMPTY":
+        obj.empty_display_type = "SPHERE"
+
+
+class SimcoreForce(bpy.types.PropertyGroup):
+    """The simcore side of a Wind or Vortex force field, or the explosion marker of an Empty."""
+
+    export: BoolProperty(name="Export", default=True,
+                         description="Export this force field to the simcore scene")
+    use_frame_range: BoolProperty(name="Frame Range", default=False,
+                                  description="Act only from Start to End (else during the whole bake)")
+    start_frame: IntProperty(name="Start", default=1, min=1, description="First frame the force acts")
+    end_frame: IntProperty(name="End", default=48, min=1, description="Last frame the force acts")
+    particle_drag: FloatProperty(name="Particle Drag", default=1.0, min=0.0, max=1000.0, soft_max=20.0,
+                                 description="Drag rate of the wind on surface grains, 1/s "
+                                             "(0: only the dust cloud feels it)")
+    radius: FloatProperty(name="Core Radius", subtype="DISTANCE", default=0.25, min=1e-4, soft_max=10.0,
+                          description="Vortex: the radius at which the tangential speed is largest")
+    updraft: FloatProperty(name="Updraft", unit="VELOCITY", default=1.0, min=-10000.0, max=10000.0,
+                           soft_min=-10.0, soft_max=10.0,
+                           description="Vortex: speed along the object's +Z on the axis (negative: down)")
+    inflow: FloatProperty(name="Inflow", unit="VELOCITY", default=0.5, min=-10000.0, max=10000.0,
+                          soft_min=-10.0, soft_max=10.0,
+                          description="Vortex: speed toward the axis at the core radius (negative: outward)")
+    explosion: BoolProperty(name="Explosion", default=False, update=_explosion_changed,
+                            description="This Empty is a simcore explosion: a radial kick at its location, "
+                                        "reaching as far as its size")
+    frame: IntProperty(name="Frame", default=1, min=1, description="The frame at whose start it goes off")
+    strength: FloatProperty(name="Strength", unit="VELOCITY", default=5.0, min=0.0, max=10000.0, soft_max=50.0,
+                            description="The kick at the centre, m/s, falling linearly to zero at the radius")
 
 
 def _role_changed(settings, _context):
@@ -144,9 +222,11 @@ class SimcoreObject(bpy.types.PropertyGroup):
     domain: PointerProperty(type=SimcoreDomain)
     emitter: PointerProperty(type=SimcoreEmitter)
     collider: PointerProperty(type=SimcoreCollider)
+    force: PointerProperty(type=SimcoreForce)
 
 
-CLASSES = (SimcoreMaterial, SimcoreEmitter, SimcoreCollider, SimcoreDomain, SimcoreObject)
+CLASSES = (SimcoreMaterial, SimcoreEmitter, SimcoreCollider, SimcoreDust, SimcoreTransitions, SimcoreDomain,
+           SimcoreForce, SimcoreObject)
 
 
 def register():

@@ -21,6 +21,10 @@ DRY_SAND = (0.62, 0.47, 0.28, 1.0)
 WET_SAND = (0.22, 0.15, 0.09, 1.0)
 DUST = (0.78, 0.70, 0.56, 1.0)
 WATER = (0.08, 0.28, 0.55, 1.0)
+#: The dust volume's Density: m^2/kg, the extinction per meter of 1 kg/m^3 of dust (the grid
+#: ``density`` is in kg/m^3). About that of 10 micron mineral dust: 3 Q / (2 rho_p d) with
+#: Q = 2, rho_p = 2650 kg/m^3, d = 10 micron gives 113 m^2/kg (scenes/render_preview.py's too).
+DUST_DENSITY_SCALE = 100.0
 
 
 def _new(name: str):
@@ -76,7 +80,8 @@ def liquid_surface():
 
 
 def dust_volume():
-    """A Principled Volume whose density is the grid ``density`` times the node's Density."""
+    """A Principled Volume whose density is the grid ``density`` (kg/m^3) times the node's
+    Density, DUST_DENSITY_SCALE."""
     material = _new(DUST_VOLUME)
     if material is None:
         return bpy.data.materials[DUST_VOLUME]
@@ -85,7 +90,7 @@ def dust_volume():
     volume = nodes.new("ShaderNodeVolumePrincipled")
     volume.name = volume.label = DUST_NODE
     volume.inputs["Color"].default_value = DUST
-    volume.inputs["Density"].default_value = 1.0
+    volume.inputs["Density"].default_value = DUST_DENSITY_SCALE
     volume.inputs["Density Attribute"].default_value = "density"
     links.new(volume.outputs["Volume"], nodes["Material Output"].inputs["Volume"])
     return material

@@ -1,5 +1,6 @@
-"""Panels: a simcore panel in the Physics properties (with sub-panels per role), a compact
-tab in the 3D View's sidebar, and the bake's progress in the status bar."""
+"""Panels: a simcore panel in the Physics properties (with sub-panels per role), a simcore
+Force panel there for force fields and explosion Empties, a compact tab in the 3D View's
+sidebar, and the bake's progress in the status bar."""
 
 from __future__ import annotations
 
@@ -78,13 +79,77 @@ def draw_display(layout, domain) -> None:
         col.label(text="Bake or load a cache to show it")
 
 
+def draw_dust(layout, domain) -> None:
+    settings = domain.simcore.domain
+    col = layout.column()
+    col.active = settings.use_dust
+    for name in export.DUST_KEYS:
+        col.prop(settings.dust, name)
+
+
+def draw_transitions(layout, domain, scene) -> None:
+    settings = domain.simcore.domain
+    values = settings.transitions
+    draw_presets(layout, presets.SIMCORE_MT_transition_presets, presets.SIMCORE_OT_transition_preset_add)
+    col = layout.column()
+    col.active = settings.use_transitions
+    for key, switch in export.OPTIONAL_THRESHOLDS:
+        row = col.row(align=True, heading=values.bl_rna.properties[switch].name)
+        row.prop(values, switch, text="")
+        sub = row.row(align=True)
+        sub.active = getattr(values, switch)
+        sub.prop(values, key)
+    condense = col.column()
+    condense.active = values.use_rho_th
+    condense.prop(values, "u_min")
+    condense.prop(values, "beta")
+    condense.prop(values, "neighbourhood")
+    breakup = col.column(align=True)
+    breakup.active = values.use_u_rel
+    breakup.prop(values, "alpha_min")
+    breakup.prop(values, "alpha_max", text="Max")
+    if settings.use_transitions and not export.has_granular_emitter(scene):
+        col.label(text="No granular emitter: exported as off", icon="INFO")
+
+
+def draw_presets(layout, menu, add_operator) -> None:
+    """A preset menu with its save and remove buttons."""
+    row = layout.row(align=True)
+    row.menu(menu.__name__, text=menu.bl_label)
+    row.operator(add_operator.bl_idname, text="", icon="ADD")
+    row.operator(add_operator.bl_idname, text="", icon="REMOVE").remove_active = True
+
+
+def draw_force(layout, obj) -> None:
+    """A Wind or Vortex field's simcore settings, and an Empty's explosion marker."""
+    settings = obj.simcore.force
+    col = layout.column()
+    kind = export.field_kind(obj)
+    if kind is not None:
+        col.prop(settings, "export", text=f"Export {kind.title()}")
+        sub = col.column()
+        sub.active = settings.export
+        sub.label(text=export.describe_field(obj), icon="FORCE_WIND" if kind == "WIND" else "FORCE_VORTEX")
+        sub.prop(settings, "use_frame_range")
+        if settings.use_frame_range:
+            frames = sub.column(align=True)
+            frames.prop(settings, "start_frame", text="Frame Start")
+            frames.prop(settings, "end_frame", text="End")
+        sub.prop(settings, "particle_drag")
+        if kind == "VORTEX":
+            for name in ("radius", "updraft", "inflow"):
+                sub.prop(settings, name)
+    if obj.type == "EMPTY":
+        col.prop(settings, "explosion")
+        if settings.explosion:
+            col.prop(settings, "frame")
+            col.prop(settings, "strength")
+            col.label(text=f"Radius {export.explosion_radius(obj):.3g} m: the Empty's size", icon="SPHERE")
+
+
 def draw_material(layout, obj) -> None:
     material = obj.simcore.emitter.material
-    row = layout.row(align=True)
-    row.menu(presets.SIMCORE_MT_material_presets.__name__, text=presets.SIMCORE_MT_material_presets.bl_label)
-    row.operator(presets.SIMCORE_OT_material_preset_add.bl_idname, text="", icon="ADD")
-    remove = row.operator(presets.SIMCORE_OT_material_preset_add.bl_idname, text="", icon="REMOVE")
-    remove.remove_active = True
+    draw_presets(layout, presets.SIMCORE_MT_material_presets, presets.SIMCORE_OT_material_preset_add)
     col = layout.column()
     col.prop(material, "kind")
     col.prop(material, "density")
@@ -167,18 +232,40 @@ class SIMCORE_PT_domain_bake(_RolePanel, bpy.types.Panel):
         draw_bake(self.layout, self.setup(context))
 
 
-class SIMCORE_PT_domain_phases(_RolePanel, bpy.types.Panel):
-    bl_label = "Phases"
+class _PhasePanel(_RolePanel):
+    """A domain phase, switched on and off by the checkbox in its header."""
+
     role = "DOMAIN"
     bl_options = {"DEFAULT_CLOSED"}
+    switch = ""
+
+    def draw_header(self, context):
+        self.layout.prop(context.object.simcore.domain, self.switch, text="")
+
+
+class SIMCORE_PT_domain_dust(_PhasePanel, bpy.types.Panel):
+    bl_label = "Dust"
+    switch = "use_dust"
 
     def draw(self, context):
-        settings = self.setup(context).simcore.domain
-        col = self.layout.column()
-        col.prop(settings, "use_dust")
-        col.prop(settings, "use_transitions")
-        col.prop(settings, "use_moisture")
-        col.label(text="Kept for the solver's dust, transition and moisture phases", icon="INFO")
+        draw_dust(self.layout, self.setup(context))
+
+
+class SIMCORE_PT_domain_transitions(_PhasePanel, bpy.types.Panel):
+    bl_label = "Transitions"
+    switch = "use_transitions"
+
+    def draw(self, context):
+        draw_transitions(self.layout, self.setup(context), context.scene)
+
+
+class SIMCORE_PT_domain_moisture(_PhasePanel, bpy.types.Panel):
+    bl_label = "Moisture"
+    switch = "use_moisture"
+
+    def draw(self, context):
+        self.setup(context)
+        self.layout.label(text="Stored with the file for the solver's moisture phase", icon="INFO")
 
 
 class SIMCORE_PT_domain_display(_RolePanel, bpy.types.Panel):
@@ -197,19 +284,6 @@ class SIMCORE_PT_emitter_material(_RolePanel, bpy.types.Panel):
         draw_material(self.layout, self.setup(context))
 
 
-class SIMCORE_PT_emitter_transitions(_RolePanel, bpy.types.Panel):
-    bl_label = "Transitions"
-    bl_parent_id = "SIMCORE_PT_emitter_material"
-    bl_options = {"DEFAULT_CLOSED"}
-    role = "EMITTER"
-
-    def draw(self, context):
-        material = self.setup(context).simcore.emitter.material
-        col = self.layout.column()
-        for name in ("u_max_th", "u_rel_th", "rho_th", "u_min_th"):
-            col.prop(material, name)
-
-
 class SIMCORE_PT_emitter(_RolePanel, bpy.types.Panel):
     bl_label = "Emission"
     role = "EMITTER"
@@ -224,6 +298,25 @@ class SIMCORE_PT_collider(_RolePanel, bpy.types.Panel):
 
     def draw(self, context):
         draw_collider(self.layout, self.setup(context))
+
+
+class SIMCORE_PT_force(bpy.types.Panel):
+    """For Wind and Vortex force fields (any object) and Empties (the explosion marker)."""
+
+    bl_label = "simcore Force"
+    bl_space_type = "PROPERTIES"
+    bl_region_type = "WINDOW"
+    bl_context = "physics"
+
+    @classmethod
+    def poll(cls, context):
+        obj = context.object
+        return obj is not None and (obj.type == "EMPTY" or export.field_kind(obj) is not None)
+
+    def draw(self, context):
+        self.layout.use_property_split = True
+        self.layout.use_property_decorate = False
+        draw_force(self.layout, context.object)
 
 
 # -- 3D View sidebar ----------------------------------------------------------------------------------
@@ -262,9 +355,9 @@ def draw_status(self, _context) -> None:
 
 
 CLASSES = (
-    SIMCORE_PT_physics, SIMCORE_PT_domain_settings, SIMCORE_PT_domain_bake, SIMCORE_PT_domain_phases,
-    SIMCORE_PT_domain_display, SIMCORE_PT_emitter_material, SIMCORE_PT_emitter_transitions, SIMCORE_PT_emitter,
-    SIMCORE_PT_collider, SIMCORE_PT_sidebar,
+    SIMCORE_PT_physics, SIMCORE_PT_domain_settings, SIMCORE_PT_domain_bake, SIMCORE_PT_domain_dust,
+    SIMCORE_PT_domain_transitions, SIMCORE_PT_domain_moisture, SIMCORE_PT_domain_display,
+    SIMCORE_PT_emitter_material, SIMCORE_PT_emitter, SIMCORE_PT_collider, SIMCORE_PT_force, SIMCORE_PT_sidebar,
 )
 
 

@@ -1,12 +1,18 @@
 """Render one cached frame of a simcore bake to a PNG with Blender (bpy) and Cycles on the CPU.
 
     python scenes/render_preview.py CACHE_DIR --frame N --output out.png \
-        [--resolution 640x360] [--samples 16] [--no-colliders] [--save-blend scene.blend]
+        [--resolution 640x360] [--samples 16] [--dust-density 100] [--no-colliders] \
+        [--save-blend scene.blend]
 
 The particles of ``particles/particles_NNNN.ply`` become spheres of their ``radius``
 attribute (Geometry Nodes point cloud), sand-coloured (granular) or water-blue (liquid),
 brightening with speed, above a floor at the domain's bottom and inside the domain's
 wireframe box, seen in a 3/4 view from -Y.
+When the manifest lists the ``dust`` layer, the frame's ``dust/dust_NNNN.vdb`` becomes a
+Volume object shaded by a tan Principled Volume reading the grid ``density`` (kg/m^3). Its
+Density input, the grid's multiplier, is ``--dust-density`` (default 100, in m^2/kg: extinction
+per meter per kg/m^3 of dust, about that of 10 micron mineral dust), so a cloud of 0.01 kg/m^3
+is roughly one optical depth per meter. A listed layer whose file is missing only warns.
 The ``[[colliders]]`` of the scene file named in the manifest are drawn as solid grey
 objects, posed at the rendered frame (a missing or unreadable scene file only warns).
 Blender-side code: reads the manifest with ``json`` and the scene with ``tomllib``, and
@@ -25,6 +31,14 @@ from pathlib import Path
 
 FORMAT_NAME = "simcore-cache"
 PARTICLE_PATTERN = "particles/particles_{frame:04d}.ply"
+DUST_COLOUR = (0.9, 0.7, 0.42, 1.0)  # tan: the scattering colour of the cloud
+#: Principled Volume "Absorption Color": absorbs 1 - sqrt(0.5) = 29 % of what the colour does not
+#: scatter, so the dust is a bright, warm scatterer (single-scattering albedo ~0.97 R, 0.89 G, 0.71 B).
+DUST_ABSORPTION = (0.5, 0.5, 0.5, 1.0)
+#: Default Principled Volume Density for the dust: the cloud's mass extinction coefficient,
+#: m^2/kg. Mineral dust of grains d = 10 micron (rho_p = 2650 kg/m^3, extinction efficiency
+#: Q = 2) has 3 Q / (2 rho_p d) = 113 m^2/kg; finer dust has more.
+DUST_DENSITY_SCALE = 100.0
 COLLIDER_GREY = (0.42, 0.42, 0.42)
 CUBE_FACES = [(0, 1, 3, 2), (4, 6, 7, 5), (0, 4, 5, 1), (2, 3, 7, 6), (0, 2, 6, 4), (1, 5, 7, 3)]
 TRANSFORM = (("location", (0.0, 0.0, 0.0)), ("rotation_euler", (0.0, 0.0, 0.0)), ("scale", (1.0, 1.0, 1.0)))
@@ -47,11 +61,16 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--output", type=Path, required=True, help="PNG file to write")
     parser.add_argument("--resolution", default="640x360", type=_resolution, help="WIDTHxHEIGHT")
     parser.add_argument("--samples", type=int, default=16, help="Cycles samples per pixel")
+    parser.add_argument("--dust-density", type=float, default=DUST_DENSITY_SCALE, metavar="SCALE",
+                        help="the dust volume's density multiplier: extinction per meter per kg/m^3 "
+                             f"(default {DUST_DENSITY_SCALE:g})")
     parser.add_argument("--no-colliders", action="store_true", help="do not draw the scene's colliders")
     parser.add_argument("--save-blend", type=Path, metavar="PATH", help="also save the set-up scene as a .blend")
     args = parser.parse_args(argv)
     if args.samples < 1:
         parser.error("--samples must be at least 1")
+    if not args.dust_density >= 0:
+        parser.error("--dust-density must be 0 or more")
     return args
 
 
@@ -87,6 +106,19 @@ def locate_frame(cache_dir: Path, frame: int | None) -> tuple[dict, int, Path]:
         raise PreviewError(f"frame {frame} is not in the cache ({path} not found; "
                            f"frames {done[0]}..{done[1]} baked)")
     return manifest, frame, path
+
+
+def locate_dust(cache_dir: Path, manifest: dict, frame: int) -> Path | None:
+    """The frame's dust VDB when the manifest lists the ``dust`` layer; None (with a warning
+    when the layer is listed but the file is missing) otherwise."""
+    pattern = manifest.get("layers", {}).get("dust")
+    if not isinstance(pattern, str):
+        return None
+    path = cache_dir / pattern.format(frame=frame)
+    if not path.is_file():
+        warn(f"the cache lists a dust layer but {path} is missing; drawing no dust")
+        return None
+    return path
 
 
 def domain_bounds(manifest: dict) -> tuple[tuple[float, ...], tuple[float, ...]]:
@@ -247,6 +279,30 @@ def points_modifier(bpy, obj, material) -> None:
     obj.modifiers.new("simcore_points", "NODES").node_group = group
 
 
+def add_dust(bpy, path: Path, density_scale: float):
+    """The dust cloud: a Volume object reading ``path``, whose grids are already in world
+    space (docs/cache-format.md), with a tan Principled Volume reading the grid ``density``."""
+    volume = bpy.data.volumes.new("dust")
+    volume.filepath = str(path)
+    if not volume.grids.load():
+        raise PreviewError(f"Blender cannot read {path}: {volume.grids.error_message}")
+    if "density" not in volume.grids:
+        raise PreviewError(f"{path} has no 'density' grid (grids: {', '.join(g.name for g in volume.grids)})")
+    mat = bpy.data.materials.new("simcore_dust")
+    nodes = mat.node_tree.nodes
+    nodes.remove(nodes["Principled BSDF"])
+    shader = nodes.new("ShaderNodeVolumePrincipled")
+    shader.inputs["Color"].default_value = DUST_COLOUR
+    shader.inputs["Density"].default_value = density_scale
+    shader.inputs["Density Attribute"].default_value = "density"
+    shader.inputs["Absorption Color"].default_value = DUST_ABSORPTION
+    mat.node_tree.links.new(shader.outputs["Volume"], nodes["Material Output"].inputs["Volume"])
+    volume.materials.append(mat)
+    obj = bpy.data.objects.new("dust", volume)
+    bpy.context.scene.collection.objects.link(obj)
+    return obj
+
+
 def plain_material(bpy, name: str, color):
     """A plain diffuse material of ``color``."""
     mat = bpy.data.materials.new(name)
@@ -397,6 +453,7 @@ def configure_render(bpy, output: Path, resolution: tuple[int, int], samples: in
     scene.cycles.samples = samples
     scene.cycles.use_adaptive_sampling = False
     scene.cycles.max_bounces = 4
+    scene.cycles.volume_bounces = 4  # multiple scattering lights thick dust (costs nothing without volumes)
     try:
         import _cycles
 
@@ -416,6 +473,7 @@ def render_preview(args: argparse.Namespace) -> Path:
     cache_dir = args.cache_dir.resolve()
     manifest, frame, ply_path = locate_frame(cache_dir, args.frame)
     low, high = domain_bounds(manifest)
+    dust_path = locate_dust(cache_dir, manifest, frame)
     output = args.output.resolve()
     output.parent.mkdir(parents=True, exist_ok=True)
 
@@ -426,6 +484,8 @@ def render_preview(args: argparse.Namespace) -> Path:
     if particles.name not in bpy.context.scene.collection.all_objects:
         bpy.context.scene.collection.objects.link(particles)
     points_modifier(bpy, particles, particle_material(bpy))
+    if dust_path is not None:
+        add_dust(bpy, dust_path, args.dust_density)
     build_stage(bpy, low, high)
     if not args.no_colliders:
         add_colliders(bpy, *read_colliders(manifest), frame)

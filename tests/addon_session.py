@@ -107,10 +107,11 @@ def build_scene(blend: str, resolution: int = 14, frames: int = 6, cache: str = 
     return {"blend": blend}
 
 
-def preset_path(name: str) -> Path:
+def preset_path(name: str, kind: str = "material") -> Path:
+    """A shipped preset file (``kind``: material or transitions)."""
     from bl_ext.user_default.simcore import presets
 
-    return presets.BUNDLED / name
+    return presets.FOLDER / kind / name
 
 
 def stage(scene) -> None:
@@ -291,30 +292,116 @@ def step_volume(args: dict) -> dict:
     node = material.node_tree.nodes["Dust"]
     return {"frames": frames, "filepath": obj.data.filepath, "material": material.name,
             "density_attribute": node.inputs["Density Attribute"].default_value,
+            "density_scale": node.inputs["Density"].default_value,
             "velocity": [obj.data.velocity_grid, obj.data.velocity_unit]}
 
 
+def step_phases(args: dict) -> dict:
+    """Switch the dust and the transitions on (Table 1's "Interaction 2" from its preset, one
+    test switched off), add a Wind and a Vortex force field and an explosion Empty (and two
+    fields that are not exported); export two set-ups the engine refuses (their errors name
+    the object), then the scene, which validates."""
+    open_blend(args["blend"])
+    domain = bpy.data.objects["Domain"]
+    bpy.context.view_layer.objects.active = domain
+    settings = domain.simcore.domain
+    settings.use_dust = settings.use_transitions = True
+    settings.dust.diffusion = 0.002
+    bpy.ops.script.execute_preset(filepath=str(preset_path("Interaction_2.py", "transitions")),
+                                  menu_idname="SIMCORE_MT_transition_presets")
+    settings.transitions.use_u_rel = False  # its key is left out: that test off
+
+    wind = effector("Breeze", "WIND", 3.0, (0.3, 0.0, 0.5), rotation=(0.0, math.radians(90.0), 0.0))
+    wind.simcore.force.use_frame_range = True
+    wind.simcore.force.start_frame, wind.simcore.force.end_frame = 2, 5
+    wind.simcore.force.particle_drag = 0.5
+    vortex = effector("Twister", "VORTEX", -2.0, (0.1, -0.1, 0.0))  # negative: turning clockwise
+    force = vortex.simcore.force
+    force.radius, force.updraft, force.inflow = 0.2, 0.8, 0.3
+    effector("Off", "WIND", 1.0, (0.0, 0.0, 0.5)).simcore.force.export = False
+    effector("Noise", "TURBULENCE", 1.0, (0.0, 0.0, 0.5))  # not a simcore force
+    bpy.ops.object.empty_add(type="PLAIN_AXES", location=(0.0, 0.0, 0.3))
+    blast = bpy.context.active_object
+    blast.name = "Blast"
+    blast.empty_display_size, blast.scale = 0.2, (1.5, 1.5, 1.5)
+    blast.simcore.force.explosion = True
+    blast.simcore.force.frame, blast.simcore.force.strength = 3, 4.0
+    from bl_ext.user_default.simcore import export, paths
+
+    def export_scene() -> str:
+        return operator_error(lambda: bpy.ops.simcore.export_scene(domain="Domain"))
+
+    result = {"scene": str(paths.cache_folder(domain) / "scene.toml")}
+    blast.location.z = 1.5
+    result["outside"] = export_scene()
+    blast.location.z = 0.3
+    settings.transitions.use_u_max = settings.transitions.use_rho_th = False
+    result["no thresholds"] = export_scene()
+    settings.transitions.use_u_max = settings.transitions.use_rho_th = True
+    result.update(error=export_scene(), message=settings.bake_message, blast_display=blast.empty_display_type,
+                  labels=[export.describe_field(wind), export.describe_field(vortex)])
+    save(args["blend"])
+    return result
+
+
+def effector(name: str, kind: str, strength: float, location, rotation=(0.0, 0.0, 0.0)):
+    """A force-field Empty, as *Add > Force Field* makes it."""
+    bpy.ops.object.effector_add(type=kind, location=location, rotation=rotation)
+    obj = bpy.context.active_object
+    obj.name = name
+    obj.field.strength = strength
+    return obj
+
+
 def step_presets(args: dict) -> dict:
-    """Apply each shipped preset to an emitter; then save, change and re-apply a user preset."""
+    """Apply each shipped material preset to an emitter and each transition preset to a
+    domain; then save, change and re-apply a user preset of each."""
     bpy.ops.wm.read_factory_settings(use_empty=True)
     enable_addon(sys.executable)
     bpy.ops.mesh.primitive_cube_add()
     emitter = bpy.context.active_object
     emitter.simcore.role = "EMITTER"
     material = emitter.simcore.emitter.material
-    names = ("kind", "density", "friction_angle", "cohesion", "moisture", "u_max_th", "u_rel_th", "rho_th",
-             "u_min_th")
-    menu = bpy.types.SIMCORE_MT_material_presets
-    applied = {}
-    for path in sorted(preset_path("").glob("*.py")):
-        bpy.ops.script.execute_preset(filepath=str(path), menu_idname=menu.__name__)
-        applied[menu.bl_label] = {name: getattr(material, name) for name in names}
+    applied = apply_presets("material", "SIMCORE_MT_material_presets", material,
+                            ("kind", "density", "friction_angle", "cohesion", "moisture"))
     material.density, material.cohesion = 1234.0, 56.0
-    bpy.ops.simcore.material_preset_add(name="My Sand")
-    material.density = material.cohesion = 0.0
-    user = Path(bpy.utils.preset_paths("simcore/material")[0]) / "My_Sand.py"
-    bpy.ops.script.execute_preset(filepath=str(user), menu_idname=menu.__name__)
-    return {"applied": applied, "user_preset": user.name, "restored": [material.density, material.cohesion]}
+    user_material = save_and_reapply(material, "material", "My Sand", {"density": 0.0, "cohesion": 0.0})
+
+    bpy.ops.mesh.primitive_cube_add()
+    domain = bpy.context.active_object
+    domain.simcore.role = "DOMAIN"
+    transitions = domain.simcore.domain.transitions
+    table_1 = apply_presets("transitions", "SIMCORE_MT_transition_presets", transitions,
+                            ("use_u_max", "u_max", "use_u_rel", "u_rel", "use_rho_th", "rho_th", "u_min"))
+    transitions.u_max, transitions.use_rho_th, transitions.neighbourhood = 7.5, False, "8"
+    user_transitions = save_and_reapply(transitions, "transition", "My Storm",
+                                        {"u_max": 1.0, "use_rho_th": True, "neighbourhood": "27"})
+    return {"material": applied, "transitions": table_1, "user_material": user_material,
+            "user_transitions": user_transitions}
+
+
+def apply_presets(kind: str, menu_name: str, settings, names) -> dict:
+    """Run each shipped preset of ``kind``; ``{menu label: {name: value}}`` after each."""
+    menu = getattr(bpy.types, menu_name)
+    applied = {}
+    for path in sorted(preset_path("", kind).glob("*.py")):
+        bpy.ops.script.execute_preset(filepath=str(path), menu_idname=menu_name)
+        applied[menu.bl_label] = {name: getattr(settings, name) for name in names}
+    return applied
+
+
+def save_and_reapply(settings, kind: str, name: str, clobber: dict) -> list:
+    """Save ``settings`` as the user's ``kind`` preset ``name``, overwrite them with ``clobber``
+    and re-apply the preset; return its file name, and the clobbered settings' values before
+    saving and after re-applying."""
+    before = [getattr(settings, key) for key in clobber]
+    getattr(bpy.ops.simcore, f"{kind}_preset_add")(name=name)
+    for key, value in clobber.items():
+        setattr(settings, key, value)
+    folder = "transitions" if kind == "transition" else kind
+    user = Path(bpy.utils.preset_paths(f"simcore/{folder}")[0]) / f"{name.replace(' ', '_')}.py"
+    bpy.ops.script.execute_preset(filepath=str(user), menu_idname=f"SIMCORE_MT_{kind}_presets")
+    return [user.name, before, [getattr(settings, key) for key in clobber]]
 
 
 def step_register(args: dict) -> dict:
@@ -455,9 +542,11 @@ def step_panels(args: dict) -> dict:
         for cls in ui.CLASSES:
             if not cls.poll(bpy.context):
                 continue
-            panel = types.SimpleNamespace(layout=Layout([]))
+            panel = types.SimpleNamespace(layout=Layout([]), switch=getattr(cls, "switch", ""))
             if hasattr(cls, "setup"):
                 panel.setup = types.MethodType(cls.setup, panel)
+            if hasattr(cls, "draw_header"):
+                cls.draw_header(panel, bpy.context)
             cls.draw(panel, bpy.context)
             drawn[name][cls.__name__] = panel.layout.log
     return drawn
@@ -506,6 +595,7 @@ def operator_error(operator) -> str:
 
 STEPS = {"build": step_build, "export": step_export, "bake": step_bake, "inspect": step_inspect,
          "render": step_render, "load": step_load, "volume": step_volume, "presets": step_presets,
+         "phases": step_phases,
          "register": step_register, "paths": step_paths, "errors": step_errors, "panels": step_panels,
          "docs-images": step_docs_images}
 

@@ -4,7 +4,8 @@ The extension zip is built with Blender's own builder and installed into a priva
 folder; every Blender session is a subprocess (tests/addon_session.py). The main scene
 (a sphere of dry sand, a ramp and a keyframed paddle) is exported, validated with
 ``simcore validate``, baked through the real solver process, loaded, stepped frame by frame
-against the PLY files, and rendered with Cycles by a Blender without the add-on.
+against the PLY files, and rendered with Cycles by a Blender without the add-on. A copy
+of it with the dust, the transitions and force fields switched on is exported and validated.
 """
 
 from __future__ import annotations
@@ -12,6 +13,7 @@ from __future__ import annotations
 import importlib.util
 import json
 import os
+import re
 import shutil
 import signal
 import subprocess
@@ -24,6 +26,7 @@ import numpy as np
 import pytest
 
 from simcore.io.ply import read_particles
+from simcore.io.vdb import write_dust
 
 ROOT = Path(__file__).resolve().parents[1]
 SESSION = Path(__file__).with_name("addon_session.py")
@@ -139,6 +142,8 @@ def test_export_writes_a_scene_that_validates(baked):
                                "wall_friction": 0.3}
     assert scene["materials"] == {"Sand": {"kind": "granular", "density": 1600.0, "particles_per_cell": 8,
                                            "friction_angle": 32.0, "cohesion": 0.0}}  # the Dry Sand preset
+    assert scene["dust"] == scene["transitions"] == {"enabled": False}  # a new domain's: both off
+    assert "forces" not in scene
 
     (emitter,) = scene["emitters"]
     assert emitter["shape"] == "mesh" and emitter["velocity"] == [0.6, 0.0, 0.0]
@@ -161,6 +166,68 @@ def test_export_writes_a_scene_that_validates(baked):
     assert paddle["location"] == keys[0]["location"] and keys[0]["scale"] == pytest.approx([0.03, 0.3, 0.1])
 
 
+@pytest.fixture(scope="module")
+def phases(baked, home, tmp_path_factory) -> dict:
+    """A copy of the main scene with the dust, transitions and forces on, exported."""
+    folder = tmp_path_factory.mktemp("phases")
+    blend = folder / "phases.blend"
+    shutil.copy(baked["blend"], blend)
+    return {"blend": str(blend), **session(home, "phases", blend=str(blend))}
+
+
+def test_dust_transitions_and_forces_export_and_validate(phases):
+    scene_file = Path(phases["scene"])
+    assert (phases["error"], phases["message"]) == ("", f"{scene_file}: ok")  # validated by the engine
+    proc = subprocess.run([sys.executable, "-m", "simcore", "validate", str(scene_file)], capture_output=True,
+                          text=True, timeout=60)
+    assert proc.returncode == 0, proc.stderr
+    scene = tomllib.loads(scene_file.read_text())
+    assert scene["dust"] == {"enabled": True, "diffusion": 0.002, "dissipation": 0.0, "air_drag": 2.0,
+                             "settling_speed": 0.05}
+    # Table 1, "Interaction 2", from the domain's preset; u_rel switched off, so left out
+    assert scene["transitions"] == {"enabled": True, "u_max": 2.0, "rho_th": 0.02, "u_min": 0.03, "beta": 1.0,
+                                    "alpha_min": 0.25, "alpha_max": 0.5, "neighbourhood": 27}
+    forces = {force["kind"]: force for force in scene["forces"]}
+    assert len(scene["forces"]) == len(forces) == 3  # the wind switched off and the turbulence are not
+    wind = forces["wind"]
+    assert wind["velocity"] == pytest.approx([3.0, 0.0, 0.0], abs=1e-6)  # strength 3 along local +Z = world +X
+    assert (wind["start_frame"], wind["end_frame"], wind["particle_drag"]) == (2, 5, 0.5)
+    vortex = forces["vortex"]
+    assert vortex["center"] == pytest.approx([0.1, -0.1, 0.0])
+    assert vortex["axis"] == pytest.approx([0.0, 0.0, -1.0])  # strength -2: clockwise about +Z
+    assert (vortex["speed"], vortex["radius"], vortex["updraft"], vortex["inflow"]) == \
+        pytest.approx((2.0, 0.2, -0.8, 0.3))  # the updraft still points up the object's +Z
+    assert "start_frame" not in vortex and vortex["particle_drag"] == 1.0
+    blast = forces["explosion"]
+    assert blast["center"] == pytest.approx([0.0, 0.0, 0.3]) and (blast["frame"], blast["strength"]) == (3, 4.0)
+    assert blast["radius"] == pytest.approx(0.3)  # size 0.2, scale 1.5
+    assert phases["blast_display"] == "SPHERE"
+    assert phases["labels"] == ["Wind 3 m/s along the object's +Z", "Vortex 2 m/s clockwise about +Z"]
+
+
+def test_engine_errors_about_forces_and_transitions_name_the_object(phases):
+    scene_file = re.escape(phases["scene"])
+    assert re.fullmatch(rf'Error: {scene_file}: forces\[\d\] \(object "Blast"\)\.center: must lie within the '
+                        r"domain; .*; got: \[0(\.0)?, 0(\.0)?, 1\.5\]", phases["outside"]), phases["outside"]
+    assert phases["no thresholds"].startswith(f'Error: {phases["scene"]}: transitions (object "Domain"): enabled, '
+                                              "but u_max, u_rel and rho_th are all absent")
+
+
+def test_force_panels(phases, home):
+    drawn = session(home, "panels", blend=phases["blend"], objects=["Breeze", "Twister", "Blast", "Domain"])
+    assert sorted(drawn["Breeze"]) == sorted(drawn["Twister"]) == sorted(drawn["Blast"]) == ["SIMCORE_PT_force"]
+    assert drawn["Breeze"]["SIMCORE_PT_force"][:2] == [["prop", "Export Wind"],
+                                                       ["label", "Wind 3 m/s along the object's +Z"]]
+    assert ["prop", "Core Radius"] in drawn["Twister"]["SIMCORE_PT_force"]
+    assert ["prop", "Core Radius"] not in drawn["Breeze"]["SIMCORE_PT_force"]
+    assert drawn["Blast"]["SIMCORE_PT_force"] == [["prop", "Explosion"], ["prop", "Frame"], ["prop", "Strength"],
+                                                  ["label", "Radius 0.3 m: the Empty's size"]]
+    transitions = drawn["Domain"]["SIMCORE_PT_domain_transitions"]
+    assert transitions[0] == ["prop", ""]  # the header's switch
+    assert ["menu", "SIMCORE_MT_transition_presets", "Transition Presets"] in transitions
+    assert ["label", "No granular emitter: exported as off"] not in transitions
+
+
 def obj_vertices(path: Path) -> np.ndarray:
     return np.array([[float(v) for v in line.split()[1:]] for line in path.read_text().splitlines()
                      if line.startswith("v ")])
@@ -170,15 +237,19 @@ def test_panels_draw_each_role(baked, home):
     """Every panel that polls true draws with properties, operators and menus that exist."""
     drawn = session(home, "panels", blend=baked["blend"], objects=["Domain", "Sand", "Paddle", "Ramp", "Floor"])
     assert sorted(drawn["Domain"]) == ["SIMCORE_PT_domain_bake", "SIMCORE_PT_domain_display",
-                                       "SIMCORE_PT_domain_phases", "SIMCORE_PT_domain_settings",
+                                       "SIMCORE_PT_domain_dust", "SIMCORE_PT_domain_moisture",
+                                       "SIMCORE_PT_domain_settings", "SIMCORE_PT_domain_transitions",
                                        "SIMCORE_PT_physics", "SIMCORE_PT_sidebar"]
     assert ["label", "Cell size 0.0714 m"] in drawn["Domain"]["SIMCORE_PT_domain_settings"]
     bake = drawn["Domain"]["SIMCORE_PT_domain_bake"]
     assert [entry[2] for entry in bake if entry[:2] == ["operator", "simcore.bake"]] == ["Bake", "Resume"]
     assert ["label", f"Baked: frames 1-{FRAMES}"] in bake
     assert drawn["Domain"]["SIMCORE_PT_domain_display"] == [["prop", "Display Fraction"], ["prop", "Radius Scale"]]
-    assert sorted(drawn["Sand"]) == ["SIMCORE_PT_emitter", "SIMCORE_PT_emitter_material",
-                                     "SIMCORE_PT_emitter_transitions", "SIMCORE_PT_physics", "SIMCORE_PT_sidebar"]
+    assert drawn["Domain"]["SIMCORE_PT_domain_dust"][0] == ["prop", ""]  # the header's switch
+    assert ["prop", "Settling Speed"] in drawn["Domain"]["SIMCORE_PT_domain_dust"]
+    assert ["prop", "Lift-Off Speed"] in drawn["Domain"]["SIMCORE_PT_domain_transitions"]
+    assert sorted(drawn["Sand"]) == ["SIMCORE_PT_emitter", "SIMCORE_PT_emitter_material", "SIMCORE_PT_physics",
+                                     "SIMCORE_PT_sidebar"]
     material = drawn["Sand"]["SIMCORE_PT_emitter_material"]
     assert material[0] == ["menu", "SIMCORE_MT_material_presets", "Material Presets"]  # as Blender labels it
     animated = ["label", "Animated: its motion is sampled every frame"]
@@ -196,24 +267,32 @@ def test_unsaved_files_cache_in_a_temporary_folder(home, tmp_path):
     assert result["display"] == ["WIRE", True]  # a domain is drawn as a wireframe, never rendered
 
 
-def test_presets_carry_the_papers_thresholds(home):
+def test_presets_fill_materials_and_the_papers_thresholds(home):
     result = session(home, "presets")
-    applied = result["applied"]
-    assert sorted(applied) == ["Concrete", "Dry Sand", "Flour Powder", "Gravel", "Mud", "Wet Sand"]
-    table_1 = {  # Gao et al., Table 1: u_max^th, u_rel^th, rho^th, u_min^th
-        "Dry Sand": (2.0, 0.2, 0.02, 0.03),  # "Interaction 2", the sand pour of Fig. 6
-        "Flour Powder": (1.0, 0.2, 0.05, 0.05),  # "Horse 1"
-        "Mud": (2.0, 0.2, 0.1, 0.01),  # "Mudslide"
-        "Concrete": (2.0, 0.2, 0.08, 0.02),  # "Concrete mixture"
+    materials = result["material"]
+    assert sorted(materials) == ["Concrete", "Dry Sand", "Flour Powder", "Gravel", "Mud", "Wet Sand"]
+    assert all(values["kind"] == "GRANULAR" for values in materials.values())
+    assert materials["Dry Sand"]["friction_angle"] == pytest.approx(np.radians(32.0), abs=1e-6)
+    assert materials["Wet Sand"]["moisture"] > 0 and materials["Dry Sand"]["moisture"] == 0
+    table_1 = {  # Gao et al., Table 1: u_max^th, u_rel^th, rho^th, u_min^th (docs/scene-format.md)
+        "Interaction 1": (1.0, 0.2, 0.1, 0.03),
+        "Interaction 2": (2.0, 0.2, 0.02, 0.03),  # the sand pour of Fig. 6
+        "Explosion": (4.0, 0.5, 0.05, 0.05),
+        "Sandstorm": (3.5, 0.5, 0.03, 0.05),
+        "Horse 1": (1.0, 0.2, 0.05, 0.05),
+        "Mudslide": (2.0, 0.2, 0.1, 0.01),
+        "Concrete Mixture": (2.0, 0.2, 0.08, 0.02),
     }
+    assert sorted(result["transitions"]) == sorted(table_1)
     for name, thresholds in table_1.items():
-        values = applied[name]
-        assert (values["u_max_th"], values["u_rel_th"], values["rho_th"], values["u_min_th"]) == \
+        values = result["transitions"][name]
+        assert (values["u_max"], values["u_rel"], values["rho_th"], values["u_min"]) == \
             pytest.approx(thresholds), name
-    assert all(values["kind"] == "GRANULAR" for values in applied.values())
-    assert applied["Dry Sand"]["friction_angle"] == pytest.approx(np.radians(32.0), abs=1e-6)
-    assert applied["Wet Sand"]["moisture"] > 0 and applied["Dry Sand"]["moisture"] == 0
-    assert result["user_preset"] == "My_Sand.py" and result["restored"] == [1234.0, 56.0]
+        assert values["use_u_max"] and values["use_u_rel"] and values["use_rho_th"], name
+    name, saved, restored = result["user_material"]
+    assert (name, saved, restored) == ("My_Sand.py", [1234.0, 56.0], [1234.0, 56.0])
+    name, saved, restored = result["user_transitions"]
+    assert (name, saved, restored) == ("My_Storm.py", [7.5, False, "8"], [7.5, False, "8"])
 
 
 # -- baking and loading -----------------------------------------------------------------------------
@@ -328,36 +407,23 @@ def write_manifest(folder: Path, layers: dict, first: int, last: int, files: lis
     (folder / "manifest.json").write_text(json.dumps(manifest))
 
 
-VDB_WRITER = """
-import sys
-import numpy as np
-from simcore.io.openvdb_shim import import_openvdb
-vdb = import_openvdb()
-folder = sys.argv[1]
-for frame in (2, 3, 4):
-    density = np.zeros((16, 16, 12), np.float32)
-    density[2:14, 2:14, frame - 1:frame + 5] = 10.0 * frame  # a dense block, rising frame by frame
-    grid = vdb.FloatGrid()
-    grid.copyFromArray(density)
-    grid.name = "density"
-    matrix = [[0.05, 0, 0, 0], [0, 0.05, 0, 0], [0, 0, 0.05, 0], [-0.4, -0.4, 0.1, 1]]  # index to world
-    grid.transform = vdb.createLinearTransform(matrix)
-    velocity = vdb.Vec3SGrid()
-    velocity.copyFromArray(np.tile(np.float32([0.0, 0.0, 1.2]), (16, 16, 12, 1)))  # rising, 1.2 m/s
-    velocity.name = "velocity"
-    velocity.transform = vdb.createLinearTransform(matrix)
-    vdb.write(f"{folder}/dust/dust_{frame:04d}.vdb", grids=[grid, velocity])
-"""
+def write_dust_frames(cache: Path, frames) -> list[str]:
+    """Dust files as the solver writes them, for a 1 m domain of 20^3 cells: a block of dust
+    rising frame by frame at 1.2 m/s. Returns their paths relative to the cache."""
+    written = []
+    for frame in frames:
+        density = np.zeros((20, 20, 20), np.float32)
+        density[4:16, 4:16, frame + 1:frame + 7] = 0.1 * frame  # kg/m^3
+        velocity = np.zeros((20, 20, 20, 3), np.float32)
+        velocity[..., 2] = 1.2
+        path = write_dust(cache / "dust" / f"dust_{frame:04d}.vdb", density, velocity, (-0.5, -0.5, 0.0), 0.05)
+        written.append(path.relative_to(cache).as_posix())
+    return written
 
 
 def test_dust_volume_maps_file_n_to_frame_n_and_renders_without_the_addon(home, tmp_path):
     cache = tmp_path / "dust_cache"
-    (cache / "dust").mkdir(parents=True)
-    proc = subprocess.run([sys.executable, "-c", VDB_WRITER, str(cache)], capture_output=True, text=True,
-                          timeout=120)
-    assert proc.returncode == 0, proc.stderr
-    write_manifest(cache, {"dust": "dust/dust_{frame:04d}.vdb"}, 2, 4,
-                   [f"dust/dust_{frame:04d}.vdb" for frame in (2, 3, 4)])
+    write_manifest(cache, {"dust": "dust/dust_{frame:04d}.vdb"}, 2, 4, write_dust_frames(cache, (2, 3, 4)))
     blend = str(tmp_path / "dust.blend")
     session(home, "build", blend=blend, frames=4)
     assert session(home, "load", blend=blend, cache=str(cache)) == {"dust": "Domain Dust"}
@@ -369,6 +435,7 @@ def test_dust_volume_maps_file_n_to_frame_n_and_renders_without_the_addon(home, 
     assert result["frames"]["3"]["grids"] == ["density", "velocity"]
     assert (result["material"], result["density_attribute"], result["velocity"]) == \
         ("simcore Dust", "density", ["velocity", "SECOND"])  # motion blur from the grid, in m/s
+    assert result["density_scale"] == 100.0  # m^2/kg: 0.01 kg/m^3 is about one optical depth per meter
 
     rendered = session(tmp_path / "bare_home", "render", blend=blend, out=str(tmp_path / "dust.png"), frame=3,
                        hide=["Domain Dust"], samples=8)

@@ -49,6 +49,31 @@ def test_toml_writer_floats_are_short_and_stable():
         toml_writer.dumps({"x": math.inf})
 
 
+def test_the_engine_accepts_the_dust_transition_and_force_tables_as_written(tmp_path):
+    """The tables the add-on exports (export.py), through the writer, as ``simcore validate``
+    and the engine's reader see them: booleans, an integer neighbourhood, absent thresholds."""
+    document = {**SCENE, "scene": {"name": "phases", "frames": 24},
+                "dust": {"enabled": True, "diffusion": 0.002, "dissipation": 0.0, "air_drag": 2.0,
+                         "settling_speed": 0.05},
+                "transitions": {"enabled": True, "u_max": 2.0, "rho_th": 0.02, "u_min": 0.03, "beta": 1.0,
+                                "alpha_min": 0.25, "alpha_max": 0.5, "neighbourhood": 27},
+                "forces": [{"kind": "wind", "velocity": [3.0, 0.0, -1.311342e-07], "start_frame": 2,
+                            "end_frame": 5, "particle_drag": 0.5},
+                           {"kind": "vortex", "center": [0.5, 0.5, 0.0], "axis": [0.0, 0.0, -1.0], "speed": 2.0,
+                            "radius": 0.2, "updraft": -0.8, "inflow": 0.3, "particle_drag": 1.0},
+                           {"kind": "explosion", "center": [0.5, 0.5, 0.3], "frame": 3, "strength": 4.0,
+                            "radius": 0.3}]}
+    path = write_scene(tmp_path, document)
+    assert engine.validate(engine.solver_command(sys.executable), path).startswith(f"{path}: ok")
+    scene = load_scene(path)
+    assert scene.dust.enabled and scene.dust.diffusion == 0.002
+    assert scene.transitions.enabled and scene.transitions.u_rel is None and scene.transitions.neighbourhood == 27
+    assert [type(force).__name__ for force in scene.forces] == ["Wind", "Vortex", "Explosion"]
+    off = write_scene(tmp_path / "off", {**SCENE, "dust": {"enabled": False}, "transitions": {"enabled": False}})
+    scene = load_scene(off)
+    assert not scene.dust.enabled and not scene.transitions.enabled
+
+
 # -- the solver command -----------------------------------------------------------------------------
 
 

@@ -15,16 +15,19 @@ import pytest
 
 from simcore.io import manifest as mf
 from simcore.io.ply import write_particles
+from simcore.io.vdb import write_dust
 
 SCRIPT = Path(__file__).resolve().parents[1] / "scenes" / "render_preview.py"
 
 pytestmark = pytest.mark.skipif(importlib.util.find_spec("bpy") is None, reason="needs bpy (Blender as a module)")
 
 
-def make_cache(folder: Path, frame: int = 1, count: int = 300, scene: Path | None = None) -> Path:
+def make_cache(folder: Path, frame: int = 1, count: int = 300, scene: Path | None = None,
+               dust: bool = False) -> Path:
     """A manifest and one particle frame: a block of particles in the lower half of a 1 m box.
 
-    ``scene`` is the scene file the manifest names (none when not given).
+    ``scene`` is the scene file the manifest names (none when not given); with ``dust`` the
+    manifest lists the dust layer (its files are written by :func:`write_cloud`).
     """
     rng = np.random.default_rng(2)
     position = rng.uniform((0.2, 0.2, 0.02), (0.8, 0.8, 0.5), (count, 3))
@@ -41,7 +44,7 @@ def make_cache(folder: Path, frame: int = 1, count: int = 300, scene: Path | Non
     mf.write_manifest(folder, {
         "fps": 24.0, "frame_start": 1, "frame_end": frame, "frames_completed": frame, "last_frame": frame,
         "domain": {"min": [0, 0, 0], "max": [1, 1, 1], "dx": 0.05, "shape": [20, 20, 20]},
-        "layers": {"particles": mf.LAYERS["particles"]},
+        "layers": {"particles": mf.LAYERS["particles"], **({"dust": mf.LAYERS["dust"]} if dust else {})},
         **({"scene": {"name": scene.stem, "path": str(scene), "sha256": "0" * 64}} if scene else {}),
     })
     return folder
@@ -181,6 +184,19 @@ def read_png(path: Path) -> np.ndarray:
     return image.reshape(height, width, channels).astype(np.uint8)
 
 
+# cells of the 20^3 grid: x 0.2..0.6, y 0.05..0.3, z 0.05..0.45, in front of the particles (seen from -Y)
+CLOUD = (slice(4, 12), slice(1, 6), slice(1, 9))
+
+
+def write_cloud(cache: Path, frame: int, density: float = 0.1) -> None:
+    """The frame's dust file: a block of dust (kg/m^3) rising off the particles."""
+    cells = np.zeros((20, 20, 20), np.float32)
+    cells[CLOUD] = density
+    velocity = np.zeros((20, 20, 20, 3), np.float32)
+    velocity[..., 2] = 0.3
+    write_dust(mf.layer_path(cache, "dust", frame), cells, velocity, (0, 0, 0), 0.05)
+
+
 def run_preview(*args: str) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, str(SCRIPT), *args], capture_output=True, text=True, timeout=120)
 
@@ -241,3 +257,54 @@ def test_render_preview_warns_about_a_missing_scene_file(tmp_path):
     warnings = [line for line in proc.stderr.splitlines() if "render_preview: warning" in line]
     assert len(warnings) == 1 and "gone.toml" in warnings[0] and "Traceback" not in proc.stderr
     assert (tmp_path / "x.png").is_file()
+
+
+PROJECT_SCRIPT = """
+import json, sys
+import bpy
+from bpy_extras.object_utils import world_to_camera_view
+from mathutils import Vector
+bpy.ops.wm.open_mainfile(filepath=sys.argv[1])
+scene = bpy.context.scene
+points = [world_to_camera_view(scene, scene.camera, Vector(p)) for p in json.loads(sys.argv[2])]
+print("UV=" + json.dumps([[p.x, p.y] for p in points]))
+"""
+
+
+def covered_pixels(blend: Path, low, high, size: tuple[int, int], steps: int = 12) -> np.ndarray:
+    """A (height, width) mask, rows from the top, of the pixels that see the box ``low..high``
+    through the camera of ``blend`` (bpy in a subprocess)."""
+    axes = [np.linspace(lo, hi, steps) for lo, hi in zip(low, high)]
+    points = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+    proc = subprocess.run([sys.executable, "-c", PROJECT_SCRIPT, str(blend), json.dumps(points.tolist())],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    uv = np.asarray(json.loads(next(line for line in proc.stdout.splitlines() if line.startswith("UV="))[3:]))
+    width, height = size
+    mask = np.zeros((height, width), bool)
+    mask[((1.0 - uv[:, 1]) * height).astype(int), (uv[:, 0] * width).astype(int)] = True
+    return mask
+
+
+def test_render_preview_shows_the_dust_cloud(tmp_path):
+    """With the dust layer the cloud appears, tan and brighter than the particles it hides;
+    without its file the preview warns and renders the particles alone."""
+    cache = make_cache(tmp_path / "cache", frame=2, count=1500, dust=True)  # dense: the cloud hides sand
+    args = ["--frame", "2", "--resolution", "96x54", "--samples", "4", "--no-colliders"]
+    proc = run_preview(str(cache), *args, "--output", str(tmp_path / "no_file.png"))
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert "dust layer but" in proc.stderr and "dust_0002.vdb is missing" in proc.stderr
+
+    write_cloud(cache, 2, density=0.2)
+    blend = tmp_path / "dust.blend"
+    proc = run_preview(str(cache), *args, "--output", str(tmp_path / "dust.png"), "--save-blend", str(blend))
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert "warning" not in proc.stderr
+    without, with_dust = (read_png(tmp_path / name)[..., :3].astype(int) for name in ("no_file.png", "dust.png"))
+    # the pixels that see the middle of the cloud (its block shrunk by a quarter on each side)
+    inner = covered_pixels(blend, (0.3, 0.1125, 0.15), (0.5, 0.2375, 0.35), (96, 54))
+    assert inner.sum() > 30
+    gain = (with_dust - without)[inner].mean(axis=0)  # per channel, 0..255; measured about (18, 33, 41)
+    assert gain.min() > 10 and gain.mean() > 20, gain
+    red, _, blue = with_dust[inner].mean(axis=0)
+    assert red > blue + 10, (red, blue)  # tan (measured about 173 against 154)

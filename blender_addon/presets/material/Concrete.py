@@ -1,5 +1,6 @@
 # simcore material preset: fresh concrete.
-# Transition thresholds: Table 1 of Gao et al., "Concrete mixture".
+# Transitions are the scene's, set on the domain: its Transition Presets hold Table 1 of
+# Gao et al.; "Concrete Mixture" is this material's row.
 import math
 
 import bpy
@@ -13,7 +14,3 @@ material.friction_angle = math.radians(25.0)
 material.cohesion = 400.0
 material.grain_radius = 0.0
 material.moisture = 0.5
-material.u_max_th = 2.0
-material.u_rel_th = 0.2
-material.rho_th = 0.08
-material.u_min_th = 0.02

@@ -1,5 +1,6 @@
 # simcore material preset: dry sand.
-# Transition thresholds: Table 1 of Gao et al., "Interaction 2" (the sand pour of Fig. 6).
+# Transitions are the scene's, set on the domain: its Transition Presets hold Table 1 of
+# Gao et al.; "Interaction 2" is this material's row.
 import math
 
 import bpy
@@ -13,7 +14,3 @@ material.friction_angle = math.radians(32.0)
 material.cohesion = 0.0
 material.grain_radius = 0.0
 material.moisture = 0.0
-material.u_max_th = 2.0
-material.u_rel_th = 0.2
-material.rho_th = 0.02
-material.u_min_th = 0.03

@@ -1,5 +1,6 @@
 # simcore material preset: gravel.
-# Transition thresholds: not in Table 1; the sand pour's ("Interaction 2").
+# Transitions are the scene's, set on the domain (Transition Presets: Table 1 of Gao et al.,
+# which has no row for this material; "Interaction 2", the sand pour's, suits it).
 import math
 
 import bpy
@@ -13,7 +14,3 @@ material.friction_angle = math.radians(40.0)
 material.cohesion = 0.0
 material.grain_radius = 0.0
 material.moisture = 0.0
-material.u_max_th = 2.0
-material.u_rel_th = 0.2
-material.rho_th = 0.02
-material.u_min_th = 0.03
