@@ -308,6 +308,6 @@ def _write(writer: CacheWriter, sim, frame_stats, started: float) -> None:
         moved = sim.transitions.masses if sim.transitions else None
         writer.write_frame(sim.frame, arrays, sim.cloud, stats_row(frame_stats, counts, masses, moved),
                            sim.checkpoint_bytes(raw), started)
-    except OSError as exc:
-        raise BakeError(f"cannot write frame {sim.frame} to {writer.out}: {exc.strerror or exc} "
+    except (OSError, ValueError) as exc:  # ValueError: a writer refused non-finite data
+        raise BakeError(f"cannot write frame {sim.frame} to {writer.out}: {getattr(exc, 'strerror', None) or exc} "
                         f"(frames up to {writer.manifest['last_frame']} are kept)", EXIT_FAILED) from None

@@ -11,7 +11,9 @@ velocity ``u`` of the dust-laden air (MAC faces, like the particles' grid). Each
    carries the dust, and a visual cloud needs no more). The outer layer of cells is
    open air (pressure zero) on the sides and at the top, so a wind blows through the box and
    a vortex can draw air in and lift it; the floor, the colliders and the material are
-   closed. The dust itself never crosses a wall.
+   closed. Air sealed in by material has no open boundary; a tiny diagonal shift (AIR_SHIFT)
+   keeps its pressure problem solvable. The dust itself never crosses a wall; dust that a
+   moving collider sweeps over is pushed out of it along the collider's normal.
 2. Eq. 14, the dust: ``rho`` is transported by ``u`` plus the settling velocity (along
    gravity, between air cells only) with a finite-volume MUSCL scheme (minmod slopes, the
    upwind face value ``rho_L + (1 - c)/2 minmod``). Every face flux leaves one cell and
@@ -39,6 +41,7 @@ from .wind import explosion_kick
 TRANSPORT_CFL = 0.5  # cells per transport sub-step
 BOX_MARGIN = 4  # cells around the dust (plus its travel) that the cloud's steps cover
 AIR_TOLERANCE = 1e-3  # relative residual of the air's projection: it only carries dust
+AIR_SHIFT = 1e-4  # the air solve's regularisation (pressure.PressureSolver.project's shift)
 
 
 @ti.func
@@ -149,7 +152,8 @@ class DustCloud:
         _air_labels(grid, self.label, self.open_cells, box)
         for a in range(3):
             _obstacle_faces(grid, self, a, box)
-        iterations = pressure.project(self, box, self.s_air, AIR_TOLERANCE)
+        iterations = pressure.project(self, box, self.s_air, AIR_TOLERANCE, AIR_SHIFT)
+        _evict_from_solids(grid, self, box)
         self._transport(grid, dt, box)
         if s.diffusion > 0.0:
             pressure.diffuse(self.rho, self.open_cells, self.dx**2 / (s.diffusion * dt), box)
@@ -311,6 +315,21 @@ def _obstacle_faces(grid: ti.template(), cloud: ti.template(), a: ti.template(),
             cloud.u[a][I] = solid_face_velocity(grid, a, I, lo, hi)
         elif lo == FLUID or hi == FLUID:
             cloud.u[a][I] = grid.u[a][I]
+
+
+@ti.kernel
+def _evict_from_solids(grid: ti.template(), cloud: ti.template(), box: Box):
+    """Dust in a cell a collider has moved into goes to the first free cell along the
+    collider's outward normal (beyond its depth); it stays put when there is none."""
+    for I in ti.grouped(ti.ndrange((box[0], box[3]), (box[1], box[4]), (box[2], box[5]))):
+        if grid.label[I] == SOLID and cloud.rho[I] > 0.0:
+            x = cloud.origin + (I + 0.5) * cloud.dx
+            target = ti.cast(ti.floor((x + grid.solid_n[I] * (-grid.solid_phi[I] + 0.75 * cloud.dx) - cloud.origin)
+                                      / cloud.dx), ti.i32)
+            if in_bounds(target, cloud.shape):
+                if grid.label[target] != SOLID:
+                    ti.atomic_add(cloud.rho[target], cloud.rho[I])
+                    cloud.rho[I] = 0.0
 
 
 @ti.func

@@ -100,23 +100,26 @@ class PressureSolver:
         self.d = ti.field(ti.f32, shape=shape)  # CG search direction
         self.q = ti.field(ti.f32, shape=shape)  # A d
         self.b = ti.field(ti.f32, shape=shape)  # right-hand side
+        self.x = ti.field(ti.f32, shape=shape)  # diffuse's unknowns
         self.shift = 0.0  # of the solve in progress
         self.acc = ti.field(ti.f64, shape=2)  # float64 reduction accumulators
         self.boxes = []
         self.cpu = ti.lang.impl.current_cfg().arch in (ti.x64, ti.arm64)
         self.last_residual = 0.0
 
-    def project(self, grid: MacGrid, box, s=None, tolerance: float | None = None) -> int:
+    def project(self, grid: MacGrid, box, s=None, tolerance: float | None = None, shift: float = 0.0) -> int:
         """Make the face velocities of ``grid`` divergence-free; return the CG iterations.
 
         ``box`` (lo xyz, hi xyz) must hold every fluid cell with at least one cell of margin.
         ``s`` is the solution field, kept as the next solve's warm start (``self.s`` unless
         given: a second kind of solve keeps its own). ``tolerance`` overrides the relative
-        residual the solve stops at."""
+        residual the solve stops at. A small ``shift`` regularises a problem that may hold
+        regions with no free surface (the air's sealed pockets): their constant pressure mode
+        is then finite, and its gradient, which is all the velocities see, is still zero."""
         s = self.s if s is None else s
         self._levels(grid.label, box)
         _negative_divergence(grid, self.info[0], self.b, self.boxes[0], self._serial(self.boxes[0]))
-        iterations = self._solve(s, 0.0, self.tolerance if tolerance is None else tolerance)
+        iterations = self._solve(s, shift, self.tolerance if tolerance is None else tolerance)
         _subtract_gradient(grid, self.label[0], s, self.boxes[0], self._serial(self.boxes[0]))
         return iterations
 
@@ -126,8 +129,12 @@ class PressureSolver:
         The FLUID cells of ``label`` are the unknowns; all others are walls (zero flux), so
         the sum of ``values`` is kept up to the solver's tolerance. Returns the CG iterations."""
         self._levels(label, box)
-        _scaled(values, self.b, shift, self.info[0], self.boxes[0], self._serial(self.boxes[0]))
-        return self._solve(values, shift, self.tolerance)
+        b0, serial = self.boxes[0], self._serial(self.boxes[0])
+        _copy(values, self.x, b0, serial)
+        _scaled(values, self.b, shift, self.info[0], b0, serial)
+        iterations = self._solve(self.x, shift, self.tolerance)
+        _copy_fluid(self.x, values, self.info[0], b0, serial)  # the walls keep what they hold
+        return iterations
 
     def _levels(self, label: ti.template(), box) -> None:
         """The multigrid hierarchy of ``label`` over ``box``: coarse labels and stencil words."""
@@ -160,6 +167,9 @@ class PressureSolver:
                 iterations += 1
                 alpha = rz / max(_apply_a(info, self.d, self.q, self.acc, self.shift, b0, serial), 1e-300)
                 r_norm2 = _cg_update(info, s, self.r[0], self.d, self.q, alpha, self.acc, b0, serial)
+                if not math.isfinite(r_norm2):  # a broken system: leave nothing non-finite behind
+                    _scaled(s, s, 0.0, info, b0, serial)
+                    return iterations
                 if r_norm2 <= target:
                     break
                 rz_new = self._v_cycle()
@@ -231,6 +241,16 @@ def _scaled(x: ti.template(), b: ti.template(), c: ti.f32, info: ti.template(), 
         for k in range(box[2], box[5]):
             I = ti.Vector([i, j, k])
             b[I] = c * x[I] if is_fluid(info, I) else 0.0
+
+
+@ti.kernel
+def _copy_fluid(src: ti.template(), dst: ti.template(), info: ti.template(), box: Box, serial: ti.template()):
+    ti.loop_config(serialize=serial)
+    for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
+        for k in range(box[2], box[5]):
+            I = ti.Vector([i, j, k])
+            if is_fluid(info, I):
+                dst[I] = src[I]
 
 
 @ti.kernel

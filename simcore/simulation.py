@@ -82,7 +82,7 @@ class Simulation:
             return None
         index, material = next((i, m) for i, m in enumerate(scene.materials.values()) if m.kind == "granular")
         return Transitions(scene.transitions, self.state.grid, self.cloud, index,
-                           particle_mass(material, self.dx), particle_radius(material, self.dx))
+                           particle_mass(material, self.dx), particle_radius(material, self.dx), material.density)
 
     # -- clock --------------------------------------------------------------------------
     def frame_at(self, t: float) -> float:

@@ -8,7 +8,9 @@ each a module function on the particles and the cloud:
 * Eq. 16, the relative velocity to the neighbours within h = dx / sqrt(2), weighted by
   m_i W(d, h) with W = max(0, 1 - d^2 / h^2) (the particle itself left out).
 * A particle is *fast* when ``|u_rel| > u_rel`` or ``|u| > u_max``.
-* To the cloud (lines 7-8): a fast particle that is exposed. The particle is removed and its
+* To the cloud (lines 7-8): a fast particle that is exposed, where the cloud is thinner than
+  CLOUD_CAP of the material's bulk density (a cloud is a dilute suspension; past that, the
+  grain fragments or stays). The particle is removed and its
   mass splatted into the cloud with its momentum (dust.DustCloud.deposit). This follows
   §5.2's summary ("close to the surface" and either speed test) rather than line 7's
   grouping, which would turn fast grains deep inside a body into cloud with no air to hold it.
@@ -41,6 +43,7 @@ from .transfer import in_bounds
 REMOVE = -1  # a particle's flag: it becomes cloud
 DISCARD_FRACTION = 1e-3  # still cloud below this fraction of rho_th per cell is dropped
 MAX_PIECES = 8  # the most dust particles one condensing neighbourhood makes
+CLOUD_CAP = 0.05  # a cell's cloud holds at most this fraction of the material's bulk density
 OFF = -1.0  # a threshold that is switched off
 
 
@@ -102,8 +105,8 @@ def pieces(excess, alpha_min, alpha_max) -> ti.i32:
 
 @ti.kernel
 def _decide(particles: ti.template(), grid: ti.template(), v_lo: ti.template(), v_hi: ti.template(),
-            cloud_on: ti.template(), u_max: ti.f32, u_rel: ti.f32, h2: ti.f32, alpha_min: ti.f32,
-            alpha_max: ti.f32) -> ti.i32:
+            cloud: ti.template(), rho_cap: ti.f32, cloud_on: ti.template(), u_max: ti.f32, u_rel: ti.f32,
+            h2: ti.f32, alpha_min: ti.f32, alpha_max: ti.f32) -> ti.i32:
     """Lines 5-9 per particle: flag = REMOVE (to the cloud), n >= 2 (fragments) or 0.
     Returns the particles the fragments add."""
     added = 0
@@ -121,7 +124,10 @@ def _decide(particles: ti.template(), grid: ti.template(), v_lo: ti.template(), 
             rel_fast = excess > 1.0
             exposed = grid.exposed[c] == 1
             if rel_fast or fast:
-                if ti.static(cloud_on) and exposed:
+                room = False  # is the cloud here thinner than the cap?
+                if ti.static(cloud_on):
+                    room = cloud.rho[c] < rho_cap
+                if exposed and room:
                     fate = REMOVE
                 elif phase == GRANULAR:
                     fate = pieces(ti.max(excess, speed / u_max if fast else 0.0), alpha_min, alpha_max)
@@ -276,13 +282,14 @@ class Transitions:
     """The transition thresholds of a scene and the masses moved so far."""
 
     def __init__(self, settings, grid, cloud: DustCloud | None, dust_material: int, grain_mass: float,
-                 grain_radius: float):
+                 grain_radius: float, bulk_density: float):
         self.settings = settings
         self.cloud = cloud
         self.dx = grid.dx
         self.h2 = 0.5 * grid.dx**2  # h = dx / sqrt(2)
         self.dust_material = dust_material
         self.grain_mass, self.grain_radius = float(grain_mass), float(grain_radius)
+        self.rho_cap = CLOUD_CAP * float(bulk_density)
         self.moved = ti.field(ti.f64, shape=3)  # kg: to the cloud, fragmented, condensed
         self.v_lo = ti.Vector.field(3, ti.f32, shape=grid.shape)  # per cell velocity bounds
         self.v_hi = ti.Vector.field(3, ti.f32, shape=grid.shape)
@@ -303,7 +310,8 @@ class Transitions:
         cloud_on = self.cloud is not None
         if s.u_max is None and s.u_rel is None:
             return
-        thresholds = (cloud_on, s.u_max or OFF, s.u_rel or OFF, self.h2, s.alpha_min, s.alpha_max)
+        thresholds = (self.cloud if cloud_on else 0, self.rho_cap, cloud_on, s.u_max or OFF, s.u_rel or OFF,
+                      self.h2, s.alpha_min, s.alpha_max)
         if s.u_rel is not None:
             _velocity_bounds(state.particles, grid, self.v_lo, self.v_hi)
         added = _decide(state.particles, grid, self.v_lo, self.v_hi, *thresholds)
