@@ -146,17 +146,26 @@ def random_in_ball(r):
 
 
 @ti.kernel
-def _apply(particles: ti.template(), grid: ti.template(), cloud: ti.template(), cloud_on: ti.template(),
-           n: ti.i32, first_id: ti.i32, moved: ti.template()):
-    """Lines 8 and 10: deposit the REMOVE particles in the cloud, split the fragmenting ones."""
+def _to_cloud(particles: ti.template(), grid: ti.template(), cloud: ti.template(), n: ti.i32,
+              moved: ti.template()) -> ti.i32:
+    """Line 8: the mass and momentum of the REMOVE particles go to the cloud; returns how many."""
+    count = 0
+    for p in range(n):
+        if particles.flag[p] == REMOVE:
+            cloud.deposit(grid, particles.x[p], particles.mass[p], particles.v[p])
+            moved[0] += ti.cast(particles.mass[p], ti.f64)
+            count += 1
+    return count
+
+
+@ti.kernel
+def _fragment(particles: ti.template(), n: ti.i32, first_id: ti.i32, moved: ti.template()):
+    """Line 10, Eq. 15: a particle flagged n >= 2 becomes n dust particles of mass m / n and
+    radius r n^(-1/3), scattered inside its radius with its velocity (it is the first)."""
     for p in range(n):
         fate = particles.flag[p]
-        m = particles.mass[p]
-        if fate == REMOVE:
-            if ti.static(cloud_on):
-                cloud.deposit(grid, particles.x[p], m, particles.v[p])
-            moved[0] += ti.cast(m, ti.f64)
-        elif fate >= 2:
+        if fate >= 2:
+            m = particles.mass[p]
             m_child = m / fate
             r_child = particles.radius[p] * ti.pow(ti.cast(fate, ti.f32), -1.0 / 3.0)
             for _ in range(fate - 1):
@@ -168,7 +177,7 @@ def _apply(particles: ti.template(), grid: ti.template(), cloud: ti.template(), 
                 particles.phase[q] = ti.cast(DUST, ti.u8)
                 particles.id[q] = first_id + q - n
                 particles.flag[q] = 0
-            particles.mass[p] = m - (fate - 1) * m_child  # the parent is the first child
+            particles.mass[p] = m - (fate - 1) * m_child
             particles.radius[p] = r_child
             particles.phase[p] = ti.cast(DUST, ti.u8)
             moved[1] += ti.cast(m, ti.f64)
@@ -321,10 +330,10 @@ class Transitions:
             _decide(state.particles, grid, self.v_lo, self.v_hi, *thresholds)
         p = state.particles
         n = p.n
-        _apply(p, grid, self.cloud if cloud_on else 0, cloud_on, n, p.next_id, self.moved)
-        p.next_id += p.n - n
-        if cloud_on:
+        if cloud_on and _to_cloud(p, grid, self.cloud, n, self.moved):
             self.cloud.absorb_deposits()
+        _fragment(p, n, p.next_id, self.moved)
+        p.next_id += p.n - n
         p.remove_flagged()
 
     def condense(self, state, grid, ensure_capacity) -> None:
