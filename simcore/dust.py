@@ -33,7 +33,7 @@ import math
 import numpy as np
 import taichi as ti
 
-from .boundary import face_neighbour_labels, solid_face_velocity, trilinear
+from .boundary import copy_faces, face_neighbour_labels, solid_face_velocity, trilinear
 from .state import AIR, FLUID, SOLID, Box, MacGrid, face_offset
 from .transfer import in_bounds
 from .wind import explosion_kick
@@ -101,18 +101,19 @@ class DustCloud:
         g = ti.min(ti.max(g, 0.0), ti.Vector(self.shape, ti.f32) - 1.0)
         base = ti.min(ti.cast(ti.floor(g), ti.i32), ti.Vector(self.shape) - 2)
         f = g - base
-        total = 0.0
-        for di, dj, dk in ti.static(ti.ndrange(2, 2, 2)):
-            J = base + ti.Vector([di, dj, dk])
+        w = ti.Vector([0.0] * 8)  # corner weights, zero in solid cells
+        for k in ti.static(range(8)):
+            J = base + ti.Vector([k >> 2, (k >> 1) & 1, k & 1])
             if grid.label[J] != SOLID:
-                total += (f[0] if di else 1.0 - f[0]) * (f[1] if dj else 1.0 - f[1]) * (f[2] if dk else 1.0 - f[2])
+                w[k] = ((f[0] if k >> 2 else 1.0 - f[0]) * (f[1] if (k >> 1) & 1 else 1.0 - f[1])
+                        * (f[2] if k & 1 else 1.0 - f[2]))
+        total = w.sum()
         nearest = ti.cast(ti.round(g), ti.i32)
-        for di, dj, dk in ti.static(ti.ndrange(2, 2, 2)):
-            J = base + ti.Vector([di, dj, dk])
-            w = (f[0] if di else 1.0 - f[0]) * (f[1] if dj else 1.0 - f[1]) * (f[2] if dk else 1.0 - f[2])
+        for k in ti.static(range(8)):
+            J = base + ti.Vector([k >> 2, (k >> 1) & 1, k & 1])
             share = 0.0
             if total > 0.0:
-                share = w / total if grid.label[J] != SOLID else 0.0
+                share = w[k] / total
             elif (J == nearest).all():  # wholly inside a solid: the nearest cell takes it all
                 share = 1.0
             if share > 0.0:
@@ -144,8 +145,9 @@ class DustCloud:
         s = self.settings
         box = self.last_box = self.box(forces, dt)
         _ambient(self, forces, box)
+        whole = (0, 0, 0) + self.shape  # the backtrace may read outside the box
         for a in range(3):
-            _copy(self.u[a], self.u_old[a])
+            copy_faces(self.u[a], self.u_old[a], a, whole)
         for a in range(3):
             _advect_face(self, a, dt, box)
         _relax_to_wind(self, forces, 1.0 - math.exp(-s.air_drag * dt), box)
@@ -246,12 +248,6 @@ def _ambient(cloud: ti.template(), forces: ti.template(), box: Box):
                 cloud.u[a][I] = forces.velocity(x)[a]
 
 
-@ti.kernel
-def _copy(src: ti.template(), dst: ti.template()):
-    for I in ti.grouped(src):
-        dst[I] = src[I]
-
-
 @ti.func
 def face_value(cloud: ti.template(), a: ti.template(), x):
     """The old axis-``a`` velocity at world point x (trilinear on the face lattice)."""
@@ -290,13 +286,14 @@ def _air_labels(grid: ti.template(), label: ti.template(), open_cells: ti.templa
     """The air solve's labels (obstacles: solids and cells holding particles; the outer layer
     of air cells on the sides and the top is open, pressure zero), and the cells the dust may
     diffuse through (all non-solid). Outside the box the air is ambient (open) and the dust
-    walled off: it holds none."""
+    walled off: it holds none. The box's own outer layer is open too, except on the floor,
+    so that the solve's unknowns keep a cell of margin inside it."""
     n = label.shape
     for I in ti.grouped(label):
         lab = grid.label[I]
         inside = box[0] <= I[0] < box[3] and box[1] <= I[1] < box[4] and box[2] <= I[2] < box[5]
         edge = (I[0] == box[0] or I[0] == box[3] - 1 or I[1] == box[1] or I[1] == box[4] - 1
-                or I[2] == box[5] - 1)
+                or I[2] == box[5] - 1 or (I[2] == box[2] and box[2] > 0))
         outer = I[0] == 0 or I[0] == n[0] - 1 or I[1] == 0 or I[1] == n[1] - 1 or I[2] == n[2] - 1
         label[I] = AIR
         open_cells[I] = SOLID

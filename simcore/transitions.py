@@ -183,6 +183,27 @@ def _fragment(particles: ti.template(), n: ti.i32, first_id: ti.i32, moved: ti.t
             moved[1] += ti.cast(m, ti.f64)
 
 
+@ti.func
+def neighbourhood(cloud: ti.template(), I, reach: ti.template()):
+    """Eq. 17's N cells around I (reach 1: the 27 cells I +- 1; reach 0: the 8 cells I + {0, 1}^3),
+    as (sum of rho, sum of rho times the cell centre in cells)."""
+    lo = 0 if ti.static(reach == 0) else -1
+    total, moment = 0.0, ti.math.vec3(0.0)
+    for off in ti.grouped(ti.ndrange((lo, 2), (lo, 2), (lo, 2))):
+        J = I + off
+        if in_bounds(J, cloud.shape):
+            total += cloud.rho[J]
+            moment += cloud.rho[J] * (J + 0.5)
+    return total, moment
+
+
+@ti.func
+def piece_count(m, m_piece) -> ti.i32:
+    """How many dust particles condensed mass m becomes: none heavier than a grain, at most
+    MAX_PIECES."""
+    return ti.min(MAX_PIECES, ti.cast(ti.ceil(m / m_piece), ti.i32))
+
+
 @ti.kernel
 def _condense_pass(cloud: ti.template(), grid: ti.template(), colour: ti.types.vector(3, ti.i32),
                    reach: ti.template(), beta: ti.f32, rho_th: ti.f32, u_min: ti.f32,
@@ -196,12 +217,7 @@ def _condense_pass(cloud: ti.template(), grid: ti.template(), colour: ti.types.v
     for B in ti.grouped(ti.ndrange(m[0], m[1], m[2])):
         I = colour + span * B
         if in_bounds(I, cloud.shape):
-            total, moment = 0.0, ti.math.vec3(0.0)
-            for off in ti.grouped(ti.ndrange((lo, 2), (lo, 2), (lo, 2))):
-                J = I + off
-                if in_bounds(J, cloud.shape):
-                    total += cloud.rho[J]
-                    moment += cloud.rho[J] * (J + 0.5)
+            total, moment = neighbourhood(cloud, I, reach)
             rho_c = beta * total
             if rho_c >= rho_th and grid.label[I] != SOLID:
                 v = centre_velocity(cloud, I)
@@ -224,13 +240,8 @@ def _any_condensing(cloud: ti.template(), rho_th: ti.f32, beta: ti.f32, u_min: t
     """Whether some still cell's neighbourhood holds rho_th / beta: one launch that lets
     the 27 (or 8) ordered passes be skipped when none does."""
     found = 0
-    lo = 0 if ti.static(reach == 0) else -1
     for I in ti.grouped(ti.ndrange((box[0], box[3]), (box[1], box[4]), (box[2], box[5]))):
-        total = 0.0
-        for off in ti.grouped(ti.ndrange((lo, 2), (lo, 2), (lo, 2))):
-            J = I + off
-            if in_bounds(J, cloud.shape):
-                total += cloud.rho[J]
+        total, _ = neighbourhood(cloud, I, reach)
         if beta * total >= rho_th:
             if centre_velocity(cloud, I).norm() < u_min:
                 found = 1
@@ -242,7 +253,7 @@ def _count_pieces(spawn_mass: ti.template(), m_piece: ti.f32) -> ti.i32:
     total = 0
     for I in ti.grouped(spawn_mass):
         if spawn_mass[I] > 0.0:
-            total += ti.min(MAX_PIECES, ti.cast(ti.ceil(spawn_mass[I] / m_piece), ti.i32))
+            total += piece_count(spawn_mass[I], m_piece)
     return total
 
 
@@ -256,7 +267,7 @@ def _spawn(particles: ti.template(), spawn_mass: ti.template(), spawn_x: ti.temp
     for I in ti.grouped(spawn_mass):
         m = spawn_mass[I]
         if m > 0.0:
-            k = ti.min(MAX_PIECES, ti.cast(ti.ceil(m / m_piece), ti.i32))
+            k = piece_count(m, m_piece)
             m_each = m / k
             for j in range(k):
                 q = ti.atomic_add(particles.count[None], 1)
@@ -342,12 +353,23 @@ class Transitions:
         if s.rho_th is None:
             return
         reach = 1 if s.neighbourhood == 27 else 0
+        if _any_condensing(cloud, s.rho_th, s.beta, s.u_min, reach, cloud.last_box):
+            self._condense_passes(cloud, grid, reach)
+            self._spawn_pieces(state, ensure_capacity)
+        lost = _discard(cloud, DISCARD_FRACTION * s.rho_th, s.u_min, cloud.last_box)
+        cloud.discarded += float(lost) * self.dx**3
+        cloud.active = cloud.mass() > 0.0
+
+    def _condense_passes(self, cloud, grid, reach: int) -> None:
+        """Eq. 17-18 in 27 (or 8) ordered passes of disjoint neighbourhoods."""
+        s = self.settings
         span = 3 if reach else 2
-        if not _any_condensing(cloud, s.rho_th, s.beta, s.u_min, reach, cloud.last_box):
-            span = 0  # nothing to do: skip the passes
         for colour in np.ndindex(span, span, span):
             _condense_pass(cloud, grid, ti.Vector(colour, ti.i32), reach, s.beta, s.rho_th, s.u_min,
                            self.spawn_mass, self.spawn_x, self.spawn_v)
+
+    def _spawn_pieces(self, state, ensure_capacity) -> None:
+        """Line 22: the passes' spawns become dust particles."""
         count = _count_pieces(self.spawn_mass, self.grain_mass)
         if count:
             ensure_capacity(state.particles.n + count)
@@ -356,9 +378,6 @@ class Transitions:
             _spawn(p, self.spawn_mass, self.spawn_x, self.spawn_v, self.grain_mass, self.grain_radius,
                    self.dust_material, p.next_id, n, self.dx, self.moved)
             p.next_id += p.n - n
-        lost = _discard(cloud, DISCARD_FRACTION * s.rho_th, s.u_min, cloud.last_box)
-        cloud.discarded += float(lost) * self.dx**3
-        cloud.active = cloud.mass() > 0.0
 
     def state(self) -> dict:
         return {"moved": self.moved.to_numpy()}
