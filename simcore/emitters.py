@@ -7,7 +7,10 @@ fill never doubles material already there). An inflow emitter refills its shape 
 every substep, so it keeps its volume at the seeding density and its flux follows how fast
 the material leaves it; particles inside an active inflow take its velocity. The jitter is
 seeded by the emitter's index and the substep, so a resumed bake continues the same
-sequence.
+sequence. A keyframed emitter moves like a collider (shapes.interpolate_transform): it
+seeds where it is at the time, and its particles add the velocity of its centre's motion
+to the emitter's own ``velocity``. Its particles start with the emitter's ``moisture``, else
+the material's.
 """
 
 import math
@@ -17,7 +20,7 @@ import taichi as ti
 
 from .boundary import DeviceShape, shape_sdf, solid_phi_at
 from .scene import Emitter, Material
-from .shapes import local_sdf, mesh_level_set, world_bounds
+from .shapes import interpolate_transform, local_sdf, mesh_level_set, world_bounds
 from .state import GRANULAR, LIQUID
 
 PHASE_OF_KIND = {"liquid": LIQUID, "granular": GRANULAR}
@@ -43,14 +46,17 @@ class EmitterSource:
         self.emitter = emitter
         self.material = material
         self.dx = dx
-        self.matrix = emitter.shape.transform.matrix()
-        self.to_local = np.linalg.inv(self.matrix)
+        self.fps = 1.0
+        transforms = [k.transform for k in emitter.keyframes] or [emitter.shape.transform]
         self.level_set = None
         if emitter.shape.kind == "mesh":
-            scale = max(abs(s) for s in emitter.shape.transform.scale)
+            scale = max(abs(s) for t in transforms for s in t.scale)
             self.level_set = mesh_level_set(emitter.shape, dx / scale / 2)
         self.device = DeviceShape(emitter.shape, self.level_set)
-        lo, hi = world_bounds(emitter.shape, self.matrix, self.level_set)
+        bounds = [world_bounds(emitter.shape, t.matrix(), self.level_set) for t in transforms]
+        lo, hi = np.min([b[0] for b in bounds], axis=0), np.max([b[1] for b in bounds], axis=0)
+        self.centre_local = self._local_centre()
+        self.place(1.0)
         origin = np.asarray(origin, float)
         self.cell_lo = np.clip(np.floor((lo - origin) / dx).astype(int), 0, np.array(shape) - 1)
         self.cell_hi = np.clip(np.ceil((hi - origin) / dx).astype(int), 1, np.array(shape))
@@ -65,13 +71,41 @@ class EmitterSource:
         self.mass = particle_mass(material, dx)
         self.radius = particle_radius(material, dx)
         self.phase = PHASE_OF_KIND[material.kind]
+        self.moisture = material.moisture if emitter.moisture is None else emitter.moisture
+
+    def _local_centre(self) -> np.ndarray:
+        shape = self.emitter.shape
+        if shape.kind == "box":
+            return 0.5 * (np.asarray(shape.min) + np.asarray(shape.max))
+        if shape.kind == "sphere":
+            return np.asarray(shape.center, float)
+        return self.level_set.origin + 0.5 * self.level_set.h * (np.array(self.level_set.values.shape) - 1)
+
+    def place(self, frame: float, fps: float | None = None) -> None:
+        """Put a keyframed emitter where it is at ``frame``, and measure how fast its centre
+        moves there (m/s, with ``fps`` frames per second)."""
+        self.fps = fps or self.fps
+        self.motion = np.zeros(3)
+        if not self.emitter.animated:
+            self.matrix = self.emitter.shape.transform.matrix()
+        else:
+            keys, step = self.emitter.keyframes, 1e-3  # frames
+            self.matrix = interpolate_transform(keys, frame).matrix()
+            ahead = interpolate_transform(keys, frame + step).matrix()
+            c = np.append(self.centre_local, 1.0)
+            self.motion = ((ahead @ c)[:3] - (self.matrix @ c)[:3]) * self.fps / step
+        self.to_local = np.linalg.inv(self.matrix)
+
+    @property
+    def velocity(self) -> np.ndarray:
+        """What its particles start with: the emitter's velocity plus its own motion."""
+        return np.asarray(self.emitter.velocity, float) + self.motion
 
     def constrain_velocity(self, particles) -> None:
         """Particles inside an inflow take its velocity, so that its flux is about |v| A
         (gravity, added right after, drains its lower side a little faster)."""
-        scale = min(abs(s) for s in self.emitter.shape.transform.scale)
-        _constrain_velocity(particles, *self.device.arguments(self.matrix, scale),
-                            ti.math.vec3(*self.emitter.velocity))
+        scale = float(np.linalg.norm(self.matrix[:3, :3], axis=0).min())
+        _constrain_velocity(particles, *self.device.arguments(self.matrix, scale), ti.math.vec3(*self.velocity))
 
     def active(self, frame: float) -> bool:
         return self.emitter.start_frame <= frame <= self.emitter.end_frame
@@ -128,7 +162,8 @@ def emission_mask(grid: ti.template(), points: ti.types.ndarray(), mask: ti.type
 
 @ti.kernel
 def append_particles(particles: ti.template(), points: ti.types.ndarray(), velocity: ti.math.vec3,
-                     mass: ti.f32, radius: ti.f32, phase: ti.i32, material: ti.i32, first_id: ti.i32):
+                     mass: ti.f32, radius: ti.f32, moisture: ti.f32, phase: ti.i32, material: ti.i32,
+                     first_id: ti.i32):
     start = particles.count[None]
     for i in range(points.shape[0]):
         p = start + i
@@ -137,7 +172,7 @@ def append_particles(particles: ti.template(), points: ti.types.ndarray(), veloc
         particles.c[p] = ti.math.mat3(0.0)
         particles.mass[p] = mass
         particles.radius[p] = radius
-        particles.moisture[p] = 0.0
+        particles.moisture[p] = moisture
         particles.phase[p] = ti.cast(phase, ti.u8)
         particles.material[p] = ti.cast(material, ti.u8)
         particles.id[p] = first_id + i

@@ -23,7 +23,7 @@ import math
 import re
 import tomllib
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -100,6 +100,16 @@ class Material:
     cohesion: float = 0.0  # Pa: c of Eq. 10
     grain_radius: float | None = None  # m, the rendered radius; None: the particle's share of a cell
     preset: str | None = None  # the key of simcore.presets.PRESETS it started from
+    # Moisture (paper §5.4) and the liquid phase's yield condition (§4.3), either kind:
+    moisture: float = 0.0  # initial moisture of its particles, 0..1
+    liquid_friction_angle: float = 0.0  # degrees: Phi of Eq. 8 for its particles in the liquid phase
+    liquid_cohesion: float = 0.0  # Pa: c of Eq. 10 in the liquid phase (a yield stress)
+    liquid_viscosity: float = 0.0  # m^2/s: a kinematic viscosity added to Eq. 12's in the liquid phase
+
+    @property
+    def viscous_liquid(self) -> bool:
+        """Does its liquid phase have a yield condition (else it is a plain APIC liquid)?"""
+        return self.liquid_friction_angle > 0.0 or self.liquid_cohesion > 0.0 or self.liquid_viscosity > 0.0
 
 
 @dataclass(frozen=True)
@@ -142,10 +152,16 @@ class Emitter:
     velocity: Vec3 = (0.0, 0.0, 0.0)
     start_frame: int = 1
     end_frame: int = 1  # == start_frame: one-shot fill; > start_frame: continuous inflow
+    moisture: float | None = None  # initial moisture of its particles; None: the material's
+    keyframes: tuple[Keyframe, ...] = ()  # as a collider's: a moving emitter
 
     @property
     def continuous(self) -> bool:
         return self.end_frame > self.start_frame
+
+    @property
+    def animated(self) -> bool:
+        return len(self.keyframes) > 1
 
 
 @dataclass(frozen=True)
@@ -231,6 +247,28 @@ class Explosion:
     radius: float = 0.25
 
 
+@dataclass(frozen=True)
+class MoistureSettings:
+    """``[moisture]``: moisture diffusion between particles and the granular-liquid
+    transition (paper §5.4, Eq. 19-21)."""
+
+    enabled: bool = False  # True when the table is written, unless it says otherwise
+    gamma: float = 0.01  # gamma of Eq. 20: the moisture's diffusivity, m^2/s
+    threshold: float = 0.4  # M_th of Eq. 21
+    hysteresis: float = 0.0  # liquid turns back to granular below threshold - hysteresis
+    evaporation: float = 0.0  # 1/s: moisture lost by particles next to air
+
+
+@dataclass(frozen=True)
+class SurfaceSettings:
+    """``[surface]``: the liquid's surface mesh (paper §4.3), one file per frame."""
+
+    enabled: bool = False  # default: True when some material can be liquid
+    refinement: int = 2  # fine SDF cells per simulation cell
+    adaptivity: float = 0.0  # OpenVDB's mesh adaptivity, 0..1
+    velocity: bool = True  # write per-vertex velocities
+
+
 Force = Wind | Vortex | Explosion
 FORCE_KINDS = {"wind": Wind, "vortex": Vortex, "explosion": Explosion}
 
@@ -248,6 +286,13 @@ class Scene:
     dust: DustSettings = DustSettings()
     transitions: TransitionSettings = TransitionSettings()
     forces: tuple[Force, ...] = ()
+    moisture: MoistureSettings = MoistureSettings()
+    surface: SurfaceSettings = SurfaceSettings()
+
+    @property
+    def has_liquid(self) -> bool:
+        """Can some particle be in the liquid phase (a liquid material, or moisture on)?"""
+        return self.moisture.enabled or any(m.kind == "liquid" for m in self.materials.values())
 
 
 def load_scene(path: str | Path) -> Scene:
@@ -276,6 +321,9 @@ def load_scene(path: str | Path) -> Scene:
     dust = _read_dust(top.table("dust"), written="dust" in top.data)
     transitions = _read_transitions(top.table("transitions"), "transitions" in top.data, materials)
     forces = tuple(_read_force(t, info, domain) for t in top.tables("forces"))
+    moisture = _read_moisture(top.table("moisture"), "moisture" in top.data, materials)
+    can_be_liquid = moisture.enabled or any(m.kind == "liquid" for m in materials.values())
+    surface = _read_surface(top.table("surface"), can_be_liquid)
     return Scene(
         path=abs_path,
         sha256=hashlib.sha256(raw).hexdigest(),
@@ -288,17 +336,21 @@ def load_scene(path: str | Path) -> Scene:
         dust=dust,
         transitions=transitions,
         forces=forces,
+        moisture=moisture,
+        surface=surface,
     )
 
 
 # --- sections -------------------------------------------------------------------------------
 
 _TOP_KEYS = ("scene", "domain", "solver", "materials", "emitters", "colliders", "dust", "transitions",
-             "forces")
+             "forces", "moisture", "surface")
 _TRANSFORM_KEYS = ("location", "rotation_euler", "scale")
 _SHAPE_KEYS = {"box": ("min", "max"), "sphere": ("center", "radius"), "mesh": ("path",)}
 _NAME_RE = re.compile(r"[A-Za-z0-9_-]+")
 _BOUNDS_TOL = 1e-6  # an emitter (or a force's centre) may touch the domain's walls up to this much (meters)
+_MOISTURE_KEYS = ("enabled", "gamma", "threshold", "hysteresis", "evaporation")
+_SURFACE_KEYS = ("enabled", "refinement", "adaptivity", "velocity")
 _DUST_KEYS = ("enabled", "diffusion", "dissipation", "air_drag", "settling_speed")
 _TRANSITION_KEYS = ("enabled", "u_max", "u_rel", "rho_th", "u_min", "beta", "neighbourhood", "alpha_min",
                     "alpha_max")
@@ -366,10 +418,12 @@ def _read_materials(top: _Table) -> dict[str, Material]:
 
 
 _GRANULAR_KEYS = ("friction_angle", "cohesion", "grain_radius")
+_LIQUID_PHASE_KEYS = ("liquid_friction_angle", "liquid_cohesion", "liquid_viscosity")
 
 
 def _read_material(name: str, t: _Table) -> Material:
-    t.check_keys(("kind", "preset", "density", "particles_per_cell", *_GRANULAR_KEYS))
+    t.check_keys(("kind", "preset", "density", "particles_per_cell", "moisture", *_GRANULAR_KEYS,
+                  *_LIQUID_PHASE_KEYS))
     preset = None
     if "preset" in t.data:
         preset = PRESETS[t.choice("preset", tuple(PRESETS))]
@@ -391,31 +445,49 @@ def _read_material(name: str, t: _Table) -> Material:
         grain_radius=t.number("grain_radius", None, _Range(0, 1, lo_open=True)) if "grain_radius" in t.data
         else None,
         preset=t.data.get("preset"),
+        moisture=t.number("moisture", preset.moisture if preset else 0.0, _Range(0, 1)),
+        liquid_friction_angle=t.number("liquid_friction_angle", preset.liquid_friction_angle if preset else 0.0,
+                                       _Range(0, 89)),
+        liquid_cohesion=t.number("liquid_cohesion", preset.liquid_cohesion if preset else 0.0,
+                                 _Range(0, 1_000_000)),
+        liquid_viscosity=t.number("liquid_viscosity", preset.liquid_viscosity if preset else 0.0, _Range(0, 10)),
     )
 
 
 def _read_emitter(t: _Table, info: SceneInfo, domain: Domain, materials: dict[str, Material]) -> Emitter:
-    shape, mesh_points = _read_shape(t, extra_keys=("material", "velocity", "start_frame", "end_frame"))
+    shape, mesh_points = _read_shape(t, extra_keys=("material", "velocity", "start_frame", "end_frame",
+                                                    "moisture", "keyframes"))
     material = t.string("material")
     if material not in materials:
         raise t.error("material", "undefined material", ", ".join(map(_show, materials)), _show(material))
     velocity = t.vec3("velocity", (0.0, 0.0, 0.0))
     start = t.integer("start_frame", 1, _Range(1, info.frames))
     end = t.integer("end_frame", start, _Range(start, None))
-    lo, hi = _world_bounds(shape, mesh_points)
-    if np.any(lo < np.subtract(domain.min, _BOUNDS_TOL)) or np.any(hi > np.add(domain.max, _BOUNDS_TOL)):
-        raise t.error(
-            None,
-            "lies outside the domain",
-            f"within the domain {_vec(domain.min)} .. {_vec(domain.max)}",
-            f"bounds {_vec(lo)} .. {_vec(hi)}",
-        )
-    return Emitter(material=material, shape=shape, velocity=velocity, start_frame=start, end_frame=end)
+    moisture = t.number("moisture", None, _Range(0, 1)) if "moisture" in t.data else None
+    keyframes = _read_keyframes(t, shape)
+    for key in keyframes or (Keyframe(1, shape.transform),):
+        lo, hi = _world_bounds(replace(shape, transform=key.transform), mesh_points)
+        if np.any(lo < np.subtract(domain.min, _BOUNDS_TOL)) or np.any(hi > np.add(domain.max, _BOUNDS_TOL)):
+            where = f" at keyframe {_show(key.frame)}" if keyframes else ""
+            raise t.error(
+                None,
+                f"lies outside the domain{where}",
+                f"within the domain {_vec(domain.min)} .. {_vec(domain.max)}",
+                f"bounds {_vec(lo)} .. {_vec(hi)}",
+            )
+    return Emitter(material=material, shape=shape, velocity=velocity, start_frame=start, end_frame=end,
+                   moisture=moisture, keyframes=keyframes)
 
 
 def _read_collider(t: _Table) -> Collider:
     shape, _ = _read_shape(t, extra_keys=("friction", "keyframes"))
     friction = t.number("friction", 0.3, _Range(0, 10))
+    return Collider(shape=shape, friction=friction, keyframes=_read_keyframes(t, shape))
+
+
+def _read_keyframes(t: _Table, shape: Shape) -> tuple[Keyframe, ...]:
+    """A moving shape's ``[[...keyframes]]``: strictly increasing frames, each key's transform
+    defaulting to the shape's own."""
     keyframes: list[Keyframe] = []
     written = None  # the previous key's frame as written, for the message
     for k in t.tables("keyframes"):
@@ -426,7 +498,40 @@ def _read_collider(t: _Table) -> Collider:
                           str(_Range(written, None, lo_open=True)), _show(k.data["frame"]))
         written = k.data["frame"]
         keyframes.append(Keyframe(frame, _read_transform(k, default=shape.transform)))
-    return Collider(shape=shape, friction=friction, keyframes=tuple(keyframes))
+    return tuple(keyframes)
+
+
+def _read_moisture(t: _Table, written: bool, materials: dict[str, Material]) -> MoistureSettings:
+    """``[moisture]``; ``written`` as for :func:`_read_dust`."""
+    t.check_keys(_MOISTURE_KEYS)
+    d = MoistureSettings()
+    threshold = t.number("threshold", d.threshold, _Range(0, 1, lo_open=True))
+    settings = MoistureSettings(
+        enabled=t.boolean("enabled", written),
+        gamma=t.number("gamma", d.gamma, _Range(0, 10)),
+        threshold=threshold,
+        hysteresis=t.number("hysteresis", d.hysteresis,
+                            _Range(0, threshold, hi_open=True, label=f"[0, threshold = {_show(threshold)})")),
+        evaporation=t.number("evaporation", d.evaporation, _Range(0, 1000)),
+    )
+    if settings.enabled and not any(m.kind == "granular" for m in materials.values()):
+        liquids = ", ".join(f"{name} ({m.kind})" for name, m in materials.items())
+        raise t.error("enabled" if "enabled" in t.data else None,
+                      "enabled, but no material is granular (only grains turn liquid)",
+                      'a [materials.NAME] with kind = "granular", or enabled = false', _one_line(liquids))
+    return settings
+
+
+def _read_surface(t: _Table, can_be_liquid: bool) -> SurfaceSettings:
+    """``[surface]``: on by default whenever some particle can be liquid."""
+    t.check_keys(_SURFACE_KEYS)
+    d = SurfaceSettings()
+    return SurfaceSettings(
+        enabled=t.boolean("enabled", can_be_liquid),
+        refinement=t.integer("refinement", d.refinement, _Range(1, 4)),
+        adaptivity=t.number("adaptivity", d.adaptivity, _Range(0, 1)),
+        velocity=t.boolean("velocity", d.velocity),
+    )
 
 
 def _read_dust(t: _Table, written: bool) -> DustSettings:

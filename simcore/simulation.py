@@ -121,8 +121,8 @@ class Simulation:
         p = self.state.particles
         self.ensure_capacity(p.n + len(points))
         p = self.state.particles
-        append_particles(p, points, ti.math.vec3(*source.emitter.velocity), source.mass,
-                         source.radius, source.phase, source.material_index, p.next_id)
+        append_particles(p, points, ti.math.vec3(*source.velocity), source.mass, source.radius, source.moisture,
+                         source.phase, source.material_index, p.next_id)
         p.next_id += len(points)
 
     def _emit_starting(self, frame: int, first: bool = False) -> None:
@@ -133,12 +133,14 @@ class Simulation:
             due = e.start_frame == frame or (
                 first and e.start_frame < frame and (not e.continuous or frame <= e.end_frame))
             if due:
+                source.place(frame, self.fps)
                 self._emit(source, seed=(0, frame))
 
     def emit_inflow(self, frame: float) -> None:
         """Continuous emitters refill the free sub-cells of their shape."""
         for source in self.emitters:
             if source.emitter.continuous and source.active(frame):
+                source.place(frame, self.fps)
                 self._emit(source, seed=(1, self.state.substep))
                 source.constrain_velocity(self.state.particles)
 

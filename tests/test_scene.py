@@ -329,7 +329,7 @@ def test_shipped_scenes_exist_with_expected_values():
 
 # --- one test per rule -----------------------------------------------------------------------
 
-ALLOWED_TOP = "scene, domain, solver, materials, emitters, colliders, dust, transitions, forces"
+ALLOWED_TOP = "scene, domain, solver, materials, emitters, colliders, dust, transitions, forces, moisture, surface"
 
 
 @pytest.mark.parametrize("changes, key, fragments", [
@@ -337,8 +337,8 @@ ALLOWED_TOP = "scene, domain, solver, materials, emitters, colliders, dust, tran
     ({"domain.size": 1}, "domain.size", ["unknown key", "min, max, resolution, wall_friction", '"size"']),
     ({"solver.substeps": 1}, "solver.substeps", ["unknown key", "max_substeps", '"substeps"']),
     ({"materials.water.viscosity": 1}, "materials.water.viscosity",
-     ["unknown key", "kind, preset, density, particles_per_cell, friction_angle, cohesion, grain_radius",
-      '"viscosity"']),
+     ["unknown key", "kind, preset, density, particles_per_cell, moisture, friction_angle, cohesion, "
+      "grain_radius, liquid_friction_angle, liquid_cohesion, liquid_viscosity", '"viscosity"']),
     ({"emitters[0].colour": "red"}, "emitters[0].colour", ["unknown key", "material", '"colour"']),
     ({"colliders[0].velocity": [0, 0, 0]}, "colliders[0].velocity", ["unknown key", "friction", '"velocity"']),
     ({"colliders[0].keyframes[1].value": 1}, "colliders[0].keyframes[1].value",
@@ -357,7 +357,7 @@ def test_key_of_another_shape_kind(tmp_path, changes, key, fragments):
     assert_error(scene_with(tmp_path, changes), key, *fragments)
 
 
-@pytest.mark.parametrize("table", ["moisture", "force", "wind"])
+@pytest.mark.parametrize("table", ["mud", "force", "wind"])
 def test_unknown_table(tmp_path, table):
     value = [{"kind": "wind"}] if table == "force" else {"amount": 1}
     assert_error(scene_with(tmp_path, {table: value}), table, "unknown top-level table", ALLOWED_TOP, f'"{table}"')
