@@ -7,9 +7,12 @@ space, so any transform (parenting and shear included) is exact. A collider that
 bake: its mesh is written in its own frame and its pose at each frame becomes a
 ``[[colliders.keyframes]]`` entry, which the engine interpolates linearly.
 
-The domain's dust and transition settings become ``[dust]`` and ``[transitions]``. Blender's
-Wind and Vortex force fields and the Empties marked as explosions become ``[[forces]]``,
-taken where they are at the bake's start frame (docs/blender-addon.md, "Forces").
+An emitter that moves is exported the same way, with ``[[emitters.keyframes]]``.
+
+The domain's dust, transition, moisture and liquid surface settings become ``[dust]``,
+``[transitions]``, ``[moisture]`` and ``[surface]``. Blender's Wind and Vortex force fields
+and the Empties marked as explosions become ``[[forces]]``, taken where they are at the
+bake's start frame (docs/blender-addon.md, "Forces").
 """
 
 from __future__ import annotations
@@ -34,6 +37,11 @@ MATERIAL_KEYS = {
     "kind": lambda m: m.kind.lower(),
     "density": lambda m: m.density,
     "particles_per_cell": lambda m: m.particles_per_cell,
+    "moisture": lambda m: m.moisture,
+    # The yield condition while liquid (wet grains above the threshold; a liquid always).
+    "liquid_friction_angle": lambda m: math.degrees(m.liquid_friction_angle),  # degrees, as friction_angle
+    "liquid_cohesion": lambda m: m.liquid_cohesion,
+    "liquid_viscosity": lambda m: m.liquid_viscosity,
 }
 #: The keys of granular materials only (the engine refuses them on a liquid).
 GRANULAR_KEYS = {
@@ -46,17 +54,16 @@ DUST_KEYS = ("diffusion", "dissipation", "air_drag", "settling_speed")
 #: ``[transitions]``' thresholds that may be absent (their test off), each with its switch.
 OPTIONAL_THRESHOLDS = (("u_max", "use_u_max"), ("u_rel", "use_u_rel"), ("rho_th", "use_rho_th"))
 TRANSITION_KEYS = ("u_min", "beta", "alpha_min", "alpha_max")  # always written (with neighbourhood)
+#: ``[moisture]``'s and ``[surface]``'s keys, each the domain's setting of the same name.
+MOISTURE_KEYS = ("gamma", "threshold", "hysteresis", "evaporation")
+SURFACE_KEYS = ("refinement", "adaptivity", "velocity")
 #: Blender's force-field Strength as simcore's air speed: a Wind of strength S blows at
 #: S * WIND_SPEED_PER_STRENGTH m/s along its object's +Z; a Vortex of strength S turns at
 #: |S| * VORTEX_SPEED_PER_STRENGTH m/s at its core radius.
 WIND_SPEED_PER_STRENGTH = 1.0
 VORTEX_SPEED_PER_STRENGTH = 1.0
-#: Settings the add-on already stores for the engine's coming moisture phase; each moves
-#: into the tables above (or a domain key) when the engine's schema accepts it.
-NOT_YET_EXPORTED = {
-    "material": ("moisture",),
-    "domain": ("use_moisture",),
-}
+#: The scene keys that come from the domain object, for naming it in the engine's errors.
+DOMAIN_TABLES = ("domain", "dust", "transitions", "moisture", "surface")
 
 
 class ExportError(ValueError):
@@ -82,7 +89,7 @@ class Export:
 
 #: The object-level part of a scene key, where the engine's error names it.
 _KEY = re.compile(r"(?<=: )(?:(?:emitters|colliders|forces)\[\d+\]|materials\.[A-Za-z0-9_-]+"
-                  r"|domain|dust|transitions)(?=[.:\[])")
+                  r"|" + "|".join(DOMAIN_TABLES) + r")(?=[.:\[])")
 
 
 def export_scene(context, domain) -> Export:
@@ -98,12 +105,11 @@ def export_scene(context, domain) -> Export:
     if not emitters:
         raise ExportError("no emitter: mark an object as a simcore Emitter (Properties > Physics)")
     folder = paths.cache_folder(domain)
-    result = Export(folder / cache.SCENE_NAME, (first, last),
-                    {"domain": domain.name, "dust": domain.name, "transitions": domain.name})
+    result = Export(folder / cache.SCENE_NAME, (first, last), dict.fromkeys(DOMAIN_TABLES, domain.name))
 
     original = (scene.frame_current, scene.frame_subframe)
     try:
-        motion = _sample_motion(scene, colliders, first, last)
+        motion = _sample_motion(scene, objects, first, last)
         scene.frame_set(first)
         depsgraph = context.evaluated_depsgraph_get()
         materials = {}
@@ -111,7 +117,8 @@ def export_scene(context, domain) -> Export:
         for index, obj in enumerate(emitters):
             name = _unique(re.sub(r"[^A-Za-z0-9_-]+", "_", obj.name).strip("_") or "material", materials)
             materials[name] = _material(obj.simcore.emitter.material)
-            emitter_tables.append(_emitter(obj, depsgraph, name, folder / MESH_FOLDER / f"emitter_{index}.obj"))
+            emitter_tables.append(_emitter(obj, depsgraph, name, motion.get(obj.name),
+                                           folder / MESH_FOLDER / f"emitter_{index}.obj"))
             result.objects[f"emitters[{index}]"] = obj.name
             result.objects[f"materials.{name}"] = obj.name
         collider_tables = []
@@ -127,6 +134,8 @@ def export_scene(context, domain) -> Export:
             "emitters": emitter_tables,
             "dust": _dust_table(settings),
             "transitions": _transitions_table(settings, has_granular_emitter(scene)),
+            "moisture": _moisture_table(settings, has_granular_emitter(scene)),
+            "surface": _surface_table(settings, can_be_liquid(scene, settings)),
         }
         if collider_tables:
             document["colliders"] = collider_tables
@@ -196,16 +205,43 @@ def _transitions_table(settings, granular: bool) -> dict:
     return table
 
 
+def _moisture_table(settings, granular: bool) -> dict:
+    """``[moisture]``: the domain's moisture settings, or ``enabled = false`` when switched off
+    or without a granular material (only grains turn liquid; the engine refuses moisture in a
+    scene of liquids only)."""
+    if not (settings.use_moisture and granular):
+        return {"enabled": False}
+    return {"enabled": True, **{key: getattr(settings.moisture, key) for key in MOISTURE_KEYS}}
+
+
+def can_be_liquid(scene, settings) -> bool:
+    """Whether some material of ``scene`` can be liquid: an emitter's material is a liquid, or
+    the domain's moisture is on (wet grains turn liquid). Without one there is no surface to
+    mesh, so the surface is exported as off."""
+    return settings.use_moisture or any(
+        obj.simcore.role == "EMITTER" and obj.simcore.emitter.material.kind == "LIQUID" for obj in scene.objects)
+
+
+def _surface_table(settings, liquid: bool) -> dict:
+    """``[surface]``: the liquid surface mesh's settings, or ``enabled = false`` when switched
+    off or when nothing can be liquid."""
+    if not (settings.use_surface and liquid):
+        return {"enabled": False}
+    return {"enabled": True, **{key: getattr(settings.surface, key) for key in SURFACE_KEYS}}
+
+
 def _material(material) -> dict:
     keys = {**MATERIAL_KEYS, **(GRANULAR_KEYS if material.kind == "GRANULAR" else {})}
     table = {key: read(material) for key, read in keys.items()}
     return {key: value for key, value in table.items() if value is not None}
 
 
-def _emitter(obj, depsgraph, material: str, mesh_path: Path) -> dict:
+def _emitter(obj, depsgraph, material: str, poses: list[tuple[int, object]] | None, mesh_path: Path) -> dict:
     settings = obj.simcore.emitter
-    table = {"material": material, **_static_shape(obj, depsgraph, settings.shape, mesh_path)}
+    table = {"material": material, **_shape(obj, depsgraph, settings.shape, poses, mesh_path)}
     table["velocity"] = list(settings.velocity)
+    if settings.use_moisture:
+        table["moisture"] = settings.moisture
     table["start_frame"] = settings.start_frame
     if settings.behavior == "CONTINUOUS":
         if settings.end_frame <= settings.start_frame:
@@ -217,16 +253,7 @@ def _emitter(obj, depsgraph, material: str, mesh_path: Path) -> dict:
 
 def _collider(obj, depsgraph, poses: list[tuple[int, object]] | None, mesh_path: Path) -> dict:
     settings = obj.simcore.collider
-    if poses is None:
-        table = _static_shape(obj, depsgraph, settings.shape, mesh_path)
-    else:  # moving: the shape in its own frame, posed by keyframes
-        table = _local_shape(obj, depsgraph, settings.shape, mesh_path)
-        keys, euler = [], None
-        for frame, matrix in poses:
-            pose, euler = _pose(obj, matrix, euler)
-            keys.append({"frame": frame, **pose})
-        table.update({key: keys[0][key] for key in ("location", "rotation_euler", "scale")})
-        table["keyframes"] = keys
+    table = _shape(obj, depsgraph, settings.shape, poses, mesh_path)
     table["friction"] = settings.friction
     return table
 
@@ -323,6 +350,21 @@ def _z_axis(obj, evaluated) -> np.ndarray:
 
 
 # -- shapes -----------------------------------------------------------------------------------------
+def _shape(obj, depsgraph, shape: str, poses: list[tuple[int, object]] | None, mesh_path: Path) -> dict:
+    """An emitter's or collider's shape: static where it is now (``poses`` None), or moving:
+    the shape in its own frame, posed by a keyframe per sampled frame."""
+    if poses is None:
+        return _static_shape(obj, depsgraph, shape, mesh_path)
+    table = _local_shape(obj, depsgraph, shape, mesh_path)
+    keys, euler = [], None
+    for frame, matrix in poses:
+        pose, euler = _pose(obj, matrix, euler)
+        keys.append({"frame": frame, **pose})
+    table.update({key: keys[0][key] for key in ("location", "rotation_euler", "scale")})
+    table["keyframes"] = keys
+    return table
+
+
 def _static_shape(obj, depsgraph, shape: str, mesh_path: Path) -> dict:
     """The shape where it is now: a world-space mesh, or a box or sphere with its transform."""
     evaluated = obj.evaluated_get(depsgraph)
@@ -384,9 +426,10 @@ def _world_corners(evaluated) -> np.ndarray:
 
 
 # -- motion -----------------------------------------------------------------------------------------
-def _sample_motion(scene, colliders, first: int, last: int) -> dict[str, list]:
-    """``{name: [(frame, world matrix), ...]}`` for the colliders that move during the bake."""
-    candidates = [obj for obj in colliders if may_move(obj)]
+def _sample_motion(scene, objects, first: int, last: int) -> dict[str, list]:
+    """``{name: [(frame, world matrix), ...]}`` for the emitters and colliders that move during
+    the bake."""
+    candidates = [obj for obj in objects if may_move(obj)]
     if not candidates:
         return {}
     samples = {obj.name: [] for obj in candidates}

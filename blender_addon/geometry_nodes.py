@@ -9,9 +9,12 @@ once per .blend and shared; the objects' modifiers hold their own inputs.
   Radius Scale), a vector ``velocity`` attribute from ``vx vy vz`` (m/s, which Cycles uses
   for motion blur), a stable random subset of Display Fraction by particle ``id``, and one
   point cloud instance per ``phase`` (0 granular, 1 dust, 2 liquid), each with its material
-  (a point cloud holds a single material).
+  (a point cloud holds a single material); Liquid Particles off leaves phase 2 out (where
+  the liquid surface mesh shows the liquid instead).
 * ``simcore Liquid`` (``.ply``) / ``simcore Liquid OBJ``: the liquid surface mesh, smooth
-  shaded, with the liquid material.
+  shaded, with the liquid material; from a PLY with per-vertex ``vx vy vz`` (the solver's
+  ``[surface] velocity``) a vector ``velocity`` attribute for motion blur, as on the particles.
+  A frame whose mesh is empty (no vertices) shows nothing.
 """
 
 from __future__ import annotations
@@ -23,11 +26,20 @@ LIQUID = {".ply": "simcore Liquid", ".obj": "simcore Liquid OBJ"}
 PHASE_MATERIALS = ("Granular Material", "Dust Material", "Liquid Material")  # by phase 0, 1, 2
 #: Stamped on the groups; a file holding an older group gets a new one next to it.
 VERSION = 1
+#: The groups changed since VERSION: the liquid's 2 has the velocity attribute, the
+#: particles' 2 the Liquid Particles switch.
+VERSIONS = {LIQUID[".ply"]: 2, PARTICLES: 2}
 
 
 def input_identifier(group, name: str) -> str:
     """The key of the group's input ``name`` on a modifier (``modifier[key]``)."""
     return group.interface.items_tree[name].identifier
+
+
+def has_input(group, name: str) -> bool:
+    """Whether the group has the input ``name`` (an older version of it may not)."""
+    item = group.interface.items_tree.get(name)
+    return item is not None and getattr(item, "in_out", None) == "INPUT"
 
 
 def set_inputs(modifier, **values) -> None:
@@ -49,16 +61,12 @@ def particles_group():
             description="Scales each particle's radius attribute")
     for name in PHASE_MATERIALS:
         _socket(interface, name, "NodeSocketMaterial")
+    _socket(interface, "Liquid Particles", "NodeSocketBool", True,
+            description="Show the particles in the liquid phase (off where the liquid surface mesh shows them)")
     build = _Builder(group)
     mesh = build.frame_file("GeometryNodeImportPLY", "Mesh")
 
-    velocity = build.node("ShaderNodeCombineXYZ")
-    for axis, name in zip("XYZ", ("vx", "vy", "vz")):
-        build.link(build.attribute(name), velocity.inputs[axis])
-    store = build.node("GeometryNodeStoreNamedAttribute", data_type="FLOAT_VECTOR", domain="POINT")
-    store.inputs["Name"].default_value = "velocity"
-    build.link(mesh, store.inputs["Geometry"])
-    build.link(velocity.outputs["Vector"], build.enabled(store.inputs, "Value"))
+    store = build.velocity(mesh)
 
     keep = build.node("FunctionNodeRandomValue", data_type="BOOLEAN")
     build.link(build.group_in["Display Fraction"], build.enabled(keep.inputs, "Probability"))
@@ -85,9 +93,17 @@ def particles_group():
         build.link(phase, other.inputs["A"])
         other.inputs["B"].default_value = float(number)
         other.inputs["Epsilon"].default_value = 0.5
+        drop_phase = other.outputs["Result"]
+        if name == "Liquid Material":  # all of them, when the liquid particles are switched off
+            hidden = build.node("FunctionNodeBooleanMath", operation="NOT")
+            build.link(build.group_in["Liquid Particles"], hidden.inputs[0])
+            either = build.node("FunctionNodeBooleanMath", operation="OR")
+            build.link(drop_phase, either.inputs[0])
+            build.link(hidden.outputs[0], either.inputs[1])
+            drop_phase = either.outputs[0]
         only = build.node("GeometryNodeDeleteGeometry", domain="POINT")
         build.link(points.outputs["Points"], only.inputs["Geometry"])
-        build.link(other.outputs["Result"], only.inputs["Selection"])
+        build.link(drop_phase, only.inputs["Selection"])
         material = build.node("GeometryNodeSetMaterial")
         build.link(only.outputs["Geometry"], material.inputs["Geometry"])
         build.link(build.group_in[name], material.inputs["Material"])
@@ -111,6 +127,18 @@ def liquid_group(suffix: str):
         mesh = realize.outputs["Geometry"]
     else:
         mesh = build.frame_file("GeometryNodeImportPLY", "Mesh")
+        # The velocity only where the file has it: a mesh without vx vy vz gets no velocity
+        # attribute, rather than one of zeros that would switch motion blur off.
+        vx = build.node("GeometryNodeInputNamedAttribute", data_type="FLOAT")
+        vx.inputs["Name"].default_value = "vx"
+        exists = build.node("GeometryNodeAttributeStatistic", data_type="FLOAT", domain="POINT")
+        build.link(mesh, exists.inputs["Geometry"])
+        build.link(vx.outputs["Exists"], build.enabled(exists.inputs, "Attribute"))
+        with_velocity = build.node("GeometryNodeSwitch", input_type="GEOMETRY")
+        build.link(build.enabled(exists.outputs, "Max"), with_velocity.inputs["Switch"])  # 1: it exists
+        build.link(mesh, with_velocity.inputs["False"])
+        build.link(build.velocity(mesh).outputs["Geometry"], with_velocity.inputs["True"])
+        mesh = with_velocity.outputs["Output"]
     smooth = build.node("GeometryNodeSetShadeSmooth")
     build.link(mesh, smooth.inputs[0])
     material = build.node("GeometryNodeSetMaterial")
@@ -126,7 +154,7 @@ def _existing(name: str):
 
 
 def _stamp(name: str) -> str:
-    return f"{name} v{VERSION}"
+    return f"{name} v{VERSIONS.get(name, VERSION)}"
 
 
 def _new_group(name: str):
@@ -180,6 +208,18 @@ class _Builder:
         node = self.node("GeometryNodeInputNamedAttribute", data_type="FLOAT")
         node.inputs["Name"].default_value = name
         return self.enabled(node.outputs, "Attribute")
+
+    def velocity(self, geometry):
+        """A Store Named Attribute node giving ``geometry`` the vector ``velocity`` (m/s) from its
+        point attributes ``vx vy vz``, which Cycles uses for motion blur."""
+        velocity = self.node("ShaderNodeCombineXYZ")
+        for axis, name in zip("XYZ", ("vx", "vy", "vz")):
+            self.link(self.attribute(name), velocity.inputs[axis])
+        store = self.node("GeometryNodeStoreNamedAttribute", data_type="FLOAT_VECTOR", domain="POINT")
+        store.inputs["Name"].default_value = "velocity"
+        self.link(geometry, store.inputs["Geometry"])
+        self.link(velocity.outputs["Vector"], self.enabled(store.inputs, "Value"))
+        return store
 
     def frame_file(self, importer: str, output: str):
         """The geometry of this frame's file, or nothing when no frame is baked."""

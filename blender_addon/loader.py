@@ -8,7 +8,10 @@ For each layer the manifest lists (docs/cache-format.md) one object in the colle
 * ``dust``: a Volume object reading the VDB sequence, file N at scene frame N, with the
   grid ``density`` shaded by a Principled Volume and the grid ``velocity`` (m/s) for
   motion blur;
-* ``liquid``: a mesh object whose modifier imports this frame's surface mesh, smooth.
+* ``liquid``: a mesh object whose modifier imports this frame's surface mesh, smooth, with
+  the per-vertex ``vx vy vz`` of a PLY as the ``velocity`` attribute (motion blur); a frame
+  whose file has no vertices shows nothing. When it is first made, the particles object stops
+  showing the liquid-phase particles (its Liquid Particles input), which the surface shows.
 
 Reloading reuses the objects, their modifiers and materials, and only updates the paths
 and the frame range, so an artist's look development survives a re-bake.
@@ -61,10 +64,20 @@ def load_cache(context, domain) -> list[str]:
         modifier, created = _modifier(obj, geometry_nodes.liquid_group(suffix))
         if created:
             geometry_nodes.set_inputs(modifier, Liquid_Material=shading.liquid_surface())
+            particles = _cache_modifier(settings.particles_object)
+            if particles is not None and geometry_nodes.has_input(particles.node_group, "Liquid Particles"):
+                # the surface shows the liquid now (Domain > Display shows both again)
+                geometry_nodes.set_inputs(particles, Liquid_Particles=False)
         geometry_nodes.set_inputs(modifier, Files=_files(root, pattern))
         loaded.append("liquid")
     show_frames(domain, frames)
     return loaded
+
+
+def _cache_modifier(obj):
+    """The object's cache modifier with its group, or None."""
+    modifier = obj.modifiers.get(MODIFIER) if obj else None
+    return modifier if modifier is not None and modifier.node_group is not None else None
 
 
 def show_frames(domain, frames: tuple[int, int]) -> None:
@@ -73,8 +86,8 @@ def show_frames(domain, frames: tuple[int, int]) -> None:
     settings = domain.simcore.domain
     first, last = frames
     for obj in (settings.particles_object, settings.liquid_object):
-        modifier = obj.modifiers.get(MODIFIER) if obj else None
-        if modifier is not None and modifier.node_group is not None:
+        modifier = _cache_modifier(obj)
+        if modifier is not None:
             geometry_nodes.set_inputs(modifier, First_Frame=first, Last_Frame=last)
     if settings.dust_object is not None and settings.dust_object.type == "VOLUME":
         volume = settings.dust_object.data

@@ -81,7 +81,8 @@ class SIMCORE_OT_material_preset_add(AddPresetBase, bpy.types.Operator):
     preset_subdir = SIMCORE_MT_material_presets.preset_subdir
     preset_defines = ["material = bpy.context.object.simcore.emitter.material"]
     preset_values = [f"material.{name}" for name in (
-        "kind", "density", "particles_per_cell", "friction_angle", "cohesion", "grain_radius", "moisture")]
+        "kind", "density", "particles_per_cell", "friction_angle", "cohesion", "grain_radius", "moisture",
+        "liquid_friction_angle", "liquid_cohesion", "liquid_viscosity")]
 
 
 class SIMCORE_OT_transition_preset_add(AddPresetBase, bpy.types.Operator):

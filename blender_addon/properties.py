@@ -1,10 +1,11 @@
 """The simulation settings stored on Blender objects (``object.simcore``).
 
-An object plays one role: the Domain (the simulated box, its solver, dust, transition and
-cache settings), an Emitter (where a material appears, and that material's settings) or a
-Collider (a solid obstacle). Force fields (Wind, Vortex) and Empties marked as explosions
-carry their simcore settings in ``object.simcore.force``. Units and ranges follow
-docs/scene-format.md; the exporter (``export.py``) turns these settings into the scene file.
+An object plays one role: the Domain (the simulated box, its solver, dust, transition,
+moisture, liquid surface and cache settings), an Emitter (where a material appears, and
+that material's settings) or a Collider (a solid obstacle). Force fields (Wind, Vortex) and
+Empties marked as explosions carry their simcore settings in ``object.simcore.force``. Units
+and ranges follow docs/scene-format.md; the exporter (``export.py``) turns these settings
+into the scene file.
 """
 
 from __future__ import annotations
@@ -55,8 +56,24 @@ class SimcoreMaterial(bpy.types.PropertyGroup):
     grain_radius: FloatProperty(name="Grain Radius", subtype="DISTANCE", default=0.0, min=0.0, max=1.0,
                                 soft_max=0.05, precision=4,
                                 description="Radius of the rendered grains; 0: derived from the grid")
-    moisture: FloatProperty(name="Moisture", default=0.0, min=0.0, max=1.0,
-                            description="Initial moisture content (0 dry); wet grains stick and turn muddy")
+    moisture: FloatProperty(name="Moisture", default=0.0, min=0.0, max=1.0, subtype="FACTOR",
+                            description="Initial moisture of its particles, 0 dry to 1 soaked: with the domain's "
+                                        "Moisture on it spreads, and grains wetter than its Liquid Threshold "
+                                        "flow as mud with the liquid phase settings below")
+    # The yield condition while liquid: wet grains above the domain's moisture threshold, and
+    # always for a Liquid material (all 0: a plain inviscid liquid such as water).
+    liquid_friction_angle: FloatProperty(name="Liquid Friction Angle", subtype="ANGLE", default=0.0, min=0.0,
+                                         max=math.radians(89.0), soft_max=math.radians(45.0),
+                                         description="Friction angle while liquid: 0 runs flat like water, "
+                                                     "more lets wet mud stand in a heap and slump only on "
+                                                     "steeper slopes")
+    liquid_cohesion: FloatProperty(name="Liquid Cohesion", default=0.0, min=0.0, max=1e6, soft_max=1000.0,
+                                   description="Yield stress while liquid, Pa: mud holds its shape until pushed "
+                                               "(0: flows at once, like water)")
+    liquid_viscosity: FloatProperty(name="Liquid Viscosity", default=0.0, min=0.0, max=10.0, soft_max=0.2,
+                                    precision=4, step=0.1,
+                                    description="Kinematic viscosity while liquid, m²/s: thicker, slower mud "
+                                                "(0: inviscid, like water; honey is roughly 0.005)")
 
 
 class SimcoreEmitter(bpy.types.PropertyGroup):
@@ -70,6 +87,12 @@ class SimcoreEmitter(bpy.types.PropertyGroup):
     velocity: FloatVectorProperty(name="Initial Velocity", subtype="VELOCITY", size=3,
                                   description="Velocity of the emitted material, m/s (world space)")
     shape: EnumProperty(name="Shape", items=SHAPES, default="MESH")
+    use_moisture: BoolProperty(name="Override Moisture", default=False,
+                               description="Give this emitter's particles their own initial moisture instead "
+                                           "of the material's")
+    moisture: FloatProperty(name="Moisture", default=0.0, min=0.0, max=1.0, subtype="FACTOR",
+                            description="Initial moisture of the particles this emitter makes, 0 dry to 1 "
+                                        "soaked (instead of the material's)")
 
 
 class SimcoreCollider(bpy.types.PropertyGroup):
@@ -127,6 +150,39 @@ class SimcoreTransitions(bpy.types.PropertyGroup):
                                          "at least Alpha Min")
 
 
+class SimcoreMoisture(bpy.types.PropertyGroup):
+    """``[moisture]``: moisture spreading between particles, and grains turning liquid (mud)
+    above a threshold and back."""
+
+    gamma: FloatProperty(name="Diffusion", default=0.01, min=0.0, max=10.0, soft_max=0.1, precision=4,
+                         step=0.1, description="How fast moisture spreads from wet particles to the dry ones they "
+                                               "touch, m²/s (gamma; 0: it stays where it starts)")
+    threshold: FloatProperty(name="Liquid Threshold", default=0.4, min=0.001, max=1.0, subtype="FACTOR",
+                             description="Grains wetter than this turn liquid and flow with their material's "
+                                         "liquid phase settings: mud (M_th)")
+    hysteresis: FloatProperty(name="Hysteresis", default=0.0, min=0.0, max=0.999, soft_max=0.5, precision=3,
+                              description="Liquid turns back to grains only below Liquid Threshold minus this: "
+                                          "keeps mud at the threshold from flickering between the two "
+                                          "(less than the threshold)")
+    evaporation: FloatProperty(name="Evaporation", default=0.0, min=0.0, max=1000.0, soft_max=1.0, precision=3,
+                               description="Rate at which moisture dries out, 1/s: mud dries back into grains "
+                                           "(0: never)")
+
+
+class SimcoreSurface(bpy.types.PropertyGroup):
+    """``[surface]``: the liquid's surface mesh, written per frame into the cache."""
+
+    refinement: IntProperty(name="Refinement", default=2, min=1, max=4,
+                            description="Mesh cells per simulation cell along each axis: higher gives a "
+                                        "smoother, more detailed surface, slower and with larger files")
+    adaptivity: FloatProperty(name="Adaptivity", default=0.0, min=0.0, max=1.0, subtype="FACTOR",
+                              description="Merges flat parts of the surface into fewer, larger triangles "
+                                          "(0: an even mesh; 1: the fewest triangles)")
+    velocity: BoolProperty(name="Velocity", default=True,
+                           description="Store each vertex's velocity in the mesh files: the loaded mesh's "
+                                       "'velocity' attribute, for motion blur")
+
+
 class SimcoreDomain(bpy.types.PropertyGroup):
     resolution: IntProperty(name="Resolution", default=64, min=4, max=1024, soft_max=256,
                             description="Grid cells along the domain's longest side")
@@ -162,7 +218,13 @@ class SimcoreDomain(bpy.types.PropertyGroup):
                                               "(needs a granular emitter)")
     transitions: PointerProperty(type=SimcoreTransitions)
     use_moisture: BoolProperty(name="Moisture", default=False,
-                               description="Let moisture spread and turn wet material muddy")
+                               description="Let moisture spread between particles and turn grains wetter than "
+                                           "the threshold liquid (mud)")
+    moisture: PointerProperty(type=SimcoreMoisture)
+    use_surface: BoolProperty(name="Liquid Surface", default=True,
+                              description="Mesh the liquid's surface every frame (needs a Liquid material or "
+                                          "Moisture on)")
+    surface: PointerProperty(type=SimcoreSurface)
     # The last bake's outcome, as the panel shows it (saved with the file).
     bake_state: StringProperty(name="Bake State", description="starting, running, done, stopped or failed")
     bake_frame: IntProperty(name="Baked Frame", description="The last frame written")
@@ -225,8 +287,8 @@ class SimcoreObject(bpy.types.PropertyGroup):
     force: PointerProperty(type=SimcoreForce)
 
 
-CLASSES = (SimcoreMaterial, SimcoreEmitter, SimcoreCollider, SimcoreDust, SimcoreTransitions, SimcoreDomain,
-           SimcoreForce, SimcoreObject)
+CLASSES = (SimcoreMaterial, SimcoreEmitter, SimcoreCollider, SimcoreDust, SimcoreTransitions, SimcoreMoisture,
+           SimcoreSurface, SimcoreDomain, SimcoreForce, SimcoreObject)
 
 
 def register():

@@ -9,6 +9,8 @@ import bpy
 from . import baking, export, geometry_nodes, loader, paths, presets, shading
 
 SHAPED = {"MESH", "CURVE", "SURFACE", "META", "FONT"}
+#: A material's settings for while it is liquid (kind Liquid, or grains wetter than the threshold).
+LIQUID_PHASE = ("liquid_friction_angle", "liquid_cohesion", "liquid_viscosity")
 
 
 # -- drawing, shared by the Physics panels and the sidebar -------------------------------------------
@@ -67,9 +69,10 @@ def draw_display(layout, domain) -> None:
     particles = settings.particles_object
     modifier = particles.modifiers.get(loader.MODIFIER) if particles else None
     if modifier is not None and modifier.node_group is not None:
-        for name in ("Display Fraction", "Radius Scale"):
-            key = geometry_nodes.input_identifier(modifier.node_group, name)
-            col.prop(modifier, f'["{key}"]', text=name)
+        for name in ("Display Fraction", "Radius Scale", "Liquid Particles"):
+            if geometry_nodes.has_input(modifier.node_group, name):  # a group of an older add-on lacks some
+                key = geometry_nodes.input_identifier(modifier.node_group, name)
+                col.prop(modifier, f'["{key}"]', text=name)
     dust = settings.dust_object
     node = shading.dust_node(dust.active_material) if dust else None
     if node is not None:
@@ -112,6 +115,26 @@ def draw_transitions(layout, domain, scene) -> None:
         col.label(text="No granular emitter: exported as off", icon="INFO")
 
 
+def draw_moisture(layout, domain, scene) -> None:
+    settings = domain.simcore.domain
+    col = layout.column()
+    col.active = settings.use_moisture
+    for name in export.MOISTURE_KEYS:
+        col.prop(settings.moisture, name)
+    if settings.use_moisture and not export.has_granular_emitter(scene):
+        col.label(text="No granular emitter: exported as off", icon="INFO")
+
+
+def draw_surface(layout, domain, scene) -> None:
+    settings = domain.simcore.domain
+    col = layout.column()
+    col.active = settings.use_surface
+    for name in export.SURFACE_KEYS:
+        col.prop(settings.surface, name)
+    if settings.use_surface and not export.can_be_liquid(scene, settings):
+        col.label(text="No liquid (a Liquid material or Moisture): exported as off", icon="INFO")
+
+
 def draw_presets(layout, menu, add_operator) -> None:
     """A preset menu with its save and remove buttons."""
     row = layout.row(align=True)
@@ -147,7 +170,7 @@ def draw_force(layout, obj) -> None:
             col.label(text=f"Radius {export.explosion_radius(obj):.3g} m: the Empty's size", icon="SPHERE")
 
 
-def draw_material(layout, obj) -> None:
+def draw_material(layout, obj, scene) -> None:
     material = obj.simcore.emitter.material
     draw_presets(layout, presets.SIMCORE_MT_material_presets, presets.SIMCORE_OT_material_preset_add)
     col = layout.column()
@@ -160,6 +183,15 @@ def draw_material(layout, obj) -> None:
     granular.prop(material, "cohesion")
     granular.prop(material, "grain_radius")
     col.prop(material, "moisture")
+    liquid = col.column()
+    liquid.active = material.kind == "LIQUID" or moisture_on(scene)
+    for name in LIQUID_PHASE:
+        liquid.prop(material, name)
+
+
+def moisture_on(scene) -> bool:
+    """Whether the scene's domain has Moisture on: then wet grains can turn liquid."""
+    return any(obj.simcore.role == "DOMAIN" and obj.simcore.domain.use_moisture for obj in scene.objects)
 
 
 def draw_emission(layout, obj) -> None:
@@ -171,7 +203,19 @@ def draw_emission(layout, obj) -> None:
     if settings.behavior == "CONTINUOUS":
         sub.prop(settings, "end_frame", text="End")
     col.prop(settings, "velocity")
+    row = col.row(align=True, heading="Override Moisture")
+    row.prop(settings, "use_moisture", text="")
+    sub = row.row(align=True)
+    sub.active = settings.use_moisture
+    sub.prop(settings, "moisture")
     col.prop(settings, "shape")
+    draw_motion(col, obj)
+
+
+def draw_motion(layout, obj) -> None:
+    """Says that an emitter's or collider's transform is animated."""
+    if export.may_move(obj):
+        layout.label(text="Animated: its motion is sampled every frame", icon="ANIM")
 
 
 def draw_collider(layout, obj) -> None:
@@ -179,8 +223,7 @@ def draw_collider(layout, obj) -> None:
     col = layout.column()
     col.prop(settings, "friction")
     col.prop(settings, "shape")
-    if export.may_move(obj):
-        col.label(text="Animated: its motion is sampled every frame", icon="ANIM")
+    draw_motion(col, obj)
 
 
 # -- Physics properties -------------------------------------------------------------------------------
@@ -264,8 +307,15 @@ class SIMCORE_PT_domain_moisture(_PhasePanel, bpy.types.Panel):
     switch = "use_moisture"
 
     def draw(self, context):
-        self.setup(context)
-        self.layout.label(text="Stored with the file for the solver's moisture phase", icon="INFO")
+        draw_moisture(self.layout, self.setup(context), context.scene)
+
+
+class SIMCORE_PT_domain_surface(_PhasePanel, bpy.types.Panel):
+    bl_label = "Liquid Surface"
+    switch = "use_surface"
+
+    def draw(self, context):
+        draw_surface(self.layout, self.setup(context), context.scene)
 
 
 class SIMCORE_PT_domain_display(_RolePanel, bpy.types.Panel):
@@ -281,7 +331,7 @@ class SIMCORE_PT_emitter_material(_RolePanel, bpy.types.Panel):
     role = "EMITTER"
 
     def draw(self, context):
-        draw_material(self.layout, self.setup(context))
+        draw_material(self.layout, self.setup(context), context.scene)
 
 
 class SIMCORE_PT_emitter(_RolePanel, bpy.types.Panel):
@@ -340,7 +390,7 @@ class SIMCORE_PT_sidebar(bpy.types.Panel):
             layout.prop(obj.simcore.domain, "resolution")
             draw_bake(layout, obj)
         elif role == "EMITTER":
-            draw_material(layout, obj)
+            draw_material(layout, obj, context.scene)
             draw_emission(layout, obj)
         elif role == "COLLIDER":
             draw_collider(layout, obj)
@@ -356,8 +406,9 @@ def draw_status(self, _context) -> None:
 
 CLASSES = (
     SIMCORE_PT_physics, SIMCORE_PT_domain_settings, SIMCORE_PT_domain_bake, SIMCORE_PT_domain_dust,
-    SIMCORE_PT_domain_transitions, SIMCORE_PT_domain_moisture, SIMCORE_PT_domain_display,
-    SIMCORE_PT_emitter_material, SIMCORE_PT_emitter, SIMCORE_PT_collider, SIMCORE_PT_force, SIMCORE_PT_sidebar,
+    SIMCORE_PT_domain_transitions, SIMCORE_PT_domain_moisture, SIMCORE_PT_domain_surface,
+    SIMCORE_PT_domain_display, SIMCORE_PT_emitter_material, SIMCORE_PT_emitter, SIMCORE_PT_collider,
+    SIMCORE_PT_force, SIMCORE_PT_sidebar,
 )
 
 

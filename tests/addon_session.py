@@ -344,6 +344,55 @@ def step_phases(args: dict) -> dict:
     return result
 
 
+def step_moisture(args: dict) -> dict:
+    """Switch the moisture on and set it and the liquid surface up; give the sand the Mud
+    preset, its own moisture and a keyframed path (a moving emitter); add a static box of
+    water. Export a set-up the engine refuses (its error names the domain), the scene with
+    the surface switched off, then the scene, which validates."""
+    open_blend(args["blend"])
+    scene = bpy.context.scene
+    domain = bpy.data.objects["Domain"]
+    settings = domain.simcore.domain
+    settings.use_moisture = True
+    moisture = settings.moisture
+    moisture.gamma, moisture.threshold, moisture.hysteresis, moisture.evaporation = 0.02, 0.5, 0.1, 0.05
+    surface = settings.surface
+    surface.refinement, surface.adaptivity, surface.velocity = 3, 0.25, False
+
+    sand = bpy.data.objects["Sand"]
+    bpy.context.view_layer.objects.active = sand
+    bpy.ops.script.execute_preset(filepath=str(preset_path("Mud.py")), menu_idname="SIMCORE_MT_material_presets")
+    sand.simcore.emitter.use_moisture, sand.simcore.emitter.moisture = True, 0.7
+    sand.keyframe_insert("location", frame=1)
+    sand.location.x += 0.2
+    sand.keyframe_insert("location", frame=settings.frame_end)
+    water = box("Water", (0.3, 0.2, 0.7), (0.1, 0.1, 0.1))
+    water.simcore.role = "EMITTER"
+    water.simcore.emitter.shape = "BOX"
+    liquid = water.simcore.emitter.material
+    liquid.kind, liquid.density, liquid.moisture = "LIQUID", 1000.0, 1.0
+    scene.frame_set(1)
+    from bl_ext.user_default.simcore import paths
+
+    scene_file = paths.cache_folder(domain) / "scene.toml"
+
+    def export_scene() -> str:
+        return operator_error(lambda: bpy.ops.simcore.export_scene(domain="Domain"))
+
+    import tomllib
+
+    result = {"scene": str(scene_file)}
+    moisture.hysteresis = 0.5
+    result["hysteresis"] = export_scene()
+    moisture.hysteresis = 0.1
+    settings.use_surface = False
+    result["surface off"] = [export_scene(), tomllib.loads(scene_file.read_text())["surface"]]
+    settings.use_surface = True
+    result.update(error=export_scene(), message=settings.bake_message)
+    save(args["blend"])
+    return result
+
+
 def effector(name: str, kind: str, strength: float, location, rotation=(0.0, 0.0, 0.0)):
     """A force-field Empty, as *Add > Force Field* makes it."""
     bpy.ops.object.effector_add(type=kind, location=location, rotation=rotation)
@@ -363,7 +412,8 @@ def step_presets(args: dict) -> dict:
     emitter.simcore.role = "EMITTER"
     material = emitter.simcore.emitter.material
     applied = apply_presets("material", "SIMCORE_MT_material_presets", material,
-                            ("kind", "density", "friction_angle", "cohesion", "moisture"))
+                            ("kind", "density", "friction_angle", "cohesion", "moisture",
+                             "liquid_friction_angle", "liquid_cohesion", "liquid_viscosity"))
     material.density, material.cohesion = 1234.0, 56.0
     user_material = save_and_reapply(material, "material", "My Sand", {"density": 0.0, "cohesion": 0.0})
 
@@ -461,12 +511,14 @@ def step_errors(args: dict) -> dict:
     errors["flat box"] = operator_error(bpy.ops.simcore.export_scene)
     floor.simcore.collider.shape = "MESH"
     emitter.simcore.emitter.material.kind = "LIQUID"
+    domain.simcore.domain.use_moisture = True  # only grains turn liquid: exported as off
     bpy.ops.simcore.export_scene()
     import tomllib
 
     scene_file = Path(args["cache"]) / "scene.toml"
-    materials = tomllib.loads(scene_file.read_text())["materials"]
-    errors["liquid export"] = [domain.simcore.domain.bake_message, materials]
+    exported = tomllib.loads(scene_file.read_text())
+    errors["liquid export"] = [domain.simcore.domain.bake_message, exported["materials"], exported["moisture"],
+                               exported["surface"]]
     bpy.context.preferences.addons[ADDON].preferences.solver_path = args["missing_solver"]
     errors["no solver"] = operator_error(bpy.ops.simcore.bake)
     errors["state"] = [domain.simcore.domain.bake_state, domain.simcore.domain.bake_error]
@@ -595,7 +647,7 @@ def operator_error(operator) -> str:
 
 STEPS = {"build": step_build, "export": step_export, "bake": step_bake, "inspect": step_inspect,
          "render": step_render, "load": step_load, "volume": step_volume, "presets": step_presets,
-         "phases": step_phases,
+         "phases": step_phases, "moisture": step_moisture,
          "register": step_register, "paths": step_paths, "errors": step_errors, "panels": step_panels,
          "docs-images": step_docs_images}
 

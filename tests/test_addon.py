@@ -4,8 +4,10 @@ The extension zip is built with Blender's own builder and installed into a priva
 folder; every Blender session is a subprocess (tests/addon_session.py). The main scene
 (a sphere of dry sand, a ramp and a keyframed paddle) is exported, validated with
 ``simcore validate``, baked through the real solver process, loaded, stepped frame by frame
-against the PLY files, and rendered with Cycles by a Blender without the add-on. A copy
-of it with the dust, the transitions and force fields switched on is exported and validated.
+against the PLY files, and rendered with Cycles by a Blender without the add-on. Copies
+of it with the dust, the transitions and force fields switched on, and with the moisture, a
+liquid, a moving emitter and the liquid surface, are exported and validated; liquid surface
+meshes written here load frame by frame.
 """
 
 from __future__ import annotations
@@ -16,6 +18,7 @@ import os
 import re
 import shutil
 import signal
+import struct
 import subprocess
 import sys
 import tomllib
@@ -25,8 +28,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from simcore.io.ply import read_particles
+from simcore.io.ply import PHASE_GRANULAR, PHASE_LIQUID, read_particles, write_particles
 from simcore.io.vdb import write_dust
+from simcore.presets import PRESETS
 
 ROOT = Path(__file__).resolve().parents[1]
 SESSION = Path(__file__).with_name("addon_session.py")
@@ -141,12 +145,16 @@ def test_export_writes_a_scene_that_validates(baked):
     assert scene["domain"] == {"min": [-0.5, -0.5, 0.0], "max": [0.5, 0.5, 1.0], "resolution": 14,
                                "wall_friction": 0.3}
     assert scene["materials"] == {"Sand": {"kind": "granular", "density": 1600.0, "particles_per_cell": 8,
-                                           "friction_angle": 32.0, "cohesion": 0.0}}  # the Dry Sand preset
-    assert scene["dust"] == scene["transitions"] == {"enabled": False}  # a new domain's: both off
+                                           "moisture": 0.0, "liquid_friction_angle": 0.0, "liquid_cohesion": 0.0,
+                                           "liquid_viscosity": 0.0, "friction_angle": 32.0,
+                                           "cohesion": 0.0}}  # the Dry Sand preset
+    # a new domain's: all off; the surface too, as nothing can be liquid
+    assert scene["dust"] == scene["transitions"] == scene["moisture"] == scene["surface"] == {"enabled": False}
     assert "forces" not in scene
 
     (emitter,) = scene["emitters"]
     assert emitter["shape"] == "mesh" and emitter["velocity"] == [0.6, 0.0, 0.0]
+    assert "keyframes" not in emitter and "moisture" not in emitter  # static; the material's moisture
     vertices = obj_vertices(scene_file.parent / emitter["path"])
     assert np.allclose(vertices.min(axis=0), [-0.35, -0.2, 0.42], atol=0.01)  # world space
     assert np.allclose(vertices.max(axis=0), [0.05, 0.2, 0.82], atol=0.01)
@@ -205,6 +213,73 @@ def test_dust_transitions_and_forces_export_and_validate(phases):
     assert phases["labels"] == ["Wind 3 m/s along the object's +Z", "Vortex 2 m/s clockwise about +Z"]
 
 
+@pytest.fixture(scope="module")
+def wet(baked, home, tmp_path_factory) -> dict:
+    """A copy of the main scene with the moisture on, muddy sand on a keyframed path and a box
+    of water, exported."""
+    folder = tmp_path_factory.mktemp("wet")
+    blend = folder / "wet.blend"
+    shutil.copy(baked["blend"], blend)
+    return {"blend": str(blend), **session(home, "moisture", blend=str(blend))}
+
+
+def test_moisture_liquid_phase_moving_emitters_and_surface_export_and_validate(wet):
+    scene_file = Path(wet["scene"])
+    assert (wet["error"], wet["message"]) == ("", f"{scene_file}: ok")  # validated by the engine
+    proc = subprocess.run([sys.executable, "-m", "simcore", "validate", str(scene_file)], capture_output=True,
+                          text=True, timeout=60)
+    assert proc.returncode == 0, proc.stderr
+    scene = tomllib.loads(scene_file.read_text())
+    assert scene["moisture"] == {"enabled": True, "gamma": 0.02, "threshold": 0.5, "hysteresis": 0.1,
+                                 "evaporation": 0.05}
+    assert scene["surface"] == {"enabled": True, "refinement": 3, "adaptivity": 0.25, "velocity": False}
+    assert wet["surface off"] == ["", {"enabled": False}]
+
+    mud, water = scene["materials"]["Sand"], scene["materials"]["Water"]
+    assert mud == {"kind": "granular", "density": 1700.0, "particles_per_cell": 8, "moisture": 0.6,
+                   "liquid_friction_angle": 5.0, "liquid_cohesion": 40.0, "liquid_viscosity": 0.02,
+                   "friction_angle": 20.0, "cohesion": 100.0}  # the Mud preset: simcore's "mud"
+    assert water == {"kind": "liquid", "density": 1000.0, "particles_per_cell": 8, "moisture": 1.0,
+                     "liquid_friction_angle": 0.0, "liquid_cohesion": 0.0, "liquid_viscosity": 0.0}
+
+    sand, box = scene["emitters"]
+    assert sand["material"] == "Sand" and sand["moisture"] == 0.7  # its own, over the material's 0.6
+    assert sand["shape"] == "mesh" and sand["velocity"] == [0.6, 0.0, 0.0]
+    vertices = obj_vertices(scene_file.parent / sand["path"])  # in its own frame: the sphere at its origin
+    assert np.allclose(vertices.min(axis=0), [-0.2, -0.2, -0.2], atol=0.01)
+    assert np.allclose(vertices.max(axis=0), [0.2, 0.2, 0.2], atol=0.01)
+    keys = sand["keyframes"]
+    assert [key["frame"] for key in keys] == list(range(1, FRAMES + 1))  # sampled every frame, as a collider
+    xs = [key["location"][0] for key in keys]
+    assert xs[0] == pytest.approx(-0.15) and xs[-1] == pytest.approx(0.05)
+    assert all(a < b for a, b in zip(xs, xs[1:]))
+    assert all(key["location"][1:] == pytest.approx([0.0, 0.62]) for key in keys)
+    assert all(key["rotation_euler"] == [0.0, 0.0, 0.0] and key["scale"] == pytest.approx([1.0, 1.0, 1.0])
+               for key in keys)
+    assert sand["location"] == keys[0]["location"]
+    assert box["material"] == "Water" and box["shape"] == "box" and "keyframes" not in box
+    assert "moisture" not in box
+
+
+def test_moisture_errors_name_the_domain_and_panels_draw(wet, home):
+    scene_file = re.escape(wet["scene"])
+    assert re.fullmatch(rf'Error: {scene_file}: moisture \(object "Domain"\)\.hysteresis: .*; got: 0\.5',
+                        wet["hysteresis"]), wet["hysteresis"]
+    drawn = session(home, "panels", blend=wet["blend"], objects=["Domain", "Sand", "Water"])
+    moisture = drawn["Domain"]["SIMCORE_PT_domain_moisture"]
+    assert moisture == [["prop", ""], ["prop", "Diffusion"], ["prop", "Liquid Threshold"], ["prop", "Hysteresis"],
+                        ["prop", "Evaporation"]]
+    assert drawn["Domain"]["SIMCORE_PT_domain_surface"] == [["prop", ""], ["prop", "Refinement"],
+                                                            ["prop", "Adaptivity"], ["prop", "Velocity"]]
+    material = drawn["Sand"]["SIMCORE_PT_emitter_material"]
+    assert material[-4:] == [["prop", "Moisture"], ["prop", "Liquid Friction Angle"], ["prop", "Liquid Cohesion"],
+                             ["prop", "Liquid Viscosity"]]
+    emission = drawn["Sand"]["SIMCORE_PT_emitter"]
+    assert ["prop", ""] in emission and ["prop", "Moisture"] in emission  # the override's switch and value
+    animated = ["label", "Animated: its motion is sampled every frame"]
+    assert animated in emission and animated not in drawn["Water"]["SIMCORE_PT_emitter"]
+
+
 def test_engine_errors_about_forces_and_transitions_name_the_object(phases):
     scene_file = re.escape(phases["scene"])
     assert re.fullmatch(rf'Error: {scene_file}: forces\[\d\] \(object "Blast"\)\.center: must lie within the '
@@ -238,13 +313,17 @@ def test_panels_draw_each_role(baked, home):
     drawn = session(home, "panels", blend=baked["blend"], objects=["Domain", "Sand", "Paddle", "Ramp", "Floor"])
     assert sorted(drawn["Domain"]) == ["SIMCORE_PT_domain_bake", "SIMCORE_PT_domain_display",
                                        "SIMCORE_PT_domain_dust", "SIMCORE_PT_domain_moisture",
-                                       "SIMCORE_PT_domain_settings", "SIMCORE_PT_domain_transitions",
-                                       "SIMCORE_PT_physics", "SIMCORE_PT_sidebar"]
+                                       "SIMCORE_PT_domain_settings", "SIMCORE_PT_domain_surface",
+                                       "SIMCORE_PT_domain_transitions", "SIMCORE_PT_physics",
+                                       "SIMCORE_PT_sidebar"]
+    surface = drawn["Domain"]["SIMCORE_PT_domain_surface"]
+    assert ["label", "No liquid (a Liquid material or Moisture): exported as off"] in surface
     assert ["label", "Cell size 0.0714 m"] in drawn["Domain"]["SIMCORE_PT_domain_settings"]
     bake = drawn["Domain"]["SIMCORE_PT_domain_bake"]
     assert [entry[2] for entry in bake if entry[:2] == ["operator", "simcore.bake"]] == ["Bake", "Resume"]
     assert ["label", f"Baked: frames 1-{FRAMES}"] in bake
-    assert drawn["Domain"]["SIMCORE_PT_domain_display"] == [["prop", "Display Fraction"], ["prop", "Radius Scale"]]
+    assert drawn["Domain"]["SIMCORE_PT_domain_display"] == [["prop", "Display Fraction"], ["prop", "Radius Scale"],
+                                                            ["prop", "Liquid Particles"]]
     assert drawn["Domain"]["SIMCORE_PT_domain_dust"][0] == ["prop", ""]  # the header's switch
     assert ["prop", "Settling Speed"] in drawn["Domain"]["SIMCORE_PT_domain_dust"]
     assert ["prop", "Lift-Off Speed"] in drawn["Domain"]["SIMCORE_PT_domain_transitions"]
@@ -274,6 +353,18 @@ def test_presets_fill_materials_and_the_papers_thresholds(home):
     assert all(values["kind"] == "GRANULAR" for values in materials.values())
     assert materials["Dry Sand"]["friction_angle"] == pytest.approx(np.radians(32.0), abs=1e-6)
     assert materials["Wet Sand"]["moisture"] > 0 and materials["Dry Sand"]["moisture"] == 0
+    for label, key in (("Mud", "mud"), ("Concrete", "concrete")):  # as simcore's own presets of that name
+        preset, values = PRESETS[key], materials[label]
+        for name in ("density", "friction_angle", "cohesion", "moisture", "liquid_friction_angle",
+                     "liquid_cohesion", "liquid_viscosity"):
+            value = getattr(preset, name)
+            value = np.radians(value) if name.endswith("angle") else value
+            assert values[name] == pytest.approx(value, rel=1e-6), (label, name)
+    for label in ("Dry Sand", "Flour Powder", "Gravel"):  # dry: a plain liquid, if ever wetted
+        assert [materials[label][name] for name in ("liquid_friction_angle", "liquid_cohesion",
+                                                    "liquid_viscosity")] == [0.0, 0.0, 0.0]
+    wet_sand = materials["Wet Sand"]
+    assert wet_sand["liquid_cohesion"] > 0 and wet_sand["liquid_viscosity"] > 0
     table_1 = {  # Gao et al., Table 1: u_max^th, u_rel^th, rho^th, u_min^th (docs/scene-format.md)
         "Interaction 1": (1.0, 0.2, 0.1, 0.03),
         "Interaction 2": (2.0, 0.2, 0.02, 0.03),  # the sand pour of Fig. 6
@@ -365,9 +456,13 @@ def test_setups_that_cannot_bake_say_why_in_one_line(home, tmp_path):
     assert errors["instant inflow"] == ('Error: emitter "Tap": a continuous emission needs an end frame after its '
                                         "start frame 5; got 5")
     assert errors["flat box"] == ('Error: "Flat": its bounding box is flat; use a solid object or the Mesh shape')
-    message, materials = errors["liquid export"]
+    message, materials, moisture, surface = errors["liquid export"]
     assert message == f"{tmp_path / 'cache' / 'scene.toml'}: ok"
-    assert materials == {"Tap": {"kind": "liquid", "density": 1600.0, "particles_per_cell": 8}}  # no granular keys
+    assert materials == {"Tap": {"kind": "liquid", "density": 1600.0, "particles_per_cell": 8, "moisture": 0.0,
+                                 "liquid_friction_angle": 0.0, "liquid_cohesion": 0.0,
+                                 "liquid_viscosity": 0.0}}  # no granular keys
+    assert moisture == {"enabled": False}  # switched on, but only grains turn liquid
+    assert surface == {"enabled": True, "refinement": 2, "adaptivity": 0.0, "velocity": True}  # a liquid
     solver = f"solver not found: {missing} is not a file (see the add-on's preferences)"
     assert errors["no solver"] == f"Error: {solver}"
     assert errors["state"] == ["failed", solver]
@@ -478,3 +573,81 @@ def test_liquid_meshes_load_per_frame_smooth(home, tmp_path, suffix):
     assert [(p["count"], p["faces"], p["smooth"], p["materials"]) for p in parts["1"]] == \
         [(4, 4, True, ["simcore Liquid"])]
     assert [(p["count"], p["faces"], p["smooth"]) for p in parts["2"]] == [(8, 6, True)]
+    assert not any("velocity" in p["attributes"] for p in parts["1"] + parts["2"])  # the files have none
+
+
+def write_binary_mesh_ply(path: Path, vertices: np.ndarray, velocities: np.ndarray,
+                          faces: list[tuple[int, ...]]) -> None:
+    """A surface mesh as the solver writes it with ``[surface] velocity``: binary little-endian,
+    ``x y z vx vy vz`` floats per vertex, faces as a uchar count and int indices."""
+    header = ["ply", "format binary_little_endian 1.0", f"element vertex {len(vertices)}",
+              *(f"property float {name}" for name in ("x", "y", "z", "vx", "vy", "vz")),
+              f"element face {len(faces)}", "property list uchar int vertex_indices", "end_header"]
+    table = np.concatenate([np.reshape(vertices, (-1, 3)), np.reshape(velocities, (-1, 3))], axis=1)
+    body = table.astype("<f4").tobytes()
+    body += b"".join(struct.pack(f"<B{len(face)}i", len(face), *face) for face in faces)
+    path.write_bytes(("\n".join(header) + "\n").encode("ascii") + body)
+
+
+def test_liquid_surface_with_velocity_and_an_empty_frame_loads(home, tmp_path):
+    """The solver's surface meshes: a velocity per vertex becomes the ``velocity`` attribute
+    (for motion blur); a frame without liquid is a valid PLY of no vertices, and shows nothing."""
+    cache = tmp_path / "surface_cache"
+    (cache / "liquid").mkdir(parents=True)
+    tetrahedron = np.array([[0, 0, 0.2], [0.3, 0, 0.2], [0, 0.3, 0.2], [0, 0, 0.5]])
+    velocities = np.array([[0.5, 0.0, -1.0], [0.0, 0.25, -2.0], [-0.5, 0.0, 0.0], [0.0, 0.0, 1.5]])
+    faces = [(0, 2, 1), (0, 1, 3), (0, 3, 2), (1, 2, 3)]
+    write_binary_mesh_ply(cache / "liquid" / "liquid_0001.ply", tetrahedron, velocities, faces)
+    write_binary_mesh_ply(cache / "liquid" / "liquid_0002.ply", np.zeros((0, 3)), np.zeros((0, 3)), [])
+    write_binary_mesh_ply(cache / "liquid" / "liquid_0003.ply", tetrahedron + [0.1, 0.0, 0.0], -velocities, faces)
+    write_manifest(cache, {"liquid": "liquid/liquid_{frame:04d}.ply"}, 1, 3,
+                   [f"liquid/liquid_{frame:04d}.ply" for frame in (1, 2, 3)])
+    blend = str(tmp_path / "surface.blend")
+    session(home, "build", blend=blend, frames=3)
+    assert session(home, "load", blend=blend, cache=str(cache)) == {"liquid": "Domain Liquid"}
+    result = session(home, "inspect", blend=blend, object="Domain Liquid", frames=[1, 2, 3], addon=False,
+                     attributes=["position", "velocity"])
+    shown = {int(frame): state for frame, state in result["frames"].items()}
+    assert [(p["count"], p["faces"], p["smooth"], p["materials"]) for p in shown[1]["parts"]] == \
+        [(4, 4, True, ["simcore Liquid"])]
+    assert "velocity" in shown[1]["parts"][0]["attributes"]
+    assert np.allclose(shown[1]["position"], tetrahedron, atol=1e-6)
+    assert np.allclose(shown[1]["velocity"], velocities, atol=1e-6)  # m/s, vertex by vertex
+    assert shown[2]["count"] == 0 and all(p["count"] == 0 for p in shown[2]["parts"])  # no liquid this frame
+    assert np.allclose(shown[3]["velocity"], -velocities, atol=1e-6)
+    rendered = session(tmp_path / "bare_home", "render", blend=blend, out=str(tmp_path / "empty.png"), frame=2)
+    assert not rendered["registered"] and len(rendered["with"]) == 96  # the empty frame renders
+
+
+def test_the_liquid_surface_takes_over_from_the_liquid_particles(home, tmp_path):
+    """Loading a liquid surface switches the particles' liquid phase off (the mesh shows it);
+    the particle object's Liquid Particles input shows them again."""
+    cache = tmp_path / "mixed_cache"
+    (cache / "liquid").mkdir(parents=True)
+    phase = np.array([PHASE_GRANULAR] * 3 + [PHASE_LIQUID] * 4, np.uint8)
+    count = len(phase)
+    position = np.column_stack([np.linspace(-0.3, 0.3, count), np.zeros(count), np.full(count, 0.3)])
+    write_particles(cache / "particles" / "particles_0001.ply",
+                    {"position": position, "velocity": np.zeros((count, 3)), "radius": np.full(count, 0.01),
+                     "mass": np.ones(count), "moisture": np.where(phase == PHASE_LIQUID, 0.8, 0.1), "phase": phase,
+                     "id": np.arange(count)})
+    tetrahedron = np.array([[0, 0, 0.2], [0.3, 0, 0.2], [0, 0.3, 0.2], [0, 0, 0.5]])
+    write_binary_mesh_ply(cache / "liquid" / "liquid_0001.ply", tetrahedron, np.zeros((4, 3)),
+                          [(0, 2, 1), (0, 1, 3), (0, 3, 2), (1, 2, 3)])
+    write_manifest(cache, {"particles": "particles/particles_{frame:04d}.ply",
+                           "liquid": "liquid/liquid_{frame:04d}.ply"}, 1, 1, [])
+    blend = str(tmp_path / "mixed.blend")
+    session(home, "build", blend=blend, frames=1)
+    assert session(home, "load", blend=blend, cache=str(cache)) == {"particles": "Domain Particles",
+                                                                     "liquid": "Domain Liquid"}
+    hidden = session(home, "inspect", blend=blend, frames=[1], attributes=["phase"])["frames"]["1"]
+    assert (hidden["count"], hidden["phase"]) == (3, [PHASE_GRANULAR] * 3)
+    assert [part["materials"] for part in hidden["parts"]] == [["simcore Granular"]]
+    shown = session(home, "inspect", blend=blend, frames=[1], attributes=["phase"],
+                    inputs={"Liquid Particles": True})["frames"]["1"]
+    assert shown["count"] == count and sorted(shown["phase"]) == sorted(phase.tolist())
+    assert sorted(part["materials"][0] for part in shown["parts"]) == ["simcore Granular",
+                                                                         "simcore Liquid Particles"]
+    drawn = session(home, "panels", blend=blend, objects=["Domain"])
+    assert drawn["Domain"]["SIMCORE_PT_domain_display"] == [["prop", "Display Fraction"], ["prop", "Radius Scale"],
+                                                            ["prop", "Liquid Particles"]]

@@ -74,6 +74,48 @@ def test_the_engine_accepts_the_dust_transition_and_force_tables_as_written(tmp_
     assert not scene.dust.enabled and not scene.transitions.enabled
 
 
+def test_the_engine_accepts_the_moisture_surface_and_moving_emitter_tables_as_written(tmp_path):
+    """The moisture phase as the add-on exports it: every material with its moisture and
+    liquid-phase keys (a liquid's without the granular ones), an emitter with its own moisture
+    and keyframes (a moving emitter, like a collider's), ``[moisture]`` and ``[surface]``."""
+    liquid_phase = {"liquid_friction_angle": 5.0, "liquid_cohesion": 40.0, "liquid_viscosity": 0.02}
+    keys = [{"frame": frame, "location": [0.4 + 0.04 * (frame - 1), 0.5, 0.6], "rotation_euler": [0.0, 0.0, 0.0],
+             "scale": [1.0, 1.0, 1.0]} for frame in range(1, 7)]
+    document = {**SCENE, "scene": {"name": "moisture", "frames": 6},
+                "materials": {"mud": {"kind": "granular", "density": 1700.0, "particles_per_cell": 8,
+                                      "moisture": 0.6, **liquid_phase, "friction_angle": 20.0, "cohesion": 100.0},
+                              "water": {"kind": "liquid", "density": 1000.0, "particles_per_cell": 8,
+                                        "moisture": 1.0, "liquid_friction_angle": 0.0, "liquid_cohesion": 0.0,
+                                        "liquid_viscosity": 0.0}},
+                "emitters": [{"material": "mud", "shape": "sphere", "center": [0.0, 0.0, 0.0], "radius": 0.15,
+                              **{key: keys[0][key] for key in ("location", "rotation_euler", "scale")},
+                              "velocity": [0.6, 0.0, 0.0], "start_frame": 1, "moisture": 0.7, "keyframes": keys},
+                             {"material": "water", "shape": "box", "min": [0.6, 0.6, 0.6], "max": [0.8, 0.8, 0.8],
+                              "velocity": [0.0, 0.0, 0.0], "start_frame": 1}],
+                "dust": {"enabled": False}, "transitions": {"enabled": False},
+                "moisture": {"enabled": True, "gamma": 0.02, "threshold": 0.5, "hysteresis": 0.1,
+                             "evaporation": 0.05},
+                "surface": {"enabled": True, "refinement": 3, "adaptivity": 0.25, "velocity": False}}
+    path = write_scene(tmp_path, document)
+    assert engine.validate(engine.solver_command(sys.executable), path).startswith(f"{path}: ok")
+    scene = load_scene(path)
+    mud, water = scene.materials["mud"], scene.materials["water"]
+    assert (mud.moisture, mud.liquid_friction_angle, mud.liquid_cohesion, mud.liquid_viscosity) == (0.6, 5.0, 40.0,
+                                                                                                    0.02)
+    assert water.kind == "liquid" and water.moisture == 1.0 and not water.viscous_liquid
+    moving, box = scene.emitters
+    assert moving.moisture == 0.7 and moving.animated and len(moving.keyframes) == 6
+    assert moving.keyframes[-1].transform.location == pytest.approx((0.6, 0.5, 0.6))
+    assert box.moisture is None and not box.animated
+    assert (scene.moisture.enabled, scene.moisture.gamma, scene.moisture.threshold, scene.moisture.hysteresis,
+            scene.moisture.evaporation) == (True, 0.02, 0.5, 0.1, 0.05)
+    assert (scene.surface.enabled, scene.surface.refinement, scene.surface.adaptivity, scene.surface.velocity) == \
+        (True, 3, 0.25, False)
+    off = write_scene(tmp_path / "off", {**SCENE, "moisture": {"enabled": False}, "surface": {"enabled": False}})
+    scene = load_scene(off)
+    assert not scene.moisture.enabled and not scene.surface.enabled
+
+
 # -- the solver command -----------------------------------------------------------------------------
 
 

@@ -14,3 +14,7 @@ material.friction_angle = math.radians(42.0)
 material.cohesion = 20.0
 material.grain_radius = 0.0
 material.moisture = 0.0
+# While liquid (only once wetted past the domain's Liquid Threshold): a plain liquid.
+material.liquid_friction_angle = math.radians(0.0)
+material.liquid_cohesion = 0.0
+material.liquid_viscosity = 0.0

@@ -14,3 +14,7 @@ material.friction_angle = math.radians(36.0)
 material.cohesion = 300.0
 material.grain_radius = 0.0
 material.moisture = 0.3
+# While liquid (wetter than the domain's Liquid Threshold): its yield condition.
+material.liquid_friction_angle = math.radians(15.0)
+material.liquid_cohesion = 50.0
+material.liquid_viscosity = 0.01
