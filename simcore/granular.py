@@ -35,6 +35,11 @@ around a second pressure projection (step.py):
    ``dx^2 / dt`` (Eq. 10 says so for flowing cells), applied in FLOW_ITERATIONS explicit
    sweeps so that no sweep reverses a shear.
 
+The liquid phase (paper §4.3) runs through the same steps with other parameters: liquid
+particles of a material with ``liquid_*`` keys yield with those (a low friction angle, a
+yield stress and a viscosity added to ``nu``: mud), and those of a material without them
+are a plain liquid that skips all of this.
+
 Signs: Eq. 8-9 carry the paper's soil-mechanics sign (compression positive). Eq. 12 adds
 ``div sigma`` to the velocity, which dissipates only with the Cauchy sign: a stress that
 resists the deformation D points along +D, like a viscous one. So ``sigma = +nu D`` here;
@@ -78,6 +83,17 @@ def friction_coefficient(friction_angle: float) -> float:
     return REPOSE_CALIBRATION * math.sqrt(2.0) * math.tan(math.radians(friction_angle))
 
 
+def yield_parameters(material) -> np.ndarray:
+    """(yields, k, c / rho, viscosity) of a material's particles: row 0 for grains and dust
+    particles (granular materials only), row 1 for the liquid phase (its ``liquid_*`` keys;
+    all zero, the phase is a plain liquid that does not yield)."""
+    dry = (1.0, friction_coefficient(material.friction_angle), material.cohesion / material.density, 0.0) \
+        if material.kind == "granular" else (0.0, 0.0, 0.0, 0.0)
+    wet = (float(material.viscous_liquid), friction_coefficient(material.liquid_friction_angle),
+           material.liquid_cohesion / material.density, material.liquid_viscosity)
+    return np.array([dry, wet])
+
+
 @ti.func
 def cell_velocity(grid: ti.template(), I):
     """The velocity at the centre of cell I: the mean of its two faces per axis."""
@@ -102,15 +118,12 @@ class GranularSolver:
     def __init__(self, grid: MacGrid, materials, wall_friction: float, gravity):
         shape = grid.shape
         cells = shape[0] * shape[1] * shape[2]
-        # Per material (Scene.materials order): the friction coefficient k (Eq. 8) and c / rho;
-        # liquids have zeros.
-        self.friction_of = ti.field(ti.f32, shape=max(1, len(materials)))
-        self.cohesion_of = ti.field(ti.f32, shape=max(1, len(materials)))
-        self.friction_of.from_numpy(np.array(
-            [friction_coefficient(m.friction_angle) if m.kind == "granular" else 0.0 for m in materials]
-            or [0.0], np.float32))
-        self.cohesion_of.from_numpy(np.array(
-            [m.cohesion / m.density if m.kind == "granular" else 0.0 for m in materials] or [0.0], np.float32))
+        # Per material (Scene.materials order) and phase slot (0: grains and dust particles,
+        # 1: the liquid phase, paper §4.3): whether its particles yield, the friction
+        # coefficient k (Eq. 8), c / rho and a kinematic viscosity (Eq. 12).
+        self.yield_of = ti.Vector.field(4, ti.f32, shape=(max(1, len(materials)), 2))
+        self.yield_of.from_numpy(np.array([yield_parameters(m) for m in materials] or [np.zeros((2, 4))],
+                                          np.float32))
         self.wall_friction = float(wall_friction)
         g = np.asarray(gravity, float)
         self.down = ti.math.vec3(*(g / np.linalg.norm(g) if np.linalg.norm(g) > 0 else g))
@@ -118,10 +131,11 @@ class GranularSolver:
         self.down_axis = int(np.argmax(np.abs(g))) if np.linalg.norm(g) > 0 else -1
         self.down_step = int(np.sign(g[self.down_axis])) if self.down_axis >= 0 else 0
         self.supported = ti.field(ti.i8, shape=shape)
-        # Per cell: the mass-weighted k and c / rho of its granular particles, its
+        # Per cell: the mass-weighted k, c / rho and viscosity of its yielding particles, its
         # particle mass, the rigid flag and the frictional viscosity nu = |sigma| / |D|.
         self.friction = ti.field(ti.f32, shape=shape)
         self.cohesion = ti.field(ti.f32, shape=shape)
+        self.viscosity = ti.field(ti.f32, shape=shape)
         self.mass = ti.field(ti.f32, shape=shape)
         self.rigid = ti.field(ti.i8, shape=shape)
         self.nu = ti.field(ti.f32, shape=shape)
@@ -148,8 +162,7 @@ class GranularSolver:
     def mark_cells(self, particles: Particles, grid: MacGrid, box) -> None:
         """Set ``grid.granular`` and the cells' granular properties from the binned particles
         (after P2G and classify_cells)."""
-        _mark_cells(particles, grid, self.friction_of, self.cohesion_of, self.friction, self.cohesion,
-                    self.mass, box)
+        _mark_cells(particles, grid, self.yield_of, self.friction, self.cohesion, self.viscosity, self.mass, box)
 
     def save_predicted(self, grid: MacGrid, box) -> None:
         """Keep the velocities about to be projected (after gravity and the walls)."""
@@ -198,7 +211,7 @@ class GranularSolver:
     def flow(self, grid: MacGrid, dt: float, box) -> None:
         """Lines 14-15: the frictional stress (Eq. 8) from the second projection's pressure
         (``s_flow``) decelerates the flowing material (Eq. 12)."""
-        _viscosity(grid, self.s_flow, self.friction, self.rigid, self.nu, dt, box)
+        _viscosity(grid, self.s_flow, self.friction, self.viscosity, self.rigid, self.nu, dt, box)
         for _ in range(FLOW_ITERATIONS):
             for a in range(3):
                 _frictional_flow(grid, a, self.rigid, self.nu, dt / FLOW_ITERATIONS, box)
@@ -225,31 +238,35 @@ class GranularSolver:
 
 # Each kernel loops over a box of cells: (i, j) in parallel, k serially.
 @ti.kernel
-def _mark_cells(particles: ti.template(), grid: ti.template(), friction_of: ti.template(),
-                cohesion_of: ti.template(), friction: ti.template(), cohesion: ti.template(),
-                mass: ti.template(), box: Box):
-    """A FLUID cell is granular when granular particles (grains and dust particles, phases
-    GRANULAR and DUST) carry at least half its mass."""
+def _mark_cells(particles: ti.template(), grid: ti.template(), yield_of: ti.template(), friction: ti.template(),
+                cohesion: ti.template(), viscosity: ti.template(), mass: ti.template(), box: Box):
+    """A FLUID cell is granular (under the yield condition) when yielding particles carry at
+    least half its mass: grains and dust particles, and liquid particles whose material gives
+    its liquid phase a yield condition. Its k, c / rho and viscosity are their mass-weighted
+    means."""
     for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
         for k in range(box[2], box[5]):
             I = ti.Vector([i, j, k])
-            m_all, m_gran, m_fric, m_coh = 0.0, 0.0, 0.0, 0.0
+            m_all, m_yield = 0.0, 0.0
+            sums = ti.math.vec3(0.0)  # m k, m c / rho, m viscosity
             if grid.label[I] == FLUID:
                 start = grid.cell_start[flat(grid, I)]
                 for q in range(start, start + grid.particle_count[I]):
                     p = particles.sorted[q]
                     m = particles.mass[p]
                     m_all += m
-                    if particles.phase[p] != LIQUID:  # grains and dust particles
-                        mat = ti.cast(particles.material[p], ti.i32)
-                        m_gran += m
-                        m_fric += m * friction_of[mat]
-                        m_coh += m * cohesion_of[mat]
-            granular = m_gran > 0.0 and 2.0 * m_gran >= m_all
+                    params = yield_of[ti.cast(particles.material[p], ti.i32),
+                                      1 if particles.phase[p] == LIQUID else 0]
+                    if params[0] > 0.0:
+                        m_yield += m
+                        sums += m * params[1:4]
+            granular = m_yield > 0.0 and 2.0 * m_yield >= m_all
             grid.granular[I] = 1 if granular else 0
             mass[I] = m_all
-            friction[I] = m_fric / m_gran if granular else 0.0
-            cohesion[I] = m_coh / m_gran if granular else 0.0
+            means = sums / m_yield if granular else ti.math.vec3(0.0)
+            friction[I] = means[0]
+            cohesion[I] = means[1]
+            viscosity[I] = means[2]
 
 
 @ti.func
@@ -596,10 +613,11 @@ def _rigid_faces(grid: ti.template(), a: ti.template(), u_star: ti.template(), r
 
 
 @ti.kernel
-def _viscosity(grid: ti.template(), s: ti.template(), friction: ti.template(), rigid: ti.template(),
-               nu: ti.template(), dt: ti.f32, box: Box):
-    """The frictional stress of Eq. 8 as sigma_f = nu D with nu = k p / |D|_F,
-    capped at NU_MAX dx^2 / dt (the explicit Eq. 12 then never reverses a shear in one step).
+def _viscosity(grid: ti.template(), s: ti.template(), friction: ti.template(), viscosity: ti.template(),
+               rigid: ti.template(), nu: ti.template(), dt: ti.f32, box: Box):
+    """The frictional stress of Eq. 8 as sigma_f = nu D with nu = k p / |D|_F, plus the liquid
+    phase's viscosity (paper §4.3: a viscous liquid is the yield condition with other
+    parameters), capped at NU_MAX dx^2 / dt (the explicit Eq. 12 then never reverses a shear in one step).
     Rigid cells resist their neighbours' sliding as much as the cap allows; air, liquid and
     solid cells carry no stress."""
     cap = NU_MAX * grid.dx * grid.dx / dt
@@ -613,8 +631,8 @@ def _viscosity(grid: ti.template(), s: ti.template(), friction: ti.template(), r
                 d_norm = strain_rate(grid, I).norm()
                 p = ti.max(s[I], 0.0) * grid.dx / dt  # p / rho
                 value = cap
-                if friction[I] * p < cap * d_norm:
-                    value = friction[I] * p / d_norm
+                if friction[I] * p + viscosity[I] * d_norm < cap * d_norm:
+                    value = friction[I] * p / d_norm + viscosity[I]
             nu[I] = value
 
 

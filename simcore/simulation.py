@@ -17,6 +17,7 @@ from .boundary import ColliderSet
 from .dust import DustCloud
 from .emitters import EmitterSource, append_particles, emission_mask, mark_occupied, particle_mass, particle_radius
 from .granular import GranularSolver
+from .moisture import Moisture
 from .pressure import PressureSolver
 from .profiling import PhaseTimers
 from .scene import Scene
@@ -66,8 +67,9 @@ class Simulation:
         self.pressure = PressureSolver(domain.shape, scene.solver.pressure_tolerance)
         materials = list(scene.materials.values())
         self.granular = (GranularSolver(grid, materials, domain.wall_friction, scene.info.gravity)
-                         if any(m.kind == "granular" for m in materials) else None)
+                         if any(m.kind == "granular" or m.viscous_liquid for m in materials) else None)
         self.forces = AirForces(scene.forces, scene.materials, lambda m: particle_radius(m, self.dx))
+        self.moisture = Moisture(scene.moisture, materials, grid) if scene.moisture.enabled else None
         self.cloud = DustCloud(grid, scene.dust, scene.info.gravity) if scene.dust.enabled else None
         self.transitions = self._transitions(scene)
         self._speed = ti.field(ti.f32, shape=())

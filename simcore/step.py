@@ -1,10 +1,11 @@
 """One substep of the paper's Algorithm 1, as a pipeline of named phases.
 
-Line numbers refer to Algorithm 1. The granular yield step (lines 11-15) and the frictional
-walls (line 16) run when the scene has a granular material; moisture (lines 17-18, 24-27)
-slots in where marked when it lands. With only liquids this is the paper's Fig. 9(c) case,
-an APIC liquid.
+Line numbers refer to Algorithm 1. The yield step (lines 11-15) and the frictional walls
+(line 16) run when the scene has a granular material or a viscous liquid phase. With only
+plain liquids this is the paper's Fig. 9(c) case, an APIC liquid.
 
+Moisture (lines 17-18, 24-25) runs after G2P, where the particles still sit in the cells P2G
+binned them into; a grain that turns liquid there is out of the transitions that follow.
 The transitions of lines 5-10 run after G2P (line 23), on the particles' new velocities:
 removing particles between P2G and G2P would leave their mass in the grid's solve. This is
 the same state the next substep's line 5 would see, before its own forces. The dust cloud
@@ -67,8 +68,11 @@ def substep(sim, dt: float) -> int:
         sim.transfer.g2p(p, grid)  # line 23 (Eq. 5-6)
         if sim.granular:
             sim.granular.move_rigid_particles(p, grid)
-    if sim.forces.any_air_motion or sim.transitions:
+    if sim.forces.any_air_motion or sim.transitions or (sim.moisture and sim.moisture.settings.evaporation > 0):
         boundary.mark_exposed(grid, box)
+    if sim.moisture:
+        with timed("moisture"):
+            iterations += sim.moisture.step(p, grid, sim.pressure, dt, box)  # lines 17-18, 24-25 (Eq. 19-21)
     if sim.forces.any_air_motion:
         with timed("wind"):
             wind.drag_particles(p, grid, sim.forces, dt)
