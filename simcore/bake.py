@@ -13,11 +13,12 @@ import signal
 import sys
 import time
 from contextlib import contextmanager
-from dataclasses import asdict
+from dataclasses import asdict, replace
 from pathlib import Path
 
 from . import __version__
 from .io.atomic import atomic_write_bytes, remove_stale_temporaries
+from .io.liquid_mesh import write_liquid_mesh
 from .io.manifest import (
     CHECKPOINT_NAME,
     LAYERS,
@@ -32,6 +33,7 @@ from .io.manifest import (
 )
 from .io.ply import write_particles
 from .io.vdb import write_dust
+from .meshing import frame_mesh
 from .scene import Scene
 
 EXIT_OK, EXIT_BAD_INPUT, EXIT_FAILED, EXIT_INTERRUPTED = 0, 2, 3, 130
@@ -139,7 +141,7 @@ class CacheWriter:
         self.out = out
         self.rows: list[dict] = []
         self.files: list[str] = []
-        self.layers = written_layers(scene.dust.enabled)
+        self.layers = written_layers(scene.dust.enabled, scene.surface.enabled)
         domain = scene.domain
         self.manifest = {
             "simcore_version": __version__,
@@ -165,7 +167,8 @@ class CacheWriter:
         self.files[:] = list(manifest.get("files", []))
         for frame in range(self.manifest["frame_start"], last_frame + 1):
             for layer in self.layers:
-                self._record(layer_path(self.out, layer, frame))
+                if layer_path(self.out, layer, frame).is_file():  # a layer switched on since has none
+                    self._record(layer_path(self.out, layer, frame))
         self.manifest["last_frame"] = last_frame
         self.manifest["frames_completed"] = last_frame - self.manifest["frame_start"] + 1
         write_manifest(self.out, self.manifest)
@@ -175,11 +178,14 @@ class CacheWriter:
         if rel not in self.files:
             self.files.append(rel)
 
-    def write_frame(self, frame: int, arrays: dict, cloud, stats_row: dict, checkpoint: bytes,
+    def write_frame(self, frame: int, arrays: dict, cloud, liquid, stats_row: dict, checkpoint: bytes,
                     started: float) -> None:
-        """``cloud``: the dust cloud (its density and velocity grids are written) or None."""
+        """``cloud``: the dust cloud (its density and velocity grids are written) or None;
+        ``liquid``: the liquid's surface mesh or None."""
         self._record(write_particles(layer_path(self.out, "particles", frame), arrays,
                                      comment=f"simcore {__version__} frame {frame}"))
+        if liquid is not None:
+            self._record(write_liquid_mesh(layer_path(self.out, "liquid", frame), liquid))
         if cloud is not None:
             density, velocity = cloud.arrays()
             domain = self.manifest["domain"]
@@ -204,10 +210,13 @@ def stats_row(frame_stats, counts: dict, masses: dict, moved: dict | None = None
 
 # -- the bake ---------------------------------------------------------------------------------
 def bake(scene: Scene, out: str | Path, frames: tuple[int, int] | None = None, arch: str | None = None,
-         resume: bool = False, progress: str = "bar") -> int:
-    """Bake ``scene`` into ``out``; return the exit status (0 done, 130 stopped by a signal)."""
+         resume: bool = False, progress: str = "bar", surface: bool = True) -> int:
+    """Bake ``scene`` into ``out``; return the exit status (0 done, 130 stopped by a signal).
+    ``surface=False`` leaves out the liquid's surface meshes whatever the scene says."""
     from .device import ArchError, init_taichi
 
+    if not surface:
+        scene = replace(scene, surface=replace(scene.surface, enabled=False))
     out = Path(out)
     manifest = None
     if resume:
@@ -248,6 +257,7 @@ def bake(scene: Scene, out: str | Path, frames: tuple[int, int] | None = None, a
         remove_stale_temporaries(out, names=("manifest.json.", "stats.jsonl."), recursive=False)
         remove_stale_temporaries(out / "particles", names=("particles_",), recursive=False)
         remove_stale_temporaries(out / "dust", names=("dust_",), recursive=False)
+        remove_stale_temporaries(out / "liquid", names=("liquid_",), recursive=False)
         remove_stale_temporaries(out / "checkpoint", names=("state.npz.",), recursive=False)
         try:
             sim = Simulation(scene, frame_start=first)
@@ -304,10 +314,14 @@ def _write(writer: CacheWriter, sim, frame_stats, started: float) -> None:
     raw = sim.state.particles.to_numpy()
     arrays = sim.particle_arrays(raw)
     counts, masses = sim.phase_totals(arrays)
+    row = stats_row(frame_stats, counts, masses, sim.transitions.masses if sim.transitions else None)
     try:
-        moved = sim.transitions.masses if sim.transitions else None
-        writer.write_frame(sim.frame, arrays, sim.cloud, stats_row(frame_stats, counts, masses, moved),
-                           sim.checkpoint_bytes(raw), started)
+        liquid = None
+        if sim.scene.surface.enabled:
+            meshing = time.perf_counter()
+            liquid = frame_mesh(arrays, sim.scene, sim.state.grid.solid_phi.to_numpy(), sim.scene.surface)
+            row["surface_seconds"] = round(time.perf_counter() - meshing, 4)
+        writer.write_frame(sim.frame, arrays, sim.cloud, liquid, row, sim.checkpoint_bytes(raw), started)
     except (OSError, ValueError) as exc:  # ValueError: a writer refused non-finite data
         raise BakeError(f"cannot write frame {sim.frame} to {writer.out}: {getattr(exc, 'strerror', None) or exc} "
                         f"(frames up to {writer.manifest['last_frame']} are kept)", EXIT_FAILED) from None

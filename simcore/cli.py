@@ -1,4 +1,4 @@
-"""The ``simcore`` command: bake, validate, info, bench.
+"""The ``simcore`` command: bake, validate, info, mesh, bench.
 
 Bad input prints one ``error: ...`` line (naming the file, the key, the allowed values and
 what was given) and exits with status 2, having written nothing.
@@ -45,6 +45,16 @@ def _parser() -> argparse.ArgumentParser:
     bake.add_argument("--resume", action="store_true", help="continue an interrupted bake")
     bake.add_argument("--progress", choices=PROGRESS, default="bar",
                       help="bar (stderr), json (one object per line on stdout) or none")
+    bake.add_argument("--no-surface", action="store_true",
+                      help="leave out the liquid's surface meshes (build them later with simcore mesh)")
+
+    mesh = sub.add_parser("mesh", help="(re)build the liquid surface meshes of a bake from its particles")
+    mesh.add_argument("cache")
+    mesh.add_argument("--frames", help="N (frames 1..N) or A-B; default: every finished frame")
+    mesh.add_argument("--refinement", type=int, help="fine SDF cells per simulation cell, 1..4 "
+                      "(default: the scene's [surface])")
+    mesh.add_argument("--adaptivity", type=float, help="OpenVDB mesh adaptivity, 0..1 (default: the scene's)")
+    mesh.add_argument("--arch", choices=ARCHES, default="auto", help="compute backend for the SDF")
 
     validate = sub.add_parser("validate", help="check a scene file and summarise it")
     validate.add_argument("scene")
@@ -71,6 +81,8 @@ def _summary(scene) -> str:
         f"emitters: {len(scene.emitters)}, colliders: {len(scene.colliders)}",
         _dust(scene.dust),
         _transitions(scene.transitions, scene.dust.enabled),
+        _moisture(scene.moisture),
+        _surface(scene.surface),
         f"forces: {len(scene.forces)}",
         *(f"  {_force(f)}" for f in scene.forces),
     ]
@@ -97,6 +109,20 @@ def _transitions(t, cloud: bool) -> str:
     return text if cloud else text + " (no dust cloud: fast grains only break into dust particles)"
 
 
+def _moisture(m) -> str:
+    if not m.enabled:
+        return "moisture: off"
+    return (f"moisture: on, gamma {m.gamma:g} m^2/s, threshold {m.threshold:g} (hysteresis {m.hysteresis:g}), "
+            f"evaporation {m.evaporation:g} 1/s")
+
+
+def _surface(s) -> str:
+    if not s.enabled:
+        return "liquid surface: off"
+    return (f"liquid surface: on, refinement {s.refinement}, adaptivity {s.adaptivity:g}, "
+            f"velocity {'on' if s.velocity else 'off'}")
+
+
 def _force(f) -> str:
     from .scene import Explosion, Vortex
 
@@ -111,10 +137,18 @@ def _force(f) -> str:
 
 def _material(m) -> str:
     if m.kind != "granular":
-        return f"{m.name} ({m.kind}, {m.density:g} kg/m^3)"
+        return f"{m.name} ({m.kind}, {m.density:g} kg/m^3{_wet(m)})"
     preset = f"preset {m.preset}, " if m.preset else ""
     return (f"{m.name} (granular, {preset}{m.density:g} kg/m^3, friction angle {m.friction_angle:g} deg, "
-            f"cohesion {m.cohesion:g} Pa)")
+            f"cohesion {m.cohesion:g} Pa{_wet(m)})")
+
+
+def _wet(m) -> str:
+    parts = [f"moisture {m.moisture:g}"] if m.moisture else []
+    if m.viscous_liquid:
+        parts.append(f"liquid phase: friction angle {m.liquid_friction_angle:g} deg, cohesion "
+                     f"{m.liquid_cohesion:g} Pa, viscosity {m.liquid_viscosity:g} m^2/s")
+    return "".join(f", {p}" for p in parts)
 
 
 def _info(cache: str, as_json: bool) -> int:
@@ -165,19 +199,33 @@ def main(argv: list[str] | None = None) -> int:
                 return run(args)
             except (ArchError, ValueError) as exc:
                 raise UsageError(str(exc).splitlines()[0]) from None
+        frames = parse_frames(args.frames) if args.frames is not None else None
+        if args.command == "mesh":
+            return _mesh(args, frames)
         from .bake import BakeError, bake
 
-        frames = parse_frames(args.frames) if args.frames is not None else None
         scene = load_scene(args.scene)
         try:
             return bake(scene, args.out, frames=frames, arch=args.arch, resume=args.resume,
-                        progress=args.progress)
+                        progress=args.progress, surface=not args.no_surface)
         except BakeError as exc:
             _error(str(exc), args.progress)
             return exc.exit_code
     except (SceneError, UsageError) as exc:
         _error(str(exc), getattr(args, "progress", "bar"))
         return 2
+
+
+def _mesh(args, frames) -> int:
+    from .device import ArchError
+    from .meshing import MeshError, remesh
+
+    try:
+        remesh(args.cache, frames, args.refinement, args.adaptivity, args.arch,
+               report=lambda text: print(text, file=sys.stderr, flush=True))
+    except (MeshError, ArchError) as exc:
+        raise UsageError(str(exc)) from None
+    return 0
 
 
 def _error(message: str, progress: str) -> None:

@@ -17,7 +17,8 @@ FORMAT_NAME = "simcore-cache"
 FORMAT_VERSION = 1
 
 #: Per-frame file patterns, relative to the cache folder: ``particles`` always, ``dust`` (the
-#: cloud's OpenVDB grids) when the scene has the dust cloud on; ``liquid`` is reserved.
+#: cloud's OpenVDB grids) when the scene has the dust cloud on, ``liquid`` (the liquid's
+#: surface mesh) when its ``[surface]`` is on.
 LAYERS = {
     "particles": "particles/particles_{frame:04d}.ply",
     "dust": "dust/dust_{frame:04d}.vdb",
@@ -25,9 +26,10 @@ LAYERS = {
 }
 
 
-def written_layers(dust: bool) -> tuple[str, ...]:
-    """The layers a bake writes: the particles, and the cloud when it is simulated."""
-    return ("particles", "dust") if dust else ("particles",)
+def written_layers(dust: bool, liquid: bool = False) -> tuple[str, ...]:
+    """The layers a bake writes: the particles, the cloud when it is simulated and the
+    liquid's surface when it is meshed."""
+    return ("particles",) + (("dust",) if dust else ()) + (("liquid",) if liquid else ())
 
 REQUIRED_KEYS = ("simcore_version", "scene", "fps", "frame_start", "frame_end", "frames_completed",
                  "last_frame", "domain", "arch", "layers")
