@@ -28,6 +28,7 @@ TIMEOUT = 300  # seconds for any one simcore process
 FRAMES = 8
 FPS = 24.0
 PARTICLES = "particles/particles_{:04d}.ply"
+LIQUID = "liquid/liquid_{:04d}.ply"
 
 # 0.5 m cube at resolution 16 (dx = 1/32 m); a 0.25 x 0.25 x 0.125 m block of water in a
 # corner (8 x 8 x 4 cells x 8 particles per cell = about 2000 particles) collapses.
@@ -138,7 +139,8 @@ def assert_complete(out: Path, scene: Path, first: int = 1, last: int = FRAMES) 
     assert m["scene"]["name"] == "tiny" and m["scene"]["sha256"] == sha(scene)
     assert m["fps"] == FPS and m["arch"] == "x64"
     assert m["domain"]["shape"] == [16, 16, 16] and m["domain"]["dx"] == pytest.approx(1 / 32)
-    assert m["layers"] == {"particles": "particles/particles_{frame:04d}.ply"}
+    assert m["layers"] == {"particles": "particles/particles_{frame:04d}.ply",
+                           "liquid": "liquid/liquid_{frame:04d}.ply"}  # a liquid scene: its surface too
     assert (m["stats"], m["checkpoint"]) == ("stats.jsonl", "checkpoint/state.npz")
 
     # the files list: no duplicates, all exist, and it covers every file of the bake
@@ -147,9 +149,12 @@ def assert_complete(out: Path, scene: Path, first: int = 1, last: int = FRAMES) 
     for rel in files:
         assert (out / rel).is_file(), rel
     expected = {PARTICLES.format(f) for f in range(first, last + 1)}
-    assert expected | {"stats.jsonl", "checkpoint/state.npz"} <= set(files)
+    surfaces = {LIQUID.format(f) for f in range(first, last + 1)}
+    assert expected | surfaces | {"stats.jsonl", "checkpoint/state.npz"} <= set(files)
     on_disk = {p.relative_to(out).as_posix() for p in (out / "particles").iterdir()}
     assert on_disk == expected, "particle files outside the frame range (or missing)"
+    on_disk = {p.relative_to(out).as_posix() for p in (out / "liquid").iterdir()}
+    assert on_disk == surfaces, "liquid meshes outside the frame range (or missing)"
     assert not list(out.rglob("*.tmp")), "stale temporaries left behind"
 
     # particles: a constant count and the same (unique) ids every frame

@@ -226,3 +226,50 @@ def test_evaporation_dries_only_the_surface(ti, tmp_path):
     np.testing.assert_allclose(a["moisture"][inner], 0.3, rtol=1e-6)
     outer = np.any((x < 0.25 + 1 / 16) | (x > 0.75 - 1 / 16), axis=1)
     np.testing.assert_allclose(a["moisture"][outer], 0.3 * math.exp(-2.0 * dt), rtol=1e-5)
+
+
+COLUMN = """
+    [scene]
+    frames = 12
+    [domain]
+    min = [0, 0, 0]
+    max = [1, 0.25, 0.5]
+    resolution = 32
+    [materials.wet]
+    kind = "granular"
+    moisture = 1.0
+    {liquid_phase}
+    [[emitters]]
+    material = "wet"
+    shape = "box"
+    min = [0.0, 0.0, 0.0]
+    max = [0.2, 0.25, 0.4]
+    [moisture]
+    gamma = 0.0
+    [surface]
+    enabled = false
+"""
+
+
+def spread_after(tmp_path, liquid_phase: str, frames: int = 12) -> tuple[float, np.ndarray]:
+    """How far (m) a soaked column has run out along x after ``frames``, and its phases."""
+    from simcore.simulation import Simulation
+
+    sim = Simulation(make_scene(tmp_path, COLUMN.format(liquid_phase=liquid_phase)))
+    for _ in range(frames):
+        sim.advance_frame()
+    a = sim.state.particles.to_numpy()
+    assert np.all(np.isfinite(a["x"])) and np.all(np.isfinite(a["v"]))
+    return float(np.percentile(a["x"][:, 0], 99)), a["phase"]
+
+
+def test_the_liquid_phase_yield_condition_makes_mud_viscous(ti, tmp_path):
+    """Soaked grains (moisture 1 > M_th) are liquid from the first substep. Without liquid_*
+    keys they run out like water (Fig. 9(c)); with a yield stress and a viscosity (paper §4.3)
+    the same column slumps and stops: the liquid phase's parameters control its viscosity."""
+    water, phase_w = spread_after(tmp_path, "")
+    mud, phase_m = spread_after(tmp_path, "liquid_friction_angle = 10.0\nliquid_cohesion = 300.0\n"
+                                          "liquid_viscosity = 0.05")
+    assert np.all(phase_w == LIQUID) and np.all(phase_m == LIQUID)
+    assert water > 0.75, f"the plain liquid phase should run out across the tank, reached {water:.2f} m"
+    assert mud < 0.6 * water, f"mud ran out {mud:.2f} m, water {water:.2f} m"

@@ -1026,3 +1026,81 @@ def test_documented_force_examples(tmp_path):
     for i, block in enumerate(blocks):
         head_i = head.replace("frames = 10", "frames = 96")
         assert load_scene(write(tmp_path, head_i + "\n" + block, f"doc{i}.toml")).forces
+
+
+# --- moisture, the liquid phase and the surface (paper §4.3, §5.4) ------------------------------
+def sand_base() -> dict:
+    data = base()
+    data["materials"] = {"sand": {"kind": "granular"}, "water": {"kind": "liquid"}}
+    return data
+
+
+def test_moisture_and_surface_defaults(tmp_path):
+    dry = load_scene(scene_with(tmp_path, {"materials": {"sand": {"kind": "granular"}},
+                                           "emitters[0].material": "sand"}))
+    assert not dry.moisture.enabled and not dry.surface.enabled  # nothing can be liquid
+    assert dry.materials["sand"].moisture == 0.0 and not dry.materials["sand"].viscous_liquid
+    water = load_scene(scene_with(tmp_path, {}))
+    assert water.surface.enabled and water.surface.refinement == 2 and water.surface.velocity
+    wet = load_scene(scene_with(tmp_path, {"materials": {"sand": {"kind": "granular"}},
+                                           "emitters[0].material": "sand", "moisture": {}}))
+    assert wet.moisture.enabled and wet.moisture.threshold == 0.4 and wet.moisture.gamma == 0.01
+    assert wet.surface.enabled  # wet grains can turn liquid
+
+
+def test_moisture_keys(tmp_path):
+    data = sand_base()
+    data["materials"]["sand"].update(moisture=0.3, liquid_friction_angle=5, liquid_cohesion=40,
+                                     liquid_viscosity=0.02)
+    data["emitters"][0].update(material="sand", moisture=0.7)
+    data["moisture"] = {"gamma": 0.05, "threshold": 0.5, "hysteresis": 0.1, "evaporation": 0.2}
+    data["surface"] = {"refinement": 3, "adaptivity": 0.25, "velocity": False}
+    path = tmp_path / "s.toml"
+    path.write_text(to_toml(data))
+    scene = load_scene(path)
+    sand = scene.materials["sand"]
+    assert (sand.moisture, sand.liquid_friction_angle, sand.liquid_cohesion, sand.liquid_viscosity) == (
+        0.3, 5.0, 40.0, 0.02)
+    assert sand.viscous_liquid and scene.emitters[0].moisture == 0.7
+    m = scene.moisture
+    assert (m.enabled, m.gamma, m.threshold, m.hysteresis, m.evaporation) == (True, 0.05, 0.5, 0.1, 0.2)
+    s = scene.surface
+    assert (s.enabled, s.refinement, s.adaptivity, s.velocity) == (True, 3, 0.25, False)
+
+
+def test_mud_and_concrete_presets(tmp_path):
+    scene = load_scene(scene_with(tmp_path, {"materials": {"mud": {"preset": "mud"},
+                                                           "wet": {"preset": "concrete", "liquid_viscosity": 0.1}},
+                                             "emitters[0].material": "mud"}))
+    mud, concrete = scene.materials["mud"], scene.materials["wet"]
+    assert mud.kind == "granular" and mud.moisture == 0.6 and mud.liquid_cohesion == 40.0
+    assert concrete.density == 2300.0 and concrete.liquid_viscosity == 0.1  # the key overrides the preset
+
+
+def test_moving_emitter_keyframes(tmp_path):
+    path = scene_with(tmp_path, {"emitters[0].end_frame": 8,
+                                 "emitters[0].keyframes": [{"frame": 1}, {"frame": 8, "location": [1.0, 0.0, 0.0]}]})
+    emitter = load_scene(path).emitters[0]
+    assert emitter.animated and emitter.keyframes[1].transform.location == (1.0, 0.0, 0.0)
+
+
+@pytest.mark.parametrize("changes, key, fragments", [
+    ({"materials.water.moisture": 1.5}, "materials.water.moisture", ["[0, 1]", "1.5"]),
+    ({"materials.water.liquid_viscosity": -1}, "materials.water.liquid_viscosity", ["[0, 10]"]),
+    ({"materials.water.liquid_friction_angle": 90}, "materials.water.liquid_friction_angle", ["[0, 89]"]),
+    ({"emitters[0].moisture": "wet"}, "emitters[0].moisture", ["must be a number"]),
+    ({"moisture": {"amount": 1}}, "moisture.amount", ["unknown key", "gamma, threshold"]),
+    ({"moisture": {}}, "moisture", ["no material is granular"]),
+    ({"moisture": {"enabled": False, "threshold": 0}}, "moisture.threshold", ["(0, 1]"]),
+    ({"moisture": {"enabled": False, "threshold": 0.4, "hysteresis": 0.4}}, "moisture.hysteresis",
+     ["[0, threshold = 0.4)"]),
+    ({"surface": {"refinement": 8}}, "surface.refinement", ["[1, 4]", "8"]),
+    ({"surface": {"adaptivity": 2}}, "surface.adaptivity", ["[0, 1]"]),
+    ({"surface": {"enabled": "yes"}}, "surface.enabled", ["true or false"]),
+    ({"emitters[0].keyframes": [{"frame": 1}, {"frame": 5, "location": [5.0, 0.0, 0.0]}]}, "emitters[0]",
+     ["outside the domain at keyframe 5"]),
+    ({"emitters[0].keyframes": [{"frame": 3}, {"frame": 2}]}, "emitters[0].keyframes[1].frame",
+     ["strictly increasing"]),
+])
+def test_bad_moisture_and_surface_values(tmp_path, changes, key, fragments):
+    assert_error(scene_with(tmp_path, changes), key, *fragments)
