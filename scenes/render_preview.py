@@ -8,6 +8,8 @@ The particles of ``particles/particles_NNNN.ply`` become spheres of their ``radi
 attribute (Geometry Nodes point cloud), sand-coloured (granular) or water-blue (liquid),
 brightening with speed, above a floor at the domain's bottom and inside the domain's
 wireframe box, seen in a 3/4 view from -Y.
+When the manifest lists the ``liquid`` layer, the frame's ``liquid/liquid_NNNN.ply`` surface
+mesh is drawn in glossy water blue and the liquid particles are left out (the mesh is them).
 When the manifest lists the ``dust`` layer, the frame's ``dust/dust_NNNN.vdb`` becomes a
 Volume object shaded by a tan Principled Volume reading the grid ``density`` (kg/m^3). Its
 Density input, the grid's multiplier, is ``--dust-density`` (default 100, in m^2/kg: extinction
@@ -40,6 +42,7 @@ DUST_ABSORPTION = (0.5, 0.5, 0.5, 1.0)
 #: Q = 2) has 3 Q / (2 rho_p d) = 113 m^2/kg; finer dust has more.
 DUST_DENSITY_SCALE = 100.0
 COLLIDER_GREY = (0.42, 0.42, 0.42)
+LIQUID_COLOUR = (0.1, 0.35, 0.75, 1.0)  # the liquid surface: water blue (mud is liquid particles too)
 CUBE_FACES = [(0, 1, 3, 2), (4, 6, 7, 5), (0, 4, 5, 1), (2, 3, 7, 6), (0, 2, 6, 4), (1, 5, 7, 3)]
 TRANSFORM = (("location", (0.0, 0.0, 0.0)), ("rotation_euler", (0.0, 0.0, 0.0)), ("scale", (1.0, 1.0, 1.0)))
 # Blender's importers, told not to convert axes: the scene's mesh coordinates are used as-is
@@ -108,15 +111,15 @@ def locate_frame(cache_dir: Path, frame: int | None) -> tuple[dict, int, Path]:
     return manifest, frame, path
 
 
-def locate_dust(cache_dir: Path, manifest: dict, frame: int) -> Path | None:
-    """The frame's dust VDB when the manifest lists the ``dust`` layer; None (with a warning
-    when the layer is listed but the file is missing) otherwise."""
-    pattern = manifest.get("layers", {}).get("dust")
+def locate_layer(cache_dir: Path, manifest: dict, layer: str, frame: int) -> Path | None:
+    """The frame's file of ``layer`` (``dust``, ``liquid``) when the manifest lists the layer;
+    None (with a warning when the layer is listed but the file is missing) otherwise."""
+    pattern = manifest.get("layers", {}).get(layer)
     if not isinstance(pattern, str):
         return None
     path = cache_dir / pattern.format(frame=frame)
     if not path.is_file():
-        warn(f"the cache lists a dust layer but {path} is missing; drawing no dust")
+        warn(f"the cache lists a {layer} layer but {path} is missing; drawing no {layer}")
         return None
     return path
 
@@ -184,14 +187,18 @@ def collider_pose(collider: dict, frame: float) -> list[tuple[float, ...]]:
 # --- Blender scene --------------------------------------------------------------------------
 
 
+def has_no_vertices(path: Path) -> bool:
+    """Blender's PLY importer refuses files without vertices: read the header first."""
+    with open(path, "rb") as handle:
+        return b"\nelement vertex 0\n" in handle.read(4096).split(b"end_header")[0]
+
+
 def import_particles(bpy, path: Path):
     """Import the PLY with Blender's importer; add a normalised ``speed`` attribute and the
     ``phase`` as a float ``phase_value`` (for the shader)."""
     import numpy as np
 
-    with open(path, "rb") as handle:  # Blender's importer refuses files without vertices
-        empty = b"\nelement vertex 0\n" in handle.read(4096).split(b"end_header")[0]
-    if empty:
+    if has_no_vertices(path):
         return bpy.data.objects.new("particles", bpy.data.meshes.new("particles"))
     try:
         bpy.ops.wm.ply_import(filepath=str(path), import_attributes=True)
@@ -258,8 +265,9 @@ def particle_material(bpy):
     return mat
 
 
-def points_modifier(bpy, obj, material) -> None:
-    """Geometry Nodes: Mesh to Points with the ``radius`` attribute, then Set Material."""
+def points_modifier(bpy, obj, material, hide_liquid: bool = False) -> None:
+    """Geometry Nodes: Mesh to Points with the ``radius`` attribute, then Set Material; with
+    ``hide_liquid`` the liquid particles (phase 2) are left out: their surface mesh shows them."""
     group = bpy.data.node_groups.new("simcore_points", "GeometryNodeTree")
     group.interface.new_socket("Geometry", in_out="INPUT", socket_type="NodeSocketGeometry")
     group.interface.new_socket("Geometry", in_out="OUTPUT", socket_type="NodeSocketGeometry")
@@ -272,7 +280,21 @@ def points_modifier(bpy, obj, material) -> None:
     to_points = nodes.new("GeometryNodeMeshToPoints")
     set_material = nodes.new("GeometryNodeSetMaterial")
     set_material.inputs["Material"].default_value = material
-    links.new(group_in.outputs[0], to_points.inputs["Mesh"])
+    source = group_in.outputs[0]
+    if hide_liquid:
+        phase = nodes.new("GeometryNodeInputNamedAttribute")
+        phase.data_type = "FLOAT"
+        phase.inputs["Name"].default_value = "phase_value"
+        liquid = nodes.new("FunctionNodeCompare")
+        liquid.operation = "GREATER_THAN"
+        liquid.inputs["B"].default_value = 1.5
+        delete = nodes.new("GeometryNodeDeleteGeometry")
+        delete.domain = "POINT"
+        links.new(phase.outputs["Attribute"], liquid.inputs["A"])
+        links.new(source, delete.inputs["Geometry"])
+        links.new(liquid.outputs["Result"], delete.inputs["Selection"])
+        source = delete.outputs["Geometry"]
+    links.new(source, to_points.inputs["Mesh"])
     links.new(radius.outputs["Attribute"], to_points.inputs["Radius"])
     links.new(to_points.outputs["Points"], set_material.inputs["Geometry"])
     links.new(set_material.outputs["Geometry"], group_out.inputs[0])
@@ -300,6 +322,28 @@ def add_dust(bpy, path: Path, density_scale: float):
     volume.materials.append(mat)
     obj = bpy.data.objects.new("dust", volume)
     bpy.context.scene.collection.objects.link(obj)
+    return obj
+
+
+def add_liquid(bpy, path: Path):
+    """The liquid's surface mesh (world coordinates, docs/cache-format.md) with a glossy,
+    slightly translucent water-blue material; None for a frame without liquid."""
+    if has_no_vertices(path):
+        return None
+    try:
+        bpy.ops.wm.ply_import(filepath=str(path), forward_axis="Y", up_axis="Z")
+    except RuntimeError as exc:
+        raise PreviewError(f"Blender cannot import {path}: {str(exc).strip().splitlines()[-1]}") from None
+    obj = bpy.context.selected_objects[0]
+    obj.name = "liquid"
+    mat = bpy.data.materials.new("simcore_liquid")
+    shader = mat.node_tree.nodes["Principled BSDF"]
+    shader.inputs["Base Color"].default_value = LIQUID_COLOUR
+    shader.inputs["Roughness"].default_value = 0.08
+    shader.inputs["Transmission Weight"].default_value = 0.3
+    obj.data.materials.append(mat)
+    for polygon in obj.data.polygons:
+        polygon.use_smooth = True
     return obj
 
 
@@ -473,7 +517,8 @@ def render_preview(args: argparse.Namespace) -> Path:
     cache_dir = args.cache_dir.resolve()
     manifest, frame, ply_path = locate_frame(cache_dir, args.frame)
     low, high = domain_bounds(manifest)
-    dust_path = locate_dust(cache_dir, manifest, frame)
+    dust_path = locate_layer(cache_dir, manifest, "dust", frame)
+    liquid_path = locate_layer(cache_dir, manifest, "liquid", frame)
     output = args.output.resolve()
     output.parent.mkdir(parents=True, exist_ok=True)
 
@@ -483,7 +528,9 @@ def render_preview(args: argparse.Namespace) -> Path:
     particles = import_particles(bpy, ply_path)
     if particles.name not in bpy.context.scene.collection.all_objects:
         bpy.context.scene.collection.objects.link(particles)
-    points_modifier(bpy, particles, particle_material(bpy))
+    points_modifier(bpy, particles, particle_material(bpy), hide_liquid=liquid_path is not None)
+    if liquid_path is not None:
+        add_liquid(bpy, liquid_path)
     if dust_path is not None:
         add_dust(bpy, dust_path, args.dust_density)
     build_stage(bpy, low, high)

@@ -23,7 +23,7 @@ pytestmark = pytest.mark.skipif(importlib.util.find_spec("bpy") is None, reason=
 
 
 def make_cache(folder: Path, frame: int = 1, count: int = 300, scene: Path | None = None,
-               dust: bool = False) -> Path:
+               dust: bool = False, liquid: bool = False) -> Path:
     """A manifest and one particle frame: a block of particles in the lower half of a 1 m box.
 
     ``scene`` is the scene file the manifest names (none when not given); with ``dust`` the
@@ -44,7 +44,8 @@ def make_cache(folder: Path, frame: int = 1, count: int = 300, scene: Path | Non
     mf.write_manifest(folder, {
         "fps": 24.0, "frame_start": 1, "frame_end": frame, "frames_completed": frame, "last_frame": frame,
         "domain": {"min": [0, 0, 0], "max": [1, 1, 1], "dx": 0.05, "shape": [20, 20, 20]},
-        "layers": {"particles": mf.LAYERS["particles"], **({"dust": mf.LAYERS["dust"]} if dust else {})},
+        "layers": {"particles": mf.LAYERS["particles"], **({"dust": mf.LAYERS["dust"]} if dust else {}),
+                   **({"liquid": mf.LAYERS["liquid"]} if liquid else {})},
         **({"scene": {"name": scene.stem, "path": str(scene), "sha256": "0" * 64}} if scene else {}),
     })
     return folder
@@ -308,3 +309,27 @@ def test_render_preview_shows_the_dust_cloud(tmp_path):
     assert gain.min() > 10 and gain.mean() > 20, gain
     red, _, blue = with_dust[inner].mean(axis=0)
     assert red > blue + 10, (red, blue)  # tan (measured about 173 against 154)
+
+
+def test_render_preview_draws_the_liquid_surface_instead_of_liquid_particles(tmp_path):
+    """With the liquid layer the frame's mesh is drawn (blue) and the liquid particles are left
+    out; an empty mesh (a frame without liquid) renders the rest without complaint."""
+    from simcore.io.liquid_mesh import LiquidMesh, write_liquid_mesh
+
+    cache = make_cache(tmp_path / "cache", frame=2, liquid=True)
+    args = ["--frame", "2", "--resolution", "96x54", "--samples", "4", "--no-colliders"]
+    write_liquid_mesh(mf.layer_path(cache, "liquid", 2), LiquidMesh.empty(with_velocity=True))
+    proc = run_preview(str(cache), *args, "--output", str(tmp_path / "empty.png"))
+    assert proc.returncode == 0 and "warning" not in proc.stderr, proc.stderr[-3000:]
+    empty = read_png(tmp_path / "empty.png")[..., :3].reshape(-1, 3).astype(int)
+    assert ((empty[:, 2] - empty[:, 0]) > 60).sum() < 5, "liquid particles drawn despite the liquid layer"
+    # A closed box of "water" on the right, where the liquid particles were.
+    corners = np.array([[(0.5, 0.8)[i >> 0 & 1], (0.2, 0.8)[i >> 1 & 1], (0.02, 0.5)[i >> 2 & 1]]
+                        for i in range(8)], np.float32)
+    quads = [(0, 2, 3, 1), (4, 5, 7, 6), (0, 1, 5, 4), (2, 6, 7, 3), (0, 4, 6, 2), (1, 3, 7, 5)]
+    triangles = np.array([t for a, b, c, d in quads for t in ((a, b, c), (a, c, d))], np.int32)
+    write_liquid_mesh(mf.layer_path(cache, "liquid", 2), LiquidMesh(corners, triangles, None))
+    proc = run_preview(str(cache), *args, "--output", str(tmp_path / "box.png"))
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    rgb = read_png(tmp_path / "box.png")[..., :3].reshape(-1, 3).astype(int)
+    assert ((rgb[:, 2] - rgb[:, 0]) > 60).sum() > 100, "the liquid surface shows up blue"
