@@ -6,6 +6,11 @@ copies its progress into the domain's settings for the panel and the status bar,
 loads the cache as frames arrive, so the viewport shows the bake growing. The modal
 operator and the blocking one (``operators.py``) both drive it by calling
 :meth:`BakeSession.update` until it returns False.
+
+With ``remesh`` the session runs ``simcore mesh`` instead: the finished frames' liquid
+surface rebuilt with the domain's current Liquid Surface settings, from the bake's own
+scene file (which must be unchanged), and the cache loaded again at the end. It leaves the
+bake's state (its frames, its error) as it was.
 """
 
 from __future__ import annotations
@@ -32,14 +37,20 @@ class BakeError(RuntimeError):
 
 
 class BakeSession:
-    def __init__(self, context, domain, resume: bool = False):
+    def __init__(self, context, domain, resume: bool = False, remesh: bool = False):
         if domain.name in SESSIONS:
             raise BakeError(f'"{domain.name}" is already baking')
         settings = domain.simcore.domain
         folder = paths.cache_folder(domain)
+        self.remesh = remesh
         try:
             command = preferences.solver_command(context)
-            if resume:
+            if remesh:
+                frames = cache.completed_frames(cache.read_manifest(folder))
+                if frames is None:
+                    raise BakeError(f"the cache in {folder} holds no finished frame to mesh")
+                self.export = export.Export(folder / cache.SCENE_NAME, frames)
+            elif resume:
                 manifest = cache.read_manifest(folder)
                 scene_file = folder / cache.SCENE_NAME
                 if not scene_file.is_file():
@@ -51,14 +62,20 @@ class BakeSession:
             raise BakeError(str(exc)) from None
         backend = settings.backend.lower()
         arch = preferences.preferences(context).backend if backend == "default" else backend
-        args = engine.bake_arguments(command, self.export.scene_path, folder, self.export.frames, arch, resume)
         try:
-            self.process = engine.BakeProcess(args, self.export.frames, cwd=folder)
+            if remesh:
+                surface = settings.surface
+                args = engine.mesh_arguments(command, folder, surface.refinement, surface.adaptivity, arch)
+                self.process = engine.MeshProcess(args, self.export.frames, cwd=folder)
+            else:
+                args = engine.bake_arguments(command, self.export.scene_path, folder, self.export.frames, arch,
+                                             resume)
+                self.process = engine.BakeProcess(args, self.export.frames, cwd=folder)
         except engine.SolverError as exc:
             raise BakeError(str(exc)) from None
         self.domain_name = domain.name
         self.loaded = False
-        if not resume:  # the engine starts by freeing the old bake: stop showing it
+        if not (resume or remesh):  # the engine starts by freeing the old bake: stop showing it
             loader.show_frames(domain, (self.export.frames[0], self.export.frames[0] - 1))
         SESSIONS[self.domain_name] = self
         self._publish(domain)
@@ -97,14 +114,18 @@ class BakeSession:
         if status.frame is None:
             return f"{self.domain_name}: starting the solver"
         eta = f", {status.eta_s:.0f} s left" if status.eta_s is not None else ""
-        return f"{self.domain_name}: frame {status.frame} of {status.frame_start}-{status.frame_end}{eta}"
+        doing = "meshing frame" if self.remesh else "frame"
+        return f"{self.domain_name}: {doing} {status.frame} of {status.frame_start}-{status.frame_end}{eta}"
 
     def error(self) -> str:
         """The engine's error line, with the objects behind its scene keys named."""
         return self.export.describe(self.status.error) if self.status.error else ""
 
     def _publish(self, domain) -> None:
-        """Copy the status into the domain's settings, which the panel draws."""
+        """Copy the status into the domain's settings, which the panel draws (a remesh only
+        reports through its operator: the bake's state stays)."""
+        if self.remesh:
+            return
         settings, status = domain.simcore.domain, self.status
         settings.bake_state = status.state
         settings.bake_frame = status.frame or 0
@@ -115,6 +136,13 @@ class BakeSession:
         """Show the frames written so far: load the cache at its first frame, then widen the
         range as the bake grows. A bake refused before writing shows the old one again."""
         status = self.status
+        if self.remesh:  # the new meshes, and the layer in the manifest, are there at the end
+            if status.finished:
+                try:
+                    loader.load_cache(context, domain)
+                except cache.CacheError:
+                    pass
+            return
         if status.frame is None and not status.finished:
             return
         if not self.loaded:

@@ -2,7 +2,8 @@
 
 Which command runs simcore (a Python interpreter that has it installed, or the ``simcore``
 executable), the ``simcore --version`` handshake, and a running bake: its JSON progress
-lines (``simcore bake --progress json``), its exit status and its cancellation. The engine's
+lines (``simcore bake --progress json``), its exit status and its cancellation; and
+``simcore mesh``, which rebuilds a bake's liquid surface meshes, run the same way. The engine's
 contract is in the README (*Commands*). Plain Python: no ``bpy`` here, and never taichi in
 Blender's process.
 """
@@ -24,6 +25,7 @@ from pathlib import Path
 EXIT_OK, EXIT_BAD_INPUT, EXIT_FAILED, EXIT_STOPPED = 0, 2, 3, 130
 HANDSHAKE_TIMEOUT_S = 60.0
 _VERSION = re.compile(r"simcore (\d+\.\d+\S*)")
+_MESHED = re.compile(r"frame (\d+): ")  # simcore mesh's report of a finished frame (stderr)
 
 
 class SolverError(RuntimeError):
@@ -89,6 +91,20 @@ def bake_arguments(command: list[str], scene: Path, cache: Path, frames: tuple[i
         args += ["--arch", arch]
     if resume:
         args.append("--resume")
+    return args
+
+
+def mesh_arguments(command: list[str], cache: Path, refinement: int | None = None,
+                   adaptivity: float | None = None, arch: str | None = None) -> list[str]:
+    """The argument list of ``simcore mesh``: every finished frame's surface rebuilt from its
+    particles, with ``refinement`` and ``adaptivity`` instead of the bake's scene's."""
+    args = [*command, "mesh", str(cache)]
+    if refinement is not None:
+        args += ["--refinement", str(refinement)]
+    if adaptivity is not None:
+        args += ["--adaptivity", f"{adaptivity:g}"]
+    if arch:
+        args += ["--arch", arch]
     return args
 
 
@@ -231,6 +247,32 @@ class BakeProcess:
         self._process.wait(timeout=timeout)
         self.poll()
         return self.status
+
+
+class MeshProcess(BakeProcess):
+    """``simcore mesh`` running in the background: it has no JSON progress, so each of its
+    ``frame N: ...`` report lines (stderr) becomes a frame event. Stopped (Ctrl+C, which it
+    does not catch), it counts as stopped, not failed: the meshes it wrote are whole files."""
+
+    _cancelled = False
+
+    def _read_stderr(self) -> None:
+        for line in self._process.stderr:
+            line = line.rstrip("\n")
+            self._stderr.append(line)
+            match = _MESHED.match(line)
+            if match:
+                self._events.put({"event": "frame", "frame": int(match[1])})
+
+    def cancel(self) -> None:
+        self._cancelled = True
+        super().cancel()
+
+    def poll(self) -> list[dict]:
+        events = super().poll()
+        if self._cancelled and self.status.state == "failed":
+            self.status.state, self.status.error = "stopped", ""
+        return events
 
 
 def _no_console() -> dict:

@@ -1,5 +1,5 @@
 """The add-on's operators: bake (modal in the UI, blocking in background mode), cancel,
-resume, free, load, and export-and-validate."""
+resume, rebuild the liquid surface (the same way), free, load, and export-and-validate."""
 
 from __future__ import annotations
 
@@ -46,14 +46,10 @@ class _DomainOperator:
             return None
 
 
-class SIMCORE_OT_bake(_DomainOperator, bpy.types.Operator):
-    """Bake the domain's simulation with simcore in a separate process (Esc stops it after the current frame)"""
+class _SessionOperator(_DomainOperator):
+    """Runs a :class:`baking.BakeSession`: modal in the UI, blocking without a window."""
 
-    bl_idname = "simcore.bake"
-    bl_label = "Bake"
-
-    resume: BoolProperty(name="Resume", options={"SKIP_SAVE"},
-                         description="Continue the interrupted bake from its last finished frame")
+    remesh = False  # the session's kind: a bake, or simcore mesh
 
     def invoke(self, context, _event):
         if context.window is None:  # no event loop to drive a modal operator
@@ -119,10 +115,11 @@ class SIMCORE_OT_bake(_DomainOperator, bpy.types.Operator):
         if domain is None:
             return None
         try:
-            return baking.BakeSession(context, domain, resume=self.resume)
+            return baking.BakeSession(context, domain, resume=getattr(self, "resume", False), remesh=self.remesh)
         except baking.BakeError as exc:
-            settings = domain.simcore.domain
-            settings.bake_state, settings.bake_error = "failed", str(exc)
+            if not self.remesh:  # a surface that cannot be rebuilt leaves the bake as it is
+                settings = domain.simcore.domain
+                settings.bake_state, settings.bake_error = "failed", str(exc)
             self.report({"ERROR"}, str(exc))
             return None
 
@@ -132,10 +129,29 @@ class SIMCORE_OT_bake(_DomainOperator, bpy.types.Operator):
             self.report({"INFO"}, f"simcore: {session.summary()}")
             return {"FINISHED"}
         if status.state == "stopped":
-            self.report({"WARNING"}, f"simcore: {session.summary()}; Resume continues the bake")
+            then = "Rebuild Surface meshes them all again" if self.remesh else "Resume continues the bake"
+            self.report({"WARNING"}, f"simcore: {session.summary()}; {then}")
             return {"FINISHED"}
         self.report({"ERROR"}, f"simcore: {session.error()}")
         return {"CANCELLED"}
+
+
+class SIMCORE_OT_bake(_SessionOperator, bpy.types.Operator):
+    """Bake the domain's simulation with simcore in a separate process (Esc stops it after the current frame)"""
+
+    bl_idname = "simcore.bake"
+    bl_label = "Bake"
+
+    resume: BoolProperty(name="Resume", options={"SKIP_SAVE"},
+                         description="Continue the interrupted bake from its last finished frame")
+
+
+class SIMCORE_OT_rebuild_surface(_SessionOperator, bpy.types.Operator):
+    """Mesh the baked frames' liquid surface again with the current Refinement and Adaptivity (no simulation)"""
+
+    bl_idname = "simcore.rebuild_surface"
+    bl_label = "Rebuild Surface"
+    remesh = True
 
 
 class SIMCORE_OT_cancel_bake(_DomainOperator, bpy.types.Operator):
@@ -239,8 +255,8 @@ def _redraw(context) -> None:
                 area.tag_redraw()
 
 
-CLASSES = (SIMCORE_OT_bake, SIMCORE_OT_cancel_bake, SIMCORE_OT_free_bake, SIMCORE_OT_load_cache,
-           SIMCORE_OT_export_scene)
+CLASSES = (SIMCORE_OT_bake, SIMCORE_OT_rebuild_surface, SIMCORE_OT_cancel_bake, SIMCORE_OT_free_bake,
+           SIMCORE_OT_load_cache, SIMCORE_OT_export_scene)
 
 
 def register():

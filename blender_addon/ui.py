@@ -133,6 +133,9 @@ def draw_surface(layout, domain, scene) -> None:
         col.prop(settings.surface, name)
     if settings.use_surface and not export.can_be_liquid(scene, settings):
         col.label(text="No liquid (a Liquid material or Moisture): exported as off", icon="INFO")
+    row = layout.row()
+    row.enabled = settings.bake_frame > 0 and domain.name not in baking.SESSIONS  # frames to mesh, no bake
+    row.operator("simcore.rebuild_surface", icon="MOD_FLUIDSIM").domain = domain.name
 
 
 def draw_presets(layout, menu, add_operator) -> None:

@@ -168,6 +168,27 @@ def step_bake(args: dict) -> dict:
     return {**bake_state(domain), "operator_error": error}
 
 
+def step_liquid(args: dict) -> dict:
+    """Make the scene's sand a liquid (water), whose surface the bake meshes."""
+    open_blend(args["blend"])
+    material = bpy.data.objects["Sand"].simcore.emitter.material
+    material.kind, material.density = "LIQUID", 1000.0
+    save(args["blend"])
+    return {}
+
+
+def step_rebuild(args: dict) -> dict:
+    """Set the domain's Liquid Surface settings and run the blocking Rebuild Surface operator;
+    save the file with the cache loaded again."""
+    open_blend(args["blend"])
+    domain = bpy.data.objects["Domain"]
+    for key, value in args.get("surface", {}).items():
+        setattr(domain.simcore.domain.surface, key, value)
+    error = operator_error(lambda: bpy.ops.simcore.rebuild_surface(domain="Domain"))
+    save(args["blend"])
+    return {**bake_state(domain), "operator_error": error}
+
+
 def bake_state(domain) -> dict:
     settings = domain.simcore.domain
     return {"state": settings.bake_state, "frame": settings.bake_frame, "error": settings.bake_error,
@@ -647,7 +668,7 @@ def operator_error(operator) -> str:
 
 STEPS = {"build": step_build, "export": step_export, "bake": step_bake, "inspect": step_inspect,
          "render": step_render, "load": step_load, "volume": step_volume, "presets": step_presets,
-         "phases": step_phases, "moisture": step_moisture,
+         "phases": step_phases, "moisture": step_moisture, "liquid": step_liquid, "rebuild": step_rebuild,
          "register": step_register, "paths": step_paths, "errors": step_errors, "panels": step_panels,
          "docs-images": step_docs_images}
 

@@ -28,6 +28,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from simcore.io.liquid_mesh import read_liquid_mesh
 from simcore.io.ply import PHASE_GRANULAR, PHASE_LIQUID, read_particles, write_particles
 from simcore.io.vdb import write_dust
 from simcore.presets import PRESETS
@@ -270,7 +271,8 @@ def test_moisture_errors_name_the_domain_and_panels_draw(wet, home):
     assert moisture == [["prop", ""], ["prop", "Diffusion"], ["prop", "Liquid Threshold"], ["prop", "Hysteresis"],
                         ["prop", "Evaporation"]]
     assert drawn["Domain"]["SIMCORE_PT_domain_surface"] == [["prop", ""], ["prop", "Refinement"],
-                                                            ["prop", "Adaptivity"], ["prop", "Velocity"]]
+                                                            ["prop", "Adaptivity"], ["prop", "Velocity"],
+                                                            ["operator", "simcore.rebuild_surface", None]]
     material = drawn["Sand"]["SIMCORE_PT_emitter_material"]
     assert material[-4:] == [["prop", "Moisture"], ["prop", "Liquid Friction Angle"], ["prop", "Liquid Cohesion"],
                              ["prop", "Liquid Viscosity"]]
@@ -412,6 +414,55 @@ def test_bake_loads_every_frame_as_in_the_ply_files(baked, home):
         assert np.array_equal(np.asarray(shown["phase"])[order], ply["phase"])
     first, last = (np.asarray(result["frames"][str(f)]["position"]) for f in (1, FRAMES))
     assert last[:, 2].mean() < first[:, 2].mean() - 0.05  # the sand fell
+
+
+@pytest.fixture(scope="module")
+def liquid_baked(home, tmp_path_factory) -> dict:
+    """The main scene with water instead of sand, baked with its liquid surface."""
+    folder = tmp_path_factory.mktemp("liquid_shot")
+    blend = str(folder / "water.blend")
+    session(home, "build", blend=blend, resolution=14, frames=3)
+    session(home, "liquid", blend=blend)
+    return {"blend": blend, "cache": folder / "cache", "bake": session(home, "bake", blend=blend)}
+
+
+def test_a_liquid_bake_loads_its_surface_and_rebuilds_it(liquid_baked, home):
+    blend, cache = liquid_baked["blend"], liquid_baked["cache"]
+    assert (liquid_baked["bake"]["state"], liquid_baked["bake"]["error"]) == ("done", "")
+    scene = tomllib.loads((cache / "scene.toml").read_text())
+    assert scene["surface"] == {"enabled": True, "refinement": 2, "adaptivity": 0.0, "velocity": True}
+    manifest = json.loads((cache / "manifest.json").read_text())
+    assert manifest["layers"]["liquid"] == "liquid/liquid_{frame:04d}.ply"
+    meshes = {frame: read_liquid_mesh(cache / "liquid" / f"liquid_{frame:04d}.ply") for frame in (1, 3)}
+
+    def shown(object_name: str, frames) -> dict:
+        result = session(home, "inspect", blend=blend, object=object_name, frames=list(frames), addon=False,
+                         attributes=["position", "velocity"])
+        return {int(frame): state for frame, state in result["frames"].items()}
+
+    surface = shown("Domain Liquid", meshes)
+    for frame, mesh in meshes.items():
+        (part,) = surface[frame]["parts"]
+        assert (part["count"], part["faces"]) == (len(mesh.vertices), len(mesh.triangles)) and part["count"] > 50
+        order = np.lexsort(mesh.vertices.T)  # compared as sets of vertices: Blender may reorder them
+        position = np.asarray(surface[frame]["position"])
+        assert np.allclose(position[np.lexsort(position.T)], mesh.vertices[order], atol=1e-5)
+        velocity = np.asarray(surface[frame]["velocity"])[np.lexsort(position.T)]
+        assert np.allclose(velocity, mesh.velocities[order], atol=1e-5)
+    assert shown("Domain Particles", [3])[3]["count"] == 0  # all water: the surface shows it, not the points
+
+    rebuilt = session(home, "rebuild", blend=blend, surface={"refinement": 1})
+    assert rebuilt == {"state": "done", "frame": 3, "error": "", "particles": "Domain Particles",
+                       "operator_error": ""}  # the bake's state as it was
+    coarse = read_liquid_mesh(cache / "liquid" / "liquid_0003.ply")
+    assert 0 < len(coarse.vertices) < len(meshes[3].vertices)  # a coarser surface, same particles
+    assert shown("Domain Liquid", [3])[3]["count"] == len(coarse.vertices)
+
+    scene_file = cache / "scene.toml"
+    scene_file.write_text(scene_file.read_text() + "# edited\n")
+    refused = session(home, "rebuild", blend=blend, surface={"refinement": 2})
+    assert "changed since the bake" in refused["operator_error"] and "\n" not in refused["operator_error"]
+    assert (refused["state"], refused["frame"], refused["error"]) == ("done", 3, "")  # the bake untouched
 
 
 def test_display_fraction_shows_a_stable_subset(baked, home):

@@ -194,6 +194,28 @@ def test_cancel_stops_after_a_written_frame_and_resume_finishes(tmp_path):
     assert engine_read_manifest(tmp_path)["last_frame"] == stopped + 2
 
 
+def test_mesh_process_rebuilds_the_surface_frame_by_frame(tmp_path):
+    """``simcore mesh`` as the add-on's Rebuild Surface runs it: its report lines are frame
+    events, and its errors the engine's one line."""
+    water = {**SCENE, "scene": {"name": "water", "frames": 2}, "materials": {"water": {"kind": "liquid"}},
+             "emitters": [{**SCENE["emitters"][0], "material": "water"}]}
+    write_scene(tmp_path, water)
+    assert start_bake(tmp_path, (1, 2)).wait(timeout=240).state == "done"
+    assert cache.layer_pattern(cache.read_manifest(tmp_path), "liquid") == "liquid/liquid_{frame:04d}.ply"
+    command = engine.solver_command(sys.executable)
+    args = engine.mesh_arguments(command, tmp_path, refinement=1, adaptivity=0.5, arch="cpu")
+    assert args == [*command, "mesh", str(tmp_path), "--refinement", "1", "--adaptivity", "0.5", "--arch", "cpu"]
+    process = engine.MeshProcess(args, (1, 2), cwd=tmp_path)
+    frames = []
+    while not process.status.finished:
+        frames += [event["frame"] for event in process.poll() if event.get("event") == "frame"]
+        time.sleep(0.02)
+    assert (process.status.state, process.status.frame, frames) == ("done", 2, [1, 2])
+    refused = engine.MeshProcess(engine.mesh_arguments(command, tmp_path, refinement=9), (1, 2)).wait(timeout=120)
+    assert (refused.state, refused.exit_code) == ("failed", engine.EXIT_BAD_INPUT)
+    assert refused.error == "--refinement: allowed 1..4; got 9"
+
+
 def test_engine_error_is_its_one_line_message(tmp_path):
     outside = json.loads(json.dumps(SCENE))
     outside["emitters"][0]["max"] = [0.7, 0.7, 1.3]
