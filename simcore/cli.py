@@ -225,6 +225,9 @@ def _mesh(args, frames) -> int:
                report=lambda text: print(text, file=sys.stderr, flush=True))
     except (MeshError, ArchError) as exc:
         raise UsageError(str(exc)) from None
+    except KeyboardInterrupt:  # every mesh written so far is complete (atomic writes)
+        print("simcore mesh: stopped; the meshes written so far are complete", file=sys.stderr)
+        return 130
     return 0
 
 

@@ -113,8 +113,8 @@ def test_no_surface_leaves_the_layer_out(tmp_path):
 
 def test_a_frame_without_liquid_has_an_empty_valid_mesh(tmp_path):
     scene = tmp_path / "sand.toml"
-    text = textwrap.dedent(POOL).replace("frames = 3", "frames = 1").replace('kind = "liquid"', 'kind = "granular"')
-    scene.write_text(text + "[surface]\nenabled = true\n")
+    text = textwrap.dedent(POOL).replace("frames = 3", "frames = 1")
+    scene.write_text(text.replace('kind = "liquid"', 'kind = "granular"') + "[surface]\nenabled = true\n")
     out = tmp_path / "cache"
     assert main(["bake", str(scene), "--out", str(out), "--progress", "none"]) == 0
     mesh = read_liquid_mesh(Path(out) / "liquid" / "liquid_0001.ply")

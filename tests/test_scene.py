@@ -1078,8 +1078,8 @@ def test_mud_and_concrete_presets(tmp_path):
 
 
 def test_moving_emitter_keyframes(tmp_path):
-    path = scene_with(tmp_path, {"emitters[0].end_frame": 8,
-                                 "emitters[0].keyframes": [{"frame": 1}, {"frame": 8, "location": [1.0, 0.0, 0.0]}]})
+    keys = [{"frame": 1}, {"frame": 8, "location": [1.0, 0.0, 0.0]}]
+    path = scene_with(tmp_path, {"emitters[0].end_frame": 8, "emitters[0].keyframes": keys})
     emitter = load_scene(path).emitters[0]
     assert emitter.animated and emitter.keyframes[1].transform.location == (1.0, 0.0, 0.0)
 
