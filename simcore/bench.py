@@ -1,10 +1,12 @@
-"""``simcore bench``: time the solver on a falling block of water or of sand, or on the
-paper's dust scenes (a sandstorm, an explosion).
+"""``simcore bench``: time the solver on a falling block of water or of sand, on the
+paper's dust scenes (a sandstorm, an explosion) or on a mudslide (moisture, the liquid
+phase, dust and the liquid's surface mesh).
 
 Prints ms per substep split by phase (advect + emit, P2G, projection, the granular yield
-step, G2P, the wind's drag, the transitions, the dust cloud), the PLY write time per frame
-(I/O), substeps per 1/24 s frame and seconds per frame, with the backend. The first frame
-(kernel compilation) is excluded from the figures.
+step, G2P, moisture, the wind's drag, the transitions, the dust cloud), the PLY write time
+per frame (I/O), the liquid surface's meshing time per frame when the case has liquid,
+substeps per 1/24 s frame and seconds per frame, with the backend. The first frame (kernel
+compilation) is excluded from the figures.
 """
 
 import argparse
@@ -51,10 +53,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--cfl", type=float, default=2.0)
     parser.add_argument("--material", default="liquid", choices=tuple(MATERIALS),
                         help="the block: water, or dry sand (the granular phase)")
-    parser.add_argument("--case", default="block", choices=("block", "sandstorm", "explosion"),
+    parser.add_argument("--case", default="block", choices=("block", "sandstorm", "explosion", "mudslide"),
                         help="block: a falling block of --material; sandstorm: a sand bed under a spiral "
                              "wind (Fig. 8, Table 1's thresholds); explosion: a ball of powder blown apart "
-                             "(Fig. 7)")
+                             "(Fig. 7); mudslide: wet mud sliding down a slope (Fig. 10's thresholds, "
+                             "moisture, the surface mesh)")
 
 
 def _positive(text: str) -> int:
@@ -81,8 +84,8 @@ def bench_scene_text(particles: int, resolution: int, frames: int, transfer: str
                               hi_z=0.05 + side)
 
 
-# The dust cases: Table 1's thresholds for Fig. 8 and Fig. 7; the event starts after the
-# warm-up frame, so the timed frames hold the cloud.
+# The dust cases: Table 1's thresholds for Fig. 8, Fig. 7 and Fig. 10; the event starts after
+# the warm-up frame, so the timed frames hold the cloud.
 DUST_CASES = {
     "sandstorm": """
 [materials.block]
@@ -131,6 +134,40 @@ frame = 2
 strength = 6.0
 radius = {blast}
 """,
+    # Fig. 10's thresholds; a wet lower half (liquid from the start) under a damp cap, on a slope.
+    "mudslide": """
+[materials.block]
+preset = "mud"
+[[emitters]]
+material = "block"
+moisture = 0.6
+shape = "box"
+min = [0.05, 0.2, 0.45]
+max = [{length}, 0.8, {middle}]
+[[emitters]]
+material = "block"
+moisture = 0.2
+shape = "box"
+min = [0.05, 0.2, {middle}]
+max = [{length}, 0.8, {top}]
+[[colliders]]
+shape = "box"
+min = [-0.8, -0.1, -0.1]
+max = [0.8, 1.1, 0.1]
+rotation_euler = [0.0, 0.5, 0.0]
+location = [0.5, 0.5, 0.2]
+friction = 0.4
+[dust]
+diffusion = 0.0005
+[transitions]
+u_max = 2.0
+u_rel = 0.2
+rho_th = 0.1
+u_min = 0.01
+[moisture]
+gamma = 0.01
+threshold = 0.4
+""",
 }
 
 
@@ -143,13 +180,17 @@ def dust_scene_text(case: str, particles: int, resolution: int, frames: int, tra
         raise ValueError(f"{particles} particles do not fit the {case} case on a {resolution}^3 grid")
     header = BENCH_SCENE[:BENCH_SCENE.index("[materials.block]")].format(
         frames=frames + 2, resolution=resolution, transfer=transfer, cfl=cfl)
+    length = 0.05 + min(0.45, volume / 0.6 / 0.25)  # a 0.25 m deep block on the slope's upper end
     return header + DUST_CASES[case].format(height=volume, centre_z=radius + 0.02, radius=radius,
-                                            blast=1.5 * radius)
+                                            blast=1.5 * radius, length=length,
+                                            middle=0.45 + 0.5 * volume / 0.6 / (length - 0.05),
+                                            top=0.45 + volume / 0.6 / (length - 0.05))
 
 
 def run(args) -> int:
     from .device import init_taichi
     from .io.ply import particles_to_bytes
+    from .meshing import frame_mesh
     from .scene import load_scene
 
     with tempfile.TemporaryDirectory() as tmp:
@@ -171,12 +212,21 @@ def run(args) -> int:
         what = args.material if args.case == "block" else f"{args.case}:"
         print(f"simcore bench: {what} {n} particles, grid {'x'.join(map(str, scene.domain.shape))}, "
               f"{args.transfer}, arch {arch} ({device})")
+        def surface() -> float:
+            """Mesh the liquid as a bake does; seconds (0 without a surface layer)."""
+            if not scene.surface.enabled:
+                return 0.0
+            t = time.perf_counter()
+            frame_mesh(sim.particle_arrays(), scene, sim.state.grid.solid_phi.to_numpy(), scene.surface)
+            return time.perf_counter() - t
+
         t0 = time.perf_counter()
         sim.advance_frame()
         particles_to_bytes(sim.particle_arrays())
+        surface()
         print(f"warm-up frame (compiles kernels): {time.perf_counter() - t0:.2f} s")
         sim.timers.reset()
-        substeps, io_seconds, iterations = 0, 0.0, 0
+        substeps, io_seconds, surface_seconds, iterations = 0, 0.0, 0.0, 0
         t0 = time.perf_counter()
         for _ in range(args.frames):
             stats = sim.advance_frame()
@@ -185,16 +235,20 @@ def run(args) -> int:
             t_io = time.perf_counter()
             particles_to_bytes(sim.particle_arrays())  # download + encode, as a bake does
             io_seconds += time.perf_counter() - t_io
+            surface_seconds += surface()
         wall = time.perf_counter() - t0
     phases = dict(sim.timers.seconds)
     print(f"{'phase':<12}{'ms/substep':>12}")
-    for name in ("advect", "p2g", "projection", "yield", "g2p", "wind", "transitions", "dust"):
+    for name in ("advect", "p2g", "projection", "yield", "g2p", "moisture", "wind", "transitions", "dust"):
         if name not in phases:  # the yield step runs only with a granular material, etc.
             continue
         print(f"{name:<12}{1e3 * phases.get(name, 0.0) / substeps:>12.2f}")
     step_ms = 1e3 * sum(phases.values()) / substeps
     print(f"{'substep':<12}{step_ms:>12.2f}")
     print(f"{'I/O':<12}{1e3 * io_seconds / args.frames:>12.2f}  (ms per frame, PLY encode)")
+    if scene.surface.enabled:
+        print(f"{'surface':<12}{1e3 * surface_seconds / args.frames:>12.2f}  (ms per frame, SDF + OpenVDB mesh, "
+              f"refinement {scene.surface.refinement})")
     print(f"substeps per 1/24 s frame: {substeps / args.frames:.2f}")
     print(f"pressure iterations per substep: {iterations / substeps:.1f}"
           + (" (both projections)" if sim.granular else ""))
@@ -202,6 +256,9 @@ def run(args) -> int:
         cells, groups = sim.granular.count_rigid(sim.state.grid, (0, 0, 0) + sim.state.grid.shape)
         granular = int(sim.state.grid.granular.to_numpy().sum())
         print(f"granular cells at the end: {granular}, rigid {cells} in {groups} groups")
+    if sim.moisture:
+        counts, _ = sim.phase_totals(sim.particle_arrays())
+        print(f"at the end: {counts['liquid']} liquid particles of {sum(counts.values())}")
     if sim.cloud:
         counts, masses = sim.phase_totals(sim.particle_arrays())
         print(f"at the end: {counts['dust_particles']} dust particles, cloud {masses['cloud']:.4g} kg "
