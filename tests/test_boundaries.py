@@ -215,3 +215,37 @@ def test_small_grid_bakes(tmp_path, Simulation):
     for _ in range(3):
         stats = sim.advance_frame()
     assert stats.max_speed < 0.5
+
+
+def test_moving_emitter_seeds_along_its_path_with_its_motion_and_moisture(tmp_path, Simulation):
+    """Without gravity, a small inflow keyframed from x = 0.1 to x = 0.9 over frames 1-13
+    (1.6 m/s) seeds where it is; its particles carry the emitter's velocity plus its motion
+    (so, weightless, they travel along with it), and the emitter's moisture."""
+    sim = Simulation(scene(tmp_path, gravity="[0.0, 0.0, 0.0]", body="""
+        [[emitters]]
+        material = "water"
+        moisture = 0.75
+        shape = "box"
+        min = [-0.0625, 0.4375, 0.4375]
+        max = [0.0625, 0.5625, 0.5625]
+        velocity = [0.0, 0.0, -0.5]
+        start_frame = 1
+        end_frame = 12
+        [[emitters.keyframes]]
+        frame = 1
+        location = [0.1, 0.0, 0.0]
+        [[emitters.keyframes]]
+        frame = 13
+        location = [0.9, 0.0, 0.0]
+        """, name="moving.toml"))
+    first = sim.particle_arrays()["position"]
+    assert np.all(np.abs(first[:, 0] - 0.1) <= 0.0625 + 1e-6)  # seeded where it starts
+    for _ in range(6):
+        sim.advance_frame()
+    a = sim.particle_arrays()
+    np.testing.assert_allclose(a["moisture"], 0.75)
+    centre = 0.1 + 0.8 * 6 / 12  # the emitter at frame 7
+    newest = a["id"] >= np.sort(a["id"])[-50]  # the last ones seeded: inside the emitter
+    assert np.all(np.abs(a["position"][newest, 0] - centre) <= 0.0625 + 0.05)
+    v = a["velocity"].mean(axis=0)
+    assert v[0] == pytest.approx(0.8 / (12 / 24), rel=0.1) and v[2] == pytest.approx(-0.5, abs=0.1)
