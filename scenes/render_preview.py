@@ -9,7 +9,8 @@ attribute (Geometry Nodes point cloud), sand-coloured (granular) or water-blue (
 brightening with speed, above a floor at the domain's bottom and inside the domain's
 wireframe box, seen in a 3/4 view from -Y.
 When the manifest lists the ``liquid`` layer, the frame's ``liquid/liquid_NNNN.ply`` surface
-mesh is drawn in glossy water blue and the liquid particles are left out (the mesh is them).
+mesh is drawn in glossy water blue (mud brown when the scene has ``[moisture]`` on) and the
+liquid particles are left out (the mesh is them).
 When the manifest lists the ``dust`` layer, the frame's ``dust/dust_NNNN.vdb`` becomes a
 Volume object shaded by a tan Principled Volume reading the grid ``density`` (kg/m^3). Its
 Density input, the grid's multiplier, is ``--dust-density`` (default 100, in m^2/kg: extinction
@@ -42,7 +43,8 @@ DUST_ABSORPTION = (0.5, 0.5, 0.5, 1.0)
 #: Q = 2) has 3 Q / (2 rho_p d) = 113 m^2/kg; finer dust has more.
 DUST_DENSITY_SCALE = 100.0
 COLLIDER_GREY = (0.42, 0.42, 0.42)
-LIQUID_COLOUR = (0.1, 0.35, 0.75, 1.0)  # the liquid surface: water blue (mud is liquid particles too)
+LIQUID_COLOUR = (0.1, 0.35, 0.75, 1.0)  # the liquid surface: water blue
+MUD_COLOUR = (0.22, 0.13, 0.06, 1.0)  # ... or mud brown, when the scene's liquid is wet grains ([moisture] on)
 CUBE_FACES = [(0, 1, 3, 2), (4, 6, 7, 5), (0, 4, 5, 1), (2, 3, 7, 6), (0, 2, 6, 4), (1, 5, 7, 3)]
 TRANSFORM = (("location", (0.0, 0.0, 0.0)), ("rotation_euler", (0.0, 0.0, 0.0)), ("scale", (1.0, 1.0, 1.0)))
 # Blender's importers, told not to convert axes: the scene's mesh coordinates are used as-is
@@ -325,9 +327,20 @@ def add_dust(bpy, path: Path, density_scale: float):
     return obj
 
 
-def add_liquid(bpy, path: Path):
+def moisture_on(manifest: dict) -> bool:
+    """Does the bake's scene have ``[moisture]`` on (its liquid is mud, not water)? False when
+    the scene file cannot be read (read_colliders has warned about it)."""
+    try:
+        with open(manifest["scene"]["path"], "rb") as handle:
+            table = tomllib.load(handle).get("moisture")
+    except (KeyError, TypeError, OSError, UnicodeDecodeError, tomllib.TOMLDecodeError):
+        return False
+    return isinstance(table, dict) and table.get("enabled", True) is not False
+
+
+def add_liquid(bpy, path: Path, colour):
     """The liquid's surface mesh (world coordinates, docs/cache-format.md) with a glossy,
-    slightly translucent water-blue material; None for a frame without liquid."""
+    slightly translucent material of ``colour``; None for a frame without liquid."""
     if has_no_vertices(path):
         return None
     try:
@@ -338,7 +351,7 @@ def add_liquid(bpy, path: Path):
     obj.name = "liquid"
     mat = bpy.data.materials.new("simcore_liquid")
     shader = mat.node_tree.nodes["Principled BSDF"]
-    shader.inputs["Base Color"].default_value = LIQUID_COLOUR
+    shader.inputs["Base Color"].default_value = colour
     shader.inputs["Roughness"].default_value = 0.08
     shader.inputs["Transmission Weight"].default_value = 0.3
     obj.data.materials.append(mat)
@@ -530,7 +543,7 @@ def render_preview(args: argparse.Namespace) -> Path:
         bpy.context.scene.collection.objects.link(particles)
     points_modifier(bpy, particles, particle_material(bpy), hide_liquid=liquid_path is not None)
     if liquid_path is not None:
-        add_liquid(bpy, liquid_path)
+        add_liquid(bpy, liquid_path, MUD_COLOUR if moisture_on(manifest) else LIQUID_COLOUR)
     if dust_path is not None:
         add_dust(bpy, dust_path, args.dust_density)
     build_stage(bpy, low, high)
