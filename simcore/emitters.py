@@ -40,13 +40,13 @@ def particle_radius(material: Material, dx: float) -> float:
 
 class EmitterSource:
     def __init__(self, index: int, emitter: Emitter, material: Material, material_index: int, origin,
-                 dx: float, shape):
+                 dx: float, shape, fps: float = 24.0):
         self.index = index
         self.material_index = material_index
         self.emitter = emitter
         self.material = material
         self.dx = dx
-        self.fps = 1.0
+        self.fps = fps
         transforms = [k.transform for k in emitter.keyframes] or [emitter.shape.transform]
         self.level_set = None
         if emitter.shape.kind == "mesh":
@@ -81,10 +81,9 @@ class EmitterSource:
             return np.asarray(shape.center, float)
         return self.level_set.origin + 0.5 * self.level_set.h * (np.array(self.level_set.values.shape) - 1)
 
-    def place(self, frame: float, fps: float | None = None) -> None:
+    def place(self, frame: float) -> None:
         """Put a keyframed emitter where it is at ``frame``, and measure how fast its centre
-        moves there (m/s, with ``fps`` frames per second)."""
-        self.fps = fps or self.fps
+        moves there (m/s)."""
         self.motion = np.zeros(3)
         if not self.emitter.animated:
             self.matrix = self.emitter.shape.transform.matrix()

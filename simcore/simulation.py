@@ -60,7 +60,7 @@ class Simulation:
         grid = MacGrid(domain.shape, domain.min, self.dx)
         order = list(scene.materials)
         self.emitters = [EmitterSource(i, e, scene.materials[e.material], order.index(e.material), domain.min,
-                                       self.dx, domain.shape) for i, e in enumerate(scene.emitters)]
+                                       self.dx, domain.shape, self.fps) for i, e in enumerate(scene.emitters)]
         self.state = State(Particles(self._initial_capacity()), grid)
         self.colliders = ColliderSet(scene.colliders, grid, domain.wall_friction)
         self.transfer = Transfer(scene.solver.transfer, scene.solver.flip_blend)
@@ -135,14 +135,14 @@ class Simulation:
             due = e.start_frame == frame or (
                 first and e.start_frame < frame and (not e.continuous or frame <= e.end_frame))
             if due:
-                source.place(frame, self.fps)
+                source.place(frame)
                 self._emit(source, seed=(0, frame))
 
     def emit_inflow(self, frame: float) -> None:
         """Continuous emitters refill the free sub-cells of their shape."""
         for source in self.emitters:
             if source.emitter.continuous and source.active(frame):
-                source.place(frame, self.fps)
+                source.place(frame)
                 self._emit(source, seed=(1, self.state.substep))
                 source.constrain_velocity(self.state.particles)
 
