@@ -142,23 +142,30 @@ def warn(message: str) -> None:
     print(f"render_preview: warning: {message}", file=sys.stderr)
 
 
-def read_colliders(manifest: dict) -> tuple[list[dict], Path]:
-    """The ``[[colliders]]`` tables of the manifest's scene file and that file's folder.
-
-    Warns and returns no colliders when the scene file is not named, missing or unreadable.
-    """
+def read_scene(manifest: dict) -> tuple[dict, Path] | str:
+    """The manifest's scene file as a table, and its path; or why it cannot be read."""
     try:
         path = Path(manifest["scene"]["path"])
     except (KeyError, TypeError):
-        warn("the manifest names no scene file (scene.path); drawing no colliders")
-        return [], Path()
+        return "the manifest names no scene file (scene.path)"
     try:
         with open(path, "rb") as handle:
-            colliders = tomllib.load(handle).get("colliders", [])
+            return tomllib.load(handle), path
     except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
         reason = exc.strerror if isinstance(exc, OSError) and exc.strerror else str(exc).splitlines()[0]
-        warn(f"cannot read the scene file {path} ({reason}); drawing no colliders")
+        return f"cannot read the scene file {path} ({reason})"
+
+
+def read_colliders(scene: tuple[dict, Path] | str) -> tuple[list[dict], Path]:
+    """The ``[[colliders]]`` tables of the scene (read_scene) and the scene file's folder.
+
+    Warns and returns no colliders when the scene file is not named, missing or unreadable.
+    """
+    if isinstance(scene, str):
+        warn(f"{scene}; drawing no colliders")
         return [], Path()
+    table, path = scene
+    colliders = table.get("colliders", [])
     if not isinstance(colliders, list) or not all(isinstance(c, dict) for c in colliders):
         warn(f"{path}: colliders is not an array of tables; drawing no colliders")
         return [], Path()
@@ -327,14 +334,9 @@ def add_dust(bpy, path: Path, density_scale: float):
     return obj
 
 
-def moisture_on(manifest: dict) -> bool:
-    """Does the bake's scene have ``[moisture]`` on (its liquid is mud, not water)? False when
-    the scene file cannot be read (read_colliders has warned about it)."""
-    try:
-        with open(manifest["scene"]["path"], "rb") as handle:
-            table = tomllib.load(handle).get("moisture")
-    except (KeyError, TypeError, OSError, UnicodeDecodeError, tomllib.TOMLDecodeError):
-        return False
+def moisture_on(scene: tuple[dict, Path] | str) -> bool:
+    """Does the scene (read_scene) have ``[moisture]`` on, so that its liquid is mud, not water?"""
+    table = scene[0].get("moisture") if not isinstance(scene, str) else None
     return isinstance(table, dict) and table.get("enabled", True) is not False
 
 
@@ -537,18 +539,19 @@ def render_preview(args: argparse.Namespace) -> Path:
 
     import bpy
 
+    scene = read_scene(manifest)
     bpy.ops.wm.read_factory_settings(use_empty=True)
     particles = import_particles(bpy, ply_path)
     if particles.name not in bpy.context.scene.collection.all_objects:
         bpy.context.scene.collection.objects.link(particles)
     points_modifier(bpy, particles, particle_material(bpy), hide_liquid=liquid_path is not None)
     if liquid_path is not None:
-        add_liquid(bpy, liquid_path, MUD_COLOUR if moisture_on(manifest) else LIQUID_COLOUR)
+        add_liquid(bpy, liquid_path, MUD_COLOUR if moisture_on(scene) else LIQUID_COLOUR)
     if dust_path is not None:
         add_dust(bpy, dust_path, args.dust_density)
     build_stage(bpy, low, high)
     if not args.no_colliders:
-        add_colliders(bpy, *read_colliders(manifest), frame)
+        add_colliders(bpy, *read_colliders(scene), frame)
     add_camera(bpy, low, high, args.resolution[0] / args.resolution[1])
     configure_render(bpy, output, args.resolution, args.samples)
     bpy.context.scene.frame_set(frame)

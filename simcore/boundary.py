@@ -25,16 +25,29 @@ def box_sdf(q, half):
 
 
 @ti.func
+def corner_weight(f, di: ti.template(), dj: ti.template(), dk: ti.template()):
+    """The trilinear weight of the stencil corner (di, dj, dk) (each 0 or 1) at fractions f."""
+    return (f[0] if di else 1.0 - f[0]) * (f[1] if dj else 1.0 - f[1]) * (f[2] if dk else 1.0 - f[2])
+
+
+@ti.func
+def clamped_stencil(shape, g):
+    """The lower corner and fractions of the trilinear stencil at fractional index g, with g
+    clamped into a lattice of ``shape`` (so the eight weights always sum to one), and the
+    clamped g."""
+    gc = ti.min(ti.max(g, 0.0), ti.Vector(shape, ti.f32) - 1.0001)
+    base = ti.cast(ti.floor(gc), ti.i32)
+    return base, gc - base, gc
+
+
+@ti.func
 def trilinear(values: ti.template(), g):
     """Trilinear interpolation of a 3-D field at fractional index g, clamped into the field;
     returns the value and the clamped index."""
-    gc = ti.min(ti.max(g, 0.0), ti.Vector(values.shape, ti.f32) - 1.0001)
-    base = ti.cast(ti.floor(gc), ti.i32)
-    f = gc - base
+    base, f, gc = clamped_stencil(values.shape, g)
     result = values[base] * 0.0
     for di, dj, dk in ti.static(ti.ndrange(2, 2, 2)):
-        w = (f[0] if di else 1.0 - f[0]) * (f[1] if dj else 1.0 - f[1]) * (f[2] if dk else 1.0 - f[2])
-        result += w * values[base + ti.Vector([di, dj, dk])]
+        result += corner_weight(f, di, dj, dk) * values[base + ti.Vector([di, dj, dk])]
     return result, gc
 
 

@@ -33,7 +33,7 @@ import math
 import numpy as np
 import taichi as ti
 
-from .boundary import copy_faces, face_neighbour_labels, solid_face_velocity, trilinear
+from .boundary import copy_faces, corner_weight, face_neighbour_labels, solid_face_velocity, trilinear
 from .state import AIR, FLUID, SOLID, Box, MacGrid, face_offset
 from .transfer import in_bounds
 from .wind import explosion_kick
@@ -105,8 +105,7 @@ class DustCloud:
         for k in ti.static(range(8)):
             J = base + ti.Vector([k >> 2, (k >> 1) & 1, k & 1])
             if grid.label[J] != SOLID:
-                w[k] = ((f[0] if k >> 2 else 1.0 - f[0]) * (f[1] if (k >> 1) & 1 else 1.0 - f[1])
-                        * (f[2] if k & 1 else 1.0 - f[2]))
+                w[k] = corner_weight(f, k >> 2, (k >> 1) & 1, k & 1)
         total = w.sum()
         nearest = ti.cast(ti.round(g), ti.i32)
         for k in ti.static(range(8)):

@@ -104,7 +104,5 @@ def remesh(cache_dir: str | Path, frames: tuple[int, int] | None = None, refinem
             files.append(rel)
         report(f"frame {frame}: {len(mesh.triangles)} triangles in {time.perf_counter() - start:.2f} s")
     manifest["layers"]["liquid"] = LAYERS["liquid"]
-    manifest.pop("format", None)
-    manifest.pop("format_version", None)
     write_manifest(out, manifest)
     return b - a + 1

@@ -32,6 +32,7 @@ import math
 import numpy as np
 import taichi as ti
 
+from .boundary import clamped_stencil, corner_weight, sample_cells
 from .pressure import PressureSolver
 from .state import DUST, FLUID, GRANULAR, LIQUID, SOLID, MacGrid, Particles
 
@@ -40,17 +41,11 @@ SUBCELL_RATE = 12.0  # the particles' sub-cell deviation decays at SUBCELL_RATE 
 
 
 @ti.func
-def centre_weights(grid: ti.template(), x):
-    """The cell whose centre is the lower corner of x's trilinear stencil, and the fractions,
-    clamped into the grid so that a particle's eight weights always sum to one."""
-    g = ti.min(ti.max((x - grid.origin) / grid.dx - 0.5, 0.0), ti.Vector(grid.label.shape, ti.f32) - 1.0001)
-    base = ti.cast(ti.floor(g), ti.i32)
-    return base, g - base
-
-
-@ti.func
-def weight(f, di: ti.template(), dj: ti.template(), dk: ti.template()):
-    return (f[0] if di else 1.0 - f[0]) * (f[1] if dj else 1.0 - f[1]) * (f[2] if dk else 1.0 - f[2])
+def cell_stencil(grid: ti.template(), x):
+    """P2G's trilinear stencil of cell centres around x (clamped into the grid, as
+    boundary.sample_cells reads it): the lower corner and the fractions."""
+    base, f, _ = clamped_stencil(grid.label.shape, (x - grid.origin) / grid.dx - 0.5)
+    return base, f
 
 
 class Moisture:
@@ -62,6 +57,7 @@ class Moisture:
         shape = grid.shape
         self.water = ti.field(ti.f32, shape=shape)  # sum W V M, then M_g (Eq. 19)
         self.before = ti.field(ti.f32, shape=shape)  # M_g before Eq. 20
+        self.gain = ti.field(ti.f32, shape=shape)  # Eq. 20's change per unit of filled fraction
         self.filled = ti.field(ti.f32, shape=shape)  # sum W V / dx^3
         self.label = ti.field(ti.i8, shape=shape)  # FLUID: an unknown of Eq. 20
         self.label.fill(SOLID)
@@ -76,7 +72,7 @@ class Moisture:
         more); returns the CG iterations of Eq. 20."""
         self.to_grid(particles, grid, box)
         iterations = self.diffuse(pressure, dt, box)
-        self.to_particles(particles, grid, dt)
+        self.to_particles(particles, grid, dt, box)
         return iterations
 
     def to_grid(self, particles: Particles, grid: MacGrid, box) -> None:
@@ -97,12 +93,13 @@ class Moisture:
             return 0
         return pressure.diffuse(self.water, self.label, screening(self.settings.gamma, dt, self.dx), box)
 
-    def to_particles(self, particles: Particles, grid: MacGrid, dt: float) -> None:
+    def to_particles(self, particles: Particles, grid: MacGrid, dt: float, box) -> None:
         """Eq. 20's change back to the particles, evaporation, and Eq. 21's phase flags."""
         s = self.settings
         relax = 1.0 - math.exp(-SUBCELL_RATE * s.gamma * dt / self.dx**2)
-        _gather(particles, grid, self.water, self.before, self.filled, self.label, self.turns_liquid, relax,
-                math.exp(-s.evaporation * dt), s.evaporation > 0.0, s.threshold, s.threshold - s.hysteresis)
+        _gain(self.water, self.before, self.filled, self.label, self.gain, box)
+        _gather(particles, grid, self.gain, self.before, self.turns_liquid, relax, math.exp(-s.evaporation * dt),
+                s.evaporation > 0.0, s.threshold, s.threshold - s.hysteresis)
 
 
 def screening(gamma: float, dt: float, dx: float) -> float:
@@ -133,10 +130,10 @@ def _splat(particles: ti.template(), grid: ti.template(), water: ti.template(), 
     for p in range(particles.count[None]):
         if particles.phase[p] != DUST:
             volume = particles.mass[p] / density_of[ti.cast(particles.material[p], ti.i32)] / grid.dx**3
-            base, f = centre_weights(grid, particles.x[p])
+            base, f = cell_stencil(grid, particles.x[p])
             for di, dj, dk in ti.static(ti.ndrange(2, 2, 2)):
                 I = base + ti.Vector([di, dj, dk])
-                w = weight(f, di, dj, dk) * volume
+                w = corner_weight(f, di, dj, dk) * volume
                 water[I] += w * particles.moisture[p]
                 filled[I] += w
 
@@ -157,27 +154,32 @@ def _concentration(water: ti.template(), before: ti.template(), filled: ti.templ
 
 
 @ti.kernel
-def _gather(particles: ti.template(), grid: ti.template(), moisture: ti.template(), before: ti.template(),
-            filled: ti.template(), label: ti.template(), turns_liquid: ti.template(), relax: ti.f32,
-            keep: ti.f32, evaporate: ti.template(), wet: ti.f32, dry: ti.f32):
+def _gain(moisture: ti.template(), before: ti.template(), filled: ti.template(), label: ti.template(),
+          gain: ti.template(), box: ti.types.vector(6, ti.i32)):
+    """Eq. 20's change per unit of filled fraction, dM_g / phi_g, on its unknowns (0 elsewhere):
+    a particle's share of cell g's new water is its weight times this."""
+    for i, j, k in ti.ndrange((box[0], box[3]), (box[1], box[4]), (box[2], box[5])):
+        g = 0.0
+        if label[i, j, k] == FLUID:
+            g = (moisture[i, j, k] - before[i, j, k]) / filled[i, j, k]
+        gain[i, j, k] = g
+
+
+@ti.kernel
+def _gather(particles: ti.template(), grid: ti.template(), gain: ti.template(), before: ti.template(),
+            turns_liquid: ti.template(), relax: ti.f32, keep: ti.f32, evaporate: ti.template(), wet: ti.f32,
+            dry: ti.f32):
     """Eq. 20's change back to the particles (each its share of its cells' water), the decay of
     their sub-cell deviation from the grid's field, evaporation next to air, and Eq. 21."""
     top = ti.Vector(grid.label.shape) - 1
     for p in range(particles.count[None]):
         phase = particles.phase[p]
         if phase != DUST:
-            base, f = centre_weights(grid, particles.x[p])
+            x = particles.x[p]
             m = particles.moisture[p]
-            change, mean = 0.0, 0.0
-            for di, dj, dk in ti.static(ti.ndrange(2, 2, 2)):
-                I = base + ti.Vector([di, dj, dk])
-                w = weight(f, di, dj, dk)
-                mean += w * before[I]
-                if label[I] == FLUID:
-                    change += w * (moisture[I] - before[I]) / filled[I]
-            m += change + relax * (mean - m)
+            m += sample_cells(gain, grid, x) + relax * (sample_cells(before, grid, x) - m)
             if ti.static(evaporate):
-                c = ti.min(ti.max(ti.cast(ti.floor((particles.x[p] - grid.origin) / grid.dx), ti.i32), 0), top)
+                c = ti.min(ti.max(ti.cast(ti.floor((x - grid.origin) / grid.dx), ti.i32), 0), top)
                 if grid.exposed[c] == 1:
                     m *= keep
             m = ti.min(ti.max(m, 0.0), 1.0)

@@ -289,11 +289,6 @@ class Scene:
     moisture: MoistureSettings = MoistureSettings()
     surface: SurfaceSettings = SurfaceSettings()
 
-    @property
-    def has_liquid(self) -> bool:
-        """Can some particle be in the liquid phase (a liquid material, or moisture on)?"""
-        return self.moisture.enabled or any(m.kind == "liquid" for m in self.materials.values())
-
 
 def load_scene(path: str | Path) -> Scene:
     """Read, validate and return the scene at ``path``; raise :class:`SceneError` on bad input."""

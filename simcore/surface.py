@@ -27,6 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 import taichi as ti
 
+from .boundary import corner_weight
 from .io.liquid_mesh import LiquidMesh
 from .io.openvdb_shim import import_openvdb
 
@@ -106,8 +107,7 @@ def _extrapolated_trilinear(values: ti.template(), g):
     f = g - base
     result = 0.0
     for di, dj, dk in ti.static(ti.ndrange(2, 2, 2)):
-        w = (f[0] if di else 1.0 - f[0]) * (f[1] if dj else 1.0 - f[1]) * (f[2] if dk else 1.0 - f[2])
-        result += w * values[ti.min(base + ti.Vector([di, dj, dk]), top)]
+        result += corner_weight(f, di, dj, dk) * values[ti.min(base + ti.Vector([di, dj, dk]), top)]
     return result
 
 
@@ -133,7 +133,7 @@ def _vertex_velocities(points: vec3_array, h: ti.f32, weight: scalar_grid, momen
         total = 0.0
         carried = ti.Vector([0.0, 0.0, 0.0])
         for di, dj, dk in ti.static(ti.ndrange(2, 2, 2)):
-            w = (f[0] if di else 1.0 - f[0]) * (f[1] if dj else 1.0 - f[1]) * (f[2] if dk else 1.0 - f[2])
+            w = corner_weight(f, di, dj, dk)
             J = base + ti.Vector([di, dj, dk])
             total += w * weight[J]
             carried += w * momentum[J]
