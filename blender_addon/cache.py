@@ -1,6 +1,7 @@
-"""A cache folder as the add-on reads it (docs/cache-format.md): the manifest, the
-layers it lists, and Free Bake. Plain Python: the add-on never imports simcore, so this
-is the reader's side of the contract, written against the documented format."""
+"""A cache folder as the add-on reads it (docs/cache-format.md): the manifest and the
+layers it lists (Free Bake runs ``simcore free``, which holds the folder's lock). Plain
+Python: the add-on never imports simcore, so this is the reader's side of the contract,
+written against the documented format."""
 
 from __future__ import annotations
 
@@ -48,24 +49,3 @@ def layer_pattern(manifest: dict, layer: str) -> str | None:
     or None when this cache does not hold the layer."""
     pattern = manifest["layers"].get(layer)
     return pattern if isinstance(pattern, str) else None
-
-
-def free_bake(folder: str | Path) -> list[str]:
-    """Delete exactly the files the manifest lists, then the manifest and the folders left
-    empty; return what was deleted. Anything else in the folder (the exported scene, a
-    user's notes) stays."""
-    folder = Path(folder)
-    listed = read_manifest(folder).get("files", [])
-    removed = []
-    for rel in listed:
-        if not isinstance(rel, str) or Path(rel).is_absolute() or ".." in Path(rel).parts:
-            continue  # never outside the cache, whatever a manifest says
-        path = folder / rel
-        if path.is_file():
-            path.unlink()
-            removed.append(rel)
-    (folder / MANIFEST_NAME).unlink(missing_ok=True)
-    for sub in sorted({(folder / rel).parent for rel in listed if isinstance(rel, str)}, reverse=True):
-        if sub != folder and sub.is_dir() and folder in sub.parents and not any(sub.iterdir()):
-            sub.rmdir()
-    return removed

@@ -2,8 +2,9 @@
 
 Which command runs simcore (a Python interpreter that has it installed, or the ``simcore``
 executable), the ``simcore --version`` handshake, and a running bake: its JSON progress
-lines (``simcore bake --progress json``), its exit status and its cancellation; and
-``simcore mesh``, which rebuilds a bake's liquid surface meshes, run the same way. The engine's
+lines (``simcore bake --progress json``), its exit status and its cancellation;
+``simcore mesh``, which rebuilds a bake's liquid surface meshes, run the same way; and
+``simcore free``. The engine's
 contract is in the README (*Commands*). Plain Python: no ``bpy`` here, and never taichi in
 Blender's process.
 """
@@ -69,6 +70,17 @@ def validate(command: list[str], scene: Path, timeout: float = HANDSHAKE_TIMEOUT
         said = done.stderr.strip().splitlines()
         raise SolverError(said[-1].removeprefix("error: ") if said else f"exit status {done.returncode}")
     return done.stdout.strip()
+
+
+def free(command: list[str], cache: Path, timeout: float = HANDSHAKE_TIMEOUT_S) -> str:
+    """Run ``simcore free``: it deletes exactly the cache's own files (those its manifest lists,
+    inside the folder, never through a symlink), holding the folder's lock. Return its first
+    line ("DIR: deleted N files and the manifest") or raise SolverError with its error line."""
+    done = _run([*command, "free", str(cache)], timeout)
+    if done.returncode != 0:
+        said = done.stderr.strip().splitlines()
+        raise SolverError(said[-1].removeprefix("error: ") if said else f"exit status {done.returncode}")
+    return done.stdout.strip().splitlines()[0]
 
 
 def _run(args: list[str], timeout: float) -> subprocess.CompletedProcess:

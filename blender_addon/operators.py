@@ -171,7 +171,7 @@ class SIMCORE_OT_cancel_bake(_DomainOperator, bpy.types.Operator):
 
 
 class SIMCORE_OT_free_bake(_DomainOperator, bpy.types.Operator):
-    """Delete the files of the bake (exactly those its manifest lists)"""
+    """Delete the files of the bake (exactly those its manifest lists, through simcore free)"""
 
     bl_idname = "simcore.free_bake"
     bl_label = "Free Bake"
@@ -186,15 +186,15 @@ class SIMCORE_OT_free_bake(_DomainOperator, bpy.types.Operator):
         folder = paths.cache_folder(domain)
         try:
             manifest = cache.read_manifest(folder)
-            removed = cache.free_bake(folder)
-        except (cache.CacheError, OSError) as exc:
+            said = engine.free(preferences.solver_command(context), folder)
+        except (cache.CacheError, engine.SolverError) as exc:
             self.report({"ERROR"}, str(exc))
             return {"CANCELLED"}
         loader.show_frames(domain, (manifest["frame_start"], manifest["frame_start"] - 1))
         settings = domain.simcore.domain
         settings.bake_state, settings.bake_frame = "", 0
-        settings.bake_message, settings.bake_error = f"freed: {len(removed)} files deleted", ""
-        self.report({"INFO"}, f"simcore: deleted {len(removed)} files of {folder}")
+        settings.bake_message, settings.bake_error = f"freed: {said.split(': ', 1)[-1]}", ""
+        self.report({"INFO"}, f"simcore: {said}")
         return {"FINISHED"}
 
 

@@ -18,7 +18,9 @@ from pathlib import Path
 
 from . import __version__
 from .io.atomic import atomic_write_bytes, remove_stale_temporaries
+from .io.cache_files import free_if_cache
 from .io.liquid_mesh import write_liquid_mesh
+from .io.lock import CacheLock, CacheLocked
 from .io.manifest import (
     CHECKPOINT_NAME,
     LAYERS,
@@ -112,28 +114,7 @@ def stop_on_signals():
             signal.signal(s, h)
 
 
-# -- the cache --------------------------------------------------------------------------------
-def free_cache(out: Path) -> list[str]:
-    """Delete exactly the files a previous bake listed in its manifest (and its manifest)."""
-    try:
-        manifest = read_manifest(out)
-    except CacheError:
-        return []
-    removed = []
-    for rel in manifest.get("files", []):
-        if Path(rel).is_absolute() or ".." in Path(rel).parts:
-            continue  # never outside the cache, whatever a manifest says
-        path = out / rel
-        if path.is_file():
-            path.unlink()
-            removed.append(rel)
-    (out / "manifest.json").unlink(missing_ok=True)
-    for folder in sorted({(out / rel).parent for rel in manifest.get("files", [])}, reverse=True):
-        if folder != out and folder.is_dir() and not any(folder.iterdir()):
-            folder.rmdir()
-    return removed
-
-
+# -- the cache ----------------------------------------------------------------------------------
 class CacheWriter:
     """Writes frames, stats, checkpoint and manifest in the crash-safe order."""
 
@@ -141,6 +122,7 @@ class CacheWriter:
         self.out = out
         self.rows: list[dict] = []
         self.files: list[str] = []
+        self.committed: int | None = None  # the last frame the manifest on disk lists
         self.layers = written_layers(scene.dust.enabled, scene.surface.enabled)
         domain = scene.domain
         self.manifest = {
@@ -172,6 +154,7 @@ class CacheWriter:
         self.manifest["last_frame"] = last_frame
         self.manifest["frames_completed"] = last_frame - self.manifest["frame_start"] + 1
         write_manifest(self.out, self.manifest)
+        self.committed = last_frame
 
     def _record(self, path: Path) -> None:
         rel = path.relative_to(self.out).as_posix()
@@ -198,6 +181,7 @@ class CacheWriter:
         self.manifest["last_frame"] = frame
         self.manifest["frames_completed"] = frame - self.manifest["frame_start"] + 1
         write_manifest(self.out, self.manifest)
+        self.committed = frame
 
 
 def stats_row(frame_stats, counts: dict, masses: dict, moved: dict | None = None) -> dict:
@@ -212,83 +196,117 @@ def stats_row(frame_stats, counts: dict, masses: dict, moved: dict | None = None
 def bake(scene: Scene, out: str | Path, frames: tuple[int, int] | None = None, arch: str | None = None,
          resume: bool = False, progress: str = "bar", surface: bool = True) -> int:
     """Bake ``scene`` into ``out``; return the exit status (0 done, 130 stopped by a signal).
-    ``surface=False`` leaves out the liquid's surface meshes whatever the scene says."""
+    ``surface=False`` leaves out the liquid's surface meshes whatever the scene says.
+
+    Nothing is written until the scene, the frame range, the backend and the memory estimate
+    are known to be good; then the folder's lock is taken (one writer per cache)."""
     from .device import ArchError, init_taichi
 
     if not surface:
         scene = replace(scene, surface=replace(scene.surface, enabled=False))
     out = Path(out)
-    manifest = None
-    if resume:
-        try:
-            manifest = read_manifest(out)
-        except CacheError as exc:
-            raise BakeError(f"cannot resume: {exc}") from None
-        if manifest["scene"]["sha256"] != scene.sha256:
-            raise BakeError(f"cannot resume: {scene.path} changed since the bake in {out} "
-                            f"(scene SHA-256 {scene.sha256[:12]}… is not {manifest['scene']['sha256'][:12]}…); "
-                            "bake again without --resume")
-        first = manifest["frame_start"]
-        last = frames[1] if frames else manifest["frame_end"]
-        if frames and frames[0] != first:
-            raise BakeError(f"cannot resume: the cache in {out} starts at frame {first}, not {frames[0]}")
-        done = manifest["last_frame"]
-        if done is not None and last < done:
-            raise BakeError(f"cannot resume to frame {last}: the cache in {out} already holds frames "
-                            f"{first}-{done}")
-    else:
-        first, last = frames or (1, scene.info.frames)
+    first, last = _resume_range(scene, out, frames) if resume else (frames or (1, scene.info.frames))
 
     with stop_on_signals() as stop:  # from here on a signal means: stop at a safe point
         try:
             arch_name = init_taichi(arch or scene.solver.arch)
         except ArchError as exc:
             raise BakeError(str(exc)) from None
-        from .simulation import Simulation, SimulationError
-
-        report = Progress(progress, first, last)
-        report.emit(event="start", arch=arch_name, frame_start=first, frame_end=last)
-        report.message(f"simcore {__version__}: baking {scene.info.name} frames {first}-{last} on {arch_name}")
-
+        _check_memory(scene, arch_name)
         try:
             out.mkdir(parents=True, exist_ok=True)
+            lock = CacheLock(out, "bake")
+            lock.acquire()
+        except CacheLocked as exc:
+            raise BakeError(str(exc)) from None
         except OSError as exc:
             raise BakeError(f"cannot create the cache folder {out}: {exc.strerror or exc}") from None
-        remove_stale_temporaries(out, names=("manifest.json.", "stats.jsonl."), recursive=False)
-        remove_stale_temporaries(out / "particles", names=("particles_",), recursive=False)
-        remove_stale_temporaries(out / "dust", names=("dust_",), recursive=False)
-        remove_stale_temporaries(out / "liquid", names=("liquid_",), recursive=False)
-        remove_stale_temporaries(out / "checkpoint", names=("state.npz.",), recursive=False)
         try:
-            sim = Simulation(scene, frame_start=first)
-        except ImportError as exc:  # e.g. no OpenVDB bindings for a mesh shape
-            raise BakeError(str(exc).splitlines()[0]) from None
-        writer = CacheWriter(out, scene, first, last, arch_name)
-        if manifest is not None and manifest["last_frame"] is not None:
-            _resume(writer, sim, manifest, out)
-            report.message(f"resuming after frame {sim.frame}")
-        else:
-            free_cache(out)
-            _write(writer, sim, sim.initial_stats(), time.perf_counter())
-            report.frame(first, 0, simulated=False)
+            if resume:  # again under the lock: another bake may have moved it on meanwhile
+                first, last = _resume_range(scene, out, frames)
+            return _bake_frames(scene, out, first, last, arch_name, resume, Progress(progress, first, last), stop)
+        finally:
+            lock.release()
 
-        while sim.frame < last:
-            if stop:
-                report.message(f"stopped after frame {sim.frame}; continue with --resume")
-                report.emit(event="stopped", frame=sim.frame)
-                return EXIT_INTERRUPTED
-            start = time.perf_counter()
-            try:
-                frame_stats = sim.advance_frame()
-            except SimulationError as exc:
-                raise BakeError(f"{exc} (frames up to {sim.frame} are kept)", EXIT_FAILED) from None
-            except Exception as exc:  # a solver bug must still leave one line and the finished frames
-                raise BakeError(f"internal error in frame {sim.frame + 1}: {type(exc).__name__}: {exc} "
-                                f"(frames up to {sim.frame} are kept; please report this)", EXIT_FAILED) from None
-            _write(writer, sim, frame_stats, start)
-            report.frame(sim.frame, frame_stats.substeps, simulated=True)
+
+def _resume_range(scene: Scene, out: Path, frames: tuple[int, int] | None) -> tuple[int, int]:
+    """The frames a ``--resume`` bakes; BakeError when the cache cannot be continued."""
+    try:
+        manifest = read_manifest(out)
+    except CacheError as exc:
+        raise BakeError(f"cannot resume: {exc}") from None
+    if manifest["scene"]["sha256"] != scene.sha256:
+        raise BakeError(f"cannot resume: {scene.path} changed since the bake in {out} "
+                        f"(scene SHA-256 {scene.sha256[:12]}… is not {manifest['scene']['sha256'][:12]}…); "
+                        "bake again without --resume")
+    first = manifest["frame_start"]
+    last = frames[1] if frames else manifest["frame_end"]
+    if frames and frames[0] != first:
+        raise BakeError(f"cannot resume: the cache in {out} starts at frame {first}, not {frames[0]}")
+    done = manifest["last_frame"]
+    if done is not None and last < done:
+        raise BakeError(f"cannot resume to frame {last}: the cache in {out} already holds frames "
+                        f"{first}-{done}")
+    return first, last
+
+
+def _check_memory(scene: Scene, arch_name: str) -> None:
+    """Refuse, before anything is written, a bake whose memory estimate does not fit."""
+    from .memory import check
+
+    try:
+        check(scene, arch_name)
+    except ValueError as exc:  # MemoryRefusal, or a malformed SIMCORE_MEMORY_LIMIT
+        raise BakeError(str(exc)) from None
+
+
+def _bake_frames(scene: Scene, out: Path, first: int, last: int, arch_name: str, resume: bool,
+                 report: Progress, stop: StopFlag) -> int:
+    """The bake proper, holding the folder's lock."""
+    from .simulation import Simulation, SimulationError
+
+    report.emit(event="start", arch=arch_name, frame_start=first, frame_end=last)
+    report.message(f"simcore {__version__}: baking {scene.info.name} frames {first}-{last} on {arch_name}")
+    remove_stale_temporaries(out, names=("manifest.json.", "stats.jsonl."), recursive=False)
+    for layer, pattern in LAYERS.items():
+        folder, name = pattern.split("/")
+        remove_stale_temporaries(out / folder, names=(name.split("{")[0],), recursive=False)
+    remove_stale_temporaries(out / "checkpoint", names=("state.npz.",), recursive=False)
+    try:
+        sim = Simulation(scene, frame_start=first)
+    except ImportError as exc:  # e.g. no OpenVDB bindings for a mesh shape
+        raise BakeError(str(exc).splitlines()[0]) from None
+    writer = CacheWriter(out, scene, first, last, arch_name)
+    manifest = read_manifest(out) if resume else None
+    if manifest is not None and manifest["last_frame"] is not None:
+        _resume(writer, sim, manifest, out)
+        report.message(f"resuming after frame {sim.frame}")
+    else:
+        free_if_cache(out)
+        _write(writer, sim, sim.initial_stats(), time.perf_counter())
+        report.frame(first, 0, simulated=False)
+
+    while sim.frame < last:
+        if stop:
+            report.message(f"stopped after frame {sim.frame}; continue with --resume")
+            report.emit(event="stopped", frame=sim.frame)
+            return EXIT_INTERRUPTED
+        start = time.perf_counter()
+        try:
+            frame_stats = sim.advance_frame()
+        except SimulationError as exc:
+            raise BakeError(f"{exc} (frames up to {sim.frame} are kept)", EXIT_FAILED) from None
+        except Exception as exc:  # a solver bug must still leave one line and the finished frames
+            raise BakeError(f"internal error in frame {sim.frame + 1}: {type(exc).__name__}: {_first_line(exc)} "
+                            f"(frames up to {sim.frame} are kept; please report this)", EXIT_FAILED) from None
+        _write(writer, sim, frame_stats, start)
+        report.frame(sim.frame, frame_stats.substeps, simulated=True)
     report.emit(event="done", frame=sim.frame)
     return EXIT_OK
+
+
+def _first_line(exc: BaseException) -> str:
+    return (str(exc).splitlines() or [""])[0]
 
 
 def _resume(writer: CacheWriter, sim, manifest: dict, out: Path) -> None:
@@ -324,4 +342,4 @@ def _write(writer: CacheWriter, sim, frame_stats, started: float) -> None:
         writer.write_frame(sim.frame, arrays, sim.cloud, liquid, row, sim.checkpoint_bytes(raw), started)
     except (OSError, ValueError) as exc:  # ValueError: a writer refused non-finite data
         raise BakeError(f"cannot write frame {sim.frame} to {writer.out}: {getattr(exc, 'strerror', None) or exc} "
-                        f"(frames up to {writer.manifest['last_frame']} are kept)", EXIT_FAILED) from None
+                        f"(frames up to {writer.committed} are kept)", EXIT_FAILED) from None

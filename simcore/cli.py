@@ -1,4 +1,4 @@
-"""The ``simcore`` command: bake, validate, info, mesh, bench.
+"""The ``simcore`` command: bake, validate, info, mesh, free, bench.
 
 Bad input prints one ``error: ...`` line (naming the file, the key, the allowed values and
 what was given) and exits with status 2, having written nothing.
@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import re
 import sys
+from contextlib import nullcontext
 from pathlib import Path
 
 from . import __version__
@@ -47,6 +48,7 @@ def _parser() -> argparse.ArgumentParser:
                       help="bar (stderr), json (one object per line on stdout) or none")
     bake.add_argument("--no-surface", action="store_true",
                       help="leave out the liquid's surface meshes (build them later with simcore mesh)")
+    _allow_outside(bake)
 
     mesh = sub.add_parser("mesh", help="(re)build the liquid surface meshes of a bake from its particles")
     mesh.add_argument("cache")
@@ -55,13 +57,20 @@ def _parser() -> argparse.ArgumentParser:
                       "(default: the scene's [surface])")
     mesh.add_argument("--adaptivity", type=float, help="OpenVDB mesh adaptivity, 0..1 (default: the scene's)")
     mesh.add_argument("--arch", choices=ARCHES, default="auto", help="compute backend for the SDF")
+    _allow_outside(mesh)
 
     validate = sub.add_parser("validate", help="check a scene file and summarise it")
     validate.add_argument("scene")
+    _allow_outside(validate)
 
     info = sub.add_parser("info", help="describe a cache folder")
     info.add_argument("cache")
     info.add_argument("--json", action="store_true", help="print the manifest as JSON")
+    info.add_argument("--verify", action="store_true",
+                      help="check every file the manifest lists; exit 1 when some frame is missing or corrupt")
+
+    free = sub.add_parser("free", help="delete a cache's files (only those its manifest lists)")
+    free.add_argument("cache")
 
     bench = sub.add_parser("bench", help="time the solver on a block of water or sand, or a dust scene")
     from .bench import add_arguments
@@ -70,7 +79,14 @@ def _parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _allow_outside(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--allow-outside-paths", action="store_true",
+                        help="let the scene's mesh paths point outside the scene file's folder")
+
+
 def _summary(scene) -> str:
+    from .memory import describe, estimate
+
     d = scene.domain
     lines = [
         f"{scene.path}: ok",
@@ -85,6 +101,7 @@ def _summary(scene) -> str:
         _surface(scene.surface),
         f"forces: {len(scene.forces)}",
         *(f"  {_force(f)}" for f in scene.forces),
+        describe(estimate(scene)),
     ]
     return "\n".join(lines)
 
@@ -151,6 +168,34 @@ def _wet(m) -> str:
     return "".join(f", {p}" for p in parts)
 
 
+def _verify(cache: str) -> int:
+    from .io.manifest import CacheError
+    from .verify import summary, verify_cache
+
+    try:
+        report = verify_cache(cache)
+    except CacheError as exc:
+        raise UsageError(str(exc)) from None
+    print("\n".join(summary(report)))
+    return 0 if report.ok else 1
+
+
+def _free(cache: str) -> int:
+    from .io.cache_files import free_cache
+    from .io.lock import CacheLock, CacheLocked
+    from .io.manifest import CacheError
+
+    try:
+        with CacheLock(cache, "free") if Path(cache).is_dir() else nullcontext():
+            freed = free_cache(cache)
+    except (CacheError, CacheLocked) as exc:
+        raise UsageError(str(exc)) from None
+    print(f"{cache}: deleted {len(freed.removed)} files and the manifest")
+    for rel in freed.left_alone:
+        print(f"  left alone (not a cache file inside the folder): {rel}")
+    return 0
+
+
 def _info(cache: str, as_json: bool) -> int:
     import json
 
@@ -187,10 +232,12 @@ def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     try:
         if args.command == "validate":
-            print(_summary(load_scene(args.scene)))
+            print(_summary(load_scene(args.scene, allow_outside_paths=args.allow_outside_paths)))
             return 0
         if args.command == "info":
-            return _info(args.cache, args.json)
+            return _verify(args.cache) if args.verify else _info(args.cache, args.json)
+        if args.command == "free":
+            return _free(args.cache)
         if args.command == "bench":
             from .bench import run
             from .device import ArchError
@@ -204,7 +251,7 @@ def main(argv: list[str] | None = None) -> int:
             return _mesh(args, frames)
         from .bake import BakeError, bake
 
-        scene = load_scene(args.scene)
+        scene = load_scene(args.scene, allow_outside_paths=args.allow_outside_paths)
         try:
             return bake(scene, args.out, frames=frames, arch=args.arch, resume=args.resume,
                         progress=args.progress, surface=not args.no_surface)
@@ -222,7 +269,8 @@ def _mesh(args, frames) -> int:
 
     try:
         remesh(args.cache, frames, args.refinement, args.adaptivity, args.arch,
-               report=lambda text: print(text, file=sys.stderr, flush=True))
+               report=lambda text: print(text, file=sys.stderr, flush=True),
+               allow_outside_paths=args.allow_outside_paths)
     except (MeshError, ArchError) as exc:
         raise UsageError(str(exc)) from None
     except KeyboardInterrupt:  # every mesh written so far is complete (atomic writes)

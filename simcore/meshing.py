@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from .io.liquid_mesh import LiquidMesh, write_liquid_mesh
+from .io.lock import CacheLock, CacheLocked
 from .io.manifest import LAYERS, CacheError, layer_path, read_manifest, write_manifest
 from .io.ply import PHASE_LIQUID, read_particles
 from .scene import Scene, SceneError, SurfaceSettings, load_scene
@@ -47,21 +48,29 @@ class MeshError(RuntimeError):
 
 
 def remesh(cache_dir: str | Path, frames: tuple[int, int] | None = None, refinement: int | None = None,
-           adaptivity: float | None = None, arch: str = "auto", report=print) -> int:
+           adaptivity: float | None = None, arch: str = "auto", report=print,
+           allow_outside_paths: bool = False) -> int:
     """Rebuild ``cache_dir``'s liquid meshes from its particle files; returns the frames meshed.
-    ``refinement`` and ``adaptivity`` override the scene's ``[surface]``."""
-    from .boundary import ColliderSet
-    from .device import init_taichi
-    from .state import MacGrid
-
+    ``refinement`` and ``adaptivity`` override the scene's ``[surface]``. It holds the
+    folder's lock, so it never runs beside a bake into the same folder."""
     out = Path(cache_dir)
+    if not out.is_dir():
+        raise MeshError(f"no cache folder {out}")
+    try:
+        with CacheLock(out, "mesh"):  # before reading the manifest, which it rewrites
+            return _remesh(out, frames, refinement, adaptivity, arch, report, allow_outside_paths)
+    except CacheLocked as exc:
+        raise MeshError(str(exc)) from None
+
+
+def _remesh(out: Path, frames, refinement, adaptivity, arch, report, allow_outside_paths) -> int:
     try:
         manifest = read_manifest(out)
     except CacheError as exc:
         raise MeshError(str(exc)) from None
     scene_path = Path(manifest["scene"]["path"])
     try:
-        scene = load_scene(scene_path)
+        scene = load_scene(scene_path, allow_outside_paths=allow_outside_paths)
     except SceneError as exc:
         raise MeshError(f"cannot read the bake's scene for its colliders: {exc}") from None
     if scene.sha256 != manifest["scene"]["sha256"]:
@@ -81,14 +90,23 @@ def remesh(cache_dir: str | Path, frames: tuple[int, int] | None = None, refinem
     if a < first or b > last:
         raise MeshError(f"--frames {a}-{b}: the cache in {out} holds frames {first}-{last}")
 
+    return _remesh_frames(out, manifest, scene, settings, range(a, b + 1), arch, report)
+
+
+def _remesh_frames(out: Path, manifest: dict, scene, settings, frames: range, arch: str, report) -> int:
+    from .boundary import ColliderSet
+    from .device import init_taichi
+    from .state import MacGrid
+
     arch_name = init_taichi(arch)
     d = scene.domain
     grid = MacGrid(d.shape, d.min, d.dx)
     colliders = ColliderSet(scene.colliders, grid, d.wall_friction)
-    report(f"meshing frames {a}-{b} of {out} on {arch_name} (refinement {settings.refinement}, "
-           f"adaptivity {settings.adaptivity:g})")
+    report(f"meshing frames {frames.start}-{frames.stop - 1} of {out} on {arch_name} (refinement "
+           f"{settings.refinement}, adaptivity {settings.adaptivity:g})")
     files = manifest.setdefault("files", [])
-    for frame in range(a, b + 1):
+    manifest["layers"]["liquid"] = LAYERS["liquid"]
+    for frame in frames:
         start = time.perf_counter()
         try:
             raw = read_particles(layer_path(out, "particles", frame))
@@ -102,7 +120,7 @@ def remesh(cache_dir: str | Path, frames: tuple[int, int] | None = None, refinem
         rel = path.relative_to(out).as_posix()
         if rel not in files:
             files.append(rel)
+            write_manifest(out, manifest)  # the manifest lists every file as soon as it exists
         report(f"frame {frame}: {len(mesh.triangles)} triangles in {time.perf_counter() - start:.2f} s")
-    manifest["layers"]["liquid"] = LAYERS["liquid"]
     write_manifest(out, manifest)
-    return b - a + 1
+    return len(frames)

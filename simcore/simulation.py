@@ -151,12 +151,38 @@ class Simulation:
         return float(timestep.max_speed(self.state.particles, self._speed))
 
     def _check_stable(self, v: float) -> float:
-        """``v`` (the largest particle speed) unless it is NaN or beyond any physical speed."""
-        if not v < self.max_speed_limit:
-            raise SimulationError(
-                f"the simulation became unstable in frame {self.frame + 1} (max speed {v:.3g} m/s); "
-                "lower solver.cfl or raise solver.max_substeps")
-        return v
+        """``v`` (the largest particle speed) unless it is NaN or beyond any physical speed;
+        then SimulationError naming the frame, what ran away and the likely causes."""
+        if v < self.max_speed_limit:
+            return v
+        raise SimulationError(f"the simulation became unstable in frame {self.frame + 1} "
+                              f"({self._runaway(v)}); likely cause: {'; or '.join(self._suspects())}")
+
+    def _runaway(self, v: float) -> str:
+        """Which particles ran away: how many, of which materials, NaN or too fast."""
+        a = self.state.particles.to_numpy()
+        finite = np.isfinite(a["x"]).all(axis=1) & np.isfinite(a["v"]).all(axis=1)
+        speed = np.linalg.norm(np.where(finite[:, None], a["v"], 0.0), axis=1)
+        bad = ~finite | (speed >= self.max_speed_limit)
+        names = list(self.scene.materials)
+        materials = sorted({names[i] for i in np.unique(a["material"][bad]) if i < len(names)})
+        kind = "non-finite (NaN/inf)" if not finite.all() else f"faster than {self.max_speed_limit:g} m/s"
+        return (f"max speed {v:.3g} m/s: {int(bad.sum())} of {len(bad)} particles of "
+                f"{', '.join(map(repr, materials)) or 'no material'} are {kind}")
+
+    def _suspects(self) -> list[str]:
+        """The scene's settings that most often make a run blow up, most likely first."""
+        solver, suspects = self.scene.solver, []
+        for i, e in enumerate(self.scene.emitters):
+            if np.linalg.norm(e.velocity) * 10 >= self.max_speed_limit:
+                suspects.append(f"emitters[{i}].velocity ({np.linalg.norm(e.velocity):g} m/s)")
+        for i, f in enumerate(self.scene.forces):
+            fires = getattr(f, "frame", None)
+            if fires is not None and self.frame <= fires <= self.frame + 1:
+                suspects.append(f"forces[{i}].strength ({f.strength:g} m/s, fired in this frame)")
+        suspects.append(f"the time step: lower solver.cfl (now {solver.cfl:g}) or raise "
+                        f"solver.max_substeps (now {solver.max_substeps})")
+        return suspects
 
     def initial_stats(self) -> FrameStats:
         """Statistics of the current state, for the first frame (no substeps taken)."""
@@ -219,7 +245,7 @@ class Simulation:
         return {f"{name}_{k}": v for name, part in parts if part is not None for k, v in part.state().items()}
 
     def restore(self, data: bytes) -> None:
-        with np.load(io.BytesIO(data)) as z:
+        with np.load(io.BytesIO(data), allow_pickle=False) as z:  # data, never a pickle
             if int(z["version"]) != CHECKPOINT_VERSION:
                 raise SimulationError("the checkpoint was written by another simcore version")
             arrays = {k[len("particle_"):]: z[k] for k in z.files if k.startswith("particle_")}

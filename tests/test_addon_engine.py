@@ -248,19 +248,50 @@ def test_exit_codes_without_an_error_line_are_explained():
 
 
 def test_free_bake_deletes_only_the_listed_files(tmp_path):
+    """The add-on frees through `simcore free` (an argument list): the listed files go, the
+    exported scene and a user's notes stay, and a second free is a one-line error."""
     write_scene(tmp_path, SCENE)
     assert start_bake(tmp_path, (1, 2)).wait(timeout=120).state == "done"
     notes = tmp_path / "particles" / "notes.txt"
     notes.write_text("mine")
     listed = cache.read_manifest(tmp_path)["files"]
     assert "particles/particles_0002.ply" in listed
-    removed = cache.free_bake(tmp_path)
-    assert sorted(removed) == sorted(listed)
+    said = engine.free(engine.solver_command(sys.executable), tmp_path)
+    assert said == f"{tmp_path}: deleted {len(listed)} files and the manifest"
     assert sorted(p.relative_to(tmp_path).as_posix() for p in tmp_path.rglob("*") if p.is_file()) == \
         ["particles/notes.txt", "scene.toml"]
     assert not (tmp_path / "checkpoint").exists()
-    with pytest.raises(cache.CacheError, match="no simcore cache"):
-        cache.free_bake(tmp_path)
+    with pytest.raises(engine.SolverError, match="no cache manifest"):
+        engine.free(engine.solver_command(sys.executable), tmp_path)
+
+
+def test_the_engine_runs_an_argument_list_never_a_shell(tmp_path, monkeypatch):
+    """Paths full of shell syntax reach simcore verbatim: nothing is interpreted, and every
+    process the add-on starts gets a list of arguments and no shell."""
+    monkeypatch.chdir(tmp_path)  # where a shell would have run `touch pwned`
+    canary = tmp_path / "pwned"
+    hostile = tmp_path / "scene; touch pwned; $(touch pwned) `touch pwned`.toml"
+    hostile.write_text('[scene]\nname = "x"\n')
+    command = engine.solver_command(sys.executable)
+    with pytest.raises(engine.SolverError, match=r"domain"):  # simcore read the file: it lacks a domain
+        engine.validate(command, hostile)
+    with pytest.raises(engine.SolverError, match="no cache manifest"):
+        engine.free(command, tmp_path / "x && touch pwned")
+    assert not canary.exists()
+
+    calls = []
+    real_run, real_popen = engine.subprocess.run, engine.subprocess.Popen
+    monkeypatch.setattr(engine.subprocess, "run", lambda *a, **k: calls.append((a, k)) or real_run(*a, **k))
+    monkeypatch.setattr(engine.subprocess, "Popen", lambda *a, **k: calls.append((a, k)) or real_popen(*a, **k))
+    engine.handshake(command)
+    process = engine.BakeProcess(engine.bake_arguments(command, hostile, tmp_path / "c", (1, 1), arch="cpu"),
+                                 (1, 1), cwd=tmp_path)
+    process.wait(timeout=120)
+    assert len(calls) >= 2  # subprocess.run goes through Popen: both are seen
+    for args, kwargs in calls:
+        assert isinstance(args[0], list) and all(isinstance(a, str) for a in args[0])
+        assert not kwargs.get("shell", False)
+    assert not canary.exists()
 
 
 def test_manifest_reader_refuses_other_formats(tmp_path):
