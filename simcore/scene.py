@@ -12,7 +12,9 @@ coordinates unless a transform is given. A collider with ``keyframes`` overrides
 transform over time (linear interpolation between keys, held constant outside them).
 
 ``load_scene`` is the only entry point; it raises :class:`SceneError` (one line naming the
-file, the key, the allowed values and what was given) for any bad input.
+file, the key, the allowed values and what was given) for any bad input, never another
+exception (tests/test_scene_fuzz.py). A scene file is data: it is parsed as TOML, never
+executed, and the paths in it stay inside its folder unless the caller allows otherwise.
 """
 
 from __future__ import annotations
@@ -21,6 +23,7 @@ import hashlib
 import json
 import math
 import re
+import sys
 import tomllib
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
@@ -40,6 +43,9 @@ MATERIAL_KINDS = ("liquid", "granular")
 SHAPE_KINDS = ("box", "sphere", "mesh")
 MESH_SUFFIXES = (".obj", ".ply", ".stl")
 MIN_CELLS_PER_AXIS = 3  # the solver's stencils need a cell between the two walls
+FLOAT32_MAX = 3.4e38  # the solver computes in 32-bit floats: no number of a scene may be larger
+DX_RANGE = (1e-4, 1e6)  # m: the cell sizes the solver handles (OpenVDB's smallest voxels; 32-bit masses)
+COORDINATE_MAX = 1e9  # m: the domain's corners lie within this of the origin
 
 
 class SceneError(ValueError):
@@ -290,22 +296,26 @@ class Scene:
     surface: SurfaceSettings = SurfaceSettings()
 
 
-def load_scene(path: str | Path) -> Scene:
-    """Read, validate and return the scene at ``path``; raise :class:`SceneError` on bad input."""
+def load_scene(path: str | Path, allow_outside_paths: bool = False) -> Scene:
+    """Read, validate and return the scene at ``path``; raise :class:`SceneError` on bad input.
+
+    The paths in the scene (a mesh shape's ``path``) resolve against the scene file's folder
+    and, unless ``allow_outside_paths`` (the command line's ``--allow-outside-paths``), must
+    stay inside it once ``..`` and symbolic links are resolved."""
     shown = str(path)
-    abs_path = Path(path).absolute()
     try:
+        abs_path = Path(path).absolute()
         raw = abs_path.read_bytes()
+        folder = abs_path.parent.resolve()
     except FileNotFoundError:
         raise SceneError(shown, "(file)", "not found") from None
     except OSError as exc:
-        raise SceneError(shown, "(file)", f"cannot read ({exc.strerror or exc})") from None
-    try:
-        data = tomllib.loads(raw.decode("utf-8"))
-    except (UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
-        raise SceneError(shown, "(syntax)", _one_line(str(exc))) from None
+        raise SceneError(shown, "(file)", _one_line(f"cannot read ({exc.strerror or exc})")) from None
+    except (ValueError, RuntimeError) as exc:  # a NUL byte in the path, a symlink loop
+        raise SceneError(shown, "(file)", _one_line(f"cannot read ({exc})")) from None
+    data = _parse_toml(shown, raw)
 
-    top = _Table(shown, abs_path.parent, "", data)
+    top = _Table(shown, folder, "", data, allow_outside_paths)
     top.check_keys(_TOP_KEYS, problem="unknown top-level table")
     info = _read_info(top.table("scene"), default_name=abs_path.stem)
     domain = _read_domain(top.table("domain", required=True))
@@ -334,6 +344,50 @@ def load_scene(path: str | Path) -> Scene:
         moisture=moisture,
         surface=surface,
     )
+
+
+def _parse_toml(shown: str, raw: bytes) -> dict:
+    """The TOML document in ``raw``; a ``(syntax)`` SceneError with the line for anything else."""
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise SceneError(shown, "(syntax)", f"not UTF-8 text: invalid byte 0x{raw[exc.start]:02x} "
+                         f"({_position(raw, exc.start)}); a scene file is UTF-8 encoded TOML") from None
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        message = _one_line(str(exc))
+        lines = text.count("\n") + 1
+        message = message.replace("(at end of document)", f"(at the end of the document, line {lines})")
+        raise SceneError(shown, "(syntax)", message) from None
+    except RecursionError:
+        deep = _too_deep(text)
+        where = f" (at {_position(text, deep)})" if deep is not None else ""
+        raise SceneError(shown, "(syntax)", f"arrays or inline tables nested too deeply{where}") from None
+    except ValueError as exc:  # the parser's own int(): more digits than Python converts
+        digits = re.search(r"[0-9][0-9_]{4000,}", text)
+        where = f" (at {_position(text, digits.start())})" if digits else ""
+        raise SceneError(shown, "(syntax)", _one_line(f"invalid value{where}: {exc}")) from None
+
+
+def _position(text: str | bytes, index: int) -> str:
+    """``line L, column C`` (1-based) of ``index`` in ``text``."""
+    newline = "\n" if isinstance(text, str) else b"\n"
+    line = text.count(newline, 0, index) + 1
+    return f"line {line}, column {index - (text.rfind(newline, 0, index) + 1) + 1}"
+
+
+def _too_deep(text: str, limit: int = 64) -> int | None:
+    """Where brackets first nest deeper than ``limit`` (strings and comments not told apart)."""
+    depth = 0
+    for i, ch in enumerate(text):
+        if ch in "[{":
+            depth += 1
+            if depth > limit:
+                return i
+        elif ch in "]}":
+            depth = max(0, depth - 1)
+    return None
 
 
 # --- sections -------------------------------------------------------------------------------
@@ -373,12 +427,21 @@ def _read_domain(t: _Table) -> Domain:
     hi = t.vec3("max")
     if any(b <= a for a, b in zip(lo, hi)):
         raise t.error("max", "must be greater than domain.min on every axis", f"> {_vec(lo)} per axis", _vec(hi))
+    for name, corner in (("min", lo), ("max", hi)):
+        if max(map(abs, corner)) > COORDINATE_MAX:
+            raise t.error(name, "out of range", f"coordinates in [{-COORDINATE_MAX:g}, {COORDINATE_MAX:g}] m",
+                          _vec(corner))
     domain = Domain(
         min=lo,
         max=hi,
         resolution=t.integer("resolution", 64, _Range(4, 1024)),
         wall_friction=t.number("wall_friction", 0.3, _Range(0, 10)),
     )
+    if not DX_RANGE[0] <= domain.dx <= DX_RANGE[1]:
+        key = "resolution" if "resolution" in t.data else "max"
+        raise t.error(key, f"gives a cell size of {domain.dx:.6g} m (the longest extent / resolution)",
+                      f"a cell size in [{DX_RANGE[0]:g}, {DX_RANGE[1]:g}] m",
+                      f"{_vec(lo)} .. {_vec(hi)} at resolution {domain.resolution}")
     if min(domain.shape) < MIN_CELLS_PER_AXIS:
         cells = "x".join(map(str, domain.shape))
         raise t.error("resolution", f"gives a grid of {cells} cells; every axis needs at least "
@@ -461,7 +524,7 @@ def _read_emitter(t: _Table, info: SceneInfo, domain: Domain, materials: dict[st
     moisture = t.number("moisture", None, _Range(0, 1)) if "moisture" in t.data else None
     keyframes = _read_keyframes(t, shape)
     for key in keyframes or (Keyframe(1, shape.transform),):
-        lo, hi = _world_bounds(replace(shape, transform=key.transform), mesh_points)
+        lo, hi = _finite_bounds(t, shape, key, keyframes, mesh_points)
         if np.any(lo < np.subtract(domain.min, _BOUNDS_TOL)) or np.any(hi > np.add(domain.max, _BOUNDS_TOL)):
             where = f" at keyframe {_show(key.frame)}" if keyframes else ""
             raise t.error(
@@ -475,9 +538,24 @@ def _read_emitter(t: _Table, info: SceneInfo, domain: Domain, materials: dict[st
 
 
 def _read_collider(t: _Table) -> Collider:
-    shape, _ = _read_shape(t, extra_keys=("friction", "keyframes"))
+    shape, mesh_points = _read_shape(t, extra_keys=("friction", "keyframes"))
     friction = t.number("friction", 0.3, _Range(0, 10))
-    return Collider(shape=shape, friction=friction, keyframes=_read_keyframes(t, shape))
+    keyframes = _read_keyframes(t, shape)
+    for key in keyframes or (Keyframe(1, shape.transform),):
+        _finite_bounds(t, shape, key, keyframes, mesh_points)
+    return Collider(shape=shape, friction=friction, keyframes=keyframes)
+
+
+def _finite_bounds(t: _Table, shape: Shape, key: Keyframe, keyframes: tuple[Keyframe, ...],
+                   mesh_points: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+    """The world bounds of ``shape`` at ``key``; an error when the transform overflows them."""
+    lo, hi = _world_bounds(replace(shape, transform=key.transform), mesh_points)
+    if not (np.all(np.abs(lo) <= FLOAT32_MAX) and np.all(np.abs(hi) <= FLOAT32_MAX)):  # also false for nan
+        where = f" at keyframe {_show(key.frame)}" if keyframes else ""
+        raise t.error(None, f"its world-space bounds overflow the solver's 32-bit floats{where}",
+                      f"a shape and transform with world coordinates within +-{FLOAT32_MAX:g}",
+                      f"bounds {_vec(lo)} .. {_vec(hi)}")
+    return lo, hi
 
 
 def _read_keyframes(t: _Table, shape: Shape) -> tuple[Keyframe, ...]:
@@ -618,11 +696,13 @@ def _read_force(t: _Table, info: SceneInfo, domain: Domain) -> Force:
                   particle_drag=t.number("particle_drag", Wind.particle_drag, _Range(0, 1000)))
     if kind == "wind":
         return Wind(velocity=t.vec3("velocity", Wind.velocity), **timing)
-    axis = t.vec3("axis", Vortex.axis)
-    length = math.hypot(*axis)
-    if length == 0.0:
+    axis = t.vec3("axis", Vortex.axis, direction=True)
+    largest = max(map(abs, axis))
+    if largest == 0.0:
         raise t.error("axis", "must have a non-zero length", "an array of 3 numbers, not all 0",
                       _show(t.data["axis"]))
+    axis = tuple(a / largest for a in axis)  # no overflow or underflow in the length
+    length = math.hypot(*axis)
     return Vortex(
         center=_read_centre(t, domain, (float(middle[0]), float(middle[1]), domain.min[2])),
         axis=tuple(a / length for a in axis),
@@ -674,18 +754,55 @@ def _read_shape(t: _Table, extra_keys: Sequence[str]) -> tuple[Shape, np.ndarray
 def _read_mesh(t: _Table) -> tuple[Path, np.ndarray]:
     """Resolve, check and load the ``path`` of a mesh shape: (absolute path, local points)."""
     given = t.string("path")
-    path = (t.folder / given).resolve()
+    path = _scene_path(t, "path", given)
     allowed = "an existing " + "/".join(MESH_SUFFIXES) + " file"
     if path.suffix.lower() not in MESH_SUFFIXES:
         raise t.error("path", "unsupported mesh file type", ", ".join(MESH_SUFFIXES), _show(given))
-    if not path.is_file():
+    try:
+        found = path.is_file()
+    except OSError as exc:  # a name too long, a path through a file...
+        raise t.error("path", f"cannot read the mesh file ({exc.strerror or exc})", allowed,
+                      _show(str(path))) from None
+    if not found:
         raise t.error("path", "mesh file not found", allowed, _show(str(path)))
     try:
-        points, _ = load_triangle_mesh(path)
+        points, triangles = load_triangle_mesh(path)
+        problem = _mesh_problem(points, triangles)
     except MeshFileError as exc:
-        raise t.error("path", f"cannot load mesh ({_one_line(str(exc))})", allowed + " with faces",
-                      _show(str(path))) from None
+        problem = str(exc)
+    except Exception as exc:  # the mesh readers raise many types; any of them is a bad mesh file
+        problem = f"cannot read mesh {path}: {type(exc).__name__}: {exc}"
+    if problem:
+        raise t.error("path", f"cannot load mesh ({_one_line(problem)})", allowed + " with faces",
+                      _show(str(path)))
     return path, points
+
+
+def _mesh_problem(points: np.ndarray, triangles: np.ndarray) -> str | None:
+    """What is wrong with a loaded mesh's arrays (None: nothing)."""
+    if points.ndim != 2 or points.shape[1] != 3:
+        return f"its vertices are not 3D points (shape {points.shape})"
+    if not np.all(np.isfinite(points)):
+        return "a vertex coordinate is not finite (nan or inf)"
+    if triangles.size and (triangles.min() < 0 or triangles.max() >= len(points)):
+        bad = int(triangles.min()) if triangles.min() < 0 else int(triangles.max())
+        return f"a face refers to vertex index {bad}, the mesh has {len(points)} vertices"
+    return None
+
+
+def _scene_path(t: _Table, name: str, given: str) -> Path:
+    """The absolute, resolved path of ``given`` (a path in the scene, relative to its folder);
+    it must stay inside the scene's folder unless the caller allows otherwise."""
+    try:
+        path = (t.folder / given).resolve()
+    except (OSError, RuntimeError, ValueError) as exc:  # a symlink loop, a NUL byte
+        raise t.error(name, f"cannot resolve the path ({_one_line(str(exc))})", "a path to a file",
+                      _show(given)) from None
+    if not t.allow_outside_paths and not path.is_relative_to(t.folder):
+        resolved = f" (resolves to {_show(str(path))})" if str(path) != given else ""
+        raise t.error(name, f"resolves outside the scene's folder ({t.folder})",
+                      "a path inside it, or pass --allow-outside-paths", _show(given) + resolved)
+    return path
 
 
 # --- geometry -------------------------------------------------------------------------------
@@ -693,6 +810,11 @@ def _read_mesh(t: _Table) -> tuple[Path, np.ndarray]:
 
 def _world_bounds(shape: Shape, mesh_points: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
     """World-space axis-aligned bounds (lo, hi) of a transformed shape."""
+    with np.errstate(over="ignore", invalid="ignore"):  # overflow gives inf/nan bounds, refused by the callers
+        return _transformed_bounds(shape, mesh_points)
+
+
+def _transformed_bounds(shape: Shape, mesh_points: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
     m = shape.transform.matrix()
     if shape.kind == "sphere":
         center = m[:3, :3] @ shape.center + m[:3, 3]
@@ -709,6 +831,7 @@ def _world_bounds(shape: Shape, mesh_points: np.ndarray | None) -> tuple[np.ndar
 # --- typed reading of TOML tables -----------------------------------------------------------
 
 _REQUIRED: Any = object()
+_NOT_FINITE = f"must be finite (within +-{FLOAT32_MAX:g}, the solver's 32-bit floats)"
 
 
 @dataclass(frozen=True)
@@ -739,16 +862,20 @@ class _Range:
 class _Table:
     """A TOML table at a dotted key; its typed readers raise :class:`SceneError` naming the key."""
 
-    def __init__(self, file: str, folder: Path, key: str, data: dict):
+    def __init__(self, file: str, folder: Path, key: str, data: dict, allow_outside_paths: bool = False):
         self.file = file  # the scene file as given, for error messages
-        self.folder = folder  # the scene file's folder, for relative mesh paths
+        self.folder = folder  # the scene file's folder (resolved), for relative mesh paths
         self.key = key
         self.data = data
+        self.allow_outside_paths = allow_outside_paths  # may a path leave the folder?
+
+    def child(self, key: str, data: Any) -> _Table:
+        return _Table(self.file, self.folder, key, data, self.allow_outside_paths)
 
     def dotted(self, name: str | None) -> str:
         if name is None:
             return self.key
-        part = name if _NAME_RE.fullmatch(name) else json.dumps(name, ensure_ascii=False)
+        part = name if _NAME_RE.fullmatch(name) else _quote(name)
         return f"{self.key}.{part}" if self.key else part
 
     def error(self, name: str | None, problem: str, allowed: str, got: str) -> SceneError:
@@ -775,8 +902,8 @@ class _Table:
         value = self._get(name, default, allowed)
         if not _is_number(value):
             raise self.error(name, "must be a number", allowed, _typed(value))
-        if not math.isfinite(value):
-            raise self.error(name, "must be finite", allowed, _show(value))
+        if not _is_finite(value):
+            raise self.error(name, _NOT_FINITE, allowed, _show(value))
         if within is not None and value not in within:
             raise self.error(name, "out of range", allowed, _show(value))
         return float(value)
@@ -809,13 +936,15 @@ class _Table:
             raise self.error(name, "unknown value", allowed, _typed(value))
         return value
 
-    def vec3(self, name: str, default: Any = _REQUIRED, positive: bool = False) -> Vec3:
+    def vec3(self, name: str, default: Any = _REQUIRED, positive: bool = False, direction: bool = False) -> Vec3:
+        """``direction``: only the direction counts (it is made unit length), so any finite
+        64-bit float will do."""
         allowed = "an array of 3 numbers" + (", each > 0" if positive else "")
         value = self._get(name, default, allowed)
         if not isinstance(value, (list, tuple)) or len(value) != 3 or not all(map(_is_number, value)):
             raise self.error(name, "must be an array of 3 numbers", allowed, _typed(value))
-        if not all(map(math.isfinite, value)):
-            raise self.error(name, "must be finite", allowed, _show(value))
+        if not all(_is_finite(v, sys.float_info.max if direction else FLOAT32_MAX) for v in value):
+            raise self.error(name, "must be finite" if direction else _NOT_FINITE, allowed, _show(value))
         if positive and min(value) <= 0:
             raise self.error(name, "must be > 0 on every axis", allowed, _show(value))
         return tuple(float(x) for x in value)
@@ -825,7 +954,7 @@ class _Table:
         value = self._get(name, _REQUIRED if required else {}, f"a table [{self.dotted(name)}]")
         if not isinstance(value, dict):
             raise self.error(name, "must be a table", f"a table [{self.dotted(name)}]", _typed(value))
-        return _Table(self.file, self.folder, self.dotted(name), value)
+        return self.child(self.dotted(name), value)
 
     def tables(self, name: str, required: bool = False) -> list[_Table]:
         """The array of tables ``[[name]]``; at least one when ``required``."""
@@ -835,11 +964,29 @@ class _Table:
             raise self.error(name, "must be an array of tables", allowed, _typed(value))
         if required and not value:
             raise self.error(name, "at least one table required", allowed, "none")
-        return [_Table(self.file, self.folder, f"{self.dotted(name)}[{i}]", v) for i, v in enumerate(value)]
+        return [self.child(f"{self.dotted(name)}[{i}]", v) for i, v in enumerate(value)]
 
 
 def _is_number(value: Any) -> bool:
     return isinstance(value, (int, float)) and not isinstance(value, bool)
+
+
+def _is_finite(value: int | float, bound: float = FLOAT32_MAX) -> bool:
+    """A number the solver's 32-bit floats hold: not nan, not inf, no larger than ``bound``."""
+    try:
+        return abs(float(value)) <= bound  # false for nan
+    except OverflowError:  # an integer too large for any float
+        return False
+
+
+def _quote(text: str) -> str:
+    """``text`` as a double-quoted string on one line: JSON escapes, and ``\\uXXXX`` for any
+    other character that is not printable (line and paragraph separators...)."""
+    quoted = json.dumps(text, ensure_ascii=False)
+    if quoted.isprintable():
+        return quoted
+    return "".join(ch if ch.isprintable() else
+                   (f"\\u{ord(ch):04x}" if ord(ch) < 0x10000 else f"\\U{ord(ch):08x}") for ch in quoted)
 
 
 def _show(value: Any, limit: int = 80) -> str:
@@ -847,13 +994,31 @@ def _show(value: Any, limit: int = 80) -> str:
     if isinstance(value, bool):
         text = "true" if value else "false"
     elif isinstance(value, str):
-        text = json.dumps(value, ensure_ascii=False)
+        text = _quote(value[: 2 * limit])
     elif isinstance(value, float) and not math.isfinite(value):
         text = "nan" if math.isnan(value) else ("inf" if value > 0 else "-inf")
-    elif isinstance(value, (list, tuple)):
-        text = "[" + ", ".join(_show(v) for v in value) + "]"
-    elif isinstance(value, dict):
-        text = "{" + ", ".join(f"{k} = {_show(v)}" for k, v in value.items()) + "}"
+    elif isinstance(value, int) and abs(value) >= 10**limit:
+        try:
+            text = f"{str(value)[:limit]}..."
+        except ValueError:  # str() refuses integers of more than 4300 digits
+            text = f"an integer of {int(math.log10(abs(value))) + 1} digits"
+    elif isinstance(value, (list, tuple, dict)):
+        items = value.items() if isinstance(value, dict) else value
+        parts, length = [], 0
+        for item in items:  # stop once the text is long enough: the array may be huge
+            if isinstance(value, dict):
+                k, v = item
+                part = f"{k if _NAME_RE.fullmatch(k) else _quote(k)} = {_show(v, limit)}"
+            else:
+                part = _show(item, limit)
+            parts.append(part)
+            length += len(part) + 2
+            if length > limit:
+                break
+        text = ", ".join(parts)
+        text = f"[{text}]" if not isinstance(value, dict) else f"{{{text}}}"
+        if len(parts) < len(value):
+            text = text[:-1] + ", ...]" if not isinstance(value, dict) else text[:-1] + ", ...}"
     else:
         text = str(value)
     return text if len(text) <= limit else text[: limit - 3] + "..."

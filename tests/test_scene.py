@@ -267,26 +267,190 @@ def test_relative_path_is_made_absolute(tmp_path, monkeypatch):
 
 
 def test_mesh_paths_resolve_against_the_scene_folder(tmp_path, monkeypatch):
-    (tmp_path / "assets").mkdir()
-    (tmp_path / "assets" / "cube.obj").write_text(CUBE_OBJ)
-    (tmp_path / "assets" / "CUBE.OBJ").write_text(CUBE_OBJ)  # suffix check is case-insensitive
-    (tmp_path / "elsewhere").mkdir()
+    (tmp_path / "scenes" / "assets").mkdir(parents=True)
+    (tmp_path / "scenes" / "assets" / "cube.obj").write_text(CUBE_OBJ)
+    (tmp_path / "scenes" / "assets" / "CUBE.OBJ").write_text(CUBE_OBJ)  # suffix check is case-insensitive
+    (tmp_path / "elsewhere" / "assets").mkdir(parents=True)  # the working directory's are not used
     monkeypatch.chdir(tmp_path / "elsewhere")
     path = scene_with(tmp_path, {
-        "emitters[0]": {"material": "water", "shape": "mesh", "path": "../assets/cube.obj",
+        "emitters[0]": {"material": "water", "shape": "mesh", "path": "assets/cube.obj",
                         "location": [0.5, 0.5, 0.5], "scale": [0.5, 0.5, 0.5]},
-        "colliders[0]": {"shape": "mesh", "path": "../assets/CUBE.OBJ", "location": [3, 0, 0],
+        "colliders[0]": {"shape": "mesh", "path": "assets/CUBE.OBJ", "location": [3, 0, 0],
                          "keyframes": [{"frame": 1}, {"frame": 10, "location": [1, 0.5, 0]}]},
     }, name="scenes/s.toml")
     s = load_scene(path)
-    assert s.emitters[0].shape.path == (tmp_path / "assets" / "cube.obj").resolve()
-    assert s.colliders[0].shape.path == (tmp_path / "assets" / "CUBE.OBJ").resolve()
+    assert s.emitters[0].shape.path == (tmp_path / "scenes" / "assets" / "cube.obj").resolve()
+    assert s.colliders[0].shape.path == (tmp_path / "scenes" / "assets" / "CUBE.OBJ").resolve()
     assert s.emitters[0].shape.path.is_absolute()
-    # an absolute path is kept as is
-    abs_mesh = str(tmp_path / "assets" / "cube.obj")
+    # an absolute path (inside the scene's folder) is kept as is
+    abs_mesh = str(tmp_path / "scenes" / "assets" / "cube.obj")
     path = scene_with(tmp_path, {"emitters[0]": {"material": "water", "shape": "mesh", "path": abs_mesh,
-                                                 "location": [0.5, 0.5, 0.5]}})
+                                                 "location": [0.5, 0.5, 0.5]}}, name="scenes/s.toml")
     assert load_scene(path).emitters[0].shape.path == Path(abs_mesh).resolve()
+
+
+# --- paths stay inside the scene's folder ------------------------------------------------------
+
+
+@pytest.fixture
+def confined(tmp_path) -> Path:
+    """``tmp/scenes/`` (the scene's folder, with ``assets/cube.obj`` and a symlink out of it)
+    next to ``tmp/outside.obj`` and ``tmp/elsewhere/cube.obj``."""
+    (tmp_path / "outside.obj").write_text(CUBE_OBJ)
+    (tmp_path / "elsewhere").mkdir()
+    (tmp_path / "elsewhere" / "cube.obj").write_text(CUBE_OBJ)
+    (tmp_path / "scenes" / "assets").mkdir(parents=True)
+    (tmp_path / "scenes" / "assets" / "cube.obj").write_text(CUBE_OBJ)
+    (tmp_path / "scenes" / "link.obj").symlink_to(tmp_path / "outside.obj")
+    (tmp_path / "scenes" / "linked").symlink_to(tmp_path / "elsewhere", target_is_directory=True)
+    return tmp_path / "scenes"
+
+
+def _mesh_scene(folder: Path, path: str, collider: bool = False) -> Path:
+    table = "colliders[0]" if collider else "emitters[0]"
+    mesh = {"shape": "mesh", "path": path, "location": [0.5, 0.5, 0.5], "scale": [0.5, 0.5, 0.5]}
+    return scene_with(folder, {table: mesh if collider else {"material": "water", **mesh}})
+
+
+def _outside(path: Path, key: str, given: str) -> None:
+    assert_error(path, key, "resolves outside the scene's folder", f"({path.parent.resolve()})",
+                 "allowed: a path inside it, or pass --allow-outside-paths", f'got: "{given}"')
+
+
+@pytest.mark.parametrize("given", ["../outside.obj", "assets/../../outside.obj", "../elsewhere/cube.obj",
+                                   "../scenes/../outside.obj"])
+def test_a_path_escaping_with_dotdot_is_refused(confined, given):
+    _outside(_mesh_scene(confined, given), "emitters[0].path", given)
+    _outside(_mesh_scene(confined, given, collider=True), "colliders[0].path", given)
+
+
+def test_an_absolute_path_outside_is_refused(confined):
+    given = str(confined.parent / "outside.obj")
+    _outside(_mesh_scene(confined, given), "emitters[0].path", given)
+
+
+@pytest.mark.parametrize("given", ["link.obj", "linked/cube.obj"])
+def test_a_symlink_inside_pointing_outside_is_refused(confined, given):
+    text = assert_error(_mesh_scene(confined, given), "emitters[0].path", "resolves outside")
+    assert "resolves to" in text and str(confined.parent) in text
+
+
+def test_the_path_is_checked_before_the_file_is_looked_for(confined):
+    """No probing for files outside the folder: a missing one outside is "outside", not "not found"."""
+    _outside(_mesh_scene(confined, "../missing.obj"), "emitters[0].path", "../missing.obj")
+    _outside(_mesh_scene(confined, "/no/such/folder/x.obj"), "emitters[0].path", "/no/such/folder/x.obj")
+
+
+@pytest.mark.parametrize("given", ["assets/cube.obj", "./assets/cube.obj", "assets/../assets/cube.obj",
+                                   "ASSETS_ABS"])
+def test_a_path_inside_the_folder_is_accepted(confined, given):
+    given = str(confined / "assets" / "cube.obj") if given == "ASSETS_ABS" else given
+    s = load_scene(_mesh_scene(confined, given))
+    assert s.emitters[0].shape.path == (confined / "assets" / "cube.obj").resolve()
+
+
+def test_a_scene_reached_through_a_symlinked_folder(confined, tmp_path):
+    """The folder is the scene file's (resolved): its meshes are inside it however it is reached."""
+    (tmp_path / "via").symlink_to(confined, target_is_directory=True)
+    _mesh_scene(confined, "assets/cube.obj")
+    s = load_scene(tmp_path / "via" / "scene.toml")
+    assert s.emitters[0].shape.path == (confined / "assets" / "cube.obj").resolve()
+
+
+@pytest.mark.parametrize("given, target", [
+    ("../outside.obj", "outside.obj"), ("OUTSIDE_ABS", "outside.obj"), ("link.obj", "outside.obj"),
+    ("linked/cube.obj", "elsewhere/cube.obj"),
+])
+def test_outside_paths_are_accepted_when_allowed(confined, given, target):
+    given = str(confined.parent / "outside.obj") if given == "OUTSIDE_ABS" else given
+    for collider in (False, True):
+        s = load_scene(_mesh_scene(confined, given, collider), allow_outside_paths=True)
+        shape = (s.colliders if collider else s.emitters)[0].shape
+        assert shape.path == (confined.parent / target).resolve()
+    # still checked as a mesh
+    assert_error(_mesh_scene(confined, "../missing.obj"), "emitters[0].path", "resolves outside")
+    with pytest.raises(SceneError, match="mesh file not found"):
+        load_scene(_mesh_scene(confined, "../missing.obj"), allow_outside_paths=True)
+
+
+def test_cli_validate_refuses_an_outside_path(cli_main, capsys, confined):
+    path = _mesh_scene(confined, "../outside.obj")
+    assert cli_main(["validate", str(path)]) == 2
+    out, err = capsys.readouterr()
+    assert err.startswith(f"error: {path}: emitters[0].path: resolves outside") and len(err.splitlines()) == 1
+
+
+# --- found by the fuzz (tests/test_scene_fuzz.py) -------------------------------------------
+
+
+@pytest.mark.parametrize("changes, key, fragments", [
+    ({"domain.wall_friction": 10**400}, "domain.wall_friction", ["must be finite", "32-bit", "got: 1000"]),
+    ({"domain.min": [10**400, 0, 0]}, "domain.min", ["must be finite", "got: [1000"]),
+    ({"scene.gravity": [0, 0, -1e300]}, "scene.gravity", ["must be finite", "3.4e+38", "-1e+300"]),
+    ({"emitters[0].velocity": [3.5e38, 0, 0]}, "emitters[0].velocity", ["must be finite", "3.5e+38"]),
+    ({"colliders[0].radius": 1e39}, "colliders[0].radius", ["must be finite", "1e+39"]),
+    ({"domain.min": [-2e9, 0, 0]}, "domain.min", ["out of range", "[-1e+09, 1e+09] m", "[-2e+09, 0, 0]"]),
+    ({"domain.max": [1e-3, 1e-3, 1e-3], "domain.resolution": 16, "emitters[0]": {
+        "material": "water", "shape": "sphere", "center": [5e-4] * 3, "radius": 1e-4}, "colliders": []},
+     "domain.resolution", ["cell size of 6.25e-05 m", "[0.0001, 1e+06] m", "at resolution 16"]),
+    ({"domain.max": [1e-300] * 3, "emitters[0].min": [0, 0, 0], "emitters[0].max": [1e-301] * 3,
+      "colliders": []}, "domain.max", ["cell size of", "[0.0001, 1e+06] m"]),
+    ({"colliders[0]": {"shape": "box", "min": [0, 0, 0], "max": [1e10] * 3, "scale": [1e30] * 3}}, "colliders[0]",
+     ["world-space bounds overflow", "32-bit", "1e+40"]),
+    ({"colliders[0].keyframes[1].scale": [3e38] * 3}, "colliders[0]", ["overflow", "at keyframe 5"]),
+])
+def test_numbers_beyond_the_solvers_floats(tmp_path, changes, key, fragments):
+    assert_error(scene_with(tmp_path, changes), key, *fragments)
+
+
+def test_a_cell_size_at_the_limits_loads(tmp_path):
+    for hi, resolution in ((1.6e-3, 16), (1.6e7, 16)):
+        s = load_scene(scene_with(tmp_path, {"domain.max": [hi] * 3, "domain.resolution": resolution,
+                                             "colliders": [], "emitters[0].min": [0, 0, 0],
+                                             "emitters[0].max": [hi / 2] * 3}))
+        assert s.domain.dx == pytest.approx(hi / resolution)
+
+
+def test_a_direction_may_be_any_finite_number(tmp_path):
+    (vortex,) = load_scene(scene_with(tmp_path, {"forces": [{"kind": "vortex", "axis": [1.7e308] * 3}]})).forces
+    assert vortex.axis == pytest.approx((3**-0.5,) * 3)
+
+
+@pytest.mark.parametrize("name, text, fragment", [
+    ("nan.obj", CUBE_OBJ.replace("v 0.5 0.5 0.5", "v nan 0.5 0.5"), "finite"),
+    ("badindex.obj", CUBE_OBJ + "f 1 2 99\n", "vert"),
+])
+def test_a_mesh_with_bad_vertices(tmp_path, name, text, fragment):
+    (tmp_path / name).write_text(text)
+    assert_error(scene_with(tmp_path, _mesh_emitter(name)), "emitters[0].path", "cannot load mesh", fragment)
+
+
+def test_unusable_paths(tmp_path):
+    (tmp_path / "loop.obj").symlink_to(tmp_path / "loop.obj")
+    assert_error(scene_with(tmp_path, _mesh_emitter("loop.obj")), "emitters[0].path", "cannot resolve the path")
+    assert_error(scene_with(tmp_path, _mesh_emitter("a\x00b.obj")), "emitters[0].path", "cannot resolve",
+                 '"a\\u0000b.obj"')
+    assert_error(scene_with(tmp_path, _mesh_emitter("x" * 5000 + ".obj")), "emitters[0].path",
+                 "cannot read the mesh file")
+
+
+@pytest.mark.parametrize("raw, fragments", [
+    (b'[scene]\nname = "a"\nfps = \xff\n', ["not UTF-8", "0xff", "line 3, column 7"]),
+    (b"x = " + b"[" * 5000, ["nested too deeply", "line 1"]),
+    (b"[scene]\nframes = 1" + b"0" * 5000, ["invalid value", "line 2, column 10", "4300 digits"]),
+    (b"[scene]\nframes = [1,", ["Invalid value", "end of the document, line 2"]),
+])
+def test_syntax_errors_give_the_line(tmp_path, raw, fragments):
+    path = tmp_path / "scene.toml"
+    path.write_bytes(raw)
+    assert_error(path, "(syntax)", *fragments)
+
+
+def test_unprintable_keys_are_escaped(tmp_path):
+    path = write(tmp_path, '"a\\u2028b" = 1\n')
+    assert_error(path, '"a\\u2028b"', "unknown top-level table", 'got: "a\\u2028b"')
+    path = scene_with(tmp_path, {"materials.water.\x85": 1})
+    assert_error(path, 'materials.water."\\u0085"', "unknown key")
 
 
 def test_rotation_is_blender_xyz_order(tmp_path):
