@@ -161,6 +161,20 @@ class CacheWriter:
         if rel not in self.files:
             self.files.append(rel)
 
+    def discard_uncommitted(self) -> str:
+        """After a failed write: a cache without a single committed frame is no cache, so the
+        files this bake wrote go (nothing lists them); else the committed frames stay.
+        Return what is kept, for the message."""
+        if self.committed is not None:
+            return f"frames up to {self.committed} are kept"
+        for rel in self.files:
+            (self.out / rel).unlink(missing_ok=True)
+        for folder in sorted({(self.out / rel).parent for rel in self.files}, reverse=True):
+            if folder != self.out and folder.is_dir() and not any(folder.iterdir()):
+                folder.rmdir()
+        self.files.clear()
+        return "nothing was kept"
+
     def write_frame(self, frame: int, arrays: dict, cloud, liquid, stats_row: dict, checkpoint: bytes,
                     started: float) -> None:
         """``cloud``: the dust cloud (its density and velocity grids are written) or None;
@@ -275,7 +289,10 @@ def _bake_frames(scene: Scene, out: Path, first: int, last: int, arch_name: str,
     try:
         sim = Simulation(scene, frame_start=first)
     except ImportError as exc:  # e.g. no OpenVDB bindings for a mesh shape
-        raise BakeError(str(exc).splitlines()[0]) from None
+        raise BakeError(_first_line(exc)) from None
+    except Exception as exc:  # a solver bug must still be one line, with nothing written
+        raise BakeError(f"internal error setting up the simulation: {type(exc).__name__}: {_first_line(exc)} "
+                        "(please report this)", EXIT_FAILED) from None
     writer = CacheWriter(out, scene, first, last, arch_name)
     manifest = read_manifest(out) if resume else None
     if manifest is not None and manifest["last_frame"] is not None:
@@ -340,6 +357,10 @@ def _write(writer: CacheWriter, sim, frame_stats, started: float) -> None:
             liquid = frame_mesh(arrays, sim.scene, sim.state.grid.solid_phi.to_numpy(), sim.scene.surface)
             row["surface_seconds"] = round(time.perf_counter() - meshing, 4)
         writer.write_frame(sim.frame, arrays, sim.cloud, liquid, row, sim.checkpoint_bytes(raw), started)
-    except (OSError, ValueError) as exc:  # ValueError: a writer refused non-finite data
-        raise BakeError(f"cannot write frame {sim.frame} to {writer.out}: {getattr(exc, 'strerror', None) or exc} "
-                        f"(frames up to {writer.committed} are kept)", EXIT_FAILED) from None
+    except Exception as exc:  # OSError: the disk; ValueError: a writer refused non-finite data; else a bug
+        reason = getattr(exc, "strerror", None) or _first_line(exc)
+        if not isinstance(exc, OSError | ValueError):
+            reason = f"internal error: {type(exc).__name__}: {reason} (please report this)"
+        kept = writer.discard_uncommitted()
+        raise BakeError(f"cannot write frame {sim.frame} to {writer.out}: {reason} ({kept})",
+                        EXIT_FAILED) from None

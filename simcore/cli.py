@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import re
 import sys
+import warnings
 from contextlib import nullcontext
 from pathlib import Path
 
@@ -253,8 +254,10 @@ def main(argv: list[str] | None = None) -> int:
 
         scene = load_scene(args.scene, allow_outside_paths=args.allow_outside_paths)
         try:
-            return bake(scene, args.out, frames=frames, arch=args.arch, resume=args.resume,
-                        progress=args.progress, surface=not args.no_surface)
+            with warnings.catch_warnings():  # numpy's overflow warnings: the blow-up guard reports instead
+                warnings.simplefilter("ignore", RuntimeWarning)
+                return bake(scene, args.out, frames=frames, arch=args.arch, resume=args.resume,
+                            progress=args.progress, surface=not args.no_surface)
         except BakeError as exc:
             _error(str(exc), args.progress)
             return exc.exit_code

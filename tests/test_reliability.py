@@ -207,6 +207,22 @@ def test_a_full_disk_stops_with_one_line_and_a_valid_cache(tmp_path, monkeypatch
     assert verify_cache(out).ok
 
 
+def test_a_full_disk_in_the_first_frame_leaves_no_cache(tmp_path, monkeypatch):
+    """Without a single committed frame there is no cache: the files the bake wrote go."""
+    from simcore.bake import BakeError
+    from simcore.bake import bake as bake_in_process
+    from simcore.scene import load_scene
+
+    scene_path = write_scene(tmp_path)
+    out = tmp_path / "cache"
+    _fail_the_nth_file_sync(monkeypatch, 3)  # frame 1's stats, after its particles and liquid mesh
+    with pytest.raises(BakeError) as failure:
+        bake_in_process(load_scene(scene_path), out, arch="cpu", progress="none")
+    assert str(failure.value).endswith("cannot write frame 1 to " + str(out) +
+                                       ": No space left on device (nothing was kept)")
+    assert [p for p in out.rglob("*")] == []
+
+
 def test_a_real_full_disk(tmp_path):
     """The same on a real 1.5 MiB tmpfs (in a user and mount namespace; skipped where the
     machine allows neither): the bake fills it and stops in one line; the cache verifies."""
