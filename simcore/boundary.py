@@ -198,7 +198,9 @@ class ColliderSet:
     def __init__(self, colliders, grid: MacGrid, wall_friction: float):
         self.grid = grid
         self.wall_friction = float(wall_friction)
-        self.geometry = [ColliderGeometry(c, grid.dx) for c in colliders]
+        origin = np.asarray(grid.origin.to_numpy(), float)
+        domain = (origin, origin + np.asarray(grid.shape) * grid.dx)  # a mesh's SDF covers only this
+        self.geometry = [ColliderGeometry(c, grid.dx, domain) for c in colliders]
         self.device = [DeviceShape(g.shape, g.level_set) for g in self.geometry]
         self.rasterized = False
         self._motion = (0.0, 0.0, 0.0)

@@ -51,7 +51,7 @@ class EmitterSource:
         self.level_set = None
         if emitter.shape.kind == "mesh":
             scale = max(abs(s) for t in transforms for s in t.scale)
-            self.level_set = mesh_level_set(emitter.shape, dx / scale / 2)
+            self.level_set = mesh_level_set(emitter.shape, dx / scale / 2, role="emitter")
         self.device = DeviceShape(emitter.shape, self.level_set)
         bounds = [world_bounds(emitter.shape, t.matrix(), self.level_set) for t in transforms]
         lo, hi = np.min([b[0] for b in bounds], axis=0), np.max([b[1] for b in bounds], axis=0)
