@@ -33,6 +33,7 @@ from .io.manifest import (
     write_stats,
     written_layers,
 )
+from .io.meshfile import MeshFileError
 from .io.ply import write_particles
 from .io.vdb import write_dust
 from .meshing import frame_mesh
@@ -288,7 +289,7 @@ def _bake_frames(scene: Scene, out: Path, first: int, last: int, arch_name: str,
     remove_stale_temporaries(out / "checkpoint", names=("state.npz.",), recursive=False)
     try:
         sim = Simulation(scene, frame_start=first)
-    except ImportError as exc:  # e.g. no OpenVDB bindings for a mesh shape
+    except (ImportError, MeshFileError) as exc:  # no OpenVDB bindings; a mesh's level set too big
         raise BakeError(_first_line(exc)) from None
     except Exception as exc:  # a solver bug must still be one line, with nothing written
         raise BakeError(f"internal error setting up the simulation: {type(exc).__name__}: {_first_line(exc)} "

@@ -32,7 +32,7 @@ from typing import Any
 
 import numpy as np
 
-from simcore.io.meshfile import MeshFileError, load_triangle_mesh
+from simcore.io.meshfile import MeshFileError, read_triangle_mesh, require_closed
 from simcore.presets import PRESETS
 
 Vec3 = tuple[float, float, float]
@@ -514,7 +514,7 @@ def _read_material(name: str, t: _Table) -> Material:
 
 def _read_emitter(t: _Table, info: SceneInfo, domain: Domain, materials: dict[str, Material]) -> Emitter:
     shape, mesh_points = _read_shape(t, extra_keys=("material", "velocity", "start_frame", "end_frame",
-                                                    "moisture", "keyframes"))
+                                                    "moisture", "keyframes"), closed=True)
     material = t.string("material")
     if material not in materials:
         raise t.error("material", "undefined material", ", ".join(map(_show, materials)), _show(material))
@@ -538,7 +538,7 @@ def _read_emitter(t: _Table, info: SceneInfo, domain: Domain, materials: dict[st
 
 
 def _read_collider(t: _Table) -> Collider:
-    shape, mesh_points = _read_shape(t, extra_keys=("friction", "keyframes"))
+    shape, mesh_points = _read_shape(t, extra_keys=("friction", "keyframes"), closed=False)
     friction = t.number("friction", 0.3, _Range(0, 10))
     keyframes = _read_keyframes(t, shape)
     for key in keyframes or (Keyframe(1, shape.transform),):
@@ -732,8 +732,10 @@ def _read_transform(t: _Table, default: Transform = Transform()) -> Transform:
     )
 
 
-def _read_shape(t: _Table, extra_keys: Sequence[str]) -> tuple[Shape, np.ndarray | None]:
-    """The shape keys of an emitter or collider table, and a mesh's local points (else None)."""
+def _read_shape(t: _Table, extra_keys: Sequence[str], closed: bool) -> tuple[Shape, np.ndarray | None]:
+    """The shape keys of an emitter or collider table, and a mesh's local points (else None).
+    ``closed``: a mesh must be closed (an emitter fills its inside; a collider may be open,
+    docs/meshes.md)."""
     kind = t.choice("shape", SHAPE_KINDS)
     foreign = {key: f"not a key of a {kind} shape" for keys in _SHAPE_KEYS.values() for key in keys}
     t.check_keys(("shape", *_SHAPE_KEYS[kind], *_TRANSFORM_KEYS, *extra_keys), hints=foreign)
@@ -747,11 +749,11 @@ def _read_shape(t: _Table, extra_keys: Sequence[str]) -> tuple[Shape, np.ndarray
         center = t.vec3("center")
         radius = t.number("radius", within=_Range(0, None, lo_open=True))
         return Shape(kind, center=center, radius=radius, transform=transform), None
-    path, points = _read_mesh(t)
+    path, points = _read_mesh(t, closed)
     return Shape(kind, path=path, transform=transform), points
 
 
-def _read_mesh(t: _Table) -> tuple[Path, np.ndarray]:
+def _read_mesh(t: _Table, closed: bool) -> tuple[Path, np.ndarray]:
     """Resolve, check and load the ``path`` of a mesh shape: (absolute path, local points)."""
     given = t.string("path")
     path = _scene_path(t, "path", given)
@@ -766,28 +768,17 @@ def _read_mesh(t: _Table) -> tuple[Path, np.ndarray]:
     if not found:
         raise t.error("path", "mesh file not found", allowed, _show(str(path)))
     try:
-        points, triangles = load_triangle_mesh(path)
-        problem = _mesh_problem(points, triangles)
+        mesh = read_triangle_mesh(path)  # checked (finite, valid faces) and repaired
+        if closed:
+            require_closed(mesh, path)
     except MeshFileError as exc:
         problem = str(exc)
     except Exception as exc:  # the mesh readers raise many types; any of them is a bad mesh file
         problem = f"cannot read mesh {path}: {type(exc).__name__}: {exc}"
-    if problem:
-        raise t.error("path", f"cannot load mesh ({_one_line(problem)})", allowed + " with faces",
-                      _show(str(path)))
-    return path, points
-
-
-def _mesh_problem(points: np.ndarray, triangles: np.ndarray) -> str | None:
-    """What is wrong with a loaded mesh's arrays (None: nothing)."""
-    if points.ndim != 2 or points.shape[1] != 3:
-        return f"its vertices are not 3D points (shape {points.shape})"
-    if not np.all(np.isfinite(points)):
-        return "a vertex coordinate is not finite (nan or inf)"
-    if triangles.size and (triangles.min() < 0 or triangles.max() >= len(points)):
-        bad = int(triangles.min()) if triangles.min() < 0 else int(triangles.max())
-        return f"a face refers to vertex index {bad}, the mesh has {len(points)} vertices"
-    return None
+    else:
+        return path, mesh.points
+    raise t.error("path", f"cannot load mesh ({_one_line(problem)})", allowed + (" closed" if closed else "")
+                  + " with faces", _show(str(path)))
 
 
 def _scene_path(t: _Table, name: str, given: str) -> Path:

@@ -193,12 +193,9 @@ def test_cli_validate_and_bake_refuse_in_one_line(tmp_path, capsys, role, name):
     assert sorted(p.name for p in tmp_path.iterdir()) == sorted({"hostile.toml", name} - {"missing.obj"})
 
 
-@pytest.mark.xfail(strict=True, reason="bake.py reports a MeshFileError from Simulation() as an internal error "
-                   "(exit 3, 'please report this'); it is bad input (exit 2, like ImportError there), or scene.py "
-                   "could refuse open emitters at load time (meshfile.require_closed)")
 def test_cli_bake_refuses_an_open_emitter_in_one_line(tmp_path, capsys):
-    """An open emitter is refused when its level set is built, at the bake's start: it is
-    bad input, so exit 2 and one line, like the scene's own errors."""
+    """An open emitter is bad input: refused when the scene is read, exit 2 and one line
+    naming the key, nothing written."""
     points, triangles = box((0.3, 0.3, 0.3), (0.6, 0.6, 0.6))
     write_obj(tmp_path / "cup.obj", points, triangles[:-2])
     scene = scene_with_mesh(tmp_path, "emitters", "cup.obj")
@@ -206,6 +203,7 @@ def test_cli_bake_refuses_an_open_emitter_in_one_line(tmp_path, capsys):
     assert main(["bake", str(scene), "--out", str(out), "--progress", "none", "--arch", "cpu"]) == 2
     lines = capsys.readouterr().err.strip().splitlines()
     assert len(lines) == 1 and "cup.obj is not closed (4 open edges" in lines[0], lines
+    assert "emitters[0].path" in lines[0]
     assert not out.exists()
 
 
