@@ -158,6 +158,9 @@ class DustCloud:
         self._transport(grid, dt, box)
         if s.diffusion > 0.0:
             pressure.diffuse(self.rho, self.open_cells, self.dx**2 / (s.diffusion * dt), box)
+            # Backward Euler keeps rho >= 0 exactly, an iterative solve only to its tolerance:
+            # clamp its round-off (about 1e-19 kg/m^3) and book it, so the total stays exact.
+            self.discarded -= float(_clamp_negative(self.rho, self.acc, box)) * self.dx**3
         if s.dissipation > 0.0:
             lost = _dissipate(self.rho, math.exp(-s.dissipation * dt), self.acc, box)
             self.discarded += float(lost) * self.dx**3
@@ -414,6 +417,17 @@ def _apply_flux(cloud: ti.template(), box: Box):
             e = ti.Vector.unit(3, a, ti.i32)
             change += limited_flux(cloud, a, I) - limited_flux(cloud, a, I + e)
         cloud.rho[I] = ti.max(cloud.rho[I] + change, 0.0)
+
+
+@ti.kernel
+def _clamp_negative(rho: ti.template(), acc: ti.template(), box: Box) -> ti.f64:
+    """rho = max(rho, 0); returns the density added (summed over cells, >= 0)."""
+    acc[1] = 0.0
+    for I in ti.grouped(ti.ndrange((box[0], box[3]), (box[1], box[4]), (box[2], box[5]))):
+        if rho[I] < 0.0:
+            acc[1] += ti.cast(-rho[I], ti.f64)
+            rho[I] = 0.0
+    return acc[1]
 
 
 @ti.kernel
