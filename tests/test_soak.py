@@ -1,7 +1,7 @@
 """The soak test (slow; left out of the default run): a scene with every phase baked for
 many frames through stops, kills and resumes, then checked for mass, counts and files.
 
-Run it with ``python -m pytest -m slow tests/test_soak.py`` (about 10 minutes on 2 cores;
+Run it with ``python -m pytest -m slow tests/test_soak.py`` (about 3 minutes on 2 cores;
 docs/reliability.md). SIMCORE_SOAK_FRAMES sets the length (default 120 frames).
 """
 
