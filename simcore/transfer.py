@@ -53,14 +53,11 @@ class Transfer:
         particle in cell c touches faces within one cell of c only, so 2x2x2 blocks of cells
         two blocks apart never share a face: each of the 8 classes of blocks ``B % 2``
         scatters in parallel without atomics."""
-        for a in range(3):
-            grid.u[a].fill(0.0)
-            grid.m[a].fill(0.0)
+        _clear(grid)
         bin_particles(particles, grid)
         for color in np.ndindex(2, 2, 2):
             _p2g_cells(particles, grid, self.mode, ti.Vector(color))
-        for a in range(3):
-            _normalise(grid.u[a], grid.m[a], grid.u_p2g[a])
+        _normalise(grid, self.mode)
 
     def g2p(self, particles: Particles, grid: MacGrid) -> None:
         """Eq. 5-6 (APIC), or the PIC / FLIP update."""
@@ -70,22 +67,42 @@ class Transfer:
 @ti.func
 def scatter_particle(particles: ti.template(), grid: ti.template(), mode: ti.template(), p):
     """Add particle p's mass and (affine, Eq. 4) momentum to its 8 faces of each axis.
-    Plain read-modify-write: the caller guarantees no other thread touches these faces."""
+    Plain read-modify-write: the caller guarantees no other thread touches these faces.
+
+    The particle is read once. Eq. 4's ``u_a + c_a . (x_a - x_p)`` is linear in the node
+    offset d (x_a - x_p = (d - f) dx), so it is ``u0 + c_a . d dx`` with ``u0`` the value at
+    the base node. A node past the grid (a tangential axis within dx/2 of a wall) gets zero
+    weight and the index of its in-grid neighbour, a face of the same stencil: adding zero
+    there changes nothing, and the 8 updates need no bounds tests."""
     inv_dx = 1.0 / grid.dx
     xp = particles.x[p]
     mp = particles.mass[p]
+    vp = particles.v[p]
+    cp = particles.c[p]
     for a in ti.static(range(3)):
         base, f, w = trilinear_stencil(xp, grid.origin, inv_dx, a)
+        last = ti.Vector(grid.u[a].shape) - 1
+        for b in ti.static(range(3)):
+            if base[b] < 0:
+                w[0][b] = 0.0
+            if base[b] + 1 > last[b]:
+                w[1][b] = 0.0
+        lo = ti.max(base, 0)
+        hi = ti.min(base + 1, last)
+        u0 = vp[a]
+        du = ti.math.vec3(0.0)
+        if ti.static(mode == APIC):
+            ca = ti.math.vec3(cp[a, 0], cp[a, 1], cp[a, 2])
+            u0 -= ca.dot(f) * grid.dx
+            du = ca * grid.dx
         for di, dj, dk in ti.static(ti.ndrange(2, 2, 2)):
-            I = base + ti.Vector([di, dj, dk])
-            if in_bounds(I, grid.u[a].shape):
-                weight = w[di][0] * w[dj][1] * w[dk][2]
-                ua = particles.v[p][a]
-                if ti.static(mode == APIC):
-                    dpos = (ti.Vector([di, dj, dk]) - f) * grid.dx  # x_a - x_p
-                    ua += particles.c[p][a, :].dot(dpos)
-                grid.m[a][I] = grid.m[a][I] + weight * mp
-                grid.u[a][I] = grid.u[a][I] + weight * mp * ua
+            I = ti.Vector([hi[0] if di else lo[0], hi[1] if dj else lo[1], hi[2] if dk else lo[2]])
+            weight = w[di][0] * w[dj][1] * w[dk][2] * mp
+            ua = u0
+            if ti.static(mode == APIC):
+                ua += di * du[0] + dj * du[1] + dk * du[2]
+            grid.m[a][I] = grid.m[a][I] + weight
+            grid.u[a][I] = grid.u[a][I] + weight * ua
 
 
 @ti.kernel
@@ -104,15 +121,30 @@ def _p2g_cells(particles: ti.template(), grid: ti.template(), mode: ti.template(
 
 
 @ti.kernel
-def _normalise(u: ti.template(), m: ti.template(), u_p2g: ti.template()):
-    for I in ti.grouped(u):
-        if m[I] > 0:
-            u[I] /= m[I]
-        u_p2g[I] = u[I]
+def _clear(grid: ti.template()):
+    """u_a = m_a = 0 on every face of the three axes (one launch)."""
+    for a in ti.static(range(3)):
+        for I in ti.grouped(grid.u[a]):
+            grid.u[a][I] = 0.0
+            grid.m[a][I] = 0.0
+
+
+@ti.kernel
+def _normalise(grid: ti.template(), mode: ti.template()):
+    """Eq. 4's division: u_a = sum(w m_p u) / sum(w m_p) where particles reached the face
+    (m_a > 0). FLIP keeps the result as u_p2g for its grid delta; APIC and PIC never read it."""
+    for a in ti.static(range(3)):
+        for I in ti.grouped(grid.u[a]):
+            if grid.m[a][I] > 0:
+                grid.u[a][I] /= grid.m[a][I]
+            if ti.static(mode == FLIP):
+                grid.u_p2g[a][I] = grid.u[a][I]
 
 
 @ti.kernel
 def _g2p(particles: ti.template(), grid: ti.template(), mode: ti.template(), blend: ti.f32):
+    """u_p = sum_a w_a u_a (Eq. 5); APIC's c_a = sum_a grad w_a u_a (Eq. 6), the gradient of
+    the trilinear interpolant at x_p; FLIP adds the interpolated grid change instead."""
     inv_dx = 1.0 / grid.dx
     for p in range(particles.count[None]):
         xp = particles.x[p]
@@ -121,26 +153,28 @@ def _g2p(particles: ti.template(), grid: ti.template(), mode: ti.template(), ble
         c = ti.math.mat3(0.0)
         for a in ti.static(range(3)):
             base, f, w = trilinear_stencil(xp, grid.origin, inv_dx, a)
+            # A node past a wall (tangential axes, within dx/2 of it) takes the value of the
+            # face inside: a free-slip ghost, so walls are only as sticky as Eq. 22 says.
+            last = ti.Vector(grid.u[a].shape) - 1
+            lo = ti.min(ti.max(base, 0), last)
+            hi = ti.min(ti.max(base + 1, 0), last)
             for di, dj, dk in ti.static(ti.ndrange(2, 2, 2)):
-                # A node past a wall (tangential axes, within dx/2 of it) takes the value of
-                # the face inside: a free-slip ghost, so walls are only as sticky as Eq. 22 says.
-                I = ti.min(ti.max(base + ti.Vector([di, dj, dk]), 0), ti.Vector(grid.u[a].shape) - 1)
+                I = ti.Vector([hi[0] if di else lo[0], hi[1] if dj else lo[1], hi[2] if dk else lo[2]])
                 wx, wy, wz = w[di][0], w[dj][1], w[dk][2]
                 ua = grid.u[a][I]
                 v_pic[a] += wx * wy * wz * ua
                 if ti.static(mode == FLIP):
                     dv[a] += wx * wy * wz * (ua - grid.u_p2g[a][I])
                 if ti.static(mode == APIC):
-                    # Eq. 6: gradient of the trilinear interpolant with respect to x_p.
+                    # Eq. 6: d w / d x_p, with d w_x / d x = +-1/dx for the node above / below.
                     sx = 1.0 if di == 1 else -1.0
                     sy = 1.0 if dj == 1 else -1.0
                     sz = 1.0 if dk == 1 else -1.0
-                    grad = ti.math.vec3(sx * wy * wz, wx * sy * wz, wx * wy * sz) * inv_dx
-                    c[a, 0] += grad[0] * ua
-                    c[a, 1] += grad[1] * ua
-                    c[a, 2] += grad[2] * ua
+                    c[a, 0] += sx * wy * wz * ua
+                    c[a, 1] += wx * sy * wz * ua
+                    c[a, 2] += wx * wy * sz * ua
         if ti.static(mode == FLIP):
             particles.v[p] = blend * (particles.v[p] + dv) + (1.0 - blend) * v_pic
         else:
             particles.v[p] = v_pic
-        particles.c[p] = c
+        particles.c[p] = c * inv_dx
