@@ -7,6 +7,7 @@ kept, the wet mud turns liquid, moisture stays in [0, 1] and the mud moves down 
 """
 
 import re
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -46,9 +47,8 @@ def small_mudslide(tmp_path) -> Path:
     for key, value in (("resolution", RESOLUTION), ("frames", FRAMES)):
         text, n = re.subn(rf"^{key} = \d+", f"{key} = {value}", text, count=1, flags=re.M)
         assert n == 1, key
-    mesh = (SCENES / "assets" / "mountain.obj").as_posix()
-    text, n = re.subn(r'^path = "assets/mountain\.obj"', f'path = "{mesh}"', text, flags=re.M)
-    assert n == 1
+    (tmp_path / "assets").mkdir(exist_ok=True)  # mesh paths stay inside the scene's folder
+    shutil.copy(SCENES / "assets" / "mountain.obj", tmp_path / "assets" / "mountain.obj")
     path = tmp_path / "mudslide_small.toml"
     path.write_text(text)
     return path
