@@ -3,9 +3,15 @@
 After ``bin_particles``: ``grid.particle_count[c]`` particles lie in cell ``c``; their indices
 are ``particles.sorted[grid.cell_start[c] : grid.cell_start[c] + particle_count[c]]``
 (``c`` flattened in C order). P2G uses this to scatter without atomics (transfer.py).
+
+``sort_particles`` goes one step further when the particles have drifted out of that order:
+it moves the particles themselves into it (``sorted`` becomes the identity), so that P2G
+reads particle memory in runs rather than scattered.
 """
 
 import taichi as ti
+
+from .state import Particles
 
 
 @ti.func
@@ -60,3 +66,101 @@ def bin_particles(particles, grid) -> None:
     count_particles(particles, grid)
     _prefix_sum(grid)
     _scatter(particles, grid)
+
+
+# -- physical sort ----------------------------------------------------------------------------
+# Every 32-bit channel of a particle (each entry of Particles.LAYOUT, component by component):
+# (field name, component index; () for a scalar field).
+CHANNELS = tuple((name, index) for name, (shape, _) in Particles.LAYOUT.items()
+                 for index in ([()] if shape == () else
+                               [(i,) for i in range(shape[0])] if len(shape) == 1 else
+                               [(i, j) for i in range(shape[0]) for j in range(shape[1])]))
+# The scratch the permutation goes through, three channels at a time: per-particle i32 arrays
+# that hold nothing between the phases that use them (``slot`` only serves the binning above,
+# ``hole`` and ``mover`` only Particles.remove_flagged), so the sort costs no memory.
+SCRATCH = ("slot", "hole", "mover")
+# Sort when more than this fraction of the runs of ``sorted`` break (sorted[k + 1] is not
+# sorted[k] + 1): a few substeps of motion after the last sort.
+SORT_WHEN_BROKEN = 0.25
+
+
+@ti.func
+def channel_bits(field: ti.template(), index: ti.template(), p) -> ti.i32:
+    """Channel ``index`` of ``field[p]`` as 32 raw bits (a float's bits, an integer widened)."""
+    value = ti.cast(0, field.dtype)
+    if ti.static(len(index) == 0):
+        value = field[p]
+    elif ti.static(len(index) == 1):
+        value = field[p][index[0]]
+    else:
+        value = field[p][index[0], index[1]]
+    bits = 0
+    if ti.static(field.dtype == ti.f32):
+        bits = ti.bit_cast(value, ti.i32)
+    else:
+        bits = ti.cast(value, ti.i32)
+    return bits
+
+
+@ti.func
+def set_channel_bits(field: ti.template(), index: ti.template(), p, bits: ti.i32):
+    """The inverse of ``channel_bits``: ``field[p]``'s channel ``index`` = ``bits``."""
+    value = ti.bit_cast(bits, ti.f32) if ti.static(field.dtype == ti.f32) else ti.cast(bits, field.dtype)
+    if ti.static(len(index) == 0):
+        field[p] = value
+    elif ti.static(len(index) == 1):
+        field[p][index[0]] = value
+    else:
+        field[p][index[0], index[1]] = value
+
+
+@ti.kernel
+def _broken_runs(particles: ti.template()) -> ti.i32:
+    """How many k have sorted[k + 1] != sorted[k] + 1."""
+    breaks = 0
+    for k in range(particles.count[None] - 1):
+        if particles.sorted[k + 1] != particles.sorted[k] + 1:
+            breaks += 1
+    return breaks
+
+
+@ti.kernel
+def _permute_channels(particles: ti.template(), first: ti.template()):
+    """Channels ``first .. first + 2`` of CHANNELS: particle k takes the values of particle
+    ``sorted[k]``, gathered into the scratch arrays and then copied back."""
+    for k in range(particles.count[None]):
+        p = particles.sorted[k]
+        for s in ti.static(range(len(SCRATCH))):
+            if ti.static(first + s < len(CHANNELS)):
+                name, index = ti.static(CHANNELS[first + s])
+                scratch = ti.static(getattr(particles, SCRATCH[s]))
+                scratch[k] = channel_bits(ti.static(getattr(particles, name)), index, p)
+    for k in range(particles.count[None]):
+        for s in ti.static(range(len(SCRATCH))):
+            if ti.static(first + s < len(CHANNELS)):
+                name, index = ti.static(CHANNELS[first + s])
+                scratch = ti.static(getattr(particles, SCRATCH[s]))
+                set_channel_bits(ti.static(getattr(particles, name)), index, k, scratch[k])
+
+
+@ti.kernel
+def _identity(particles: ti.template()):
+    for k in range(particles.count[None]):
+        particles.sorted[k] = k
+
+
+def sort_particles(particles, grid, when_broken: float = SORT_WHEN_BROKEN) -> bool:
+    """Bin the particles (``bin_particles``) and, when more than ``when_broken`` of the runs
+    of ``sorted`` are broken, move them into the binned order: particle ``k`` becomes the old
+    ``sorted[k]``, every field of Particles.LAYOUT with it; the particles of cell c are then
+    ``cell_start[c] .. cell_start[c] + particle_count[c] - 1`` and ``sorted`` is the identity.
+    Moving overwrites ``slot``, ``hole`` and ``mover``; ``flag`` is left as it is (it only
+    carries a fate within one call of the transitions). Returns whether the particles moved."""
+    bin_particles(particles, grid)
+    n = particles.n
+    if n < 2 or _broken_runs(particles) <= when_broken * n:
+        return False
+    for first in range(0, len(CHANNELS), len(SCRATCH)):
+        _permute_channels(particles, first)
+    _identity(particles)
+    return True

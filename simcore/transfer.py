@@ -14,11 +14,14 @@ Weights are trilinear, ``w = N(x_a - x_p)`` (Eq. 3); each axis ``a`` uses its ow
 import numpy as np
 import taichi as ti
 
-from .binning import bin_particles, flat
+from .binning import flat, sort_particles
 from .state import MacGrid, Particles, face_offset
 
 SCHEMES = {"apic": 0, "pic": 1, "flip": 2}
 APIC, PIC, FLIP = 0, 1, 2
+# Cells along k of one P2G block: on the CPU a block's column is a long run of memory for the
+# faces and (sorted) for its particles; a GPU wants many small blocks, for parallelism.
+CPU_BLOCK_DEPTH, GPU_BLOCK_DEPTH = 16, 2
 
 
 @ti.func
@@ -45,18 +48,21 @@ class Transfer:
         self.scheme = scheme
         self.mode = SCHEMES[scheme]
         self.flip_blend = float(flip_blend)
+        cpu = ti.lang.impl.current_cfg().arch in (ti.x64, ti.arm64)
+        self.depth = CPU_BLOCK_DEPTH if cpu else GPU_BLOCK_DEPTH
 
     def p2g(self, particles: Particles, grid: MacGrid) -> None:
         """Eq. 3-4: face masses and momenta, normalised to velocities.
 
-        Particles are binned by cell first (which also sets ``grid.particle_count``). A
-        particle in cell c touches faces within one cell of c only, so 2x2x2 blocks of cells
-        two blocks apart never share a face: each of the 8 classes of blocks ``B % 2``
+        Particles are binned by cell first (which also sets ``grid.particle_count``), and
+        moved into that order when they have drifted from it (binning.sort_particles). A
+        particle in cell c touches faces within one cell of c only, so blocks of 2 x 2 x depth
+        cells two blocks apart never share a face: each of the 8 classes of blocks ``B % 2``
         scatters in parallel without atomics."""
         _clear(grid)
-        bin_particles(particles, grid)
+        sort_particles(particles, grid)
         for color in np.ndindex(2, 2, 2):
-            _p2g_cells(particles, grid, self.mode, ti.Vector(color))
+            _p2g_cells(particles, grid, self.mode, ti.Vector(color), self.depth)
         _normalise(grid, self.mode)
 
     def g2p(self, particles: Particles, grid: MacGrid) -> None:
@@ -107,16 +113,20 @@ def scatter_particle(particles: ti.template(), grid: ti.template(), mode: ti.tem
 
 @ti.kernel
 def _p2g_cells(particles: ti.template(), grid: ti.template(), mode: ti.template(),
-               color: ti.types.vector(3, ti.i32)):
-    """Scatter the particles of every 2x2x2 block of cells B with B % 2 == color."""
+               color: ti.types.vector(3, ti.i32), depth: ti.template()):
+    """Scatter the particles of every block of 2 x 2 x ``depth`` cells B with B % 2 == color.
+    A block's column (i, j) is a run of consecutive cells (k fastest), whose particles are one
+    run of ``sorted``."""
     n = grid.label.shape
-    for I in ti.grouped(ti.ndrange((n[0] + 3) // 4, (n[1] + 3) // 4, (n[2] + 3) // 4)):
-        block = 2 * (2 * I + color)
-        for c in range(8):  # a dynamic loop: unrolling it would octuple the kernel's code
-            cell = block + ti.Vector([c // 4, (c // 2) % 2, c % 2])
-            if cell[0] < n[0] and cell[1] < n[1] and cell[2] < n[2]:
-                start = grid.cell_start[flat(grid, cell)]
-                for k in range(start, start + grid.particle_count[cell]):
+    for I in ti.grouped(ti.ndrange((n[0] + 3) // 4, (n[1] + 3) // 4, (n[2] + 2 * depth - 1) // (2 * depth))):
+        B = 2 * I + color  # the block; its cells start at B * (2, 2, depth)
+        k0 = B[2] * depth
+        for c in range(4):
+            i, j = 2 * B[0] + c // 2, 2 * B[1] + c % 2
+            if i < n[0] and j < n[1] and k0 < n[2]:
+                f = flat(grid, ti.Vector([i, j, k0]))  # cells f .. f + run - 1, in one column
+                run = ti.min(depth, n[2] - k0)
+                for k in range(grid.cell_start[f], grid.cell_start[f + run]):
                     scatter_particle(particles, grid, mode, particles.sorted[k])
 
 
