@@ -311,7 +311,9 @@ def in_box(I, box) -> bool:
 def _down(info: ti.template(), r: ti.template(), z: ti.template(), r_coarse: ti.template(),
           box: Box, box_coarse: Box, sweeps: ti.template(), shift: ti.f32, serial: ti.template()):
     """Pre-smooth from z = 0 (red then black), then restrict the residual, r_H = 0.5 sum r_h,
-    gathered per coarse cell (no atomics, no clearing pass)."""
+    gathered per coarse cell (no atomics, no clearing pass). The last half sweep (black) left
+    every black cell's residual at zero (its update solves its own row, and its red
+    neighbours have not moved since), so only the red children are summed."""
     ti.loop_config(serialize=serial)
     for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
         for k in range(box[2], box[5]):  # the first red half sweep, from z = 0
@@ -330,7 +332,7 @@ def _down(info: ti.template(), r: ti.template(), z: ti.template(), r_coarse: ti.
             res = 0.0
             for di, dj, dk in ti.static(ti.ndrange(2, 2, 2)):
                 I = 2 * C + ti.Vector([di, dj, dk])
-                if in_box(I, box):
+                if ti.static((di + dj + dk) % 2 == 0) and in_box(I, box):  # red: 2 C is red
                     if is_fluid(info, I):
                         diag, nsum = stencil(info, z, I)
                         res += r[I] - ((diag + shift) * z[I] - nsum)
