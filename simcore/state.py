@@ -70,11 +70,17 @@ class Particles:
 
     def to_numpy(self) -> dict:
         """Live particles as host arrays (the checkpoint and the cache read these), copied
-        out by one kernel launch."""
+        out by one kernel launch, in the order of their ids: P2G keeps the device arrays
+        sorted by cell (binning.sort_particles), but a frame's particles keep the order of
+        the last frame's (equal ids keep their device order)."""
         n = self.n
         out = {name: np.empty((n, *shape), dtype) for name, (shape, dtype) in self.LAYOUT.items()}
         if n:
             _export(self, *out.values())
+            ids = out["id"]
+            if not np.all(ids[1:] >= ids[:-1]):
+                order = np.argsort(ids, kind="stable")
+                out = {name: values[order] for name, values in out.items()}
         return out
 
     def from_numpy(self, arrays: dict) -> None:
