@@ -228,6 +228,7 @@ def bake(scene: Scene, out: str | Path, frames: tuple[int, int] | None = None, a
         except ArchError as exc:
             raise BakeError(str(exc)) from None
         _check_memory(scene, arch_name)
+        created = not out.exists()
         try:
             out.mkdir(parents=True, exist_ok=True)
             lock = CacheLock(out, "bake")
@@ -242,6 +243,8 @@ def bake(scene: Scene, out: str | Path, frames: tuple[int, int] | None = None, a
             return _bake_frames(scene, out, first, last, arch_name, resume, Progress(progress, first, last), stop)
         finally:
             lock.release()
+            if created and not any(out.iterdir()):  # refused or failed before its first file
+                out.rmdir()
 
 
 def _resume_range(scene: Scene, out: Path, frames: tuple[int, int] | None) -> tuple[int, int]:
@@ -283,7 +286,7 @@ def _bake_frames(scene: Scene, out: Path, first: int, last: int, arch_name: str,
     report.emit(event="start", arch=arch_name, frame_start=first, frame_end=last)
     report.message(f"simcore {__version__}: baking {scene.info.name} frames {first}-{last} on {arch_name}")
     remove_stale_temporaries(out, names=("manifest.json.", "stats.jsonl."), recursive=False)
-    for layer, pattern in LAYERS.items():
+    for pattern in LAYERS.values():
         folder, name = pattern.split("/")
         remove_stale_temporaries(out / folder, names=(name.split("{")[0],), recursive=False)
     remove_stale_temporaries(out / "checkpoint", names=("state.npz.",), recursive=False)

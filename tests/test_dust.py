@@ -194,8 +194,10 @@ def all_masses(sim) -> dict:
 def test_every_transition_moves_exactly_the_mass_it_removes(ti, tmp_path):
     """A powder block thrown into a corner with Table 2 (d)'s thresholds: all three transitions
     happen; at every call the mass leaving one phase arrives in another and in the transition's
-    own float64 tally (to 1e-5 of the moved mass: the cloud is float32); over the run the sum
-    granular + dust particles + cloud + discarded stays at the initial mass within 0.1%."""
+    own float64 tally (to 1e-5 of the moved mass, plus 1e-6 of the cloud's mass: the cloud is
+    float32, so a small deposit into dense cells rounds by float32's epsilon times their mass);
+    over the run the sum granular + dust particles + cloud + discarded stays at the initial
+    mass within 0.1%."""
     from simcore.simulation import Simulation
 
     sim = Simulation(make_scene(tmp_path, THROW.format(transitions="u_max = 1.0\nu_rel = 0.2\nrho_th = 0.03\n"
@@ -213,7 +215,7 @@ def test_every_transition_moves_exactly_the_mass_it_removes(ti, tmp_path):
             after, moved_after = all_masses(sim), tr.masses
             delta = {k: after[k] - before[k] for k in after}
             moved = {k: moved_after[k] - moved_before[k] for k in moved_after}
-            checks[name].append((delta, moved))
+            checks[name].append((delta, moved, 1e-6 * max(before["cloud"], after["cloud"])))
 
         setattr(tr, name, call)
 
@@ -225,15 +227,16 @@ def test_every_transition_moves_exactly_the_mass_it_removes(ti, tmp_path):
     assert sum(totals.values()) == pytest.approx(m0, rel=1e-3)
     moved = tr.masses
     assert moved["to_cloud"] > 0 and moved["fragmented"] > 0 and moved["condensed"] > 0
-    for delta, step in checks["break_up"]:
+    for delta, step, cloud_rounding in checks["break_up"]:
         scale = max(step["to_cloud"] + step["fragmented"], 1e-9 * m0)
         particles = delta["granular"] + delta["dust_particles"]
         assert -particles == pytest.approx(step["to_cloud"], abs=1e-5 * scale)
-        assert delta["cloud"] == pytest.approx(step["to_cloud"], abs=1e-5 * scale)
-    for delta, step in checks["condense"]:
+        assert delta["cloud"] == pytest.approx(step["to_cloud"], abs=1e-5 * scale + cloud_rounding)
+    for delta, step, cloud_rounding in checks["condense"]:
         scale = max(step["condensed"], abs(delta["discarded"]), 1e-9 * m0)
         assert delta["dust_particles"] == pytest.approx(step["condensed"], abs=1e-5 * scale)
-        assert -delta["cloud"] == pytest.approx(step["condensed"] + delta["discarded"], abs=1e-5 * scale)
+        assert -delta["cloud"] == pytest.approx(step["condensed"] + delta["discarded"],
+                                                abs=1e-5 * scale + cloud_rounding)
     assert totals["dust_particles"] > 0.0 and totals["cloud"] > 0.0
 
 

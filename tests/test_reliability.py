@@ -220,7 +220,7 @@ def test_a_full_disk_in_the_first_frame_leaves_no_cache(tmp_path, monkeypatch):
         bake_in_process(load_scene(scene_path), out, arch="cpu", progress="none")
     assert str(failure.value).endswith("cannot write frame 1 to " + str(out) +
                                        ": No space left on device (nothing was kept)")
-    assert [p for p in out.rglob("*")] == []
+    assert not out.exists()  # the folder it made goes too
 
 
 def test_a_real_full_disk(tmp_path):
