@@ -23,6 +23,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .scene import Emitter, Scene, Shape, Transform, Vortex, Wind
+from .shapes import collider_voxel, plan_lattice
 
 # -- the field table ---------------------------------------------------------------------------
 # Each entry: (field, bytes per element, what it is declared over). The units:
@@ -273,10 +274,8 @@ class _ShapeGeometry:
 
 
 def _lattice(points: np.ndarray, voxel: float) -> tuple[np.ndarray, np.ndarray]:
-    """shapes.mesh_level_set's lattice indices (lo, hi) around ``points``."""
-    lo = np.floor(points.min(axis=0) / voxel).astype(int) - LEVEL_SET_BAND - 1
-    hi = np.ceil(points.max(axis=0) / voxel).astype(int) + LEVEL_SET_BAND + 1
-    return lo, hi
+    """shapes.mesh_level_set's lattice indices (lo, hi) around ``points`` (uncut)."""
+    return plan_lattice(points, voxel, LEVEL_SET_BAND).lattice
 
 
 def _level_set_bytes(points: np.ndarray, voxel: float) -> int:
@@ -492,18 +491,12 @@ def _added(a: Part, b: Part) -> Part:
 def _collider_level_set(collider, domain) -> int:
     """Bytes of a collider's device level set (boundary.DeviceShape): a mesh is sampled at
     dx over its largest scale (shapes.ColliderGeometry), on the lattice shapes.plan_lattice
-    cuts to the part that can reach the domain where shapes.py has it, else on its bounds."""
+    cuts to the part that can reach the domain."""
     if collider.shape.kind != "mesh":
         return STAND_IN_LEVEL_SET_BYTES
-    from . import shapes
-
     points, _ = _mesh_triangles(collider.shape)
-    plan_lattice = getattr(shapes, "plan_lattice", None)
-    if plan_lattice is None:
-        transforms = [k.transform for k in collider.keyframes] or [collider.shape.transform]
-        return _level_set_bytes(points, domain.dx / max(max(abs(s) for s in t.scale) for t in transforms))
     lo = np.asarray(domain.min, float)
-    voxel, reach = shapes.collider_voxel(collider, domain.dx, (lo, lo + np.asarray(domain.shape) * domain.dx))
+    voxel, reach = collider_voxel(collider, domain.dx, (lo, lo + np.asarray(domain.shape) * domain.dx))
     lattice = plan_lattice(points, voxel, LEVEL_SET_BAND, reach).lattice
     return STAND_IN_LEVEL_SET_BYTES if lattice is None else 4 * int(np.prod(lattice[1] - lattice[0] + 1))
 

@@ -16,10 +16,10 @@ import numpy as np
 from .io.cache_files import frame_file, owned_files
 from .io.liquid_mesh import read_liquid_mesh
 from .io.manifest import CHECKPOINT_NAME, LAYERS, STATS_NAME, CacheError, layer_path, read_manifest, read_stats
-from .io.ply import read_particles
+from .io.ply import PHASE_DUST, PHASE_GRANULAR, PHASE_LIQUID, read_particles
 from .io.vdb import read_dust
 
-PHASES = {"granular": 0, "dust_particles": 1, "liquid": 2}
+PHASES = {"granular": PHASE_GRANULAR, "dust_particles": PHASE_DUST, "liquid": PHASE_LIQUID}  # stats.jsonl's names
 
 
 @dataclass
