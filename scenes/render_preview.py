@@ -19,20 +19,32 @@ is roughly one optical depth per meter. A listed layer whose file is missing onl
 The ``[[colliders]]`` of the scene file named in the manifest are drawn as solid grey
 objects, posed at the rendered frame (a missing or unreadable scene file only warns).
 Blender-side code: reads the manifest with ``json`` and the scene with ``tomllib``, and
-never imports simcore or taichi.
+never imports simcore or taichi. The stage (the floor, the domain box, the colliders, the
+sun, the camera and the render settings) is ``render_stage.py``'s, shared with
+``render_gallery.py``.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
-import math
 import sys
 import time
-import tomllib
 from pathlib import Path
 
-FORMAT_NAME = "simcore-cache"
+from render_stage import (
+    RenderError,
+    add_camera,
+    add_colliders,
+    build_stage,
+    configure_render,
+    domain_bounds,
+    framing_view,
+    read_colliders,
+    read_manifest,
+    read_scene,
+    warn,
+)
+
 PARTICLE_PATTERN = "particles/particles_{frame:04d}.ply"
 DUST_COLOUR = (0.9, 0.7, 0.42, 1.0)  # tan: the scattering colour of the cloud
 #: Principled Volume "Absorption Color": absorbs 1 - sqrt(0.5) = 29 % of what the colour does not
@@ -42,20 +54,12 @@ DUST_ABSORPTION = (0.5, 0.5, 0.5, 1.0)
 #: m^2/kg. Mineral dust of grains d = 10 micron (rho_p = 2650 kg/m^3, extinction efficiency
 #: Q = 2) has 3 Q / (2 rho_p d) = 113 m^2/kg; finer dust has more.
 DUST_DENSITY_SCALE = 100.0
-COLLIDER_GREY = (0.42, 0.42, 0.42)
 LIQUID_COLOUR = (0.1, 0.35, 0.75, 1.0)  # the liquid surface: water blue
 MUD_COLOUR = (0.22, 0.13, 0.06, 1.0)  # ... or mud brown, when the scene's liquid is wet grains ([moisture] on)
-CUBE_FACES = [(0, 1, 3, 2), (4, 6, 7, 5), (0, 4, 5, 1), (2, 3, 7, 6), (0, 2, 6, 4), (1, 5, 7, 3)]
-TRANSFORM = (("location", (0.0, 0.0, 0.0)), ("rotation_euler", (0.0, 0.0, 0.0)), ("scale", (1.0, 1.0, 1.0)))
-# Blender's importers, told not to convert axes: the scene's mesh coordinates are used as-is
-MESH_IMPORTERS = {
-    ".obj": ("obj_import", {"forward_axis": "Y", "up_axis": "Z", "use_split_objects": False}),
-    ".ply": ("ply_import", {"forward_axis": "Y", "up_axis": "Z"}),
-    ".stl": ("stl_import", {"forward_axis": "Y", "up_axis": "Z"}),
-}
+CAMERA_LENS = 40.0  # mm
 
 
-class PreviewError(Exception):
+class PreviewError(RenderError):
     """A cache or frame that cannot be previewed (reported in one line)."""
 
 
@@ -91,15 +95,7 @@ def _resolution(text: str) -> tuple[int, int]:
 
 def locate_frame(cache_dir: Path, frame: int | None) -> tuple[dict, int, Path]:
     """Read the manifest and return ``(manifest, frame, particle file)``; raise PreviewError."""
-    manifest_path = cache_dir / "manifest.json"
-    if not manifest_path.is_file():
-        raise PreviewError(f"no simcore cache at {cache_dir} ({manifest_path.name} not found)")
-    try:
-        manifest = json.loads(manifest_path.read_text(encoding="utf-8"))
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise PreviewError(f"{manifest_path} is not valid JSON: {exc}") from None
-    if not isinstance(manifest, dict) or manifest.get("format") != FORMAT_NAME:
-        raise PreviewError(f"{manifest_path} is not a {FORMAT_NAME} manifest")
+    manifest = read_manifest(cache_dir)
     if frame is None:
         frame = manifest.get("last_frame")
         if frame is None:
@@ -126,74 +122,7 @@ def locate_layer(cache_dir: Path, manifest: dict, layer: str, frame: int) -> Pat
     return path
 
 
-def domain_bounds(manifest: dict) -> tuple[tuple[float, ...], tuple[float, ...]]:
-    """The domain's ``(min, max)`` corners from the manifest."""
-    try:
-        low = tuple(float(v) for v in manifest["domain"]["min"])
-        high = tuple(float(v) for v in manifest["domain"]["max"])
-    except (KeyError, TypeError, ValueError):
-        raise PreviewError("the manifest lacks domain.min / domain.max") from None
-    if len(low) != 3 or len(high) != 3 or any(h <= l for l, h in zip(low, high)):
-        raise PreviewError(f"bad domain bounds in the manifest: {low} .. {high}")
-    return low, high
-
-
-def warn(message: str) -> None:
-    print(f"render_preview: warning: {message}", file=sys.stderr)
-
-
-def read_scene(manifest: dict) -> tuple[dict, Path] | str:
-    """The manifest's scene file as a table, and its path; or why it cannot be read."""
-    try:
-        path = Path(manifest["scene"]["path"])
-    except (KeyError, TypeError):
-        return "the manifest names no scene file (scene.path)"
-    try:
-        with open(path, "rb") as handle:
-            return tomllib.load(handle), path
-    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
-        reason = exc.strerror if isinstance(exc, OSError) and exc.strerror else str(exc).splitlines()[0]
-        return f"cannot read the scene file {path} ({reason})"
-
-
-def read_colliders(scene: tuple[dict, Path] | str) -> tuple[list[dict], Path]:
-    """The ``[[colliders]]`` tables of the scene (read_scene) and the scene file's folder.
-
-    Warns and returns no colliders when the scene file is not named, missing or unreadable.
-    """
-    if isinstance(scene, str):
-        warn(f"{scene}; drawing no colliders")
-        return [], Path()
-    table, path = scene
-    colliders = table.get("colliders", [])
-    if not isinstance(colliders, list) or not all(isinstance(c, dict) for c in colliders):
-        warn(f"{path}: colliders is not an array of tables; drawing no colliders")
-        return [], Path()
-    return colliders, path.parent
-
-
-def collider_pose(collider: dict, frame: float) -> list[tuple[float, ...]]:
-    """``[location, rotation_euler, scale]`` of ``collider`` at ``frame``.
-
-    Keyframes are interpolated linearly and held before the first and after the last; a key
-    without a transform key takes the collider's own.
-    """
-    own = [tuple(float(v) for v in collider.get(key, default)) for key, default in TRANSFORM]
-    names = [key for key, _ in TRANSFORM]
-    keys = [(float(k["frame"]), [tuple(float(v) for v in k.get(key, base)) for key, base in zip(names, own)])
-            for k in collider.get("keyframes", [])]
-    if not keys:
-        return own
-    if frame <= keys[0][0]:
-        return keys[0][1]
-    for (f0, pose0), (f1, pose1) in zip(keys, keys[1:]):
-        if frame <= f1:
-            t = (frame - f0) / (f1 - f0)
-            return [tuple(a + t * (b - a) for a, b in zip(v0, v1)) for v0, v1 in zip(pose0, pose1)]
-    return keys[-1][1]
-
-
-# --- Blender scene --------------------------------------------------------------------------
+# --- Blender scene: the cache's layers (render_stage.py has the rest) ------------------------
 
 
 def has_no_vertices(path: Path) -> bool:
@@ -362,171 +291,6 @@ def add_liquid(bpy, path: Path, colour):
     return obj
 
 
-def plain_material(bpy, name: str, color):
-    """A plain diffuse material of ``color``."""
-    mat = bpy.data.materials.new(name)
-    mat.node_tree.nodes["Principled BSDF"].inputs["Base Color"].default_value = (*color, 1.0)
-    return mat
-
-
-def link_mesh(bpy, name: str, mesh, material):
-    """Link a new object of ``mesh``, with ``material``, into the scene."""
-    mesh.materials.append(material)
-    obj = bpy.data.objects.new(name, mesh)
-    bpy.context.scene.collection.objects.link(obj)
-    return obj
-
-
-def add_object(bpy, name: str, vertices, faces, color, edges=()):
-    """Link a new mesh object with a plain diffuse material of ``color``."""
-    mesh = bpy.data.meshes.new(name)
-    mesh.from_pydata(vertices, list(edges), faces)
-    return link_mesh(bpy, name, mesh, plain_material(bpy, name, color))
-
-
-def build_stage(bpy, low, high) -> None:
-    """Floor at the domain bottom, the domain box as a thin wireframe, sun and world."""
-    size = max(h - l for l, h in zip(low, high))
-    (x0, y0, z0), (x1, y1, _) = low, high
-    pad = 2.0 * size
-    add_object(bpy, "floor", [(x0 - pad, y0 - pad, z0), (x1 + pad, y0 - pad, z0),
-                              (x1 + pad, y1 + pad, z0), (x0 - pad, y1 + pad, z0)],
-               [(0, 1, 2, 3)], (0.55, 0.52, 0.48))
-    box = add_object(bpy, "domain", box_corners(low, high), CUBE_FACES, (0.08, 0.08, 0.08))
-    wire = box.modifiers.new("wire", "WIREFRAME")
-    wire.thickness = 0.004 * size
-    wire.use_even_offset = False
-    sun_data = bpy.data.lights.new("sun", "SUN")
-    sun_data.energy = 3.5
-    sun_data.angle = math.radians(5.0)
-    sun = bpy.data.objects.new("sun", sun_data)
-    sun.rotation_euler = (math.radians(40.0), math.radians(10.0), math.radians(-30.0))
-    bpy.context.scene.collection.objects.link(sun)
-    world = bpy.data.worlds.new("simcore_world")
-    world.node_tree.nodes["Background"].inputs["Color"].default_value = (0.62, 0.72, 0.85, 1.0)
-    world.node_tree.nodes["Background"].inputs["Strength"].default_value = 0.6
-    bpy.context.scene.world = world
-
-
-def box_corners(low, high) -> list[tuple[float, float, float]]:
-    """The 8 corners of an axis-aligned box, in the order CUBE_FACES expects."""
-    return [(x, y, z) for z in (low[2], high[2]) for y in (low[1], high[1]) for x in (low[0], high[0])]
-
-
-def box_mesh(bpy, name: str, collider: dict):
-    """A box collider's cube, from its ``min``/``max`` corners."""
-    mesh = bpy.data.meshes.new(name)
-    mesh.from_pydata(box_corners(collider["min"], collider["max"]), [], CUBE_FACES)
-    return mesh
-
-
-def sphere_mesh(bpy, name: str, collider: dict):
-    """A sphere collider as a smooth-shaded UV sphere of its ``center`` and ``radius``."""
-    import bmesh
-    from mathutils import Matrix
-
-    bm = bmesh.new()
-    bmesh.ops.create_uvsphere(bm, u_segments=48, v_segments=24, radius=float(collider["radius"]),
-                              matrix=Matrix.Translation(collider["center"]))
-    mesh = bpy.data.meshes.new(name)
-    bm.to_mesh(mesh)
-    bm.free()
-    mesh.shade_smooth()
-    return mesh
-
-
-def import_mesh(bpy, name: str, path: Path):
-    """Import an OBJ/PLY/STL file with Blender's importer, coordinates unchanged; return its mesh."""
-    if path.suffix.lower() not in MESH_IMPORTERS:
-        raise ValueError(f"{path.name}: not an .obj, .ply or .stl file")
-    if not path.is_file():
-        raise ValueError(f"{path} not found")
-    operator, options = MESH_IMPORTERS[path.suffix.lower()]
-    try:
-        getattr(bpy.ops.wm, operator)(filepath=str(path), **options)
-    except RuntimeError as exc:
-        raise ValueError(f"Blender cannot import {path}: {str(exc).strip().splitlines()[-1]}") from None
-    imported = bpy.context.selected_objects
-    if len(imported) != 1 or imported[0].type != "MESH":
-        raise ValueError(f"{path} did not import as one mesh")
-    mesh = imported[0].data
-    bpy.data.objects.remove(imported[0])
-    mesh.name = name
-    mesh.materials.clear()
-    return mesh
-
-
-def collider_mesh(bpy, name: str, collider: dict, scene_dir: Path):
-    """The collider's shape as a mesh in its local frame."""
-    shape = collider.get("shape")
-    if shape == "box":
-        return box_mesh(bpy, name, collider)
-    if shape == "sphere":
-        return sphere_mesh(bpy, name, collider)
-    if shape == "mesh":
-        return import_mesh(bpy, name, scene_dir / collider["path"])
-    raise ValueError(f"unknown shape {shape!r}")
-
-
-def add_colliders(bpy, colliders: list[dict], scene_dir: Path, frame: float) -> None:
-    """One solid grey object per collider, posed at ``frame``; a broken entry is skipped with a warning."""
-    material = plain_material(bpy, "simcore_collider", COLLIDER_GREY)
-    for index, collider in enumerate(colliders):
-        name = f"collider_{index}"
-        try:
-            pose = collider_pose(collider, frame)
-            mesh = collider_mesh(bpy, name, collider, scene_dir)
-        except (KeyError, IndexError, TypeError, ValueError) as exc:
-            warn(f"colliders[{index}] not drawn: {'missing key ' if isinstance(exc, KeyError) else ''}{exc}")
-            continue
-        obj = link_mesh(bpy, name, mesh, material)
-        obj.location, obj.rotation_euler, obj.scale = pose
-
-
-def add_camera(bpy, low, high, aspect: float) -> None:
-    """A camera framing the domain box from -Y, 3/4 view, +Z up, aimed at the centre."""
-    from mathutils import Vector
-
-    centre = Vector([(l + h) / 2 for l, h in zip(low, high)])
-    radius = (Vector(high) - Vector(low)).length / 2
-    direction = Vector((math.sin(math.radians(35)), -math.cos(math.radians(35)), 0.6)).normalized()
-    cam_data = bpy.data.cameras.new("camera")
-    cam_data.lens = 40.0
-    cam_data.sensor_fit = "AUTO"
-    # AUTO fit: ``angle`` spans the longer image side; fit the sphere in the shorter one
-    half_fov = math.atan(math.tan(cam_data.angle / 2) / max(aspect, 1 / aspect))
-    distance = 1.05 * radius / math.sin(half_fov)
-    cam_data.clip_end = max(100.0, 4 * distance)
-    cam = bpy.data.objects.new("camera", cam_data)
-    cam.location = centre + direction * distance
-    cam.rotation_euler = (-direction).to_track_quat("-Z", "Y").to_euler()
-    bpy.context.scene.collection.objects.link(cam)
-    bpy.context.scene.camera = cam
-
-
-def configure_render(bpy, output: Path, resolution: tuple[int, int], samples: int) -> None:
-    """Cycles on the CPU, few samples, OIDN denoising where this build has it, PNG out."""
-    scene = bpy.context.scene
-    scene.render.engine = "CYCLES"
-    scene.cycles.device = "CPU"
-    scene.cycles.samples = samples
-    scene.cycles.use_adaptive_sampling = False
-    scene.cycles.max_bounces = 4
-    scene.cycles.volume_bounces = 4  # multiple scattering lights thick dust (costs nothing without volumes)
-    try:
-        import _cycles
-
-        scene.cycles.use_denoising = bool(getattr(_cycles, "with_openimagedenoise", False))
-    except ImportError:
-        scene.cycles.use_denoising = False
-    scene.render.resolution_x, scene.render.resolution_y = resolution
-    scene.render.resolution_percentage = 100
-    scene.render.image_settings.file_format = "PNG"
-    scene.render.image_settings.color_mode = "RGB"
-    scene.render.image_settings.color_depth = "8"
-    scene.render.filepath = str(output)
-
-
 def render_preview(args: argparse.Namespace) -> Path:
     """Build the scene for ``args`` and render it; return the PNG's path."""
     cache_dir = args.cache_dir.resolve()
@@ -552,7 +316,7 @@ def render_preview(args: argparse.Namespace) -> Path:
     build_stage(bpy, low, high)
     if not args.no_colliders:
         add_colliders(bpy, *read_colliders(scene), frame)
-    add_camera(bpy, low, high, args.resolution[0] / args.resolution[1])
+    add_camera(bpy, *framing_view(low, high, args.resolution[0] / args.resolution[1], CAMERA_LENS), CAMERA_LENS)
     configure_render(bpy, output, args.resolution, args.samples)
     bpy.context.scene.frame_set(frame)
     if args.save_blend:
@@ -569,7 +333,7 @@ def main(argv: list[str] | None = None) -> int:
     start = time.perf_counter()
     try:
         output = render_preview(args)
-    except PreviewError as exc:
+    except RenderError as exc:
         print(f"render_preview: error: {exc}", file=sys.stderr)
         return 1
     print(f"render_preview: wrote {output} in {time.perf_counter() - start:.1f} s")
