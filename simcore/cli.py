@@ -77,6 +77,11 @@ def _parser() -> argparse.ArgumentParser:
     from .bench import add_arguments
 
     add_arguments(bench)
+
+    gallery = sub.add_parser("gallery", help="bake the paper's scenes (scenes/gallery.toml) and render stills")
+    from . import gallery as gallery_command
+
+    gallery_command.add_arguments(gallery)
     return parser
 
 
@@ -246,6 +251,13 @@ def main(argv: list[str] | None = None) -> int:
             try:
                 return run(args)
             except (ArchError, ValueError) as exc:
+                raise UsageError(str(exc).splitlines()[0]) from None
+        if args.command == "gallery":
+            from .gallery import run as gallery
+
+            try:
+                return gallery(args)
+            except ValueError as exc:
                 raise UsageError(str(exc).splitlines()[0]) from None
         frames = parse_frames(args.frames) if args.frames is not None else None
         if args.command == "mesh":
