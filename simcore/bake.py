@@ -129,6 +129,7 @@ class CacheWriter:
         self.manifest = {
             "simcore_version": __version__,
             "scene": {"name": scene.info.name, "path": str(scene.path), "sha256": scene.sha256},
+            "scale": scene.scale,
             "fps": scene.info.fps,
             "frame_start": frame_start,
             "frame_end": frame_end,
@@ -257,6 +258,11 @@ def _resume_range(scene: Scene, out: Path, frames: tuple[int, int] | None) -> tu
         raise BakeError(f"cannot resume: {scene.path} changed since the bake in {out} "
                         f"(scene SHA-256 {scene.sha256[:12]}… is not {manifest['scene']['sha256'][:12]}…); "
                         "bake again without --resume")
+    baked_scale = manifest.get("scale", 1.0)  # caches from before --scale were baked at 1
+    if baked_scale != scene.scale:
+        raise BakeError(f"cannot resume: the cache in {out} was baked at --scale {baked_scale:g}, not "
+                        f"{scene.scale:g} (its grid is {'x'.join(map(str, manifest['domain']['shape']))}); "
+                        f"resume with --scale {baked_scale:g}, or bake again without --resume")
     first = manifest["frame_start"]
     last = frames[1] if frames else manifest["frame_end"]
     if frames and frames[0] != first:

@@ -14,7 +14,7 @@ from contextlib import nullcontext
 from pathlib import Path
 
 from . import __version__
-from .scene import ARCHES, SceneError, load_scene
+from .scene import ARCHES, SCALE_RANGE, SceneError, load_scene
 
 PROGRESS = ("bar", "json", "none")
 
@@ -50,6 +50,7 @@ def _parser() -> argparse.ArgumentParser:
     bake.add_argument("--no-surface", action="store_true",
                       help="leave out the liquid's surface meshes (build them later with simcore mesh)")
     _allow_outside(bake)
+    _scale(bake)
 
     mesh = sub.add_parser("mesh", help="(re)build the liquid surface meshes of a bake from its particles")
     mesh.add_argument("cache")
@@ -63,6 +64,7 @@ def _parser() -> argparse.ArgumentParser:
     validate = sub.add_parser("validate", help="check a scene file and summarise it")
     validate.add_argument("scene")
     _allow_outside(validate)
+    _scale(validate)
 
     info = sub.add_parser("info", help="describe a cache folder")
     info.add_argument("cache")
@@ -90,6 +92,22 @@ def _allow_outside(parser: argparse.ArgumentParser) -> None:
                         help="let the scene's mesh paths point outside the scene file's folder")
 
 
+def _scale(parser: argparse.ArgumentParser) -> None:
+    lo, hi = SCALE_RANGE
+    parser.add_argument("--scale", default="1", metavar="S",
+                        help=f"multiply [domain] resolution by S ({lo:g} <= S <= {hi:g}): cells per axis x S, "
+                             "particles about x S^3, the same look (docs/scene-format.md)")
+
+
+def parse_scale(text: str) -> float:
+    """``--scale``'s number; the range is load_scene's to check (one message for both)."""
+    try:
+        return float(text)
+    except ValueError:
+        lo, hi = SCALE_RANGE
+        raise UsageError(f"--scale: not a number; allowed: {lo:g} <= scale <= {hi:g}; got: {text!r}") from None
+
+
 def _summary(scene) -> str:
     from .memory import describe, estimate
 
@@ -97,7 +115,9 @@ def _summary(scene) -> str:
     lines = [
         f"{scene.path}: ok",
         f"scene {scene.info.name!r}: {scene.info.frames} frames at {scene.info.fps:g} fps",
-        f"domain {list(d.min)} .. {list(d.max)}, grid {d.shape[0]}x{d.shape[1]}x{d.shape[2]}, dx {d.dx:.4g} m",
+        f"domain {list(d.min)} .. {list(d.max)}, grid {d.shape[0]}x{d.shape[1]}x{d.shape[2]}, dx {d.dx:.4g} m"
+        + (f" (--scale {scene.scale:g}: resolution {d.resolution})" if scene.scale != 1.0 else ""),
+        _particles(scene),
         f"solver {scene.solver.transfer}, cfl {scene.solver.cfl:g}, arch {scene.solver.arch}",
         f"materials: {', '.join(_material(m) for m in scene.materials.values())}",
         f"emitters: {len(scene.emitters)}, colliders: {len(scene.colliders)}",
@@ -110,6 +130,14 @@ def _summary(scene) -> str:
         describe(estimate(scene)),
     ]
     return "\n".join(lines)
+
+
+def _particles(scene) -> str:
+    from .census import count_particles
+
+    census = count_particles(scene)
+    inflow = f" + about {census.inflow:.0f} by inflow" if census.inflow else ""
+    return f"particles: {census.fills} in the first fills{inflow} (without the transitions' dust particles)"
 
 
 def _dust(d) -> str:
@@ -238,7 +266,8 @@ def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     try:
         if args.command == "validate":
-            print(_summary(load_scene(args.scene, allow_outside_paths=args.allow_outside_paths)))
+            print(_summary(load_scene(args.scene, allow_outside_paths=args.allow_outside_paths,
+                                      scale=parse_scale(args.scale))))
             return 0
         if args.command == "info":
             return _verify(args.cache) if args.verify else _info(args.cache, args.json)
@@ -264,7 +293,7 @@ def main(argv: list[str] | None = None) -> int:
             return _mesh(args, frames)
         from .bake import BakeError, bake
 
-        scene = load_scene(args.scene, allow_outside_paths=args.allow_outside_paths)
+        scene = load_scene(args.scene, allow_outside_paths=args.allow_outside_paths, scale=parse_scale(args.scale))
         try:
             with warnings.catch_warnings():  # numpy's overflow warnings: the blow-up guard reports instead
                 warnings.simplefilter("ignore", RuntimeWarning)

@@ -333,9 +333,22 @@ def _emitter_size(scene: Scene, e: Emitter) -> _EmitterSize:
     return _EmitterSize(fill, inflow, box_cells, box_cells * k**3, level_set, grains)
 
 
-def _inflow_volume(scene: Scene, e: Emitter, geometry: _ShapeGeometry) -> float:
+def stream_particles(scene: Scene, e: Emitter) -> float:
+    """Particles an inflow's stream carries at the seeding density over its active frames at
+    its own speed (its shadow along its velocity x |v|), without the gravity drain that the
+    estimate's upper bound adds; 0 for a one-shot fill. simcore/census.py counts with it."""
+    if not e.continuous:
+        return 0.0
+    material = scene.materials[e.material]
+    transforms = [k.transform for k in e.keyframes] or [e.shape.transform]
+    geometry = max((_ShapeGeometry(e.shape, t) for t in transforms), key=lambda g: g.volume())
+    volume = _inflow_volume(scene, e, geometry, drain=False)
+    return volume * material.particles_per_cell / scene.domain.dx**3
+
+
+def _inflow_volume(scene: Scene, e: Emitter, geometry: _ShapeGeometry, drain: bool = True) -> float:
     """The volume an inflow adds over its active frames: the flux through its shape's shadow
-    at its speed, plus the gravity drain of a column its height (sqrt(2 g H))."""
+    at its speed, plus (``drain``) the gravity drain of a column its height (sqrt(2 g H))."""
     frames = min(e.end_frame, scene.info.frames) - e.start_frame + 1
     seconds = max(frames, 0) / scene.info.fps
     v = np.asarray(e.velocity, float)
@@ -343,7 +356,7 @@ def _inflow_volume(scene: Scene, e: Emitter, geometry: _ShapeGeometry) -> float:
     flux = 0.0
     if np.linalg.norm(v) > 0:
         flux += geometry.area(v / np.linalg.norm(v)) * float(np.linalg.norm(v))
-    if np.linalg.norm(g) > 0:
+    if drain and np.linalg.norm(g) > 0:
         down = g / np.linalg.norm(g)
         flux += geometry.area(down) * math.sqrt(2.0 * float(np.linalg.norm(g)) * geometry.extent(down))
     return flux * seconds

@@ -70,7 +70,7 @@ def _remesh(out: Path, frames, refinement, adaptivity, arch, report, allow_outsi
         raise MeshError(str(exc)) from None
     scene_path = Path(manifest["scene"]["path"])
     try:
-        scene = load_scene(scene_path, allow_outside_paths=allow_outside_paths)
+        scene = load_scene(scene_path, allow_outside_paths=allow_outside_paths, scale=manifest.get("scale", 1.0))
     except SceneError as exc:
         raise MeshError(f"cannot read the bake's scene for its colliders: {exc}") from None
     if scene.sha256 != manifest["scene"]["sha256"]:

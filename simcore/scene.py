@@ -46,6 +46,8 @@ MIN_CELLS_PER_AXIS = 3  # the solver's stencils need a cell between the two wall
 FLOAT32_MAX = 3.4e38  # the solver computes in 32-bit floats: no number of a scene may be larger
 DX_RANGE = (1e-4, 1e6)  # m: the cell sizes the solver handles (OpenVDB's smallest voxels; 32-bit masses)
 COORDINATE_MAX = 1e9  # m: the domain's corners lie within this of the origin
+SCALE_RANGE = (0.05, 4.0)  # --scale: the factor on [domain] resolution (cells per axis)
+RESOLUTION_RANGE = (4, 1024)  # [domain] resolution, as written and once scaled
 
 
 class SceneError(ValueError):
@@ -294,15 +296,22 @@ class Scene:
     forces: tuple[Force, ...] = ()
     moisture: MoistureSettings = MoistureSettings()
     surface: SurfaceSettings = SurfaceSettings()
+    scale: float = 1.0  # the --scale it was loaded at: domain.resolution is the file's times this
 
 
-def load_scene(path: str | Path, allow_outside_paths: bool = False) -> Scene:
+def load_scene(path: str | Path, allow_outside_paths: bool = False, scale: float = 1.0) -> Scene:
     """Read, validate and return the scene at ``path``; raise :class:`SceneError` on bad input.
 
     The paths in the scene (a mesh shape's ``path``) resolve against the scene file's folder
     and, unless ``allow_outside_paths`` (the command line's ``--allow-outside-paths``), must
-    stay inside it once ``..`` and symbolic links are resolved."""
+    stay inside it once ``..`` and symbolic links are resolved.
+
+    ``scale`` (the command line's ``--scale``, within SCALE_RANGE) multiplies ``[domain]
+    resolution``: the cells per axis follow it and, since every emitter seeds
+    ``particles_per_cell`` per cell, the particles follow its cube, while everything given in
+    meters, seconds or kilograms stays (docs/scene-format.md, "Scaling a scene")."""
     shown = str(path)
+    check_scale(shown, scale)
     try:
         abs_path = Path(path).absolute()
         raw = abs_path.read_bytes()
@@ -318,7 +327,7 @@ def load_scene(path: str | Path, allow_outside_paths: bool = False) -> Scene:
     top = _Table(shown, folder, "", data, allow_outside_paths)
     top.check_keys(_TOP_KEYS, problem="unknown top-level table")
     info = _read_info(top.table("scene"), default_name=abs_path.stem)
-    domain = _read_domain(top.table("domain", required=True))
+    domain = _read_domain(top.table("domain", required=True), scale)
     solver = _read_solver(top.table("solver"))
     materials = _read_materials(top)
     emitters = tuple(_read_emitter(t, info, domain, materials) for t in top.tables("emitters", required=True))
@@ -343,7 +352,26 @@ def load_scene(path: str | Path, allow_outside_paths: bool = False) -> Scene:
         forces=forces,
         moisture=moisture,
         surface=surface,
+        scale=float(scale),
     )
+
+
+def check_scale(shown: str, scale: Any) -> None:
+    """A SceneError naming ``--scale`` unless ``scale`` is a number within SCALE_RANGE."""
+    lo, hi = SCALE_RANGE
+    number = isinstance(scale, (int, float)) and not isinstance(scale, bool)
+    if not (number and lo <= scale <= hi):  # nan fails the comparison
+        raise SceneError(shown, "--scale", f"out of range; allowed: {lo:g} <= scale <= {hi:g} "
+                         f"(the factor on [domain] resolution); got: {_show(scale)}")
+
+
+def scaled_resolution(lo: Vec3, hi: Vec3, resolution: int, scale: float) -> int:
+    """``resolution`` times ``scale``, rounded, and at least what gives every axis
+    MIN_CELLS_PER_AXIS cells (and RESOLUTION_RANGE's minimum)."""
+    extents = [b - a for a, b in zip(lo, hi)]
+    thinnest = min(extents) / max(extents)
+    needed = math.floor((MIN_CELLS_PER_AXIS - 1) / thinnest + 1e-9) + 1  # ceil(r * thinnest) >= 3
+    return max(round(resolution * scale), needed, RESOLUTION_RANGE[0])
 
 
 def _parse_toml(shown: str, raw: bytes) -> dict:
@@ -421,7 +449,8 @@ def _read_info(t: _Table, default_name: str) -> SceneInfo:
     )
 
 
-def _read_domain(t: _Table) -> Domain:
+def _read_domain(t: _Table, scale: float = 1.0) -> Domain:
+    """``[domain]``, its resolution multiplied by ``scale`` (load_scene's)."""
     t.check_keys(("min", "max", "resolution", "wall_friction"))
     lo = t.vec3("min")
     hi = t.vec3("max")
@@ -431,10 +460,16 @@ def _read_domain(t: _Table) -> Domain:
         if max(map(abs, corner)) > COORDINATE_MAX:
             raise t.error(name, "out of range", f"coordinates in [{-COORDINATE_MAX:g}, {COORDINATE_MAX:g}] m",
                           _vec(corner))
+    resolution = t.integer("resolution", 64, _Range(*RESOLUTION_RANGE))
+    if scale != 1.0:
+        resolution = scaled_resolution(lo, hi, resolution, scale)
+        if resolution > RESOLUTION_RANGE[1]:
+            raise SceneError(t.file, "--scale", f"gives [domain] resolution {resolution}; allowed: a scale that "
+                             f"keeps it <= {RESOLUTION_RANGE[1]}; got: {_show(scale)}")
     domain = Domain(
         min=lo,
         max=hi,
-        resolution=t.integer("resolution", 64, _Range(4, 1024)),
+        resolution=resolution,
         wall_friction=t.number("wall_friction", 0.3, _Range(0, 10)),
     )
     if not DX_RANGE[0] <= domain.dx <= DX_RANGE[1]:

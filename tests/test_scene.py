@@ -23,7 +23,7 @@ from simcore.scene import (
 )
 
 REPO = Path(__file__).resolve().parents[1]
-SHIPPED = sorted((REPO / "scenes").glob("*.toml"))
+SHIPPED = sorted(p for p in (REPO / "scenes").glob("*.toml") if p.name != "gallery.toml")  # the registry is no scene
 
 CUBE_OBJ = (Path(__file__).parent / "data" / "unit_cube.obj").read_text()
 
