@@ -17,9 +17,12 @@ V-cycle (McAdams et al. 2010): coarse cells are air if any child is air, else fl
 child is fluid, else solid; symmetric red-black Gauss-Seidel smoothing; restriction
 ``0.5 * sum of children`` and piecewise-constant prolongation, so the V-cycle is symmetric
 and CG stays valid. Dot products accumulate in float64. The previous solution warm-starts
-the next solve. Every loop runs over the fluid's bounding box (and its coarse images), so
-the cost follows the liquid rather than the domain, and each multigrid level is one fused
-kernel launch down and one up.
+the next solve. Every loop runs over the fluid's bounding box (and its coarse images), and
+within it over each column's span of fluid cells (the lowest to the highest, ``span``), so
+the cost follows the liquid rather than the domain or the air above a shallow sheet; each
+multigrid level is one fused kernel launch down and one up. Values outside the fluid cells
+(z, d, q, r, b) are never read: every stencil reads fluid neighbours only, and the
+prolongation reads fluid coarse cells only.
 """
 
 import math
@@ -58,11 +61,21 @@ def stencil(info: ti.template(), x: ti.template(), I):
     return ti.cast((code >> 8) & 7, ti.f32), nsum
 
 
+@ti.func
+def column(span: ti.template(), i, j):
+    """The k range [lo, hi) of column (i, j) that holds its fluid cells (_stencil_info)."""
+    lohi = span[i, j]
+    return lohi[0], lohi[1]
+
+
 @ti.kernel
-def _stencil_info(label: ti.template(), info: ti.template(), box: Box, serial: ti.template()):
-    """Per cell: bit k = neighbour k is fluid, bits 8-10 = non-solid neighbours, SELF_FLUID."""
+def _stencil_info(label: ti.template(), info: ti.template(), span: ti.template(), box: Box,
+                  serial: ti.template()):
+    """Per cell: bit k = neighbour k is fluid, bits 8-10 = non-solid neighbours, SELF_FLUID.
+    Per column: ``span`` = [lowest, highest + 1) of its SELF_FLUID cells (empty: lo = hi)."""
     ti.loop_config(serialize=serial)
     for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
+        lo, hi = box[5], box[2]
         for k in range(box[2], box[5]):
             I = ti.Vector([i, j, k])
             code = 0
@@ -76,9 +89,12 @@ def _stencil_info(label: ti.template(), info: ti.template(), box: Box, serial: t
                         diag += 1
                 if diag > 0:  # a fluid cell walled in on all six sides has no unknown
                     code |= (diag << 8) | SELF_FLUID
+                    lo = ti.min(lo, k)
+                    hi = k + 1
                 else:
                     code = 0
             info[I] = code
+        span[i, j] = ti.Vector([ti.min(lo, hi), hi])
 
 
 class PressureSolver:
@@ -94,6 +110,7 @@ class PressureSolver:
         # Level 0 is the grid's own labels (set in project); coarse levels are ours.
         self.label = [None] + [ti.field(ti.i8, shape=s) for s in shapes[1:]]
         self.info = [ti.field(ti.i32, shape=s) for s in shapes]  # stencil words (_stencil_info)
+        self.span = [ti.Vector.field(2, ti.i32, shape=s[:2]) for s in shapes]  # fluid k range per column
         self.r = [ti.field(ti.f32, shape=s) for s in shapes]
         self.z = [ti.field(ti.f32, shape=s) for s in shapes]
         self.s = ti.field(ti.f32, shape=shape)  # solution, kept between solves (warm start)
@@ -118,7 +135,7 @@ class PressureSolver:
         is then finite, and its gradient, which is all the velocities see, is still zero."""
         s = self.s if s is None else s
         self._levels(grid.label, box)
-        _negative_divergence(grid, self.info[0], self.b, self.boxes[0], self._serial(self.boxes[0]))
+        _negative_divergence(grid, self.info[0], self.span[0], self.b, self.boxes[0], self._serial(self.boxes[0]))
         iterations = self._solve(s, shift, self.tolerance if tolerance is None else tolerance)
         _subtract_gradient(grid, self.label[0], s, self.boxes[0], self._serial(self.boxes[0]))
         return iterations
@@ -130,10 +147,10 @@ class PressureSolver:
         the sum of ``values`` is kept up to the solver's tolerance. Returns the CG iterations."""
         self._levels(label, box)
         b0, serial = self.boxes[0], self._serial(self.boxes[0])
-        _copy(values, self.x, b0, serial)
+        _copy(values, self.x, self.span[0], b0, serial)
         _scaled(values, self.b, shift, self.info[0], b0, serial)
         iterations = self._solve(self.x, shift, self.tolerance)
-        _copy_fluid(self.x, values, self.info[0], b0, serial)  # the walls keep what they hold
+        _copy_fluid(self.x, values, self.info[0], self.span[0], b0, serial)  # the walls keep what they hold
         return iterations
 
     def _levels(self, label: ti.template(), box) -> None:
@@ -149,31 +166,31 @@ class PressureSolver:
             whole = (0, 0, 0) + self.shapes[l]
             _coarsen_labels(self.label[l - 1], self.label[l], whole, self._serial(whole))
         for l, level_box in enumerate(self.boxes):
-            _stencil_info(self.label[l], self.info[l], level_box, self._serial(level_box))
+            _stencil_info(self.label[l], self.info[l], self.span[l], level_box, self._serial(level_box))
 
     def _solve(self, s: ti.template(), shift: float, tolerance: float) -> int:
         """CG on ``(shift + A) s = b`` (``self.b``), preconditioned by one V-cycle, from the
         warm start ``s``; returns the iterations."""
-        b0, info = self.boxes[0], self.info[0]
+        b0, info, span = self.boxes[0], self.info[0], self.span[0]
         serial = self._serial(b0)
         self.shift = float(shift)
-        b_norm2, r_norm2 = _residual(info, self.b, s, self.r[0], self.acc, self.shift, b0, serial)
+        b_norm2, r_norm2 = _residual(info, span, self.b, s, self.r[0], self.acc, self.shift, b0, serial)
         target = (tolerance**2) * b_norm2
         iterations = 0
         if b_norm2 > 0.0 and r_norm2 > target:
             rz = self._v_cycle()
-            _copy(self.z[0], self.d, b0, serial)
+            _copy(self.z[0], self.d, span, b0, serial)
             while iterations < self.max_iterations:
                 iterations += 1
-                alpha = rz / max(_apply_a(info, self.d, self.q, self.acc, self.shift, b0, serial), 1e-300)
-                r_norm2 = _cg_update(info, s, self.r[0], self.d, self.q, alpha, self.acc, b0, serial)
+                alpha = rz / max(_apply_a(info, span, self.d, self.q, self.acc, self.shift, b0, serial), 1e-300)
+                r_norm2 = _cg_update(info, span, s, self.r[0], self.d, self.q, alpha, self.acc, b0, serial)
                 if not math.isfinite(r_norm2):  # a broken system: leave nothing non-finite behind
                     _scaled(s, s, 0.0, info, b0, serial)
                     return iterations
                 if r_norm2 <= target:
                     break
                 rz_new = self._v_cycle()
-                _cg_direction(self.z[0], self.d, rz_new / rz, b0, serial)
+                _cg_direction(span, self.z[0], self.d, rz_new / rz, b0, serial)
                 rz = rz_new
         self.last_residual = math.sqrt(r_norm2 / b_norm2) if b_norm2 > 0.0 else 0.0
         return iterations
@@ -189,14 +206,14 @@ class PressureSolver:
         top = len(self.shapes) - 1
         shift = [self.shift * 4.0**l for l in range(top + 1)]  # coarse cells are 2^l wide
         for l in range(top):
-            _down(self.info[l], self.r[l], self.z[l], self.r[l + 1], self.boxes[l], self.boxes[l + 1],
-                  self.pre_smooth, shift[l], self._serial(self.boxes[l]))
+            _down(self.info[l], self.span[l], self.r[l], self.z[l], self.info[l + 1], self.span[l + 1],
+                  self.r[l + 1], self.boxes[l], self.boxes[l + 1], self.pre_smooth, shift[l],
+                  self._serial(self.boxes[l]))
         _bottom(self.info[top], self.r[top], self.z[top], self.boxes[top], self.bottom_smooth, shift[top])
-        for l in reversed(range(1, top)):
-            _up(self.info[l], self.r[l], self.z[l], self.z[l + 1], self.boxes[l], self.post_smooth, shift[l],
-                self.acc, self._serial(self.boxes[l]))
-        return float(_up(self.info[0], self.r[0], self.z[0], self.z[1], self.boxes[0],
-                         self.post_smooth, shift[0], self.acc, self._serial(self.boxes[0])))
+        for l in reversed(range(top)):
+            rz = _up(self.info[l], self.span[l], self.r[l], self.z[l], self.info[l + 1], self.z[l + 1],
+                     self.boxes[l], self.post_smooth, shift[l], self.acc, self._serial(self.boxes[l]))
+        return float(rz)
 
 
 # Each kernel loops over a box of cells: (i, j) in parallel, k serially (contiguous in memory).
@@ -218,12 +235,13 @@ def _coarsen_labels(fine: ti.template(), coarse: ti.template(), box: Box, serial
 
 
 @ti.kernel
-def _negative_divergence(grid: ti.template(), info: ti.template(), b: ti.template(), box: Box,
-                         serial: ti.template()):
-    """b = -div u on the fluid cells (the projection's right-hand side), 0 elsewhere."""
+def _negative_divergence(grid: ti.template(), info: ti.template(), span: ti.template(), b: ti.template(),
+                         box: Box, serial: ti.template()):
+    """b = -div u on the fluid cells (the projection's right-hand side)."""
     ti.loop_config(serialize=serial)
     for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
-        for k in range(box[2], box[5]):
+        lo, hi = column(span, i, j)
+        for k in range(lo, hi):
             I = ti.Vector([i, j, k])
             div = 0.0
             if is_fluid(info, I):
@@ -244,17 +262,19 @@ def _scaled(x: ti.template(), b: ti.template(), c: ti.f32, info: ti.template(), 
 
 
 @ti.kernel
-def _copy_fluid(src: ti.template(), dst: ti.template(), info: ti.template(), box: Box, serial: ti.template()):
+def _copy_fluid(src: ti.template(), dst: ti.template(), info: ti.template(), span: ti.template(), box: Box,
+                serial: ti.template()):
     ti.loop_config(serialize=serial)
     for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
-        for k in range(box[2], box[5]):
+        lo, hi = column(span, i, j)
+        for k in range(lo, hi):
             I = ti.Vector([i, j, k])
             if is_fluid(info, I):
                 dst[I] = src[I]
 
 
 @ti.kernel
-def _residual(info: ti.template(), b: ti.template(), s: ti.template(), r: ti.template(),
+def _residual(info: ti.template(), span: ti.template(), b: ti.template(), s: ti.template(), r: ti.template(),
               acc: ti.template(), shift: ti.f32, box: Box, serial: ti.template()) -> ti.math.vec2:
     """r = b - (shift + A) s on fluid cells; returns (|b|^2, |r|^2). Zeroes s elsewhere."""
     acc[0] = 0.0
@@ -268,17 +288,18 @@ def _residual(info: ti.template(), b: ti.template(), s: ti.template(), r: ti.tem
     ti.loop_config(serialize=serial)
     for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
         b2, r2 = ti.f64(0.0), ti.f64(0.0)  # per column, then one atomic add each
-        for k in range(box[2], box[5]):
+        lo, hi = column(span, i, j)
+        for k in range(lo, hi):
             I = ti.Vector([i, j, k])
-            r[I] = 0.0
             if is_fluid(info, I):
                 diag, nsum = stencil(info, s, I)
                 res = b[I] - ((diag + shift) * s[I] - nsum)
                 r[I] = res
                 b2 += ti.cast(b[I], ti.f64) * ti.cast(b[I], ti.f64)
                 r2 += ti.cast(res, ti.f64) * ti.cast(res, ti.f64)
-        acc[0] += b2
-        acc[1] += r2
+        if hi > lo:
+            acc[0] += b2
+            acc[1] += r2
     return ti.math.vec2(acc[0], acc[1])
 
 
@@ -290,13 +311,14 @@ def relax(info: ti.template(), r: ti.template(), z: ti.template(), I, shift):
 
 
 @ti.func
-def gauss_seidel(info: ti.template(), r: ti.template(), z: ti.template(), box, parity, shift,
-                 serial: ti.template()):
+def gauss_seidel(info: ti.template(), span: ti.template(), r: ti.template(), z: ti.template(), box, parity,
+                 shift, serial: ti.template()):
     """One red-black Gauss-Seidel half sweep (cells with (i + j + k) % 2 == parity)."""
     ti.loop_config(serialize=serial)
     for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
-        k0 = box[2] + (i + j + box[2] + parity) % 2
-        for h in range((box[5] - k0 + 1) // 2):
+        lo, hi = column(span, i, j)
+        k0 = lo + (i + j + lo + parity) % 2
+        for h in range((hi - k0 + 1) // 2):
             I = ti.Vector([i, j, k0 + 2 * h])
             if is_fluid(info, I):
                 relax(info, r, z, I, shift)
@@ -308,26 +330,29 @@ def in_box(I, box) -> bool:
 
 
 @ti.kernel
-def _down(info: ti.template(), r: ti.template(), z: ti.template(), r_coarse: ti.template(),
+def _down(info: ti.template(), span: ti.template(), r: ti.template(), z: ti.template(),
+          info_coarse: ti.template(), span_coarse: ti.template(), r_coarse: ti.template(),
           box: Box, box_coarse: Box, sweeps: ti.template(), shift: ti.f32, serial: ti.template()):
     """Pre-smooth from z = 0 (red then black), then restrict the residual, r_H = 0.5 sum r_h,
-    gathered per coarse cell (no atomics, no clearing pass). The last half sweep (black) left
-    every black cell's residual at zero (its update solves its own row, and its red
+    gathered per fluid coarse cell (no atomics, no clearing pass). The last half sweep (black)
+    left every black cell's residual at zero (its update solves its own row, and its red
     neighbours have not moved since), so only the red children are summed."""
     ti.loop_config(serialize=serial)
     for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
-        for k in range(box[2], box[5]):  # the first red half sweep, from z = 0
+        lo, hi = column(span, i, j)
+        for k in range(lo, hi):  # the first red half sweep, from z = 0
             I = ti.Vector([i, j, k])
             z[I] = 0.0
             if (i + j + k) % 2 == 0 and is_fluid(info, I):
                 z[I] = r[I] / (ti.cast((info[I] >> 8) & 7, ti.f32) + shift)
-    gauss_seidel(info, r, z, box, 1, shift, serial)
+    gauss_seidel(info, span, r, z, box, 1, shift, serial)
     for _ in ti.static(range(sweeps - 1)):
-        gauss_seidel(info, r, z, box, 0, shift, serial)
-        gauss_seidel(info, r, z, box, 1, shift, serial)
+        gauss_seidel(info, span, r, z, box, 0, shift, serial)
+        gauss_seidel(info, span, r, z, box, 1, shift, serial)
     ti.loop_config(serialize=serial)
     for i, j in ti.ndrange((box_coarse[0], box_coarse[3]), (box_coarse[1], box_coarse[4])):
-        for k in range(box_coarse[2], box_coarse[5]):
+        lo, hi = column(span_coarse, i, j)
+        for k in range(lo, hi):
             C = ti.Vector([i, j, k])
             res = 0.0
             for di, dj, dk in ti.static(ti.ndrange(2, 2, 2)):
@@ -336,7 +361,8 @@ def _down(info: ti.template(), r: ti.template(), z: ti.template(), r_coarse: ti.
                     if is_fluid(info, I):
                         diag, nsum = stencil(info, z, I)
                         res += r[I] - ((diag + shift) * z[I] - nsum)
-            r_coarse[C] = 0.5 * res
+            if is_fluid(info_coarse, C):
+                r_coarse[C] = 0.5 * res
 
 
 @ti.kernel
@@ -355,55 +381,61 @@ def _bottom(info: ti.template(), r: ti.template(), z: ti.template(), box: Box, s
 
 
 @ti.kernel
-def _up(info: ti.template(), r: ti.template(), z: ti.template(), z_coarse: ti.template(),
-        box: Box, sweeps: ti.template(), shift: ti.f32, acc: ti.template(), serial: ti.template()) -> ti.f64:
-    """Prolongate (z += z_H), post-smooth (black then red); returns r . z, summed in the last
-    (red) half sweep: it writes red cells and reads black ones, which no longer change."""
+def _up(info: ti.template(), span: ti.template(), r: ti.template(), z: ti.template(), info_coarse: ti.template(),
+        z_coarse: ti.template(), box: Box, sweeps: ti.template(), shift: ti.f32, acc: ti.template(),
+        serial: ti.template()) -> ti.f64:
+    """Prolongate (z += z_H from a fluid coarse cell; an air one holds 0), post-smooth (black
+    then red); returns r . z, summed in the last (red) half sweep: it writes red cells and
+    reads black ones, which no longer change."""
     ti.loop_config(serialize=serial)
     for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
-        for k in range(box[2], box[5]):
+        lo, hi = column(span, i, j)
+        for k in range(lo, hi):
             I = ti.Vector([i, j, k])
-            if is_fluid(info, I):
+            if is_fluid(info, I) and is_fluid(info_coarse, I // 2):
                 z[I] += z_coarse[I // 2]
     for _ in ti.static(range(sweeps - 1)):
-        gauss_seidel(info, r, z, box, 1, shift, serial)
-        gauss_seidel(info, r, z, box, 0, shift, serial)
-    gauss_seidel(info, r, z, box, 1, shift, serial)
+        gauss_seidel(info, span, r, z, box, 1, shift, serial)
+        gauss_seidel(info, span, r, z, box, 0, shift, serial)
+    gauss_seidel(info, span, r, z, box, 1, shift, serial)
     acc[0] = 0.0
     ti.loop_config(serialize=serial)
     for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
         rz = ti.f64(0.0)
-        for k in range(box[2], box[5]):
+        lo, hi = column(span, i, j)
+        for k in range(lo, hi):
             I = ti.Vector([i, j, k])
             if is_fluid(info, I):
                 if (i + j + k) % 2 == 0:
                     relax(info, r, z, I, shift)
                 rz += ti.cast(r[I], ti.f64) * ti.cast(z[I], ti.f64)
-        acc[0] += rz
+        if hi > lo:  # one atomic add per column that holds fluid
+            acc[0] += rz
     return acc[0]
 
 
 @ti.kernel
-def _apply_a(info: ti.template(), d: ti.template(), q: ti.template(), acc: ti.template(),
+def _apply_a(info: ti.template(), span: ti.template(), d: ti.template(), q: ti.template(), acc: ti.template(),
              shift: ti.f32, box: Box, serial: ti.template()) -> ti.f64:
-    """q = (shift + A) d; returns d . q."""
+    """q = (shift + A) d on the fluid cells; returns d . q."""
     acc[1] = 0.0
     ti.loop_config(serialize=serial)
     for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
         dq = ti.f64(0.0)
-        for k in range(box[2], box[5]):
+        lo, hi = column(span, i, j)
+        for k in range(lo, hi):
             I = ti.Vector([i, j, k])
-            q[I] = 0.0
             if is_fluid(info, I):
                 diag, nsum = stencil(info, d, I)
                 q[I] = (diag + shift) * d[I] - nsum
                 dq += ti.cast(d[I], ti.f64) * ti.cast(q[I], ti.f64)
-        acc[1] += dq
+        if hi > lo:  # one atomic add per column that holds fluid
+            acc[1] += dq
     return acc[1]
 
 
 @ti.kernel
-def _cg_update(info: ti.template(), s: ti.template(), r: ti.template(), d: ti.template(),
+def _cg_update(info: ti.template(), span: ti.template(), s: ti.template(), r: ti.template(), d: ti.template(),
                q: ti.template(), alpha: ti.f64, acc: ti.template(), box: Box, serial: ti.template()) -> ti.f64:
     """s += alpha d; r -= alpha q; returns |r|^2."""
     acc[0] = 0.0
@@ -411,31 +443,38 @@ def _cg_update(info: ti.template(), s: ti.template(), r: ti.template(), d: ti.te
     ti.loop_config(serialize=serial)
     for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
         r2 = ti.f64(0.0)
-        for k in range(box[2], box[5]):
+        lo, hi = column(span, i, j)
+        for k in range(lo, hi):
             I = ti.Vector([i, j, k])
             if is_fluid(info, I):
                 s[I] += a * d[I]
                 rr = ti.cast(r[I] - a * q[I], ti.f64)
                 r[I] = ti.cast(rr, ti.f32)
                 r2 += rr * rr
-        acc[0] += r2
+        if hi > lo:  # one atomic add per column that holds fluid
+            acc[0] += r2
     return acc[0]
 
 
 @ti.kernel
-def _cg_direction(z: ti.template(), d: ti.template(), beta: ti.f64, box: Box, serial: ti.template()):
+def _cg_direction(span: ti.template(), z: ti.template(), d: ti.template(), beta: ti.f64, box: Box,
+                  serial: ti.template()):
+    """d = z + beta d over the columns' fluid spans."""
     b = ti.cast(beta, ti.f32)
     ti.loop_config(serialize=serial)
     for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
-        for k in range(box[2], box[5]):
+        lo, hi = column(span, i, j)
+        for k in range(lo, hi):
             d[i, j, k] = z[i, j, k] + b * d[i, j, k]
 
 
 @ti.kernel
-def _copy(src: ti.template(), dst: ti.template(), box: Box, serial: ti.template()):
+def _copy(src: ti.template(), dst: ti.template(), span: ti.template(), box: Box, serial: ti.template()):
+    """dst = src over the columns' fluid spans."""
     ti.loop_config(serialize=serial)
     for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
-        for k in range(box[2], box[5]):
+        lo, hi = column(span, i, j)
+        for k in range(lo, hi):
             dst[i, j, k] = src[i, j, k]
 
 

@@ -151,6 +151,30 @@ def _normalise(grid: ti.template(), mode: ti.template()):
                 grid.u_p2g[a][I] = grid.u[a][I]
 
 
+@ti.func
+def corners(field: ti.template(), lo, hi):
+    """The values of ``field`` at the 8 nodes of a trilinear stencil, ``[di][dj][dk]`` (node
+    ``lo`` on an axis where d = 0, ``hi`` where d = 1)."""
+    return [[[field[hi[0] if di else lo[0], hi[1] if dj else lo[1], hi[2] if dk else lo[2]]
+              for dk in ti.static(range(2))] for dj in ti.static(range(2))] for di in ti.static(range(2))]
+
+
+@ti.func
+def trilinear(q: ti.template(), f):
+    """Value and gradient (per unit of f) of the trilinear interpolant of the 2 x 2 x 2 node
+    values ``q[di][dj][dk]`` at the fractional position ``f`` (Eq. 3 and its derivative),
+    interpolated one axis at a time: along k, then j, then i."""
+    a = [[q[di][dj][0] + f[2] * (q[di][dj][1] - q[di][dj][0]) for dj in ti.static(range(2))]
+         for di in ti.static(range(2))]
+    az = [[q[di][dj][1] - q[di][dj][0] for dj in ti.static(range(2))] for di in ti.static(range(2))]
+    b = [a[di][0] + f[1] * (a[di][1] - a[di][0]) for di in ti.static(range(2))]
+    by = [a[di][1] - a[di][0] for di in ti.static(range(2))]
+    bz = [az[di][0] + f[1] * (az[di][1] - az[di][0]) for di in ti.static(range(2))]
+    value = b[0] + f[0] * (b[1] - b[0])
+    gradient = ti.math.vec3(b[1] - b[0], by[0] + f[0] * (by[1] - by[0]), bz[0] + f[0] * (bz[1] - bz[0]))
+    return value, gradient
+
+
 @ti.kernel
 def _g2p(particles: ti.template(), grid: ti.template(), mode: ti.template(), blend: ti.f32):
     """u_p = sum_a w_a u_a (Eq. 5); APIC's c_a = sum_a grad w_a u_a (Eq. 6), the gradient of
@@ -168,21 +192,17 @@ def _g2p(particles: ti.template(), grid: ti.template(), mode: ti.template(), ble
             last = ti.Vector(grid.u[a].shape) - 1
             lo = ti.min(ti.max(base, 0), last)
             hi = ti.min(ti.max(base + 1, 0), last)
-            for di, dj, dk in ti.static(ti.ndrange(2, 2, 2)):
-                I = ti.Vector([hi[0] if di else lo[0], hi[1] if dj else lo[1], hi[2] if dk else lo[2]])
-                wx, wy, wz = w[di][0], w[dj][1], w[dk][2]
-                ua = grid.u[a][I]
-                v_pic[a] += wx * wy * wz * ua
-                if ti.static(mode == FLIP):
-                    dv[a] += wx * wy * wz * (ua - grid.u_p2g[a][I])
-                if ti.static(mode == APIC):
-                    # Eq. 6: d w / d x_p, with d w_x / d x = +-1/dx for the node above / below.
-                    sx = 1.0 if di == 1 else -1.0
-                    sy = 1.0 if dj == 1 else -1.0
-                    sz = 1.0 if dk == 1 else -1.0
-                    c[a, 0] += sx * wy * wz * ua
-                    c[a, 1] += wx * sy * wz * ua
-                    c[a, 2] += wx * wy * sz * ua
+            u = corners(grid.u[a], lo, hi)
+            value, gradient = trilinear(u, f)
+            v_pic[a] = value
+            if ti.static(mode == FLIP):
+                u_p2g = corners(grid.u_p2g[a], lo, hi)
+                du = [[[u[di][dj][dk] - u_p2g[di][dj][dk] for dk in ti.static(range(2))]
+                       for dj in ti.static(range(2))] for di in ti.static(range(2))]
+                dv[a] = trilinear(du, f)[0]
+            if ti.static(mode == APIC):
+                for b in ti.static(range(3)):  # Eq. 6: the interpolant's gradient
+                    c[a, b] = gradient[b]
         if ti.static(mode == FLIP):
             particles.v[p] = blend * (particles.v[p] + dv) + (1.0 - blend) * v_pic
         else:

@@ -1,0 +1,163 @@
+"""The MGPCG pressure solve (simcore/pressure.py) against a dense solve of the same system.
+
+Random labels (fluid, air and solid cells scattered through every column, so each column's
+fluid span holds air and solid gaps) and random face velocities on a small grid: after
+``project`` the fluid cells' divergence is zero to the solver's tolerance, and the pressure
+equals numpy's dense solution of ``A s = b`` (the 7-point stencil of pressure.py's docstring,
+air Dirichlet, solid and the grid's walls Neumann). The shifted solve of ``diffuse`` keeps
+the sum of the values and matches its dense solve too.
+"""
+
+import numpy as np
+import pytest
+
+from simcore.device import init_taichi
+from simcore.state import AIR, FLUID, SOLID
+
+SHAPE = (12, 10, 14)
+NEIGHBOURS = ((1, 0, 0), (-1, 0, 0), (0, 1, 0), (0, -1, 0), (0, 0, 1), (0, 0, -1))
+
+
+@pytest.fixture(scope="module")
+def ti():
+    init_taichi("cpu")
+    import taichi
+
+    return taichi
+
+
+def random_labels(seed: int) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    label = np.full(SHAPE, FLUID, np.int8)
+    label[rng.random(SHAPE) < 0.15] = AIR
+    label[rng.random(SHAPE) < 0.10] = SOLID
+    label[:, :, -3:] = AIR  # a free surface on top, as a liquid has
+    return label
+
+
+def unknowns(label: np.ndarray) -> list[tuple[int, int, int]]:
+    """Fluid cells with at least one non-solid neighbour (pressure.py's unknowns)."""
+    cells = []
+    for I in zip(*np.nonzero(label == FLUID)):
+        if any(_label(label, np.add(I, e)) != SOLID for e in NEIGHBOURS):
+            cells.append(tuple(int(v) for v in I))
+    return cells
+
+
+def _label(label, J):
+    if all(0 <= J[a] < SHAPE[a] for a in range(3)):
+        return label[tuple(J)]
+    return SOLID
+
+
+def dense_matrix(label: np.ndarray, cells, shift: float = 0.0, fluid_only: bool = True) -> np.ndarray:
+    """``shift + A``: diagonal = non-solid neighbours, -1 per fluid neighbour."""
+    index = {c: n for n, c in enumerate(cells)}
+    a = np.zeros((len(cells), len(cells)))
+    for n, c in enumerate(cells):
+        a[n, n] = shift
+        for e in NEIGHBOURS:
+            J = tuple(int(v) for v in np.add(c, e))
+            lab = _label(label, J)
+            if lab != SOLID:
+                a[n, n] += 1.0
+            if lab == FLUID and J in index:
+                a[n, index[J]] = -1.0
+    return a
+
+
+def make_grid(label: np.ndarray, seed: int):
+    from simcore.state import MacGrid
+
+    grid = MacGrid(SHAPE, (0.0, 0.0, 0.0), 0.1)
+    grid.label.from_numpy(label)
+    rng = np.random.default_rng(seed + 100)
+    for a in range(3):
+        u = rng.normal(size=grid.u[a].shape).astype(np.float32)
+        # faces touching a solid cell or the grid's walls carry no flux (boundary.py's job)
+        lo = np.pad(label, [(1, 0) if b == a else (0, 0) for b in range(3)], constant_values=SOLID)
+        hi = np.pad(label, [(0, 1) if b == a else (0, 0) for b in range(3)], constant_values=SOLID)
+        u[(lo == SOLID) | (hi == SOLID)] = 0.0
+        grid.u[a].from_numpy(u)
+    return grid
+
+
+def divergence(grid, cells) -> np.ndarray:
+    u = [grid.u[a].to_numpy().astype(np.float64) for a in range(3)]
+    out = []
+    for i, j, k in cells:
+        out.append(u[0][i + 1, j, k] - u[0][i, j, k] + u[1][i, j + 1, k] - u[1][i, j, k]
+                   + u[2][i, j, k + 1] - u[2][i, j, k])
+    return np.array(out)
+
+
+@pytest.mark.parametrize("seed", [1, 2])
+def test_projection_matches_the_dense_solve(ti, seed):
+    from simcore.pressure import PressureSolver
+
+    label = random_labels(seed)
+    cells = unknowns(label)
+    assert len(cells) > 800
+    grid = make_grid(label, seed)
+    b = -divergence(grid, cells)
+    solver = PressureSolver(SHAPE, 1e-6)
+    box = (0, 0, 0) + SHAPE
+    iterations = solver.project(grid, box)
+    assert 0 < iterations < 60
+    assert solver.last_residual <= 1e-6
+
+    exact = np.linalg.solve(dense_matrix(label, cells), b)
+    s = solver.s.to_numpy()
+    got = np.array([s[c] for c in cells])
+    assert np.abs(got - exact).max() <= 1e-4 * np.abs(exact).max()
+    # the projected velocities are divergence-free on every unknown, to float32 round-off
+    assert np.abs(divergence(grid, cells)).max() <= 1e-4 * np.abs(b).max()
+
+
+def test_the_warm_started_second_solve_needs_no_iteration(ti):
+    from simcore.pressure import PressureSolver
+
+    label = random_labels(3)
+    grid = make_grid(label, 3)
+    solver = PressureSolver(SHAPE, 1e-5)
+    box = (0, 0, 0) + SHAPE
+    assert solver.project(grid, box) > 0
+    before = solver.s.to_numpy()
+    # the same right-hand side again: the warm start is already the solution
+    grid2 = make_grid(label, 3)
+    assert solver.project(grid2, box) == 0
+    np.testing.assert_array_equal(solver.s.to_numpy(), before)
+
+
+def test_diffusion_keeps_the_sum_and_matches_the_dense_solve(ti):
+    import taichi
+
+    from simcore.pressure import PressureSolver
+
+    label = random_labels(4)
+    cells = unknowns(label)
+    rng = np.random.default_rng(7)
+    values = rng.random(SHAPE).astype(np.float32)
+    field = taichi.field(taichi.f32, shape=SHAPE)
+    field.from_numpy(values)
+    # diffuse's labels: FLUID cells are the unknowns, SOLID cells walls (moisture.py's use)
+    wall_label = np.where(label == FLUID, FLUID, SOLID).astype(np.int8)
+    label_field = taichi.field(taichi.i8, shape=SHAPE)
+    label_field.from_numpy(wall_label)
+    shift = 2.0
+    solver = PressureSolver(SHAPE, 1e-7)
+    iterations = solver.diffuse(field, label_field, shift, (0, 0, 0) + SHAPE)
+    assert iterations > 0
+    after = field.to_numpy()
+
+    # the walls (air and solid here) keep their values; the unknowns diffuse among themselves
+    walls = wall_label != FLUID
+    np.testing.assert_array_equal(after[walls], values[walls])
+    # diffuse's system: (shift + A) x = shift x_old with zero flux through every wall
+    diffusing = unknowns(wall_label)
+    x_old = np.array([values[c] for c in diffusing], np.float64)
+    exact = np.linalg.solve(dense_matrix(wall_label, diffusing, shift), shift * x_old)
+    got = np.array([after[c] for c in diffusing])
+    assert np.abs(got - exact).max() <= 1e-5
+    assert abs(got.sum() - x_old.sum()) <= 1e-5 * x_old.sum()
+    assert len(diffusing) <= len(cells)
