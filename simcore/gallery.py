@@ -132,6 +132,10 @@ def run(args: argparse.Namespace) -> int:
                 return STOPPED
             status = max(status, exc.exit_code)
             continue
+        except KeyboardInterrupt:  # the bake stops after its frame (it got the signal too); images stay
+            print(f"gallery: stopped at {job.entry.name}; {args.out / INDEX} lists the finished images",
+                  file=sys.stderr)
+            return STOPPED
         update_index(args.out, [image_record(job, bake, still, resolution, args.samples) for still in rendered])
     images = len(read_index(args.out))
     print(f"gallery: {args.out / INDEX} lists {images} image{'s' * (images != 1)}", flush=True)
