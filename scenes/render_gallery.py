@@ -39,6 +39,8 @@ import render_stage as stage
 MARKER = "GALLERY-RESULT "
 ADDON_FOLDER = Path(__file__).resolve().parent.parent / "blender_addon"
 DOMAIN = "Domain"
+#: A dark ground, so that the pale grains and the dust cloud stand out against it.
+GROUND = (0.12, 0.115, 0.11)
 
 
 def enable_addon(bpy, folder: Path) -> str:
@@ -118,7 +120,7 @@ def render_job(job: dict) -> dict:
     addon = enable_addon(bpy, Path(job.get("addon") or ADDON_FOLDER).resolve())
     settings = load_through_addon(bpy, cache, low, high)
     apply_look(bpy, addon, settings, look)
-    stage.build_stage(bpy, low, high, floor=look["floor"], box=look["box"])
+    stage.build_stage(bpy, low, high, floor=look["floor"], box=look["box"], floor_colour=GROUND)
     first = job["stills"][0]["frame"]
     colliders = stage.add_colliders(bpy, *stage.read_colliders(stage.read_scene(manifest)), first)
     camera, target = look.get("camera"), look.get("target")

@@ -159,16 +159,16 @@ def box_corners(low, high) -> list[tuple[float, float, float]]:
     return [(x, y, z) for z in (low[2], high[2]) for y in (low[1], high[1]) for x in (low[0], high[0])]
 
 
-def build_stage(bpy, low, high, floor: bool = True, box: bool = True) -> None:
-    """A floor at the domain bottom (``floor``), the domain box as a thin wireframe (``box``),
-    a sun and a sky."""
+def build_stage(bpy, low, high, floor: bool = True, box: bool = True, floor_colour=FLOOR_COLOUR) -> None:
+    """A floor of ``floor_colour`` at the domain bottom (``floor``), the domain box as a thin
+    wireframe (``box``), a sun and a sky."""
     size = max(h - l for l, h in zip(low, high))
     (x0, y0, z0), (x1, y1, _) = low, high
     pad = 2.0 * size
     if floor:
         add_object(bpy, "floor", [(x0 - pad, y0 - pad, z0), (x1 + pad, y0 - pad, z0),
                                   (x1 + pad, y1 + pad, z0), (x0 - pad, y1 + pad, z0)],
-                   [(0, 1, 2, 3)], FLOOR_COLOUR)
+                   [(0, 1, 2, 3)], floor_colour)
     if box:
         wireframe = add_object(bpy, "domain", box_corners(low, high), CUBE_FACES, (0.08, 0.08, 0.08))
         wire = wireframe.modifiers.new("wire", "WIREFRAME")
