@@ -7,6 +7,8 @@ step, G2P, moisture, the wind's drag, the transitions, the dust cloud), the PLY 
 per frame (I/O), the liquid surface's meshing time per frame when the case has liquid,
 substeps per 1/24 s frame and seconds per frame, with the backend. The first frame (kernel
 compilation) is excluded from the figures.
+
+``--paper`` runs the paper's Table 1 instead (simcore/paper_bench.py).
 """
 
 import argparse
@@ -14,7 +16,10 @@ import tempfile
 import time
 from pathlib import Path
 
+from . import paper_bench
 from .scene import ARCHES
+
+BLOCK_FRAMES = 6  # the default timed frames of the block and dust cases
 
 BENCH_SCENE = """
 [scene]
@@ -47,7 +52,9 @@ max = [{hi_xy}, {hi_xy}, {hi_z}]
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--particles", type=_positive, default=200_000, help="particles in the block")
     parser.add_argument("--resolution", type=_positive, default=64, help="cells per axis (default 64)")
-    parser.add_argument("--frames", type=_positive, default=6, help="timed frames after one warm-up frame")
+    parser.add_argument("--frames", type=_positive, default=None,
+                        help=f"timed frames after one warm-up frame (default {BLOCK_FRAMES}; with --paper "
+                             f"{paper_bench.DEFAULT_FRAMES})")
     parser.add_argument("--arch", default="auto", choices=ARCHES, help="compute backend")
     parser.add_argument("--transfer", default="apic", choices=("apic", "flip", "pic"))
     parser.add_argument("--cfl", type=float, default=2.0)
@@ -58,6 +65,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "wind (Fig. 8, Table 1's thresholds); explosion: a ball of powder blown apart "
                              "(Fig. 7); mudslide: wet mud sliding down a slope (Fig. 10's thresholds, "
                              "moisture, the surface mesh)")
+    paper_bench.add_arguments(parser)
 
 
 def _positive(text: str) -> int:
@@ -188,6 +196,11 @@ def dust_scene_text(case: str, particles: int, resolution: int, frames: int, tra
 
 
 def run(args) -> int:
+    if args.paper:
+        return paper_bench.run(args)
+    if args.only or args.scaling or args.scale or args.start_frame:
+        raise ValueError("--only, --scale, --start-frame and --scaling go with --paper")
+    args.frames = args.frames or BLOCK_FRAMES
     from .device import init_taichi
     from .io.ply import particles_to_bytes
     from .meshing import frame_mesh
