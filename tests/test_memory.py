@@ -22,7 +22,7 @@ from simcore.memory import MemoryRefusal, check, describe, estimate, parse_size
 from simcore.scene import load_scene
 
 REPO = Path(__file__).resolve().parents[1]
-SHIPPED = sorted((REPO / "scenes").glob("*.toml"))
+SHIPPED = sorted(p for p in (REPO / "scenes").glob("*.toml") if p.name != "gallery.toml")  # the registry is no scene
 GiB = 2**30
 
 
@@ -292,9 +292,9 @@ def rss():
 
 out = []
 for arg in sys.argv[1:]:
-    path, grow = arg.split("=")
+    path, grow, scale = arg.split("=")
     f0, r0 = fields(), rss()
-    sim = Simulation(load_scene(path))
+    sim = Simulation(load_scene(path, scale=float(scale)))
     row = {"path": path, "fields": fields() - f0, "rss": rss() - r0, "live": sim.state.particles.n}
     while sim.state.particles.capacity < int(grow):  # grow the arrays the way emission does
         sim.ensure_capacity(sim.state.particles.capacity + 1)
@@ -302,24 +302,26 @@ for arg in sys.argv[1:]:
     out.append(row)
 print(json.dumps(out))
 """
-# (scene, grow the arrays to the estimated particle count?)
-MEASURED = (("throw_c", True), ("sand_horse", False), ("mudslide", True), ("explosion", False))
+# (scene, grow the arrays to the estimated particle count?, --scale: the mudslide ships at the
+# paper's 128 cells; 0.5 is the 64 x 32 x 23 grid it was measured on)
+MEASURED = (("throw_c", True, 1.0), ("sand_horse", False, 1.0), ("mudslide", True, 0.5), ("explosion", False, 1.0))
 
 
 @pytest.fixture(scope="module")
 def measured():
     """What real simulations of MEASURED allocate (Taichi's CPU backend, one subprocess)."""
-    scenes = {name: load_scene(REPO / "scenes" / f"{name}.toml") for name, _ in MEASURED}
-    args = [f"{scenes[name].path}={estimate(scenes[name]).particles if grow else 0}" for name, grow in MEASURED]
+    scenes = {name: load_scene(REPO / "scenes" / f"{name}.toml", scale=scale) for name, _, scale in MEASURED}
+    args = [f"{scenes[name].path}={estimate(scenes[name]).particles if grow else 0}={scale}"
+            for name, grow, scale in MEASURED]
     proc = subprocess.run([sys.executable, "-c", MEASURE, *args], capture_output=True, text=True, timeout=300,
                           cwd=REPO)
     assert proc.returncode == 0, proc.stderr[-3000:]
     rows = json.loads(proc.stdout.strip().splitlines()[-1])
-    return {name: (scenes[name], row) for (name, _), row in zip(MEASURED, rows)}
+    return {name: (scenes[name], row) for (name, _, _), row in zip(MEASURED, rows)}
 
 
-@pytest.mark.parametrize("name, grow", MEASURED)
-def test_estimate_matches_the_fields_taichi_allocates(measured, name, grow):
+@pytest.mark.parametrize("name, grow, scale", MEASURED)
+def test_estimate_matches_the_fields_taichi_allocates(measured, name, grow, scale):
     """The table gives the fields of a freshly built Simulation to within 0.1% of the bytes
     Taichi reports (measured: within 30 bytes), and after the arrays double up to the
     estimated particle count, all its resident fields (the old arrays are never freed)."""

@@ -1,8 +1,8 @@
 """The moisture scenes (docs/moisture-scenes.md) on Taichi's CPU backend.
 
 Every shipped scene of that page passes ``simcore validate``. The mudslide runs for a few
-frames at a coarse grid (a modified copy of scenes/mudslide.toml, its mountain mesh path made
-absolute): nothing blows up, no particle enters the mountain, the mass across every phase is
+frames at a coarse grid (scenes/mudslide.toml at --scale 36/128, copied with 8 particles a
+cell as it was tuned with, and its mountain next to it): nothing blows up, no particle enters the mountain, the mass across every phase is
 kept, the wet mud turns liquid, moisture stays in [0, 1] and the mud moves down the slope.
 """
 
@@ -21,8 +21,10 @@ from simcore.state import GRANULAR, LIQUID
 
 SCENES = Path(__file__).resolve().parents[1] / "scenes"
 MOISTURE_SCENES = ["mudslide", "concrete", "wet_ablation_a", "wet_ablation_b", "wet_ablation_c"]
-RESOLUTION = 36  # cells along X (the scene ships at 64): dx = 5.6 cm
+RESOLUTION = 36  # cells along X (the scene ships at the paper's 128; loaded at --scale 36/128): dx = 5.6 cm
+PARTICLES_PER_CELL = 8  # the scene ships with 64 (the paper's 300k particles at 128 cells)
 FRAMES = 12  # half a second: the slide is running down the valley by then
+SCALE = RESOLUTION / 128  # --scale from the paper's 128 cells along X
 
 
 @pytest.fixture(scope="module")
@@ -42,9 +44,10 @@ def test_the_scene_validates(name):
 
 
 def small_mudslide(tmp_path) -> Path:
-    """scenes/mudslide.toml at RESOLUTION cells and FRAMES frames, written into tmp_path."""
+    """scenes/mudslide.toml with FRAMES frames and PARTICLES_PER_CELL, written into tmp_path
+    (load it at SCALE)."""
     text = (SCENES / "mudslide.toml").read_text()
-    for key, value in (("resolution", RESOLUTION), ("frames", FRAMES)):
+    for key, value in (("particles_per_cell", PARTICLES_PER_CELL), ("frames", FRAMES)):
         text, n = re.subn(rf"^{key} = \d+", f"{key} = {value}", text, count=1, flags=re.M)
         assert n == 1, key
     (tmp_path / "assets").mkdir(exist_ok=True)  # mesh paths stay inside the scene's folder
@@ -58,7 +61,8 @@ def test_a_short_mudslide(ti, tmp_path):
     from simcore.shapes import ColliderGeometry, local_sdf
     from simcore.simulation import Simulation
 
-    scene = load_scene(small_mudslide(tmp_path))
+    scene = load_scene(small_mudslide(tmp_path), scale=SCALE)
+    assert scene.domain.resolution == RESOLUTION
     assert scene.moisture.enabled and scene.dust.enabled and scene.transitions.enabled
     threshold = scene.moisture.threshold
     sim = Simulation(scene)
