@@ -79,9 +79,11 @@ CHANNELS = tuple((name, index) for name, (shape, _) in Particles.LAYOUT.items()
 # that hold nothing between the phases that use them (``slot`` only serves the binning above,
 # ``hole`` and ``mover`` only Particles.remove_flagged), so the sort costs no memory.
 SCRATCH = ("slot", "hole", "mover")
-# Sort when more than this fraction of the runs of ``sorted`` break (sorted[k + 1] is not
-# sorted[k] + 1): a few substeps of motion after the last sort.
+# Sort when more than this fraction of the runs of ``sorted`` break, a run breaking where
+# sorted[k + 1] - sorted[k] is not within 1 .. SORT_NEAR: the next particle of the cell order
+# does not follow the last one closely in memory. A few substeps of motion after the last sort.
 SORT_WHEN_BROKEN = 0.25
+SORT_NEAR = 1
 
 
 @ti.func
@@ -115,17 +117,18 @@ def set_channel_bits(field: ti.template(), index: ti.template(), p, bits: ti.i32
 
 
 @ti.kernel
-def _broken_runs(particles: ti.template()) -> ti.i32:
-    """How many k have sorted[k + 1] != sorted[k] + 1."""
+def _broken_runs(particles: ti.template(), near: ti.i32) -> ti.i32:
+    """How many k have sorted[k + 1] - sorted[k] outside 1 .. near."""
     breaks = 0
     for k in range(particles.count[None] - 1):
-        if particles.sorted[k + 1] != particles.sorted[k] + 1:
+        step = particles.sorted[k + 1] - particles.sorted[k]
+        if step < 1 or step > near:
             breaks += 1
     return breaks
 
 
-@ti.kernel
-def _permute_channels(particles: ti.template(), first: ti.template()):
+@ti.func
+def permute_channels(particles: ti.template(), first: ti.template()):
     """Channels ``first .. first + 2`` of CHANNELS: particle k takes the values of particle
     ``sorted[k]``, gathered into the scratch arrays and then copied back."""
     for k in range(particles.count[None]):
@@ -144,23 +147,25 @@ def _permute_channels(particles: ti.template(), first: ti.template()):
 
 
 @ti.kernel
-def _identity(particles: ti.template()):
+def _permute(particles: ti.template()):
+    """Every channel, three at a time (one launch); then ``sorted`` is the identity."""
+    for first in ti.static(range(0, len(CHANNELS), len(SCRATCH))):
+        permute_channels(particles, first)
     for k in range(particles.count[None]):
         particles.sorted[k] = k
 
 
-def sort_particles(particles, grid, when_broken: float = SORT_WHEN_BROKEN) -> bool:
+def sort_particles(particles, grid, when_broken: float = SORT_WHEN_BROKEN, near: int = SORT_NEAR) -> bool:
     """Bin the particles (``bin_particles``) and, when more than ``when_broken`` of the runs
-    of ``sorted`` are broken, move them into the binned order: particle ``k`` becomes the old
-    ``sorted[k]``, every field of Particles.LAYOUT with it; the particles of cell c are then
-    ``cell_start[c] .. cell_start[c] + particle_count[c] - 1`` and ``sorted`` is the identity.
+    of ``sorted`` are broken (a step outside 1 .. ``near``), move them into the binned order:
+    particle ``k`` becomes the old ``sorted[k]``, every field of Particles.LAYOUT with it; the
+    particles of cell c are then ``cell_start[c] .. cell_start[c] + particle_count[c] - 1``
+    and ``sorted`` is the identity.
     Moving overwrites ``slot``, ``hole`` and ``mover``; ``flag`` is left as it is (it only
     carries a fate within one call of the transitions). Returns whether the particles moved."""
     bin_particles(particles, grid)
     n = particles.n
-    if n < 2 or _broken_runs(particles) <= when_broken * n:
+    if n < 2 or _broken_runs(particles, near) <= when_broken * n:
         return False
-    for first in range(0, len(CHANNELS), len(SCRATCH)):
-        _permute_channels(particles, first)
-    _identity(particles)
+    _permute(particles)
     return True

@@ -27,6 +27,7 @@ prolongation reads fluid coarse cells only.
 
 import math
 
+import numpy as np
 import taichi as ti
 
 from .state import AIR, FLUID, NEIGHBOURS, SOLID, Box, MacGrid
@@ -97,6 +98,7 @@ def _stencil_info(label: ti.template(), info: ti.template(), span: ti.template()
         span[i, j] = ti.Vector([ti.min(lo, hi), hi])
 
 
+@ti.data_oriented
 class PressureSolver:
     def __init__(self, shape: tuple[int, int, int], tolerance: float, max_iterations: int = 400,
                  pre_smooth: int = 2, post_smooth: int = 2, bottom_smooth: int = 16):
@@ -120,6 +122,8 @@ class PressureSolver:
         self.x = ti.field(ti.f32, shape=shape)  # diffuse's unknowns
         self.shift = 0.0  # of the solve in progress
         self.acc = ti.field(ti.f64, shape=2)  # float64 reduction accumulators
+        self.level_box = Box.field(shape=len(shapes))  # self.boxes, for the fused coarse cycle
+        self.serial_levels = (False,) * len(shapes)
         self.boxes = []
         self.cpu = ti.lang.impl.current_cfg().arch in (ti.x64, ti.arm64)
         self.last_residual = 0.0
@@ -167,6 +171,8 @@ class PressureSolver:
             _coarsen_labels(self.label[l - 1], self.label[l], whole, self._serial(whole))
         for l, level_box in enumerate(self.boxes):
             _stencil_info(self.label[l], self.info[l], self.span[l], level_box, self._serial(level_box))
+        self.level_box.from_numpy(np.array(self.boxes, np.int32))
+        self.serial_levels = tuple(self._serial(b) for b in self.boxes)
 
     def _solve(self, s: ti.template(), shift: float, tolerance: float) -> int:
         """CG on ``(shift + A) s = b`` (``self.b``), preconditioned by one V-cycle, from the
@@ -178,20 +184,17 @@ class PressureSolver:
         target = (tolerance**2) * b_norm2
         iterations = 0
         if b_norm2 > 0.0 and r_norm2 > target:
-            rz = self._v_cycle()
-            _copy(self.z[0], self.d, span, b0, serial)
+            rz, dq = self._precondition(0.0)
             while iterations < self.max_iterations:
                 iterations += 1
-                alpha = rz / max(_apply_a(info, span, self.d, self.q, self.acc, self.shift, b0, serial), 1e-300)
+                alpha = rz / max(dq, 1e-300)
                 r_norm2 = _cg_update(info, span, s, self.r[0], self.d, self.q, alpha, self.acc, b0, serial)
                 if not math.isfinite(r_norm2):  # a broken system: leave nothing non-finite behind
                     _scaled(s, s, 0.0, info, b0, serial)
                     return iterations
                 if r_norm2 <= target:
                     break
-                rz_new = self._v_cycle()
-                _cg_direction(span, self.z[0], self.d, rz_new / rz, b0, serial)
-                rz = rz_new
+                rz, dq = self._precondition(rz)
         self.last_residual = math.sqrt(r_norm2 / b_norm2) if b_norm2 > 0.0 else 0.0
         return iterations
 
@@ -201,20 +204,37 @@ class PressureSolver:
         cells = (box[3] - box[0]) * (box[4] - box[1]) * (box[5] - box[2])
         return self.cpu and cells < SERIAL_BELOW_CELLS
 
-    def _v_cycle(self) -> float:
-        """z[0] = M^-1 r[0] by one symmetric V-cycle; returns r[0] . z[0]."""
-        top = len(self.shapes) - 1
-        shift = [self.shift * 4.0**l for l in range(top + 1)]  # coarse cells are 2^l wide
-        for l in range(top):
-            _down(self.info[l], self.span[l], self.r[l], self.z[l], self.info[l + 1], self.span[l + 1],
-                  self.r[l + 1], self.boxes[l], self.boxes[l + 1], self.pre_smooth, shift[l],
-                  self._serial(self.boxes[l]))
-        _bottom(self.info[top], self.r[top], self.z[top], self.boxes[top], self.bottom_smooth, shift[top])
-        for l in reversed(range(top)):
-            rz = _up(self.info[l], self.span[l], self.r[l], self.z[l], self.info[l + 1], self.z[l + 1],
-                     self.boxes[l], self.post_smooth, shift[l], self.acc, self._serial(self.boxes[l]))
-        return float(rz)
+    def _precondition(self, rz_old: float) -> tuple[float, float]:
+        """z = M^-1 r by one symmetric V-cycle (McAdams et al. 2010), then CG's next search
+        direction d = z + (r.z / rz_old) d (d = z when ``rz_old`` is 0) and q = (shift + A) d;
+        returns (r . z, d . q). Three launches whatever the depth: level 0 down, the coarse
+        levels down and up (``_coarse_cycle``), level 0 up with the direction and q."""
+        b0, b1 = self.boxes[0], self.boxes[1]
+        serial = self.serial_levels[0]
+        _down(self.info[0], self.span[0], self.r[0], self.z[0], self.info[1], self.span[1], self.r[1],
+              b0, b1, self.pre_smooth, self.shift, serial)
+        self._coarse_cycle(self.shift, self.serial_levels)
+        rz, dq = _up_direction(self.info[0], self.span[0], self.r[0], self.z[0], self.info[1], self.z[1],
+                               self.d, self.q, b0, self.post_smooth, self.shift, rz_old, self.acc, serial)
+        return float(rz), float(dq)
 
+    @ti.kernel
+    def _coarse_cycle(self, shift: ti.f32, serial: ti.template()):
+        """Levels 1 .. top of the V-cycle: restrict down to the coarsest level, smooth it,
+        prolongate back up to level 1 (the shift grows 4x a level: coarse cells are 2x wider)."""
+        top = ti.static(len(self.shapes) - 1)
+        for l in ti.static(range(1, top)):
+            down_level(self.info[l], self.span[l], self.r[l], self.z[l], self.info[l + 1], self.span[l + 1],
+                       self.r[l + 1], self.level_box[l], self.level_box[l + 1], self.pre_smooth,
+                       shift * ti.static(4.0**l), ti.static(serial[l]))
+        bottom_level(self.info[top], self.r[top], self.z[top], self.level_box[top], self.bottom_smooth,
+                     shift * ti.static(4.0**top))
+        for l in ti.static(range(top - 1, 0, -1)):
+            prolongate_and_smooth(self.info[l], self.span[l], self.r[l], self.z[l], self.info[l + 1],
+                                  self.z[l + 1], self.level_box[l], self.post_smooth, shift * ti.static(4.0**l),
+                                  ti.static(serial[l]))
+            gauss_seidel(self.info[l], self.span[l], self.r[l], self.z[l], self.level_box[l], 0,
+                         shift * ti.static(4.0**l), ti.static(serial[l]))
 
 # Each kernel loops over a box of cells: (i, j) in parallel, k serially (contiguous in memory).
 @ti.kernel
@@ -329,10 +349,10 @@ def in_box(I, box) -> bool:
     return box[0] <= I[0] < box[3] and box[1] <= I[1] < box[4] and box[2] <= I[2] < box[5]
 
 
-@ti.kernel
-def _down(info: ti.template(), span: ti.template(), r: ti.template(), z: ti.template(),
-          info_coarse: ti.template(), span_coarse: ti.template(), r_coarse: ti.template(),
-          box: Box, box_coarse: Box, sweeps: ti.template(), shift: ti.f32, serial: ti.template()):
+@ti.func
+def down_level(info: ti.template(), span: ti.template(), r: ti.template(), z: ti.template(),
+               info_coarse: ti.template(), span_coarse: ti.template(), r_coarse: ti.template(),
+               box, box_coarse, sweeps: ti.template(), shift, serial: ti.template()):
     """Pre-smooth from z = 0 (red then black), then restrict the residual, r_H = 0.5 sum r_h,
     gathered per fluid coarse cell (no atomics, no clearing pass). The last half sweep (black)
     left every black cell's residual at zero (its update solves its own row, and its red
@@ -366,7 +386,15 @@ def _down(info: ti.template(), span: ti.template(), r: ti.template(), z: ti.temp
 
 
 @ti.kernel
-def _bottom(info: ti.template(), r: ti.template(), z: ti.template(), box: Box, sweeps: ti.i32, shift: ti.f32):
+def _down(info: ti.template(), span: ti.template(), r: ti.template(), z: ti.template(),
+          info_coarse: ti.template(), span_coarse: ti.template(), r_coarse: ti.template(),
+          box: Box, box_coarse: Box, sweeps: ti.template(), shift: ti.f32, serial: ti.template()):
+    """Level 0 of the V-cycle's way down (``down_level``)."""
+    down_level(info, span, r, z, info_coarse, span_coarse, r_coarse, box, box_coarse, sweeps, shift, serial)
+
+
+@ti.func
+def bottom_level(info: ti.template(), r: ti.template(), z: ti.template(), box, sweeps: ti.template(), shift):
     """Coarsest level: symmetric red-black Gauss-Seidel sweeps from z = 0 (serial; tiny)."""
     ti.loop_config(serialize=True)
     for it in range(2 * sweeps + 1):
@@ -380,13 +408,12 @@ def _bottom(info: ti.template(), r: ti.template(), z: ti.template(), box: Box, s
                     relax(info, r, z, I, shift)
 
 
-@ti.kernel
-def _up(info: ti.template(), span: ti.template(), r: ti.template(), z: ti.template(), info_coarse: ti.template(),
-        z_coarse: ti.template(), box: Box, sweeps: ti.template(), shift: ti.f32, acc: ti.template(),
-        serial: ti.template()) -> ti.f64:
-    """Prolongate (z += z_H from a fluid coarse cell; an air one holds 0), post-smooth (black
-    then red); returns r . z, summed in the last (red) half sweep: it writes red cells and
-    reads black ones, which no longer change."""
+@ti.func
+def prolongate_and_smooth(info: ti.template(), span: ti.template(), r: ti.template(), z: ti.template(),
+                          info_coarse: ti.template(), z_coarse: ti.template(), box, sweeps: ti.template(),
+                          shift, serial: ti.template()):
+    """Prolongate (z += z_H from a fluid coarse cell; an air one holds 0) and post-smooth
+    (black then red), all but the last (red) half sweep, which the caller runs."""
     ti.loop_config(serialize=serial)
     for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
         lo, hi = column(span, i, j)
@@ -398,7 +425,20 @@ def _up(info: ti.template(), span: ti.template(), r: ti.template(), z: ti.templa
         gauss_seidel(info, span, r, z, box, 1, shift, serial)
         gauss_seidel(info, span, r, z, box, 0, shift, serial)
     gauss_seidel(info, span, r, z, box, 1, shift, serial)
+
+
+@ti.kernel
+def _up_direction(info: ti.template(), span: ti.template(), r: ti.template(), z: ti.template(),
+                  info_coarse: ti.template(), z_coarse: ti.template(), d: ti.template(), q: ti.template(),
+                  box: Box, sweeps: ti.template(), shift: ti.f32, rz_old: ti.f64, acc: ti.template(),
+                  serial: ti.template()) -> ti.types.vector(2, ti.f64):
+    """Level 0 of the V-cycle's way up, then CG's direction: returns (r . z, d . q) with
+    d = z + (r . z / rz_old) d (z when rz_old is 0) and q = (shift + A) d. r . z is summed in
+    the last (red) half sweep: it writes red cells and reads black ones, which no longer
+    change."""
+    prolongate_and_smooth(info, span, r, z, info_coarse, z_coarse, box, sweeps, shift, serial)
     acc[0] = 0.0
+    acc[1] = 0.0
     ti.loop_config(serialize=serial)
     for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
         rz = ti.f64(0.0)
@@ -411,14 +451,12 @@ def _up(info: ti.template(), span: ti.template(), r: ti.template(), z: ti.templa
                 rz += ti.cast(r[I], ti.f64) * ti.cast(z[I], ti.f64)
         if hi > lo:  # one atomic add per column that holds fluid
             acc[0] += rz
-    return acc[0]
-
-
-@ti.kernel
-def _apply_a(info: ti.template(), span: ti.template(), d: ti.template(), q: ti.template(), acc: ti.template(),
-             shift: ti.f32, box: Box, serial: ti.template()) -> ti.f64:
-    """q = (shift + A) d on the fluid cells; returns d . q."""
-    acc[1] = 0.0
+    beta = ti.cast(acc[0] / rz_old if rz_old > 0.0 else 0.0, ti.f32)
+    ti.loop_config(serialize=serial)
+    for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
+        lo, hi = column(span, i, j)
+        for k in range(lo, hi):
+            d[i, j, k] = z[i, j, k] + beta * d[i, j, k]
     ti.loop_config(serialize=serial)
     for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
         dq = ti.f64(0.0)
@@ -429,9 +467,9 @@ def _apply_a(info: ti.template(), span: ti.template(), d: ti.template(), q: ti.t
                 diag, nsum = stencil(info, d, I)
                 q[I] = (diag + shift) * d[I] - nsum
                 dq += ti.cast(d[I], ti.f64) * ti.cast(q[I], ti.f64)
-        if hi > lo:  # one atomic add per column that holds fluid
+        if hi > lo:
             acc[1] += dq
-    return acc[1]
+    return ti.Vector([acc[0], acc[1]], ti.f64)
 
 
 @ti.kernel
@@ -454,18 +492,6 @@ def _cg_update(info: ti.template(), span: ti.template(), s: ti.template(), r: ti
         if hi > lo:  # one atomic add per column that holds fluid
             acc[0] += r2
     return acc[0]
-
-
-@ti.kernel
-def _cg_direction(span: ti.template(), z: ti.template(), d: ti.template(), beta: ti.f64, box: Box,
-                  serial: ti.template()):
-    """d = z + beta d over the columns' fluid spans."""
-    b = ti.cast(beta, ti.f32)
-    ti.loop_config(serialize=serial)
-    for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
-        lo, hi = column(span, i, j)
-        for k in range(lo, hi):
-            d[i, j, k] = z[i, j, k] + b * d[i, j, k]
 
 
 @ti.kernel

@@ -22,6 +22,7 @@ APIC, PIC, FLIP = 0, 1, 2
 # Cells along k of one P2G block: on the CPU a block's column is a long run of memory for the
 # faces and (sorted) for its particles; a GPU wants many small blocks, for parallelism.
 CPU_BLOCK_DEPTH, GPU_BLOCK_DEPTH = 16, 2
+COLORS = tuple(np.ndindex(2, 2, 2))  # the classes of blocks that P2G scatters one after another
 
 
 @ti.func
@@ -61,8 +62,7 @@ class Transfer:
         scatters in parallel without atomics."""
         _clear(grid)
         sort_particles(particles, grid)
-        for color in np.ndindex(2, 2, 2):
-            _p2g_cells(particles, grid, self.mode, ti.Vector(color), self.depth)
+        _p2g_blocks(particles, grid, self.mode, self.depth)
         _normalise(grid, self.mode)
 
     def g2p(self, particles: Particles, grid: MacGrid) -> None:
@@ -111,15 +111,15 @@ def scatter_particle(particles: ti.template(), grid: ti.template(), mode: ti.tem
             grid.u[a][I] = grid.u[a][I] + weight * ua
 
 
-@ti.kernel
-def _p2g_cells(particles: ti.template(), grid: ti.template(), mode: ti.template(),
-               color: ti.types.vector(3, ti.i32), depth: ti.template()):
+@ti.func
+def scatter_blocks(particles: ti.template(), grid: ti.template(), mode: ti.template(), color: ti.template(),
+                   depth: ti.template()):
     """Scatter the particles of every block of 2 x 2 x ``depth`` cells B with B % 2 == color.
     A block's column (i, j) is a run of consecutive cells (k fastest), whose particles are one
     run of ``sorted``."""
     n = grid.label.shape
     for I in ti.grouped(ti.ndrange((n[0] + 3) // 4, (n[1] + 3) // 4, (n[2] + 2 * depth - 1) // (2 * depth))):
-        B = 2 * I + color  # the block; its cells start at B * (2, 2, depth)
+        B = 2 * I + ti.Vector(color)  # the block; its cells start at B * (2, 2, depth)
         k0 = B[2] * depth
         for c in range(4):
             i, j = 2 * B[0] + c // 2, 2 * B[1] + c % 2
@@ -128,6 +128,13 @@ def _p2g_cells(particles: ti.template(), grid: ti.template(), mode: ti.template(
                 run = ti.min(depth, n[2] - k0)
                 for k in range(grid.cell_start[f], grid.cell_start[f + run]):
                     scatter_particle(particles, grid, mode, particles.sorted[k])
+
+
+@ti.kernel
+def _p2g_blocks(particles: ti.template(), grid: ti.template(), mode: ti.template(), depth: ti.template()):
+    """The 8 classes of blocks one after the other (one parallel loop each, one launch)."""
+    for color in ti.static(COLORS):
+        scatter_blocks(particles, grid, mode, color, depth)
 
 
 @ti.kernel

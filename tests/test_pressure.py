@@ -14,7 +14,8 @@ import pytest
 from simcore.device import init_taichi
 from simcore.state import AIR, FLUID, SOLID
 
-SHAPE = (12, 10, 14)
+SHAPE = (12, 10, 14)  # two multigrid levels: small enough for a dense solve
+DEEP = (40, 36, 44)  # four levels: the fused coarse cycle runs every kind of level
 NEIGHBOURS = ((1, 0, 0), (-1, 0, 0), (0, 1, 0), (0, -1, 0), (0, 0, 1), (0, 0, -1))
 
 
@@ -26,22 +27,23 @@ def ti():
     return taichi
 
 
-def random_labels(seed: int) -> np.ndarray:
+def random_labels(seed: int, shape=SHAPE) -> np.ndarray:
     rng = np.random.default_rng(seed)
-    label = np.full(SHAPE, FLUID, np.int8)
-    label[rng.random(SHAPE) < 0.15] = AIR
-    label[rng.random(SHAPE) < 0.10] = SOLID
+    label = np.full(shape, FLUID, np.int8)
+    label[rng.random(shape) < 0.15] = AIR
+    label[rng.random(shape) < 0.10] = SOLID
     label[:, :, -3:] = AIR  # a free surface on top, as a liquid has
     return label
 
 
 def unknowns(label: np.ndarray) -> list[tuple[int, int, int]]:
-    """Fluid cells with at least one non-solid neighbour (pressure.py's unknowns)."""
-    cells = []
-    for I in zip(*np.nonzero(label == FLUID)):
-        if any(_label(label, np.add(I, e)) != SOLID for e in NEIGHBOURS):
-            cells.append(tuple(int(v) for v in I))
-    return cells
+    """Fluid cells with at least one non-solid neighbour (pressure.py's unknowns), in C order."""
+    padded = np.pad(label, 1, constant_values=SOLID)
+    n = label.shape
+    open_side = np.zeros(n, bool)
+    for e in NEIGHBOURS:
+        open_side |= padded[tuple(slice(1 + e[a], 1 + e[a] + n[a]) for a in range(3))] != SOLID
+    return [tuple(int(v) for v in c) for c in np.argwhere((label == FLUID) & open_side)]
 
 
 def _label(label, J):
@@ -69,7 +71,7 @@ def dense_matrix(label: np.ndarray, cells, shift: float = 0.0, fluid_only: bool 
 def make_grid(label: np.ndarray, seed: int):
     from simcore.state import MacGrid
 
-    grid = MacGrid(SHAPE, (0.0, 0.0, 0.0), 0.1)
+    grid = MacGrid(label.shape, (0.0, 0.0, 0.0), 0.1)
     grid.label.from_numpy(label)
     rng = np.random.default_rng(seed + 100)
     for a in range(3):
@@ -80,6 +82,23 @@ def make_grid(label: np.ndarray, seed: int):
         u[(lo == SOLID) | (hi == SOLID)] = 0.0
         grid.u[a].from_numpy(u)
     return grid
+
+
+def divergence_field(grid) -> np.ndarray:
+    u = [grid.u[a].to_numpy().astype(np.float64) for a in range(3)]
+    return (u[0][1:] - u[0][:-1]) + (u[1][:, 1:] - u[1][:, :-1]) + (u[2][:, :, 1:] - u[2][:, :, :-1])
+
+
+def apply_matrix(label: np.ndarray, s: np.ndarray) -> np.ndarray:
+    """A s on every cell (vectorised): non-solid neighbours x s_i - sum of fluid neighbours' s."""
+    padded_label = np.pad(label, 1, constant_values=SOLID)
+    padded_s = np.pad(np.where(label == FLUID, s.astype(np.float64), 0.0), 1)
+    out = np.zeros(label.shape)
+    n = label.shape
+    for e in NEIGHBOURS:
+        window = tuple(slice(1 + e[a], 1 + e[a] + n[a]) for a in range(3))
+        out += np.where(padded_label[window] != SOLID, s, 0.0) - padded_s[window]
+    return out
 
 
 def divergence(grid, cells) -> np.ndarray:
@@ -112,6 +131,26 @@ def test_projection_matches_the_dense_solve(ti, seed):
     assert np.abs(got - exact).max() <= 1e-4 * np.abs(exact).max()
     # the projected velocities are divergence-free on every unknown, to float32 round-off
     assert np.abs(divergence(grid, cells)).max() <= 1e-4 * np.abs(b).max()
+
+
+def test_a_deep_hierarchy_converges_to_the_tolerance(ti):
+    """Four levels (three coarse ones in the fused cycle, level 0 in parallel): the residual
+    of the returned pressure, recomputed in float64, is within the tolerance."""
+    from simcore.pressure import PressureSolver
+
+    label = random_labels(5, DEEP)
+    grid = make_grid(label, 5)
+    fluid = np.zeros(DEEP, bool)
+    fluid[tuple(np.array(unknowns(label)).T)] = True
+    b = np.where(fluid, -divergence_field(grid), 0.0)
+    solver = PressureSolver(DEEP, 1e-6)
+    assert len(solver.shapes) == 4
+    iterations = solver.project(grid, (0, 0, 0) + DEEP)
+    assert 0 < iterations < 40
+    s = solver.s.to_numpy()
+    residual = np.where(fluid, b - apply_matrix(label, s), 0.0)
+    assert np.linalg.norm(residual) <= 2e-6 * np.linalg.norm(b)
+    assert np.abs(np.where(fluid, divergence_field(grid), 0.0)).max() <= 1e-4 * np.abs(b).max()
 
 
 def test_the_warm_started_second_solve_needs_no_iteration(ti):
