@@ -51,11 +51,11 @@ FIELDS: dict[str, tuple[tuple[str, int, str], ...]] = {
         ("solid_phi", 4, "cell"), ("solid_v", 12, "cell"), ("solid_n", 12, "cell"), ("solid_mu", 4, "cell"),
         ("Simulation._speed", 4, "fixed"),  # simulation.py line 75
     ),
-    # pressure.py, PressureSolver.__init__ (lines 95-105).
+    # pressure.py, PressureSolver.__init__.
     "pressure": (
-        ("label", 1, "coarse"), ("info", 4, "level"), ("r", 4, "level"), ("z", 4, "level"),
-        ("s", 4, "cell"), ("d", 4, "cell"), ("q", 4, "cell"), ("b", 4, "cell"), ("x", 4, "cell"),
-        ("acc", 16, "fixed"),
+        ("label", 1, "coarse"), ("info", 4, "level"), ("span", 8, "column"), ("r", 4, "level"),
+        ("z", 4, "level"), ("s", 4, "cell"), ("d", 4, "cell"), ("q", 4, "cell"), ("b", 4, "cell"),
+        ("x", 4, "cell"), ("acc", 16, "fixed"), ("level_box", 24, "levels"),
     ),
     # granular.py, GranularSolver.__init__ (lines 124-160): when a material is granular or
     # has a viscous liquid phase.
@@ -395,7 +395,7 @@ def _table_part(name: str, units: dict[str, int]) -> Part:
     for _, size, unit in FIELDS[name]:
         if unit == "slot":
             particle += size * units["slot"]
-        elif unit in ("fixed", "material"):
+        elif unit in ("fixed", "material", "levels"):
             fixed += size * units[unit]
         else:
             cell += size * units[unit]
@@ -430,9 +430,11 @@ def estimate(scene: Scene) -> MemoryEstimate:
     nx, ny, nz = d.shape
     cells = nx * ny * nz
     faces = (nx + 1) * ny * nz + nx * (ny + 1) * nz + nx * ny * (nz + 1)
-    level_cells = sum(math.prod(s) for s in _pressure_levels(d.shape))
+    levels = _pressure_levels(d.shape)
+    level_cells = sum(math.prod(s) for s in levels)
     materials = list(scene.materials.values())
-    units = {"cell": cells, "face": faces, "level": level_cells, "coarse": level_cells - cells, "fixed": 1,
+    units = {"cell": cells, "face": faces, "level": level_cells, "coarse": level_cells - cells,
+             "column": sum(s[0] * s[1] for s in levels), "levels": len(levels), "fixed": 1,
              "material": max(1, len(materials))}
 
     # The particles: every fill and inflow (at most the domain full), and the transitions' dust.
