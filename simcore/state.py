@@ -76,8 +76,18 @@ class Particles:
         n = self.n
         out = {name: np.empty((n, *shape), dtype) for name, (shape, dtype) in self.LAYOUT.items()}
         if n:
-            _export(self, *out.values())
+            # Dense ids (none ever removed, the common case): particle p goes straight to row
+            # id - lowest id, no sort on the host. Otherwise (or should two ids be equal, when
+            # some rows stay unwritten) a stable argsort of the rows in device order.
+            lowest, highest = (int(v) for v in _id_range(self))
+            dense = highest - lowest + 1 == n
+            out["id"][:] = lowest - 1  # no particle's: marks a row the export leaves unwritten
+            _export(self, *out.values(), lowest if dense else 0, int(dense))
             ids = out["id"]
+            if dense and np.array_equal(ids, np.arange(lowest, lowest + n, dtype=ids.dtype)):
+                return out
+            if dense:
+                _export(self, *out.values(), 0, 0)
             if not np.all(ids[1:] >= ids[:-1]):
                 order = np.argsort(ids, kind="stable")
                 out = {name: values[order] for name, values in out.items()}
@@ -145,21 +155,34 @@ def copy_particle(particles: ti.template(), src, dst):
 
 
 @ti.kernel
+def _id_range(particles: ti.template()) -> ti.types.vector(2, ti.i32):
+    """The lowest and the highest id of the live particles."""
+    lowest, highest = particles.id[0], particles.id[0]
+    for p in range(particles.count[None]):
+        ti.atomic_min(lowest, particles.id[p])
+        ti.atomic_max(highest, particles.id[p])
+    return ti.Vector([lowest, highest])
+
+
+@ti.kernel
 def _export(particles: ti.template(), x: ti.types.ndarray(), v: ti.types.ndarray(), c: ti.types.ndarray(),
             mass: ti.types.ndarray(), radius: ti.types.ndarray(), moisture: ti.types.ndarray(),
-            phase: ti.types.ndarray(), material: ti.types.ndarray(), pid: ti.types.ndarray()):
+            phase: ti.types.ndarray(), material: ti.types.ndarray(), pid: ti.types.ndarray(),
+            lowest: ti.i32, by_id: ti.i32):
+    """Particle p to row p, or to row id - lowest when ``by_id``."""
     for p in range(particles.count[None]):
+        row = particles.id[p] - lowest if by_id else p
         for a in ti.static(range(3)):
-            x[p, a] = particles.x[p][a]
-            v[p, a] = particles.v[p][a]
+            x[row, a] = particles.x[p][a]
+            v[row, a] = particles.v[p][a]
             for b in ti.static(range(3)):
-                c[p, a, b] = particles.c[p][a, b]
-        mass[p] = particles.mass[p]
-        radius[p] = particles.radius[p]
-        moisture[p] = particles.moisture[p]
-        phase[p] = particles.phase[p]
-        material[p] = particles.material[p]
-        pid[p] = particles.id[p]
+                c[row, a, b] = particles.c[p][a, b]
+        mass[row] = particles.mass[p]
+        radius[row] = particles.radius[p]
+        moisture[row] = particles.moisture[p]
+        phase[row] = particles.phase[p]
+        material[row] = particles.material[p]
+        pid[row] = particles.id[p]
 
 
 @ti.data_oriented
