@@ -79,6 +79,7 @@ frames = 4
 """
 
 OPTIONS = ["--resolution", "96x54", "--samples", "4"]
+DOCS = Path(__file__).resolve().parents[1] / "scripts" / "gallery_docs.py"
 
 
 def gallery(folder: Path, *args: str, registry: str = "registry.toml") -> subprocess.CompletedProcess:
@@ -150,6 +151,23 @@ def test_a_second_run_skips_the_bake_and_a_refused_scene_leaves_the_images(first
     assert [image["entry"] for image in images] == ["tiny", "tiny"]
     assert all(image["bake_skipped"] and image["bake_process_seconds"] == bake_time for image in images)
     assert (folder / "out" / "tiny" / "tiny_0004.png").is_file()
+
+
+def test_the_docs_page_shows_each_image_with_its_parameters(first_run, tmp_path):
+    folder, _ = first_run
+    doc, images = tmp_path / "docs" / "gallery.md", tmp_path / "docs" / "images" / "gallery"
+    command = [sys.executable, str(DOCS), str(folder / "out"), "--registry", str(folder / "registry.toml"),
+               "--doc", str(doc), "--images", str(images)]
+    proc = subprocess.run(command, capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    text = doc.read_text()
+    assert "![tiny, frame 1](images/gallery/tiny_0001.png) ![tiny, frame 4](images/gallery/tiny_0004.png)" in text
+    assert (images / "tiny_0001.png").read_bytes() == (folder / "out" / "tiny" / "tiny_0001.png").read_bytes()
+    assert ("`tiny.toml` at scale 0.5: grid 12x12x12, frames 1-4, thresholds (u_max, u_rel, rho_th, u_min) "
+            "1, 0.2, 0.1, 0.03") in text
+    first = next(image for image in json.loads((folder / "out" / "gallery.json").read_text())["images"])
+    assert f"| 1 | {first['particles']:,} | {first['render_seconds']:.0f} s at 96x54, 4 samples |" in text
+    assert "### Fig. 0 (b) (`broken`)" in text and "*Not rendered in this run.*" in text
 
 
 def test_an_unknown_name_is_one_line_and_exit_2(tmp_path):
