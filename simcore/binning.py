@@ -83,7 +83,7 @@ SCRATCH = ("slot", "hole", "mover")
 # sorted[k + 1] - sorted[k] is not within 1 .. SORT_NEAR: the next particle of the cell order
 # does not follow the last one closely in memory. A few substeps of motion after the last sort.
 SORT_WHEN_BROKEN = 0.25
-SORT_NEAR = 1
+SORT_NEAR = 64  # rows: 64 particles of the largest channel (c, 36 B) are 2.3 KB, in L1 together
 
 
 @ti.func
