@@ -31,7 +31,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import subprocess
 import sys
 import time
@@ -319,7 +318,7 @@ def bake_in_child(entry: paper.Entry, gallery: Path, arch: str, scale: float, fr
     command = [sys.executable, "-m", "simcore.paper_bench", "--one", entry.name, "--gallery", str(gallery),
                "--arch", arch, "--scale", repr(scale), "--frames", str(frames), "--start-frame", str(start_frame),
                "--ppc-factor", repr(ppc_factor)]
-    proc = subprocess.run(command, capture_output=True, text=True, env=os.environ.copy())
+    proc = subprocess.run(command, capture_output=True, text=True)
     lines = proc.stdout.strip().splitlines()
     if proc.returncode != 0 or not lines:
         errors = [line for line in proc.stderr.splitlines() if line.startswith("error:")]
