@@ -5,8 +5,9 @@ phase, dust and the liquid's surface mesh).
 Prints ms per substep split by phase (advect + emit, P2G, projection, the granular yield
 step, G2P, moisture, the wind's drag, the transitions, the dust cloud), the PLY write time
 per frame (I/O), the liquid surface's meshing time per frame when the case has liquid,
-substeps per 1/24 s frame and seconds per frame, with the backend. The first frame (kernel
-compilation) is excluded from the figures.
+substeps per 1/24 s frame and seconds per frame, with the backend. The first frame and a
+rehearsal of the timed frames, rolled back (paper_bench.rehearse), compile the kernels and
+are left out of the figures.
 
 ``--paper`` runs the paper's Table 1 instead (simcore/paper_bench.py).
 """
@@ -204,6 +205,7 @@ def run(args) -> int:
     from .device import init_taichi
     from .io.ply import particles_to_bytes
     from .meshing import frame_mesh
+    from .paper_bench import rehearse
     from .scene import load_scene
 
     with tempfile.TemporaryDirectory() as tmp:
@@ -237,7 +239,8 @@ def run(args) -> int:
         sim.advance_frame()
         particles_to_bytes(sim.particle_arrays())
         surface()
-        print(f"warm-up frame (compiles kernels): {time.perf_counter() - t0:.2f} s")
+        rehearse(sim, args.frames)  # kernels first called in the timed frames (the first sort) compile here
+        print(f"warm-up (compiles kernels): {time.perf_counter() - t0:.2f} s")
         sim.timers.reset()
         substeps, io_seconds, surface_seconds, iterations = 0, 0.0, 0.0, 0
         t0 = time.perf_counter()
