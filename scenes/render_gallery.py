@@ -85,7 +85,7 @@ def load_through_addon(bpy, cache: Path, low, high):
 def apply_look(bpy, addon: str, settings, look: dict) -> None:
     """Set the loaded objects' look where *Domain > Display* does: the particles' Radius Scale,
     the dust's Color and Density; and, with a ``liquid_color`` (mud, concrete), an opaque
-    glossy colour on the add-on's liquid surface material instead of its clear water."""
+    glossy colour on the add-on's liquid surface and liquid particle materials instead of water."""
     geometry_nodes, loader, shading = (sys.modules[f"{addon}.{name}"] for name in ("geometry_nodes", "loader",
                                                                                    "shading"))
     particles = settings.particles_object
@@ -97,12 +97,15 @@ def apply_look(bpy, addon: str, settings, look: dict) -> None:
         node.inputs["Density"].default_value = look["dust_density"]
         if look["dust_color"] is not None:
             node.inputs["Color"].default_value = (*look["dust_color"], 1.0)
-    liquid = bpy.data.materials.get(shading.LIQUID_SURFACE) if settings.liquid_object else None
-    if look["liquid_color"] is not None and liquid is not None:
-        bsdf = liquid.node_tree.nodes["Principled BSDF"]
-        bsdf.inputs["Base Color"].default_value = (*look["liquid_color"], 1.0)
-        bsdf.inputs["Transmission Weight"].default_value = 0.0
-        bsdf.inputs["Roughness"].default_value = 0.3
+    if look["liquid_color"] is None:
+        return
+    for name in (shading.LIQUID_SURFACE, shading.LIQUID_PARTICLES):  # the mesh, and the particles without it
+        liquid = bpy.data.materials.get(name)
+        if liquid is not None:
+            bsdf = liquid.node_tree.nodes["Principled BSDF"]
+            bsdf.inputs["Base Color"].default_value = (*look["liquid_color"], 1.0)
+            bsdf.inputs["Transmission Weight"].default_value = 0.0
+            bsdf.inputs["Roughness"].default_value = 0.3
 
 
 def render_job(job: dict) -> dict:
