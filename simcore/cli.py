@@ -1,4 +1,4 @@
-"""The ``simcore`` command: bake, validate, info, mesh, free, bench.
+"""The ``simcore`` command: bake, validate, info, mesh, free, bench, gallery.
 
 Bad input prints one ``error: ...`` line (naming the file, the key, the allowed values and
 what was given) and exits with status 2, having written nothing.
