@@ -62,7 +62,8 @@ class Transfer:
         scatters in parallel without atomics."""
         _clear(grid)
         sort_particles(particles, grid)
-        _p2g_blocks(particles, grid, self.mode, self.depth)
+        for color in COLORS:
+            _p2g_cells(particles, grid, self.mode, ti.Vector(color), self.depth)
         _normalise(grid, self.mode)
 
     def g2p(self, particles: Particles, grid: MacGrid) -> None:
@@ -111,15 +112,16 @@ def scatter_particle(particles: ti.template(), grid: ti.template(), mode: ti.tem
             grid.u[a][I] = grid.u[a][I] + weight * ua
 
 
-@ti.func
-def scatter_blocks(particles: ti.template(), grid: ti.template(), mode: ti.template(), color: ti.template(),
-                   depth: ti.template()):
+@ti.kernel
+def _p2g_cells(particles: ti.template(), grid: ti.template(), mode: ti.template(),
+               color: ti.types.vector(3, ti.i32), depth: ti.template()):
     """Scatter the particles of every block of 2 x 2 x ``depth`` cells B with B % 2 == color.
     A block's column (i, j) is a run of consecutive cells (k fastest), whose particles are one
-    run of ``sorted``."""
+    run of ``sorted``. (One launch a class: with the class a runtime argument this kernel
+    compiles once; the 8 classes unrolled into one kernel compile 15x longer.)"""
     n = grid.label.shape
     for I in ti.grouped(ti.ndrange((n[0] + 3) // 4, (n[1] + 3) // 4, (n[2] + 2 * depth - 1) // (2 * depth))):
-        B = 2 * I + ti.Vector(color)  # the block; its cells start at B * (2, 2, depth)
+        B = 2 * I + color  # the block; its cells start at B * (2, 2, depth)
         k0 = B[2] * depth
         for c in range(4):
             i, j = 2 * B[0] + c // 2, 2 * B[1] + c % 2
@@ -128,13 +130,6 @@ def scatter_blocks(particles: ti.template(), grid: ti.template(), mode: ti.templ
                 run = ti.min(depth, n[2] - k0)
                 for k in range(grid.cell_start[f], grid.cell_start[f + run]):
                     scatter_particle(particles, grid, mode, particles.sorted[k])
-
-
-@ti.kernel
-def _p2g_blocks(particles: ti.template(), grid: ti.template(), mode: ti.template(), depth: ti.template()):
-    """The 8 classes of blocks one after the other (one parallel loop each, one launch)."""
-    for color in ti.static(COLORS):
-        scatter_blocks(particles, grid, mode, color, depth)
 
 
 @ti.kernel
