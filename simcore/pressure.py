@@ -19,8 +19,9 @@ child is fluid, else solid; symmetric red-black Gauss-Seidel smoothing; restrict
 and CG stays valid. Dot products accumulate in float64. The previous solution warm-starts
 the next solve. Every loop runs over the fluid's bounding box (and its coarse images), and
 within it over each column's span of fluid cells (the lowest to the highest, ``span``), so
-the cost follows the liquid rather than the domain or the air above a shallow sheet; each
-multigrid level is one fused kernel launch down and one up. Values outside the fluid cells
+the cost follows the liquid rather than the domain or the air above a shallow sheet. A CG
+iteration is four kernel launches whatever the depth (``_precondition``, ``_cg_update``): a
+launch costs more than most of these loops on a CPU. Values outside the fluid cells
 (z, d, q, r, b) are never read: every stencil reads fluid neighbours only, and the
 prolongation reads fluid coarse cells only.
 """
