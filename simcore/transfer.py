@@ -188,20 +188,16 @@ def _g2p(particles: ti.template(), grid: ti.template(), mode: ti.template(), ble
         dv = ti.math.vec3(0.0)
         c = ti.math.mat3(0.0)
         for a in ti.static(range(3)):
-            base, f, w = trilinear_stencil(xp, grid.origin, inv_dx, a)
+            base, f, _ = trilinear_stencil(xp, grid.origin, inv_dx, a)
             # A node past a wall (tangential axes, within dx/2 of it) takes the value of the
             # face inside: a free-slip ghost, so walls are only as sticky as Eq. 22 says.
             last = ti.Vector(grid.u[a].shape) - 1
             lo = ti.min(ti.max(base, 0), last)
             hi = ti.min(ti.max(base + 1, 0), last)
-            u = corners(grid.u[a], lo, hi)
-            value, gradient = trilinear(u, f)
+            value, gradient = trilinear(corners(grid.u[a], lo, hi), f)
             v_pic[a] = value
-            if ti.static(mode == FLIP):
-                u_p2g = corners(grid.u_p2g[a], lo, hi)
-                du = [[[u[di][dj][dk] - u_p2g[di][dj][dk] for dk in ti.static(range(2))]
-                       for dj in ti.static(range(2))] for di in ti.static(range(2))]
-                dv[a] = trilinear(du, f)[0]
+            if ti.static(mode == FLIP):  # the interpolant is linear in the node values
+                dv[a] = value - trilinear(corners(grid.u_p2g[a], lo, hi), f)[0]
             if ti.static(mode == APIC):
                 for b in ti.static(range(3)):  # Eq. 6: the interpolant's gradient
                     c[a, b] = gradient[b]

@@ -277,18 +277,9 @@ MEASURE = """
 import json, sys
 from simcore.device import init_taichi
 init_taichi("cpu")
-import taichi as ti
-from taichi._snode.fields_builder import FieldsBuilder
+from simcore.paper_bench import resident_bytes as rss, taichi_field_bytes as fields
 from simcore.scene import load_scene
 from simcore.simulation import Simulation
-
-def fields():
-    ti.lang.impl.get_runtime().materialize()
-    return sum(root.ptr.cell_size_bytes for root in FieldsBuilder._finalized_roots())
-
-def rss():
-    with open("/proc/self/status") as f:
-        return next(int(line.split()[1]) * 1024 for line in f if line.startswith("VmRSS:"))
 
 out = []
 for arg in sys.argv[1:]:
