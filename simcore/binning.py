@@ -9,6 +9,7 @@ it moves the particles themselves into it (``sorted`` becomes the identity), so 
 reads particle memory in runs rather than scattered.
 """
 
+import numpy as np
 import taichi as ti
 
 from .state import Particles
@@ -45,14 +46,22 @@ def count_particles(particles: ti.template(), grid: ti.template()):
 
 @ti.kernel
 def _prefix_sum(grid: ti.template()):
-    """cell_start = exclusive prefix sum of the counts (serial: a few ns per cell)."""
+    """cell_start = exclusive prefix sum of the counts, and particle_box = the bounds of the
+    cells that hold particles (empty: lo > hi). Serial: a few ns per cell."""
+    n = grid.label.shape
+    lo, hi = ti.Vector([n[0], n[1], n[2]]), ti.Vector([0, 0, 0])
     total = 0
     ti.loop_config(serialize=True)
     for i in range(grid.cell_start.shape[0] - 1):
-        c = unflat(grid.label.shape, i)
+        c = unflat(n, i)
         grid.cell_start[i] = total
-        total += grid.particle_count[c]
+        count = grid.particle_count[c]
+        total += count
+        if count > 0:
+            lo = ti.min(lo, c)
+            hi = ti.max(hi, c + 1)
     grid.cell_start[grid.cell_start.shape[0] - 1] = total
+    grid.particle_box[None] = ti.Vector([lo[0], lo[1], lo[2], hi[0], hi[1], hi[2]])
 
 
 @ti.kernel
@@ -66,6 +75,15 @@ def bin_particles(particles, grid) -> None:
     count_particles(particles, grid)
     _prefix_sum(grid)
     _scatter(particles, grid)
+
+
+def occupied_box(grid, pad: int) -> tuple[int, ...]:
+    """The cells that held particles at the last binning, grown by ``pad`` cells and clipped
+    to the grid (lo xyz, hi xyz; hi = lo when there were none)."""
+    box = grid.particle_box.to_numpy()
+    lo = np.maximum(box[:3] - pad, 0)
+    hi = np.minimum(box[3:] + pad, grid.shape)
+    return tuple(int(v) for v in (*lo, *np.maximum(hi, lo)))
 
 
 # -- physical sort ----------------------------------------------------------------------------

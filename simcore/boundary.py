@@ -9,8 +9,9 @@ nearest solid. Domain walls are exact planes; everything outside the grid is sol
 import numpy as np
 import taichi as ti
 
+from .device import run_serially
 from .shapes import ColliderGeometry, velocity_matrix
-from .state import AIR, FLUID, NEIGHBOURS, SOLID, Box, MacGrid
+from .state import AIR, FLUID, NEIGHBOURS, SOLID, Box, MacGrid, box_cells
 
 BOX, SPHERE, MESH = 0, 1, 2
 KINDS = {"box": BOX, "sphere": SPHERE, "mesh": MESH}
@@ -238,9 +239,10 @@ class ColliderSet:
 
 
 @ti.kernel
-def _classify_cells(grid: ti.template()):
+def _classify_cells(grid: ti.template(), serial: ti.template()):
     n = grid.label.shape
     grid.fluid_box[None] = ti.Vector([n[0], n[1], n[2], 0, 0, 0])
+    ti.loop_config(serialize=serial)
     for i, j in ti.ndrange(n[0], n[1]):
         k_lo, k_hi = n[2], 0  # this column's fluid extent
         for k in range(n[2]):
@@ -266,7 +268,7 @@ def classify_cells(grid: MacGrid, pad: int = 2):
     """Label a cell SOLID inside a solid, else FLUID when it holds a particle, else AIR.
     Returns the fluid cells' bounding box grown by ``pad`` cells (lo xyz, hi xyz), within
     which every later phase of the substep works."""
-    _classify_cells(grid)
+    _classify_cells(grid, run_serially(box_cells((0, 0, 0) + grid.shape)))
     box = grid.fluid_box.to_numpy()
     lo = np.maximum(box[:3] - pad, 0)
     hi = np.minimum(box[3:] + pad, grid.shape)
@@ -287,12 +289,17 @@ def face_neighbour_labels(grid: ti.template(), a: ti.template(), I):
     return lo, hi
 
 
-@ti.kernel
-def enforce_solid_faces(grid: ti.template(), box: Box):
+def enforce_solid_faces(grid: MacGrid, box) -> None:
     """Faces touching a solid cell or a wall carry the solid's velocity component along the
     face's axis (no flux through a solid)."""
+    _enforce_solid_faces(grid, box, run_serially(box_cells(box)))
+
+
+@ti.kernel
+def _enforce_solid_faces(grid: ti.template(), box: Box, serial: ti.template()):
     for a in ti.static(range(3)):
         e = ti.Vector.unit(3, a, ti.i32)
+        ti.loop_config(serialize=serial)
         for i, j in ti.ndrange((box[0], box[3] + e[0]), (box[1], box[4] + e[1])):
             for k in range(box[2], box[5] + e[2]):
                 I = ti.Vector([i, j, k])
@@ -343,13 +350,14 @@ def face_velocity(grid: ti.template(), a: ti.template(), I):
 
 
 @ti.kernel
-def _friction(grid: ti.template(), box: Box):
+def _friction(grid: ti.template(), box: Box, serial: ti.template()):
     """Eq. 22 on faces of granular cells within one cell of a solid: remove the approach
     velocity u.n < 0 and shrink the tangential velocity, u_T <- max(0, 1 - mu |u.n| / |u_T|)
     u_T (relative to the solid's own velocity). Liquid slides freely (the paper applies the
     frictional condition to sand cells only). Writes u_next; the caller copies it back."""
     for a in ti.static(range(3)):
         e = ti.Vector.unit(3, a, ti.i32)
+        ti.loop_config(serialize=serial)
         for i, j in ti.ndrange((box[0], box[3] + e[0]), (box[1], box[4] + e[1])):
             for k in range(box[2], box[5] + e[2]):
                 I = ti.Vector([i, j, k])
@@ -380,17 +388,22 @@ def _friction(grid: ti.template(), box: Box):
 
 
 def apply_friction(grid: MacGrid, box) -> None:
-    _friction(grid, box)
+    _friction(grid, box, run_serially(box_cells(box)))
     for a in range(3):
         copy_faces(grid.u_next[a], grid.u[a], a, box)
 
 
-@ti.kernel
-def mark_exposed(grid: ti.template(), box: Box):
+def mark_exposed(grid: MacGrid, box) -> None:
     """grid.exposed = 1 where the cell or one of its 26 neighbours is an AIR cell: particles
     there are at the material's surface (the transitions' air-neighbour test, and where the
     wind reaches)."""
+    _mark_exposed(grid, box, run_serially(box_cells(box)))
+
+
+@ti.kernel
+def _mark_exposed(grid: ti.template(), box: Box, serial: ti.template()):
     n = grid.label.shape
+    ti.loop_config(serialize=serial)
     for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
         for k in range(box[2], box[5]):
             I = ti.Vector([i, j, k])
@@ -410,14 +423,19 @@ def next_to_fluid(grid: ti.template(), a: ti.template(), I) -> bool:
     return lo == FLUID or hi == FLUID
 
 
-@ti.kernel
-def extrapolate_velocity(grid: ti.template(), box: Box):
+def extrapolate_velocity(grid: MacGrid, box) -> None:
     """Faces not next to a fluid cell take the mean of their face neighbours that are. G2P
     runs on particles in fluid cells (a particle in a solid-labelled cell is pushed out the
     next substep), whose stencils reach one face beyond them, so one layer is what it needs.
     In place: it writes only faces it never reads."""
+    _extrapolate_velocity(grid, box, run_serially(box_cells(box)))
+
+
+@ti.kernel
+def _extrapolate_velocity(grid: ti.template(), box: Box, serial: ti.template()):
     for a in ti.static(range(3)):
         e = ti.Vector.unit(3, a, ti.i32)
+        ti.loop_config(serialize=serial)
         for i, j in ti.ndrange((box[0], box[3] + e[0]), (box[1], box[4] + e[1])):
             for k in range(box[2], box[5] + e[2]):
                 I = ti.Vector([i, j, k])
@@ -435,9 +453,15 @@ def extrapolate_velocity(grid: ti.template(), box: Box):
                         grid.u[a][I] = s / cnt
 
 
+def copy_faces(src, dst, a: int, box) -> None:
+    """dst = src on the axis-``a`` faces of the cells of ``box``."""
+    _copy_faces(src, dst, a, box, run_serially(box_cells(box)))
+
+
 @ti.kernel
-def copy_faces(src: ti.template(), dst: ti.template(), a: ti.template(), box: Box):
+def _copy_faces(src: ti.template(), dst: ti.template(), a: ti.template(), box: Box, serial: ti.template()):
     e = ti.Vector.unit(3, a, ti.i32)
+    ti.loop_config(serialize=serial)
     for i, j in ti.ndrange((box[0], box[3] + e[0]), (box[1], box[4] + e[1])):
         for k in range(box[2], box[5] + e[2]):
             dst[i, j, k] = src[i, j, k]

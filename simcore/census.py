@@ -4,8 +4,8 @@ A one-shot fill is counted the way emitters.EmitterSource seeds it: one jittered
 each of the ``particles_per_cell = k^3`` sub-cells of every cell (``ppc`` uniform points a
 cell when ``ppc`` is not a cube), kept inside the emitter's shape and outside every collider,
 both where they are at the emitter's start frame; the jitter has its own fixed seed, so the
-count is the bake's to within its sampling noise (well under 1 % for a fill of 10k). An inflow adds, after its first fill, its
-stream: its shadow along its velocity x its speed x its active time at the seeding density
+count is the bake's to within its sampling noise (well under 1 % for a fill of 10k). An
+inflow adds, after its first fill, its stream: its shadow along its velocity x its speed x its active time at the seeding density
 (memory.stream_particles), times REFILL_EXCESS, what the shipped inflows measure (an inflow
 refills the sub-cells its particles vacate every substep while they move less than a
 sub-cell a substep, so its box holds up to twice the seeding density). Overlap between

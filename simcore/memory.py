@@ -48,6 +48,7 @@ FIELDS: dict[str, tuple[tuple[str, int, str], ...]] = {
         ("u", 4, "face"), ("m", 4, "face"), ("u_p2g", 4, "face"), ("u_next", 4, "face"),
         ("label", 1, "cell"), ("particle_count", 4, "cell"), ("granular", 1, "cell"), ("exposed", 1, "cell"),
         ("cell_start", 4, "cell"), ("cell_start[-1]", 4, "fixed"), ("fluid_box", 24, "fixed"),
+        ("particle_box", 24, "fixed"),
         ("solid_phi", 4, "cell"), ("solid_v", 12, "cell"), ("solid_n", 12, "cell"), ("solid_mu", 4, "cell"),
         ("Simulation._speed", 4, "fixed"),  # simulation.py line 75
     ),

@@ -31,9 +31,9 @@ import math
 import numpy as np
 import taichi as ti
 
-from .state import AIR, FLUID, NEIGHBOURS, SOLID, Box, MacGrid
+from .device import run_serially
+from .state import AIR, FLUID, NEIGHBOURS, SOLID, Box, MacGrid, box_cells
 
-SERIAL_BELOW_CELLS = 32768  # boxes smaller than this run single-threaded on the CPU
 SELF_FLUID = 1 << 16  # stencil word flag: the cell itself is fluid
 
 
@@ -126,7 +126,6 @@ class PressureSolver:
         self.level_box = Box.field(shape=len(shapes))  # self.boxes, for the fused coarse cycle
         self.serial_levels = (False,) * len(shapes)
         self.boxes = []
-        self.cpu = ti.lang.impl.current_cfg().arch in (ti.x64, ti.arm64)
         self.last_residual = 0.0
 
     def project(self, grid: MacGrid, box, s=None, tolerance: float | None = None, shift: float = 0.0) -> int:
@@ -181,7 +180,7 @@ class PressureSolver:
         b0, info, span = self.boxes[0], self.info[0], self.span[0]
         serial = self._serial(b0)
         self.shift = float(shift)
-        b_norm2, r_norm2 = _residual(info, span, self.b, s, self.r[0], self.acc, self.shift, b0, serial)
+        b_norm2, r_norm2 = _residual(info, span, self.b, s, self.r[0], self.z[0], self.acc, self.shift, b0, serial)
         target = (tolerance**2) * b_norm2
         iterations = 0
         if b_norm2 > 0.0 and r_norm2 > target:
@@ -189,7 +188,8 @@ class PressureSolver:
             while iterations < self.max_iterations:
                 iterations += 1
                 alpha = rz / max(dq, 1e-300)
-                r_norm2 = _cg_update(info, span, s, self.r[0], self.d, self.q, alpha, self.acc, b0, serial)
+                r_norm2 = _cg_update(info, span, s, self.r[0], self.z[0], self.d, self.q, alpha, self.shift,
+                                     self.acc, b0, serial)
                 if not math.isfinite(r_norm2):  # a broken system: leave nothing non-finite behind
                     _scaled(s, s, 0.0, info, b0, serial)
                     return iterations
@@ -200,10 +200,8 @@ class PressureSolver:
         return iterations
 
     def _serial(self, box) -> bool:
-        """Run a box's loops on one thread? On the CPU a parallel loop costs tens of
-        microseconds to dispatch, more than a small box takes to sweep serially."""
-        cells = (box[3] - box[0]) * (box[4] - box[1]) * (box[5] - box[2])
-        return self.cpu and cells < SERIAL_BELOW_CELLS
+        """Run a box's loops on one thread (device.run_serially)?"""
+        return run_serially(box_cells(box))
 
     def _precondition(self, rz_old: float) -> tuple[float, float]:
         """z = M^-1 r by one symmetric V-cycle (McAdams et al. 2010), then CG's next search
@@ -227,7 +225,7 @@ class PressureSolver:
         for l in ti.static(range(1, top)):
             down_level(self.info[l], self.span[l], self.r[l], self.z[l], self.info[l + 1], self.span[l + 1],
                        self.r[l + 1], self.level_box[l], self.level_box[l + 1], self.pre_smooth,
-                       shift * ti.static(4.0**l), ti.static(serial[l]))
+                       shift * ti.static(4.0**l), ti.static(serial[l]), False)
         bottom_level(self.info[top], self.r[top], self.z[top], self.level_box[top], self.bottom_smooth,
                      shift * ti.static(4.0**top))
         for l in ti.static(range(top - 1, 0, -1)):
@@ -294,10 +292,21 @@ def _copy_fluid(src: ti.template(), dst: ti.template(), info: ti.template(), spa
                 dst[I] = src[I]
 
 
+@ti.func
+def first_half_sweep(info: ti.template(), r: ti.template(), z: ti.template(), I, shift):
+    """The V-cycle's first half sweep at cell I (of a column's span), from z = 0: red fluid
+    cells z = r / diag (their neighbours are still 0), every other cell 0."""
+    z[I] = 0.0
+    if (I[0] + I[1] + I[2]) % 2 == 0 and is_fluid(info, I):
+        z[I] = r[I] / (ti.cast((info[I] >> 8) & 7, ti.f32) + shift)
+
+
 @ti.kernel
 def _residual(info: ti.template(), span: ti.template(), b: ti.template(), s: ti.template(), r: ti.template(),
-              acc: ti.template(), shift: ti.f32, box: Box, serial: ti.template()) -> ti.math.vec2:
-    """r = b - (shift + A) s on fluid cells; returns (|b|^2, |r|^2). Zeroes s elsewhere."""
+              z: ti.template(), acc: ti.template(), shift: ti.f32, box: Box,
+              serial: ti.template()) -> ti.math.vec2:
+    """r = b - (shift + A) s on fluid cells, and the V-cycle's first half sweep of r into z;
+    returns (|b|^2, |r|^2). Zeroes s elsewhere."""
     acc[0] = 0.0
     acc[1] = 0.0
     ti.loop_config(serialize=serial)
@@ -318,6 +327,7 @@ def _residual(info: ti.template(), span: ti.template(), b: ti.template(), s: ti.
                 r[I] = res
                 b2 += ti.cast(b[I], ti.f64) * ti.cast(b[I], ti.f64)
                 r2 += ti.cast(res, ti.f64) * ti.cast(res, ti.f64)
+            first_half_sweep(info, r, z, I, shift)
         if hi > lo:
             acc[0] += b2
             acc[1] += r2
@@ -353,19 +363,18 @@ def in_box(I, box) -> bool:
 @ti.func
 def down_level(info: ti.template(), span: ti.template(), r: ti.template(), z: ti.template(),
                info_coarse: ti.template(), span_coarse: ti.template(), r_coarse: ti.template(),
-               box, box_coarse, sweeps: ti.template(), shift, serial: ti.template()):
+               box, box_coarse, sweeps: ti.template(), shift, serial: ti.template(), started: ti.template()):
     """Pre-smooth from z = 0 (red then black), then restrict the residual, r_H = 0.5 sum r_h,
     gathered per fluid coarse cell (no atomics, no clearing pass). The last half sweep (black)
     left every black cell's residual at zero (its update solves its own row, and its red
-    neighbours have not moved since), so only the red children are summed."""
-    ti.loop_config(serialize=serial)
-    for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
-        lo, hi = column(span, i, j)
-        for k in range(lo, hi):  # the first red half sweep, from z = 0
-            I = ti.Vector([i, j, k])
-            z[I] = 0.0
-            if (i + j + k) % 2 == 0 and is_fluid(info, I):
-                z[I] = r[I] / (ti.cast((info[I] >> 8) & 7, ti.f32) + shift)
+    neighbours have not moved since), so only the red children are summed. ``started``: the
+    caller has run the first (red) half sweep (first_half_sweep) with its own loop."""
+    if ti.static(not started):
+        ti.loop_config(serialize=serial)
+        for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
+            lo, hi = column(span, i, j)
+            for k in range(lo, hi):
+                first_half_sweep(info, r, z, ti.Vector([i, j, k]), shift)
     gauss_seidel(info, span, r, z, box, 1, shift, serial)
     for _ in ti.static(range(sweeps - 1)):
         gauss_seidel(info, span, r, z, box, 0, shift, serial)
@@ -390,8 +399,9 @@ def down_level(info: ti.template(), span: ti.template(), r: ti.template(), z: ti
 def _down(info: ti.template(), span: ti.template(), r: ti.template(), z: ti.template(),
           info_coarse: ti.template(), span_coarse: ti.template(), r_coarse: ti.template(),
           box: Box, box_coarse: Box, sweeps: ti.template(), shift: ti.f32, serial: ti.template()):
-    """Level 0 of the V-cycle's way down (``down_level``)."""
-    down_level(info, span, r, z, info_coarse, span_coarse, r_coarse, box, box_coarse, sweeps, shift, serial)
+    """Level 0 of the V-cycle's way down (``down_level``) after its first half sweep, which
+    _residual and _cg_update run."""
+    down_level(info, span, r, z, info_coarse, span_coarse, r_coarse, box, box_coarse, sweeps, shift, serial, True)
 
 
 @ti.func
@@ -414,12 +424,15 @@ def prolongate_and_smooth(info: ti.template(), span: ti.template(), r: ti.templa
                           info_coarse: ti.template(), z_coarse: ti.template(), box, sweeps: ti.template(),
                           shift, serial: ti.template()):
     """Prolongate (z += z_H from a fluid coarse cell; an air one holds 0) and post-smooth
-    (black then red), all but the last (red) half sweep, which the caller runs."""
+    (black then red), all but the last (red) half sweep, which the caller runs. Only the red
+    cells take the correction: the black half sweep that follows overwrites every black
+    cell without reading it."""
     ti.loop_config(serialize=serial)
     for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
         lo, hi = column(span, i, j)
-        for k in range(lo, hi):
-            I = ti.Vector([i, j, k])
+        k0 = lo + (i + j + lo) % 2
+        for h in range((hi - k0 + 1) // 2):
+            I = ti.Vector([i, j, k0 + 2 * h])
             if is_fluid(info, I) and is_fluid(info_coarse, I // 2):
                 z[I] += z_coarse[I // 2]
     for _ in ti.static(range(sweeps - 1)):
@@ -474,9 +487,11 @@ def _up_direction(info: ti.template(), span: ti.template(), r: ti.template(), z:
 
 
 @ti.kernel
-def _cg_update(info: ti.template(), span: ti.template(), s: ti.template(), r: ti.template(), d: ti.template(),
-               q: ti.template(), alpha: ti.f64, acc: ti.template(), box: Box, serial: ti.template()) -> ti.f64:
-    """s += alpha d; r -= alpha q; returns |r|^2."""
+def _cg_update(info: ti.template(), span: ti.template(), s: ti.template(), r: ti.template(), z: ti.template(),
+               d: ti.template(), q: ti.template(), alpha: ti.f64, shift: ti.f32, acc: ti.template(), box: Box,
+               serial: ti.template()) -> ti.f64:
+    """s += alpha d; r -= alpha q, and the next V-cycle's first half sweep of r into z (wasted
+    work only on the last iteration); returns |r|^2."""
     acc[0] = 0.0
     a = ti.cast(alpha, ti.f32)
     ti.loop_config(serialize=serial)
@@ -490,6 +505,7 @@ def _cg_update(info: ti.template(), span: ti.template(), s: ti.template(), r: ti
                 rr = ti.cast(r[I] - a * q[I], ti.f64)
                 r[I] = ti.cast(rr, ti.f32)
                 r2 += rr * rr
+            first_half_sweep(info, r, z, I, shift)
         if hi > lo:  # one atomic add per column that holds fluid
             acc[0] += r2
     return acc[0]

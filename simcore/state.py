@@ -24,6 +24,11 @@ NEIGHBOURS = ((1, 0, 0), (-1, 0, 0), (0, 1, 0), (0, -1, 0), (0, 0, 1), (0, 0, -1
 Box = ti.types.vector(6, ti.i32)
 
 
+def box_cells(box) -> int:
+    """The number of cells in a box (lo xyz, hi xyz)."""
+    return (box[3] - box[0]) * (box[4] - box[1]) * (box[5] - box[2])
+
+
 @ti.func
 def face_offset(a: ti.template()) -> ti.math.vec3:
     """Position of the axis-``a`` face (0, 0, 0) in cell units: 1/2 on the other axes."""
@@ -210,6 +215,7 @@ class MacGrid:
         self.exposed = ti.field(ti.i8, shape=self.shape)
         self.cell_start = ti.field(ti.i32, shape=nx * ny * nz + 1)  # binning.py
         self.fluid_box = ti.Vector.field(6, ti.i32, shape=())  # bounds of the FLUID cells
+        self.particle_box = ti.Vector.field(6, ti.i32, shape=())  # of the cells with particles (binning.py)
         # Colliders and walls rasterised at cell centres: signed distance (negative inside a
         # solid), the solid's velocity and its friction coefficient (mu of Eq. 22).
         self.solid_phi = ti.field(ti.f32, shape=self.shape)

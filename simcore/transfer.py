@@ -14,8 +14,9 @@ Weights are trilinear, ``w = N(x_a - x_p)`` (Eq. 3); each axis ``a`` uses its ow
 import numpy as np
 import taichi as ti
 
-from .binning import flat, sort_particles
-from .state import MacGrid, Particles, face_offset
+from .binning import flat, occupied_box, sort_particles
+from .device import run_serially
+from .state import Box, MacGrid, Particles, box_cells, face_offset
 
 SCHEMES = {"apic": 0, "pic": 1, "flip": 2}
 APIC, PIC, FLIP = 0, 1, 2
@@ -23,6 +24,10 @@ APIC, PIC, FLIP = 0, 1, 2
 # faces and (sorted) for its particles; a GPU wants many small blocks, for parallelism.
 CPU_BLOCK_DEPTH, GPU_BLOCK_DEPTH = 16, 2
 COLORS = tuple(np.ndindex(2, 2, 2))  # the classes of blocks that P2G scatters one after another
+# P2G defines u and m on the faces of the particles' cells grown by this many cells, and
+# leaves the rest as it was: every later phase of the substep works within the FLUID cells'
+# box grown by 2 (boundary.classify_cells), which lies inside, and nothing reads beyond it.
+REACH = 2
 
 
 @ti.func
@@ -59,12 +64,15 @@ class Transfer:
         moved into that order when they have drifted from it (binning.sort_particles). A
         particle in cell c touches faces within one cell of c only, so blocks of 2 x 2 x depth
         cells two blocks apart never share a face: each of the 8 classes of blocks ``B % 2``
-        scatters in parallel without atomics."""
-        _clear(grid)
+        scatters in parallel without atomics. Only the faces within REACH cells of the
+        particles are cleared and normalised."""
         sort_particles(particles, grid)
+        box = occupied_box(grid, REACH)
+        serial = run_serially(3 * box_cells(box))
+        _clear(grid, box, serial)
         for color in COLORS:
-            _p2g_cells(particles, grid, self.mode, ti.Vector(color), self.depth)
-        _normalise(grid, self.mode)
+            _p2g_cells(particles, grid, self.mode, ti.Vector(color), self.depth, box)
+        _normalise(grid, self.mode, box, serial)
 
     def g2p(self, particles: Particles, grid: MacGrid) -> None:
         """Eq. 5-6 (APIC), or the PIC / FLIP update."""
@@ -114,13 +122,17 @@ def scatter_particle(particles: ti.template(), grid: ti.template(), mode: ti.tem
 
 @ti.kernel
 def _p2g_cells(particles: ti.template(), grid: ti.template(), mode: ti.template(),
-               color: ti.types.vector(3, ti.i32), depth: ti.template()):
-    """Scatter the particles of every block of 2 x 2 x ``depth`` cells B with B % 2 == color.
-    A block's column (i, j) is a run of consecutive cells (k fastest), whose particles are one
-    run of ``sorted``. (One launch a class: with the class a runtime argument this kernel
-    compiles once; the 8 classes unrolled into one kernel compile 15x longer.)"""
+               color: ti.types.vector(3, ti.i32), depth: ti.template(), box: Box):
+    """Scatter the particles of every block of 2 x 2 x ``depth`` cells B with B % 2 == color
+    that meets ``box``. A block's column (i, j) is a run of consecutive cells (k fastest),
+    whose particles are one run of ``sorted``. (One launch a class: with the class a runtime
+    argument this kernel compiles once; the 8 classes unrolled into one kernel compile 15x
+    longer.)"""
     n = grid.label.shape
-    for I in ti.grouped(ti.ndrange((n[0] + 3) // 4, (n[1] + 3) // 4, (n[2] + 2 * depth - 1) // (2 * depth))):
+    size = ti.Vector([2, 2, depth])
+    lo = (ti.Vector([box[0], box[1], box[2]]) // size - color + 1) // 2  # the first I with 2 I + color >= lo
+    hi = ((ti.Vector([box[3], box[4], box[5]]) + size - 1) // size - color + 1) // 2
+    for I in ti.grouped(ti.ndrange((lo[0], hi[0]), (lo[1], hi[1]), (lo[2], hi[2]))):
         B = 2 * I + color  # the block; its cells start at B * (2, 2, depth)
         k0 = B[2] * depth
         for c in range(4):
@@ -133,24 +145,31 @@ def _p2g_cells(particles: ti.template(), grid: ti.template(), mode: ti.template(
 
 
 @ti.kernel
-def _clear(grid: ti.template()):
-    """u_a = m_a = 0 on every face of the three axes (one launch)."""
+def _clear(grid: ti.template(), box: Box, serial: ti.template()):
+    """u_a = m_a = 0 on the faces of the cells of ``box``, of the three axes (one launch)."""
     for a in ti.static(range(3)):
-        for I in ti.grouped(grid.u[a]):
-            grid.u[a][I] = 0.0
-            grid.m[a][I] = 0.0
+        e = ti.Vector.unit(3, a, ti.i32)
+        ti.loop_config(serialize=serial)
+        for i, j in ti.ndrange((box[0], box[3] + e[0]), (box[1], box[4] + e[1])):
+            for k in range(box[2], box[5] + e[2]):
+                grid.u[a][i, j, k] = 0.0
+                grid.m[a][i, j, k] = 0.0
 
 
 @ti.kernel
-def _normalise(grid: ti.template(), mode: ti.template()):
+def _normalise(grid: ti.template(), mode: ti.template(), box: Box, serial: ti.template()):
     """Eq. 4's division: u_a = sum(w m_p u) / sum(w m_p) where particles reached the face
-    (m_a > 0). FLIP keeps the result as u_p2g for its grid delta; APIC and PIC never read it."""
+    (m_a > 0), on the faces of ``box``. FLIP keeps the result as u_p2g for its grid delta;
+    APIC and PIC never read it."""
     for a in ti.static(range(3)):
-        for I in ti.grouped(grid.u[a]):
-            if grid.m[a][I] > 0:
-                grid.u[a][I] /= grid.m[a][I]
-            if ti.static(mode == FLIP):
-                grid.u_p2g[a][I] = grid.u[a][I]
+        e = ti.Vector.unit(3, a, ti.i32)
+        ti.loop_config(serialize=serial)
+        for i, j in ti.ndrange((box[0], box[3] + e[0]), (box[1], box[4] + e[1])):
+            for k in range(box[2], box[5] + e[2]):
+                if grid.m[a][i, j, k] > 0:
+                    grid.u[a][i, j, k] /= grid.m[a][i, j, k]
+                if ti.static(mode == FLIP):
+                    grid.u_p2g[a][i, j, k] = grid.u[a][i, j, k]
 
 
 @ti.func
