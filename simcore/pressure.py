@@ -20,9 +20,12 @@ and CG stays valid. Dot products accumulate in float64. The previous solution wa
 the next solve. Every loop runs over the fluid's bounding box (and its coarse images), and
 within it over each column's span of fluid cells (the lowest to the highest, ``span``), so
 the cost follows the liquid rather than the domain or the air above a shallow sheet. A CG
-iteration is four kernel launches whatever the depth (``_precondition``, ``_cg_update``): a
-launch costs more than most of these loops on a CPU. Values outside the fluid cells
-(z, d, q, r, b) are never read: every stencil reads fluid neighbours only, and the
+iteration is two kernel launches whatever the depth (``_precondition``, ``_cg_step``), which
+read their boxes from a field: a launch, and each argument of it, cost more than most of
+these loops on a CPU, where they also run serially unless the box is large
+(device.run_serially). CG's step runs the next V-cycle's first half sweep, and the
+prolongation corrects only the cells the next half sweep reads. Values outside the fluid
+cells (z, d, q, r, b) are never read: every stencil reads fluid neighbours only, and the
 prolongation reads fluid coarse cells only.
 """
 
@@ -176,56 +179,67 @@ class PressureSolver:
 
     def _solve(self, s: ti.template(), shift: float, tolerance: float) -> int:
         """CG on ``(shift + A) s = b`` (``self.b``), preconditioned by one V-cycle, from the
-        warm start ``s``; returns the iterations."""
-        b0, info, span = self.boxes[0], self.info[0], self.span[0]
-        serial = self._serial(b0)
+        warm start ``s``; returns the iterations. Two launches a CG iteration whatever the
+        depth (``_precondition``, ``_cg_step``)."""
         self.shift = float(shift)
-        b_norm2, r_norm2 = _residual(info, span, self.b, s, self.r[0], self.z[0], self.acc, self.shift, b0, serial)
+        serial = self.serial_levels
+        b_norm2, r_norm2 = self._start(s, self.shift, serial)
         target = (tolerance**2) * b_norm2
         iterations = 0
         if b_norm2 > 0.0 and r_norm2 > target:
-            rz, dq = self._precondition(0.0)
+            rz, dq = self._precondition(0.0, self.shift, serial)
             while iterations < self.max_iterations:
                 iterations += 1
-                alpha = rz / max(dq, 1e-300)
-                r_norm2 = _cg_update(info, span, s, self.r[0], self.z[0], self.d, self.q, alpha, self.shift,
-                                     self.acc, b0, serial)
+                r_norm2 = self._cg_step(s, rz / max(dq, 1e-300), self.shift, serial)
                 if not math.isfinite(r_norm2):  # a broken system: leave nothing non-finite behind
-                    _scaled(s, s, 0.0, info, b0, serial)
-                    return iterations
+                    _scaled(s, s, 0.0, self.info[0], self.boxes[0], serial[0])
+                    break
                 if r_norm2 <= target:
                     break
-                rz, dq = self._precondition(rz)
-        self.last_residual = math.sqrt(r_norm2 / b_norm2) if b_norm2 > 0.0 else 0.0
+                rz, dq = self._precondition(rz, self.shift, serial)
+        self.last_residual = math.sqrt(r_norm2 / b_norm2) if b_norm2 > 0.0 else 0.0  # inf or nan when broken
         return iterations
 
     def _serial(self, box) -> bool:
         """Run a box's loops on one thread (device.run_serially)?"""
         return run_serially(box_cells(box))
 
-    def _precondition(self, rz_old: float) -> tuple[float, float]:
-        """z = M^-1 r by one symmetric V-cycle (McAdams et al. 2010), then CG's next search
-        direction d = z + (r.z / rz_old) d (d = z when ``rz_old`` is 0) and q = (shift + A) d;
-        returns (r . z, d . q). Three launches whatever the depth: level 0 down, the coarse
-        levels down and up (``_coarse_cycle``), level 0 up with the direction and q."""
-        b0, b1 = self.boxes[0], self.boxes[1]
-        serial = self.serial_levels[0]
-        _down(self.info[0], self.span[0], self.r[0], self.z[0], self.info[1], self.span[1], self.r[1],
-              b0, b1, self.pre_smooth, self.shift, serial)
-        self._coarse_cycle(self.shift, self.serial_levels)
-        rz, dq = _up_direction(self.info[0], self.span[0], self.r[0], self.z[0], self.info[1], self.z[1],
-                               self.d, self.q, b0, self.post_smooth, self.shift, rz_old, self.acc, serial)
-        return float(rz), float(dq)
+    @ti.kernel
+    def _start(self, s: ti.template(), shift: ti.f32, serial: ti.template()) -> ti.types.vector(2, ti.f64):
+        return self.start(s, shift, serial)
 
     @ti.kernel
-    def _coarse_cycle(self, shift: ti.f32, serial: ti.template()):
-        """Levels 1 .. top of the V-cycle: restrict down to the coarsest level, smooth it,
-        prolongate back up to level 1 (the shift grows 4x a level: coarse cells are 2x wider)."""
+    def _cg_step(self, s: ti.template(), alpha: ti.f64, shift: ti.f32, serial: ti.template()) -> ti.f64:
+        return self.cg_step(s, alpha, shift, serial)
+
+    @ti.kernel
+    def _precondition(self, rz_old: ti.f64, shift: ti.f32, serial: ti.template()) -> ti.types.vector(2, ti.f64):
+        return self.precondition(rz_old, shift, serial)
+
+    @ti.func
+    def start(self, s: ti.template(), shift, serial: ti.template()):
+        """r = b - (shift + A) s and the first V-cycle's first half sweep; (|b|^2, |r|^2)."""
+        return residual(self.info[0], self.span[0], self.b, s, self.r[0], self.z[0], self.acc, shift,
+                        self.level_box[0], serial[0])
+
+    @ti.func
+    def cg_step(self, s: ti.template(), alpha, shift, serial: ti.template()):
+        """s += alpha d, r -= alpha q and the next V-cycle's first half sweep; |r|^2."""
+        return cg_update(self.info[0], self.span[0], s, self.r[0], self.z[0], self.d, self.q, alpha, shift,
+                         self.acc, self.level_box[0], serial[0])
+
+    @ti.func
+    def precondition(self, rz_old, shift, serial: ti.template()):
+        """z = M^-1 r by one symmetric V-cycle (McAdams et al. 2010), then CG's next search
+        direction d = z + (r.z / rz_old) d (d = z when ``rz_old`` is 0) and q = (shift + A) d;
+        returns (r . z, d . q). Level 0's first half sweep is already done (``start``,
+        ``cg_step``). On the way down and up each coarser level's shift is 4x the finer one's
+        (coarse cells are 2x wider)."""
         top = ti.static(len(self.shapes) - 1)
-        for l in ti.static(range(1, top)):
+        for l in ti.static(range(top)):
             down_level(self.info[l], self.span[l], self.r[l], self.z[l], self.info[l + 1], self.span[l + 1],
                        self.r[l + 1], self.level_box[l], self.level_box[l + 1], self.pre_smooth,
-                       shift * ti.static(4.0**l), ti.static(serial[l]), False)
+                       shift * ti.static(4.0**l), ti.static(serial[l]), ti.static(l == 0))
         bottom_level(self.info[top], self.r[top], self.z[top], self.level_box[top], self.bottom_smooth,
                      shift * ti.static(4.0**top))
         for l in ti.static(range(top - 1, 0, -1)):
@@ -234,6 +248,8 @@ class PressureSolver:
                                   ti.static(serial[l]))
             gauss_seidel(self.info[l], self.span[l], self.r[l], self.z[l], self.level_box[l], 0,
                          shift * ti.static(4.0**l), ti.static(serial[l]))
+        return up_direction(self.info[0], self.span[0], self.r[0], self.z[0], self.info[1], self.z[1], self.d,
+                            self.q, self.level_box[0], self.post_smooth, shift, rz_old, self.acc, serial[0])
 
 # Each kernel loops over a box of cells: (i, j) in parallel, k serially (contiguous in memory).
 @ti.kernel
@@ -301,10 +317,9 @@ def first_half_sweep(info: ti.template(), r: ti.template(), z: ti.template(), I,
         z[I] = r[I] / (ti.cast((info[I] >> 8) & 7, ti.f32) + shift)
 
 
-@ti.kernel
-def _residual(info: ti.template(), span: ti.template(), b: ti.template(), s: ti.template(), r: ti.template(),
-              z: ti.template(), acc: ti.template(), shift: ti.f32, box: Box,
-              serial: ti.template()) -> ti.math.vec2:
+@ti.func
+def residual(info: ti.template(), span: ti.template(), b: ti.template(), s: ti.template(), r: ti.template(),
+             z: ti.template(), acc: ti.template(), shift, box, serial: ti.template()):
     """r = b - (shift + A) s on fluid cells, and the V-cycle's first half sweep of r into z;
     returns (|b|^2, |r|^2). Zeroes s elsewhere."""
     acc[0] = 0.0
@@ -331,7 +346,7 @@ def _residual(info: ti.template(), span: ti.template(), b: ti.template(), s: ti.
         if hi > lo:
             acc[0] += b2
             acc[1] += r2
-    return ti.math.vec2(acc[0], acc[1])
+    return ti.Vector([acc[0], acc[1]], ti.f64)
 
 
 @ti.func
@@ -395,15 +410,6 @@ def down_level(info: ti.template(), span: ti.template(), r: ti.template(), z: ti
                 r_coarse[C] = 0.5 * res
 
 
-@ti.kernel
-def _down(info: ti.template(), span: ti.template(), r: ti.template(), z: ti.template(),
-          info_coarse: ti.template(), span_coarse: ti.template(), r_coarse: ti.template(),
-          box: Box, box_coarse: Box, sweeps: ti.template(), shift: ti.f32, serial: ti.template()):
-    """Level 0 of the V-cycle's way down (``down_level``) after its first half sweep, which
-    _residual and _cg_update run."""
-    down_level(info, span, r, z, info_coarse, span_coarse, r_coarse, box, box_coarse, sweeps, shift, serial, True)
-
-
 @ti.func
 def bottom_level(info: ti.template(), r: ti.template(), z: ti.template(), box, sweeps: ti.template(), shift):
     """Coarsest level: symmetric red-black Gauss-Seidel sweeps from z = 0 (serial; tiny)."""
@@ -441,11 +447,10 @@ def prolongate_and_smooth(info: ti.template(), span: ti.template(), r: ti.templa
     gauss_seidel(info, span, r, z, box, 1, shift, serial)
 
 
-@ti.kernel
-def _up_direction(info: ti.template(), span: ti.template(), r: ti.template(), z: ti.template(),
-                  info_coarse: ti.template(), z_coarse: ti.template(), d: ti.template(), q: ti.template(),
-                  box: Box, sweeps: ti.template(), shift: ti.f32, rz_old: ti.f64, acc: ti.template(),
-                  serial: ti.template()) -> ti.types.vector(2, ti.f64):
+@ti.func
+def up_direction(info: ti.template(), span: ti.template(), r: ti.template(), z: ti.template(),
+                 info_coarse: ti.template(), z_coarse: ti.template(), d: ti.template(), q: ti.template(),
+                 box, sweeps: ti.template(), shift, rz_old, acc: ti.template(), serial: ti.template()):
     """Level 0 of the V-cycle's way up, then CG's direction: returns (r . z, d . q) with
     d = z + (r . z / rz_old) d (z when rz_old is 0) and q = (shift + A) d. r . z is summed in
     the last (red) half sweep: it writes red cells and reads black ones, which no longer
@@ -486,10 +491,9 @@ def _up_direction(info: ti.template(), span: ti.template(), r: ti.template(), z:
     return ti.Vector([acc[0], acc[1]], ti.f64)
 
 
-@ti.kernel
-def _cg_update(info: ti.template(), span: ti.template(), s: ti.template(), r: ti.template(), z: ti.template(),
-               d: ti.template(), q: ti.template(), alpha: ti.f64, shift: ti.f32, acc: ti.template(), box: Box,
-               serial: ti.template()) -> ti.f64:
+@ti.func
+def cg_update(info: ti.template(), span: ti.template(), s: ti.template(), r: ti.template(), z: ti.template(),
+              d: ti.template(), q: ti.template(), alpha, shift, acc: ti.template(), box, serial: ti.template()):
     """s += alpha d; r -= alpha q, and the next V-cycle's first half sweep of r into z (wasted
     work only on the last iteration); returns |r|^2."""
     acc[0] = 0.0

@@ -125,6 +125,61 @@ def test_transfers_angular_momentum(tmp_path, taichi_cpu, transfer):
         assert L[2] < 0.85 * L0[2]
 
 
+def reference_p2g(grid, x, v, mass, a):
+    """Eq. 3-4 without the affine term, in numpy: the axis-``a`` face masses and velocities
+    (trilinear weights on the face lattice; nodes past the grid dropped)."""
+    offset = np.full(3, 0.5)
+    offset[a] = 0.0
+    g = (x - np.asarray(grid.origin)) / grid.dx - offset
+    base = np.floor(g).astype(int)
+    f = g - base
+    shape = grid.m[a].shape
+    m, mu = np.zeros(shape), np.zeros(shape)
+    for corner in np.ndindex(2, 2, 2):
+        w = np.prod(np.where(corner, f, 1.0 - f), axis=1) * mass
+        node = base + corner
+        ok = np.all((node >= 0) & (node < shape), axis=1)
+        np.add.at(m, tuple(node[ok].T), w[ok])
+        np.add.at(mu, tuple(node[ok].T), (w * v[:, a])[ok])
+    return m, np.divide(mu, m, out=np.zeros(shape), where=m > 0)
+
+
+def test_p2g_defines_every_face_within_reach_of_the_particles(tmp_path, taichi_cpu):
+    """P2G clears and fills only the faces within transfer.REACH cells of the particles'
+    cells (the region every later phase works in): there it matches a numpy P2G, including
+    faces an earlier substep left values on and no particle reaches now."""
+    from simcore.transfer import REACH
+
+    small_blob = "center = [0.5, 0.5, 0.5]\nradius = 0.15"
+    sim = taichi_cpu(tank(tmp_path, "apic", "[0.0, 0.0, 0.0]", "sphere", small_blob))
+    p, grid = sim.state.particles, sim.state.grid
+    arrays = p.to_numpy()
+    arrays["v"] = np.random.default_rng(0).normal(size=arrays["v"].shape).astype(np.float32)
+    arrays["c"][:] = 0.0
+    p.from_numpy(arrays)
+    for a in range(3):  # what an earlier substep left
+        grid.u[a].fill(7.0)
+        grid.m[a].fill(7.0)
+    sim.transfer.p2g(p, grid)
+
+    x, v, mass = (arrays[k].astype(np.float64) for k in ("x", "v", "mass"))
+    cells = np.floor((x - np.asarray(grid.origin)) / grid.dx).astype(int)
+    lo = np.maximum(cells.min(axis=0) - REACH, 0)
+    hi = np.minimum(cells.max(axis=0) + 1 + REACH, grid.shape)
+    assert np.all(lo > 0) and np.all(hi < grid.shape)  # the region is a part of the grid
+    for a in range(3):
+        m_ref, u_ref = reference_p2g(grid, x, v, mass, a)
+        region = np.zeros(m_ref.shape, bool)
+        region[tuple(slice(lo[b], hi[b] + (b == a)) for b in range(3))] = True
+        assert m_ref[~region].sum() == 0.0  # no particle reaches beyond it
+        m, u = grid.m[a].to_numpy(), grid.u[a].to_numpy()
+        np.testing.assert_allclose(m[region], m_ref[region], rtol=1e-5, atol=1e-6 * m_ref.max())
+        np.testing.assert_allclose(u[region], u_ref[region], atol=1e-5 * np.abs(v).max())
+        cleared = region & (m_ref == 0.0)
+        assert cleared.sum() > 100 and np.all(m[cleared] == 0.0) and np.all(u[cleared] == 0.0)
+        assert abs(m.sum(where=region) - mass.sum()) < 1e-5 * mass.sum()  # Eq. 3's weights sum to 1
+
+
 def particle_angular_momentum(arrays, center) -> float:
     r = arrays["position"] - center
     return float((arrays["mass"][:, None] * np.cross(r, arrays["velocity"]))[:, 2].sum())

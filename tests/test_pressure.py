@@ -110,8 +110,18 @@ def divergence(grid, cells) -> np.ndarray:
     return np.array(out)
 
 
+@pytest.fixture(params=["serial", "parallel"])
+def loops(request, monkeypatch):
+    """Run the solver's loops serially, as the CPU does for boxes this small, or in parallel,
+    as it does for large boxes and as every GPU does (device.run_serially)."""
+    from simcore import device
+
+    monkeypatch.setattr(device, "SERIAL_CELLS_TIMES_THREADS", 1 << 40 if request.param == "serial" else 0)
+    return request.param
+
+
 @pytest.mark.parametrize("seed", [1, 2])
-def test_projection_matches_the_dense_solve(ti, seed):
+def test_projection_matches_the_dense_solve(ti, seed, loops):
     from simcore.pressure import PressureSolver
 
     label = random_labels(seed)
@@ -133,9 +143,9 @@ def test_projection_matches_the_dense_solve(ti, seed):
     assert np.abs(divergence(grid, cells)).max() <= 1e-4 * np.abs(b).max()
 
 
-def test_a_deep_hierarchy_converges_to_the_tolerance(ti):
-    """Four levels (three coarse ones in the fused cycle, level 0 in parallel): the residual
-    of the returned pressure, recomputed in float64, is within the tolerance."""
+def test_a_deep_hierarchy_converges_to_the_tolerance(ti, loops):
+    """Four levels (all in one launch of the V-cycle): the residual of the returned pressure,
+    recomputed in float64, is within the tolerance."""
     from simcore.pressure import PressureSolver
 
     label = random_labels(5, DEEP)
@@ -146,6 +156,7 @@ def test_a_deep_hierarchy_converges_to_the_tolerance(ti):
     solver = PressureSolver(DEEP, 1e-6)
     assert len(solver.shapes) == 4
     iterations = solver.project(grid, (0, 0, 0) + DEEP)
+    assert solver.serial_levels[0] == (loops == "serial")
     assert 0 < iterations < 40
     s = solver.s.to_numpy()
     residual = np.where(fluid, b - apply_matrix(label, s), 0.0)
