@@ -2,16 +2,16 @@
 
 A one-shot fill is counted the way emitters.EmitterSource seeds it: one jittered point in
 each of the ``particles_per_cell = k^3`` sub-cells of every cell (``ppc`` uniform points a
-cell when ``ppc`` is not a cube), kept inside the emitter's shape and outside every collider,
-both where they are at the emitter's start frame; the jitter has its own fixed seed, so the
-count is the bake's to within its sampling noise (well under 1 % for a fill of 10k). An
-inflow adds, after its first fill, its stream: its shadow along its velocity x its speed x its active time at the seeding density
-(memory.stream_particles), times REFILL_EXCESS, what the shipped inflows measure (an inflow
-refills the sub-cells its particles vacate every substep while they move less than a
-sub-cell a substep, so its box holds up to twice the seeding density). Overlap between
-emitters (a fill never doubles material already there) and the dust particles the
-transitions make are not counted: this is the material a scene puts in, the figure of the
-paper's Table 1.
+cell when ``ppc`` is not a cube), kept inside the emitter's shape and outside every
+collider, both where they are at the emitter's start frame; the jitter has its own fixed
+seed, so the count is the bake's to within its sampling noise (well under 1 % for a fill of
+10k). An inflow adds, after its first fill, its stream: its shadow along its velocity x its
+speed x its active time at the seeding density (memory.stream_particles), times
+REFILL_EXCESS, what the shipped inflows measure (an inflow refills the sub-cells its
+particles vacate every substep while they move less than a sub-cell a substep, so its box
+holds up to twice the seeding density). Overlap between emitters (a fill never doubles
+material already there) and the dust particles the transitions make are not counted: this is
+the material a scene puts in, the figure of the paper's Table 1.
 """
 
 from __future__ import annotations

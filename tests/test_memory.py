@@ -22,7 +22,8 @@ from simcore.memory import MemoryRefusal, check, describe, estimate, parse_size
 from simcore.scene import load_scene
 
 REPO = Path(__file__).resolve().parents[1]
-SHIPPED = sorted(p for p in (REPO / "scenes").glob("*.toml") if p.name != "gallery.toml")  # the registry is no scene
+# every scene file shipped (the gallery's registry is no scene)
+SHIPPED = sorted(p for p in (REPO / "scenes").glob("*.toml") if p.name != "gallery.toml")
 GiB = 2**30
 
 

@@ -2,8 +2,9 @@
 
 Every shipped scene of that page passes ``simcore validate``. The mudslide runs for a few
 frames at a coarse grid (scenes/mudslide.toml at --scale 36/128, copied with 8 particles a
-cell as it was tuned with, and its mountain next to it): nothing blows up, no particle enters the mountain, the mass across every phase is
-kept, the wet mud turns liquid, moisture stays in [0, 1] and the mud moves down the slope.
+cell as it was tuned with, and its mountain next to it): nothing blows up, no particle
+enters the mountain, the mass across every phase is kept, the wet mud turns liquid, moisture
+stays in [0, 1] and the mud moves down the slope.
 """
 
 import re

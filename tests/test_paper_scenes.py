@@ -84,7 +84,8 @@ def test_a_small_scale_keeps_three_cells_on_the_thinnest_axis(tmp_path):
 
 
 # --scale as given -> what the message says was given
-BAD_SCALES = {"0": "0.0", "-1": "-1.0", "nan": "nan", "inf": "inf", "4.5": "4.5", "1e9": "1000000000.0", "x": "'x'"}
+BAD_SCALES = {"0": "0.0", "-1": "-1.0", "nan": "nan", "inf": "inf", "4.5": "4.5", "1e9": "1000000000.0",
+              "x": "'x'"}
 
 
 @pytest.mark.parametrize("value", BAD_SCALES)

@@ -23,7 +23,8 @@ from simcore.scene import (
 )
 
 REPO = Path(__file__).resolve().parents[1]
-SHIPPED = sorted(p for p in (REPO / "scenes").glob("*.toml") if p.name != "gallery.toml")  # the registry is no scene
+# every scene file shipped (the gallery's registry is no scene)
+SHIPPED = sorted(p for p in (REPO / "scenes").glob("*.toml") if p.name != "gallery.toml")
 
 CUBE_OBJ = (Path(__file__).parent / "data" / "unit_cube.obj").read_text()
 
