@@ -14,7 +14,7 @@ ORDER = ("cuda", "vulkan", "metal", "cpu")
 # do between the many short loops of a substep): as long as one thread takes to sweep
 # 50-100k cells of a 7-point stencil. So a loop over fewer cells than this, divided by the
 # threads, runs on the launching thread alone (docs/benchmarks.md, "Serial sweeps").
-SERIAL_CELLS_TIMES_THREADS = int(os.environ.get('XSER', 1 << 20))  # XXX experiment
+SERIAL_CELLS_TIMES_THREADS = 1 << 20
 
 
 class ArchError(RuntimeError):
