@@ -15,6 +15,11 @@ from .state import AIR, FLUID, NEIGHBOURS, SOLID, Box, MacGrid, box_cells
 
 BOX, SPHERE, MESH = 0, 1, 2
 KINDS = {"box": BOX, "sphere": SPHERE, "mesh": MESH}
+# The work of a kernel per cell in device.run_serially's unit, a pressure sweep's cell: the
+# face kernels visit three faces a cell, each reading the labels of its two cells or more
+# (measured on the 2-core VM: the extrapolation and the solid faces of a 50k-cell box run
+# faster in parallel, a pressure sweep of it serially); labelling reads two fields a cell.
+FACE_WORK, LABEL_WORK = 12, 4
 
 
 # -- signed distances -------------------------------------------------------------------------
@@ -268,7 +273,7 @@ def classify_cells(grid: MacGrid, pad: int = 2):
     """Label a cell SOLID inside a solid, else FLUID when it holds a particle, else AIR.
     Returns the fluid cells' bounding box grown by ``pad`` cells (lo xyz, hi xyz), within
     which every later phase of the substep works."""
-    _classify_cells(grid, run_serially(box_cells((0, 0, 0) + grid.shape)))
+    _classify_cells(grid, run_serially(LABEL_WORK * box_cells((0, 0, 0) + grid.shape)))
     box = grid.fluid_box.to_numpy()
     lo = np.maximum(box[:3] - pad, 0)
     hi = np.minimum(box[3:] + pad, grid.shape)
@@ -292,7 +297,7 @@ def face_neighbour_labels(grid: ti.template(), a: ti.template(), I):
 def enforce_solid_faces(grid: MacGrid, box) -> None:
     """Faces touching a solid cell or a wall carry the solid's velocity component along the
     face's axis (no flux through a solid)."""
-    _enforce_solid_faces(grid, box, run_serially(box_cells(box)))
+    _enforce_solid_faces(grid, box, run_serially(FACE_WORK * box_cells(box)))
 
 
 @ti.kernel
@@ -388,7 +393,7 @@ def _friction(grid: ti.template(), box: Box, serial: ti.template()):
 
 
 def apply_friction(grid: MacGrid, box) -> None:
-    _friction(grid, box, run_serially(box_cells(box)))
+    _friction(grid, box, run_serially(FACE_WORK * box_cells(box)))
     for a in range(3):
         copy_faces(grid.u_next[a], grid.u[a], a, box)
 
@@ -397,7 +402,7 @@ def mark_exposed(grid: MacGrid, box) -> None:
     """grid.exposed = 1 where the cell or one of its 26 neighbours is an AIR cell: particles
     there are at the material's surface (the transitions' air-neighbour test, and where the
     wind reaches)."""
-    _mark_exposed(grid, box, run_serially(box_cells(box)))
+    _mark_exposed(grid, box, run_serially(FACE_WORK * box_cells(box)))
 
 
 @ti.kernel
@@ -428,7 +433,7 @@ def extrapolate_velocity(grid: MacGrid, box) -> None:
     runs on particles in fluid cells (a particle in a solid-labelled cell is pushed out the
     next substep), whose stencils reach one face beyond them, so one layer is what it needs.
     In place: it writes only faces it never reads."""
-    _extrapolate_velocity(grid, box, run_serially(box_cells(box)))
+    _extrapolate_velocity(grid, box, run_serially(FACE_WORK * box_cells(box)))
 
 
 @ti.kernel

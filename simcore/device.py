@@ -9,11 +9,12 @@ import io
 import os
 
 ORDER = ("cuda", "vulkan", "metal", "cpu")
-# On the CPU a parallel loop wakes Taichi's worker threads and waits for them, 0.1-0.3 ms a
+# On the CPU a parallel loop wakes Taichi's worker threads and waits for them: 0.1-0.3 ms a
 # loop on the 2-core reference VM when the threads have gone to sleep between loops (as they
-# do between the many short loops of a substep): as long as one thread takes to sweep
-# 50-100k cells of a 7-point stencil. So a loop over fewer cells than this, divided by the
-# threads, runs on the launching thread alone (docs/benchmarks.md, "Serial sweeps").
+# do between the many short loops of a substep), as long as one thread takes to sweep
+# 30-50k cells of a 7-point stencil. So a loop whose work, in cells of such a sweep, is below
+# this divided by the threads runs on the launching thread alone (docs/benchmarks.md,
+# "Serial sweeps").
 SERIAL_CELLS_TIMES_THREADS = 1 << 20
 
 
@@ -42,11 +43,12 @@ def init_taichi(arch: str = "auto", debug: bool = False) -> str:
     raise ArchError(f"arch {arch!r} is not available on this machine; use --arch auto or cpu")
 
 
-def run_serially(cells: int) -> bool:
-    """Should a loop over ``cells`` grid cells (or face, or particles of similar cost) run
-    serially? Only ever on the CPU backend, when the loop is too short to pay for waking the
-    other threads (SERIAL_CELLS_TIMES_THREADS)."""
+def run_serially(work: int) -> bool:
+    """Should a loop run serially? ``work`` is its cost in cells of a pressure sweep (the cells
+    of a box for the pressure solve; kernels that do more per cell scale it up). Only ever on
+    the CPU backend, when the loop is too short to pay for waking the other threads
+    (SERIAL_CELLS_TIMES_THREADS)."""
     import taichi as ti
 
     cfg = ti.lang.impl.current_cfg()
-    return cfg.arch in (ti.x64, ti.arm64) and cells * max(cfg.cpu_max_num_threads, 1) < SERIAL_CELLS_TIMES_THREADS
+    return cfg.arch in (ti.x64, ti.arm64) and work * max(cfg.cpu_max_num_threads, 1) < SERIAL_CELLS_TIMES_THREADS
