@@ -14,7 +14,7 @@ ORDER = ("cuda", "vulkan", "metal", "cpu")
 # do between the many short loops of a substep), as long as one thread takes to sweep
 # 30-50k cells of a 7-point stencil. So a loop whose work, in cells of such a sweep, is below
 # this divided by the threads runs on the launching thread alone (docs/benchmarks.md,
-# "Serial sweeps").
+# "Issue 2's target, continued: serial sweeps on the CPU").
 SERIAL_CELLS_TIMES_THREADS = 1 << 20
 
 
