@@ -126,7 +126,7 @@ class PressureSolver:
         self.x = ti.field(ti.f32, shape=shape)  # diffuse's unknowns
         self.shift = 0.0  # of the solve in progress
         self.acc = ti.field(ti.f64, shape=2)  # float64 reduction accumulators
-        self.level_box = Box.field(shape=len(shapes))  # self.boxes, for the fused coarse cycle
+        self.level_box = Box.field(shape=len(shapes))  # self.boxes, which the solve's kernels read
         self.serial_levels = (False,) * len(shapes)
         self.boxes = []
         self.last_residual = 0.0
