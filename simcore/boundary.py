@@ -260,6 +260,7 @@ def _classify_cells(grid: ti.template(), serial: ti.template()):
                 k_hi = k + 1
             else:
                 grid.label[I] = AIR
+        grid.fluid_span[i, j] = ti.Vector([k_lo, k_hi])
         if k_hi > 0:
             ti.atomic_min(grid.fluid_box[None][0], i)
             ti.atomic_min(grid.fluid_box[None][1], j)
@@ -270,9 +271,10 @@ def _classify_cells(grid: ti.template(), serial: ti.template()):
 
 
 def classify_cells(grid: MacGrid, pad: int = 2):
-    """Label a cell SOLID inside a solid, else FLUID when it holds a particle, else AIR.
-    Returns the fluid cells' bounding box grown by ``pad`` cells (lo xyz, hi xyz), within
-    which every later phase of the substep works."""
+    """Label a cell SOLID inside a solid, else FLUID when it holds a particle, else AIR, and
+    record each column's k range of FLUID cells (``grid.fluid_span``). Returns the fluid
+    cells' bounding box grown by ``pad`` cells (lo xyz, hi xyz), within which every later
+    phase of the substep works."""
     _classify_cells(grid, run_serially(LABEL_WORK * box_cells((0, 0, 0) + grid.shape)))
     box = grid.fluid_box.to_numpy()
     lo = np.maximum(box[:3] - pad, 0)
@@ -432,8 +434,26 @@ def extrapolate_velocity(grid: MacGrid, box) -> None:
     """Faces not next to a fluid cell take the mean of their face neighbours that are. G2P
     runs on particles in fluid cells (a particle in a solid-labelled cell is pushed out the
     next substep), whose stencils reach one face beyond them, so one layer is what it needs.
-    In place: it writes only faces it never reads."""
+    In place: it writes only faces it never reads. A face column visits only the k range
+    that a FLUID cell can reach (``reach``)."""
     _extrapolate_velocity(grid, box, run_serially(FACE_WORK * box_cells(box)))
+
+
+@ti.func
+def reach(grid: ti.template(), i, j):
+    """The k range [lo, hi) of the faces in column (i, j), of any axis, that the extrapolation
+    can change: a face takes a value only from a neighbour face next to a FLUID cell C, so
+    C - I lies within [-2, 1] along the face's axis and [-1, 1] across it; over the FLUID
+    spans of columns i - 2 .. i + 1, j - 2 .. j + 1 (classify_cells), k from lo - 1 to hi + 1."""
+    n = grid.label.shape
+    lo, hi = n[2] + 1, 0
+    for di, dj in ti.static(ti.ndrange((-2, 2), (-2, 2))):
+        if 0 <= i + di < n[0] and 0 <= j + dj < n[1]:
+            span = grid.fluid_span[i + di, j + dj]
+            if span[1] > span[0]:
+                lo = ti.min(lo, span[0] - 1)
+                hi = ti.max(hi, span[1] + 2)
+    return lo, hi
 
 
 @ti.kernel
@@ -442,7 +462,8 @@ def _extrapolate_velocity(grid: ti.template(), box: Box, serial: ti.template()):
         e = ti.Vector.unit(3, a, ti.i32)
         ti.loop_config(serialize=serial)
         for i, j in ti.ndrange((box[0], box[3] + e[0]), (box[1], box[4] + e[1])):
-            for k in range(box[2], box[5] + e[2]):
+            lo, hi = reach(grid, i, j)
+            for k in range(ti.max(lo, box[2]), ti.min(hi, box[5] + e[2])):
                 I = ti.Vector([i, j, k])
                 if not next_to_fluid(grid, a, I):
                     s = 0.0

@@ -48,7 +48,7 @@ FIELDS: dict[str, tuple[tuple[str, int, str], ...]] = {
         ("u", 4, "face"), ("m", 4, "face"), ("u_p2g", 4, "face"), ("u_next", 4, "face"),
         ("label", 1, "cell"), ("particle_count", 4, "cell"), ("granular", 1, "cell"), ("exposed", 1, "cell"),
         ("cell_start", 4, "cell"), ("cell_start[-1]", 4, "fixed"), ("fluid_box", 24, "fixed"),
-        ("particle_box", 24, "fixed"),
+        ("particle_box", 24, "fixed"), ("fluid_span", 8, "grid_column"),
         ("solid_phi", 4, "cell"), ("solid_v", 12, "cell"), ("solid_n", 12, "cell"), ("solid_mu", 4, "cell"),
         ("Simulation._speed", 4, "fixed"),  # simulation.py line 75
     ),
@@ -435,7 +435,7 @@ def estimate(scene: Scene) -> MemoryEstimate:
     level_cells = sum(math.prod(s) for s in levels)
     materials = list(scene.materials.values())
     units = {"cell": cells, "face": faces, "level": level_cells, "coarse": level_cells - cells,
-             "column": sum(s[0] * s[1] for s in levels), "levels": len(levels), "fixed": 1,
+             "column": sum(s[0] * s[1] for s in levels), "grid_column": nx * ny, "levels": len(levels), "fixed": 1,
              "material": max(1, len(materials))}
 
     # The particles: every fill and inflow (at most the domain full), and the transitions' dust.

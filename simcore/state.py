@@ -215,6 +215,7 @@ class MacGrid:
         self.exposed = ti.field(ti.i8, shape=self.shape)
         self.cell_start = ti.field(ti.i32, shape=nx * ny * nz + 1)  # binning.py
         self.fluid_box = ti.Vector.field(6, ti.i32, shape=())  # bounds of the FLUID cells
+        self.fluid_span = ti.Vector.field(2, ti.i32, shape=(nx, ny))  # per column: FLUID k range [lo, hi)
         self.particle_box = ti.Vector.field(6, ti.i32, shape=())  # of the cells with particles (binning.py)
         # Colliders and walls rasterised at cell centres: signed distance (negative inside a
         # solid), the solid's velocity and its friction coefficient (mu of Eq. 22).

@@ -249,3 +249,61 @@ def test_moving_emitter_seeds_along_its_path_with_its_motion_and_moisture(tmp_pa
     assert np.all(np.abs(a["position"][newest, 0] - centre) <= 0.0625 + 0.05)
     v = a["velocity"].mean(axis=0)
     assert v[0] == pytest.approx(0.8 / (12 / 24), rel=0.1) and v[2] == pytest.approx(-0.5, abs=0.1)
+
+
+def reference_extrapolation(label: np.ndarray, u: list[np.ndarray], box) -> list[np.ndarray]:
+    """boundary.extrapolate_velocity's rule in numpy: every face of the box's cells that is
+    not next to a FLUID cell takes the mean of its face neighbours that are (if any)."""
+    from simcore.state import FLUID, NEIGHBOURS, SOLID
+
+    n = label.shape
+    out = [v.copy() for v in u]
+    for a in range(3):
+        e = np.eye(3, dtype=int)[a]
+
+        def next_to_fluid(I):
+            lo = label[tuple(I - e)] if I[a] - 1 >= 0 else SOLID
+            hi = label[tuple(I)] if I[a] < n[a] else SOLID
+            return FLUID in (lo, hi)
+
+        ranges = [range(box[b], box[3 + b] + e[b]) for b in range(3)]
+        for I in np.ndindex(*[len(r) for r in ranges]):
+            I = np.array([ranges[b][I[b]] for b in range(3)])
+            if next_to_fluid(I):
+                continue
+            values = [u[a][tuple(J)] for J in (I + np.array(d) for d in NEIGHBOURS)
+                      if np.all(J >= 0) and np.all(J < u[a].shape) and next_to_fluid(J)]
+            if values:
+                out[a][tuple(I)] = np.mean(values, dtype=np.float32)
+    return out
+
+
+def test_extrapolation_matches_its_rule_on_scattered_fluid(Simulation):
+    """Scattered FLUID cells (columns with gaps, solids, cells at the walls): the
+    extrapolation, which visits only the faces a FLUID cell can reach in each column,
+    changes exactly the faces its rule says and to the same values."""
+    from simcore import boundary
+    from simcore.state import FLUID, SOLID, MacGrid
+
+    rng = np.random.default_rng(11)
+    shape = (12, 10, 14)
+    label = np.zeros(shape, np.int8)
+    label[rng.random(shape) < 0.06] = FLUID
+    label[2:5, 3:6, 0:4] = FLUID  # a pool in a corner column block
+    label[rng.random(shape) < 0.05] = SOLID
+    grid = MacGrid(shape, (0.0, 0.0, 0.0), 0.1)
+    grid.solid_phi.from_numpy(np.where(label == SOLID, -1.0, 1.0).astype(np.float32))
+    grid.particle_count.from_numpy((label == FLUID).astype(np.int32))
+    box = boundary.classify_cells(grid)
+    np.testing.assert_array_equal(grid.label.to_numpy(), label)
+    u = [rng.normal(size=f.shape).astype(np.float32) for f in grid.u]
+    for a in range(3):
+        grid.u[a].from_numpy(u[a])
+    boundary.extrapolate_velocity(grid, box)
+    expected = reference_extrapolation(label, u, box)
+    changed = 0
+    for a in range(3):
+        got = grid.u[a].to_numpy()
+        np.testing.assert_allclose(got, expected[a], rtol=1e-6, atol=1e-6)
+        changed += int((expected[a] != u[a]).sum())
+    assert changed > 500
