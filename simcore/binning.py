@@ -9,10 +9,9 @@ it moves the particles themselves into it (``sorted`` becomes the identity), so 
 reads particle memory in runs rather than scattered.
 """
 
-import numpy as np
 import taichi as ti
 
-from .state import Particles
+from .state import Particles, grown_box
 
 
 @ti.func
@@ -80,10 +79,7 @@ def bin_particles(particles, grid) -> None:
 def occupied_box(grid, pad: int) -> tuple[int, ...]:
     """The cells that held particles at the last binning, grown by ``pad`` cells and clipped
     to the grid (lo xyz, hi xyz; hi = lo when there were none)."""
-    box = grid.particle_box.to_numpy()
-    lo = np.maximum(box[:3] - pad, 0)
-    hi = np.minimum(box[3:] + pad, grid.shape)
-    return tuple(int(v) for v in (*lo, *np.maximum(hi, lo)))
+    return grown_box(grid.particle_box.to_numpy(), pad, grid.shape)
 
 
 # -- physical sort ----------------------------------------------------------------------------

@@ -11,7 +11,7 @@ import taichi as ti
 
 from .device import run_serially
 from .shapes import ColliderGeometry, velocity_matrix
-from .state import AIR, FLUID, NEIGHBOURS, SOLID, Box, MacGrid, box_cells
+from .state import AIR, FLUID, NEIGHBOURS, SOLID, Box, MacGrid, box_cells, grown_box
 
 BOX, SPHERE, MESH = 0, 1, 2
 KINDS = {"box": BOX, "sphere": SPHERE, "mesh": MESH}
@@ -20,6 +20,11 @@ KINDS = {"box": BOX, "sphere": SPHERE, "mesh": MESH}
 # (measured on the 2-core VM: the extrapolation and the solid faces of a 50k-cell box run
 # faster in parallel, a pressure sweep of it serially); labelling reads two fields a cell.
 FACE_WORK, LABEL_WORK = 12, 4
+
+
+def faces_serially(box) -> bool:
+    """run_serially for a face kernel over ``box``."""
+    return run_serially(FACE_WORK * box_cells(box))
 
 
 # -- signed distances -------------------------------------------------------------------------
@@ -276,10 +281,7 @@ def classify_cells(grid: MacGrid, pad: int = 2):
     cells' bounding box grown by ``pad`` cells (lo xyz, hi xyz), within which every later
     phase of the substep works."""
     _classify_cells(grid, run_serially(LABEL_WORK * box_cells((0, 0, 0) + grid.shape)))
-    box = grid.fluid_box.to_numpy()
-    lo = np.maximum(box[:3] - pad, 0)
-    hi = np.minimum(box[3:] + pad, grid.shape)
-    return tuple(int(v) for v in (*lo, *np.maximum(hi, lo)))
+    return grown_box(grid.fluid_box.to_numpy(), pad, grid.shape)
 
 
 # -- velocity boundary conditions --------------------------------------------------------------
@@ -299,7 +301,7 @@ def face_neighbour_labels(grid: ti.template(), a: ti.template(), I):
 def enforce_solid_faces(grid: MacGrid, box) -> None:
     """Faces touching a solid cell or a wall carry the solid's velocity component along the
     face's axis (no flux through a solid)."""
-    _enforce_solid_faces(grid, box, run_serially(FACE_WORK * box_cells(box)))
+    _enforce_solid_faces(grid, box, faces_serially(box))
 
 
 @ti.kernel
@@ -395,7 +397,7 @@ def _friction(grid: ti.template(), box: Box, serial: ti.template()):
 
 
 def apply_friction(grid: MacGrid, box) -> None:
-    _friction(grid, box, run_serially(FACE_WORK * box_cells(box)))
+    _friction(grid, box, faces_serially(box))
     for a in range(3):
         copy_faces(grid.u_next[a], grid.u[a], a, box)
 
@@ -404,7 +406,7 @@ def mark_exposed(grid: MacGrid, box) -> None:
     """grid.exposed = 1 where the cell or one of its 26 neighbours is an AIR cell: particles
     there are at the material's surface (the transitions' air-neighbour test, and where the
     wind reaches)."""
-    _mark_exposed(grid, box, run_serially(FACE_WORK * box_cells(box)))
+    _mark_exposed(grid, box, faces_serially(box))
 
 
 @ti.kernel
@@ -436,7 +438,7 @@ def extrapolate_velocity(grid: MacGrid, box) -> None:
     next substep), whose stencils reach one face beyond them, so one layer is what it needs.
     In place: it writes only faces it never reads. A face column visits only the k range
     that a FLUID cell can reach (``reach``)."""
-    _extrapolate_velocity(grid, box, run_serially(FACE_WORK * box_cells(box)))
+    _extrapolate_velocity(grid, box, faces_serially(box))
 
 
 @ti.func

@@ -29,6 +29,14 @@ def box_cells(box) -> int:
     return (box[3] - box[0]) * (box[4] - box[1]) * (box[5] - box[2])
 
 
+def grown_box(bounds, pad: int, shape) -> tuple[int, ...]:
+    """``bounds`` (lo xyz, hi xyz; empty when lo >= hi) grown by ``pad`` cells and clipped to
+    a grid of ``shape``; an empty box stays empty (hi = lo)."""
+    lo = np.maximum(np.asarray(bounds[:3]) - pad, 0)
+    hi = np.minimum(np.asarray(bounds[3:]) + pad, shape)
+    return tuple(int(v) for v in (*lo, *np.maximum(hi, lo)))
+
+
 @ti.func
 def face_offset(a: ti.template()) -> ti.math.vec3:
     """Position of the axis-``a`` face (0, 0, 0) in cell units: 1/2 on the other axes."""
