@@ -16,6 +16,14 @@ ORDER = ("cuda", "vulkan", "metal", "cpu")
 # this divided by the threads runs on the launching thread alone (docs/benchmarks.md,
 # "Issue 2's target, continued: serial sweeps on the CPU").
 SERIAL_CELLS_TIMES_THREADS = 1 << 20
+# Taichi's CPU backend hands out a parallel loop's iterations in tasks of 512 (its codegen's
+# adaptive block size, the one every loop with runtime bounds gets, whatever loop_config or
+# ti.init say): a loop of at most 512 iterations runs on one thread, however heavy each is. A
+# loop over a few hundred heavy items (P2G's blocks) spreads them over the tasks by looping
+# over ``items * heavy_item_stride()`` iterations and working on the multiples of the stride:
+# HEAVY_ITEMS_PER_TASK items a task on the CPU; elsewhere the stride is 1, the plain loop.
+CPU_TASK_ITERATIONS = 512
+HEAVY_ITEMS_PER_TASK = 8
 
 
 class ArchError(RuntimeError):
@@ -52,3 +60,11 @@ def run_serially(work: int) -> bool:
 
     cfg = ti.lang.impl.current_cfg()
     return cfg.arch in (ti.x64, ti.arm64) and work * max(cfg.cpu_max_num_threads, 1) < SERIAL_CELLS_TIMES_THREADS
+
+
+def heavy_item_stride() -> int:
+    """The iterations a loop over heavy items spends on each (CPU_TASK_ITERATIONS)."""
+    import taichi as ti
+
+    cpu = ti.lang.impl.current_cfg().arch in (ti.x64, ti.arm64)
+    return CPU_TASK_ITERATIONS // HEAVY_ITEMS_PER_TASK if cpu else 1

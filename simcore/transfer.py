@@ -14,15 +14,16 @@ Weights are trilinear, ``w = N(x_a - x_p)`` (Eq. 3); each axis ``a`` uses its ow
 import numpy as np
 import taichi as ti
 
-from .binning import flat, occupied_box, sort_particles
-from .device import run_serially
+from .binning import flat, occupied_box, sort_particles, unflat
+from .device import heavy_item_stride, run_serially
 from .state import Box, MacGrid, Particles, box_cells, face_offset
 
 SCHEMES = {"apic": 0, "pic": 1, "flip": 2}
 APIC, PIC, FLIP = 0, 1, 2
-# Cells along k of one P2G block: on the CPU a block's column is a long run of memory for the
-# faces and (sorted) for its particles; a GPU wants many small blocks, for parallelism.
-CPU_BLOCK_DEPTH, GPU_BLOCK_DEPTH = 16, 2
+# Cells along k of one P2G block on a GPU, which wants many small blocks. On the CPU a block
+# is 2 x 2 whole columns: four long runs of memory for the faces and (sorted) the particles,
+# and half the classes (those of color k = 1) hold no block.
+GPU_BLOCK_DEPTH = 2
 COLORS = tuple(np.ndindex(2, 2, 2))  # the classes of blocks that P2G scatters one after another
 # P2G defines u and m on the faces of the particles' cells grown by this many cells, and
 # leaves the rest as it was: every later phase of the substep works within the FLUID cells'
@@ -54,8 +55,8 @@ class Transfer:
         self.scheme = scheme
         self.mode = SCHEMES[scheme]
         self.flip_blend = float(flip_blend)
-        cpu = ti.lang.impl.current_cfg().arch in (ti.x64, ti.arm64)
-        self.depth = CPU_BLOCK_DEPTH if cpu else GPU_BLOCK_DEPTH
+        self.cpu = ti.lang.impl.current_cfg().arch in (ti.x64, ti.arm64)
+        self.stride = heavy_item_stride()
 
     def p2g(self, particles: Particles, grid: MacGrid) -> None:
         """Eq. 3-4: face masses and momenta, normalised to velocities.
@@ -64,14 +65,17 @@ class Transfer:
         moved into that order when they have drifted from it (binning.sort_particles). A
         particle in cell c touches faces within one cell of c only, so blocks of 2 x 2 x depth
         cells two blocks apart never share a face: each of the 8 classes of blocks ``B % 2``
-        scatters in parallel without atomics. Only the faces within REACH cells of the
-        particles are cleared and normalised."""
+        scatters in parallel without atomics (on the CPU, with whole columns for blocks, only
+        the 4 classes that hold any). Only the faces within REACH cells of the particles are
+        cleared and normalised."""
         sort_particles(particles, grid)
         box = occupied_box(grid, REACH)
         serial = run_serially(3 * box_cells(box))
         _clear(grid, box, serial)
+        depth = grid.shape[2] if self.cpu else GPU_BLOCK_DEPTH
         for color in COLORS:
-            _p2g_cells(particles, grid, self.mode, ti.Vector(color), self.depth, box)
+            if color[2] == 0 or depth < grid.shape[2]:
+                _p2g_cells(particles, grid, self.mode, ti.Vector(color), depth, box, self.stride)
         _normalise(grid, self.mode, box, serial)
 
     def g2p(self, particles: Particles, grid: MacGrid) -> None:
@@ -122,26 +126,29 @@ def scatter_particle(particles: ti.template(), grid: ti.template(), mode: ti.tem
 
 @ti.kernel
 def _p2g_cells(particles: ti.template(), grid: ti.template(), mode: ti.template(),
-               color: ti.types.vector(3, ti.i32), depth: ti.template(), box: Box):
+               color: ti.types.vector(3, ti.i32), depth: ti.template(), box: Box, stride: ti.template()):
     """Scatter the particles of every block of 2 x 2 x ``depth`` cells B with B % 2 == color
     that meets ``box``. A block's column (i, j) is a run of consecutive cells (k fastest),
-    whose particles are one run of ``sorted``. (One launch a class: with the class a runtime
-    argument this kernel compiles once; the 8 classes unrolled into one kernel compile 15x
-    longer.)"""
+    whose particles are one run of ``sorted``. The blocks are heavy items of a loop with
+    ``stride`` iterations each (device.heavy_item_stride). (One launch a class: with the class
+    a runtime argument this kernel compiles once; the 8 classes unrolled into one kernel
+    compile 15x longer.)"""
     n = grid.label.shape
     size = ti.Vector([2, 2, depth])
     lo = (ti.Vector([box[0], box[1], box[2]]) // size - color + 1) // 2  # the first I with 2 I + color >= lo
-    hi = ((ti.Vector([box[3], box[4], box[5]]) + size - 1) // size - color + 1) // 2
-    for I in ti.grouped(ti.ndrange((lo[0], hi[0]), (lo[1], hi[1]), (lo[2], hi[2]))):
-        B = 2 * I + color  # the block; its cells start at B * (2, 2, depth)
-        k0 = B[2] * depth
-        for c in range(4):
-            i, j = 2 * B[0] + c // 2, 2 * B[1] + c % 2
-            if i < n[0] and j < n[1] and k0 < n[2]:
-                f = flat(grid, ti.Vector([i, j, k0]))  # cells f .. f + run - 1, in one column
-                run = ti.min(depth, n[2] - k0)
-                for k in range(grid.cell_start[f], grid.cell_start[f + run]):
-                    scatter_particle(particles, grid, mode, particles.sorted[k])
+    blocks = ti.max(((ti.Vector([box[3], box[4], box[5]]) + size - 1) // size - color + 1) // 2 - lo, 0)
+    for t in range(blocks[0] * blocks[1] * blocks[2] * stride):
+        if t % stride == 0:
+            I = lo + unflat(blocks, t // stride)
+            B = 2 * I + color  # the block; its cells start at B * (2, 2, depth)
+            k0 = B[2] * depth
+            for c in range(4):
+                i, j = 2 * B[0] + c // 2, 2 * B[1] + c % 2
+                if i < n[0] and j < n[1] and k0 < n[2]:
+                    f = flat(grid, ti.Vector([i, j, k0]))  # cells f .. f + run - 1, in one column
+                    run = ti.min(depth, n[2] - k0)
+                    for k in range(grid.cell_start[f], grid.cell_start[f + run]):
+                        scatter_particle(particles, grid, mode, particles.sorted[k])
 
 
 @ti.kernel

@@ -144,14 +144,19 @@ def reference_p2g(grid, x, v, mass, a):
     return m, np.divide(mu, m, out=np.zeros(shape), where=m > 0)
 
 
-def test_p2g_defines_every_face_within_reach_of_the_particles(tmp_path, taichi_cpu):
+@pytest.mark.parametrize("blocks", ["cpu", "gpu"])
+def test_p2g_defines_every_face_within_reach_of_the_particles(tmp_path, taichi_cpu, blocks):
     """P2G clears and fills only the faces within transfer.REACH cells of the particles'
     cells (the region every later phase works in): there it matches a numpy P2G, including
-    faces an earlier substep left values on and no particle reaches now."""
+    faces an earlier substep left values on and no particle reaches now. Both block layouts:
+    the CPU's whole columns in 4 classes spread over tasks, and the GPU's 2 x 2 x 2 blocks
+    in 8 classes."""
     from simcore.transfer import REACH
 
     small_blob = "center = [0.5, 0.5, 0.5]\nradius = 0.15"
     sim = taichi_cpu(tank(tmp_path, "apic", "[0.0, 0.0, 0.0]", "sphere", small_blob))
+    if blocks == "gpu":
+        sim.transfer.cpu, sim.transfer.stride = False, 1
     p, grid = sim.state.particles, sim.state.grid
     arrays = p.to_numpy()
     arrays["v"] = np.random.default_rng(0).normal(size=arrays["v"].shape).astype(np.float32)
