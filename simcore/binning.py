@@ -142,31 +142,42 @@ def _broken_runs(particles: ti.template(), near: ti.i32) -> ti.i32:
 
 
 @ti.func
-def permute_channels(particles: ti.template(), first: ti.template()):
-    """Channels ``first .. first + 2`` of CHANNELS: particle k takes the values of particle
-    ``sorted[k]``, gathered into the scratch arrays and then copied back."""
-    for k in range(particles.count[None]):
-        p = particles.sorted[k]
-        for s in ti.static(range(len(SCRATCH))):
-            if ti.static(first + s < len(CHANNELS)):
-                name, index = ti.static(CHANNELS[first + s])
-                scratch = ti.static(getattr(particles, SCRATCH[s]))
-                scratch[k] = channel_bits(ti.static(getattr(particles, name)), index, p)
-    for k in range(particles.count[None]):
-        for s in ti.static(range(len(SCRATCH))):
-            if ti.static(first + s < len(CHANNELS)):
-                name, index = ti.static(CHANNELS[first + s])
-                scratch = ti.static(getattr(particles, SCRATCH[s]))
-                set_channel_bits(ti.static(getattr(particles, name)), index, k, scratch[k])
+def gather_channels(particles: ti.template(), first: ti.template(), k):
+    """Scratch row k = channels ``first .. first + 2`` of CHANNELS of particle ``sorted[k]``."""
+    p = particles.sorted[k]
+    for s in ti.static(range(len(SCRATCH))):
+        if ti.static(first + s < len(CHANNELS)):
+            name, index = ti.static(CHANNELS[first + s])
+            scratch = ti.static(getattr(particles, SCRATCH[s]))
+            scratch[k] = channel_bits(ti.static(getattr(particles, name)), index, p)
+
+
+@ti.func
+def store_channels(particles: ti.template(), first: ti.template(), k):
+    """Channels ``first .. first + 2`` of particle k = scratch row k."""
+    for s in ti.static(range(len(SCRATCH))):
+        if ti.static(first + s < len(CHANNELS)):
+            name, index = ti.static(CHANNELS[first + s])
+            scratch = ti.static(getattr(particles, SCRATCH[s]))
+            set_channel_bits(ti.static(getattr(particles, name)), index, k, scratch[k])
 
 
 @ti.kernel
 def _permute(particles: ti.template()):
-    """Every channel, three at a time (one launch); then ``sorted`` is the identity."""
-    for first in ti.static(range(0, len(CHANNELS), len(SCRATCH))):
-        permute_channels(particles, first)
-    for k in range(particles.count[None]):
-        particles.sorted[k] = k
+    """Particle k takes the values of particle ``sorted[k]``, every channel, three at a time
+    through the scratch arrays (one launch); then ``sorted`` is the identity. Each loop stores
+    the group of channels the loop before gathered and gathers the next group: its iteration
+    k writes row k of the one and reads rows ``sorted[k]`` of the other, so no iteration
+    reads what another writes, and the groups take one loop each, not two."""
+    groups = ti.static(tuple(range(0, len(CHANNELS), len(SCRATCH))))
+    for g in ti.static(range(len(groups) + 1)):
+        for k in range(particles.count[None]):
+            if ti.static(g > 0):
+                store_channels(particles, groups[g - 1], k)
+            if ti.static(g < len(groups)):
+                gather_channels(particles, groups[g], k)
+            else:
+                particles.sorted[k] = k
 
 
 def sort_particles(particles, grid, when_broken: float = SORT_WHEN_BROKEN, near: int = SORT_NEAR) -> bool:

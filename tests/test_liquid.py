@@ -185,6 +185,47 @@ def test_p2g_defines_every_face_within_reach_of_the_particles(tmp_path, taichi_c
         assert abs(m.sum(where=region) - mass.sum()) < 1e-5 * mass.sum()  # Eq. 3's weights sum to 1
 
 
+def test_sort_moves_every_channel_of_a_particle_into_cell_order(tmp_path, taichi_cpu):
+    """binning.sort_particles with a forced move: afterwards the rows are in cell order (C
+    order, k fastest), each row still holds one particle's values in every channel, and
+    ``sorted`` is the identity; a rebinning then finds every cell's particles at its
+    ``cell_start`` run."""
+    from simcore import binning
+    from simcore.state import Particles
+
+    sim = taichi_cpu(tank(tmp_path))
+    p, grid = sim.state.particles, sim.state.grid
+    n = p.n
+    rng = np.random.default_rng(1)
+    rows = {name: getattr(p, name).to_numpy()[:n] for name in Particles.LAYOUT}
+    shuffle = rng.permutation(n)  # scatter the rows, so that many runs break
+    rows = {name: values[shuffle] for name, values in rows.items()}
+    rows["v"] = rng.normal(size=rows["v"].shape).astype(np.float32)
+    rows["c"] = rng.normal(size=rows["c"].shape).astype(np.float32)
+    rows["moisture"] = rng.random(n).astype(np.float32)
+    for name, values in rows.items():
+        field = getattr(p, name)
+        full = field.to_numpy()
+        full[:n] = values
+        field.from_numpy(full)
+
+    assert binning.sort_particles(p, grid)  # the shuffle broke far more than a quarter of the runs
+    after = {name: getattr(p, name).to_numpy()[:n] for name in Particles.LAYOUT}
+    order = {int(i): r for r, i in enumerate(rows["id"])}
+    moved_from = np.array([order[int(i)] for i in after["id"]])
+    assert sorted(moved_from) == list(range(n))  # a permutation: nobody lost or doubled
+    for name in Particles.LAYOUT:
+        np.testing.assert_array_equal(after[name], rows[name][moved_from], err_msg=name)
+    cells = np.floor((after["x"] - np.asarray(grid.origin)) / grid.dx).astype(int)
+    cells = np.clip(cells, 0, np.asarray(grid.shape) - 1)
+    flat = np.ravel_multi_index(tuple(cells.T), grid.shape)
+    assert np.all(np.diff(flat) >= 0)
+    np.testing.assert_array_equal(p.sorted.to_numpy()[:n], np.arange(n))
+    assert not binning.sort_particles(p, grid)  # in order now: binning alone, nothing moves
+    start = grid.cell_start.to_numpy()
+    np.testing.assert_array_equal(start[flat], np.searchsorted(flat, flat, side="left"))
+
+
 def particle_angular_momentum(arrays, center) -> float:
     r = arrays["position"] - center
     return float((arrays["mass"][:, None] * np.cross(r, arrays["velocity"]))[:, 2].sum())
