@@ -24,9 +24,10 @@ iteration is two kernel launches whatever the depth (``_precondition``, ``_cg_st
 read their boxes from a field: a launch, and each argument of it, cost more than most of
 these loops on a CPU, where they also run serially unless the box is large
 (device.run_serially). CG's step runs the next V-cycle's first half sweep, and the
-prolongation corrects only the cells the next half sweep reads. Values outside the fluid
-cells (z, d, q, r, b) are never read: every stencil reads fluid neighbours only, and the
-prolongation reads fluid coarse cells only.
+prolongation corrects only the cells the next half sweep reads. A serial run of half sweeps
+is one wavefront over the i planes (``smooth``). Values outside the fluid cells (z, d, q, r,
+b) are never read: every stencil reads fluid neighbours only, and the prolongation reads
+fluid coarse cells only.
 """
 
 import math
@@ -144,7 +145,7 @@ class PressureSolver:
         self._levels(grid.label, box)
         _negative_divergence(grid, self.info[0], self.span[0], self.b, self.boxes[0], self._serial(self.boxes[0]))
         iterations = self._solve(s, shift, self.tolerance if tolerance is None else tolerance)
-        _subtract_gradient(grid, self.label[0], s, self.boxes[0], self._serial(self.boxes[0]))
+        _subtract_gradient(grid, self.label[0], s, self.span[0], self.boxes[0], self._serial(self.boxes[0]))
         return iterations
 
     def diffuse(self, values: ti.template(), label: ti.template(), shift: float, box) -> int:
@@ -244,10 +245,8 @@ class PressureSolver:
                      shift * ti.static(4.0**top))
         for l in ti.static(range(top - 1, 0, -1)):
             prolongate_and_smooth(self.info[l], self.span[l], self.r[l], self.z[l], self.info[l + 1],
-                                  self.z[l + 1], self.level_box[l], self.post_smooth, shift * ti.static(4.0**l),
-                                  ti.static(serial[l]))
-            gauss_seidel(self.info[l], self.span[l], self.r[l], self.z[l], self.level_box[l], 0,
-                         shift * ti.static(4.0**l), ti.static(serial[l]))
+                                  self.z[l + 1], self.level_box[l], ti.static(2 * self.post_smooth),
+                                  shift * ti.static(4.0**l), ti.static(serial[l]))
         return up_direction(self.info[0], self.span[0], self.r[0], self.z[0], self.info[1], self.z[1], self.d,
                             self.q, self.level_box[0], self.post_smooth, shift, rz_old, self.acc, serial[0])
 
@@ -357,17 +356,39 @@ def relax(info: ti.template(), r: ti.template(), z: ti.template(), I, shift):
 
 
 @ti.func
-def gauss_seidel(info: ti.template(), span: ti.template(), r: ti.template(), z: ti.template(), box, parity,
-                 shift, serial: ti.template()):
-    """One red-black Gauss-Seidel half sweep (cells with (i + j + k) % 2 == parity)."""
-    ti.loop_config(serialize=serial)
-    for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
-        lo, hi = column(span, i, j)
-        k0 = lo + (i + j + lo + parity) % 2
-        for h in range((hi - k0 + 1) // 2):
-            I = ti.Vector([i, j, k0 + 2 * h])
-            if is_fluid(info, I):
-                relax(info, r, z, I, shift)
+def relax_column(info: ti.template(), span: ti.template(), r: ti.template(), z: ti.template(), i, j, parity,
+                 shift):
+    """Column (i, j)'s part of a red-black Gauss-Seidel half sweep: its fluid cells with
+    (i + j + k) % 2 == parity."""
+    lo, hi = column(span, i, j)
+    k0 = lo + (i + j + lo + parity) % 2
+    for h in range((hi - k0 + 1) // 2):
+        I = ti.Vector([i, j, k0 + 2 * h])
+        if is_fluid(info, I):
+            relax(info, r, z, I, shift)
+
+
+@ti.func
+def smooth(info: ti.template(), span: ti.template(), r: ti.template(), z: ti.template(), box,
+           first: ti.template(), count: ti.template(), shift, serial: ti.template()):
+    """``count`` red-black Gauss-Seidel half sweeps, of parities first, first + 1, ... (mod 2).
+    In parallel, one loop a half sweep. Serially, one wavefront over the i planes, half sweep
+    s running s planes behind the first: when it reaches plane i, planes i - 1 .. i + 1 hold
+    half sweep s - 1's values and none yet s + 1's, so the result is the plain sequence's to
+    the bit, while a plane's cells stay in cache through every half sweep (3 half sweeps of
+    the bench's level 0: 0.37 against 0.46 ms)."""
+    if ti.static(serial and count > 1):
+        ti.loop_config(serialize=True)
+        for t in range(box[0], box[3] + count - 1):
+            for s in ti.static(range(count)):
+                if box[0] <= t - s < box[3]:
+                    for j in range(box[1], box[4]):
+                        relax_column(info, span, r, z, t - s, j, (first + s) % 2, shift)
+    else:
+        for s in ti.static(range(count)):
+            ti.loop_config(serialize=serial)
+            for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
+                relax_column(info, span, r, z, i, j, (first + s) % 2, shift)
 
 
 @ti.func
@@ -390,10 +411,7 @@ def down_level(info: ti.template(), span: ti.template(), r: ti.template(), z: ti
             lo, hi = column(span, i, j)
             for k in range(lo, hi):
                 first_half_sweep(info, r, z, ti.Vector([i, j, k]), shift)
-    gauss_seidel(info, span, r, z, box, 1, shift, serial)
-    for _ in ti.static(range(sweeps - 1)):
-        gauss_seidel(info, span, r, z, box, 0, shift, serial)
-        gauss_seidel(info, span, r, z, box, 1, shift, serial)
+    smooth(info, span, r, z, box, 1, ti.static(2 * sweeps - 1), shift, serial)
     ti.loop_config(serialize=serial)
     for i, j in ti.ndrange((box_coarse[0], box_coarse[3]), (box_coarse[1], box_coarse[4])):
         lo, hi = column(span_coarse, i, j)
@@ -427,12 +445,11 @@ def bottom_level(info: ti.template(), r: ti.template(), z: ti.template(), box, s
 
 @ti.func
 def prolongate_and_smooth(info: ti.template(), span: ti.template(), r: ti.template(), z: ti.template(),
-                          info_coarse: ti.template(), z_coarse: ti.template(), box, sweeps: ti.template(),
+                          info_coarse: ti.template(), z_coarse: ti.template(), box, half_sweeps: ti.template(),
                           shift, serial: ti.template()):
-    """Prolongate (z += z_H from a fluid coarse cell; an air one holds 0) and post-smooth
-    (black then red), all but the last (red) half sweep, which the caller runs. Only the red
-    cells take the correction: the black half sweep that follows overwrites every black
-    cell without reading it."""
+    """Prolongate (z += z_H from a fluid coarse cell; an air one holds 0) and post-smooth:
+    ``half_sweeps`` half sweeps, black first. Only the red cells take the correction: the
+    black half sweep that follows overwrites every black cell without reading it."""
     ti.loop_config(serialize=serial)
     for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
         lo, hi = column(span, i, j)
@@ -441,10 +458,7 @@ def prolongate_and_smooth(info: ti.template(), span: ti.template(), r: ti.templa
             I = ti.Vector([i, j, k0 + 2 * h])
             if is_fluid(info, I) and is_fluid(info_coarse, I // 2):
                 z[I] += z_coarse[I // 2]
-    for _ in ti.static(range(sweeps - 1)):
-        gauss_seidel(info, span, r, z, box, 1, shift, serial)
-        gauss_seidel(info, span, r, z, box, 0, shift, serial)
-    gauss_seidel(info, span, r, z, box, 1, shift, serial)
+    smooth(info, span, r, z, box, 1, half_sweeps, shift, serial)
 
 
 @ti.func
@@ -455,7 +469,7 @@ def up_direction(info: ti.template(), span: ti.template(), r: ti.template(), z: 
     d = z + (r . z / rz_old) d (z when rz_old is 0) and q = (shift + A) d. r . z is summed in
     the last (red) half sweep: it writes red cells and reads black ones, which no longer
     change."""
-    prolongate_and_smooth(info, span, r, z, info_coarse, z_coarse, box, sweeps, shift, serial)
+    prolongate_and_smooth(info, span, r, z, info_coarse, z_coarse, box, ti.static(2 * sweeps - 1), shift, serial)
     acc[0] = 0.0
     acc[1] = 0.0
     ti.loop_config(serialize=serial)
@@ -525,22 +539,44 @@ def _copy(src: ti.template(), dst: ti.template(), span: ti.template(), box: Box,
             dst[i, j, k] = src[i, j, k]
 
 
+@ti.func
+def span_in_box(span: ti.template(), box, i, j):
+    """Column (i, j)'s fluid k range [lo, hi); empty (lo = hi) outside ``box``, where ``span``
+    is not kept."""
+    lo, hi = box[2], box[2]
+    if box[0] <= i < box[3] and box[1] <= j < box[4]:
+        lo, hi = column(span, i, j)
+    return lo, hi
+
+
 @ti.kernel
-def _subtract_gradient(grid: ti.template(), label: ti.template(), s: ti.template(), box: Box,
-                       serial: ti.template()):
-    """u_a -= s_i - s_{i - e_a} on faces between two non-solid cells next to fluid."""
+def _subtract_gradient(grid: ti.template(), label: ti.template(), s: ti.template(), span: ti.template(),
+                       box: Box, serial: ti.template()):
+    """u_a -= s_i - s_{i - e_a} on faces between two non-solid cells next to fluid. A face
+    column visits only the k range of its cells' fluid spans: for x and y the union of the
+    two columns' spans, for z its column's span and the face above it."""
     for a in ti.static(range(3)):
         e = ti.Vector.unit(3, a, ti.i32)
         ti.loop_config(serialize=serial)
         for i, j in ti.ndrange((box[0], box[3] + e[0]), (box[1], box[4] + e[1])):
-            for k in range(box[2], box[5] + e[2]):
+            lo, hi = span_in_box(span, box, i, j)
+            if ti.static(a < 2):
+                lo_before, hi_before = span_in_box(span, box, i - e[0], j - e[1])
+                if hi_before > lo_before:
+                    if hi > lo:
+                        lo, hi = ti.min(lo, lo_before), ti.max(hi, hi_before)
+                    else:
+                        lo, hi = lo_before, hi_before
+            elif hi > lo:
+                hi += 1
+            for k in range(lo, hi):
                 I = ti.Vector([i, j, k])
-                lo = label_at(label, I - e)
-                hi = label_at(label, I)
-                if lo != SOLID and hi != SOLID and (lo == FLUID or hi == FLUID):
+                lo_label = label_at(label, I - e)
+                hi_label = label_at(label, I)
+                if lo_label != SOLID and hi_label != SOLID and (lo_label == FLUID or hi_label == FLUID):
                     ds = 0.0
-                    if hi == FLUID:
+                    if hi_label == FLUID:
                         ds += s[I]
-                    if lo == FLUID:
+                    if lo_label == FLUID:
                         ds -= s[I - e]
                     grid.u[a][I] -= ds
