@@ -164,6 +164,34 @@ def test_a_deep_hierarchy_converges_to_the_tolerance(ti, loops):
     assert np.abs(np.where(fluid, divergence_field(grid), 0.0)).max() <= 1e-4 * np.abs(b).max()
 
 
+def test_the_serial_v_cycle_is_the_parallel_one_to_the_bit(ti):
+    """One V-cycle of the four-level problem with every loop serial (the half sweeps as one
+    wavefront over the i planes, pressure.smooth) and with every loop parallel (one loop a
+    half sweep): the same preconditioned residual z and search direction d, bit for bit."""
+    from simcore.pressure import PressureSolver
+
+    label = random_labels(6, DEEP)
+    grid = make_grid(label, 6)
+    solver = PressureSolver(DEEP, 1e-6)
+    solver.project(grid, (0, 0, 0) + DEEP)  # builds the levels
+    r = np.random.default_rng(8).normal(size=DEEP).astype(np.float32)
+    results = []
+    for serial in (True, False):
+        levels = (serial,) * len(solver.shapes)
+        solver.r[0].from_numpy(r)
+        solver.d.fill(0.0)
+        solver._cg_step(solver.s, 0.0, 0.0, levels)  # alpha = 0: r stays; the first half sweep
+        rz, _ = solver._precondition(0.0, 0.0, levels)  # d = z
+        results.append((solver.z[0].to_numpy(), solver.d.to_numpy(), rz))
+    (z_serial, d_serial, rz_serial), (z_parallel, d_parallel, rz_parallel) = results
+    fluid = np.zeros(DEEP, bool)
+    fluid[tuple(np.array(unknowns(label)).T)] = True
+    assert np.abs(z_serial[fluid]).min() > 0.0  # every unknown was smoothed
+    np.testing.assert_array_equal(z_serial[fluid], z_parallel[fluid])
+    np.testing.assert_array_equal(d_serial[fluid], d_parallel[fluid])
+    assert rz_serial == pytest.approx(rz_parallel, rel=1e-12)
+
+
 def test_the_warm_started_second_solve_needs_no_iteration(ti):
     from simcore.pressure import PressureSolver
 
