@@ -45,6 +45,15 @@ def face_offset(a: ti.template()) -> ti.math.vec3:
     return off
 
 
+@ti.func
+def face_column_in_box(box, a: ti.template(), i, j) -> bool:
+    """Is (i, j) a column of the axis-``a`` faces of ``box``'s cells? A loop over the face
+    columns of all three axes runs over (i, j) up to box hi + 1 and asks this per axis: one
+    parallel loop (one wake of the CPU's threads) instead of three."""
+    e = ti.Vector.unit(3, a, ti.i32)
+    return i < box[3] + e[0] and j < box[4] + e[1]
+
+
 @ti.data_oriented
 class Particles:
     """Lagrangian particles. ``c[p]`` holds the APIC affine vectors c_a (row ``a``), Eq. 4-6."""

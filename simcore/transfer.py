@@ -16,7 +16,7 @@ import taichi as ti
 
 from .binning import flat, occupied_box, sort_particles, unflat
 from .device import heavy_item_stride, run_serially
-from .state import Box, MacGrid, Particles, box_cells, face_offset
+from .state import Box, MacGrid, Particles, box_cells, face_column_in_box, face_offset
 
 SCHEMES = {"apic": 0, "pic": 1, "flip": 2}
 APIC, PIC, FLIP = 0, 1, 2
@@ -153,14 +153,14 @@ def _p2g_cells(particles: ti.template(), grid: ti.template(), mode: ti.template(
 
 @ti.kernel
 def _clear(grid: ti.template(), box: Box, serial: ti.template()):
-    """u_a = m_a = 0 on the faces of the cells of ``box``, of the three axes (one launch)."""
-    for a in ti.static(range(3)):
-        e = ti.Vector.unit(3, a, ti.i32)
-        ti.loop_config(serialize=serial)
-        for i, j in ti.ndrange((box[0], box[3] + e[0]), (box[1], box[4] + e[1])):
-            for k in range(box[2], box[5] + e[2]):
-                grid.u[a][i, j, k] = 0.0
-                grid.m[a][i, j, k] = 0.0
+    """u_a = m_a = 0 on the faces of the cells of ``box``, of the three axes (one loop)."""
+    ti.loop_config(serialize=serial)
+    for i, j in ti.ndrange((box[0], box[3] + 1), (box[1], box[4] + 1)):
+        for a in ti.static(range(3)):
+            if face_column_in_box(box, a, i, j):
+                for k in range(box[2], box[5] + (a == 2)):
+                    grid.u[a][i, j, k] = 0.0
+                    grid.m[a][i, j, k] = 0.0
 
 
 @ti.kernel
@@ -168,15 +168,15 @@ def _normalise(grid: ti.template(), mode: ti.template(), box: Box, serial: ti.te
     """Eq. 4's division: u_a = sum(w m_p u) / sum(w m_p) where particles reached the face
     (m_a > 0), on the faces of ``box``. FLIP keeps the result as u_p2g for its grid delta;
     APIC and PIC never read it."""
-    for a in ti.static(range(3)):
-        e = ti.Vector.unit(3, a, ti.i32)
-        ti.loop_config(serialize=serial)
-        for i, j in ti.ndrange((box[0], box[3] + e[0]), (box[1], box[4] + e[1])):
-            for k in range(box[2], box[5] + e[2]):
-                if grid.m[a][i, j, k] > 0:
-                    grid.u[a][i, j, k] /= grid.m[a][i, j, k]
-                if ti.static(mode == FLIP):
-                    grid.u_p2g[a][i, j, k] = grid.u[a][i, j, k]
+    ti.loop_config(serialize=serial)
+    for i, j in ti.ndrange((box[0], box[3] + 1), (box[1], box[4] + 1)):
+        for a in ti.static(range(3)):
+            if face_column_in_box(box, a, i, j):
+                for k in range(box[2], box[5] + (a == 2)):
+                    if grid.m[a][i, j, k] > 0:
+                        grid.u[a][i, j, k] /= grid.m[a][i, j, k]
+                    if ti.static(mode == FLIP):
+                        grid.u_p2g[a][i, j, k] = grid.u[a][i, j, k]
 
 
 @ti.func
