@@ -11,7 +11,7 @@ import taichi as ti
 
 from .device import run_serially
 from .shapes import ColliderGeometry, velocity_matrix
-from .state import AIR, FLUID, NEIGHBOURS, SOLID, Box, MacGrid, box_cells, face_column_in_box, grown_box
+from .state import AIR, FLUID, NEIGHBOURS, SOLID, Box, MacGrid, box_cells, face_column, grown_box
 
 BOX, SPHERE, MESH = 0, 1, 2
 KINDS = {"box": BOX, "sphere": SPHERE, "mesh": MESH}
@@ -309,12 +309,12 @@ def _enforce_solid_faces(grid: ti.template(), box: Box, serial: ti.template()):
     ti.loop_config(serialize=serial)
     for i, j in ti.ndrange((box[0], box[3] + 1), (box[1], box[4] + 1)):
         for a in ti.static(range(3)):
-            if face_column_in_box(box, a, i, j):
-                for k in range(box[2], box[5] + (a == 2)):
-                    I = ti.Vector([i, j, k])
-                    lo, hi = face_neighbour_labels(grid, a, I)
-                    if lo == SOLID or hi == SOLID:
-                        grid.u[a][I] = solid_face_velocity(grid, a, I, lo, hi)
+            k_lo, k_hi = face_column(box, a, i, j)
+            for k in range(k_lo, k_hi):
+                I = ti.Vector([i, j, k])
+                lo, hi = face_neighbour_labels(grid, a, I)
+                if lo == SOLID or hi == SOLID:
+                    grid.u[a][I] = solid_face_velocity(grid, a, I, lo, hi)
 
 
 @ti.func
@@ -368,33 +368,33 @@ def _friction(grid: ti.template(), box: Box, serial: ti.template()):
     for i, j in ti.ndrange((box[0], box[3] + 1), (box[1], box[4] + 1)):
         for a in ti.static(range(3)):
             e = ti.Vector.unit(3, a, ti.i32)
-            if face_column_in_box(box, a, i, j):
-                for k in range(box[2], box[5] + e[2]):
-                    I = ti.Vector([i, j, k])
-                    grid.u_next[a][I] = grid.u[a][I]
-                    lo, hi = face_neighbour_labels(grid, a, I)
-                    granular = 0
-                    if lo == FLUID:  # a FLUID neighbour is inside the grid
-                        granular |= grid.granular[I - e]
-                    if hi == FLUID:
-                        granular |= grid.granular[I]
-                    if granular and lo != SOLID and hi != SOLID:
-                        # The face sees the solid through its two cells (their mean).
-                        c0 = ti.max(I - e, 0)
-                        c1 = ti.min(I, ti.Vector(grid.label.shape) - 1)
-                        if 0.5 * (grid.solid_phi[c0] + grid.solid_phi[c1]) < grid.dx:
-                            n = (grid.solid_n[c0] + grid.solid_n[c1]).normalized(1e-12)
-                            vs = 0.5 * (grid.solid_v[c0] + grid.solid_v[c1])
-                            mu = 0.5 * (grid.solid_mu[c0] + grid.solid_mu[c1])
-                            rel = face_velocity(grid, a, I) - vs
-                            un = rel.dot(n)
-                            if un < 0.0:
-                                ut = rel - un * n
-                                ut_norm = ut.norm()
-                                scale = 0.0
-                                if ut_norm > 1e-12:
-                                    scale = ti.max(0.0, 1.0 - mu * ti.abs(un) / ut_norm)
-                                grid.u_next[a][I] = vs[a] + scale * ut[a]
+            k_lo, k_hi = face_column(box, a, i, j)
+            for k in range(k_lo, k_hi):
+                I = ti.Vector([i, j, k])
+                grid.u_next[a][I] = grid.u[a][I]
+                lo, hi = face_neighbour_labels(grid, a, I)
+                granular = 0
+                if lo == FLUID:  # a FLUID neighbour is inside the grid
+                    granular |= grid.granular[I - e]
+                if hi == FLUID:
+                    granular |= grid.granular[I]
+                if granular and lo != SOLID and hi != SOLID:
+                    # The face sees the solid through its two cells (their mean).
+                    c0 = ti.max(I - e, 0)
+                    c1 = ti.min(I, ti.Vector(grid.label.shape) - 1)
+                    if 0.5 * (grid.solid_phi[c0] + grid.solid_phi[c1]) < grid.dx:
+                        n = (grid.solid_n[c0] + grid.solid_n[c1]).normalized(1e-12)
+                        vs = 0.5 * (grid.solid_v[c0] + grid.solid_v[c1])
+                        mu = 0.5 * (grid.solid_mu[c0] + grid.solid_mu[c1])
+                        rel = face_velocity(grid, a, I) - vs
+                        un = rel.dot(n)
+                        if un < 0.0:
+                            ut = rel - un * n
+                            ut_norm = ut.norm()
+                            scale = 0.0
+                            if ut_norm > 1e-12:
+                                scale = ti.max(0.0, 1.0 - mu * ti.abs(un) / ut_norm)
+                            grid.u_next[a][I] = vs[a] + scale * ut[a]
 
 
 def apply_friction(grid: MacGrid, box) -> None:
@@ -465,21 +465,21 @@ def _extrapolate_velocity(grid: ti.template(), box: Box, serial: ti.template()):
     for i, j in ti.ndrange((box[0], box[3] + 1), (box[1], box[4] + 1)):
         lo, hi = reach(grid, i, j)  # the same for every axis
         for a in ti.static(range(3)):
-            if face_column_in_box(box, a, i, j):
-                for k in range(ti.max(lo, box[2]), ti.min(hi, box[5] + (a == 2))):
-                    I = ti.Vector([i, j, k])
-                    if not next_to_fluid(grid, a, I):
-                        s = 0.0
-                        cnt = 0
-                        for q in ti.static(range(6)):
-                            J = I + ti.Vector(NEIGHBOURS[q])
-                            if 0 <= J[0] < grid.u[a].shape[0] and 0 <= J[1] < grid.u[a].shape[1] \
-                                    and 0 <= J[2] < grid.u[a].shape[2]:
-                                if next_to_fluid(grid, a, J):
-                                    s += grid.u[a][J]
-                                    cnt += 1
-                        if cnt > 0:
-                            grid.u[a][I] = s / cnt
+            k_lo, k_hi = face_column(box, a, i, j)
+            for k in range(ti.max(lo, k_lo), ti.min(hi, k_hi)):
+                I = ti.Vector([i, j, k])
+                if not next_to_fluid(grid, a, I):
+                    s = 0.0
+                    cnt = 0
+                    for q in ti.static(range(6)):
+                        J = I + ti.Vector(NEIGHBOURS[q])
+                        if 0 <= J[0] < grid.u[a].shape[0] and 0 <= J[1] < grid.u[a].shape[1] \
+                                and 0 <= J[2] < grid.u[a].shape[2]:
+                            if next_to_fluid(grid, a, J):
+                                s += grid.u[a][J]
+                                cnt += 1
+                    if cnt > 0:
+                        grid.u[a][I] = s / cnt
 
 
 def copy_faces(src, dst, a: int, box) -> None:

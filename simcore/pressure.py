@@ -36,7 +36,7 @@ import numpy as np
 import taichi as ti
 
 from .device import run_serially
-from .state import AIR, FLUID, NEIGHBOURS, SOLID, Box, MacGrid, box_cells
+from .state import AIR, FLUID, NEIGHBOURS, SOLID, Box, MacGrid, box_cells, face_column
 
 SELF_FLUID = 1 << 16  # stencil word flag: the cell itself is fluid
 
@@ -549,27 +549,32 @@ def span_in_box(span: ti.template(), box, i, j):
     return lo, hi
 
 
+@ti.func
+def span_union(lo, hi, lo2, hi2):
+    """The smallest k range holding [lo, hi) and [lo2, hi2); an empty range adds nothing."""
+    if hi2 > lo2:
+        if hi > lo:
+            lo, hi = ti.min(lo, lo2), ti.max(hi, hi2)
+        else:
+            lo, hi = lo2, hi2
+    return lo, hi
+
+
 @ti.kernel
 def _subtract_gradient(grid: ti.template(), label: ti.template(), s: ti.template(), span: ti.template(),
                        box: Box, serial: ti.template()):
     """u_a -= s_i - s_{i - e_a} on faces between two non-solid cells next to fluid. A face
-    column visits only the k range of its cells' fluid spans: for x and y the union of the
-    two columns' spans, for z its column's span and the face above it."""
-    for a in ti.static(range(3)):
-        e = ti.Vector.unit(3, a, ti.i32)
-        ti.loop_config(serialize=serial)
-        for i, j in ti.ndrange((box[0], box[3] + e[0]), (box[1], box[4] + e[1])):
+    column visits only the k range of its two cells' fluid spans (the cell below a z face is
+    in the same column, one k down)."""
+    ti.loop_config(serialize=serial)
+    for i, j in ti.ndrange((box[0], box[3] + 1), (box[1], box[4] + 1)):
+        for a in ti.static(range(3)):
+            e = ti.Vector.unit(3, a, ti.i32)
+            k_lo, k_hi = face_column(box, a, i, j)
             lo, hi = span_in_box(span, box, i, j)
-            if ti.static(a < 2):
-                lo_before, hi_before = span_in_box(span, box, i - e[0], j - e[1])
-                if hi_before > lo_before:
-                    if hi > lo:
-                        lo, hi = ti.min(lo, lo_before), ti.max(hi, hi_before)
-                    else:
-                        lo, hi = lo_before, hi_before
-            elif hi > lo:
-                hi += 1
-            for k in range(lo, hi):
+            lo_below, hi_below = span_in_box(span, box, i - e[0], j - e[1])
+            lo, hi = span_union(lo, hi, lo_below + e[2], hi_below + e[2])
+            for k in range(ti.max(lo, k_lo), ti.min(hi, k_hi)):
                 I = ti.Vector([i, j, k])
                 lo_label = label_at(label, I - e)
                 hi_label = label_at(label, I)

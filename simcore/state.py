@@ -46,12 +46,16 @@ def face_offset(a: ti.template()) -> ti.math.vec3:
 
 
 @ti.func
-def face_column_in_box(box, a: ti.template(), i, j) -> bool:
-    """Is (i, j) a column of the axis-``a`` faces of ``box``'s cells? A loop over the face
-    columns of all three axes runs over (i, j) up to box hi + 1 and asks this per axis: one
-    parallel loop (one wake of the CPU's threads) instead of three."""
+def face_column(box, a: ti.template(), i, j):
+    """The k range [lo, hi) of the axis-``a`` faces of ``box``'s cells in column (i, j), empty
+    (lo = hi) when (i, j) is not one of their columns. A loop over the faces of all three
+    axes runs over (i, j) up to box hi + 1 and takes each axis's range here: one parallel
+    loop (one wake of the CPU's threads) instead of three."""
     e = ti.Vector.unit(3, a, ti.i32)
-    return i < box[3] + e[0] and j < box[4] + e[1]
+    lo, hi = box[2], box[5] + e[2]
+    if i >= box[3] + e[0] or j >= box[4] + e[1]:
+        hi = lo
+    return lo, hi
 
 
 @ti.data_oriented

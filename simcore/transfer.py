@@ -16,7 +16,7 @@ import taichi as ti
 
 from .binning import flat, occupied_box, sort_particles, unflat
 from .device import heavy_item_stride, run_serially
-from .state import Box, MacGrid, Particles, box_cells, face_column_in_box, face_offset
+from .state import Box, MacGrid, Particles, box_cells, face_column, face_offset
 
 SCHEMES = {"apic": 0, "pic": 1, "flip": 2}
 APIC, PIC, FLIP = 0, 1, 2
@@ -157,10 +157,10 @@ def _clear(grid: ti.template(), box: Box, serial: ti.template()):
     ti.loop_config(serialize=serial)
     for i, j in ti.ndrange((box[0], box[3] + 1), (box[1], box[4] + 1)):
         for a in ti.static(range(3)):
-            if face_column_in_box(box, a, i, j):
-                for k in range(box[2], box[5] + (a == 2)):
-                    grid.u[a][i, j, k] = 0.0
-                    grid.m[a][i, j, k] = 0.0
+            lo, hi = face_column(box, a, i, j)
+            for k in range(lo, hi):
+                grid.u[a][i, j, k] = 0.0
+                grid.m[a][i, j, k] = 0.0
 
 
 @ti.kernel
@@ -171,12 +171,12 @@ def _normalise(grid: ti.template(), mode: ti.template(), box: Box, serial: ti.te
     ti.loop_config(serialize=serial)
     for i, j in ti.ndrange((box[0], box[3] + 1), (box[1], box[4] + 1)):
         for a in ti.static(range(3)):
-            if face_column_in_box(box, a, i, j):
-                for k in range(box[2], box[5] + (a == 2)):
-                    if grid.m[a][i, j, k] > 0:
-                        grid.u[a][i, j, k] /= grid.m[a][i, j, k]
-                    if ti.static(mode == FLIP):
-                        grid.u_p2g[a][i, j, k] = grid.u[a][i, j, k]
+            lo, hi = face_column(box, a, i, j)
+            for k in range(lo, hi):
+                if grid.m[a][i, j, k] > 0:
+                    grid.u[a][i, j, k] /= grid.m[a][i, j, k]
+                if ti.static(mode == FLIP):
+                    grid.u_p2g[a][i, j, k] = grid.u[a][i, j, k]
 
 
 @ti.func
