@@ -111,6 +111,9 @@ class BakeSession:
         if status.finished:
             frames = f"frames {status.frame_start}-{status.frame}" if status.frame is not None else "no frames"
             return f"{self.domain_name}: {status.state}, {frames}"
+        if status.compiling:
+            return (f"{self.domain_name}: compiling the solver's kernels ({status.compiling}, "
+                    f"{status.compile_s:.0f} s; once per machine)")
         if status.frame is None:
             return f"{self.domain_name}: starting the solver"
         eta = f", {status.eta_s:.0f} s left" if status.eta_s is not None else ""

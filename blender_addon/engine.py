@@ -133,6 +133,8 @@ class BakeStatus:
     message: str = ""  # the engine's latest message
     error: str = ""  # the engine's one-line error, or why the process ended badly
     exit_code: int | None = None
+    compiling: int = 0  # kernels compiled since the last frame, while the solver compiles
+    compile_s: float = 0.0
 
     @property
     def fraction(self) -> float:
@@ -154,8 +156,14 @@ class BakeStatus:
             self.arch = str(event.get("arch", ""))
             self.frame_start = int(event.get("frame_start", self.frame_start))
             self.frame_end = int(event.get("frame_end", self.frame_end))
+        elif kind == "compile":  # the first frame compiles the solver's kernels
+            self.compiling = 0 if event.get("done") else int(event.get("kernels", 0))
+            self.compile_s = float(event.get("seconds", 0.0))
+            self.message = (f"compiled {event.get('kernels', 0)} kernels in {self.compile_s:.0f} s" if event.get("done")
+                            else f"compiling the solver's kernels ({self.compiling}, {self.compile_s:.0f} s)")
         elif kind == "frame":
             self.state = "running"
+            self.compiling = 0
             self.frame = int(event["frame"])
             self.frame_end = int(event.get("of", self.frame_end))
             self.eta_s = event.get("eta_s")

@@ -2,6 +2,9 @@
 
 import taichi as ti
 
+from .launch import kernel
+from .state import PARTICLES
+
 
 @ti.func
 def midpoint_step(v, c, dt):
@@ -12,8 +15,8 @@ def midpoint_step(v, c, dt):
     return dt * (v + 0.5 * dt * (c @ v))
 
 
-@ti.kernel
-def advect_particles(particles: ti.template(), dt: ti.f32):
+@kernel
+def advect_particles(particles: PARTICLES.type, dt: ti.f32):
     """Algorithm 1, line 1 (boundary.project_particles then keeps particles out of solids;
     granular.GranularSolver.advect moves the particles of rigid groups exactly)."""
     for p in range(particles.count[None]):

@@ -54,10 +54,15 @@ class BakeError(RuntimeError):
 class Progress:
     """Reports frames as a bar (stderr), JSON lines (stdout, for the add-on) or not at all."""
 
+    # A compile report at most this often (seconds): a burst of kernels is one line that counts.
+    COMPILE_EVERY = 0.5
+
     def __init__(self, mode: str, first: int, last: int):
         self.mode, self.first, self.last = mode, first, last
         self.tick = time.perf_counter()
         self.durations: list[float] = []  # wall seconds of the frames simulated so far
+        self.compiling = [0, 0.0]  # kernels compiled (or loaded from the cache) since the last frame, seconds
+        self._compile_shown = 0.0
 
     def emit(self, **event) -> None:
         if self.mode == "json":
@@ -69,9 +74,29 @@ class Progress:
         elif self.mode == "bar":
             print(text, file=sys.stderr, flush=True)
 
+    def compiled(self, name: str, seconds: float) -> None:
+        """A kernel was compiled or loaded from Taichi's offline cache (launch.COMPILES):
+        the bar says so, the JSON lines carry a ``compile`` event (at most every
+        COMPILE_EVERY seconds), so that a first frame spent compiling does not look hung."""
+        self.compiling[0] += 1
+        self.compiling[1] += seconds
+        now = time.perf_counter()
+        if now - self._compile_shown < self.COMPILE_EVERY:
+            return
+        self._compile_shown = now
+        kernels, total = self.compiling
+        if self.mode == "json":
+            self.emit(event="compile", kernels=kernels, seconds=round(total, 2), kernel=name)
+        elif self.mode == "bar":
+            print(f"\rcompiling kernels: {kernels} ({total:.0f} s; once per machine and Taichi version)   ",
+                  end="", file=sys.stderr, flush=True)
+
     def frame(self, frame: int, substeps: int, simulated: bool) -> None:
         """Report a written frame; the ETA is from the last few frames, leaving out the first
         one simulated (it compiles the kernels) once there are others."""
+        if self.compiling[0] and self.mode == "json":
+            self.emit(event="compile", kernels=self.compiling[0], seconds=round(self.compiling[1], 2), done=True)
+        self.compiling = [0, 0.0]
         now = time.perf_counter()
         if simulated:
             self.durations.append(now - self.tick)
@@ -287,6 +312,17 @@ def _check_memory(scene: Scene, arch_name: str) -> None:
 def _bake_frames(scene: Scene, out: Path, first: int, last: int, arch_name: str, resume: bool,
                  report: Progress, stop: StopFlag) -> int:
     """The bake proper, holding the folder's lock."""
+    from .launch import COMPILES
+
+    COMPILES.listen(report.compiled)
+    try:
+        return _simulate_frames(scene, out, first, last, arch_name, resume, report, stop)
+    finally:
+        COMPILES.forget(report.compiled)
+
+
+def _simulate_frames(scene: Scene, out: Path, first: int, last: int, arch_name: str, resume: bool,
+                     report: Progress, stop: StopFlag) -> int:
     from .simulation import Simulation, SimulationError
 
     report.emit(event="start", arch=arch_name, frame_start=first, frame_end=last)

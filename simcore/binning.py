@@ -9,9 +9,11 @@ it moves the particles themselves into it (``sorted`` becomes the identity), so 
 reads particle memory in runs rather than scattered.
 """
 
+import numpy as np
 import taichi as ti
 
-from .state import Particles, grown_box
+from .launch import kernel
+from .state import GRID, PARTICLES, Particles, grown_box
 
 
 @ti.func
@@ -33,18 +35,20 @@ def unflat(shape, f: ti.i32):
     return ti.Vector([f // (shape[1] * shape[2]), (f // shape[2]) % shape[1], f % shape[2]])
 
 
-@ti.kernel
-def count_particles(particles: ti.template(), grid: ti.template()):
+@kernel
+def count_particles(particles: PARTICLES.type, grid: GRID.type):
     """grid.particle_count per cell; particles.slot = each particle's rank in its cell."""
-    for I in ti.grouped(grid.particle_count):
-        grid.particle_count[I] = 0
+    n = grid.particle_count.shape
+    for i, j in ti.ndrange(n[0], n[1]):
+        for k in range(n[2]):
+            grid.particle_count[i, j, k] = 0
     for p in range(particles.count[None]):
-        c = cell_of(grid, particles.x[p])
-        particles.slot[p] = ti.atomic_add(grid.particle_count[c], 1)
+        cell = cell_of(grid, particles.x[p])
+        particles.slot[p] = ti.atomic_add(grid.particle_count[cell], 1)
 
 
-@ti.kernel
-def _prefix_sum(grid: ti.template()):
+@kernel
+def _prefix_sum(grid: GRID.type):
     """cell_start = exclusive prefix sum of the counts, and particle_box = the bounds of the
     cells that hold particles (empty: lo > hi). Serial: a few ns per cell."""
     n = grid.label.shape
@@ -63,11 +67,11 @@ def _prefix_sum(grid: ti.template()):
     grid.particle_box[None] = ti.Vector([lo[0], lo[1], lo[2], hi[0], hi[1], hi[2]])
 
 
-@ti.kernel
-def _scatter(particles: ti.template(), grid: ti.template()):
+@kernel
+def _scatter(particles: PARTICLES.type, grid: GRID.type):
     for p in range(particles.count[None]):
-        c = cell_of(grid, particles.x[p])
-        particles.sorted[grid.cell_start[flat(grid, c)] + particles.slot[p]] = p
+        cell = cell_of(grid, particles.x[p])
+        particles.sorted[grid.cell_start[flat(grid, cell)] + particles.slot[p]] = p
 
 
 def bin_particles(particles, grid) -> None:
@@ -84,8 +88,8 @@ def occupied_box(grid, pad: int) -> tuple[int, ...]:
 
 # -- physical sort ----------------------------------------------------------------------------
 # Every 32-bit channel of a particle (each entry of Particles.LAYOUT, component by component):
-# (field name, component index; () for a scalar field).
-CHANNELS = tuple((name, index) for name, (shape, _) in Particles.LAYOUT.items()
+# (array name, component index; () for a scalar array, whether it holds floats).
+CHANNELS = tuple((name, index, dtype == np.float32) for name, (shape, dtype) in Particles.LAYOUT.items()
                  for index in ([()] if shape == () else
                                [(i,) for i in range(shape[0])] if len(shape) == 1 else
                                [(i, j) for i in range(shape[0]) for j in range(shape[1])]))
@@ -101,17 +105,22 @@ SORT_NEAR = 64  # rows: 64 particles of the largest channel (c, 36 B) are 2.3 KB
 
 
 @ti.func
-def channel_bits(field: ti.template(), index: ti.template(), p) -> ti.i32:
+def channel_bits(field: ti.template(), index: ti.template(), is_float: ti.template(), p) -> ti.i32:
     """Channel ``index`` of ``field[p]`` as 32 raw bits (a float's bits, an integer widened)."""
-    value = ti.cast(0, field.dtype)
-    if ti.static(len(index) == 0):
-        value = field[p]
-    elif ti.static(len(index) == 1):
-        value = field[p][index[0]]
-    else:
-        value = field[p][index[0], index[1]]
     bits = 0
-    if ti.static(field.dtype == ti.f32):
+    if ti.static(len(index) == 0):
+        bits = _to_bits(field[p], is_float)
+    elif ti.static(len(index) == 1):
+        bits = _to_bits(field[p][index[0]], is_float)
+    else:
+        bits = _to_bits(field[p][index[0], index[1]], is_float)
+    return bits
+
+
+@ti.func
+def _to_bits(value, is_float: ti.template()) -> ti.i32:
+    bits = 0
+    if ti.static(is_float):
         bits = ti.bit_cast(value, ti.i32)
     else:
         bits = ti.cast(value, ti.i32)
@@ -119,19 +128,23 @@ def channel_bits(field: ti.template(), index: ti.template(), p) -> ti.i32:
 
 
 @ti.func
-def set_channel_bits(field: ti.template(), index: ti.template(), p, bits: ti.i32):
-    """The inverse of ``channel_bits``: ``field[p]``'s channel ``index`` = ``bits``."""
-    value = ti.bit_cast(bits, ti.f32) if ti.static(field.dtype == ti.f32) else ti.cast(bits, field.dtype)
-    if ti.static(len(index) == 0):
-        field[p] = value
-    elif ti.static(len(index) == 1):
-        field[p][index[0]] = value
+def set_channel_bits(field: ti.template(), index: ti.template(), is_float: ti.template(), p, bits: ti.i32):
+    """The inverse of ``channel_bits``: ``field[p]``'s channel ``index`` = ``bits`` (an
+    integer channel takes the array's own type on assignment)."""
+    if ti.static(is_float):
+        value = ti.bit_cast(bits, ti.f32)
+        if ti.static(len(index) == 0):
+            field[p] = value
+        elif ti.static(len(index) == 1):
+            field[p][index[0]] = value
+        else:
+            field[p][index[0], index[1]] = value
     else:
-        field[p][index[0], index[1]] = value
+        field[p] = bits
 
 
-@ti.kernel
-def _broken_runs(particles: ti.template(), near: ti.i32) -> ti.i32:
+@kernel
+def _broken_runs(particles: PARTICLES.type, near: ti.i32) -> ti.i32:
     """How many k have sorted[k + 1] - sorted[k] outside 1 .. near."""
     breaks = 0
     for k in range(particles.count[None] - 1):
@@ -147,9 +160,9 @@ def gather_channels(particles: ti.template(), first: ti.template(), k):
     p = particles.sorted[k]
     for s in ti.static(range(len(SCRATCH))):
         if ti.static(first + s < len(CHANNELS)):
-            name, index = ti.static(CHANNELS[first + s])
+            name, index, is_float = ti.static(CHANNELS[first + s])
             scratch = ti.static(getattr(particles, SCRATCH[s]))
-            scratch[k] = channel_bits(ti.static(getattr(particles, name)), index, p)
+            scratch[k] = channel_bits(ti.static(getattr(particles, name)), index, is_float, p)
 
 
 @ti.func
@@ -157,13 +170,13 @@ def store_channels(particles: ti.template(), first: ti.template(), k):
     """Channels ``first .. first + 2`` of particle k = scratch row k."""
     for s in ti.static(range(len(SCRATCH))):
         if ti.static(first + s < len(CHANNELS)):
-            name, index = ti.static(CHANNELS[first + s])
+            name, index, is_float = ti.static(CHANNELS[first + s])
             scratch = ti.static(getattr(particles, SCRATCH[s]))
-            set_channel_bits(ti.static(getattr(particles, name)), index, k, scratch[k])
+            set_channel_bits(ti.static(getattr(particles, name)), index, is_float, k, scratch[k])
 
 
-@ti.kernel
-def _permute(particles: ti.template()):
+@kernel
+def _permute(particles: PARTICLES.type):
     """Particle k takes the values of particle ``sorted[k]``, every channel, three at a time
     through the scratch arrays (one launch); then ``sorted`` is the identity. Each loop stores
     the group of channels the loop before gathered and gathers the next group: its iteration

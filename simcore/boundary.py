@@ -11,7 +11,8 @@ import taichi as ti
 
 from .device import run_serially
 from .shapes import ColliderGeometry, velocity_matrix
-from .state import AIR, FLUID, NEIGHBOURS, SOLID, Box, MacGrid, box_cells, face_column, grown_box
+from .launch import CellArray, cells, kernel
+from .state import AIR, FLUID, GRID, NEIGHBOURS, PARTICLES, SOLID, Box, MacGrid, axis, box_cells, face_column, grown_box
 
 BOX, SPHERE, MESH = 0, 1, 2
 KINDS = {"box": BOX, "sphere": SPHERE, "mesh": MESH}
@@ -97,12 +98,15 @@ def solid_phi_at(grid: ti.template(), x):
 
 
 # -- rasterising colliders ---------------------------------------------------------------------
-@ti.kernel
-def _rasterize_walls(grid: ti.template(), mu: ti.f32):
-    for I in ti.grouped(grid.solid_phi):
-        grid.solid_phi[I] = wall_phi(grid, cell_center(grid, I))
-        grid.solid_v[I] = ti.math.vec3(0.0)
-        grid.solid_mu[I] = mu
+@kernel
+def _rasterize_walls(grid: GRID.type, mu: ti.f32):
+    n = grid.solid_phi.shape
+    for i, j in ti.ndrange(n[0], n[1]):
+        for k in range(n[2]):
+            I = ti.Vector([i, j, k])
+            grid.solid_phi[I] = wall_phi(grid, cell_center(grid, I))
+            grid.solid_v[I] = ti.math.vec3(0.0)
+            grid.solid_mu[I] = mu
 
 
 @ti.func
@@ -120,58 +124,63 @@ def shape_sdf(kind: ti.template(), values: ti.template(), to_local, p0, p1, h, s
     return d * scale
 
 
-@ti.kernel
-def _rasterize_collider(grid: ti.template(), kind: ti.template(), values: ti.template(),
+@kernel
+def _rasterize_collider(grid: GRID.type, kind: ti.template(), values: cells(ti.f32),
                         to_local: ti.math.mat4, vel: ti.math.mat4, p0: ti.math.vec3,
                         p1: ti.math.vec3, h: ti.f32, scale: ti.f32, mu: ti.f32):
     """Union (min) of one collider into the cell-centred phi, with its velocity and mu."""
-    for I in ti.grouped(grid.solid_phi):
-        x = cell_center(grid, I)
-        d = shape_sdf(kind, values, to_local, p0, p1, h, scale, x)
-        if d < grid.solid_phi[I]:
-            grid.solid_phi[I] = d
-            grid.solid_v[I] = (vel @ ti.math.vec4(x, 1.0)).xyz
-            grid.solid_mu[I] = mu
+    n = grid.solid_phi.shape
+    for i, j in ti.ndrange(n[0], n[1]):
+        for k in range(n[2]):
+            I = ti.Vector([i, j, k])
+            x = cell_center(grid, I)
+            d = shape_sdf(kind, values, to_local, p0, p1, h, scale, x)
+            if d < grid.solid_phi[I]:
+                grid.solid_phi[I] = d
+                grid.solid_v[I] = (vel @ ti.math.vec4(x, 1.0)).xyz
+                grid.solid_mu[I] = mu
 
 
-@ti.kernel
-def _project_out_of_collider(particles: ti.template(), kind: ti.template(), values: ti.template(),
+@kernel
+def _project_out_of_collider(particles: PARTICLES.type, kind: ti.template(), values: cells(ti.f32),
                              to_local: ti.math.mat4, vel: ti.math.mat4, p0: ti.math.vec3,
                              p1: ti.math.vec3, h: ti.f32, scale: ti.f32, margin: ti.f32):
     """Particles inside the collider (exact SDF, not the grid's) move to its surface along
     the SDF gradient and lose the velocity component into it, relative to the solid."""
     for p in range(particles.count[None]):
-        x = particles.x[p]
-        phi = shape_sdf(kind, values, to_local, p0, p1, h, scale, x)
+        xp = particles.x[p]
+        phi = shape_sdf(kind, values, to_local, p0, p1, h, scale, xp)
         for _ in range(3):  # a few Newton steps: one is exact for planes, corners need more
             if phi < margin:
                 n = ti.math.vec3(0.0)
                 for a in ti.static(range(3)):
                     e = ti.Vector.unit(3, a, ti.f32) * (0.5 * margin)
-                    n[a] = shape_sdf(kind, values, to_local, p0, p1, h, scale, x + e) \
-                        - shape_sdf(kind, values, to_local, p0, p1, h, scale, x - e)
+                    n[a] = shape_sdf(kind, values, to_local, p0, p1, h, scale, xp + e) \
+                        - shape_sdf(kind, values, to_local, p0, p1, h, scale, xp - e)
                 n = n.normalized(1e-12)
-                x += (margin - phi) * n
-                rel = particles.v[p] - (vel @ ti.math.vec4(x, 1.0)).xyz
+                xp += (margin - phi) * n
+                rel = particles.v[p] - (vel @ ti.math.vec4(xp, 1.0)).xyz
                 un = rel.dot(n)
                 if un < 0.0:
                     particles.v[p] -= un * n
-                phi = shape_sdf(kind, values, to_local, p0, p1, h, scale, x)
-        particles.x[p] = x
+                phi = shape_sdf(kind, values, to_local, p0, p1, h, scale, xp)
+        particles.x[p] = xp
 
 
-@ti.kernel
-def _solid_normals(grid: ti.template()):
+@kernel
+def _solid_normals(grid: GRID.type):
     """Outward unit normals of the solids at cell centres: central differences of phi."""
     n = grid.label.shape
-    for I in ti.grouped(grid.solid_phi):
-        g = ti.math.vec3(0.0)
-        for a in ti.static(range(3)):
-            e = ti.Vector.unit(3, a, ti.i32)
-            hi = ti.min(I + e, ti.Vector(n) - 1)
-            lo = ti.max(I - e, 0)
-            g[a] = (grid.solid_phi[hi] - grid.solid_phi[lo]) / ti.max(hi[a] - lo[a], 1)
-        grid.solid_n[I] = g.normalized(1e-12)
+    for i, j in ti.ndrange(n[0], n[1]):
+        for k in range(n[2]):
+            I = ti.Vector([i, j, k])
+            g = ti.math.vec3(0.0)
+            for a in ti.static(range(3)):
+                e = ti.Vector.unit(3, a, ti.i32)
+                hi = ti.min(I + e, ti.Vector([n[0], n[1], n[2]]) - 1)
+                lo = ti.max(I - e, 0)
+                g[a] = (grid.solid_phi[hi] - grid.solid_phi[lo]) / ti.max(hi[a] - lo[a], 1)
+            grid.solid_n[I] = g.normalized(1e-12)
 
 
 class DeviceShape:
@@ -182,8 +191,8 @@ class DeviceShape:
         self.shape = shape
         self.level_set = level_set
         values = level_set.values if level_set is not None else np.zeros((2, 2, 2), np.float32)
-        self.values = ti.field(ti.f32, shape=values.shape)
-        self.values.from_numpy(values)
+        self.values = CellArray(ti.f32, values.shape)
+        self.values.from_numpy(values.astype(np.float32))
 
     def arguments(self, matrix: np.ndarray, scale: float, velocity: np.ndarray | None = None):
         """(kind, values, to_local, vel, p0, p1, h, scale) at world matrix ``matrix``;
@@ -248,8 +257,8 @@ class ColliderSet:
         _clamp_to_walls(particles, self.grid, margin)
 
 
-@ti.kernel
-def _classify_cells(grid: ti.template(), serial: ti.template()):
+@kernel
+def _classify_cells(grid: GRID.type, serial: ti.template()):
     n = grid.label.shape
     grid.fluid_box[None] = ti.Vector([n[0], n[1], n[2], 0, 0, 0])
     ti.loop_config(serialize=serial)
@@ -304,17 +313,18 @@ def enforce_solid_faces(grid: MacGrid, box) -> None:
     _enforce_solid_faces(grid, box, faces_serially(box))
 
 
-@ti.kernel
-def _enforce_solid_faces(grid: ti.template(), box: Box, serial: ti.template()):
+@kernel
+def _enforce_solid_faces(grid: GRID.type, box: Box, serial: ti.template()):
     ti.loop_config(serialize=serial)
     for i, j in ti.ndrange((box[0], box[3] + 1), (box[1], box[4] + 1)):
         for a in ti.static(range(3)):
+            u = ti.static(axis(grid, "u", a))
             k_lo, k_hi = face_column(box, a, i, j)
             for k in range(k_lo, k_hi):
                 I = ti.Vector([i, j, k])
                 lo, hi = face_neighbour_labels(grid, a, I)
                 if lo == SOLID or hi == SOLID:
-                    grid.u[a][I] = solid_face_velocity(grid, a, I, lo, hi)
+                    u[I] = solid_face_velocity(grid, a, I, lo, hi)
 
 
 @ti.func
@@ -340,26 +350,26 @@ def solid_face_velocity(grid: ti.template(), a: ti.template(), I, lo, hi):
 def face_velocity(grid: ti.template(), a: ti.template(), I):
     """Full velocity vector at face I of axis a: own component, others averaged from 4 faces."""
     v = ti.math.vec3(0.0)
-    v[a] = grid.u[a][I]
+    v[a] = ti.static(axis(grid, "u", a))[I]
     for b in ti.static(range(3)):
         if ti.static(b != a):
+            ub = ti.static(axis(grid, "u", b))
             eb = ti.Vector.unit(3, b, ti.i32)
             ea = ti.Vector.unit(3, a, ti.i32)
             s = 0.0
             cnt = 0.0
             for da, db in ti.static(ti.ndrange(2, 2)):
                 J = I - ea * (1 - da) + eb * db
-                if 0 <= J[0] < grid.u[b].shape[0] and 0 <= J[1] < grid.u[b].shape[1] \
-                        and 0 <= J[2] < grid.u[b].shape[2]:
-                    s += grid.u[b][J]
+                if 0 <= J[0] < ub.shape[0] and 0 <= J[1] < ub.shape[1] and 0 <= J[2] < ub.shape[2]:
+                    s += ub[J]
                     cnt += 1.0
             if cnt > 0:
                 v[b] = s / cnt
     return v
 
 
-@ti.kernel
-def _friction(grid: ti.template(), box: Box, serial: ti.template()):
+@kernel
+def _friction(grid: GRID.type, box: Box, serial: ti.template()):
     """Eq. 22 on faces of granular cells within one cell of a solid: remove the approach
     velocity u.n < 0 and shrink the tangential velocity, u_T <- max(0, 1 - mu |u.n| / |u_T|)
     u_T (relative to the solid's own velocity). Liquid slides freely (the paper applies the
@@ -367,18 +377,19 @@ def _friction(grid: ti.template(), box: Box, serial: ti.template()):
     ti.loop_config(serialize=serial)
     for i, j in ti.ndrange((box[0], box[3] + 1), (box[1], box[4] + 1)):
         for a in ti.static(range(3)):
+            u, u_next = ti.static(axis(grid, "u", a), axis(grid, "u_next", a))
             e = ti.Vector.unit(3, a, ti.i32)
             k_lo, k_hi = face_column(box, a, i, j)
             for k in range(k_lo, k_hi):
                 I = ti.Vector([i, j, k])
-                grid.u_next[a][I] = grid.u[a][I]
+                u_next[I] = u[I]
                 lo, hi = face_neighbour_labels(grid, a, I)
-                granular = 0
+                sand = 0
                 if lo == FLUID:  # a FLUID neighbour is inside the grid
-                    granular |= grid.granular[I - e]
+                    sand |= grid.granular[I - e]
                 if hi == FLUID:
-                    granular |= grid.granular[I]
-                if granular and lo != SOLID and hi != SOLID:
+                    sand |= grid.granular[I]
+                if sand and lo != SOLID and hi != SOLID:
                     # The face sees the solid through its two cells (their mean).
                     c0 = ti.max(I - e, 0)
                     c1 = ti.min(I, ti.Vector(grid.label.shape) - 1)
@@ -394,7 +405,7 @@ def _friction(grid: ti.template(), box: Box, serial: ti.template()):
                             scale = 0.0
                             if ut_norm > 1e-12:
                                 scale = ti.max(0.0, 1.0 - mu * ti.abs(un) / ut_norm)
-                            grid.u_next[a][I] = vs[a] + scale * ut[a]
+                            u_next[I] = vs[a] + scale * ut[a]
 
 
 def apply_friction(grid: MacGrid, box) -> None:
@@ -410,8 +421,8 @@ def mark_exposed(grid: MacGrid, box) -> None:
     _mark_exposed(grid, box, faces_serially(box))
 
 
-@ti.kernel
-def _mark_exposed(grid: ti.template(), box: Box, serial: ti.template()):
+@kernel
+def _mark_exposed(grid: GRID.type, box: Box, serial: ti.template()):
     n = grid.label.shape
     ti.loop_config(serialize=serial)
     for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
@@ -459,12 +470,13 @@ def reach(grid: ti.template(), i, j):
     return lo, hi
 
 
-@ti.kernel
-def _extrapolate_velocity(grid: ti.template(), box: Box, serial: ti.template()):
+@kernel
+def _extrapolate_velocity(grid: GRID.type, box: Box, serial: ti.template()):
     ti.loop_config(serialize=serial)
     for i, j in ti.ndrange((box[0], box[3] + 1), (box[1], box[4] + 1)):
         lo, hi = reach(grid, i, j)  # the same for every axis
         for a in ti.static(range(3)):
+            u = ti.static(axis(grid, "u", a))
             k_lo, k_hi = face_column(box, a, i, j)
             for k in range(ti.max(lo, k_lo), ti.min(hi, k_hi)):
                 I = ti.Vector([i, j, k])
@@ -473,13 +485,12 @@ def _extrapolate_velocity(grid: ti.template(), box: Box, serial: ti.template()):
                     cnt = 0
                     for q in ti.static(range(6)):
                         J = I + ti.Vector(NEIGHBOURS[q])
-                        if 0 <= J[0] < grid.u[a].shape[0] and 0 <= J[1] < grid.u[a].shape[1] \
-                                and 0 <= J[2] < grid.u[a].shape[2]:
+                        if 0 <= J[0] < u.shape[0] and 0 <= J[1] < u.shape[1] and 0 <= J[2] < u.shape[2]:
                             if next_to_fluid(grid, a, J):
-                                s += grid.u[a][J]
+                                s += u[J]
                                 cnt += 1
                     if cnt > 0:
-                        grid.u[a][I] = s / cnt
+                        u[I] = s / cnt
 
 
 def copy_faces(src, dst, a: int, box) -> None:
@@ -487,8 +498,8 @@ def copy_faces(src, dst, a: int, box) -> None:
     _copy_faces(src, dst, a, box, run_serially(box_cells(box)))
 
 
-@ti.kernel
-def _copy_faces(src: ti.template(), dst: ti.template(), a: ti.template(), box: Box, serial: ti.template()):
+@kernel
+def _copy_faces(src: cells(ti.f32), dst: cells(ti.f32), a: ti.template(), box: Box, serial: ti.template()):
     e = ti.Vector.unit(3, a, ti.i32)
     ti.loop_config(serialize=serial)
     for i, j in ti.ndrange((box[0], box[3] + e[0]), (box[1], box[4] + e[1])):
@@ -497,18 +508,18 @@ def _copy_faces(src: ti.template(), dst: ti.template(), a: ti.template(), box: B
 
 
 # -- particles --------------------------------------------------------------------------------
-@ti.kernel
-def _clamp_to_walls(particles: ti.template(), grid: ti.template(), margin: ti.f32):
+@kernel
+def _clamp_to_walls(particles: PARTICLES.type, grid: GRID.type, margin: ti.f32):
     """Particles stay inside the domain; velocity into a wall is removed."""
     lo = grid.origin + margin
     hi = grid.origin + ti.Vector(grid.label.shape, ti.f32) * grid.dx - margin
     for p in range(particles.count[None]):
-        x = particles.x[p]
+        xp = particles.x[p]
         for a in ti.static(range(3)):
-            if x[a] < lo[a]:
-                x[a] = lo[a]
+            if xp[a] < lo[a]:
+                xp[a] = lo[a]
                 particles.v[p][a] = ti.max(particles.v[p][a], 0.0)
-            elif x[a] > hi[a]:
-                x[a] = hi[a]
+            elif xp[a] > hi[a]:
+                xp[a] = hi[a]
                 particles.v[p][a] = ti.min(particles.v[p][a], 0.0)
-        particles.x[p] = x
+        particles.x[p] = xp

@@ -1,4 +1,4 @@
-"""The ``simcore`` command: bake, validate, info, mesh, free, bench, gallery.
+"""The ``simcore`` command: bake, validate, info, mesh, free, bench, gallery, warmup.
 
 Bad input prints one ``error: ...`` line (naming the file, the key, the allowed values and
 what was given) and exits with status 2, having written nothing.
@@ -79,6 +79,10 @@ def _parser() -> argparse.ArgumentParser:
     from .bench import add_arguments
 
     add_arguments(bench)
+
+    warm = sub.add_parser("warmup", help="compile the solver's kernels ahead of any bake (once per machine "
+                          "and Taichi version)")
+    warm.add_argument("--arch", choices=ARCHES, default="auto", help="compute backend (default: auto)")
 
     gallery = sub.add_parser("gallery", help="bake the paper's scenes (scenes/gallery.toml) and render stills")
     from . import gallery as gallery_command
@@ -281,6 +285,14 @@ def main(argv: list[str] | None = None) -> int:
                 return run(args)
             except (ArchError, ValueError) as exc:
                 raise UsageError(str(exc).splitlines()[0]) from None
+        if args.command == "warmup":
+            from .device import ArchError
+            from .warmup import run as warmup
+
+            try:
+                return warmup(args)
+            except ArchError as exc:
+                raise UsageError(str(exc)) from None
         if args.command == "gallery":
             from .gallery import run as gallery
 

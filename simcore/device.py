@@ -1,7 +1,9 @@
 """Choosing and starting Taichi's compute backend.
 
-``auto`` picks CUDA, then Vulkan, then Metal, then the CPU, and reports which it chose. An
-explicit backend that this machine cannot run is an error, never a silent fallback.
+``auto`` picks CUDA, then Vulkan, then Metal, then the CPU, and reports which it chose; it
+never picks a software Vulkan device (llvmpipe, lavapipe, SwiftShader: vulkan_probe.py), where
+Taichi's CPU backend is many times faster. An explicit backend that this machine cannot run is
+an error, never a silent fallback (``vulkan`` on a software device is still honoured).
 """
 
 import contextlib
@@ -30,25 +32,51 @@ class ArchError(RuntimeError):
     pass
 
 
+_started: dict = {}  # (arch, debug) -> the backend's name, for the runtime now running
+
+
 def init_taichi(arch: str = "auto", debug: bool = False) -> str:
-    """Initialise Taichi on ``arch`` and return the backend's name (e.g. "cuda", "x64")."""
+    """Initialise Taichi on ``arch`` and return the backend's name (e.g. "cuda", "x64"). A
+    second call with the same arguments keeps the running runtime and every kernel it has
+    compiled (launch.py: kernels do not depend on the scene, so any number of simulations in
+    one process share them)."""
     os.environ.setdefault("ENABLE_TAICHI_HEADER_PRINT", "false")
     import taichi as ti
     from taichi.lang.misc import is_arch_supported
+
+    if (arch, debug) in _started and ti.lang.impl.get_runtime().prog is not None:
+        return _started[(arch, debug)]
+    _started.clear()
 
     ti.set_logging_level(ti.ERROR)
     wanted = ORDER if arch == "auto" else (arch,)
     for name in wanted:
         if not is_arch_supported(getattr(ti, name)):
             continue
+        if arch == "auto" and name == "vulkan":
+            from .vulkan_probe import only_software_vulkan
+
+            if only_software_vulkan():
+                continue
         with contextlib.redirect_stdout(io.StringIO()):  # Taichi's banner; stdout stays ours
             ti.reset()
             ti.init(arch=getattr(ti, name), default_fp=ti.f32, debug=debug, log_level=ti.ERROR,
                     offline_cache=True)
         chosen = ti.lang.impl.current_cfg().arch
         if name == "cpu" or chosen not in (ti.x64, ti.arm64):
+            _started[(arch, debug)] = chosen.name
             return chosen.name
     raise ArchError(f"arch {arch!r} is not available on this machine; use --arch auto or cpu")
+
+
+_forced_serial: list = [None]  # serial_loops' choice while it is in force
+
+
+def is_cpu() -> bool:
+    """Is Taichi running on its CPU backend?"""
+    import taichi as ti
+
+    return ti.lang.impl.current_cfg().arch in (ti.x64, ti.arm64)
 
 
 def run_serially(work: int) -> bool:
@@ -59,12 +87,24 @@ def run_serially(work: int) -> bool:
     import taichi as ti
 
     cfg = ti.lang.impl.current_cfg()
-    return cfg.arch in (ti.x64, ti.arm64) and work * max(cfg.cpu_max_num_threads, 1) < SERIAL_CELLS_TIMES_THREADS
+    if cfg.arch not in (ti.x64, ti.arm64):
+        return False
+    if _forced_serial[0] is not None:
+        return _forced_serial[0]
+    return work * max(cfg.cpu_max_num_threads, 1) < SERIAL_CELLS_TIMES_THREADS
+
+
+@contextlib.contextmanager
+def serial_loops(serial: bool | None):
+    """Within: every run_serially on the CPU answers ``serial`` (None: by the work, as
+    always). ``simcore warmup`` compiles both variants of each kernel with it."""
+    previous, _forced_serial[0] = _forced_serial[0], serial
+    try:
+        yield
+    finally:
+        _forced_serial[0] = previous
 
 
 def heavy_item_stride() -> int:
     """The iterations a loop over heavy items spends on each (CPU_TASK_ITERATIONS)."""
-    import taichi as ti
-
-    cpu = ti.lang.impl.current_cfg().arch in (ti.x64, ti.arm64)
-    return CPU_TASK_ITERATIONS // HEAVY_ITEMS_PER_TASK if cpu else 1
+    return CPU_TASK_ITERATIONS // HEAVY_ITEMS_PER_TASK if is_cpu() else 1

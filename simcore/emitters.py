@@ -19,9 +19,10 @@ import numpy as np
 import taichi as ti
 
 from .boundary import DeviceShape, shape_sdf, solid_phi_at
+from .launch import CellArray, cells, kernel
 from .scene import Emitter, Material
 from .shapes import interpolate_transform, local_sdf, mesh_level_set, world_bounds
-from .state import GRANULAR, LIQUID
+from .state import GRANULAR, GRID, LIQUID, PARTICLES, array
 
 PHASE_OF_KIND = {"liquid": LIQUID, "granular": GRANULAR}
 
@@ -66,7 +67,7 @@ class EmitterSource:
         # Sub-cell occupancy over the emitter's cells: a fill never doubles existing material.
         self.sub_origin = ti.math.vec3(*(origin + self.cell_lo * dx))
         self.sub_h = dx / self.k
-        self.occupied = ti.field(ti.i8, shape=tuple((self.cell_hi - self.cell_lo) * self.k))
+        self.occupied = CellArray(ti.i8, tuple((self.cell_hi - self.cell_lo) * self.k))
         self.max_particles = int(np.prod(self.cell_hi - self.cell_lo)) * ppc  # its cells, full
         self.mass = particle_mass(material, dx)
         self.radius = particle_radius(material, dx)
@@ -134,10 +135,10 @@ def sub_cell(x, origin, h, shape):
     return s, inside
 
 
-@ti.kernel
-def mark_occupied(particles: ti.template(), occupied: ti.template(), origin: ti.math.vec3, h: ti.f32):
+@kernel
+def mark_occupied(particles: PARTICLES.type, occupied: cells(ti.i8), origin: ti.math.vec3, h: ti.f32):
     """occupied[s] = 1 for every sub-cell s of the emitter that holds a particle."""
-    for I in ti.grouped(occupied):
+    for I in ti.grouped(ti.ndrange(*occupied.shape)):
         occupied[I] = 0
     for p in range(particles.count[None]):
         s, inside = sub_cell(particles.x[p], origin, h, occupied.shape)
@@ -145,9 +146,9 @@ def mark_occupied(particles: ti.template(), occupied: ti.template(), origin: ti.
             occupied[s] = 1
 
 
-@ti.kernel
-def emission_mask(grid: ti.template(), points: ti.types.ndarray(), mask: ti.types.ndarray(),
-                  occupied: ti.template(), origin: ti.math.vec3, h: ti.f32):
+@kernel
+def emission_mask(grid: GRID.type, points: array(), mask: array(), occupied: cells(ti.i8),
+                  origin: ti.math.vec3, h: ti.f32):
     """mask[i] = 1 where point i is outside every solid and its sub-cell holds no particle."""
     for i in range(points.shape[0]):
         x = ti.math.vec3(points[i, 0], points[i, 1], points[i, 2])
@@ -159,8 +160,8 @@ def emission_mask(grid: ti.template(), points: ti.types.ndarray(), mask: ti.type
         mask[i] = 1 if ok else 0
 
 
-@ti.kernel
-def append_particles(particles: ti.template(), points: ti.types.ndarray(), velocity: ti.math.vec3,
+@kernel
+def append_particles(particles: PARTICLES.type, points: array(), velocity: ti.math.vec3,
                      mass: ti.f32, radius: ti.f32, moisture: ti.f32, phase: ti.i32, material: ti.i32,
                      first_id: ti.i32):
     start = particles.count[None]
@@ -179,8 +180,8 @@ def append_particles(particles: ti.template(), points: ti.types.ndarray(), veloc
 
 
 
-@ti.kernel
-def _constrain_velocity(particles: ti.template(), kind: ti.template(), values: ti.template(),
+@kernel
+def _constrain_velocity(particles: PARTICLES.type, kind: ti.template(), values: cells(ti.f32),
                         to_local: ti.math.mat4, vel: ti.math.mat4, p0: ti.math.vec3, p1: ti.math.vec3,
                         h: ti.f32, scale: ti.f32, velocity: ti.math.vec3):
     for p in range(particles.count[None]):

@@ -2,9 +2,12 @@
 
 import taichi as ti
 
+from .launch import kernel
+from .state import PARTICLES
 
-@ti.kernel
-def apply_gravity(particles: ti.template(), dv: ti.math.vec3):
+
+@kernel
+def apply_gravity(particles: PARTICLES.type, dv: ti.math.vec3):
     """u_p += g dt for every particle."""
     for p in range(particles.count[None]):
         particles.v[p] += dv

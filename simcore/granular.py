@@ -47,6 +47,10 @@ with the paper's minus signs Eq. 12 would amplify shear.
 
 Units: pressure.py solves for ``s = p dt / (rho dx)``, so ``p / rho = s dx / dt``; the
 stresses here are divided by the density (m^2/s^2), and so is the cohesion.
+
+The solver's arrays are ndarrays in one argument pack (``GRANULAR``, GranularSolver.pack),
+the scene's materials included (``yield_of``, one row per material): every kernel here
+compiles once per backend, whatever the grid's shape or the scene's materials (launch.py).
 """
 
 import math
@@ -58,7 +62,9 @@ import taichi as ti
 from .advection import midpoint_step
 from .binning import cell_of, flat, unflat
 from .boundary import copy_faces
-from .state import AIR, FLUID, LIQUID, NEIGHBOURS, SOLID, Box, MacGrid, Particles, face_offset
+from .launch import CellArray, Cells, Layout, cells, kernel
+from .state import (AIR, FLUID, GRID, LIQUID, NEIGHBOURS, PARTICLES, SOLID, Box, MacGrid, Particles, array, axis,
+                    axis_members, face_offset, per_axis)
 from .transfer import in_bounds
 
 REPOSE_CALIBRATION = 0.82  # see friction_coefficient
@@ -99,7 +105,8 @@ def cell_velocity(grid: ti.template(), I):
     """The velocity at the centre of cell I: the mean of its two faces per axis."""
     v = ti.math.vec3(0.0)
     for a in ti.static(range(3)):
-        v[a] = 0.5 * (grid.u[a][I] + grid.u[a][I + ti.Vector.unit(3, a, ti.i32)])
+        u = ti.static(axis(grid, "u", a))
+        v[a] = 0.5 * (u[I] + u[I + ti.Vector.unit(3, a, ti.i32)])
     return v
 
 
@@ -112,8 +119,24 @@ def find(parent: ti.template(), f: ti.i32) -> ti.i32:
     return g
 
 
+# The solver's arrays (GranularSolver), named as its attributes but for ``cell_mass`` (its
+# ``mass``) and ``rigid_count`` (its ``_count``): Taichi 1.7 tells the ndarrays of a kernel's
+# argument packs apart by their member names alone, and PARTICLES has a ``mass`` and a ``count``.
+GRANULAR = Layout(
+    yield_of=array(dtype=ti.types.vector(4, ti.f32), ndim=2), supported=Cells(ti.i8),
+    friction=Cells(ti.f32), cohesion=Cells(ti.f32),
+    viscosity=Cells(ti.f32), cell_mass=Cells(ti.f32), rigid=Cells(ti.i8),
+    nu=Cells(ti.f32), **per_axis("u_star", ti.f32), s_flow=Cells(ti.f32),
+    parent=array(dtype=ti.i32, ndim=1), g_mass=array(dtype=ti.f64, ndim=1),
+    g_mr=array(dtype=ti.types.vector(3, ti.f64), ndim=1), g_mu=array(dtype=ti.types.vector(3, ti.f64), ndim=1),
+    g_mrxu=array(dtype=ti.types.vector(3, ti.f64), ndim=1),
+    g_mrr=array(dtype=ti.types.matrix(3, 3, ti.f64), ndim=1), g_held=array(dtype=ti.i32, ndim=1),
+    pocket=array(dtype=ti.i32, ndim=1), vented=array(dtype=ti.i32, ndim=1), rigid_count=array(dtype=ti.i32, ndim=1))
+
+
 class GranularSolver:
-    """Per-cell granular properties, the yield test, rigid groups and frictional flow of one grid."""
+    """Per-cell granular properties, the yield test, rigid groups and frictional flow of one grid.
+    Kernels take it as a ``GRANULAR.type`` argument (its ``pack``)."""
 
     def __init__(self, grid: MacGrid, materials, wall_friction: float, gravity):
         shape = grid.shape
@@ -121,7 +144,7 @@ class GranularSolver:
         # Per material (Scene.materials order) and phase slot (0: grains and dust particles,
         # 1: the liquid phase, paper §4.3): whether its particles yield, the friction
         # coefficient k (Eq. 8), c / rho and a kinematic viscosity (Eq. 12).
-        self.yield_of = ti.Vector.field(4, ti.f32, shape=(max(1, len(materials)), 2))
+        self.yield_of = ti.Vector.ndarray(4, ti.f32, (max(1, len(materials)), 2))
         self.yield_of.from_numpy(np.array([yield_parameters(m) for m in materials] or [np.zeros((2, 4))],
                                           np.float32))
         self.wall_friction = float(wall_friction)
@@ -130,72 +153,72 @@ class GranularSolver:
         # The grid axis closest to gravity and the step along it (-1 for -Z), for _support.
         self.down_axis = int(np.argmax(np.abs(g))) if np.linalg.norm(g) > 0 else -1
         self.down_step = int(np.sign(g[self.down_axis])) if self.down_axis >= 0 else 0
-        self.supported = ti.field(ti.i8, shape=shape)
+        self.supported = CellArray(ti.i8, shape)
         # Per cell: the mass-weighted k, c / rho and viscosity of its yielding particles, its
         # particle mass, the rigid flag and the frictional viscosity nu = |sigma| / |D|.
-        self.friction = ti.field(ti.f32, shape=shape)
-        self.cohesion = ti.field(ti.f32, shape=shape)
-        self.viscosity = ti.field(ti.f32, shape=shape)
-        self.mass = ti.field(ti.f32, shape=shape)
-        self.rigid = ti.field(ti.i8, shape=shape)
-        self.nu = ti.field(ti.f32, shape=shape)
+        self.friction = CellArray(ti.f32, shape)
+        self.cohesion = CellArray(ti.f32, shape)
+        self.viscosity = CellArray(ti.f32, shape)
+        self.mass = CellArray(ti.f32, shape)
+        self.rigid = CellArray(ti.i8, shape)
+        self.nu = CellArray(ti.f32, shape)
         # The velocities before the first projection, which the second one starts from.
-        self.u_star = [ti.field(ti.f32, shape=u.shape) for u in grid.u]
+        self.u_star = [CellArray(ti.f32, u.shape) for u in grid.u]
         # The kinematic pressure of the second projection (rigid groups as solids), kept as
         # its warm start.
-        self.s_flow = ti.field(ti.f32, shape=shape)
+        self.s_flow = CellArray(ti.f32, shape)
         # Rigid groups, indexed by flat cell index (a group lives at its root cell): the
         # union-find parent, then the group's sums (positions in cells relative to the root)
         # and finally its rigid motion.
-        self.parent = ti.field(ti.i32, shape=cells)
-        self.g_mass = ti.field(ti.f64, shape=cells)
-        self.g_mr = ti.Vector.field(3, ti.f64, shape=cells)  # sum m r, then the centre
-        self.g_mu = ti.Vector.field(3, ti.f64, shape=cells)  # sum m u, then the velocity v
-        self.g_mrxu = ti.Vector.field(3, ti.f64, shape=cells)  # sum m r x u, then w (per cell)
-        self.g_mrr = ti.Matrix.field(3, 3, ti.f64, shape=cells)  # sum m r r^T
-        self.g_held = ti.field(ti.i32, shape=cells)
+        self.parent = ti.ndarray(ti.i32, cells)
+        self.g_mass = ti.ndarray(ti.f64, cells)
+        self.g_mr = ti.Vector.ndarray(3, ti.f64, cells)  # sum m r, then the centre
+        self.g_mu = ti.Vector.ndarray(3, ti.f64, cells)  # sum m u, then the velocity v
+        self.g_mrxu = ti.Vector.ndarray(3, ti.f64, cells)  # sum m r x u, then w (per cell)
+        self.g_mrr = ti.Matrix.ndarray(3, 3, ti.f64, cells)  # sum m r r^T
+        self.g_held = ti.ndarray(ti.i32, cells)
         # Components of the flowing cells, and whether each touches air (_seal_pockets).
-        self.pocket = ti.field(ti.i32, shape=cells)
-        self.vented = ti.field(ti.i32, shape=cells)
-        self._count = ti.field(ti.i32, shape=2)
+        self.pocket = ti.ndarray(ti.i32, cells)
+        self.vented = ti.ndarray(ti.i32, cells)
+        self._count = ti.ndarray(ti.i32, 2)
+        self.pack = GRANULAR.pack(
+            **axis_members("u_star", self.u_star), cell_mass=self.mass, rigid_count=self._count,
+            **{name: getattr(self, name) for name in GRANULAR.members if hasattr(self, name)})
 
     def mark_cells(self, particles: Particles, grid: MacGrid, box) -> None:
         """Set ``grid.granular`` and the cells' granular properties from the binned particles
         (after P2G and classify_cells)."""
-        _mark_cells(particles, grid, self.yield_of, self.friction, self.cohesion, self.viscosity, self.mass, box)
+        _mark_cells(particles, grid, self, box)
 
     def save_predicted(self, grid: MacGrid, box) -> None:
         """Keep the velocities about to be projected (after gravity and the walls)."""
         for a in range(3):
             copy_faces(grid.u[a], self.u_star[a], a, box)
 
-    def rigidify(self, grid: MacGrid, s: ti.template(), dt: float, box) -> None:
+    def rigidify(self, grid: MacGrid, s, dt: float, box) -> None:
         """Lines 11-13 on the projected velocities of ``grid`` (``s``: the projection's
-        kinematic pressure): the yield test, the rigid groups and their motion (Eq. 7, 9-11).
-        The faces of rigid groups take their motion; every other face goes back to its
-        velocity before the projection, for the second projection (rigid_as_solid)."""
-        _yield_test(grid, s, self.friction, self.cohesion, self.rigid, dt, box)
+        kinematic pressure, an ndarray of the grid's cells): the yield test, the rigid groups
+        and their motion (Eq. 7, 9-11). The faces of rigid groups take their motion; every
+        other face goes back to its velocity before the projection, for the second
+        projection (rigid_as_solid)."""
+        _yield_test(grid, self, s, dt, box)
         self._label_groups(grid, box, moments=False)  # which groups are held
         if self.down_axis >= 0:
-            _support(grid, self.rigid, self.supported, self.down, self.wall_friction, self.down_axis,
-                     self.down_step, box)
-            _release_unsupported(grid, self.rigid, self.supported, self.parent, self.g_held, self.cohesion, box)
-        _flowing_cells(grid, self.rigid, self.pocket, self.vented, box)
+            _support(grid, self, self.down, self.wall_friction, self.down_axis, self.down_step, box)
+            _release_unsupported(grid, self, box)
+        _flowing_cells(grid, self, box)
         _components(grid, self.pocket, AHEAD_6, box)
-        _seal_pockets(grid, self.rigid, self.pocket, self.vented, box)
+        _seal_pockets(grid, self, box)
         self._label_groups(grid, box)
-        _rigid_motion(grid, self.rigid, self.parent, self.g_mass, self.g_mr, self.g_mu, self.g_mrxu,
-                      self.g_mrr, self.g_held, box)
+        _rigid_motion(grid, self, box)
         for a in range(3):
-            _rigid_faces(grid, a, self.u_star[a], self.rigid, self.parent, self.g_mr, self.g_mu, self.g_mrxu, box)
+            _rigid_faces(grid, self, a, box)
 
     def _label_groups(self, grid: MacGrid, box, moments: bool = True) -> None:
         """The rigid cells' groups, whether each is held and (``moments``) their sums."""
-        _start_groups(grid, self.rigid, self.parent, self.g_mass, self.g_mr, self.g_mu, self.g_mrxu, self.g_mrr,
-                      self.g_held, box)
+        _start_groups(grid, self, box)
         _components(grid, self.parent, AHEAD_6, box)
-        _accumulate(grid, self.rigid, self.parent, self.mass, self.g_mass, self.g_mr, self.g_mu,
-                    self.g_mrxu, self.g_mrr, self.g_held, self.down, self.wall_friction, moments, box)
+        _accumulate(grid, self, self.down, self.wall_friction, moments, box)
 
     @contextmanager
     def rigid_as_solid(self, grid: MacGrid, box):
@@ -211,10 +234,10 @@ class GranularSolver:
     def flow(self, grid: MacGrid, dt: float, box) -> None:
         """Lines 14-15: the frictional stress (Eq. 8) from the second projection's pressure
         (``s_flow``) decelerates the flowing material (Eq. 12)."""
-        _viscosity(grid, self.s_flow, self.friction, self.viscosity, self.rigid, self.nu, dt, box)
+        _viscosity(grid, self, dt, box)
         for _ in range(FLOW_ITERATIONS):
             for a in range(3):
-                _frictional_flow(grid, a, self.rigid, self.nu, dt / FLOW_ITERATIONS, box)
+                _frictional_flow(grid, self, a, dt / FLOW_ITERATIONS, box)
             for a in range(3):
                 copy_faces(grid.u_next[a], grid.u[a], a, box)
 
@@ -222,24 +245,24 @@ class GranularSolver:
         """After G2P: particles in a rigid cell take its group's motion exactly (Eq. 11 at
         the particle, and its gradient as APIC's c), rather than an interpolation that near
         the group's surface would mix in extrapolated air faces."""
-        _move_rigid_particles(particles, grid, self.rigid, self.parent, self.g_mr, self.g_mu, self.g_mrxu)
+        _move_rigid_particles(particles, grid, self)
 
     def advect(self, particles: Particles, grid: MacGrid, dt: float) -> None:
         """Algorithm 1, line 1: particles of the last substep's rigid groups turn and move
         with their group exactly (their cells and groups are still those of that substep:
         nothing has moved since); the others by advection.midpoint_step."""
-        _advect(particles, grid, self.rigid, self.parent, self.g_mr, self.g_mu, self.g_mrxu, dt)
+        _advect(particles, grid, self, dt)
 
     def count_rigid(self, grid: MacGrid, box) -> tuple[int, int]:
         """(rigid cells, rigid groups) of the last step, for tests and statistics."""
-        _count_rigid(grid, self.rigid, self.parent, self._count, box)
-        return int(self._count[0]), int(self._count[1])
+        _count_rigid(grid, self, box)
+        counts = self._count.to_numpy()
+        return int(counts[0]), int(counts[1])
 
 
 # Each kernel loops over a box of cells: (i, j) in parallel, k serially.
-@ti.kernel
-def _mark_cells(particles: ti.template(), grid: ti.template(), yield_of: ti.template(), friction: ti.template(),
-                cohesion: ti.template(), viscosity: ti.template(), mass: ti.template(), box: Box):
+@kernel
+def _mark_cells(particles: PARTICLES.type, grid: GRID.type, solver: GRANULAR.type, box: Box):
     """A FLUID cell is granular (under the yield condition) when yielding particles carry at
     least half its mass: grains and dust particles, and liquid particles whose material gives
     its liquid phase a yield condition. Its k, c / rho and viscosity are their mass-weighted
@@ -255,18 +278,18 @@ def _mark_cells(particles: ti.template(), grid: ti.template(), yield_of: ti.temp
                     p = particles.sorted[q]
                     m = particles.mass[p]
                     m_all += m
-                    params = yield_of[ti.cast(particles.material[p], ti.i32),
-                                      1 if particles.phase[p] == LIQUID else 0]
+                    params = solver.yield_of[ti.cast(particles.material[p], ti.i32),
+                                             1 if particles.phase[p] == LIQUID else 0]
                     if params[0] > 0.0:
                         m_yield += m
                         sums += m * params[1:4]
-            granular = m_yield > 0.0 and 2.0 * m_yield >= m_all
-            grid.granular[I] = 1 if granular else 0
-            mass[I] = m_all
-            means = sums / m_yield if granular else ti.math.vec3(0.0)
-            friction[I] = means[0]
-            cohesion[I] = means[1]
-            viscosity[I] = means[2]
+            is_granular = m_yield > 0.0 and 2.0 * m_yield >= m_all
+            grid.granular[I] = 1 if is_granular else 0
+            solver.cell_mass[I] = m_all
+            means = sums / m_yield if is_granular else ti.math.vec3(0.0)
+            solver.friction[I] = means[0]
+            solver.cohesion[I] = means[1]
+            solver.viscosity[I] = means[2]
 
 
 @ti.func
@@ -279,7 +302,8 @@ def velocity_gradient(grid: ti.template(), I):
     grad = ti.math.mat3(0.0)
     for b in ti.static(range(3)):
         e = ti.Vector.unit(3, b, ti.i32)
-        grad[b, b] = (grid.u[b][I + e] - grid.u[b][I]) / grid.dx
+        u = ti.static(axis(grid, "u", b))
+        grad[b, b] = (u[I + e] - u[I]) / grid.dx
         up = in_bounds(I + e, grid.label.shape) and grid.label[ti.min(I + e, top)] == FLUID
         dn = in_bounds(I - e, grid.label.shape) and grid.label[ti.max(I - e, 0)] == FLUID
         if up or dn:
@@ -303,9 +327,8 @@ def strain_rate(grid: ti.template(), I):
     return 0.5 * (grad + grad.transpose())
 
 
-@ti.kernel
-def _yield_test(grid: ti.template(), s: ti.template(), friction: ti.template(), cohesion: ti.template(),
-                rigid: ti.template(), dt: ti.f32, box: Box):
+@kernel
+def _yield_test(grid: GRID.type, solver: GRANULAR.type, s: cells(ti.f32), dt: ti.f32, box: Box):
     """Eq. 7, 9 and 10 per granular cell: rigid when |sigma_r| < |sigma_f| + c."""
     for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
         for k in range(box[2], box[5]):
@@ -315,23 +338,22 @@ def _yield_test(grid: ti.template(), s: ti.template(), friction: ti.template(), 
                 d_norm = strain_rate(grid, I).norm()  # Eq. 7
                 p = ti.max(s[I], 0.0) * grid.dx / dt  # p / rho
                 sigma_r = d_norm * grid.dx * grid.dx / dt  # |sigma_r|_F of Eq. 9
-                sigma_f = friction[I] * p  # |sigma_f|_F of Eq. 8
-                if d_norm * dt < RIGID_STRAIN or sigma_r < sigma_f + cohesion[I]:  # Eq. 10
+                sigma_f = solver.friction[I] * p  # |sigma_f|_F of Eq. 8
+                if d_norm * dt < RIGID_STRAIN or sigma_r < sigma_f + solver.cohesion[I]:  # Eq. 10
                     is_rigid = 1
-            rigid[I] = is_rigid
+            solver.rigid[I] = is_rigid
 
 
-@ti.kernel
-def _start_groups(grid: ti.template(), rigid: ti.template(), parent: ti.template(), g_mass: ti.template(),
-                  g_mr: ti.template(), g_mu: ti.template(), g_mrxu: ti.template(), g_mrr: ti.template(),
-                  g_held: ti.template(), box: Box):
+@kernel
+def _start_groups(grid: GRID.type, solver: GRANULAR.type, box: Box):
     """Every rigid cell a group of its own (parent = itself, zero sums); others no group."""
     for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
         for k in range(box[2], box[5]):
             f = flat(grid, ti.Vector([i, j, k]))
-            parent[f] = -1
-            if rigid[i, j, k] == 1:
-                start_group(f, parent, g_mass, g_mr, g_mu, g_mrxu, g_mrr, g_held)
+            solver.parent[f] = -1
+            if solver.rigid[i, j, k] == 1:
+                start_group(f, solver.parent, solver.g_mass, solver.g_mr, solver.g_mu, solver.g_mrxu, solver.g_mrr,
+                            solver.g_held)
 
 
 @ti.func
@@ -367,8 +389,8 @@ def union(parent: ti.template(), a: ti.i32, b: ti.i32):
 AHEAD_6 = ((1, 0, 0), (0, 1, 0), (0, 0, 1))  # with each pair visited from its first cell: 6-connected
 
 
-@ti.kernel
-def _components(grid: ti.template(), parent: ti.template(), ahead: ti.template(), box: Box):
+@kernel
+def _components(grid: GRID.type, parent: array(dtype=ti.i32, ndim=1), ahead: ti.template(), box: Box):
     """Connected components of the cells with parent >= 0 (each started as its own root),
     linked through the offsets ``ahead``; afterwards every member points at its root. Rigid
     groups, like the pressure's flux, connect through faces: cells meeting at an edge or a
@@ -392,20 +414,18 @@ def _components(grid: ti.template(), parent: ti.template(), ahead: ti.template()
                 parent[f] = find(parent, f)
 
 
-@ti.kernel
-def _flowing_cells(grid: ti.template(), rigid: ti.template(), pocket: ti.template(), vented: ti.template(),
-                   box: Box):
+@kernel
+def _flowing_cells(grid: GRID.type, solver: GRANULAR.type, box: Box):
     """Start the components of the fluid cells that are not rigid."""
     for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
         for k in range(box[2], box[5]):
             f = flat(grid, ti.Vector([i, j, k]))
-            pocket[f] = f if grid.label[i, j, k] == FLUID and rigid[i, j, k] == 0 else -1
-            vented[f] = 0
+            solver.pocket[f] = f if grid.label[i, j, k] == FLUID and solver.rigid[i, j, k] == 0 else -1
+            solver.vented[f] = 0
 
 
-@ti.kernel
-def _seal_pockets(grid: ti.template(), rigid: ti.template(), pocket: ti.template(), vented: ti.template(),
-                  box: Box):
+@kernel
+def _seal_pockets(grid: GRID.type, solver: GRANULAR.type, box: Box):
     """A component of flowing cells with no air cell next to it is sealed in by rigid cells
     and solids: it cannot flow (it is incompressible), and the second projection would be
     singular there (no pressure level is fixed). Its cells become rigid, joining the group
@@ -414,23 +434,23 @@ def _seal_pockets(grid: ti.template(), rigid: ti.template(), pocket: ti.template
         for k in range(box[2], box[5]):
             I = ti.Vector([i, j, k])
             f = flat(grid, I)
-            if pocket[f] >= 0:
+            if solver.pocket[f] >= 0:
                 for q in ti.static(range(6)):
                     J = I + ti.Vector(NEIGHBOURS[q])
                     if in_bounds(J, grid.label.shape):
                         if grid.label[J] == AIR:
-                            vented[pocket[f]] = 1
+                            solver.vented[solver.pocket[f]] = 1
     for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
         for k in range(box[2], box[5]):
             f = flat(grid, ti.Vector([i, j, k]))
-            if pocket[f] >= 0:
-                if vented[pocket[f]] == 0:
-                    rigid[i, j, k] = 1
+            if solver.pocket[f] >= 0:
+                if solver.vented[solver.pocket[f]] == 0:
+                    solver.rigid[i, j, k] = 1
 
 
-@ti.kernel
-def _support(grid: ti.template(), rigid: ti.template(), supported: ti.template(), down: ti.math.vec3,
-             wall_mu: ti.f32, axis: ti.template(), step: ti.i32, box: Box):
+@kernel
+def _support(grid: GRID.type, solver: GRANULAR.type, down: ti.math.vec3, wall_mu: ti.f32, axis: ti.template(),
+             step: ti.i32, box: Box):
     """supported = a rigid cell with a column of supported rigid cells beneath it (along
     gravity) standing on a solid that carries its weight (supports). One serial scan per
     column, from its lowest cell up."""
@@ -445,7 +465,7 @@ def _support(grid: ti.template(), rigid: ti.template(), supported: ti.template()
             I[b] = u
             I[c] = v
             value = 0
-            if rigid[I] == 1:
+            if solver.rigid[I] == 1:
                 J = I + e
                 if not in_bounds(J, n):
                     value = 1 if supports(-ti.cast(e, ti.f32), down, wall_mu) else 0
@@ -454,23 +474,22 @@ def _support(grid: ti.template(), rigid: ti.template(), supported: ti.template()
                     if grid.label[K] == SOLID:
                         if grid.solid_v[K].norm() < STILL_SOLID:
                             value = 1 if supports(grid.solid_n[K], down, grid.solid_mu[K]) else 0
-                    elif rigid[K] == 1:
-                        value = ti.cast(supported[K], ti.i32)
-            supported[I] = value
+                    elif solver.rigid[K] == 1:
+                        value = ti.cast(solver.supported[K], ti.i32)
+            solver.supported[I] = value
 
 
-@ti.kernel
-def _release_unsupported(grid: ti.template(), rigid: ti.template(), supported: ti.template(),
-                         parent: ti.template(), g_held: ti.template(), cohesion: ti.template(), box: Box):
+@kernel
+def _release_unsupported(grid: GRID.type, solver: GRANULAR.type, box: Box):
     """A rigid cell of a held group with nothing under it (over an opening, on the steep
     side of a ball) hangs only by the group's rigidity; without the cohesion to carry its
     own weight (c / rho < g dx) it flows instead."""
     g_dx = 9.81 * grid.dx
     for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
         for k in range(box[2], box[5]):
-            if rigid[i, j, k] == 1 and supported[i, j, k] == 0 and cohesion[i, j, k] < g_dx:
-                if g_held[parent[flat(grid, ti.Vector([i, j, k]))]] == 1:
-                    rigid[i, j, k] = 0
+            if solver.rigid[i, j, k] == 1 and solver.supported[i, j, k] == 0 and solver.cohesion[i, j, k] < g_dx:
+                if solver.g_held[solver.parent[flat(grid, ti.Vector([i, j, k]))]] == 1:
+                    solver.rigid[i, j, k] = 0
 
 
 @ti.func
@@ -494,11 +513,9 @@ def flush(root, sums, g_mass: ti.template(), g_mr: ti.template(), g_mu: ti.templ
             g_mrr[root][a, b] += sums[10 + 3 * a + b]
 
 
-@ti.kernel
-def _accumulate(grid: ti.template(), rigid: ti.template(), parent: ti.template(), mass: ti.template(),
-                g_mass: ti.template(), g_mr: ti.template(), g_mu: ti.template(), g_mrxu: ti.template(),
-                g_mrr: ti.template(), g_held: ti.template(), down: ti.math.vec3, wall_mu: ti.f32,
-                moments: ti.template(), box: Box):
+@kernel
+def _accumulate(grid: GRID.type, solver: GRANULAR.type, down: ti.math.vec3, wall_mu: ti.f32, moments: ti.template(),
+                box: Box):
     """Whether each group rests on a still solid that holds it (supports) and, with
     ``moments``, its mass, first and second moments, momentum and angular momentum
     (positions in cells relative to the root cell, so float64 sums stay exact). A column's
@@ -509,16 +526,17 @@ def _accumulate(grid: ti.template(), rigid: ti.template(), parent: ti.template()
         sums = ti.Vector.zero(ti.f64, 19)  # m, m r, m u, m r x u + spin, m r r^T
         for k in range(box[2], box[5]):
             I = ti.Vector([i, j, k])
-            if rigid[I] == 1:
-                root = parent[flat(grid, I)]
+            if solver.rigid[I] == 1:
+                root = solver.parent[flat(grid, I)]
                 if ti.static(moments):
                     if root != run_root:
                         if run_root >= 0:
-                            flush(run_root, sums, g_mass, g_mr, g_mu, g_mrxu, g_mrr)
+                            flush(run_root, sums, solver.g_mass, solver.g_mr, solver.g_mu, solver.g_mrxu,
+                                  solver.g_mrr)
                         run_root = root
                         sums = ti.Vector.zero(ti.f64, 19)
                     r = ti.cast(I - unflat(n, root), ti.f64)
-                    m = ti.cast(mass[I], ti.f64)
+                    m = ti.cast(solver.cell_mass[I], ti.f64)
                     u = ti.cast(cell_velocity(grid, I), ti.f64)
                     # Orbital angular momentum about the root, plus the cell's own spin: a
                     # uniform cube turning at w = curl(u) / 2 has (m / 6) w (in cells).
@@ -542,16 +560,14 @@ def _accumulate(grid: ti.template(), rigid: ti.template(), parent: ti.template()
                         if grid.solid_v[J].norm() < STILL_SOLID:
                             held |= supports(grid.solid_n[J], down, grid.solid_mu[J])
                 if held:
-                    ti.atomic_max(g_held[root], 1)
+                    ti.atomic_max(solver.g_held[root], 1)
         if ti.static(moments):
             if run_root >= 0:
-                flush(run_root, sums, g_mass, g_mr, g_mu, g_mrxu, g_mrr)
+                flush(run_root, sums, solver.g_mass, solver.g_mr, solver.g_mu, solver.g_mrxu, solver.g_mrr)
 
 
-@ti.kernel
-def _rigid_motion(grid: ti.template(), rigid: ti.template(), parent: ti.template(), g_mass: ti.template(),
-                  g_mr: ti.template(), g_mu: ti.template(), g_mrxu: ti.template(), g_mrr: ti.template(),
-                  g_held: ti.template(), box: Box):
+@kernel
+def _rigid_motion(grid: GRID.type, solver: GRANULAR.type, box: Box):
     """Eq. 11 at every root: the centre c, velocity v and angular velocity w (in m/s per
     cell) of the rigid motion with the group's momentum and angular momentum about c,
     w = I^-1 L with I = tr(S) 1 - S + M/6 1 (S = sum m (r - c)(r - c)^T; M/6 per axis is
@@ -559,22 +575,22 @@ def _rigid_motion(grid: ti.template(), rigid: ti.template(), parent: ti.template
     for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
         for k in range(box[2], box[5]):
             f = flat(grid, ti.Vector([i, j, k]))
-            if rigid[i, j, k] == 1 and parent[f] == f:
-                M = g_mass[f]
+            if solver.rigid[i, j, k] == 1 and solver.parent[f] == f:
+                M = solver.g_mass[f]
                 c = ti.Vector.zero(ti.f64, 3)
                 v = ti.Vector.zero(ti.f64, 3)
                 w = ti.Vector.zero(ti.f64, 3)
                 if M > 0.0:
-                    c = g_mr[f] / M
-                    if g_held[f] == 0:
-                        v = g_mu[f] / M
-                        L = g_mrxu[f] - M * c.cross(v)
-                        S = g_mrr[f] - M * c.outer_product(c)
+                    c = solver.g_mr[f] / M
+                    if solver.g_held[f] == 0:
+                        v = solver.g_mu[f] / M
+                        L = solver.g_mrxu[f] - M * c.cross(v)
+                        S = solver.g_mrr[f] - M * c.outer_product(c)
                         inertia = (S.trace() + M / 6.0) * ti.Matrix.identity(ti.f64, 3) - S
                         w = inertia.inverse() @ L
-                g_mr[f] = c
-                g_mu[f] = v
-                g_mrxu[f] = w
+                solver.g_mr[f] = c
+                solver.g_mu[f] = v
+                solver.g_mrxu[f] = w
 
 
 @ti.func
@@ -585,12 +601,13 @@ def group_velocity(grid: ti.template(), root, g_c: ti.template(), g_v: ti.templa
     return g_v[root] + g_w[root].cross(r), g_w[root]
 
 
-@ti.kernel
-def _rigid_faces(grid: ti.template(), a: ti.template(), u_star: ti.template(), rigid: ti.template(),
-                 parent: ti.template(), g_c: ti.template(), g_v: ti.template(), g_w: ti.template(), box: Box):
+@kernel
+def _rigid_faces(grid: GRID.type, solver: GRANULAR.type, a: ti.template(), box: Box):
     """Faces of a rigid group's cells take its motion (Eq. 11): inside the group, at its
     surface and where other material meets it (which must not flow into it). Other faces
     not on a solid go back to u_star."""
+    u, u_star = ti.static(axis(grid, "u", a), axis(solver, "u_star", a))
+    g_c, g_v, g_w = ti.static(solver.g_mr, solver.g_mu, solver.g_mrxu)
     n = grid.label.shape
     e = ti.Vector.unit(3, a, ti.i32)
     for i, j in ti.ndrange((box[0], box[3] + e[0]), (box[1], box[4] + e[1])):
@@ -600,40 +617,40 @@ def _rigid_faces(grid: ti.template(), a: ti.template(), u_star: ti.template(), r
                 lo, hi = I - e, I
                 if grid.label[lo] != SOLID and grid.label[hi] != SOLID:
                     root = -1
-                    if rigid[lo] == 1:
-                        root = parent[flat(grid, lo)]
-                    elif rigid[hi] == 1:
-                        root = parent[flat(grid, hi)]
+                    if solver.rigid[lo] == 1:
+                        root = solver.parent[flat(grid, lo)]
+                    elif solver.rigid[hi] == 1:
+                        root = solver.parent[flat(grid, hi)]
                     if root >= 0:
                         x = ti.cast(I, ti.f64) + ti.cast(face_offset(a), ti.f64)
                         v, _ = group_velocity(grid, root, g_c, g_v, g_w, x)
-                        grid.u[a][I] = ti.cast(v[a], ti.f32)
+                        u[I] = ti.cast(v[a], ti.f32)
                     else:
-                        grid.u[a][I] = u_star[I]
+                        u[I] = u_star[I]
 
 
-@ti.kernel
-def _viscosity(grid: ti.template(), s: ti.template(), friction: ti.template(), viscosity: ti.template(),
-               rigid: ti.template(), nu: ti.template(), dt: ti.f32, box: Box):
+@kernel
+def _viscosity(grid: GRID.type, solver: GRANULAR.type, dt: ti.f32, box: Box):
     """The frictional stress of Eq. 8 as sigma_f = nu D with nu = k p / |D|_F, plus the liquid
     phase's viscosity (paper §4.3: a viscous liquid is the yield condition with other
     parameters), capped at NU_MAX dx^2 / dt (the explicit Eq. 12 then never reverses a shear in one step).
     Rigid cells resist their neighbours' sliding as much as the cap allows; air, liquid and
     solid cells carry no stress."""
+    s = ti.static(solver.s_flow)
     cap = NU_MAX * grid.dx * grid.dx / dt
     for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
         for k in range(box[2], box[5]):
             I = ti.Vector([i, j, k])
             value = 0.0
-            if rigid[I] == 1:
+            if solver.rigid[I] == 1:
                 value = cap
             elif grid.granular[I] == 1 and grid.label[I] == FLUID:
                 d_norm = strain_rate(grid, I).norm()
                 p = ti.max(s[I], 0.0) * grid.dx / dt  # p / rho
                 value = cap
-                if friction[I] * p + viscosity[I] * d_norm < cap * d_norm:
-                    value = friction[I] * p / d_norm + viscosity[I]
-            nu[I] = value
+                if solver.friction[I] * p + solver.viscosity[I] * d_norm < cap * d_norm:
+                    value = solver.friction[I] * p / d_norm + solver.viscosity[I]
+            solver.nu[I] = value
 
 
 @ti.func
@@ -653,68 +670,70 @@ def edge_stress(grid: ti.template(), nu: ti.template(), a: ti.template(), b: ti.
             free |= grid.label[cells[q]] == AIR
             mean += 0.25 * nu[cells[q]]
         if not free and mean > 0.0:
-            d_ab = 0.5 * (grid.u[a][J] - grid.u[a][J - eb] + grid.u[b][J] - grid.u[b][J - ea]) / grid.dx
+            ua, ub = ti.static(axis(grid, "u", a), axis(grid, "u", b))
+            d_ab = 0.5 * (ua[J] - ua[J - eb] + ub[J] - ub[J - ea]) / grid.dx
             result = mean * d_ab
     return result
 
 
-@ti.kernel
-def _frictional_flow(grid: ti.template(), a: ti.template(), rigid: ti.template(), nu: ti.template(),
-                     dt: ti.f32, box: Box):
+@kernel
+def _frictional_flow(grid: GRID.type, solver: GRANULAR.type, a: ti.template(), dt: ti.f32, box: Box):
     """Eq. 12, u_a += dt (div sigma)_a, on the faces of flowing granular cells (not on a
     solid, not on a rigid group). The normal stress lives at cell centres, the shear stress
     on edges, so that a flowing layer one cell thick still feels the friction at its base."""
+    u_a, u_next = ti.static(axis(grid, "u", a), axis(grid, "u_next", a))
     n = grid.label.shape
     ea = ti.Vector.unit(3, a, ti.i32)
     for i, j in ti.ndrange((box[0], box[3] + ea[0]), (box[1], box[4] + ea[1])):
         for k in range(box[2], box[5] + ea[2]):
             I = ti.Vector([i, j, k])
-            u = grid.u[a][I]
+            u = u_a[I]
             if in_bounds(I, n) and in_bounds(I - ea, n):
                 lo, hi = I - ea, I
-                if grid.label[lo] != SOLID and grid.label[hi] != SOLID and rigid[lo] == 0 and rigid[hi] == 0 \
-                        and (grid.granular[lo] == 1 or grid.granular[hi] == 1):
-                    d_hi = (grid.u[a][hi + ea] - grid.u[a][hi]) / grid.dx
-                    d_lo = (grid.u[a][I] - grid.u[a][lo]) / grid.dx
-                    div = (nu[hi] * d_hi - nu[lo] * d_lo) / grid.dx
+                if grid.label[lo] != SOLID and grid.label[hi] != SOLID and solver.rigid[lo] == 0 \
+                        and solver.rigid[hi] == 0 and (grid.granular[lo] == 1 or grid.granular[hi] == 1):
+                    d_hi = (u_a[hi + ea] - u_a[hi]) / grid.dx
+                    d_lo = (u_a[I] - u_a[lo]) / grid.dx
+                    div = (solver.nu[hi] * d_hi - solver.nu[lo] * d_lo) / grid.dx
                     for b in ti.static(range(3)):
                         if ti.static(b != a):
                             eb = ti.Vector.unit(3, b, ti.i32)
-                            div += (edge_stress(grid, nu, a, b, I + eb) - edge_stress(grid, nu, a, b, I)) / grid.dx
+                            div += (edge_stress(grid, solver.nu, a, b, I + eb)
+                                    - edge_stress(grid, solver.nu, a, b, I)) / grid.dx
                     u += dt * div
-            grid.u_next[a][I] = u
+            u_next[I] = u
 
 
-@ti.kernel
-def _count_rigid(grid: ti.template(), rigid: ti.template(), parent: ti.template(), count: ti.template(), box: Box):
-    count[0] = 0
-    count[1] = 0
+@kernel
+def _count_rigid(grid: GRID.type, solver: GRANULAR.type, box: Box):
+    solver.rigid_count[0] = 0
+    solver.rigid_count[1] = 0
     for i, j, k in ti.ndrange((box[0], box[3]), (box[1], box[4]), (box[2], box[5])):
-        if rigid[i, j, k] == 1:
+        if solver.rigid[i, j, k] == 1:
             f = flat(grid, ti.Vector([i, j, k]))
-            count[0] += 1
-            if parent[f] == f:
-                count[1] += 1
+            solver.rigid_count[0] += 1
+            if solver.parent[f] == f:
+                solver.rigid_count[1] += 1
 
 
-@ti.kernel
-def _relabel_rigid(label: ti.template(), rigid: ti.template(), value: ti.i8, box: Box):
+@kernel
+def _relabel_rigid(label: cells(ti.i8), rigid: cells(ti.i8), value: ti.i8, box: Box):
     for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
         for k in range(box[2], box[5]):
             if rigid[i, j, k] == 1:
                 label[i, j, k] = value
 
 
-@ti.kernel
-def _move_rigid_particles(particles: ti.template(), grid: ti.template(), rigid: ti.template(),
-                          parent: ti.template(), g_c: ti.template(), g_v: ti.template(), g_w: ti.template()):
+@kernel
+def _move_rigid_particles(particles: PARTICLES.type, grid: GRID.type, solver: GRANULAR.type):
+    g_c, g_v, g_w = ti.static(solver.g_mr, solver.g_mu, solver.g_mrxu)
     for p in range(particles.count[None]):
         I = cell_of(grid, particles.x[p])
-        if rigid[I] == 1:
-            root = parent[flat(grid, I)]
-            x = ti.cast((particles.x[p] - grid.origin) / grid.dx, ti.f64)  # in cells
-            v, w = group_velocity(grid, root, g_c, g_v, g_w, x)
-            particles.v[p] = ti.cast(v, ti.f32)
+        if solver.rigid[I] == 1:
+            root = solver.parent[flat(grid, I)]
+            x_cells = ti.cast((particles.x[p] - grid.origin) / grid.dx, ti.f64)  # in cells
+            v_rigid, w = group_velocity(grid, root, g_c, g_v, g_w, x_cells)
+            particles.v[p] = ti.cast(v_rigid, ti.f32)
             # grad (w x r) = [w]_x, per cell: divide by dx for per meter.
             skew = ti.Matrix([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]], ti.f64)
             particles.c[p] = ti.cast(skew / grid.dx, ti.f32)
@@ -731,21 +750,21 @@ def rotate(r, axis_angle):
     return result
 
 
-@ti.kernel
-def _advect(particles: ti.template(), grid: ti.template(), rigid: ti.template(), parent: ti.template(),
-            g_c: ti.template(), g_v: ti.template(), g_w: ti.template(), dt: ti.f32):
+@kernel
+def _advect(particles: PARTICLES.type, grid: GRID.type, solver: GRANULAR.type, dt: ti.f32):
+    g_c, g_v, g_w = ti.static(solver.g_mr, solver.g_mu, solver.g_mrxu)
     n = grid.label.shape
     for p in range(particles.count[None]):
         I = cell_of(grid, particles.x[p])
-        if rigid[I] == 1:
+        if solver.rigid[I] == 1:
             # x_new = c + v dt + R(w dt) (x - c): a rigid motion, exact for any turn per step
             # (the midpoint rule would lose a fraction (w dt)^2 / 2 of its angular momentum).
-            root = parent[flat(grid, I)]
+            root = solver.parent[flat(grid, I)]
             centre = grid.origin + (ti.cast(unflat(n, root), ti.f32) + 0.5 + ti.cast(g_c[root], ti.f32)) * grid.dx
             w = ti.cast(g_w[root], ti.f32) / grid.dx  # rad/s
-            v = ti.cast(g_v[root], ti.f32)
+            v_rigid = ti.cast(g_v[root], ti.f32)
             r = rotate(particles.x[p] - centre, w * dt)
-            particles.x[p] = centre + v * dt + r
-            particles.v[p] = v + w.cross(r)
+            particles.x[p] = centre + v_rigid * dt + r
+            particles.v[p] = v_rigid + w.cross(r)
         else:
             particles.x[p] += midpoint_step(particles.v[p], particles.c[p], dt)

@@ -25,6 +25,10 @@ P2G binned them):
    liquid particle of a granular material whose moisture falls below ``M_th - hysteresis``
    becomes a grain again. Liquid materials' particles stay liquid (they carry moisture to
    the grains they touch); dust particles never become liquid.
+
+The kernels take the particles, the grid and the moisture's own arrays (``MOISTURE``, with the
+materials' densities and kinds as small per-material arrays) as argument packs and the
+settings as runtime arguments: they compile once per process, whatever the scene.
 """
 
 import math
@@ -33,11 +37,21 @@ import numpy as np
 import taichi as ti
 
 from .boundary import clamped_stencil, corner_weight, sample_cells
+from .launch import CellArray, Cells, Layout, kernel
 from .pressure import PressureSolver
-from .state import DUST, FLUID, GRANULAR, LIQUID, SOLID, MacGrid, Particles
+from .state import DUST, FLUID, GRANULAR, GRID, LIQUID, PARTICLES, SOLID, Box, MacGrid, Particles, array
 
 PHI_MIN = 0.25  # a cell takes part in Eq. 20 when its particles fill at least this fraction of it
 SUBCELL_RATE = 12.0  # the particles' sub-cell deviation decays at SUBCELL_RATE gamma / dx^2 (see module doc)
+
+# The moisture's arrays (Moisture): cell fields, and per material its density and whether it
+# turns liquid (indexed by a particle's ``material``). ``unknowns`` is Moisture.label: a
+# kernel's packs must not share an array's name (Taichi 1.7 mixes them up), and GRID has a
+# ``label``.
+MOISTURE = Layout(
+    water=Cells(ti.f32), before=Cells(ti.f32), gain=Cells(ti.f32),
+    filled=Cells(ti.f32), unknowns=Cells(ti.i8), density_of=array(dtype=ti.f32, ndim=1),
+    turns_liquid=array(dtype=ti.i8, ndim=1))
 
 
 @ti.func
@@ -49,23 +63,28 @@ def cell_stencil(grid: ti.template(), x):
 
 
 class Moisture:
-    """The moisture field of one grid and the phase flags it sets."""
+    """The moisture field of one grid and the phase flags it sets. Kernels take its arrays as
+    a ``MOISTURE.type`` argument (its ``pack``)."""
 
     def __init__(self, settings, materials, grid: MacGrid):
         self.settings = settings
         self.dx = grid.dx
         shape = grid.shape
-        self.water = ti.field(ti.f32, shape=shape)  # sum W V M, then M_g (Eq. 19)
-        self.before = ti.field(ti.f32, shape=shape)  # M_g before Eq. 20
-        self.gain = ti.field(ti.f32, shape=shape)  # Eq. 20's change per unit of filled fraction
-        self.filled = ti.field(ti.f32, shape=shape)  # sum W V / dx^3
-        self.label = ti.field(ti.i8, shape=shape)  # FLUID: an unknown of Eq. 20
+        self.water = CellArray(ti.f32, shape)  # sum W V M, then M_g (Eq. 19)
+        self.before = CellArray(ti.f32, shape)  # M_g before Eq. 20
+        self.gain = CellArray(ti.f32, shape)  # Eq. 20's change per unit of filled fraction
+        self.filled = CellArray(ti.f32, shape)  # sum W V / dx^3
+        for values in (self.water, self.before, self.gain, self.filled):
+            values.fill(0.0)
+        self.label = CellArray(ti.i8, shape)  # FLUID: an unknown of Eq. 20
         self.label.fill(SOLID)
-        self.density_of = ti.field(ti.f32, shape=max(1, len(materials)))
+        self.density_of = ti.ndarray(ti.f32, max(1, len(materials)))
         self.density_of.from_numpy(np.array([m.density for m in materials] or [1.0], np.float32))
-        self.turns_liquid = ti.field(ti.i8, shape=max(1, len(materials)))  # granular materials
+        self.turns_liquid = ti.ndarray(ti.i8, max(1, len(materials)))  # granular materials
         self.turns_liquid.from_numpy(np.array([m.kind == "granular" for m in materials] or [0], np.int8))
         self._last_box = None
+        self.pack = MOISTURE.pack(unknowns=self.label,
+                                  **{name: getattr(self, name) for name in MOISTURE.members if name != "unknowns"})
 
     def step(self, particles: Particles, grid: MacGrid, pressure: PressureSolver, dt: float, box) -> int:
         """Lines 17-18 and 24-25 (Eq. 19-21) inside ``box`` (every particle's cell and one
@@ -79,13 +98,13 @@ class Moisture:
         """Eq. 19: the particles' moisture and filled fraction at the cell centres."""
         reset = _union(box, self._last_box)
         self._last_box = box
-        _clear(self.water, self.filled, self.label, reset)
-        _splat(particles, grid, self.water, self.filled, self.density_of)
+        _clear(self, reset)
+        _splat(particles, grid, self)
         self.concentrate(box)
 
     def concentrate(self, box) -> None:
         """M_g from the sums of Eq. 19, and which cells are unknowns of Eq. 20."""
-        _concentration(self.water, self.before, self.filled, self.label, box)
+        _concentration(self, box)
 
     def diffuse(self, pressure: PressureSolver, dt: float, box) -> int:
         """Eq. 20: one backward-Euler step of the cell moisture; returns the CG iterations."""
@@ -97,9 +116,9 @@ class Moisture:
         """Eq. 20's change back to the particles, evaporation, and Eq. 21's phase flags."""
         s = self.settings
         relax = 1.0 - math.exp(-SUBCELL_RATE * s.gamma * dt / self.dx**2)
-        _gain(self.water, self.before, self.filled, self.label, self.gain, box)
-        _gather(particles, grid, self.gain, self.before, self.turns_liquid, relax, math.exp(-s.evaporation * dt),
-                s.evaporation > 0.0, s.threshold, s.threshold - s.hysteresis)
+        _gain(self, box)
+        _gather(particles, grid, self, relax, math.exp(-s.evaporation * dt), s.evaporation > 0.0, s.threshold,
+                s.threshold - s.hysteresis)
 
 
 def screening(gamma: float, dt: float, dx: float) -> float:
@@ -114,78 +133,75 @@ def _union(a, b):
     return tuple(min(a[i], b[i]) for i in range(3)) + tuple(max(a[i], b[i]) for i in range(3, 6))
 
 
-@ti.kernel
-def _clear(water: ti.template(), filled: ti.template(), label: ti.template(), box: ti.types.vector(6, ti.i32)):
+@kernel
+def _clear(moisture: MOISTURE.type, box: Box):
     for i, j, k in ti.ndrange((box[0], box[3]), (box[1], box[4]), (box[2], box[5])):
-        water[i, j, k] = 0.0
-        filled[i, j, k] = 0.0
-        label[i, j, k] = SOLID
+        moisture.water[i, j, k] = 0.0
+        moisture.filled[i, j, k] = 0.0
+        moisture.unknowns[i, j, k] = SOLID
 
 
-@ti.kernel
-def _splat(particles: ti.template(), grid: ti.template(), water: ti.template(), filled: ti.template(),
-           density_of: ti.template()):
+@kernel
+def _splat(particles: PARTICLES.type, grid: GRID.type, moisture: MOISTURE.type):
     """Eq. 19's sums: sum W V M and sum W V at the cell centres around each grain and liquid
     particle (V = m / rho), the filled fraction in units of dx^3."""
     for p in range(particles.count[None]):
         if particles.phase[p] != DUST:
-            volume = particles.mass[p] / density_of[ti.cast(particles.material[p], ti.i32)] / grid.dx**3
+            volume = particles.mass[p] / moisture.density_of[ti.cast(particles.material[p], ti.i32)] / grid.dx**3
             base, f = cell_stencil(grid, particles.x[p])
             for di, dj, dk in ti.static(ti.ndrange(2, 2, 2)):
                 I = base + ti.Vector([di, dj, dk])
                 w = corner_weight(f, di, dj, dk) * volume
-                water[I] += w * particles.moisture[p]
-                filled[I] += w
+                moisture.water[I] += w * particles.moisture[p]
+                moisture.filled[I] += w
 
 
-@ti.kernel
-def _concentration(water: ti.template(), before: ti.template(), filled: ti.template(), label: ti.template(),
-                   box: ti.types.vector(6, ti.i32)):
+@kernel
+def _concentration(moisture: MOISTURE.type, box: Box):
     """Eq. 19, M_g = sum W V M / sum W V, in every cell that particles reach; those filled
     enough to diffuse are the unknowns of Eq. 20 (FLUID)."""
     for i, j, k in ti.ndrange((box[0], box[3]), (box[1], box[4]), (box[2], box[5])):
         m = 0.0
-        if filled[i, j, k] > 0.0:
-            m = water[i, j, k] / filled[i, j, k]
-        if filled[i, j, k] >= PHI_MIN:
-            label[i, j, k] = FLUID
-        water[i, j, k] = m
-        before[i, j, k] = m
+        if moisture.filled[i, j, k] > 0.0:
+            m = moisture.water[i, j, k] / moisture.filled[i, j, k]
+        if moisture.filled[i, j, k] >= PHI_MIN:
+            moisture.unknowns[i, j, k] = FLUID
+        moisture.water[i, j, k] = m
+        moisture.before[i, j, k] = m
 
 
-@ti.kernel
-def _gain(moisture: ti.template(), before: ti.template(), filled: ti.template(), label: ti.template(),
-          gain: ti.template(), box: ti.types.vector(6, ti.i32)):
+@kernel
+def _gain(moisture: MOISTURE.type, box: Box):
     """Eq. 20's change per unit of filled fraction, dM_g / phi_g, on its unknowns (0 elsewhere):
     a particle's share of cell g's new water is its weight times this."""
     for i, j, k in ti.ndrange((box[0], box[3]), (box[1], box[4]), (box[2], box[5])):
         g = 0.0
-        if label[i, j, k] == FLUID:
-            g = (moisture[i, j, k] - before[i, j, k]) / filled[i, j, k]
-        gain[i, j, k] = g
+        if moisture.unknowns[i, j, k] == FLUID:
+            g = (moisture.water[i, j, k] - moisture.before[i, j, k]) / moisture.filled[i, j, k]
+        moisture.gain[i, j, k] = g
 
 
-@ti.kernel
-def _gather(particles: ti.template(), grid: ti.template(), gain: ti.template(), before: ti.template(),
-            turns_liquid: ti.template(), relax: ti.f32, keep: ti.f32, evaporate: ti.template(), wet: ti.f32,
-            dry: ti.f32):
+@kernel
+def _gather(particles: PARTICLES.type, grid: GRID.type, moisture: MOISTURE.type, relax: ti.f32, keep: ti.f32,
+            evaporate: ti.template(), wet: ti.f32, dry: ti.f32):
     """Eq. 20's change back to the particles (each its share of its cells' water), the decay of
     their sub-cell deviation from the grid's field, evaporation next to air, and Eq. 21."""
     top = ti.Vector(grid.label.shape) - 1
     for p in range(particles.count[None]):
-        phase = particles.phase[p]
-        if phase != DUST:
-            x = particles.x[p]
+        # (Locals are not named like a pack's members, x, c, phase: Taichi forbids that.)
+        phase_p = particles.phase[p]
+        if phase_p != DUST:
+            xp = particles.x[p]
             m = particles.moisture[p]
-            m += sample_cells(gain, grid, x) + relax * (sample_cells(before, grid, x) - m)
+            m += sample_cells(moisture.gain, grid, xp) + relax * (sample_cells(moisture.before, grid, xp) - m)
             if ti.static(evaporate):
-                c = ti.min(ti.max(ti.cast(ti.floor((x - grid.origin) / grid.dx), ti.i32), 0), top)
-                if grid.exposed[c] == 1:
+                cell = ti.min(ti.max(ti.cast(ti.floor((xp - grid.origin) / grid.dx), ti.i32), 0), top)
+                if grid.exposed[cell] == 1:
                     m *= keep
             m = ti.min(ti.max(m, 0.0), 1.0)
             particles.moisture[p] = m
-            if turns_liquid[ti.cast(particles.material[p], ti.i32)] == 1:  # Eq. 21
-                if phase == GRANULAR and m >= wet:
+            if moisture.turns_liquid[ti.cast(particles.material[p], ti.i32)] == 1:  # Eq. 21
+                if phase_p == GRANULAR and m >= wet:
                     particles.phase[p] = ti.cast(LIQUID, ti.u8)
-                elif phase == LIQUID and m < dry:
+                elif phase_p == LIQUID and m < dry:
                     particles.phase[p] = ti.cast(GRANULAR, ti.u8)

@@ -21,13 +21,16 @@ the next solve. Every loop runs over the fluid's bounding box (and its coarse im
 within it over each column's span of fluid cells (the lowest to the highest, ``span``), so
 the cost follows the liquid rather than the domain or the air above a shallow sheet. A CG
 iteration is two kernel launches whatever the depth (``_precondition``, ``_cg_step``), which
-read their boxes from a field: a launch, and each argument of it, cost more than most of
-these loops on a CPU, where they also run serially unless the box is large
-(device.run_serially). CG's step runs the next V-cycle's first half sweep, and the
-prolongation corrects only the cells the next half sweep reads. A serial run of half sweeps
-is one wavefront over the i planes (``smooth``). Values outside the fluid cells (z, d, q, r,
-b) are never read: every stencil reads fluid neighbours only, and the prolongation reads
-fluid coarse cells only.
+take their arrays in argument packs (``SOLVER``: level 0's and CG's; ``COARSE``: the coarse
+levels', up to MAX_LEVELS) and read their boxes from an array (``level_box``): a launch, and
+each argument of it, cost more than most of these loops on a CPU, where they also run
+serially unless the box is large (device.run_serially). CG's step runs the next V-cycle's
+first half sweep, and the prolongation corrects only the cells the next half sweep reads. A
+serial run of half sweeps is one wavefront over the i planes (``smooth``). Values outside
+the fluid cells (z, d, q, r, b) are never read: every stencil reads fluid neighbours only,
+and the prolongation reads fluid coarse cells only. The arrays are ndarrays, so a kernel
+compiles once whatever the grid's shape; the V-cycle's (its levels unrolled) once per depth
+and per the levels' serial flags, a handful of instances across every scene.
 """
 
 import math
@@ -36,9 +39,36 @@ import numpy as np
 import taichi as ti
 
 from .device import run_serially
-from .state import AIR, FLUID, NEIGHBOURS, SOLID, Box, MacGrid, box_cells, face_column
+from .launch import CellArray, Cells, Layout, cells, kernel, views
+from .state import AIR, FLUID, NEIGHBOURS, SOLID, Box, array, box_cells, face_column
 
 SELF_FLUID = 1 << 16  # stencil word flag: the cell itself is fluid
+
+# The solve's arrays (PressureSolver) in two argument packs: ``SOLVER``, level 0's and CG's
+# (every launch of the solve takes it), and ``COARSE``, the coarse levels' up to MAX_LEVELS
+# (only the V-cycle takes it: each ndarray of a launch costs 1.6 us on the 2-core reference
+# VM). A level's arrays are members ``info1``, ``span1``, ``r1``, ``z1``, ...; in a kernel
+# ``level(solver, coarse, l)`` gives them. The levels below a grid's depth hold tiny
+# placeholders that no kernel reads. The labels travel in no pack: level 0's is the caller's
+# (the grid's), given to each solve, and the coarse ones are read only by the per-level
+# kernels of ``_levels``, which take them one by one.
+MAX_LEVELS = 8  # the depth of a grid of 1024 cells a side, scene.RESOLUTION_RANGE's largest
+LEVEL_MEMBERS = ("info", "span", "r", "z")
+CELLS = Cells(ti.f32)
+LABELS = Cells(ti.i8)
+WORDS = Cells(ti.i32)  # stencil words (_stencil_info)
+SPANS = Cells(ti.types.vector(2, ti.i32), 2)  # fluid k range per column
+LEVEL_TYPES = {"info": WORDS, "span": SPANS, "r": CELLS, "z": CELLS}
+SOLVER = Layout(info0=WORDS, span0=SPANS, r0=CELLS, z0=CELLS, d=CELLS, q=CELLS, b=CELLS,
+                acc=array(dtype=ti.f64, ndim=1), level_box=array(dtype=Box, ndim=1))
+COARSE = Layout(**{f"{name}{l}": LEVEL_TYPES[name] for l in range(1, MAX_LEVELS) for name in LEVEL_MEMBERS})
+
+
+def level(solver, coarse, l: int) -> tuple:
+    """Inside a kernel, with ``ti.static``: level ``l``'s (info, span, r, z), from the
+    ``SOLVER`` pack for level 0 and from the ``COARSE`` one for the others."""
+    pack = solver if l == 0 else coarse
+    return tuple(getattr(pack, f"{name}{l}") for name in LEVEL_MEMBERS)
 
 
 @ti.func
@@ -74,9 +104,8 @@ def column(span: ti.template(), i, j):
     return lohi[0], lohi[1]
 
 
-@ti.kernel
-def _stencil_info(label: ti.template(), info: ti.template(), span: ti.template(), box: Box,
-                  serial: ti.template()):
+@kernel
+def _stencil_info(label: cells(ti.i8), info: cells(ti.i32), span: cells(ti.types.vector(2, ti.i32), 2), box: Box, serial: ti.template()):
     """Per cell: bit k = neighbour k is fluid, bits 8-10 = non-solid neighbours, SELF_FLUID.
     Per column: ``span`` = [lowest, highest + 1) of its SELF_FLUID cells (empty: lo = hi)."""
     ti.loop_config(serialize=serial)
@@ -103,7 +132,6 @@ def _stencil_info(label: ti.template(), info: ti.template(), span: ti.template()
         span[i, j] = ti.Vector([ti.min(lo, hi), hi])
 
 
-@ti.data_oriented
 class PressureSolver:
     def __init__(self, shape: tuple[int, int, int], tolerance: float, max_iterations: int = 400,
                  pre_smooth: int = 2, post_smooth: int = 2, bottom_smooth: int = 16):
@@ -113,55 +141,67 @@ class PressureSolver:
         shapes = [tuple(shape)]
         while len(shapes) < 2 or (max(shapes[-1]) > 8 and min(shapes[-1]) > 2):
             shapes.append(tuple(math.ceil(n / 2) for n in shapes[-1]))
+        if len(shapes) > MAX_LEVELS:
+            raise ValueError(f"a grid of {tuple(shape)} cells needs {len(shapes)} multigrid levels; "
+                             f"the solver has at most {MAX_LEVELS} (pressure.MAX_LEVELS)")
         self.shapes = shapes
         # Level 0 is the grid's own labels (set in project); coarse levels are ours.
-        self.label = [None] + [ti.field(ti.i8, shape=s) for s in shapes[1:]]
-        self.info = [ti.field(ti.i32, shape=s) for s in shapes]  # stencil words (_stencil_info)
-        self.span = [ti.Vector.field(2, ti.i32, shape=s[:2]) for s in shapes]  # fluid k range per column
-        self.r = [ti.field(ti.f32, shape=s) for s in shapes]
-        self.z = [ti.field(ti.f32, shape=s) for s in shapes]
-        self.s = ti.field(ti.f32, shape=shape)  # solution, kept between solves (warm start)
-        self.d = ti.field(ti.f32, shape=shape)  # CG search direction
-        self.q = ti.field(ti.f32, shape=shape)  # A d
-        self.b = ti.field(ti.f32, shape=shape)  # right-hand side
-        self.x = ti.field(ti.f32, shape=shape)  # diffuse's unknowns
+        self.label = [None] + [CellArray(ti.i8, s) for s in shapes[1:]]
+        self.info = [CellArray(ti.i32, s) for s in shapes]  # stencil words (_stencil_info)
+        self.span = [CellArray(ti.i32, s[:2], (2,)) for s in shapes]  # fluid k range per column
+        self.r = [CellArray(ti.f32, s) for s in shapes]
+        self.z = [CellArray(ti.f32, s) for s in shapes]
+        self.s = CellArray(ti.f32, shape)  # solution, kept between solves (warm start)
+        self.d = CellArray(ti.f32, shape)  # CG search direction
+        self.q = CellArray(ti.f32, shape)  # A d
+        self.b = CellArray(ti.f32, shape)  # right-hand side
+        self.x = CellArray(ti.f32, shape)  # diffuse's unknowns
         self.shift = 0.0  # of the solve in progress
-        self.acc = ti.field(ti.f64, shape=2)  # float64 reduction accumulators
-        self.level_box = Box.field(shape=len(shapes))  # self.boxes, which the solve's kernels read
-        self.serial_levels = (False,) * len(shapes)
+        self.acc = ti.ndarray(ti.f64, 2)  # float64 reduction accumulators
+        self.level_box = ti.Vector.ndarray(6, ti.i32, len(shapes))  # self.boxes, which the solve's kernels read
+        self.serial_levels = _interned((False,) * len(shapes))
         self.boxes = []
         self.last_residual = 0.0
+        self.pack = SOLVER.pack(info0=self.info[0], span0=self.span[0], r0=self.r[0], z0=self.z[0], d=self.d,
+                                q=self.q, b=self.b, acc=self.acc, level_box=self.level_box)
+        # The levels below the depth: one placeholder array of each kind.
+        unused = {"info": CellArray(ti.i32, (1, 1, 1)), "span": CellArray(ti.i32, (1, 1), (2,)),
+                  "r": CellArray(ti.f32, (1, 1, 1)), "z": CellArray(ti.f32, (1, 1, 1))}
+        self.coarse = COARSE.pack(**{f"{name}{l}": getattr(self, name)[l] if l < len(shapes) else unused[name]
+                                     for l in range(1, MAX_LEVELS) for name in LEVEL_MEMBERS})
 
-    def project(self, grid: MacGrid, box, s=None, tolerance: float | None = None, shift: float = 0.0) -> int:
-        """Make the face velocities of ``grid`` divergence-free; return the CG iterations.
+    def project(self, u, label, box, s=None, tolerance: float | None = None, shift: float = 0.0) -> int:
+        """Make the face velocities ``u`` (the three axes' arrays, e.g. a MacGrid's ``u``) of
+        the cells labelled ``label`` divergence-free; return the CG iterations.
 
         ``box`` (lo xyz, hi xyz) must hold every fluid cell with at least one cell of margin.
-        ``s`` is the solution field, kept as the next solve's warm start (``self.s`` unless
+        ``s`` is the solution array, kept as the next solve's warm start (``self.s`` unless
         given: a second kind of solve keeps its own). ``tolerance`` overrides the relative
         residual the solve stops at. A small ``shift`` regularises a problem that may hold
         regions with no free surface (the air's sealed pockets): their constant pressure mode
         is then finite, and its gradient, which is all the velocities see, is still zero."""
         s = self.s if s is None else s
-        self._levels(grid.label, box)
-        _negative_divergence(grid, self.info[0], self.span[0], self.b, self.boxes[0], self._serial(self.boxes[0]))
+        self._levels(label, box)
+        b0, serial = self.boxes[0], self.serial_levels[0]
+        _negative_divergence(*u, self.info[0], self.span[0], self.b, b0, serial)
         iterations = self._solve(s, shift, self.tolerance if tolerance is None else tolerance)
-        _subtract_gradient(grid, self.label[0], s, self.span[0], self.boxes[0], self._serial(self.boxes[0]))
+        _subtract_gradient(*u, label, s, self.span[0], b0, serial)
         return iterations
 
-    def diffuse(self, values: ti.template(), label: ti.template(), shift: float, box) -> int:
-        """One backward-Euler diffusion step of the cell field ``values``, in place:
+    def diffuse(self, values, label, shift: float, box) -> int:
+        """One backward-Euler diffusion step of the cell array ``values``, in place:
         ``(I - lambda dt laplacian) x = x_old``, scaled by ``shift = dx^2 / (lambda dt)``.
         The FLUID cells of ``label`` are the unknowns; all others are walls (zero flux), so
         the sum of ``values`` is kept up to the solver's tolerance. Returns the CG iterations."""
         self._levels(label, box)
-        b0, serial = self.boxes[0], self._serial(self.boxes[0])
+        b0, serial = self.boxes[0], self.serial_levels[0]
         _copy(values, self.x, self.span[0], b0, serial)
         _scaled(values, self.b, shift, self.info[0], b0, serial)
         iterations = self._solve(self.x, shift, self.tolerance)
         _copy_fluid(self.x, values, self.info[0], self.span[0], b0, serial)  # the walls keep what they hold
         return iterations
 
-    def _levels(self, label: ti.template(), box) -> None:
+    def _levels(self, label, box) -> None:
         """The multigrid hierarchy of ``label`` over ``box``: coarse labels and stencil words."""
         self.label[0] = label
         self.boxes = [tuple(box)]
@@ -176,9 +216,9 @@ class PressureSolver:
         for l, level_box in enumerate(self.boxes):
             _stencil_info(self.label[l], self.info[l], self.span[l], level_box, self._serial(level_box))
         self.level_box.from_numpy(np.array(self.boxes, np.int32))
-        self.serial_levels = tuple(self._serial(b) for b in self.boxes)
+        self.serial_levels = _interned(tuple(self._serial(b) for b in self.boxes))
 
-    def _solve(self, s: ti.template(), shift: float, tolerance: float) -> int:
+    def _solve(self, s, shift: float, tolerance: float) -> int:
         """CG on ``(shift + A) s = b`` (``self.b``), preconditioned by one V-cycle, from the
         warm start ``s``; returns the iterations. Two launches a CG iteration whatever the
         depth (``_precondition``, ``_cg_step``)."""
@@ -205,54 +245,73 @@ class PressureSolver:
         """Run a box's loops on one thread (device.run_serially)?"""
         return run_serially(box_cells(box))
 
-    @ti.kernel
-    def _start(self, s: ti.template(), shift: ti.f32, serial: ti.template()) -> ti.types.vector(2, ti.f64):
-        return self.start(s, shift, serial)
+    # One launch each of the module's kernels of the same names, on this solver's arrays;
+    # ``serial`` holds one entry a level (serial_levels).
+    def _start(self, s, shift: float, serial) -> tuple[float, float]:
+        return _start(self, s, shift, serial[0])
 
-    @ti.kernel
-    def _cg_step(self, s: ti.template(), alpha: ti.f64, shift: ti.f32, serial: ti.template()) -> ti.f64:
-        return self.cg_step(s, alpha, shift, serial)
+    def _cg_step(self, s, alpha: float, shift: float, serial) -> float:
+        return _cg_step(self, s, alpha, shift, serial[0])
 
-    @ti.kernel
-    def _precondition(self, rz_old: ti.f64, shift: ti.f32, serial: ti.template()) -> ti.types.vector(2, ti.f64):
-        return self.precondition(rz_old, shift, serial)
+    def _precondition(self, rz_old: float, shift: float, serial) -> tuple[float, float]:
+        return _precondition(self, self.coarse, rz_old, shift, _interned(tuple(serial)), self.pre_smooth,
+                             self.post_smooth, self.bottom_smooth)
 
-    @ti.func
-    def start(self, s: ti.template(), shift, serial: ti.template()):
-        """r = b - (shift + A) s and the first V-cycle's first half sweep; (|b|^2, |r|^2)."""
-        return residual(self.info[0], self.span[0], self.b, s, self.r[0], self.z[0], self.acc, shift,
-                        self.level_box[0], serial[0])
 
-    @ti.func
-    def cg_step(self, s: ti.template(), alpha, shift, serial: ti.template()):
-        """s += alpha d, r -= alpha q and the next V-cycle's first half sweep; |r|^2."""
-        return cg_update(self.info[0], self.span[0], s, self.r[0], self.z[0], self.d, self.q, alpha, shift,
-                         self.acc, self.level_box[0], serial[0])
+_INTERNED = {}
 
-    @ti.func
-    def precondition(self, rz_old, shift, serial: ti.template()):
-        """z = M^-1 r by one symmetric V-cycle (McAdams et al. 2010), then CG's next search
-        direction d = z + (r.z / rz_old) d (d = z when ``rz_old`` is 0) and q = (shift + A) d;
-        returns (r . z, d . q). Level 0's first half sweep is already done (``start``,
-        ``cg_step``). On the way down and up each coarser level's shift is 4x the finer one's
-        (coarse cells are 2x wider)."""
-        top = ti.static(len(self.shapes) - 1)
-        for l in ti.static(range(top)):
-            down_level(self.info[l], self.span[l], self.r[l], self.z[l], self.info[l + 1], self.span[l + 1],
-                       self.r[l + 1], self.level_box[l], self.level_box[l + 1], self.pre_smooth,
-                       shift * ti.static(4.0**l), ti.static(serial[l]), ti.static(l == 0))
-        bottom_level(self.info[top], self.r[top], self.z[top], self.level_box[top], self.bottom_smooth,
-                     shift * ti.static(4.0**top))
-        for l in ti.static(range(top - 1, 0, -1)):
-            prolongate_and_smooth(self.info[l], self.span[l], self.r[l], self.z[l], self.info[l + 1],
-                                  self.z[l + 1], self.level_box[l], ti.static(2 * self.post_smooth),
-                                  shift * ti.static(4.0**l), ti.static(serial[l]))
-        return up_direction(self.info[0], self.span[0], self.r[0], self.z[0], self.info[1], self.z[1], self.d,
-                            self.q, self.level_box[0], self.post_smooth, shift, rz_old, self.acc, serial[0])
+
+def _interned(serial: tuple) -> tuple:
+    """One tuple object per value: launch.kernel tells template arguments other than numbers
+    and strings apart by their identity."""
+    return _INTERNED.setdefault(serial, serial)
+
+
+@kernel
+def _start(solver: SOLVER.type, s: cells(ti.f32), shift: ti.f32, serial: ti.template()) -> ti.types.vector(2, ti.f64):
+    """r = b - (shift + A) s and the first V-cycle's first half sweep; (|b|^2, |r|^2)."""
+    return residual(solver.info0, solver.span0, solver.b, s, solver.r0, solver.z0, solver.acc, shift,
+                    solver.level_box[0], serial)
+
+
+@kernel
+def _cg_step(solver: SOLVER.type, s: cells(ti.f32), alpha: ti.f64, shift: ti.f32, serial: ti.template()) -> ti.f64:
+    """s += alpha d, r -= alpha q and the next V-cycle's first half sweep; |r|^2."""
+    return cg_update(solver.info0, solver.span0, s, solver.r0, solver.z0, solver.d, solver.q, alpha, shift,
+                     solver.acc, solver.level_box[0], serial)
+
+
+@kernel
+def _precondition(solver: SOLVER.type, coarse: COARSE.type, rz_old: ti.f64, shift: ti.f32, serial: ti.template(),
+                  pre_smooth: ti.template(), post_smooth: ti.template(),
+                  bottom_smooth: ti.template()) -> ti.types.vector(2, ti.f64):
+    """z = M^-1 r by one symmetric V-cycle (McAdams et al. 2010), then CG's next search
+    direction d = z + (r.z / rz_old) d (d = z when ``rz_old`` is 0) and q = (shift + A) d;
+    returns (r . z, d . q). Level 0's first half sweep is already done (``_start``,
+    ``_cg_step``). On the way down and up each coarser level's shift is 4x the finer one's
+    (coarse cells are 2x wider). ``serial`` holds one entry a level: its length is the depth."""
+    top = ti.static(len(serial) - 1)
+    box = ti.static(solver.level_box)
+    for l in ti.static(range(top)):
+        info, span, r, z = ti.static(level(solver, coarse, l))
+        info_coarse, span_coarse, r_coarse, z_coarse = ti.static(level(solver, coarse, l + 1))
+        down_level(info, span, r, z, info_coarse, span_coarse, r_coarse, box[l], box[l + 1], pre_smooth,
+                   shift * ti.static(4.0**l), ti.static(serial[l]), ti.static(l == 0))
+    info_top, span_top, r_top, z_top = ti.static(level(solver, coarse, top))
+    bottom_level(info_top, r_top, z_top, box[top], bottom_smooth, shift * ti.static(4.0**top))
+    for l in ti.static(range(top - 1, 0, -1)):
+        info, span, r, z = ti.static(level(solver, coarse, l))
+        info_coarse, span_coarse, r_coarse, z_coarse = ti.static(level(solver, coarse, l + 1))
+        prolongate_and_smooth(info, span, r, z, info_coarse, z_coarse, box[l], ti.static(2 * post_smooth),
+                              shift * ti.static(4.0**l), ti.static(serial[l]))
+    info_1, span_1, r_1, z_1 = ti.static(level(solver, coarse, 1))
+    return up_direction(solver.info0, solver.span0, solver.r0, solver.z0, info_1, z_1, solver.d, solver.q,
+                        box[0], post_smooth, shift, rz_old, solver.acc, serial[0])
+
 
 # Each kernel loops over a box of cells: (i, j) in parallel, k serially (contiguous in memory).
-@ti.kernel
-def _coarsen_labels(fine: ti.template(), coarse: ti.template(), box: Box, serial: ti.template()):
+@kernel
+def _coarsen_labels(fine: cells(ti.i8), coarse: cells(ti.i8), box: Box, serial: ti.template()):
     ti.loop_config(serialize=serial)
     for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
         for k in range(box[2], box[5]):
@@ -268,10 +327,11 @@ def _coarsen_labels(fine: ti.template(), coarse: ti.template(), box: Box, serial
             coarse[I] = AIR if has_air else (FLUID if has_fluid else SOLID)
 
 
-@ti.kernel
-def _negative_divergence(grid: ti.template(), info: ti.template(), span: ti.template(), b: ti.template(),
-                         box: Box, serial: ti.template()):
-    """b = -div u on the fluid cells (the projection's right-hand side)."""
+@kernel
+def _negative_divergence(u0: cells(ti.f32), u1: cells(ti.f32), u2: cells(ti.f32), info: cells(ti.i32), span: cells(ti.types.vector(2, ti.i32), 2), b: cells(ti.f32), box: Box,
+                         serial: ti.template()):
+    """b = -div u on the fluid cells (the projection's right-hand side); u0, u1, u2: the
+    axes' face velocities."""
     ti.loop_config(serialize=serial)
     for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
         lo, hi = column(span, i, j)
@@ -280,13 +340,13 @@ def _negative_divergence(grid: ti.template(), info: ti.template(), span: ti.temp
             div = 0.0
             if is_fluid(info, I):
                 for a in ti.static(range(3)):
-                    div += grid.u[a][I + ti.Vector.unit(3, a, ti.i32)] - grid.u[a][I]
+                    u = ti.static(views(u0, u1, u2)[a])
+                    div += u[I + ti.Vector.unit(3, a, ti.i32)] - u[I]
             b[I] = -div
 
 
-@ti.kernel
-def _scaled(x: ti.template(), b: ti.template(), c: ti.f32, info: ti.template(), box: Box,
-            serial: ti.template()):
+@kernel
+def _scaled(x: cells(ti.f32), b: cells(ti.f32), c: ti.f32, info: cells(ti.i32), box: Box, serial: ti.template()):
     """b = c x on the fluid cells (implicit diffusion's right-hand side), 0 elsewhere."""
     ti.loop_config(serialize=serial)
     for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
@@ -295,9 +355,8 @@ def _scaled(x: ti.template(), b: ti.template(), c: ti.f32, info: ti.template(), 
             b[I] = c * x[I] if is_fluid(info, I) else 0.0
 
 
-@ti.kernel
-def _copy_fluid(src: ti.template(), dst: ti.template(), info: ti.template(), span: ti.template(), box: Box,
-                serial: ti.template()):
+@kernel
+def _copy_fluid(src: cells(ti.f32), dst: cells(ti.f32), info: cells(ti.i32), span: cells(ti.types.vector(2, ti.i32), 2), box: Box, serial: ti.template()):
     ti.loop_config(serialize=serial)
     for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
         lo, hi = column(span, i, j)
@@ -380,7 +439,7 @@ def smooth(info: ti.template(), span: ti.template(), r: ti.template(), z: ti.tem
     if ti.static(serial and count > 1):
         ti.loop_config(serialize=True)
         for t in range(box[0], box[3] + count - 1):
-            for s in ti.static(range(count)):
+            for s in range(count):  # a loop, not unrolled: a third of the code to compile
                 if box[0] <= t - s < box[3]:
                     for j in range(box[1], box[4]):
                         relax_column(info, span, r, z, t - s, j, (first + s) % 2, shift)
@@ -529,8 +588,8 @@ def cg_update(info: ti.template(), span: ti.template(), s: ti.template(), r: ti.
     return acc[0]
 
 
-@ti.kernel
-def _copy(src: ti.template(), dst: ti.template(), span: ti.template(), box: Box, serial: ti.template()):
+@kernel
+def _copy(src: cells(ti.f32), dst: cells(ti.f32), span: cells(ti.types.vector(2, ti.i32), 2), box: Box, serial: ti.template()):
     """dst = src over the columns' fluid spans."""
     ti.loop_config(serialize=serial)
     for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
@@ -560,15 +619,16 @@ def span_union(lo, hi, lo2, hi2):
     return lo, hi
 
 
-@ti.kernel
-def _subtract_gradient(grid: ti.template(), label: ti.template(), s: ti.template(), span: ti.template(),
-                       box: Box, serial: ti.template()):
-    """u_a -= s_i - s_{i - e_a} on faces between two non-solid cells next to fluid. A face
-    column visits only the k range of its two cells' fluid spans (the cell below a z face is
-    in the same column, one k down)."""
+@kernel
+def _subtract_gradient(u0: cells(ti.f32), u1: cells(ti.f32), u2: cells(ti.f32), label: cells(ti.i8), s: cells(ti.f32), span: cells(ti.types.vector(2, ti.i32), 2), box: Box,
+                       serial: ti.template()):
+    """u_a -= s_i - s_{i - e_a} (u0, u1, u2: the axes' face velocities) on faces between two
+    non-solid cells next to fluid. A face column visits only the k range of its two cells'
+    fluid spans (the cell below a z face is in the same column, one k down)."""
     ti.loop_config(serialize=serial)
     for i, j in ti.ndrange((box[0], box[3] + 1), (box[1], box[4] + 1)):
         for a in ti.static(range(3)):
+            u = ti.static(views(u0, u1, u2)[a])
             e = ti.Vector.unit(3, a, ti.i32)
             k_lo, k_hi = face_column(box, a, i, j)
             lo, hi = span_in_box(span, box, i, j)
@@ -584,4 +644,4 @@ def _subtract_gradient(grid: ti.template(), label: ti.template(), s: ti.template
                         ds += s[I]
                     if lo_label == FLUID:
                         ds -= s[I - e]
-                    grid.u[a][I] -= ds
+                    u[I] -= ds

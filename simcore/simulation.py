@@ -72,7 +72,6 @@ class Simulation:
         self.moisture = Moisture(scene.moisture, materials, grid) if scene.moisture.enabled else None
         self.cloud = DustCloud(grid, scene.dust, scene.info.gravity) if scene.dust.enabled else None
         self.transitions = self._transitions(scene)
-        self._speed = ti.field(ti.f32, shape=())
         self.frame = frame_start
         self.colliders.update(frame_start, frame_start, 0.0)
         self._emit_starting(frame_start, first=True)
@@ -148,7 +147,7 @@ class Simulation:
 
     # -- the frame loop -----------------------------------------------------------------
     def max_speed(self) -> float:
-        return float(timestep.max_speed(self.state.particles, self._speed))
+        return float(timestep.max_speed(self.state.particles))
 
     def _check_stable(self, v: float) -> float:
         """``v`` (the largest particle speed) unless it is NaN or beyond any physical speed;

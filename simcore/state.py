@@ -1,7 +1,11 @@
-"""Particle and MAC-grid fields on the device (the "State").
+"""Particle and MAC-grid arrays on the device (the "State").
 
-Fields are declared once per simulation; kernels in the phase modules (transfer, pressure,
-boundary, ...) read and write them. Python only orchestrates launches.
+The arrays are ndarrays, declared once per simulation and grouped in argument packs
+(launch.Layout: ``PARTICLES``, ``GRID``) that the kernels in the phase modules (transfer,
+pressure, boundary, ...) take as arguments; Python only orchestrates launches. A kernel
+compiles once per backend, whatever the grid's shape or the particle count (launch.py).
+A per-axis member (the face velocities ``u``) is three arrays, ``u0``, ``u1``, ``u2``; a
+kernel names axis ``a``'s with ``ti.static(axis(grid, "u", a))``.
 
 Grid layout (a staggered MAC grid with origin ``o`` = the domain's min corner and cell size
 ``dx``): cell ``(i, j, k)`` has its centre at ``o + (i + 1/2, j + 1/2, k + 1/2) dx``; the
@@ -11,6 +15,8 @@ shifted by ``-dx/2`` along ``a``. ``face_offset(a)`` gives that offset in cell u
 
 import numpy as np
 import taichi as ti
+
+from .launch import CellArray, Cells, Layout, kernel
 
 # Particle phases (the cache's ``phase`` property).
 GRANULAR, DUST, LIQUID = 0, 1, 2
@@ -22,6 +28,25 @@ NEIGHBOURS = ((1, 0, 0), (-1, 0, 0), (0, 1, 0), (0, -1, 0), (0, 0, 1), (0, 0, -1
 
 # A box of cells: (lo x, lo y, lo z, hi x, hi y, hi z), hi exclusive.
 Box = ti.types.vector(6, ti.i32)
+# Kernel argument types of ndarrays: ``array(dtype, ndim)``; ``array()`` takes any.
+array = ti.types.ndarray
+AXES = range(3)
+
+
+def axis(pack, name: str, a: int):
+    """Inside a kernel, with ``ti.static``: the axis-``a`` array of the per-axis member
+    ``name`` of a pack (``u`` -> ``u0``, ``u1``, ``u2``)."""
+    return getattr(pack, f"{name}{a}")
+
+
+def per_axis(name: str, dtype) -> dict:
+    """Layout members for a per-axis grid array: ``name0``, ``name1``, ``name2``."""
+    return {f"{name}{a}": Cells(dtype) for a in AXES}
+
+
+def axis_members(name: str, arrays) -> dict:
+    """Pack values for a per-axis member from its three arrays."""
+    return {f"{name}{a}": arrays[a] for a in AXES}
 
 
 def box_cells(box) -> int:
@@ -58,35 +83,37 @@ def face_column(box, a: ti.template(), i, j):
     return lo, hi
 
 
-@ti.data_oriented
+# The particles' arrays: each particle's state (Particles.LAYOUT, what the cache and the
+# checkpoint hold) and the per-particle scratch of the binning (``slot``, ``sorted``) and of
+# the transitions (``flag``, ``hole``, ``mover``; ``moves`` counts them).
+PARTICLES = Layout(
+    x=array(dtype=ti.math.vec3, ndim=1), v=array(dtype=ti.math.vec3, ndim=1), c=array(dtype=ti.math.mat3, ndim=1),
+    mass=array(dtype=ti.f32, ndim=1), radius=array(dtype=ti.f32, ndim=1), moisture=array(dtype=ti.f32, ndim=1),
+    phase=array(dtype=ti.u8, ndim=1), material=array(dtype=ti.u8, ndim=1), id=array(dtype=ti.i32, ndim=1),
+    slot=array(dtype=ti.i32, ndim=1), sorted=array(dtype=ti.i32, ndim=1), flag=array(dtype=ti.i32, ndim=1),
+    hole=array(dtype=ti.i32, ndim=1), mover=array(dtype=ti.i32, ndim=1), moves=array(dtype=ti.i32, ndim=1),
+    count=array(dtype=ti.i32, ndim=0))
+
+
 class Particles:
-    """Lagrangian particles. ``c[p]`` holds the APIC affine vectors c_a (row ``a``), Eq. 4-6."""
+    """Lagrangian particles. ``c[p]`` holds the APIC affine vectors c_a (row ``a``), Eq. 4-6.
+    Kernels take it as a ``PARTICLES.type`` argument (its ``pack``)."""
 
     LAYOUT = {"x": ((3,), np.float32), "v": ((3,), np.float32), "c": ((3, 3), np.float32),
               "mass": ((), np.float32), "radius": ((), np.float32), "moisture": ((), np.float32),
               "phase": ((), np.uint8), "material": ((), np.uint8), "id": ((), np.int32)}
+    DTYPES = {np.float32: ti.f32, np.uint8: ti.u8, np.int32: ti.i32}
 
     def __init__(self, capacity: int):
         self.capacity = capacity
-        self.count = ti.field(ti.i32, shape=())
-        self.x = ti.Vector.field(3, ti.f32, shape=capacity)
-        self.v = ti.Vector.field(3, ti.f32, shape=capacity)
-        self.c = ti.Matrix.field(3, 3, ti.f32, shape=capacity)
-        self.mass = ti.field(ti.f32, shape=capacity)
-        self.radius = ti.field(ti.f32, shape=capacity)
-        self.moisture = ti.field(ti.f32, shape=capacity)
-        self.phase = ti.field(ti.u8, shape=capacity)
-        self.material = ti.field(ti.u8, shape=capacity)  # index into Scene.materials (in order)
-        self.id = ti.field(ti.i32, shape=capacity)
-        # Binning (binning.py): rank within its cell, and particle indices sorted by cell.
-        self.slot = ti.field(ti.i32, shape=capacity)
-        self.sorted = ti.field(ti.i32, shape=capacity)
-        # Transitions (transitions.py): each particle's fate this substep (REMOVE < 0), and
-        # the holes and movers of the compaction that follows.
-        self.flag = ti.field(ti.i32, shape=capacity)
-        self.hole = ti.field(ti.i32, shape=capacity)
-        self.mover = ti.field(ti.i32, shape=capacity)
-        self.moves = ti.field(ti.i32, shape=2)
+        for name, (shape, dtype) in self.LAYOUT.items():  # material: index into Scene.materials
+            setattr(self, name, _ndarray(self.DTYPES[dtype], shape, capacity))
+        for name in ("slot", "sorted", "flag", "hole", "mover"):
+            setattr(self, name, ti.ndarray(ti.i32, capacity))
+        self.moves = ti.ndarray(ti.i32, 2)
+        self.count = ti.ndarray(ti.i32, ())
+        self.count[None] = 0
+        self.pack = PARTICLES.pack(**{name: getattr(self, name) for name in PARTICLES.members})
         # Host-side counter of ids handed out; stable across frames and resumes.
         self.next_id = 0
 
@@ -143,8 +170,17 @@ class Particles:
         return removed
 
 
-@ti.kernel
-def _count_removed(particles: ti.template()) -> ti.i32:
+def _ndarray(dtype, element: tuple, n: int):
+    """An ndarray of ``n`` elements of shape ``element`` (scalar, vector or matrix)."""
+    if len(element) == 1:
+        return ti.Vector.ndarray(element[0], dtype, n)
+    if len(element) == 2:
+        return ti.Matrix.ndarray(element[0], element[1], dtype, n)
+    return ti.ndarray(dtype, n)
+
+
+@kernel
+def _count_removed(particles: PARTICLES.type) -> ti.i32:
     n = 0
     for p in range(particles.count[None]):
         if particles.flag[p] < 0:
@@ -152,8 +188,8 @@ def _count_removed(particles: ti.template()) -> ti.i32:
     return n
 
 
-@ti.kernel
-def _find_moves(particles: ti.template(), kept: ti.i32):
+@kernel
+def _find_moves(particles: PARTICLES.type, kept: ti.i32):
     """Holes: removed particles below ``kept``; movers: kept particles at or above it. There
     are as many of each, and moving mover k into hole k packs the array."""
     particles.moves[0] = 0
@@ -165,8 +201,8 @@ def _find_moves(particles: ti.template(), kept: ti.i32):
             particles.mover[ti.atomic_add(particles.moves[1], 1)] = p
 
 
-@ti.kernel
-def _move(particles: ti.template()):
+@kernel
+def _move(particles: PARTICLES.type):
     for k in range(particles.moves[0]):
         copy_particle(particles, particles.mover[k], particles.hole[k])
 
@@ -180,8 +216,8 @@ def copy_particle(particles: ti.template(), src, dst):
     particles.flag[dst] = particles.flag[src]
 
 
-@ti.kernel
-def _id_range(particles: ti.template()) -> ti.types.vector(2, ti.i32):
+@kernel
+def _id_range(particles: PARTICLES.type) -> ti.types.vector(2, ti.i32):
     """The lowest and the highest id of the live particles."""
     lowest, highest = particles.id[0], particles.id[0]
     for p in range(particles.count[None]):
@@ -190,10 +226,9 @@ def _id_range(particles: ti.template()) -> ti.types.vector(2, ti.i32):
     return ti.Vector([lowest, highest])
 
 
-@ti.kernel
-def _export(particles: ti.template(), x: ti.types.ndarray(), v: ti.types.ndarray(), c: ti.types.ndarray(),
-            mass: ti.types.ndarray(), radius: ti.types.ndarray(), moisture: ti.types.ndarray(),
-            phase: ti.types.ndarray(), material: ti.types.ndarray(), pid: ti.types.ndarray(),
+@kernel
+def _export(particles: PARTICLES.type, x: array(), v: array(), c: array(), mass: array(), radius: array(),
+            moisture: array(), phase: array(), material: array(), pid: array(),
             lowest: ti.i32, by_id: ti.i32):
     """Particle p to row p, or to row id - lowest when ``by_id``."""
     for p in range(particles.count[None]):
@@ -211,9 +246,20 @@ def _export(particles: ti.template(), x: ti.types.ndarray(), v: ti.types.ndarray
         pid[row] = particles.id[p]
 
 
-@ti.data_oriented
+# The MAC grid's arrays (MacGrid) and its placement.
+GRID = Layout(
+    **per_axis("u", ti.f32), **per_axis("m", ti.f32), **per_axis("u_p2g", ti.f32), **per_axis("u_next", ti.f32),
+    label=Cells(ti.i8), particle_count=Cells(ti.i32),
+    granular=Cells(ti.i8), exposed=Cells(ti.i8), cell_start=array(dtype=ti.i32, ndim=1),
+    fluid_box=array(dtype=Box, ndim=0), fluid_span=Cells(ti.types.vector(2, ti.i32), 2),
+    particle_box=array(dtype=Box, ndim=0), solid_phi=Cells(ti.f32),
+    solid_v=Cells(ti.math.vec3), solid_n=Cells(ti.math.vec3),
+    solid_mu=Cells(ti.f32), origin=ti.math.vec3, dx=ti.f32)
+
+
 class MacGrid:
-    """Face velocities, transfer weights, cell labels and the collider description."""
+    """Face velocities, transfer weights, cell labels and the collider description. Kernels
+    take it as a ``GRID.type`` argument (its ``pack``)."""
 
     def __init__(self, shape: tuple[int, int, int], origin, dx: float):
         self.shape = tuple(int(s) for s in shape)
@@ -222,28 +268,32 @@ class MacGrid:
         nx, ny, nz = self.shape
         face_shapes = [(nx + 1, ny, nz), (nx, ny + 1, nz), (nx, ny, nz + 1)]
         # Velocity u_a, mass m_a (Eq. 3-4), the P2G velocity kept for FLIP and a scratch copy:
-        # one field per axis a.
-        self.u = [ti.field(ti.f32, shape=s) for s in face_shapes]
-        self.m = [ti.field(ti.f32, shape=s) for s in face_shapes]
-        self.u_p2g = [ti.field(ti.f32, shape=s) for s in face_shapes]
-        self.u_next = [ti.field(ti.f32, shape=s) for s in face_shapes]
+        # one array per axis a.
+        self.u = [CellArray(ti.f32, s) for s in face_shapes]
+        self.m = [CellArray(ti.f32, s) for s in face_shapes]
+        self.u_p2g = [CellArray(ti.f32, s) for s in face_shapes]
+        self.u_next = [CellArray(ti.f32, s) for s in face_shapes]
         # Cells.
-        self.label = ti.field(ti.i8, shape=self.shape)
-        self.particle_count = ti.field(ti.i32, shape=self.shape)
+        self.label = CellArray(ti.i8, self.shape)
+        self.particle_count = CellArray(ti.i32, self.shape)
         # 1 where a FLUID cell is granular (granular.py): the yield step and Eq. 22 act there.
-        self.granular = ti.field(ti.i8, shape=self.shape)
+        self.granular = CellArray(ti.i8, self.shape)
         # 1 where a cell is at the surface, next to an AIR cell (boundary.mark_exposed).
-        self.exposed = ti.field(ti.i8, shape=self.shape)
-        self.cell_start = ti.field(ti.i32, shape=nx * ny * nz + 1)  # binning.py
-        self.fluid_box = ti.Vector.field(6, ti.i32, shape=())  # bounds of the FLUID cells
-        self.fluid_span = ti.Vector.field(2, ti.i32, shape=(nx, ny))  # per column: FLUID k range [lo, hi)
-        self.particle_box = ti.Vector.field(6, ti.i32, shape=())  # of the cells with particles (binning.py)
+        self.exposed = CellArray(ti.i8, self.shape)
+        self.cell_start = ti.ndarray(ti.i32, nx * ny * nz + 1)  # binning.py
+        self.fluid_box = ti.Vector.ndarray(6, ti.i32, ())  # bounds of the FLUID cells
+        self.fluid_span = CellArray(ti.i32, (nx, ny), (2,))  # per column: FLUID k range [lo, hi)
+        self.particle_box = ti.Vector.ndarray(6, ti.i32, ())  # of the cells with particles (binning.py)
         # Colliders and walls rasterised at cell centres: signed distance (negative inside a
         # solid), the solid's velocity and its friction coefficient (mu of Eq. 22).
-        self.solid_phi = ti.field(ti.f32, shape=self.shape)
-        self.solid_v = ti.Vector.field(3, ti.f32, shape=self.shape)
-        self.solid_n = ti.Vector.field(3, ti.f32, shape=self.shape)  # outward unit normal
-        self.solid_mu = ti.field(ti.f32, shape=self.shape)
+        self.solid_phi = CellArray(ti.f32, self.shape)
+        self.solid_v = CellArray(ti.f32, self.shape, (3,))
+        self.solid_n = CellArray(ti.f32, self.shape, (3,))  # outward unit normal
+        self.solid_mu = CellArray(ti.f32, self.shape)
+        self.pack = GRID.pack(
+            **axis_members("u", self.u), **axis_members("m", self.m), **axis_members("u_p2g", self.u_p2g),
+            **axis_members("u_next", self.u_next),
+            **{name: getattr(self, name) for name in GRID.members if not name[-1].isdigit()})
 
 
 class State:

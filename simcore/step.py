@@ -52,7 +52,7 @@ def substep(sim, dt: float) -> int:
             # normal impulse.
             boundary.apply_friction(grid, box)
             sim.granular.save_predicted(grid, box)
-        iterations = sim.pressure.project(grid, box)  # line 4
+        iterations = sim.pressure.project(grid.u, grid.label, box)  # line 4
     if sim.granular:
         with timed("yield"):
             sim.granular.rigidify(grid, sim.pressure.s, dt, box)  # lines 11-13 (Eq. 7, 9-11)
@@ -60,7 +60,7 @@ def substep(sim, dt: float) -> int:
             # Everything but the rigid groups is projected again with them as moving solids:
             # incompressible against them, and with the pressure that carries it on them.
             with sim.granular.rigid_as_solid(grid, box):
-                iterations += sim.pressure.project(grid, box, sim.granular.s_flow)
+                iterations += sim.pressure.project(grid.u, grid.label, box, sim.granular.s_flow)
         with timed("yield"):
             sim.granular.flow(grid, dt, box)  # lines 14-15 (Eq. 8, 12)
     with timed("g2p"):

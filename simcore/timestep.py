@@ -4,17 +4,20 @@ import math
 
 import taichi as ti
 
+from .launch import kernel
+from .state import PARTICLES
 
-@ti.kernel
-def max_speed(particles: ti.template(), out: ti.template()) -> ti.f32:
+
+@kernel
+def max_speed(particles: PARTICLES.type) -> ti.f32:
     """Largest particle speed (a NaN counts as infinite, so blow-ups are caught)."""
-    out[None] = 0.0
+    fastest = 0.0
     for p in range(particles.count[None]):
         s = particles.v[p].norm()
         if not (s <= 3.0e38):
             s = 3.0e38
-        ti.atomic_max(out[None], s)
-    return out[None]
+        ti.atomic_max(fastest, s)
+    return fastest
 
 
 def cfl_substep(v_max: float, dx: float, gravity: float, cfl: float, remaining: float,

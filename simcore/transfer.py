@@ -16,7 +16,8 @@ import taichi as ti
 
 from .binning import flat, occupied_box, sort_particles, unflat
 from .device import heavy_item_stride, run_serially
-from .state import Box, MacGrid, Particles, box_cells, face_column, face_offset
+from .launch import kernel
+from .state import GRID, PARTICLES, Box, MacGrid, Particles, axis, box_cells, face_column, face_offset
 
 SCHEMES = {"apic": 0, "pic": 1, "flip": 2}
 APIC, PIC, FLIP = 0, 1, 2
@@ -99,8 +100,9 @@ def scatter_particle(particles: ti.template(), grid: ti.template(), mode: ti.tem
     vp = particles.v[p]
     cp = particles.c[p]
     for a in ti.static(range(3)):
+        u, m = ti.static(axis(grid, "u", a), axis(grid, "m", a))
         base, f, w = trilinear_stencil(xp, grid.origin, inv_dx, a)
-        last = ti.Vector(grid.u[a].shape) - 1
+        last = ti.Vector(u.shape) - 1
         for b in ti.static(range(3)):
             if base[b] < 0:
                 w[0][b] = 0.0
@@ -120,19 +122,19 @@ def scatter_particle(particles: ti.template(), grid: ti.template(), mode: ti.tem
             ua = u0
             if ti.static(mode == APIC):
                 ua += di * du[0] + dj * du[1] + dk * du[2]
-            grid.m[a][I] = grid.m[a][I] + weight
-            grid.u[a][I] = grid.u[a][I] + weight * ua
+            m[I] = m[I] + weight
+            u[I] = u[I] + weight * ua
 
 
-@ti.kernel
-def _p2g_cells(particles: ti.template(), grid: ti.template(), mode: ti.template(),
-               color: ti.types.vector(3, ti.i32), depth: ti.template(), box: Box, stride: ti.template()):
+@kernel
+def _p2g_cells(particles: PARTICLES.type, grid: GRID.type, mode: ti.template(),
+               color: ti.types.vector(3, ti.i32), depth: ti.i32, box: Box, stride: ti.template()):
     """Scatter the particles of every block of 2 x 2 x ``depth`` cells B with B % 2 == color
     that meets ``box``. A block's column (i, j) is a run of consecutive cells (k fastest),
     whose particles are one run of ``sorted``. The blocks are heavy items of a loop with
     ``stride`` iterations each (device.heavy_item_stride). (One launch a class: with the class
-    a runtime argument this kernel compiles once; the 8 classes unrolled into one kernel
-    compile 15x longer.)"""
+    and the depth runtime arguments this kernel compiles once; the 8 classes unrolled into
+    one kernel compile 15x longer.)"""
     n = grid.label.shape
     size = ti.Vector([2, 2, depth])
     lo = (ti.Vector([box[0], box[1], box[2]]) // size - color + 1) // 2  # the first I with 2 I + color >= lo
@@ -151,32 +153,34 @@ def _p2g_cells(particles: ti.template(), grid: ti.template(), mode: ti.template(
                         scatter_particle(particles, grid, mode, particles.sorted[k])
 
 
-@ti.kernel
-def _clear(grid: ti.template(), box: Box, serial: ti.template()):
+@kernel
+def _clear(grid: GRID.type, box: Box, serial: ti.template()):
     """u_a = m_a = 0 on the faces of the cells of ``box``, of the three axes (one loop)."""
     ti.loop_config(serialize=serial)
     for i, j in ti.ndrange((box[0], box[3] + 1), (box[1], box[4] + 1)):
         for a in ti.static(range(3)):
+            u, m = ti.static(axis(grid, "u", a), axis(grid, "m", a))
             lo, hi = face_column(box, a, i, j)
             for k in range(lo, hi):
-                grid.u[a][i, j, k] = 0.0
-                grid.m[a][i, j, k] = 0.0
+                u[i, j, k] = 0.0
+                m[i, j, k] = 0.0
 
 
-@ti.kernel
-def _normalise(grid: ti.template(), mode: ti.template(), box: Box, serial: ti.template()):
+@kernel
+def _normalise(grid: GRID.type, mode: ti.template(), box: Box, serial: ti.template()):
     """Eq. 4's division: u_a = sum(w m_p u) / sum(w m_p) where particles reached the face
     (m_a > 0), on the faces of ``box``. FLIP keeps the result as u_p2g for its grid delta;
     APIC and PIC never read it."""
     ti.loop_config(serialize=serial)
     for i, j in ti.ndrange((box[0], box[3] + 1), (box[1], box[4] + 1)):
         for a in ti.static(range(3)):
+            u, m, u_p2g = ti.static(axis(grid, "u", a), axis(grid, "m", a), axis(grid, "u_p2g", a))
             lo, hi = face_column(box, a, i, j)
             for k in range(lo, hi):
-                if grid.m[a][i, j, k] > 0:
-                    grid.u[a][i, j, k] /= grid.m[a][i, j, k]
+                if m[i, j, k] > 0:
+                    u[i, j, k] /= m[i, j, k]
                 if ti.static(mode == FLIP):
-                    grid.u_p2g[a][i, j, k] = grid.u[a][i, j, k]
+                    u_p2g[i, j, k] = u[i, j, k]
 
 
 @ti.func
@@ -203,8 +207,8 @@ def trilinear(q: ti.template(), f):
     return value, gradient
 
 
-@ti.kernel
-def _g2p(particles: ti.template(), grid: ti.template(), mode: ti.template(), blend: ti.f32):
+@kernel
+def _g2p(particles: PARTICLES.type, grid: GRID.type, mode: ti.template(), blend: ti.f32):
     """u_p = sum_a w_a u_a (Eq. 5); APIC's c_a = sum_a grad w_a u_a (Eq. 6), the gradient of
     the trilinear interpolant at x_p; FLIP adds the interpolated grid change instead."""
     inv_dx = 1.0 / grid.dx
@@ -212,23 +216,24 @@ def _g2p(particles: ti.template(), grid: ti.template(), mode: ti.template(), ble
         xp = particles.x[p]
         v_pic = ti.math.vec3(0.0)
         dv = ti.math.vec3(0.0)
-        c = ti.math.mat3(0.0)
+        affine = ti.math.mat3(0.0)
         for a in ti.static(range(3)):
+            u, u_p2g = ti.static(axis(grid, "u", a), axis(grid, "u_p2g", a))
             base, f, _ = trilinear_stencil(xp, grid.origin, inv_dx, a)
             # A node past a wall (tangential axes, within dx/2 of it) takes the value of the
             # face inside: a free-slip ghost, so walls are only as sticky as Eq. 22 says.
-            last = ti.Vector(grid.u[a].shape) - 1
+            last = ti.Vector(u.shape) - 1
             lo = ti.min(ti.max(base, 0), last)
             hi = ti.min(ti.max(base + 1, 0), last)
-            value, gradient = trilinear(corners(grid.u[a], lo, hi), f)
+            value, gradient = trilinear(corners(u, lo, hi), f)
             v_pic[a] = value
             if ti.static(mode == FLIP):  # the interpolant is linear in the node values
-                dv[a] = value - trilinear(corners(grid.u_p2g[a], lo, hi), f)[0]
+                dv[a] = value - trilinear(corners(u_p2g, lo, hi), f)[0]
             if ti.static(mode == APIC):
                 for b in ti.static(range(3)):  # Eq. 6: the interpolant's gradient
-                    c[a, b] = gradient[b]
+                    affine[a, b] = gradient[b]
         if ti.static(mode == FLIP):
             particles.v[p] = blend * (particles.v[p] + dv) + (1.0 - blend) * v_pic
         else:
             particles.v[p] = v_pic
-        particles.c[p] = c * inv_dx
+        particles.c[p] = affine * inv_dx

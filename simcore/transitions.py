@@ -30,14 +30,19 @@ each a module function on the particles and the cloud:
 
 All masses moved are summed in float64 (``moved``): the bake reports them and the tests check
 that each transition moves exactly the mass it removes.
+
+The kernels take the particles, the grid, the cloud and the transitions' own arrays as argument
+packs (``TRANSITIONS``) and the thresholds as runtime arguments: they compile once per
+process, whatever the scene, its resolution or the particle count.
 """
 
 import numpy as np
 import taichi as ti
 
 from .binning import bin_particles, cell_of, flat
-from .dust import DustCloud, centre_velocity
-from .state import DUST, GRANULAR, LIQUID, SOLID, Box, copy_particle
+from .dust import CLOUD, DustCloud, centre_velocity, deposit
+from .launch import CellArray, Cells, Layout, cells, kernel
+from .state import DUST, GRANULAR, GRID, LIQUID, PARTICLES, SOLID, Box, array, copy_particle
 from .transfer import in_bounds
 
 REMOVE = -1  # a particle's flag: it becomes cloud
@@ -45,6 +50,13 @@ DISCARD_FRACTION = 1e-3  # still cloud below this fraction of rho_th per cell is
 MAX_PIECES = 8  # the most dust particles one condensing neighbourhood makes
 CLOUD_CAP = 0.05  # a cell's cloud holds at most this fraction of the material's bulk density
 OFF = -1.0  # a threshold that is switched off
+
+# The transitions' arrays (Transitions): the masses moved, the per-cell velocity bounds and the
+# condensation's spawns (one cell each when condensation is off).
+TRANSITIONS = Layout(
+    moved=array(dtype=ti.f64, ndim=1), v_lo=Cells(ti.math.vec3), v_hi=Cells(ti.math.vec3),
+    spawn_mass=Cells(ti.f32), spawn_x=Cells(ti.math.vec3),
+    spawn_v=Cells(ti.math.vec3))
 
 
 @ti.func
@@ -69,16 +81,18 @@ def relative_velocity(particles: ti.template(), grid: ti.template(), p, h2):
     return u_rel
 
 
-@ti.kernel
-def _velocity_bounds(particles: ti.template(), grid: ti.template(), v_lo: ti.template(), v_hi: ti.template()):
+@kernel
+def _velocity_bounds(particles: PARTICLES.type, grid: GRID.type, transitions: TRANSITIONS.type):
     """Per cell, the bounding box of its particles' velocities."""
-    for I in ti.grouped(v_lo):
-        v_lo[I] = ti.math.vec3(3.0e38)
-        v_hi[I] = ti.math.vec3(-3.0e38)
+    n = transitions.v_lo.shape
+    for i, j in ti.ndrange(n[0], n[1]):
+        for k in range(n[2]):
+            transitions.v_lo[i, j, k] = ti.math.vec3(3.0e38)
+            transitions.v_hi[i, j, k] = ti.math.vec3(-3.0e38)
     for p in range(particles.count[None]):
-        c = cell_of(grid, particles.x[p])
-        ti.atomic_min(v_lo[c], particles.v[p])
-        ti.atomic_max(v_hi[c], particles.v[p])
+        cell = cell_of(grid, particles.x[p])
+        ti.atomic_min(transitions.v_lo[cell], particles.v[p])
+        ti.atomic_max(transitions.v_hi[cell], particles.v[p])
 
 
 @ti.func
@@ -103,33 +117,35 @@ def pieces(excess, alpha_min, alpha_max) -> ti.i32:
     return ti.max(2, ti.cast(ti.round(1.0 / alpha), ti.i32))
 
 
-@ti.kernel
-def _decide(particles: ti.template(), grid: ti.template(), v_lo: ti.template(), v_hi: ti.template(),
-            cloud: ti.template(), rho_cap: ti.f32, cloud_on: ti.template(), u_max: ti.f32, u_rel: ti.f32,
-            h2: ti.f32, alpha_min: ti.f32, alpha_max: ti.f32) -> ti.i32:
+@kernel
+def _decide(particles: PARTICLES.type, grid: GRID.type, transitions: TRANSITIONS.type,
+            cloud_rho: cells(ti.f32), rho_cap: ti.f32, cloud_on: ti.template(), u_max: ti.f32,
+            u_rel: ti.f32, h2: ti.f32, alpha_min: ti.f32, alpha_max: ti.f32) -> ti.i32:
     """Lines 5-9 per particle: flag = REMOVE (to the cloud), n >= 2 (fragments) or 0.
-    Returns the particles the fragments add."""
+    Returns the particles the fragments add. ``cloud_rho`` is the cloud's density (read only
+    when ``cloud_on``)."""
     added = 0
     for p in range(particles.count[None]):
+        # (Locals are not named like a pack's members, c, phase, exposed: Taichi forbids that.)
         fate = 0
-        phase = particles.phase[p]
-        if phase != LIQUID:
+        phase_p = particles.phase[p]
+        if phase_p != LIQUID:
             speed = particles.v[p].norm()
             fast = u_max > 0.0 and speed > u_max
-            c = cell_of(grid, particles.x[p])
+            cell = cell_of(grid, particles.x[p])
             excess = 0.0
             if u_rel > 0.0 and not fast:
-                if relative_speed_bound(grid, v_lo, v_hi, c, particles.v[p]) > u_rel:
+                if relative_speed_bound(grid, transitions.v_lo, transitions.v_hi, cell, particles.v[p]) > u_rel:
                     excess = relative_velocity(particles, grid, p, h2).norm() / u_rel
             rel_fast = excess > 1.0
-            exposed = grid.exposed[c] == 1
+            at_air = grid.exposed[cell] == 1
             if rel_fast or fast:
                 room = False  # is the cloud here thinner than the cap?
                 if ti.static(cloud_on):
-                    room = cloud.rho[c] < rho_cap
-                if exposed and room:
+                    room = cloud_rho[cell] < rho_cap
+                if at_air and room:
                     fate = REMOVE
-                elif phase == GRANULAR:
+                elif phase_p == GRANULAR:
                     fate = pieces(ti.max(excess, speed / u_max if fast else 0.0), alpha_min, alpha_max)
         particles.flag[p] = fate
         if fate > 0:
@@ -145,21 +161,21 @@ def random_in_ball(r):
     return r * d
 
 
-@ti.kernel
-def _to_cloud(particles: ti.template(), grid: ti.template(), cloud: ti.template(), n: ti.i32,
-              moved: ti.template()) -> ti.i32:
+@kernel
+def _to_cloud(particles: PARTICLES.type, grid: GRID.type, cloud: CLOUD.type, n: ti.i32,
+              transitions: TRANSITIONS.type) -> ti.i32:
     """Line 8: the mass and momentum of the REMOVE particles go to the cloud; returns how many."""
-    count = 0
+    removed = 0
     for p in range(n):
         if particles.flag[p] == REMOVE:
-            cloud.deposit(grid, particles.x[p], particles.mass[p], particles.v[p])
-            moved[0] += ti.cast(particles.mass[p], ti.f64)
-            count += 1
-    return count
+            deposit(cloud, grid, particles.x[p], particles.mass[p], particles.v[p])
+            transitions.moved[0] += ti.cast(particles.mass[p], ti.f64)
+            removed += 1
+    return removed
 
 
-@ti.kernel
-def _fragment(particles: ti.template(), n: ti.i32, first_id: ti.i32, moved: ti.template()):
+@kernel
+def _fragment(particles: PARTICLES.type, n: ti.i32, first_id: ti.i32, transitions: TRANSITIONS.type):
     """Line 10, Eq. 15: a particle flagged n >= 2 becomes n dust particles of mass m / n and
     radius r n^(-1/3), scattered inside its radius with its velocity (it is the first)."""
     for p in range(n):
@@ -180,7 +196,7 @@ def _fragment(particles: ti.template(), n: ti.i32, first_id: ti.i32, moved: ti.t
             particles.mass[p] = m - (fate - 1) * m_child
             particles.radius[p] = r_child
             particles.phase[p] = ti.cast(DUST, ti.u8)
-            moved[1] += ti.cast(m, ti.f64)
+            transitions.moved[1] += ti.cast(m, ti.f64)
 
 
 @ti.func
@@ -191,7 +207,7 @@ def neighbourhood(cloud: ti.template(), I, reach: ti.template()):
     total, moment = 0.0, ti.math.vec3(0.0)
     for off in ti.grouped(ti.ndrange((lo, 2), (lo, 2), (lo, 2))):
         J = I + off
-        if in_bounds(J, cloud.shape):
+        if in_bounds(J, cloud.rho.shape):
             total += cloud.rho[J]
             moment += cloud.rho[J] * (J + 0.5)
     return total, moment
@@ -204,19 +220,19 @@ def piece_count(m, m_piece) -> ti.i32:
     return ti.min(MAX_PIECES, ti.cast(ti.ceil(m / m_piece), ti.i32))
 
 
-@ti.kernel
-def _condense_pass(cloud: ti.template(), grid: ti.template(), colour: ti.types.vector(3, ti.i32),
+@kernel
+def _condense_pass(cloud: CLOUD.type, grid: GRID.type, colour: ti.types.vector(3, ti.i32),
                    reach: ti.template(), beta: ti.f32, rho_th: ti.f32, u_min: ti.f32,
-                   spawn_mass: ti.template(), spawn_x: ti.template(), spawn_v: ti.template()):
+                   transitions: TRANSITIONS.type):
     """Eq. 17-18 at the cells I = colour + span B (neighbourhoods of one pass are disjoint):
     rho_c = beta sum_N rho; when rho_c >= rho_th and |u_d| < u_min, take beta of each of
     the N cells (Eq. 18) into a spawn at their centre of mass."""
     span = 2 if ti.static(reach == 0) else 3
     lo = 0 if ti.static(reach == 0) else -1
-    m = (ti.Vector(cloud.shape) + span - 1) // span
+    m = (ti.Vector(cloud.rho.shape) + span - 1) // span
     for B in ti.grouped(ti.ndrange(m[0], m[1], m[2])):
         I = colour + span * B
-        if in_bounds(I, cloud.shape):
+        if in_bounds(I, cloud.rho.shape):
             total, moment = neighbourhood(cloud, I, reach)
             rho_c = beta * total
             if rho_c >= rho_th and grid.label[I] != SOLID:
@@ -225,17 +241,17 @@ def _condense_pass(cloud: ti.template(), grid: ti.template(), colour: ti.types.v
                     taken = 0.0
                     for off in ti.grouped(ti.ndrange((lo, 2), (lo, 2), (lo, 2))):
                         J = I + off
-                        if in_bounds(J, cloud.shape):
+                        if in_bounds(J, cloud.rho.shape):
                             dm = beta * cloud.rho[J]
                             cloud.rho[J] -= dm
                             taken += dm
-                    spawn_mass[I] = taken * cloud.dx**3
-                    spawn_x[I] = cloud.origin + moment / total * cloud.dx
-                    spawn_v[I] = v
+                    transitions.spawn_mass[I] = taken * cloud.dx**3
+                    transitions.spawn_x[I] = cloud.origin + moment / total * cloud.dx
+                    transitions.spawn_v[I] = v
 
 
-@ti.kernel
-def _any_condensing(cloud: ti.template(), rho_th: ti.f32, beta: ti.f32, u_min: ti.f32,
+@kernel
+def _any_condensing(cloud: CLOUD.type, rho_th: ti.f32, beta: ti.f32, u_min: ti.f32,
                     reach: ti.template(), box: Box) -> ti.i32:
     """Whether some still cell's neighbourhood holds rho_th / beta: one launch that lets
     the 27 (or 8) ordered passes be skipped when none does."""
@@ -248,45 +264,49 @@ def _any_condensing(cloud: ti.template(), rho_th: ti.f32, beta: ti.f32, u_min: t
     return found
 
 
-@ti.kernel
-def _count_pieces(spawn_mass: ti.template(), m_piece: ti.f32) -> ti.i32:
+@kernel
+def _count_pieces(transitions: TRANSITIONS.type, m_piece: ti.f32) -> ti.i32:
+    n = transitions.spawn_mass.shape
     total = 0
-    for I in ti.grouped(spawn_mass):
-        if spawn_mass[I] > 0.0:
-            total += piece_count(spawn_mass[I], m_piece)
+    for i, j in ti.ndrange(n[0], n[1]):
+        for k in range(n[2]):
+            if transitions.spawn_mass[i, j, k] > 0.0:
+                total += piece_count(transitions.spawn_mass[i, j, k], m_piece)
     return total
 
 
-@ti.kernel
-def _spawn(particles: ti.template(), spawn_mass: ti.template(), spawn_x: ti.template(), spawn_v: ti.template(),
-           m_piece: ti.f32, r_piece: ti.f32, material: ti.i32, first_id: ti.i32, n: ti.i32, dx: ti.f32,
-           moved: ti.template()):
+@kernel
+def _spawn(particles: PARTICLES.type, transitions: TRANSITIONS.type, m_piece: ti.f32, r_piece: ti.f32,
+           material: ti.i32, first_id: ti.i32, n: ti.i32, dx: ti.f32):
     """Line 22: the condensed mass of each cell becomes dust particles (at most MAX_PIECES,
     none heavier than a grain unless capped), scattered within half a cell of its centre of
     mass, with the cloud's velocity."""
-    for I in ti.grouped(spawn_mass):
-        m = spawn_mass[I]
-        if m > 0.0:
-            k = piece_count(m, m_piece)
-            m_each = m / k
-            for j in range(k):
-                q = ti.atomic_add(particles.count[None], 1)
-                particles.x[q] = spawn_x[I] + random_in_ball(0.5 * dx)
-                particles.v[q] = spawn_v[I]
-                particles.c[q] = ti.math.mat3(0.0)
-                particles.mass[q] = m - (k - 1) * m_each if j == 0 else m_each
-                particles.radius[q] = r_piece * ti.pow(m_each / m_piece, 1.0 / 3.0)
-                particles.moisture[q] = 0.0
-                particles.phase[q] = ti.cast(DUST, ti.u8)
-                particles.material[q] = ti.cast(material, ti.u8)
-                particles.id[q] = first_id + q - n
-                particles.flag[q] = 0
-            moved[2] += ti.cast(m, ti.f64)
-            spawn_mass[I] = 0.0
+    cells = transitions.spawn_mass.shape
+    for ci, cj in ti.ndrange(cells[0], cells[1]):
+        for ck in range(cells[2]):
+            I = ti.Vector([ci, cj, ck])
+            m = transitions.spawn_mass[I]
+            if m > 0.0:
+                k = piece_count(m, m_piece)
+                m_each = m / k
+                for j in range(k):
+                    q = ti.atomic_add(particles.count[None], 1)
+                    particles.x[q] = transitions.spawn_x[I] + random_in_ball(0.5 * dx)
+                    particles.v[q] = transitions.spawn_v[I]
+                    particles.c[q] = ti.math.mat3(0.0)
+                    particles.mass[q] = m - (k - 1) * m_each if j == 0 else m_each
+                    particles.radius[q] = r_piece * ti.pow(m_each / m_piece, 1.0 / 3.0)
+                    particles.moisture[q] = 0.0
+                    particles.phase[q] = ti.cast(DUST, ti.u8)
+                    particles.material[q] = ti.cast(material, ti.u8)
+                    particles.id[q] = first_id + q - n
+                    particles.flag[q] = 0
+                transitions.moved[2] += ti.cast(m, ti.f64)
+                transitions.spawn_mass[I] = 0.0
 
 
-@ti.kernel
-def _discard(cloud: ti.template(), floor: ti.f32, u_min: ti.f32, box: Box) -> ti.f64:
+@kernel
+def _discard(cloud: CLOUD.type, floor: ti.f32, u_min: ti.f32, box: Box) -> ti.f64:
     """Still cloud too thin to ever condense is dropped; returns the density removed."""
     lost = ti.f64(0.0)
     for I in ti.grouped(ti.ndrange((box[0], box[3]), (box[1], box[4]), (box[2], box[5]))):
@@ -299,7 +319,8 @@ def _discard(cloud: ti.template(), floor: ti.f32, u_min: ti.f32, box: Box) -> ti
 
 
 class Transitions:
-    """The transition thresholds of a scene and the masses moved so far."""
+    """The transition thresholds of a scene and the masses moved so far. Kernels take its
+    arrays as a ``TRANSITIONS.type`` argument (its ``pack``)."""
 
     def __init__(self, settings, grid, cloud: DustCloud | None, dust_material: int, grain_mass: float,
                  grain_radius: float, bulk_density: float):
@@ -310,13 +331,19 @@ class Transitions:
         self.dust_material = dust_material
         self.grain_mass, self.grain_radius = float(grain_mass), float(grain_radius)
         self.rho_cap = CLOUD_CAP * float(bulk_density)
-        self.moved = ti.field(ti.f64, shape=3)  # kg: to the cloud, fragmented, condensed
-        self.v_lo = ti.Vector.field(3, ti.f32, shape=grid.shape)  # per cell velocity bounds
-        self.v_hi = ti.Vector.field(3, ti.f32, shape=grid.shape)
-        if cloud is not None and settings.rho_th is not None:
-            self.spawn_mass = ti.field(ti.f32, shape=grid.shape)
-            self.spawn_x = ti.Vector.field(3, ti.f32, shape=grid.shape)
-            self.spawn_v = ti.Vector.field(3, ti.f32, shape=grid.shape)
+        self.moved = ti.ndarray(ti.f64, 3)  # kg: to the cloud, fragmented, condensed
+        self.moved.fill(0.0)
+        self.v_lo = CellArray(ti.f32, grid.shape, (3,))  # per cell velocity bounds
+        self.v_hi = CellArray(ti.f32, grid.shape, (3,))
+        # The condensation's spawns: one cell (never used) unless the cloud condenses.
+        spawns = grid.shape if cloud is not None and settings.rho_th is not None else (1, 1, 1)
+        self.spawn_mass = ti.ndarray(ti.f32, spawns)
+        self.spawn_mass.fill(0.0)
+        self.spawn_x = ti.Vector.ndarray(3, ti.f32, spawns)
+        self.spawn_v = ti.Vector.ndarray(3, ti.f32, spawns)
+        # _decide reads the cloud's density; without a cloud, a cell it never reads.
+        self.cloud_rho = cloud.rho if cloud is not None else CellArray(ti.f32, (1, 1, 1))
+        self.pack = TRANSITIONS.pack(**{name: getattr(self, name) for name in TRANSITIONS.members})
 
     @property
     def masses(self) -> dict:
@@ -330,20 +357,20 @@ class Transitions:
         cloud_on = self.cloud is not None
         if s.u_max is None and s.u_rel is None:
             return
-        thresholds = (self.cloud if cloud_on else 0, self.rho_cap, cloud_on, s.u_max or OFF, s.u_rel or OFF,
+        thresholds = (self.cloud_rho, self.rho_cap, cloud_on, s.u_max or OFF, s.u_rel or OFF,
                       self.h2, s.alpha_min, s.alpha_max)
         if s.u_rel is not None:
-            _velocity_bounds(state.particles, grid, self.v_lo, self.v_hi)
-        added = _decide(state.particles, grid, self.v_lo, self.v_hi, *thresholds)
+            _velocity_bounds(state.particles, grid, self)
+        added = _decide(state.particles, grid, self, *thresholds)
         if state.particles.n + added > state.particles.capacity:
             ensure_capacity(state.particles.n + added)  # a new arrays object: bin and decide again
             bin_particles(state.particles, grid)
-            _decide(state.particles, grid, self.v_lo, self.v_hi, *thresholds)
+            _decide(state.particles, grid, self, *thresholds)
         p = state.particles
         n = p.n
-        if cloud_on and _to_cloud(p, grid, self.cloud, n, self.moved):
+        if cloud_on and _to_cloud(p, grid, self.cloud, n, self):
             self.cloud.absorb_deposits()
-        _fragment(p, n, p.next_id, self.moved)
+        _fragment(p, n, p.next_id, self)
         p.next_id += p.n - n
         p.remove_flagged()
 
@@ -365,18 +392,16 @@ class Transitions:
         s = self.settings
         span = 3 if reach else 2
         for colour in np.ndindex(span, span, span):
-            _condense_pass(cloud, grid, ti.Vector(colour, ti.i32), reach, s.beta, s.rho_th, s.u_min,
-                           self.spawn_mass, self.spawn_x, self.spawn_v)
+            _condense_pass(cloud, grid, ti.Vector(colour, ti.i32), reach, s.beta, s.rho_th, s.u_min, self)
 
     def _spawn_pieces(self, state, ensure_capacity) -> None:
         """Line 22: the passes' spawns become dust particles."""
-        count = _count_pieces(self.spawn_mass, self.grain_mass)
+        count = _count_pieces(self, self.grain_mass)
         if count:
             ensure_capacity(state.particles.n + count)
             p = state.particles
             n = p.n
-            _spawn(p, self.spawn_mass, self.spawn_x, self.spawn_v, self.grain_mass, self.grain_radius,
-                   self.dust_material, p.next_id, n, self.dx, self.moved)
+            _spawn(p, self, self.grain_mass, self.grain_radius, self.dust_material, p.next_id, n, self.dx)
             p.next_id += p.n - n
 
     def state(self) -> dict:

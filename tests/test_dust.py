@@ -130,7 +130,8 @@ def test_vortex_and_explosion_follow_their_formulas(ti):
     """The Rankine vortex: tangential speed = speed at r = R and speed / 2 at r = 2R, updraft on
     the axis, inflow toward it; an explosion kicks a particle radially by strength (1 - d / R)."""
     from simcore.state import Particles
-    from simcore.wind import AirForces, kick_particles
+    from simcore.launch import kernel
+    from simcore.wind import AIR_FORCES, AirForces, kick_particles, velocity
 
     vortex = Vortex(center=(0.5, 0.5, 0.0), axis=(0.0, 0.0, 1.0), speed=3.0, radius=0.2, updraft=1.5,
                     inflow=0.5, end_frame=10.0)
@@ -139,19 +140,19 @@ def test_vortex_and_explosion_follow_their_formulas(ti):
     points = np.array([[0.7, 0.5, 0.3], [0.9, 0.5, 0.3], [0.5, 0.5, 0.3]], np.float32)
     out = np.zeros_like(points)
 
-    @ti.kernel
-    def sample(points: ti.types.ndarray(), out: ti.types.ndarray()):
+    @kernel
+    def sample(forces: AIR_FORCES.type, points: ti.types.ndarray(), out: ti.types.ndarray()):
         for i in range(points.shape[0]):
-            w = forces.velocity(ti.math.vec3(points[i, 0], points[i, 1], points[i, 2]))
+            w = velocity(forces, ti.math.vec3(points[i, 0], points[i, 1], points[i, 2]))
             for a in ti.static(range(3)):
                 out[i, a] = w[a]
 
-    sample(points, out)
+    sample(forces, points, out)
     np.testing.assert_allclose(out[0], [-0.5, 3.0, 1.5 * np.exp(-1)], atol=1e-5)  # r = R on +x
     np.testing.assert_allclose(out[1], [-0.25, 1.5, 1.5 * np.exp(-4)], atol=1e-5)  # r = 2R
     np.testing.assert_allclose(out[2], [0.0, 0.0, 1.5], atol=1e-5)  # on the axis
     forces.set_frame(10.0)  # end_frame is exclusive
-    sample(points, out)
+    sample(forces, points, out)
     assert np.abs(out).max() == 0.0
 
     p = Particles(8)

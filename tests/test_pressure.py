@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from simcore.device import init_taichi
+from simcore.launch import CellArray
 from simcore.state import AIR, FLUID, SOLID
 
 SHAPE = (12, 10, 14)  # two multigrid levels: small enough for a dense solve
@@ -131,7 +132,7 @@ def test_projection_matches_the_dense_solve(ti, seed, loops):
     b = -divergence(grid, cells)
     solver = PressureSolver(SHAPE, 1e-6)
     box = (0, 0, 0) + SHAPE
-    iterations = solver.project(grid, box)
+    iterations = solver.project(grid.u, grid.label, box)
     assert 0 < iterations < 60
     assert solver.last_residual <= 1e-6
 
@@ -155,7 +156,7 @@ def test_a_deep_hierarchy_converges_to_the_tolerance(ti, loops):
     b = np.where(fluid, -divergence_field(grid), 0.0)
     solver = PressureSolver(DEEP, 1e-6)
     assert len(solver.shapes) == 4
-    iterations = solver.project(grid, (0, 0, 0) + DEEP)
+    iterations = solver.project(grid.u, grid.label, (0, 0, 0) + DEEP)
     assert solver.serial_levels[0] == (loops == "serial")
     assert 0 < iterations < 40
     s = solver.s.to_numpy()
@@ -173,7 +174,7 @@ def test_the_serial_v_cycle_is_the_parallel_one_to_the_bit(ti):
     label = random_labels(6, DEEP)
     grid = make_grid(label, 6)
     solver = PressureSolver(DEEP, 1e-6)
-    solver.project(grid, (0, 0, 0) + DEEP)  # builds the levels
+    solver.project(grid.u, grid.label, (0, 0, 0) + DEEP)  # builds the levels
     r = np.random.default_rng(8).normal(size=DEEP).astype(np.float32)
     results = []
     for serial in (True, False):
@@ -199,11 +200,11 @@ def test_the_warm_started_second_solve_needs_no_iteration(ti):
     grid = make_grid(label, 3)
     solver = PressureSolver(SHAPE, 1e-5)
     box = (0, 0, 0) + SHAPE
-    assert solver.project(grid, box) > 0
+    assert solver.project(grid.u, grid.label, box) > 0
     before = solver.s.to_numpy()
     # the same right-hand side again: the warm start is already the solution
     grid2 = make_grid(label, 3)
-    assert solver.project(grid2, box) == 0
+    assert solver.project(grid2.u, grid2.label, box) == 0
     np.testing.assert_array_equal(solver.s.to_numpy(), before)
 
 
@@ -216,11 +217,11 @@ def test_diffusion_keeps_the_sum_and_matches_the_dense_solve(ti):
     cells = unknowns(label)
     rng = np.random.default_rng(7)
     values = rng.random(SHAPE).astype(np.float32)
-    field = taichi.field(taichi.f32, shape=SHAPE)
+    field = CellArray(taichi.f32, SHAPE)
     field.from_numpy(values)
     # diffuse's labels: FLUID cells are the unknowns, SOLID cells walls (moisture.py's use)
     wall_label = np.where(label == FLUID, FLUID, SOLID).astype(np.int8)
-    label_field = taichi.field(taichi.i8, shape=SHAPE)
+    label_field = CellArray(taichi.i8, SHAPE)
     label_field.from_numpy(wall_label)
     shift = 2.0
     solver = PressureSolver(SHAPE, 1e-7)

@@ -1,0 +1,455 @@
+"""Kernels that compile once: state in argument packs of ndarrays, and a lean launch.
+
+Every kernel of the solver takes its state as ndarrays grouped in argument packs (a
+``Layout``: the particles, the MAC grid, a phase's arrays), never as fields captured through
+``ti.template()``. An ndarray's shape is a runtime value, so a kernel's instance depends only
+on its template arguments (an axis, the transfer scheme, a serial flag): it compiles once per
+backend and Taichi version, whatever the scene's resolution, the particle count or the number
+of simulations in the process, and Taichi's offline cache serves it to every later process.
+(With fields, each new field object, hence each Simulation and each growth of the particle
+arrays, compiled every kernel again, and each new shape missed the offline cache.)
+
+Taichi's own launch walks every member of every pack at every launch (its template mapper,
+then its argument setter: 8 us a member on the 2-core reference VM, 0.3 ms for a launch with
+the particles and the grid). ``kernel`` plans a launch once per kernel instance and set of
+packs (which arguments are fixed objects, which numbers change per call), and each launch then
+writes the fixed ones into a new launch context and the numbers after them: about 0.4 us an
+ndarray. A pack's members are fixed when it is made (``Layout.pack``), so a plan is valid for as
+long as its packs live. Arguments that are not packs, ndarrays, numbers or vectors (a numpy
+array) take Taichi's own path.
+
+``COMPILES`` counts the kernel instances this process has prepared (frontend, and the backend
+compile or the offline cache's load) and the seconds they took; ``COMPILES.listen`` lets a
+progress report show them while they happen.
+"""
+
+import os
+import time
+import weakref
+
+import taichi as ti
+from taichi.lang import impl, runtime_ops
+from taichi.lang.argpack import ArgPack, ArgPackType, _IntermediateArgPack
+from taichi.lang.matrix import MatrixType
+from taichi.lang.util import cook_dtype
+from taichi.types import ndarray_type, primitive_types
+from taichi.types.utils import is_signed
+
+
+class Cells:
+    """A Layout member (or, through ``cells``, a kernel parameter) that is a grid array: an
+    N-D array of cells or faces, stored as a flat (C-order) ndarray with its shape beside it.
+    Inside a kernel it reads as the N-D array (``View``): ``a[I]``, ``a[i, j, k]``, ``a.shape``.
+    (Taichi indexes an N-D ndarray by reloading its shape from the launch's argument buffer at
+    every access, as it cannot tell that a store does not change it: stencil kernels ran 2-2.6x
+    slower than on fields. A flat array indexed with the shape held as a number runs as fast as
+    a field: docs/benchmarks.md, "Compile once".)"""
+
+    def __init__(self, dtype, ndim: int = 3):
+        self.dtype, self.ndim = dtype, ndim
+
+
+class CellArray:
+    """The host side of a grid array: a flat ndarray and its N-D shape, with the ndarray's
+    own host methods in N-D (``to_numpy``, ``from_numpy``, ``fill``, ``shape``)."""
+
+    def __init__(self, dtype, shape, element: tuple = ()):
+        self.shape = tuple(int(n) for n in shape)
+        self.element = tuple(element)
+        self.dtype = dtype
+        size = 1
+        for n in self.shape:
+            size *= n
+        if len(element) == 1:
+            self.arr = ti.Vector.ndarray(element[0], dtype, size)
+        elif len(element) == 2:
+            self.arr = ti.Matrix.ndarray(element[0], element[1], dtype, size)
+        else:
+            self.arr = ti.ndarray(dtype, size)
+        self._packs = {}
+
+    @property
+    def member_type(self):
+        """The element type as a Cells member is declared with (a scalar or vector type)."""
+        if len(self.element) == 1:
+            return ti.types.vector(self.element[0], self.dtype)
+        if len(self.element) == 2:
+            return ti.types.matrix(self.element[0], self.element[1], self.dtype)
+        return self.dtype
+
+    def to_numpy(self):
+        return self.arr.to_numpy().reshape(*self.shape, *self.element)
+
+    def from_numpy(self, values) -> None:
+        import numpy as np
+
+        self.arr.from_numpy(np.ascontiguousarray(values).reshape(-1, *self.element))
+
+    def fill(self, value) -> None:
+        self.arr.fill(value)
+
+    def pack_for(self, pack_type: "_ViewsType") -> ArgPack:
+        """This array as the argument pack of a ``cells`` parameter (kept per parameter)."""
+        pack = self._packs.get(id(pack_type))
+        if pack is None:
+            (name,) = pack_type.views
+            pack = self._packs[id(pack_type)] = pack_type.make({name: self})
+        return pack
+
+
+_cells_count = [0]
+
+
+def cells(dtype, ndim: int = 3) -> "_ViewsType":
+    """The type of a kernel parameter that takes one grid array (a CellArray). Each call makes
+    a type of its own: a pack member's name must not repeat among a kernel's packs (Taichi
+    1.7 declares the arrays of its top-level packs by member name alone)."""
+    _cells_count[0] += 1
+    return _ViewsType({f"cells_{_cells_count[0]}": Cells(dtype, ndim)}, single=True)
+
+
+def views(*arrays) -> tuple:
+    """Inside a kernel: ``cells`` parameters (or Views) as Views, for ``ti.static`` to bind
+    (``u = ti.static(views(u0, u1, u2)[a])``)."""
+    return tuple(a if isinstance(a, View) else a[a._sole()] for a in arrays)
+
+
+class View(tuple):
+    """Inside a kernel: a flat ndarray ``arr`` seen as an N-D array of shape ``dims``: Python
+    ints where the kernel instance is compiled for the grid's shape (the index arithmetic then
+    folds as a field's does), else the pack's shape values (RUNTIME_SHAPES). A tuple, so that
+    ``ti.static`` binds it to a name."""
+
+    def __new__(cls, arr, dims):
+        view = tuple.__new__(cls, (arr,))
+        view.arr, view.dims = arr, tuple(dims)
+        return view
+
+    @property
+    def shape(self):
+        return self.dims
+
+    def __getitem__(self, index):
+        ndim = len(self.dims)
+        if not isinstance(index, (tuple, list)):
+            index = [impl.subscript(None, index, a) for a in range(ndim)]  # a vector index
+        flat = index[0]
+        for a in range(1, ndim):
+            flat = flat * self.dims[a] + index[a]
+        return impl.subscript(None, self.arr, flat)
+
+
+# While a kernel instance is compiled: the shapes of its packs' grid arrays, by pack type
+# (empty under RUNTIME_SHAPES).
+_compiling_shapes: dict = {}
+_SHAPE = "__shape"  # a Cells member's shape, beside it in the pack (what RUNTIME_SHAPES reads)
+
+
+class _ViewPack(_IntermediateArgPack):
+    """A kernel's view of a pack whose grid arrays read as ``View``s; a one-array pack (a
+    ``cells`` parameter) reads as the array itself."""
+
+    def __getitem__(self, key):
+        if not isinstance(key, str):
+            return self[self._sole()][key]
+        entry = super().__getitem__(key)
+        ndim = self._simcore_views.get(key)
+        if ndim is None or entry is None:
+            return entry
+        dims = self._simcore_shapes.get(key)
+        if dims is None:  # RUNTIME_SHAPES: the shape as the pack holds it
+            shape = super().__getitem__(key + _SHAPE)
+            dims = [impl.subscript(None, shape, a) for a in range(ndim)]
+        return View(entry, dims)
+
+    def _sole(self) -> str:
+        (name,) = self._simcore_views
+        return name
+
+    @property
+    def shape(self):
+        return self[self._sole()].shape
+
+
+class _ViewsType(ArgPackType):
+    """An argpack type whose Cells members are flat ndarrays with their shapes beside them;
+    a pack made by ``make`` records the shapes (``simcore_shapes``) that kernel instances are
+    compiled for."""
+
+    def __init__(self, members: dict, single: bool = False):
+        self.views = {k: m.ndim for k, m in members.items() if isinstance(m, Cells)}
+        self.single = single
+        flat = {}
+        for k, m in members.items():
+            if isinstance(m, Cells):
+                flat[k] = ti.types.ndarray(dtype=m.dtype, ndim=1)
+                flat[k + _SHAPE] = ti.types.vector(m.ndim, ti.i32)
+            else:
+                flat[k] = m
+        super().__init__(**flat)
+
+    def make(self, values: dict) -> ArgPack:
+        """A pack from ``values``: CellArrays for the Cells members."""
+        flat, shapes = {}, {}
+        for k, v in values.items():
+            if k in self.views:
+                if not isinstance(v, CellArray) or len(v.shape) != self.views[k]:
+                    raise TypeError(f"pack member {k}: expected a {self.views[k]}-D CellArray, got {v!r}")
+                flat[k], flat[k + _SHAPE], shapes[k] = v.arr, ti.Vector(list(v.shape), ti.i32), v.shape
+            else:
+                flat[k] = v
+        pack = self(**flat)
+        pack.simcore_shapes = tuple(sorted(shapes.items()))
+        return pack
+
+    def from_taichi_object(self, arg_load_dict: dict):
+        pack = _ViewPack(self.members, self.dtype, {name: arg_load_dict[name] for name in self.members})
+        pack._ArgPack__dtype = self.dtype
+        pack._simcore_views = self.views
+        pack._simcore_shapes = _compiling_shapes.get(id(self), {})
+        return pack
+
+
+class Layout:
+    """A named group of arrays (and numbers fixed with them) that kernels take as one
+    argument: ``type`` is its argpack type; ``pack(**members)`` makes an instance. Members:
+    ``ti.types.ndarray`` types, ``Cells`` (grid arrays, given as CellArrays) and numbers or
+    vectors fixed when the pack is made."""
+
+    def __init__(self, **members):
+        self.members = members
+        self.type = _ViewsType(members)
+
+    def pack(self, **values) -> ArgPack:
+        missing = set(self.members) - set(values)
+        if missing:
+            raise TypeError(f"argument pack without {', '.join(sorted(missing))}")
+        return self.type.make(values)
+
+
+class CompileLog:
+    """Kernel instances prepared by this process, and the wall seconds that took."""
+
+    def __init__(self):
+        self.kernels = 0
+        self.seconds = 0.0
+        self._listeners = []
+
+    def listen(self, callback) -> None:
+        """``callback(name, seconds)`` after each kernel instance is prepared."""
+        self._listeners.append(callback)
+
+    def forget(self, callback) -> None:
+        self._listeners.remove(callback)
+
+    def record(self, name: str, seconds: float) -> None:
+        self.kernels += 1
+        self.seconds += seconds
+        for callback in list(self._listeners):
+            callback(name, seconds)
+
+
+COMPILES = CompileLog()
+
+# Kernels are compiled for the shapes of the grid arrays they are given (one instance per
+# grid shape: index arithmetic with constant strides, as fast as Taichi's fields). With
+# SIMCORE_KERNEL_SHAPES=runtime they read the shapes at run time instead, and one instance
+# serves every shape: nothing compiles for a new resolution, but stencils run 2-2.6x slower
+# on the CPU (docs/benchmarks.md, "Compile once"). The test suite runs that way.
+_SHAPE_MODES = ("static", "runtime")
+_mode = os.environ.get("SIMCORE_KERNEL_SHAPES", "static")
+if _mode not in _SHAPE_MODES:
+    raise ValueError(f"SIMCORE_KERNEL_SHAPES: allowed: {', '.join(_SHAPE_MODES)}; got: {_mode!r}")
+RUNTIME_SHAPES = _mode == "runtime"
+KERNELS: list = []  # every @kernel of the solver, in the order their modules define them
+
+
+def _set_ndarray(ctx, slot, v):
+    ctx.set_arg_ndarray(slot, v.arr)
+
+
+def _set_pack(ctx, slot, pack):
+    ctx.set_arg_argpack(slot, pack._ArgPack__argpack)
+
+
+def _plain_setter(anno):
+    """How a non-template, non-pack argument is written into a launch context (None: not
+    handled here)."""
+    if id(anno) in primitive_types.real_type_ids:
+        return lambda ctx, slot, v: ctx.set_arg_float(slot, float(v))
+    if id(anno) in primitive_types.integer_type_ids:
+        if is_signed(cook_dtype(anno)):
+            return lambda ctx, slot, v: ctx.set_arg_int(slot, int(v))
+        return lambda ctx, slot, v: ctx.set_arg_uint(slot, int(v))
+    if isinstance(anno, MatrixType):
+        cast = float if anno.dtype in primitive_types.real_types else int
+        if anno.ndim == 1:
+            return lambda ctx, slot, v: anno.set_kernel_struct_args(
+                anno(*(cast(v[i]) for i in range(anno.n))), ctx, slot)
+        return lambda ctx, slot, v: anno.set_kernel_struct_args(
+            anno(*(cast(v[i, j]) for i in range(anno.n) for j in range(anno.m))), ctx, slot)
+    if isinstance(anno, ndarray_type.NdarrayType):
+        return _set_ndarray
+    return None
+
+
+class _Launch:
+    """One kernel instance with one set of packs and ndarrays: its compiled code, the
+    arguments written once a context (``fixed``) and those written every launch (``plain``:
+    slot, setter, position in the call)."""
+
+    def __init__(self, prog, primal, compiled, t_kernel, refs, fixed, plain):
+        self.prog = prog  # a ti.reset() makes a new program, and this launch stale
+        self.primal, self.compiled, self.t_kernel = primal, compiled, t_kernel
+        self.refs, self.fixed, self.plain = refs, fixed, plain
+
+    def live(self, prog) -> bool:
+        return self.prog is prog and all(ref() is not None for ref in self.refs)
+
+    def context(self, args):
+        """A new launch context (Taichi's launcher takes one a launch) with every argument."""
+        ctx = self.t_kernel.make_launch_context()
+        for slot, setter, value in self.fixed:
+            setter(ctx, slot, value)
+        for slot, setter, i in self.plain:
+            setter(ctx, slot, args[i])
+        return ctx
+
+
+class Kernel:
+    """A ``ti.kernel`` launched through plans (module docstring). Where an argument is
+    annotated with a Layout's type, any object with a ``pack`` attribute may be passed.
+    Its instances are compiled per shape of the grid arrays its packs carry (one Taichi
+    kernel a shape) and, within a shape, per template value."""
+
+    def __init__(self, fn):
+        self.fn = fn
+        self.__name__, self.__doc__, self.__wrapped__ = fn.__name__, fn.__doc__, fn
+        self._by_shapes = {}  # the grid shapes of the packs -> the ti.kernel compiled for them
+        self.primal = self._taichi_kernel(())._primal  # the arguments' annotations
+        self._launches = {}
+        self._kinds = None
+        KERNELS.append(self)
+
+    @property
+    def instances(self) -> int:
+        """How many instances (grid shapes x template values) this process has compiled."""
+        return sum(len(k._primal.compiled_kernels) for k in self._by_shapes.values())
+
+    def _taichi_kernel(self, shapes: tuple):
+        kernel = self._by_shapes.get(shapes)
+        if kernel is None:
+            kernel = self._by_shapes[shapes] = ti.kernel(self.fn)
+        return kernel
+
+    def _argument_kinds(self):
+        """Per argument: ("template" | "pack" | "plain" | None for Taichi's path, detail)."""
+        kinds = []
+        for arg in self.primal.arguments:
+            anno = arg.annotation
+            if isinstance(anno, ti.template):
+                kinds.append(("template", None))
+            elif isinstance(anno, ArgPackType):
+                flat = all(isinstance(m, ndarray_type.NdarrayType) or _plain_setter(m) for m in anno.members.values())
+                kinds.append(("pack", anno) if flat else (None, None))
+            else:
+                setter = _plain_setter(anno)
+                kinds.append(("plain", setter) if setter else (None, None))
+        return kinds
+
+    def __call__(self, *args):
+        if self._kinds is None:
+            self._kinds = self._argument_kinds()
+        kinds = self._kinds
+        args = tuple(_as_pack(a, how) if kind == "pack" else a for (kind, how), a in zip(kinds, args))
+        key = []
+        for (kind, how), a in zip(kinds, args):
+            if kind is None or (how is _set_ndarray and not isinstance(a, ti.Ndarray)):
+                return self._taichi_launch(args)  # e.g. a numpy array, which Taichi copies
+            if kind == "template":
+                key.append(a if isinstance(a, (int, float, bool, str)) else id(a))
+            elif kind == "pack" or how is _set_ndarray:
+                key.append(id(a))
+        key = tuple(key)
+        prog = impl.get_runtime().prog
+        launch = self._launches.get(key)
+        if launch is None or not launch.live(prog):
+            if len(self._launches) > 64:  # forget the plans of packs that are gone
+                self._launches = {k: v for k, v in self._launches.items() if v.live(prog)}
+            launch = self._launches[key] = self._plan(args, prog)
+        ctx = launch.context(args)
+        prog.launch_kernel(launch.compiled, ctx)
+        primal = launch.primal
+        if primal.return_type is None:
+            return None
+        runtime_ops.sync()
+        values = [primal.construct_kernel_ret(ctx, t, (i,)) for i, t in enumerate(primal.return_type)]
+        return values[0] if len(values) == 1 else values
+
+    def _compiling(self, args):
+        """The Taichi kernel for the grid shapes of ``args``' packs, with those shapes set
+        for a compile (``_compiling_shapes``); under RUNTIME_SHAPES, the one kernel."""
+        shapes = []
+        _compiling_shapes.clear()
+        if RUNTIME_SHAPES:
+            return self._taichi_kernel(())
+        for (kind, how), a in zip(self._kinds, args):
+            if kind == "pack" and isinstance(how, _ViewsType) and how.views:
+                recorded = getattr(a, "simcore_shapes", None)
+                if recorded is None:
+                    raise TypeError(f"{self.__name__}: a pack of grid arrays must be made by its Layout")
+                _compiling_shapes[id(how)] = dict(recorded)
+                shapes.append(recorded)
+        return self._taichi_kernel(tuple(shapes))
+
+    def _taichi_launch(self, args):
+        kernel = self._compiling(args)
+        instances = len(kernel._primal.compiled_kernels)
+        start = time.perf_counter()
+        result = kernel(*args)
+        if len(kernel._primal.compiled_kernels) > instances:
+            COMPILES.record(self.__name__, time.perf_counter() - start)
+        return result
+
+    def _plan(self, args, prog) -> _Launch:
+        """Compile (or fetch) the instance for ``args`` and plan its launches."""
+        primal = self._compiling(args)._primal
+        instances = len(primal.compiled_kernels)
+        start = time.perf_counter()
+        t_kernel = primal.compiled_kernels[primal.ensure_compiled(*args)]
+        compiled = prog.compile_kernel(prog.config(), prog.get_device_caps(), t_kernel)
+        if len(primal.compiled_kernels) > instances:
+            COMPILES.record(self.__name__, time.perf_counter() - start)
+        refs, fixed, plain, pack_arrays = [], [], [], []
+        slot = 0
+        for i, ((kind, how), a) in enumerate(zip(self._kinds, args)):
+            if kind == "template":
+                continue
+            if kind == "pack":
+                if not isinstance(a, ArgPack):
+                    raise TypeError(f"{self.__name__}: argument {i} must be an argument pack, got {type(a).__name__}")
+                refs.append(weakref.ref(a))
+                fixed.append(((slot,), _set_pack, a))
+                pack_arrays += [a[name] for name, m in how.members.items() if isinstance(m, ndarray_type.NdarrayType)]
+            elif how is _set_ndarray:
+                refs.append(weakref.ref(a))
+                fixed.append(((slot,), _set_ndarray, a))
+            else:
+                plain.append(((slot,), how, i))
+            slot += 1
+        # Taichi passes a pack's ndarrays after every other argument, in the packs' order.
+        fixed += [((slot + j,), _set_ndarray, array) for j, array in enumerate(pack_arrays)]
+        return _Launch(prog, primal, compiled, t_kernel, refs, fixed, plain)
+
+
+def _as_pack(value, pack_type):
+    """The argument pack for a pack parameter: a CellArray for a ``cells`` parameter, an
+    object's ``pack`` (Particles, MacGrid, a phase), or the pack itself."""
+    if isinstance(value, CellArray):
+        return value.pack_for(pack_type)
+    return getattr(value, "pack", value)
+
+
+def kernel(fn) -> Kernel:
+    """``@kernel``: the solver's ``ti.kernel`` (module docstring)."""
+    return Kernel(fn)

@@ -1,0 +1,26 @@
+"""Shared set-up of the test suite.
+
+One Taichi runtime for the whole run (``device.init_taichi`` keeps the running one), and
+kernels that read the grid's shape at run time (``SIMCORE_KERNEL_SHAPES=runtime``, set before
+simcore is imported and inherited by every ``simcore bake`` a test starts): each kernel then
+compiles once for the whole suite, whatever the scenes' resolutions, and Taichi's offline cache
+serves it to the subprocesses. Bakes use the shape-specialised kernels (the default);
+tests/test_compile.py checks that both give the same results.
+"""
+
+import os
+
+import pytest
+
+os.environ.setdefault("SIMCORE_KERNEL_SHAPES", "runtime")
+
+
+@pytest.fixture(scope="session")
+def taichi_cpu():
+    """Taichi on its CPU backend (one runtime per test process)."""
+    from simcore.device import init_taichi
+
+    init_taichi("cpu")
+    import taichi
+
+    return taichi
