@@ -337,10 +337,10 @@ class Transitions:
         self.v_hi = CellArray(ti.f32, grid.shape, (3,))
         # The condensation's spawns: one cell (never used) unless the cloud condenses.
         spawns = grid.shape if cloud is not None and settings.rho_th is not None else (1, 1, 1)
-        self.spawn_mass = ti.ndarray(ti.f32, spawns)
+        self.spawn_mass = CellArray(ti.f32, spawns)
         self.spawn_mass.fill(0.0)
-        self.spawn_x = ti.Vector.ndarray(3, ti.f32, spawns)
-        self.spawn_v = ti.Vector.ndarray(3, ti.f32, spawns)
+        self.spawn_x = CellArray(ti.f32, spawns, (3,))
+        self.spawn_v = CellArray(ti.f32, spawns, (3,))
         # _decide reads the cloud's density; without a cloud, a cell it never reads.
         self.cloud_rho = cloud.rho if cloud is not None else CellArray(ti.f32, (1, 1, 1))
         self.pack = TRANSITIONS.pack(**{name: getattr(self, name) for name in TRANSITIONS.members})

@@ -107,7 +107,7 @@ radius = 0.15
 u_max = 0.5
 u_rel = 0.05
 rho_th = 0.0001
-u_min = 0.5
+u_min = 0.05
 """
 
 _MUD = """

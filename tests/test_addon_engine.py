@@ -244,6 +244,17 @@ def test_exit_codes_without_an_error_line_are_explained():
     assert status.error == "the simulation blew up at frame 4 (frames up to 3 are kept)"
 
 
+def test_the_status_shows_the_solver_compiling_until_the_first_frame():
+    status = engine.BakeStatus(1, 10)
+    status.apply({"event": "start", "arch": "x64", "frame_start": 1, "frame_end": 10})
+    status.apply({"event": "compile", "kernels": 12, "seconds": 8.4, "kernel": "_g2p"})
+    assert (status.compiling, status.message) == (12, "compiling the solver's kernels (12, 8 s)")
+    status.apply({"event": "compile", "kernels": 31, "seconds": 20.2, "done": True})
+    assert (status.compiling, status.message) == (0, "compiled 31 kernels in 20 s")
+    status.apply({"event": "frame", "frame": 2, "of": 10, "substeps": 3, "eta_s": 4.0})
+    assert (status.compiling, status.frame) == (0, 2)
+
+
 # -- the cache --------------------------------------------------------------------------------------
 
 

@@ -55,7 +55,7 @@ max = [0.25, 0.25, 0.125]
 velocity = [0.0, 0.0, 0.0]
 """
 
-EVENTS = {"message", "start", "frame", "done", "stopped", "error"}
+EVENTS = {"message", "start", "compile", "frame", "done", "stopped", "error"}
 
 
 # --- helpers ---------------------------------------------------------------------------------
@@ -242,8 +242,13 @@ def copy_cache(baked, tmp_path: Path) -> tuple[Path, Path]:
 def test_full_bake_progress_and_cache(baked):
     scene, out, proc = baked
     evs = events(proc.stdout)
-    kinds = [e["event"] for e in evs if e["event"] != "message"]
+    kinds = [e["event"] for e in evs if e["event"] not in ("message", "compile")]
     assert kinds == ["start"] + ["frame"] * FRAMES + ["done"]
+    # Kernels compile (or load from the offline cache) in frame 1's set-up and frame 2's first
+    # substep, each burst closed by a "done" compile event before its frame.
+    compiled = [i for i, e in enumerate(evs) if e["event"] == "compile" and e.get("done")]
+    second = next(i for i, e in enumerate(evs) if e["event"] == "frame" and e["frame"] == 2)
+    assert compiled and compiled[-1] < second
     start = next(e for e in evs if e["event"] == "start")
     assert start == {"event": "start", "arch": "x64", "frame_start": 1, "frame_end": FRAMES}
     frames = [e for e in evs if e["event"] == "frame"]

@@ -1,0 +1,161 @@
+"""Kernels compile once (simcore/launch.py): not again for a new Simulation, a growth of the
+particle arrays, a scene with other materials or, with run-time shapes, another resolution;
+the bake shows its compilation; both shape modes give the same particles; `simcore warmup`."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from simcore.io.ply import read_particles
+
+TIMEOUT = 600
+
+SCENE = """\
+[scene]
+name = "compile_{name}"
+frames = 4
+
+[domain]
+min = [0.0, 0.0, 0.0]
+max = [0.4, 0.4, 0.4]
+resolution = {resolution}
+
+[materials.water]
+kind = "liquid"
+
+[materials.sand]
+preset = "dry_sand"
+friction_angle = {angle}
+
+[[emitters]]
+material = "water"
+shape = "box"
+min = [0.0, 0.0, 0.0]
+max = [0.15, 0.4, 0.15]
+
+[[emitters]]
+material = "sand"
+shape = "box"
+min = [0.25, 0.1, 0.0]
+max = [0.4, 0.3, 0.1]
+
+[[emitters]]
+material = "water"
+shape = "box"
+min = [0.18, 0.18, 0.3]
+max = [0.22, 0.22, 0.34]
+velocity = [0.0, 0.0, -1.0]
+start_frame = 1
+end_frame = 4
+"""
+
+
+def scene_file(tmp_path: Path, name: str, resolution: int = 12, angle: float = 30.0) -> Path:
+    path = tmp_path / f"{name}.toml"
+    path.write_text(SCENE.format(name=name, resolution=resolution, angle=angle))
+    return path
+
+
+@pytest.fixture(scope="module")
+def sims(taichi_cpu):
+    from simcore.launch import COMPILES
+    from simcore.scene import load_scene
+    from simcore.simulation import Simulation
+
+    return COMPILES, load_scene, Simulation
+
+
+def advance(sim, frames: int) -> None:
+    for _ in range(frames):
+        sim.advance_frame()
+
+
+def test_a_second_simulation_another_material_and_a_growth_compile_nothing(sims, tmp_path):
+    """After one bake of the scene, a new Simulation of it, one with another friction angle,
+    and the inflow's growth of the particle arrays (a new Particles) compile no kernel."""
+    compiles, load_scene, Simulation = sims
+    advance(Simulation(load_scene(scene_file(tmp_path, "first"))), 3)
+    before = compiles.kernels
+    sim = Simulation(load_scene(scene_file(tmp_path, "other", angle=38.0)))
+    capacity = sim.state.particles.capacity
+    advance(sim, 3)
+    assert sim.state.particles.capacity > capacity, "the inflow should have grown the particle arrays"
+    assert compiles.kernels == before
+
+
+def test_another_resolution_compiles_nothing_with_run_time_shapes(sims, tmp_path):
+    """With SIMCORE_KERNEL_SHAPES=runtime (the suite's mode) a scene at another resolution
+    compiles no kernel either."""
+    from simcore import launch
+
+    assert launch.RUNTIME_SHAPES
+    compiles, load_scene, Simulation = sims
+    advance(Simulation(load_scene(scene_file(tmp_path, "a", resolution=12))), 2)
+    before = compiles.kernels
+    advance(Simulation(load_scene(scene_file(tmp_path, "b", resolution=15))), 2)
+    assert compiles.kernels == before
+
+
+def bake(scene: Path, out: Path, env: dict, *extra: str) -> list[dict]:
+    result = subprocess.run([sys.executable, "-m", "simcore", "bake", str(scene), "--out", str(out), "--arch", "cpu",
+                             "--progress", "json", *extra], capture_output=True, text=True, timeout=TIMEOUT,
+                            env={**os.environ, **env})
+    assert result.returncode == 0, result.stderr
+    return [json.loads(line) for line in result.stdout.splitlines()]
+
+
+def test_the_shape_specialised_kernels_give_the_suites_particles(sims, tmp_path):
+    """A bake with the default, shape-specialised kernels (a subprocess) and one with
+    run-time shapes give the same particles, to float rounding, after 4 frames of water,
+    sand and an inflow; the JSON progress reports the compilation before the first frame."""
+    scene = scene_file(tmp_path, "modes")
+    events = bake(scene, tmp_path / "static", {"SIMCORE_KERNEL_SHAPES": "static"})
+    compile_events = [e for e in events if e["event"] == "compile"]
+    first_frame = next(i for i, e in enumerate(events) if e["event"] == "frame" and e["frame"] == 2)
+    assert compile_events and events.index(compile_events[0]) < first_frame
+    done = [e for e in compile_events if e.get("done")]
+    assert done and done[0]["kernels"] > 10 and done[0]["seconds"] >= 0.0
+    bake(scene, tmp_path / "runtime", {"SIMCORE_KERNEL_SHAPES": "runtime"})
+    a = read_particles(tmp_path / "static" / "particles" / "particles_0004.ply")
+    b = read_particles(tmp_path / "runtime" / "particles" / "particles_0004.ply")
+    assert len(a) == len(b) > 1000
+    np.testing.assert_array_equal(a["id"], b["id"])
+    assert np.abs(a["position"] - b["position"]).max() < 1e-4  # m: dx is 3.3 cm
+
+
+def test_a_bad_shape_mode_is_refused_in_one_line(tmp_path):
+    result = subprocess.run([sys.executable, "-c", "import simcore.launch"], capture_output=True, text=True,
+                            timeout=TIMEOUT, env={**os.environ, "SIMCORE_KERNEL_SHAPES": "fast"})
+    assert result.returncode != 0
+    assert "SIMCORE_KERNEL_SHAPES: allowed: static, runtime; got: 'fast'" in result.stderr
+
+
+def test_warmup_compiles_the_phases_and_says_what_it_did(tmp_path):
+    result = subprocess.run([sys.executable, "-m", "simcore", "warmup", "--arch", "cpu"], capture_output=True,
+                            text=True, timeout=TIMEOUT)
+    assert result.returncode == 0, result.stderr
+    summary = result.stdout.splitlines()[0]
+    assert summary.startswith("warmup on x64: ")
+    reached, of = (int(n) for n in summary.split("; ")[1].split(" kernels")[0].split(" of "))
+    assert reached >= 0.9 * of  # a few rare kernels may be left for the first bake that needs them
+    for tag in ("liquid/apic", "liquid/flip", "liquid/pic", "sand/apic", "mud/apic"):
+        assert tag in result.stderr
+
+
+def test_auto_never_picks_a_software_vulkan_device():
+    """Where every Vulkan device is a CPU one (Mesa's llvmpipe), or there is none, auto runs on
+    Taichi's CPU backend."""
+    from simcore.vulkan_probe import only_software_vulkan
+
+    code = "from simcore.device import init_taichi; print(init_taichi('auto'))"
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=TIMEOUT)
+    assert result.returncode == 0, result.stderr
+    if only_software_vulkan():
+        assert result.stdout.split()[-1] in ("x64", "arm64", "cuda")
