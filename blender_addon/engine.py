@@ -159,7 +159,8 @@ class BakeStatus:
         elif kind == "compile":  # the first frame compiles the solver's kernels
             self.compiling = 0 if event.get("done") else int(event.get("kernels", 0))
             self.compile_s = float(event.get("seconds", 0.0))
-            self.message = (f"compiled {event.get('kernels', 0)} kernels in {self.compile_s:.0f} s" if event.get("done")
+            kernels = event.get("kernels", 0)
+            self.message = (f"compiled {kernels} kernels in {self.compile_s:.0f} s" if event.get("done")
                             else f"compiling the solver's kernels ({self.compiling}, {self.compile_s:.0f} s)")
         elif kind == "frame":
             self.state = "running"

@@ -10,9 +10,22 @@ import numpy as np
 import taichi as ti
 
 from .device import run_serially
-from .shapes import ColliderGeometry, velocity_matrix
 from .launch import CellArray, cells, kernel
-from .state import AIR, FLUID, GRID, NEIGHBOURS, PARTICLES, SOLID, Box, MacGrid, axis, box_cells, face_column, grown_box
+from .shapes import ColliderGeometry, velocity_matrix
+from .state import (
+    AIR,
+    FLUID,
+    GRID,
+    NEIGHBOURS,
+    PARTICLES,
+    SOLID,
+    Box,
+    MacGrid,
+    axis,
+    box_cells,
+    face_column,
+    grown_box,
+)
 
 BOX, SPHERE, MESH = 0, 1, 2
 KINDS = {"box": BOX, "sphere": SPHERE, "mesh": MESH}

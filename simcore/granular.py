@@ -63,8 +63,23 @@ from .advection import midpoint_step
 from .binning import cell_of, flat, unflat
 from .boundary import copy_faces
 from .launch import CellArray, Cells, Layout, cells, kernel
-from .state import (AIR, FLUID, GRID, LIQUID, NEIGHBOURS, PARTICLES, SOLID, Box, MacGrid, Particles, array, axis,
-                    axis_members, face_offset, per_axis)
+from .state import (
+    AIR,
+    FLUID,
+    GRID,
+    LIQUID,
+    NEIGHBOURS,
+    PARTICLES,
+    SOLID,
+    Box,
+    MacGrid,
+    Particles,
+    array,
+    axis,
+    axis_members,
+    face_offset,
+    per_axis,
+)
 from .transfer import in_bounds
 
 REPOSE_CALIBRATION = 0.82  # see friction_coefficient
@@ -131,7 +146,8 @@ GRANULAR = Layout(
     g_mr=array(dtype=ti.types.vector(3, ti.f64), ndim=1), g_mu=array(dtype=ti.types.vector(3, ti.f64), ndim=1),
     g_mrxu=array(dtype=ti.types.vector(3, ti.f64), ndim=1),
     g_mrr=array(dtype=ti.types.matrix(3, 3, ti.f64), ndim=1), g_held=array(dtype=ti.i32, ndim=1),
-    pocket=array(dtype=ti.i32, ndim=1), vented=array(dtype=ti.i32, ndim=1), rigid_count=array(dtype=ti.i32, ndim=1))
+    pocket=array(dtype=ti.i32, ndim=1), vented=array(dtype=ti.i32, ndim=1),
+    rigid_count=array(dtype=ti.i32, ndim=1))
 
 
 class GranularSolver:
@@ -514,7 +530,8 @@ def flush(root, sums, g_mass: ti.template(), g_mr: ti.template(), g_mu: ti.templ
 
 
 @kernel
-def _accumulate(grid: GRID.type, solver: GRANULAR.type, down: ti.math.vec3, wall_mu: ti.f32, moments: ti.template(),
+def _accumulate(grid: GRID.type, solver: GRANULAR.type, down: ti.math.vec3, wall_mu: ti.f32,
+                moments: ti.template(),
                 box: Box):
     """Whether each group rests on a still solid that holds it (supports) and, with
     ``moments``, its mass, first and second moments, momentum and angular momentum

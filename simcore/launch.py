@@ -309,8 +309,8 @@ class _Launch:
     def context(self, args):
         """A new launch context (Taichi's launcher takes one a launch) with every argument."""
         ctx = self.t_kernel.make_launch_context()
-        for slot, setter, value in self.fixed:
-            setter(ctx, slot, value)
+        for slot, setter, ref in self.fixed:
+            setter(ctx, slot, ref())
         for slot, setter, i in self.plain:
             setter(ctx, slot, args[i])
         return ctx
@@ -350,7 +350,8 @@ class Kernel:
             if isinstance(anno, ti.template):
                 kinds.append(("template", None))
             elif isinstance(anno, ArgPackType):
-                flat = all(isinstance(m, ndarray_type.NdarrayType) or _plain_setter(m) for m in anno.members.values())
+                flat = all(isinstance(m, ndarray_type.NdarrayType) or _plain_setter(m)
+                           for m in anno.members.values())
                 kinds.append(("pack", anno) if flat else (None, None))
             else:
                 setter = _plain_setter(anno)
@@ -367,7 +368,7 @@ class Kernel:
             if kind is None or (how is _set_ndarray and not isinstance(a, ti.Ndarray)):
                 return self._taichi_launch(args)  # e.g. a numpy array, which Taichi copies
             if kind == "template":
-                key.append(a if isinstance(a, (int, float, bool, str)) else id(a))
+                key.append(a if isinstance(a, (int, float, bool, str, tuple)) else id(a))
             elif kind == "pack" or how is _set_ndarray:
                 key.append(id(a))
         key = tuple(key)
@@ -427,18 +428,23 @@ class Kernel:
                 continue
             if kind == "pack":
                 if not isinstance(a, ArgPack):
-                    raise TypeError(f"{self.__name__}: argument {i} must be an argument pack, got {type(a).__name__}")
+                    raise TypeError(f"{self.__name__}: argument {i} must be an argument pack, "
+                                    f"got {type(a).__name__}")
                 refs.append(weakref.ref(a))
-                fixed.append(((slot,), _set_pack, a))
-                pack_arrays += [a[name] for name, m in how.members.items() if isinstance(m, ndarray_type.NdarrayType)]
+                fixed.append(((slot,), _set_pack, refs[-1]))
+                pack_arrays += [a[name] for name, m in how.members.items()
+                                if isinstance(m, ndarray_type.NdarrayType)]
             elif how is _set_ndarray:
                 refs.append(weakref.ref(a))
-                fixed.append(((slot,), _set_ndarray, a))
+                fixed.append(((slot,), _set_ndarray, refs[-1]))
             else:
                 plain.append(((slot,), how, i))
             slot += 1
         # Taichi passes a pack's ndarrays after every other argument, in the packs' order.
-        fixed += [((slot + j,), _set_ndarray, array) for j, array in enumerate(pack_arrays)]
+        # Only weak references: a plan must not keep arrays alive (the particles' old arrays
+        # after a growth); a plan whose packs are gone is stale (``live``).
+        fixed += [((slot + j,), _set_ndarray, weakref.ref(array)) for j, array in enumerate(pack_arrays)]
+        refs += [ref for _, _, ref in fixed[len(fixed) - len(pack_arrays):]]
         return _Launch(prog, primal, compiled, t_kernel, refs, fixed, plain)
 
 

@@ -162,7 +162,7 @@ class MemoryEstimate:
     name: str  # the scene file, for messages
     particles: int  # live particles at the most (one-shot fills, inflows, transitions' dust)
     capacity: int  # the particle arrays' last capacity (Simulation.ensure_capacity doubles it)
-    slots: int  # particle slots ever allocated: every capacity on the way, since Taichi never frees a field
+    slots: int  # the most particle slots allocated at once: the last capacity and, while growing, the one before
     cells: int
     device: dict[str, Part]  # Taichi fields (and ndarrays), by part
     host: dict[str, Part]  # numpy copies on the host, by part
@@ -416,13 +416,13 @@ def _surface_points(scene: Scene) -> int:
 
 
 def _slots(first: int, peak: int) -> tuple[int, int]:
-    """(last capacity, slots allocated) when the arrays start at ``first`` and double until
-    they hold ``peak``; the old arrays stay allocated (Taichi frees no field)."""
-    capacity, slots = first, first
+    """(last capacity, the capacity before it or 0) when the arrays start at ``first`` and
+    double until they hold ``peak``. While they grow the old arrays and the new are both
+    allocated; the old ones are freed once copied (Simulation.ensure_capacity)."""
+    capacity = first
     while capacity < peak:
         capacity *= 2
-        slots += capacity
-    return capacity, slots
+    return capacity, capacity // 2 if capacity > first else 0
 
 
 def estimate(scene: Scene) -> MemoryEstimate:
@@ -446,12 +446,13 @@ def estimate(scene: Scene) -> MemoryEstimate:
     grains = min(sum(s.fill + s.inflow for s in sizes if s.granular), emitted)
     particles = math.ceil(emitted + grains * _dust_per_grain(scene))
     first = max(1024, sum(s.box_cells * n for s, n in zip(sizes, ppc)))  # Simulation._initial_capacity
-    capacity, slots = _slots(first, particles)
-    allocations = 1 + round(math.log2(capacity / first))
+    capacity, previous = _slots(first, particles)
+    slots = capacity + previous
 
     device: dict[str, Part] = {}
-    table = _table_part("particles", dict(units, slot=slots))
-    device["particles"] = Part(table.particle, 0, table.fixed * allocations)
+    device["particles"] = _table_part("particles", dict(units, slot=capacity))
+    if previous:  # the arrays before the last growth, while it copies them
+        device["growth"] = _table_part("particles", dict(units, slot=previous))
     device["grid"] = _table_part("grid", units)
     device["pressure"] = _table_part("pressure", units)
     if any(m.kind == "granular" or m.viscous_liquid for m in materials):
@@ -472,7 +473,7 @@ def estimate(scene: Scene) -> MemoryEstimate:
     collider_sets = [_collider_level_set(c, d) for c in scene.colliders]
     device["colliders"] = Part(cell=sum(collider_sets))
     device_at_start = (_table_part("particles", dict(units, slot=first)).total
-                       + sum(part.total for name, part in device.items() if name != "particles"))
+                       + sum(part.total for name, part in device.items() if name not in ("particles", "growth")))
 
     # Transients on the device: the surface's ndarrays while a frame is meshed, or the largest
     # emission's candidate points (never both at once).

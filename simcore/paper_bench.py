@@ -1,9 +1,9 @@
 """``simcore bench --paper``: the paper's Table 1 against this solver.
 
 Every Table 1 entry of the gallery registry (:func:`simcore.paper.load_gallery`) is baked in
-its own process (Taichi never frees a field, so one scene's fields must not weigh on the
-next). Untimed: the warm-up frame that compiles the kernels and the frames up to the
-entry's start frame (``START_FRAMES``, when its action is under way; ``--start-frame``
+its own process (one scene's arrays and compiled kernels must not weigh on the next).
+Untimed: the warm-up frame that compiles the kernels and the frames up to the entry's start
+frame (``START_FRAMES``, when its action is under way; ``--start-frame``
 overrides it), then a rehearsal of the timed frames, rolled back from a checkpoint (kernels
 that compile on first use or on a growth of the particle arrays stay out of the timing,
 :func:`rehearse`). Timed: ``--frames`` frames from the start frame, the simulation only (no
@@ -244,9 +244,9 @@ def bake_one(entry: paper.Entry, arch: str, scale: float, frames: int, start_fra
 
     scene = load_scaled(entry.scene, scale, ppc_factor)
     e = memory.check(scene, arch)
-    fields0, rss0 = taichi_field_bytes(), resident_bytes()
+    fields0, rss0 = device_array_bytes(), resident_bytes()
     sim = Simulation(scene)
-    built, capacity = taichi_field_bytes() - fields0, sim.state.particles.capacity
+    built, capacity = device_array_bytes() - fields0, sim.state.particles.capacity
     t0 = time.perf_counter()
     while sim.frame < start_frame:  # the warm-up frame and the frames before the action
         sim.advance_frame()
@@ -259,10 +259,11 @@ def bake_one(entry: paper.Entry, arch: str, scale: float, frames: int, start_fra
         substeps += stats.substeps
         seconds += stats.wall_seconds
         iterations += stats.pressure_iterations
-    fields, rss = taichi_field_bytes() - fields0, resident_bytes() - rss0
-    probe_before = taichi_field_bytes()
-    Particles(PROBE_SLOTS)
-    slot = (taichi_field_bytes() - probe_before - PARTICLES_FIXED) / PROBE_SLOTS
+    fields, rss = device_array_bytes() - fields0, resident_bytes() - rss0
+    probe_before = device_array_bytes()
+    probe = Particles(PROBE_SLOTS)
+    slot = (device_array_bytes() - probe_before - PARTICLES_FIXED) / PROBE_SLOTS
+    del probe
     slot_estimate = sum(b for _, b, unit in memory.FIELDS["particles"] if unit == "slot")
     cells = e.cells
     return Bake(
@@ -293,13 +294,20 @@ def rehearse(sim, frames: int) -> None:
 PARTICLES_FIXED = 12  # Particles.count (i32) and .moves (2 x i32): not per slot
 
 
-def taichi_field_bytes() -> int:
-    """Bytes of every field Taichi has allocated so far (the sizes of its SNode trees)."""
+def device_array_bytes() -> int:
+    """Bytes of every ndarray alive in this process (the solver's state: launch.py), and of any
+    field Taichi has allocated (the sizes of its SNode trees)."""
+    import gc
+
     import taichi as ti
     from taichi._snode.fields_builder import FieldsBuilder
+    from taichi.lang._ndarray import Ndarray
 
     ti.lang.impl.get_runtime().materialize()
-    return sum(root.ptr.cell_size_bytes for root in FieldsBuilder._finalized_roots())
+    fields = sum(root.ptr.cell_size_bytes for root in FieldsBuilder._finalized_roots())
+    gc.collect()  # arrays no longer referenced are freed by then, whatever cycle held them
+    arrays = (a for a in gc.get_objects() if isinstance(a, Ndarray))
+    return fields + sum(a._get_nelement() * a._get_element_size() for a in arrays)
 
 
 def resident_bytes() -> int:
@@ -400,11 +408,11 @@ def format_memory(entries: list[paper.Entry], rows: list[dict]) -> str:
              _mib(r["measured_field_bytes"]), _mib(r["rss_growth_bytes"])]
             for e, r in zip(entries, rows) if "error" not in r]
     note = "\n".join([
-        "Device memory (est.: simcore.memory.estimate; Taichi: the bytes of its SNode trees in this run):",
+        "Device memory (est.: simcore.memory.estimate; Taichi: the bytes of the ndarrays alive in this run):",
         "  B / slot: one particle slot of the arrays (their capacity, not the live count)",
-        "  B / cell: the fields of a freshly built Simulation other than its particle arrays, over the cells",
+        "  B / cell: the arrays of a freshly built Simulation other than its particle arrays, over the cells",
         "  B / particle at peak: every device byte that grows with the particles, over the estimated peak count "
-        "(the arrays double and Taichi never frees the old ones)",
+        "(the arrays double; while they grow, the old and the new are both allocated)",
         "  device peak: the estimate of the whole bake; fields held: Taichi's at the end of the timed frames; "
         "RSS growth: the process's resident memory over the bake (on the CPU the fields live there)"])
     return note + "\n\n" + markdown(MEMORY_COLUMNS, body)

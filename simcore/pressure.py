@@ -57,7 +57,8 @@ LEVEL_MEMBERS = ("info", "span", "r", "z")
 CELLS = Cells(ti.f32)
 LABELS = Cells(ti.i8)
 WORDS = Cells(ti.i32)  # stencil words (_stencil_info)
-SPANS = Cells(ti.types.vector(2, ti.i32), 2)  # fluid k range per column
+SPAN = ti.types.vector(2, ti.i32)  # a column's fluid k range [lo, hi)
+SPANS = Cells(SPAN, 2)
 LEVEL_TYPES = {"info": WORDS, "span": SPANS, "r": CELLS, "z": CELLS}
 SOLVER = Layout(info0=WORDS, span0=SPANS, r0=CELLS, z0=CELLS, d=CELLS, q=CELLS, b=CELLS,
                 acc=array(dtype=ti.f64, ndim=1), level_box=array(dtype=Box, ndim=1))
@@ -105,7 +106,8 @@ def column(span: ti.template(), i, j):
 
 
 @kernel
-def _stencil_info(label: cells(ti.i8), info: cells(ti.i32), span: cells(ti.types.vector(2, ti.i32), 2), box: Box, serial: ti.template()):
+def _stencil_info(label: cells(ti.i8), info: cells(ti.i32), span: cells(SPAN, 2),
+                  box: Box, serial: ti.template()):
     """Per cell: bit k = neighbour k is fluid, bits 8-10 = non-solid neighbours, SELF_FLUID.
     Per column: ``span`` = [lowest, highest + 1) of its SELF_FLUID cells (empty: lo = hi)."""
     ti.loop_config(serialize=serial)
@@ -159,7 +161,7 @@ class PressureSolver:
         self.shift = 0.0  # of the solve in progress
         self.acc = ti.ndarray(ti.f64, 2)  # float64 reduction accumulators
         self.level_box = ti.Vector.ndarray(6, ti.i32, len(shapes))  # self.boxes, which the solve's kernels read
-        self.serial_levels = _interned((False,) * len(shapes))
+        self.serial_levels = (False,) * len(shapes)
         self.boxes = []
         self.last_residual = 0.0
         self.pack = SOLVER.pack(info0=self.info[0], span0=self.span[0], r0=self.r[0], z0=self.z[0], d=self.d,
@@ -216,7 +218,7 @@ class PressureSolver:
         for l, level_box in enumerate(self.boxes):
             _stencil_info(self.label[l], self.info[l], self.span[l], level_box, self._serial(level_box))
         self.level_box.from_numpy(np.array(self.boxes, np.int32))
-        self.serial_levels = _interned(tuple(self._serial(b) for b in self.boxes))
+        self.serial_levels = tuple(self._serial(b) for b in self.boxes)
 
     def _solve(self, s, shift: float, tolerance: float) -> int:
         """CG on ``(shift + A) s = b`` (``self.b``), preconditioned by one V-cycle, from the
@@ -254,21 +256,13 @@ class PressureSolver:
         return _cg_step(self, s, alpha, shift, serial[0])
 
     def _precondition(self, rz_old: float, shift: float, serial) -> tuple[float, float]:
-        return _precondition(self, self.coarse, rz_old, shift, _interned(tuple(serial)), self.pre_smooth,
+        return _precondition(self, self.coarse, rz_old, shift, tuple(serial), self.pre_smooth,
                              self.post_smooth, self.bottom_smooth)
 
 
-_INTERNED = {}
-
-
-def _interned(serial: tuple) -> tuple:
-    """One tuple object per value: launch.kernel tells template arguments other than numbers
-    and strings apart by their identity."""
-    return _INTERNED.setdefault(serial, serial)
-
-
 @kernel
-def _start(solver: SOLVER.type, s: cells(ti.f32), shift: ti.f32, serial: ti.template()) -> ti.types.vector(2, ti.f64):
+def _start(solver: SOLVER.type, s: cells(ti.f32), shift: ti.f32,
+           serial: ti.template()) -> ti.types.vector(2, ti.f64):
     """r = b - (shift + A) s and the first V-cycle's first half sweep; (|b|^2, |r|^2)."""
     return residual(solver.info0, solver.span0, solver.b, s, solver.r0, solver.z0, solver.acc, shift,
                     solver.level_box[0], serial)
@@ -328,7 +322,8 @@ def _coarsen_labels(fine: cells(ti.i8), coarse: cells(ti.i8), box: Box, serial: 
 
 
 @kernel
-def _negative_divergence(u0: cells(ti.f32), u1: cells(ti.f32), u2: cells(ti.f32), info: cells(ti.i32), span: cells(ti.types.vector(2, ti.i32), 2), b: cells(ti.f32), box: Box,
+def _negative_divergence(u0: cells(ti.f32), u1: cells(ti.f32), u2: cells(ti.f32), info: cells(ti.i32),
+                         span: cells(SPAN, 2), b: cells(ti.f32), box: Box,
                          serial: ti.template()):
     """b = -div u on the fluid cells (the projection's right-hand side); u0, u1, u2: the
     axes' face velocities."""
@@ -356,7 +351,8 @@ def _scaled(x: cells(ti.f32), b: cells(ti.f32), c: ti.f32, info: cells(ti.i32), 
 
 
 @kernel
-def _copy_fluid(src: cells(ti.f32), dst: cells(ti.f32), info: cells(ti.i32), span: cells(ti.types.vector(2, ti.i32), 2), box: Box, serial: ti.template()):
+def _copy_fluid(src: cells(ti.f32), dst: cells(ti.f32), info: cells(ti.i32), span: cells(SPAN, 2), box: Box,
+                serial: ti.template()):
     ti.loop_config(serialize=serial)
     for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
         lo, hi = column(span, i, j)
@@ -589,7 +585,8 @@ def cg_update(info: ti.template(), span: ti.template(), s: ti.template(), r: ti.
 
 
 @kernel
-def _copy(src: cells(ti.f32), dst: cells(ti.f32), span: cells(ti.types.vector(2, ti.i32), 2), box: Box, serial: ti.template()):
+def _copy(src: cells(ti.f32), dst: cells(ti.f32), span: cells(SPAN, 2), box: Box,
+          serial: ti.template()):
     """dst = src over the columns' fluid spans."""
     ti.loop_config(serialize=serial)
     for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
@@ -620,7 +617,8 @@ def span_union(lo, hi, lo2, hi2):
 
 
 @kernel
-def _subtract_gradient(u0: cells(ti.f32), u1: cells(ti.f32), u2: cells(ti.f32), label: cells(ti.i8), s: cells(ti.f32), span: cells(ti.types.vector(2, ti.i32), 2), box: Box,
+def _subtract_gradient(u0: cells(ti.f32), u1: cells(ti.f32), u2: cells(ti.f32), label: cells(ti.i8),
+                       s: cells(ti.f32), span: cells(SPAN, 2), box: Box,
                        serial: ti.template()):
     """u_a -= s_i - s_{i - e_a} (u0, u1, u2: the axes' face velocities) on faces between two
     non-solid cells next to fluid. A face column visits only the k range of its two cells'

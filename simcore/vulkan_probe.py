@@ -57,7 +57,8 @@ def vulkan_devices() -> list[VulkanDevice] | None:
     except OSError:
         return None
     app = _ApplicationInfo(VK_STRUCTURE_TYPE_APPLICATION_INFO, None, b"simcore", 1, b"simcore", 1, 1 << 22)
-    info = _InstanceCreateInfo(VK_STRUCTURE_TYPE_INSTANCE_CREATE_INFO, None, 0, ctypes.pointer(app), 0, None, 0, None)
+    info = _InstanceCreateInfo(VK_STRUCTURE_TYPE_INSTANCE_CREATE_INFO, None, 0, ctypes.pointer(app), 0, None,
+                               0, None)
     instance = ctypes.c_void_p()
     if vk.vkCreateInstance(ctypes.byref(info), None, ctypes.byref(instance)) != 0:
         return None

@@ -140,6 +140,7 @@ evaporation = 0.01
 enabled = true
 [dust]
 [transitions]
+u_max = 1.0
 """
 
 # A ramp: one tetrahedron, as OBJ (the mesh collider's OpenVDB level set).
@@ -178,7 +179,8 @@ def warmup(arch: str = "auto", report=print) -> dict:
             for transfer in TRANSFERS[scene_name]:
                 for serial in variants:
                     variant = replace(scene, solver=replace(scene.solver, transfer=transfer))
-                    tag = f"{scene_name}/{transfer}" + ("" if serial is None else "/serial" if serial else "/parallel")
+                    loops = "" if serial is None else "/serial" if serial else "/parallel"
+                    tag = f"{scene_name}/{transfer}{loops}"
                     start = time.perf_counter()
                     with device.serial_loops(serial):
                         bake(variant, folder / "cache" / tag.replace("/", "_"), frames=(1, FRAMES), arch=arch,

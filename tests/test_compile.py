@@ -78,15 +78,19 @@ def advance(sim, frames: int) -> None:
 
 
 def test_a_second_simulation_another_material_and_a_growth_compile_nothing(sims, tmp_path):
-    """After one bake of the scene, a new Simulation of it, one with another friction angle,
-    and the inflow's growth of the particle arrays (a new Particles) compile no kernel."""
+    """After one bake of the scene, a new Simulation with another friction angle and a growth
+    of its particle arrays (a new Particles) compile no kernel."""
     compiles, load_scene, Simulation = sims
-    advance(Simulation(load_scene(scene_file(tmp_path, "first"))), 3)
+    first = Simulation(load_scene(scene_file(tmp_path, "first")))
+    advance(first, 3)
+    first.particle_arrays()  # what each frame's write reads
     before = compiles.kernels
     sim = Simulation(load_scene(scene_file(tmp_path, "other", angle=38.0)))
+    advance(sim, 1)
     capacity = sim.state.particles.capacity
-    advance(sim, 3)
-    assert sim.state.particles.capacity > capacity, "the inflow should have grown the particle arrays"
+    sim.ensure_capacity(capacity + 1)  # as an emission or a transition that runs out of room does
+    assert sim.state.particles.capacity == 2 * capacity
+    advance(sim, 2)
     assert compiles.kernels == before
 
 
@@ -104,7 +108,8 @@ def test_another_resolution_compiles_nothing_with_run_time_shapes(sims, tmp_path
 
 
 def bake(scene: Path, out: Path, env: dict, *extra: str) -> list[dict]:
-    result = subprocess.run([sys.executable, "-m", "simcore", "bake", str(scene), "--out", str(out), "--arch", "cpu",
+    result = subprocess.run([sys.executable, "-m", "simcore", "bake", str(scene), "--out", str(out), "--arch",
+                             "cpu",
                              "--progress", "json", *extra], capture_output=True, text=True, timeout=TIMEOUT,
                             env={**os.environ, **env})
     assert result.returncode == 0, result.stderr
@@ -127,7 +132,8 @@ def test_the_shape_specialised_kernels_give_the_suites_particles(sims, tmp_path)
     b = read_particles(tmp_path / "runtime" / "particles" / "particles_0004.ply")
     assert len(a) == len(b) > 1000
     np.testing.assert_array_equal(a["id"], b["id"])
-    assert np.abs(a["position"] - b["position"]).max() < 1e-4  # m: dx is 3.3 cm
+    for axis in "xyz":
+        assert np.abs(a[axis] - b[axis]).max() < 1e-4  # m: dx is 3.3 cm
 
 
 def test_a_bad_shape_mode_is_refused_in_one_line(tmp_path):

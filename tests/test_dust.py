@@ -129,8 +129,8 @@ def test_settling_carries_the_cloud_down_and_the_floor_stops_it(ti):
 def test_vortex_and_explosion_follow_their_formulas(ti):
     """The Rankine vortex: tangential speed = speed at r = R and speed / 2 at r = 2R, updraft on
     the axis, inflow toward it; an explosion kicks a particle radially by strength (1 - d / R)."""
-    from simcore.state import Particles
     from simcore.launch import kernel
+    from simcore.state import Particles
     from simcore.wind import AIR_FORCES, AirForces, kick_particles, velocity
 
     vortex = Vortex(center=(0.5, 0.5, 0.0), axis=(0.0, 0.0, 1.0), speed=3.0, radius=0.2, updraft=1.5,

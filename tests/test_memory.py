@@ -275,10 +275,10 @@ def test_inflows_and_transitions_add_particles(tmp_path):
 
 
 MEASURE = """
-import json, sys
+import gc, json, sys
 from simcore.device import init_taichi
 init_taichi("cpu")
-from simcore.paper_bench import resident_bytes as rss, taichi_field_bytes as fields
+from simcore.paper_bench import device_array_bytes as fields, resident_bytes as rss
 from simcore.scene import load_scene
 from simcore.simulation import Simulation
 
@@ -292,6 +292,8 @@ for arg in sys.argv[1:]:
         sim.ensure_capacity(sim.state.particles.capacity + 1)
     row["grown"] = fields() - f0
     out.append(row)
+    del sim  # its arrays are freed with it (ndarrays): the next scene starts from nothing
+    gc.collect()
 print(json.dumps(out))
 """
 # (scene, grow the arrays to the estimated particle count?, --scale: the mudslide ships at the
@@ -314,15 +316,17 @@ def measured():
 
 @pytest.mark.parametrize("name, grow, scale", MEASURED)
 def test_estimate_matches_the_fields_taichi_allocates(measured, name, grow, scale):
-    """The table gives the fields of a freshly built Simulation to within 0.1% of the bytes
-    Taichi reports (measured: within 30 bytes), and after the arrays double up to the
-    estimated particle count, all its resident fields (the old arrays are never freed)."""
+    """The table gives the arrays of a freshly built Simulation to within 0.1% of the bytes
+    Taichi holds (measured: within 30 bytes), and after the arrays double up to the estimated
+    particle count, everything it then holds (the old particle arrays are freed once copied:
+    the estimate's "growth" part is their peak while they are)."""
     scene, row = measured[name]
     e = estimate(scene)
     assert e.device_at_start == pytest.approx(row["fields"], rel=1e-3)
     if grow:
         transient = e.device.get("surface", e.device.get("emission"))
-        assert e.device_bytes - transient.total == pytest.approx(row["grown"], rel=1e-3)
+        assert e.device["growth"].total > 0
+        assert e.device_bytes - transient.total - e.device["growth"].total == pytest.approx(row["grown"], rel=1e-3)
     assert row["live"] <= e.particles
     if name == "sand_horse":  # a one-shot fill of a mesh, no transitions: the count itself
         assert e.particles == pytest.approx(row["live"], rel=0.02)
