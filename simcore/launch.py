@@ -2,25 +2,28 @@
 
 Every kernel of the solver takes its state as ndarrays grouped in argument packs (a
 ``Layout``: the particles, the MAC grid, a phase's arrays), never as fields captured through
-``ti.template()``. An ndarray's shape is a runtime value, so a kernel's instance depends only
-on its template arguments (an axis, the transfer scheme, a serial flag): it compiles once per
-backend and Taichi version, whatever the scene's resolution, the particle count or the number
-of simulations in the process, and Taichi's offline cache serves it to every later process.
-(With fields, each new field object, hence each Simulation and each growth of the particle
-arrays, compiled every kernel again, and each new shape missed the offline cache.)
+``ti.template()``. A kernel's instance then depends on its template arguments (an axis, the
+transfer scheme, a serial flag) and on the shapes of the grid arrays it is given, nothing
+else: not the Simulation, not the particle count (particle arrays are 1-D ndarrays of any
+length), not the scene's materials or forces (numbers in packs or arguments). Grid arrays are
+flat ndarrays read through ``View``s whose shape is a constant of the instance (one Taichi
+kernel per grid shape, ``Kernel._by_shapes``): their index arithmetic folds as a field's does.
+With ``SIMCORE_KERNEL_SHAPES=runtime`` the views read the shape at run time and one instance
+serves every shape (the test suite's mode). Taichi's offline cache serves every instance to
+later processes. (With fields, each new field object, hence each Simulation and each growth
+of the particle arrays, compiled every kernel again.)
 
 Taichi's own launch walks every member of every pack at every launch (its template mapper,
 then its argument setter: 8 us a member on the 2-core reference VM, 0.3 ms for a launch with
 the particles and the grid). ``kernel`` plans a launch once per kernel instance and set of
 packs (which arguments are fixed objects, which numbers change per call), and each launch then
-writes the fixed ones into a new launch context and the numbers after them: about 0.4 us an
-ndarray. A pack's members are fixed when it is made (``Layout.pack``), so a plan is valid for as
-long as its packs live. Arguments that are not packs, ndarrays, numbers or vectors (a numpy
-array) take Taichi's own path.
+writes them into a new launch context: a kernel given a 20-array pack launches in 60 us against
+202 us through Taichi's path. A plan holds weak references and is valid while its packs live.
+Arguments that are not packs, ndarrays, numbers or vectors (a numpy array) take Taichi's path.
 
 ``COMPILES`` counts the kernel instances this process has prepared (frontend, and the backend
 compile or the offline cache's load) and the seconds they took; ``COMPILES.listen`` lets a
-progress report show them while they happen.
+progress report show them while they happen. docs/compilation.md has the whole story.
 """
 
 import os
@@ -105,7 +108,7 @@ def cells(dtype, ndim: int = 3) -> "_ViewsType":
     a type of its own: a pack member's name must not repeat among a kernel's packs (Taichi
     1.7 declares the arrays of its top-level packs by member name alone)."""
     _cells_count[0] += 1
-    return _ViewsType({f"cells_{_cells_count[0]}": Cells(dtype, ndim)}, single=True)
+    return _ViewsType({f"cells_{_cells_count[0]}": Cells(dtype, ndim)})
 
 
 def views(*arrays) -> tuple:
@@ -176,9 +179,8 @@ class _ViewsType(ArgPackType):
     a pack made by ``make`` records the shapes (``simcore_shapes``) that kernel instances are
     compiled for."""
 
-    def __init__(self, members: dict, single: bool = False):
+    def __init__(self, members: dict):
         self.views = {k: m.ndim for k, m in members.items() if isinstance(m, Cells)}
-        self.single = single
         flat = {}
         for k, m in members.items():
             if isinstance(m, Cells):

@@ -34,23 +34,22 @@ from .shapes import collider_voxel, plan_lattice
 #   "coarse" a cell of the coarse multigrid levels only
 #   "material" one per material (at least one)
 #   "fixed"  a constant number of bytes
-# A Vector.field(3, f32) is 12 bytes an element, a Matrix.field(3, 3, f32) 36, f64 8, i8/u8 1.
+# A vec3 (f32) element is 12 bytes, a mat3 36, an f64 8, an i8/u8 1.
 FIELDS: dict[str, tuple[tuple[str, int, str], ...]] = {
-    # state.py, Particles.__init__ (lines 44-63); x..id are Particles.LAYOUT.
+    # state.py, Particles.__init__; x..id are Particles.LAYOUT.
     "particles": (
         ("x", 12, "slot"), ("v", 12, "slot"), ("c", 36, "slot"), ("mass", 4, "slot"),
         ("radius", 4, "slot"), ("moisture", 4, "slot"), ("phase", 1, "slot"), ("material", 1, "slot"),
         ("id", 4, "slot"), ("slot", 4, "slot"), ("sorted", 4, "slot"), ("flag", 4, "slot"),
         ("hole", 4, "slot"), ("mover", 4, "slot"), ("count", 4, "fixed"), ("moves", 8, "fixed"),
     ),
-    # state.py, MacGrid.__init__ (lines 171-189).
+    # state.py, MacGrid.__init__.
     "grid": (
         ("u", 4, "face"), ("m", 4, "face"), ("u_p2g", 4, "face"), ("u_next", 4, "face"),
         ("label", 1, "cell"), ("particle_count", 4, "cell"), ("granular", 1, "cell"), ("exposed", 1, "cell"),
         ("cell_start", 4, "cell"), ("cell_start[-1]", 4, "fixed"), ("fluid_box", 24, "fixed"),
         ("particle_box", 24, "fixed"), ("fluid_span", 8, "grid_column"),
         ("solid_phi", 4, "cell"), ("solid_v", 12, "cell"), ("solid_n", 12, "cell"), ("solid_mu", 4, "cell"),
-        ("Simulation._speed", 4, "fixed"),  # simulation.py line 75
     ),
     # pressure.py, PressureSolver.__init__.
     "pressure": (
@@ -58,7 +57,7 @@ FIELDS: dict[str, tuple[tuple[str, int, str], ...]] = {
         ("z", 4, "level"), ("s", 4, "cell"), ("d", 4, "cell"), ("q", 4, "cell"), ("b", 4, "cell"),
         ("x", 4, "cell"), ("acc", 16, "fixed"), ("level_box", 24, "levels"),
     ),
-    # granular.py, GranularSolver.__init__ (lines 124-160): when a material is granular or
+    # granular.py, GranularSolver.__init__: when a material is granular or
     # has a viscous liquid phase.
     "granular": (
         ("yield_of", 32 * 2, "material"), ("supported", 1, "cell"), ("friction", 4, "cell"),
@@ -68,29 +67,29 @@ FIELDS: dict[str, tuple[tuple[str, int, str], ...]] = {
         ("g_mrr", 72, "cell"), ("g_held", 4, "cell"), ("pocket", 4, "cell"), ("vented", 4, "cell"),
         ("_count", 8, "fixed"),
     ),
-    # dust.py, DustCloud.__init__ (lines 67-83): when [dust] is on.
+    # dust.py, DustCloud.__init__: when [dust] is on.
     "dust": (
         ("rho", 4, "cell"), ("u", 4, "face"), ("u_old", 4, "face"), ("flux", 4, "face"), ("v_dust", 4, "face"),
         ("label", 1, "cell"), ("s_air", 4, "cell"), ("open_cells", 1, "cell"), ("outflow", 4, "cell"),
         ("add_mass", 4, "cell"), ("add_momentum", 12, "cell"), ("centre_velocity", 12, "cell"),
         ("acc", 16, "fixed"), ("max_face", 4, "fixed"), ("bounds", 24, "fixed"),
     ),
-    # moisture.py, Moisture.__init__ (lines 58-66): when [moisture] is on.
+    # moisture.py, Moisture.__init__: when [moisture] is on.
     "moisture": (
         ("water", 4, "cell"), ("before", 4, "cell"), ("gain", 4, "cell"), ("filled", 4, "cell"),
         ("label", 1, "cell"), ("density_of", 4, "material"), ("turns_liquid", 1, "material"),
     ),
-    # transitions.py, Transitions.__init__ (lines 313-315): when [transitions] is on ...
+    # transitions.py, Transitions.__init__: when [transitions] is on ...
     "transitions": (("moved", 24, "fixed"), ("v_lo", 12, "cell"), ("v_hi", 12, "cell")),
-    # ... and (lines 317-319) when the cloud is on and rho_th is set.
+    # ... and when the cloud is on and rho_th is set.
     "condensation": (("spawn_mass", 4, "cell"), ("spawn_x", 12, "cell"), ("spawn_v", 12, "cell")),
-    # wind.py, AirForces.__init__ (line 59; the per-force fields are below).
+    # wind.py, AirForces.__init__ (the per-force arrays are below).
     "forces": (("radius_of", 4, "material"),),
 }
-# wind.py lines 42-48: per wind (at least one) wind_v, wind_on, wind_drag; per vortex (at
+# wind.py, AirForces.__init__: per wind (at least one) wind_v, wind_on, wind_drag; per vortex (at
 # least one) vortex (2 vec3), vortex_shape (vec4), vortex_on, vortex_drag.
 WIND_BYTES, VORTEX_BYTES = 12 + 4 + 4, 24 + 16 + 4 + 4
-# boundary.py line 174, DeviceShape.values: an analytic shape's stand-in level set.
+# boundary.py, DeviceShape.values: an analytic shape's stand-in level set.
 STAND_IN_LEVEL_SET_BYTES = 2 * 2 * 2 * 4
 LEVEL_SET_BAND = 3  # shapes.mesh_level_set's exterior_band: the lattice reaches band + 1 voxels out
 
@@ -104,7 +103,7 @@ SUPPORT_PER_RADIUS, MARGIN_POINTS = 3.5, 2  # surface.SUPPORT_PER_RADIUS and sur
 EMISSION_DEVICE_BYTES = 12 + 4
 
 # -- host copies (numpy), per frame and per transient ---------------------------------------------
-LAYOUT_BYTES = 78  # Particles.to_numpy: the LAYOUT fields x .. id (state.py line 39)
+LAYOUT_BYTES = 78  # Particles.to_numpy: the LAYOUT fields x .. id (state.py)
 PLY_BYTES = 41  # io/ply.py PARTICLE_DTYPE
 # bake._write: the raw arrays, phase_totals' float64 masses and masks, and the PLY body
 # (the structured array, its tobytes and the header joined to it: three copies).
