@@ -26,6 +26,7 @@ compile or the offline cache's load) and the seconds they took; ``COMPILES.liste
 progress report show them while they happen. docs/compilation.md has the whole story.
 """
 
+import math
 import os
 import time
 import weakref
@@ -52,6 +53,16 @@ class Cells:
         self.dtype, self.ndim = dtype, ndim
 
 
+def element_ndarray(dtype, element: tuple, n: int):
+    """An ndarray of ``n`` elements of shape ``element``: () a scalar, (k,) a vector, (k, l) a
+    matrix."""
+    if len(element) == 1:
+        return ti.Vector.ndarray(element[0], dtype, n)
+    if len(element) == 2:
+        return ti.Matrix.ndarray(element[0], element[1], dtype, n)
+    return ti.ndarray(dtype, n)
+
+
 class CellArray:
     """The host side of a grid array: a flat ndarray and its N-D shape, with the ndarray's
     own host methods in N-D (``to_numpy``, ``from_numpy``, ``fill``, ``shape``)."""
@@ -60,25 +71,8 @@ class CellArray:
         self.shape = tuple(int(n) for n in shape)
         self.element = tuple(element)
         self.dtype = dtype
-        size = 1
-        for n in self.shape:
-            size *= n
-        if len(element) == 1:
-            self.arr = ti.Vector.ndarray(element[0], dtype, size)
-        elif len(element) == 2:
-            self.arr = ti.Matrix.ndarray(element[0], element[1], dtype, size)
-        else:
-            self.arr = ti.ndarray(dtype, size)
+        self.arr = element_ndarray(dtype, self.element, math.prod(self.shape))
         self._packs = {}
-
-    @property
-    def member_type(self):
-        """The element type as a Cells member is declared with (a scalar or vector type)."""
-        if len(self.element) == 1:
-            return ti.types.vector(self.element[0], self.dtype)
-        if len(self.element) == 2:
-            return ti.types.matrix(self.element[0], self.element[1], self.dtype)
-        return self.dtype
 
     def to_numpy(self):
         return self.arr.to_numpy().reshape(*self.shape, *self.element)

@@ -16,7 +16,7 @@ shifted by ``-dx/2`` along ``a``. ``face_offset(a)`` gives that offset in cell u
 import numpy as np
 import taichi as ti
 
-from .launch import CellArray, Cells, Layout, kernel
+from .launch import CellArray, Cells, Layout, element_ndarray, kernel
 
 # Particle phases (the cache's ``phase`` property).
 GRANULAR, DUST, LIQUID = 0, 1, 2
@@ -107,7 +107,7 @@ class Particles:
     def __init__(self, capacity: int):
         self.capacity = capacity
         for name, (shape, dtype) in self.LAYOUT.items():  # material: index into Scene.materials
-            setattr(self, name, _ndarray(self.DTYPES[dtype], shape, capacity))
+            setattr(self, name, element_ndarray(self.DTYPES[dtype], shape, capacity))
         for name in ("slot", "sorted", "flag", "hole", "mover"):
             setattr(self, name, ti.ndarray(ti.i32, capacity))
         self.moves = ti.ndarray(ti.i32, 2)
@@ -168,15 +168,6 @@ class Particles:
             _move(self)
             self.count[None] = self.n - removed
         return removed
-
-
-def _ndarray(dtype, element: tuple, n: int):
-    """An ndarray of ``n`` elements of shape ``element`` (scalar, vector or matrix)."""
-    if len(element) == 1:
-        return ti.Vector.ndarray(element[0], dtype, n)
-    if len(element) == 2:
-        return ti.Matrix.ndarray(element[0], element[1], dtype, n)
-    return ti.ndarray(dtype, n)
 
 
 @kernel

@@ -15,7 +15,7 @@ import numpy as np
 import taichi as ti
 
 from .binning import flat, occupied_box, sort_particles, unflat
-from .device import heavy_item_stride, run_serially
+from .device import heavy_item_stride, is_cpu, run_serially
 from .launch import kernel
 from .state import GRID, PARTICLES, Box, MacGrid, Particles, axis, box_cells, face_column, face_offset
 
@@ -56,7 +56,7 @@ class Transfer:
         self.scheme = scheme
         self.mode = SCHEMES[scheme]
         self.flip_blend = float(flip_blend)
-        self.cpu = ti.lang.impl.current_cfg().arch in (ti.x64, ti.arm64)
+        self.cpu = is_cpu()
         self.stride = heavy_item_stride()
 
     def p2g(self, particles: Particles, grid: MacGrid) -> None:
