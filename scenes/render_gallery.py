@@ -2,14 +2,14 @@
 
     python scenes/render_gallery.py '{"cache": ..., "stills": [...], ...}'
 
-``simcore gallery`` (simcore/gallery.py) runs this in its own Blender (bpy as a module)
+``simcore gallery`` (simcore/commands/gallery.py) runs this in its own Blender (bpy as a module)
 process per entry, with one JSON argument, the job:
 
 * ``cache``: the bake folder; ``addon``: the add-on's folder (default: this checkout's
   ``blender_addon``);
 * ``stills``: ``[{"frame": N, "output": "PATH.png"}, ...]``;
 * ``resolution``: ``[width, height]``; ``samples``: Cycles samples per pixel;
-* ``render``: the entry's ``[scene.render]`` table as simcore.paper validated it, with its
+* ``render``: the entry's ``[scene.render]`` table as simcore.scene.gallery validated it, with its
   defaults filled in: ``camera`` and ``target`` (m; null: a 3/4 view from -Y framing the
   domain), ``lens`` (mm), ``dust_density`` (m^2/kg), ``dust_color`` (null: the add-on's tan),
   ``radius_scale``, ``liquid_color`` (null: the add-on's clear water), ``floor``, ``box``,

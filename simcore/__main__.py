@@ -1,3 +1,3 @@
-from simcore.cli import main
+from simcore.commands.cli import main
 
 raise SystemExit(main())

@@ -5,7 +5,7 @@ kernels that read the grid's shape at run time (``SIMCORE_KERNEL_SHAPES=runtime`
 simcore is imported and inherited by every ``simcore bake`` a test starts): each kernel then
 compiles once for the whole suite, whatever the scenes' resolutions, and Taichi's offline cache
 serves it to the subprocesses. Bakes use the shape-specialised kernels (the default);
-tests/test_compile.py checks that both give the same results.
+tests/solver/test_compile.py checks that both give the same results.
 """
 
 import os
@@ -18,7 +18,7 @@ os.environ.setdefault("SIMCORE_KERNEL_SHAPES", "runtime")
 @pytest.fixture(scope="session")
 def taichi_cpu():
     """Taichi on its CPU backend (one runtime per test process)."""
-    from simcore.device import init_taichi
+    from simcore.solver.device import init_taichi
 
     init_taichi("cpu")
     import taichi

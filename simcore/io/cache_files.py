@@ -13,7 +13,7 @@ import re
 from dataclasses import dataclass, field
 from pathlib import Path, PurePosixPath
 
-from .manifest import CHECKPOINT_NAME, LAYERS, MANIFEST_NAME, STATS_NAME, CacheError, read_manifest
+from simcore.io.manifest import CHECKPOINT_NAME, LAYERS, MANIFEST_NAME, STATS_NAME, CacheError, read_manifest
 
 _FRAME_FILE = {layer: re.compile(re.escape(pattern).replace(r"\{frame:04d\}", r"(\d{4,})"))
                for layer, pattern in LAYERS.items()}

@@ -29,7 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .atomic import atomic_write_bytes
+from simcore.io.atomic import atomic_write_bytes
 
 _FORMAT_LINE = "format binary_little_endian 1.0"
 _POSITION = ("x", "y", "z")

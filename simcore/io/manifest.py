@@ -8,7 +8,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from .atomic import atomic_write_text
+from simcore.io.atomic import atomic_write_text
 
 MANIFEST_NAME = "manifest.json"
 STATS_NAME = "stats.jsonl"

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .atomic import atomic_write_bytes
+from simcore.io.atomic import atomic_write_bytes
 
 PHASE_GRANULAR = 0
 PHASE_DUST = 1

@@ -26,9 +26,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import __version__
-from .atomic import atomic_output
-from .openvdb_shim import import_openvdb
+from simcore import __version__
+from simcore.io.atomic import atomic_output
+from simcore.io.openvdb_shim import import_openvdb
 
 DENSITY = "density"
 VELOCITY = "velocity"

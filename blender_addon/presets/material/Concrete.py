@@ -2,7 +2,7 @@
 # Transitions are the scene's, set on the domain: its Transition Presets hold Table 1 of
 # Gao et al.; "Concrete Mixture" is this material's row.
 # Density, friction angle, cohesion, moisture and the liquid phase: simcore's own preset
-# "concrete" (simcore/presets.py).
+# "concrete" (simcore/scene/presets.py).
 import math
 
 import bpy

@@ -2,7 +2,7 @@
 # Transitions are the scene's, set on the domain: its Transition Presets hold Table 1 of
 # Gao et al.; "Mudslide" is this material's row.
 # Density, friction angle, cohesion, moisture and the liquid phase: simcore's own preset
-# "mud" (simcore/presets.py).
+# "mud" (simcore/scene/presets.py).
 import math
 
 import bpy

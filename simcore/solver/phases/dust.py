@@ -1,0 +1,560 @@
+"""The dust cloud: an Eulerian density field with its own velocity (paper §4.2, Eq. 13-14).
+
+State on the simulation's grid: the cloud density ``rho`` (kg/m^3, cell centres) and the
+velocity ``u`` of the dust-laden air (MAC faces, like the particles' grid). Each substep
+(Algorithm 1, lines 19-20), after the particles:
+
+1. Eq. 13, the air: ``u`` is advected semi-Lagrangian (RK2 backtrace), relaxes toward the
+   ambient wind ``w(x)`` at the ``air_drag`` rate, ``u += (1 - exp(-k dt)) (w - u)``, and is
+   projected to be divergence free with granular/liquid cells and colliders as obstacles
+   moving with their own velocity (to a relative residual of AIR_TOLERANCE: the air only
+   carries the dust, and a visual cloud needs no more). The outer layer of cells is
+   open air (pressure zero) on the sides and at the top, so a wind blows through the box and
+   a vortex can draw air in and lift it; the floor, the colliders and the material are
+   closed. Air sealed in by material has no open boundary; a tiny diagonal shift (AIR_SHIFT)
+   keeps its pressure problem solvable. The dust itself never crosses a wall; dust that a
+   moving collider sweeps over is pushed out of it along the collider's normal.
+2. Eq. 14, the dust: ``rho`` is transported by ``u`` plus the settling velocity (along
+   gravity, between air cells only) with a finite-volume MUSCL scheme (minmod slopes, the
+   upwind face value ``rho_L + (1 - c)/2 minmod``). Every face flux leaves one cell and
+   enters the next, so the transport conserves mass exactly; it is bounded (TVD slopes) and
+   positive (a cell's outflow is scaled down to what it holds), sub-cycled at half a cell
+   per step. No flux crosses a solid or a wall. Then implicit diffusion,
+   ``(I - lambda dt laplacian) rho' = rho`` with zero flux through solids, solved by the
+   project's MGPCG (pressure.PressureSolver.diffuse), and dissipation ``rho *= exp(-d dt)``,
+   whose loss is counted in ``discarded``.
+
+Grains become cloud through :func:`deposit` (transitions.py): mass splatted trilinearly
+into the non-solid cells around the particle, momentum mixed into ``u``.
+
+The cloud's arrays are ndarrays; kernels take them as one ``CLOUD`` argument pack
+(DustCloud.pack), the forces as an ``AIR_FORCES`` pack (wind.py).
+"""
+
+import math
+
+import numpy as np
+import taichi as ti
+
+from simcore.solver.boundary import (
+    copy_faces,
+    corner_weight,
+    face_neighbour_labels,
+    solid_face_velocity,
+    trilinear,
+)
+from simcore.solver.launch import CellArray, Cells, Constant, Layout, cells, kernel
+from simcore.solver.phases.air import AIR_FORCES, explosion_kick, velocity
+from simcore.solver.state import (
+    AIR,
+    FLUID,
+    GRID,
+    SOLID,
+    Box,
+    MacGrid,
+    array,
+    axis,
+    axis_members,
+    face_offset,
+    per_axis,
+)
+from simcore.solver.transfer import in_bounds
+
+TRANSPORT_CFL = 0.5  # cells per transport sub-step
+BOX_MARGIN = 4  # cells around the dust (plus its travel) that the cloud's steps cover
+AIR_TOLERANCE = 1e-3  # relative residual of the air's projection: it only carries dust
+AIR_SHIFT = 1e-4  # the air solve's regularisation (pressure.PressureSolver.project's shift)
+
+
+@ti.func
+def minmod(a, b):
+    r = 0.0
+    if a * b > 0.0:
+        r = a if ti.abs(a) < ti.abs(b) else b
+    return r
+
+
+# The cloud's arrays (DustCloud; ``u``, ``u_old``, ``flux`` and ``v_dust`` per axis) and its
+# placement and settling velocity. A kernel takes the grid's shape as ``cloud.rho.shape``.
+# ``u``, ``label`` and ``acc`` are the members ``air_u``, ``air_label`` and ``cloud_acc``:
+# Taichi (1.7.4) mixes up the ndarrays of two packs of one kernel that share a member's name,
+# and GRID has ``u`` and ``label``, pressure.SOLVER ``acc``.
+CLOUD = Layout(
+    rho=Cells(ti.f32), **per_axis("air_u", ti.f32), **per_axis("u_old", ti.f32),
+    **per_axis("flux", ti.f32), **per_axis("v_dust", ti.f32), air_label=Cells(ti.i8),
+    s_air=Cells(ti.f32), open_cells=Cells(ti.i8), outflow=Cells(ti.f32),
+    add_mass=Cells(ti.f32), add_momentum=Cells(ti.math.vec3),
+    centre_velocity=Cells(ti.math.vec3), cloud_acc=array(dtype=ti.f64, ndim=1),
+    max_face=array(dtype=ti.f32, ndim=0), bounds=array(dtype=Box, ndim=0),
+    origin=Constant(ti.math.vec3), dx=Constant(ti.f32), settling=ti.math.vec3)
+
+
+class DustCloud:
+    """The cloud's arrays on a grid of ``grid.shape`` cells; ``u`` and ``label`` are what the
+    pressure solver projects (the air's own MAC grid). Kernels take it as a ``CLOUD.type``
+    argument (its ``pack``)."""
+
+    def __init__(self, grid: MacGrid, settings, gravity):
+        self.settings = settings
+        self.shape = grid.shape
+        self.dx = grid.dx
+        self.origin = grid.origin
+        nx, ny, nz = self.shape
+        face_shapes = [(nx + 1, ny, nz), (nx, ny + 1, nz), (nx, ny, nz + 1)]
+        self.rho = CellArray(ti.f32, self.shape)
+        self.u = [CellArray(ti.f32, s) for s in face_shapes]
+        self.u_old = [CellArray(ti.f32, s) for s in face_shapes]
+        self.flux = [CellArray(ti.f32, s) for s in face_shapes]
+        self.v_dust = [CellArray(ti.f32, s) for s in face_shapes]  # the dust's transport velocity
+        # The air projection's labels: FLUID = air (an unknown), SOLID = obstacle, AIR = sky.
+        self.label = CellArray(ti.i8, self.shape)
+        self.s_air = CellArray(ti.f32, self.shape)  # its pressure, the next warm start
+        self.open_cells = CellArray(ti.i8, self.shape)  # FLUID where dust may diffuse
+        self.outflow = CellArray(ti.f32, self.shape)  # per cell: the positivity factor
+        # Deposits of the substep: mass (kg) and momentum (kg m/s) per cell.
+        self.add_mass = CellArray(ti.f32, self.shape)
+        self.add_momentum = CellArray(ti.f32, self.shape, (3,))
+        self.centre_velocity = CellArray(ti.f32, self.shape, (3,))  # for export
+        self.acc = ti.ndarray(ti.f64, 2)
+        self.max_face = ti.ndarray(ti.f32, ())  # the fastest transport of the last substep
+        self.bounds = ti.Vector.ndarray(6, ti.i32, ())
+        self.last_box = (0, 0, 0) + self.shape  # of the last step: all the dust lies in it
+        g = np.asarray(gravity, float)
+        down = g / np.linalg.norm(g) if np.linalg.norm(g) > 0 else np.zeros(3)
+        self.settling = ti.math.vec3(*(settings.settling_speed * down))
+        self.discarded = 0.0  # kg removed by dissipation and by transitions.discard (float64)
+        self.active = False  # whether the cloud holds mass (else its steps are skipped)
+        arrays = ("rho", "s_air", "open_cells", "outflow", "add_mass", "add_momentum", "centre_velocity",
+                  "max_face", "bounds")
+        self.pack = CLOUD.pack(
+            **axis_members("air_u", self.u), **axis_members("u_old", self.u_old),
+            **axis_members("flux", self.flux), **axis_members("v_dust", self.v_dust), air_label=self.label,
+            cloud_acc=self.acc, **{name: getattr(self, name) for name in arrays}, origin=self.origin, dx=self.dx,
+            settling=self.settling)
+
+    # -- mass ---------------------------------------------------------------------------
+    def mass(self) -> float:
+        """The cloud's total mass, kg (summed in float64)."""
+        return float(_total(self.rho, self.acc)) * self.dx**3
+
+    def absorb_deposits(self) -> None:
+        """Add the substep's deposits to the cloud: u takes the mass-weighted mean of its
+        velocity and the deposits' (Eq. 13's initial value), then rho grows."""
+        _mix_momentum(self)
+        _add_deposits(self)
+        self.active = True
+
+    # -- Eq. 13-14 ----------------------------------------------------------------------
+    def box(self, forces, dt: float) -> tuple[int, ...]:
+        """The cells the cloud's steps work in: those holding dust, grown by as many cells as
+        it can travel this substep (at the fastest of its last speed and the winds) plus
+        BOX_MARGIN for the stencils. Outside it the air is the ambient wind and holds no dust."""
+        _cloud_bounds(self.rho, self.bounds)
+        b = self.bounds[None]
+        speed = max(self.max_face[None], forces.max_speed)
+        pad = BOX_MARGIN + math.ceil(speed * dt / self.dx)
+        lo = [max(int(b[a]) - pad, 0) for a in range(3)]
+        hi = [min(int(b[a + 3]) + pad, self.shape[a]) for a in range(3)]
+        return tuple(lo + [max(h, l) for h, l in zip(hi, lo)])
+
+    def step(self, grid: MacGrid, pressure, forces, dt: float) -> int:
+        """Lines 19-20 of Algorithm 1 in the cloud's box; returns the air solve's CG iterations."""
+        s = self.settings
+        box = self.last_box = self.box(forces, dt)
+        _ambient(self, forces, box)
+        whole = (0, 0, 0) + self.shape  # the backtrace may read outside the box
+        for a in range(3):
+            copy_faces(self.u[a], self.u_old[a], a, whole)
+        for a in range(3):
+            _advect_face(self, a, dt, box)
+        _relax_to_wind(self, forces, 1.0 - math.exp(-s.air_drag * dt), box)
+        _air_labels(grid, self.label, self.open_cells, box)
+        for a in range(3):
+            _obstacle_faces(grid, self, a, box)
+        iterations = pressure.project(self.u, self.label, box, self.s_air, AIR_TOLERANCE, AIR_SHIFT)
+        _evict_from_solids(grid, self, box)
+        self._transport(grid, dt, box)
+        if s.diffusion > 0.0:
+            pressure.diffuse(self.rho, self.open_cells, self.dx**2 / (s.diffusion * dt), box)
+            # Backward Euler keeps rho >= 0 exactly, an iterative solve only to its tolerance:
+            # clamp its round-off (about 1e-19 kg/m^3) and book it, so the total stays exact.
+            self.discarded -= float(_clamp_negative(self.rho, self.acc, box)) * self.dx**3
+        if s.dissipation > 0.0:
+            lost = _dissipate(self.rho, math.exp(-s.dissipation * dt), self.acc, box)
+            self.discarded += float(lost) * self.dx**3
+        return iterations
+
+    def _transport(self, grid: MacGrid, dt: float, box) -> None:
+        """Eq. 14's advection term, sub-cycled at TRANSPORT_CFL cells per sub-step."""
+        self.max_face[None] = 0.0
+        for a in range(3):
+            _transport_velocity(grid, self, a, box)
+        cells = self.max_face[None] * dt / self.dx
+        steps = max(1, math.ceil(cells / TRANSPORT_CFL))
+        h = dt / steps
+        for _ in range(steps):
+            for a in range(3):
+                _face_flux(grid, self, a, h, box)
+            _outflow_limit(self, box)
+            _apply_flux(self, box)
+
+    def kick(self, center, strength: float, radius: float) -> None:
+        """An explosion's radial impulse on the air."""
+        for a in range(3):
+            _kick_faces(self, a, ti.math.vec3(*center), strength, radius)
+
+    # -- output and checkpoint ----------------------------------------------------------
+    def arrays(self) -> tuple[np.ndarray, np.ndarray]:
+        """Density (nx, ny, nz) and cell-centred velocity (nx, ny, nz, 3), float32."""
+        _centre_velocity(self)
+        return self.rho.to_numpy(), self.centre_velocity.to_numpy()
+
+    def state(self) -> dict:
+        return {"rho": self.rho.to_numpy(), "s_air": self.s_air.to_numpy(),
+                **{f"u{a}": self.u[a].to_numpy() for a in range(3)},
+                "discarded": np.float64(self.discarded)}
+
+    def restore(self, state: dict) -> None:
+        self.rho.from_numpy(state["rho"])
+        self.s_air.from_numpy(state["s_air"])
+        for a in range(3):
+            self.u[a].from_numpy(state[f"u{a}"])
+        self.discarded = float(state["discarded"])
+        self.active = self.mass() > 0.0
+
+
+# -- kernels ----------------------------------------------------------------------------------
+@ti.func
+def deposit(cloud: ti.template(), grid: ti.template(), x, m, v):
+    """Splat mass ``m`` (kg) moving at ``v`` into the 8 cells around ``x`` (trilinear
+    weights over the non-solid cells, renormalised so that all of ``m`` lands)."""
+    g = (x - cloud.origin) / cloud.dx - 0.5
+    g = ti.min(ti.max(g, 0.0), ti.Vector(cloud.rho.shape, ti.f32) - 1.0)
+    base = ti.min(ti.cast(ti.floor(g), ti.i32), ti.Vector(cloud.rho.shape) - 2)
+    f = g - base
+    w = ti.Vector([0.0] * 8)  # corner weights, zero in solid cells
+    for k in ti.static(range(8)):
+        J = base + ti.Vector([k >> 2, (k >> 1) & 1, k & 1])
+        if grid.label[J] != SOLID:
+            w[k] = corner_weight(f, k >> 2, (k >> 1) & 1, k & 1)
+    total = w.sum()
+    nearest = ti.cast(ti.round(g), ti.i32)
+    for k in ti.static(range(8)):
+        J = base + ti.Vector([k >> 2, (k >> 1) & 1, k & 1])
+        share = 0.0
+        if total > 0.0:
+            share = w[k] / total
+        elif (J == nearest).all():  # wholly inside a solid: the nearest cell takes it all
+            share = 1.0
+        if share > 0.0:
+            ti.atomic_add(cloud.add_mass[J], share * m)
+            ti.atomic_add(cloud.add_momentum[J], share * m * v)
+
+
+@kernel
+def _total(values: cells(ti.f32), acc: array(dtype=ti.f64, ndim=1)) -> ti.f64:
+    acc[0] = 0.0
+    n = values.shape
+    for i, j in ti.ndrange(n[0], n[1]):
+        for k in range(n[2]):
+            acc[0] += ti.cast(values[i, j, k], ti.f64)
+    return acc[0]
+
+
+@kernel
+def _cloud_bounds(rho: cells(ti.f32), bounds: array(dtype=Box, ndim=0)):
+    """The bounding box of the cells holding dust (lo xyz, hi xyz exclusive; empty: lo > hi),
+    one column at a time (a few atomics per column, not per cell)."""
+    n = rho.shape
+    bounds[None] = ti.Vector([n[0], n[1], n[2], 0, 0, 0])
+    for i, j in ti.ndrange(n[0], n[1]):
+        k_lo, k_hi = n[2], 0
+        for k in range(n[2]):
+            if rho[i, j, k] > 0.0:
+                k_lo = ti.min(k_lo, k)
+                k_hi = k + 1
+        if k_hi > 0:
+            ti.atomic_min(bounds[None][0], i)
+            ti.atomic_max(bounds[None][3], i + 1)
+            ti.atomic_min(bounds[None][1], j)
+            ti.atomic_max(bounds[None][4], j + 1)
+            ti.atomic_min(bounds[None][2], k_lo)
+            ti.atomic_max(bounds[None][5], k_hi)
+
+
+@kernel
+def _ambient(cloud: CLOUD.type, forces: AIR_FORCES.type, box: Box):
+    """Faces outside the box hold the ambient wind (they carry no dust)."""
+    for a in ti.static(range(3)):
+        e = ti.Vector.unit(3, a, ti.i32)
+        u = ti.static(axis(cloud, "air_u", a))
+        n = u.shape
+        for i, j in ti.ndrange(n[0], n[1]):
+            for k in range(n[2]):
+                I = ti.Vector([i, j, k])
+                inside = True
+                for b in ti.static(range(3)):
+                    if I[b] < box[b] or I[b] > box[b + 3] - 1 + e[b]:
+                        inside = False
+                if not inside:
+                    x = cloud.origin + (I + face_offset(a)) * cloud.dx
+                    u[I] = velocity(forces, x)[a]
+
+
+@ti.func
+def face_value(cloud: ti.template(), a: ti.template(), x):
+    """The old axis-``a`` velocity at world point x (trilinear on the face lattice)."""
+    g = (x - cloud.origin) / cloud.dx - face_offset(a)
+    value, _ = trilinear(ti.static(axis(cloud, "u_old", a)), g)
+    return value
+
+
+@ti.func
+def air_velocity(cloud: ti.template(), x):
+    return ti.math.vec3(face_value(cloud, 0, x), face_value(cloud, 1, x), face_value(cloud, 2, x))
+
+
+@kernel
+def _advect_face(cloud: CLOUD.type, a: ti.template(), dt: ti.f32, box: Box):
+    """Semi-Lagrangian advection of u_a by the old velocity, midpoint backtrace."""
+    e = ti.Vector.unit(3, a, ti.i32)
+    u = ti.static(axis(cloud, "air_u", a))
+    for I in ti.grouped(ti.ndrange((box[0], box[3] + e[0]), (box[1], box[4] + e[1]), (box[2], box[5] + e[2]))):
+        x = cloud.origin + (I + face_offset(a)) * cloud.dx
+        mid = x - 0.5 * dt * air_velocity(cloud, x)
+        u[I] = face_value(cloud, a, x - dt * air_velocity(cloud, mid))
+
+
+@kernel
+def _relax_to_wind(cloud: CLOUD.type, forces: AIR_FORCES.type, blend: ti.f32, box: Box):
+    """Air drag: u += (1 - exp(-k dt)) (w - u), per face."""
+    for a in ti.static(range(3)):
+        e = ti.Vector.unit(3, a, ti.i32)
+        u = ti.static(axis(cloud, "air_u", a))
+        for I in ti.grouped(ti.ndrange((box[0], box[3] + e[0]), (box[1], box[4] + e[1]), (box[2], box[5] + e[2]))):
+            x = cloud.origin + (I + face_offset(a)) * cloud.dx
+            u[I] += blend * (velocity(forces, x)[a] - u[I])
+
+
+@kernel
+def _air_labels(grid: GRID.type, label: cells(ti.i8), open_cells: cells(ti.i8),
+                box: Box):
+    """The air solve's labels (obstacles: solids and cells holding particles; the outer layer
+    of air cells on the sides and the top is open, pressure zero), and the cells the dust may
+    diffuse through (all non-solid). Outside the box the air is ambient (open) and the dust
+    walled off: it holds none. The box's own outer layer is open too, except on the floor,
+    so that the solve's unknowns keep a cell of margin inside it."""
+    n = label.shape
+    for i, j in ti.ndrange(n[0], n[1]):
+        for k in range(n[2]):
+            I = ti.Vector([i, j, k])
+            lab = grid.label[I]
+            inside = box[0] <= I[0] < box[3] and box[1] <= I[1] < box[4] and box[2] <= I[2] < box[5]
+            edge = (I[0] == box[0] or I[0] == box[3] - 1 or I[1] == box[1] or I[1] == box[4] - 1
+                    or I[2] == box[5] - 1 or (I[2] == box[2] and box[2] > 0))
+            outer = I[0] == 0 or I[0] == n[0] - 1 or I[1] == 0 or I[1] == n[1] - 1 or I[2] == n[2] - 1
+            label[I] = AIR
+            open_cells[I] = SOLID
+            if inside:
+                label[I] = SOLID if lab != AIR else (AIR if outer or edge else FLUID)
+                open_cells[I] = FLUID if lab != SOLID else SOLID
+
+
+@kernel
+def _obstacle_faces(grid: GRID.type, cloud: CLOUD.type, a: ti.template(), box: Box):
+    """Faces of an obstacle carry its velocity: the solid's, or the particles' (grid.u)."""
+    e = ti.Vector.unit(3, a, ti.i32)
+    u, grid_u = ti.static(axis(cloud, "air_u", a), axis(grid, "u", a))
+    for I in ti.grouped(ti.ndrange((box[0], box[3] + e[0]), (box[1], box[4] + e[1]), (box[2], box[5] + e[2]))):
+        lo, hi = face_neighbour_labels(grid, a, I)
+        if lo == SOLID or hi == SOLID:
+            u[I] = solid_face_velocity(grid, a, I, lo, hi)
+        elif lo == FLUID or hi == FLUID:
+            u[I] = grid_u[I]
+
+
+@kernel
+def _evict_from_solids(grid: GRID.type, cloud: CLOUD.type, box: Box):
+    """Dust in a cell a collider has moved into goes to the first free cell along the
+    collider's outward normal (beyond its depth); it stays put when there is none."""
+    for I in ti.grouped(ti.ndrange((box[0], box[3]), (box[1], box[4]), (box[2], box[5]))):
+        if grid.label[I] == SOLID and cloud.rho[I] > 0.0:
+            x = cloud.origin + (I + 0.5) * cloud.dx
+            target = ti.cast(ti.floor((x + grid.solid_n[I] * (-grid.solid_phi[I] + 0.75 * cloud.dx) - cloud.origin)
+                                      / cloud.dx), ti.i32)
+            if in_bounds(target, cloud.rho.shape):
+                if grid.label[target] != SOLID:
+                    ti.atomic_add(cloud.rho[target], cloud.rho[I])
+                    cloud.rho[I] = 0.0
+
+
+@ti.func
+def transport_velocity(grid: ti.template(), cloud: ti.template(), a: ti.template(), I):
+    """The dust's velocity through face I of axis a: the air's, plus settling between two
+    air cells; zero at solids and walls."""
+    lo, hi = face_neighbour_labels(grid, a, I)
+    v = 0.0
+    if lo != SOLID and hi != SOLID:
+        v = ti.static(axis(cloud, "air_u", a))[I]
+        if lo == AIR and hi == AIR:
+            v += cloud.settling[a]
+    return v
+
+
+@ti.func
+def rho_at(cloud: ti.template(), I):
+    """The density of cell I, 0 outside the grid."""
+    r = 0.0
+    if in_bounds(I, cloud.rho.shape):
+        r = cloud.rho[I]
+    return r
+
+
+@kernel
+def _transport_velocity(grid: GRID.type, cloud: CLOUD.type, a: ti.template(), box: Box):
+    """v_dust on the box's axis-a faces, and the fastest next to dust (it sets the sub-steps)."""
+    e = ti.Vector.unit(3, a, ti.i32)
+    v_dust = ti.static(axis(cloud, "v_dust", a))
+    for I in ti.grouped(ti.ndrange((box[0], box[3] + e[0]), (box[1], box[4] + e[1]), (box[2], box[5] + e[2]))):
+        v = transport_velocity(grid, cloud, a, I)
+        v_dust[I] = v
+        if rho_at(cloud, I) > 0.0 or rho_at(cloud, I - e) > 0.0:
+            ti.atomic_max(cloud.max_face[None], ti.abs(v))
+
+
+@kernel
+def _face_flux(grid: GRID.type, cloud: CLOUD.type, a: ti.template(), h: ti.f32, box: Box):
+    """Eq. 14's advective flux through every axis-a face over h, in kg/m^3 of the upwind cell:
+    c rho_face with c = v h / dx and the MUSCL face value rho_L + (1 - c)/2 minmod. None
+    crosses the box's faces."""
+    e = ti.Vector.unit(3, a, ti.i32)
+    v_dust, flux = ti.static(axis(cloud, "v_dust", a), axis(cloud, "flux", a))
+    for I in ti.grouped(ti.ndrange((box[0], box[3] + e[0]), (box[1], box[4] + e[1]), (box[2], box[5] + e[2]))):
+        v = v_dust[I]
+        f = 0.0
+        if v != 0.0 and box[a] < I[a] < box[a + 3]:
+            up, down, far = I - e, I, I - 2 * e  # upwind cell, downwind cell, the one behind
+            if v < 0.0:
+                up, down, far = I, I - e, I + e
+            r_up = cloud.rho[up]  # inside the grid: the face is inside the box
+            if r_up > 0.0:  # (an empty upwind cell sends nothing: its minmod slope is 0)
+                c = ti.abs(v) * h / cloud.dx
+                slope = minmod(r_up - rho_at(cloud, far), rho_at(cloud, down) - r_up)
+                f = ti.math.sign(v) * c * (r_up + 0.5 * (1.0 - c) * slope)
+        flux[I] = f
+
+
+@kernel
+def _outflow_limit(cloud: CLOUD.type, box: Box):
+    """Per cell, the factor (<= 1) that keeps its outflow within what it holds."""
+    for I in ti.grouped(ti.ndrange((box[0], box[3]), (box[1], box[4]), (box[2], box[5]))):
+        out = 0.0
+        for a in ti.static(range(3)):
+            e = ti.Vector.unit(3, a, ti.i32)
+            flux = ti.static(axis(cloud, "flux", a))
+            out += ti.max(flux[I + e], 0.0) + ti.max(-flux[I], 0.0)
+        cloud.outflow[I] = 1.0 if out <= cloud.rho[I] else cloud.rho[I] / out
+
+
+@ti.func
+def limited_flux(cloud: ti.template(), a: ti.template(), I):
+    """Flux through face I (positive along +a), scaled by its upwind cell's factor."""
+    e = ti.Vector.unit(3, a, ti.i32)
+    f = ti.static(axis(cloud, "flux", a))[I]
+    result = 0.0
+    if f > 0.0:
+        result = f * cloud.outflow[I - e]
+    elif f < 0.0:
+        result = f * cloud.outflow[I]
+    return result
+
+
+@kernel
+def _apply_flux(cloud: CLOUD.type, box: Box):
+    for I in ti.grouped(ti.ndrange((box[0], box[3]), (box[1], box[4]), (box[2], box[5]))):
+        change = 0.0
+        for a in ti.static(range(3)):
+            e = ti.Vector.unit(3, a, ti.i32)
+            change += limited_flux(cloud, a, I) - limited_flux(cloud, a, I + e)
+        cloud.rho[I] = ti.max(cloud.rho[I] + change, 0.0)
+
+
+@kernel
+def _clamp_negative(rho: cells(ti.f32), acc: array(dtype=ti.f64, ndim=1), box: Box) -> ti.f64:
+    """rho = max(rho, 0); returns the density added (summed over cells, >= 0)."""
+    acc[1] = 0.0
+    for I in ti.grouped(ti.ndrange((box[0], box[3]), (box[1], box[4]), (box[2], box[5]))):
+        if rho[I] < 0.0:
+            acc[1] += ti.cast(-rho[I], ti.f64)
+            rho[I] = 0.0
+    return acc[1]
+
+
+@kernel
+def _dissipate(rho: cells(ti.f32), factor: ti.f32, acc: array(dtype=ti.f64, ndim=1),
+               box: Box) -> ti.f64:
+    """rho *= exp(-d dt); returns the density removed (summed over cells)."""
+    acc[1] = 0.0
+    for I in ti.grouped(ti.ndrange((box[0], box[3]), (box[1], box[4]), (box[2], box[5]))):
+        lost = rho[I] * (1.0 - factor)
+        rho[I] -= lost
+        acc[1] += ti.cast(lost, ti.f64)
+    return acc[1]
+
+
+@kernel
+def _mix_momentum(cloud: CLOUD.type):
+    """u = (rho u + dp) / (rho + dm) per face, with the deposits averaged onto the face."""
+    inv_v = 1.0 / cloud.dx**3
+    for a in ti.static(range(3)):
+        e = ti.Vector.unit(3, a, ti.i32)
+        u = ti.static(axis(cloud, "air_u", a))
+        n = u.shape
+        for i, j in ti.ndrange(n[0], n[1]):
+            for k in range(n[2]):
+                I = ti.Vector([i, j, k])
+                rho_face, dm, dp = 0.0, 0.0, 0.0  # (rho names the pack's member)
+                for side in ti.static(range(2)):
+                    J = I - e * side
+                    if in_bounds(J, cloud.rho.shape):
+                        rho_face += 0.5 * cloud.rho[J]
+                        dm += 0.5 * cloud.add_mass[J] * inv_v
+                        dp += 0.5 * cloud.add_momentum[J][a] * inv_v
+                if dm > 0.0:
+                    u[I] = (rho_face * u[I] + dp) / (rho_face + dm)
+
+
+@kernel
+def _add_deposits(cloud: CLOUD.type):
+    inv_v = 1.0 / cloud.dx**3
+    n = cloud.rho.shape
+    for i, j in ti.ndrange(n[0], n[1]):
+        for k in range(n[2]):
+            cloud.rho[i, j, k] += cloud.add_mass[i, j, k] * inv_v
+            cloud.add_mass[i, j, k] = 0.0
+            cloud.add_momentum[i, j, k] = ti.math.vec3(0.0)
+
+
+@kernel
+def _kick_faces(cloud: CLOUD.type, a: ti.template(), center: ti.math.vec3, strength: ti.f32, radius: ti.f32):
+    u = ti.static(axis(cloud, "air_u", a))
+    for I in ti.grouped(ti.ndrange(*u.shape)):
+        x = cloud.origin + (I + face_offset(a)) * cloud.dx
+        u[I] += explosion_kick(x, center, strength, radius)[a]
+
+
+@ti.func
+def centre_velocity(cloud: ti.template(), I):
+    """The air velocity at the centre of cell I: the mean of its two faces per axis."""
+    v = ti.math.vec3(0.0)
+    for a in ti.static(range(3)):
+        e = ti.Vector.unit(3, a, ti.i32)
+        u = ti.static(axis(cloud, "air_u", a))
+        v[a] = 0.5 * (u[I] + u[I + e])
+    return v
+
+
+@kernel
+def _centre_velocity(cloud: CLOUD.type):
+    for I in ti.grouped(ti.ndrange(*cloud.rho.shape)):
+        cloud.centre_velocity[I] = centre_velocity(cloud, I)

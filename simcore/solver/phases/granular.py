@@ -1,0 +1,787 @@
+"""The granular phase: rigid-plastic Drucker-Prager flow (paper §4.1, after Zhu & Bridson 2005).
+
+Algorithm 1, lines 11-15, in every cell that holds granular material (``grid.granular``),
+around a second pressure projection (step.py):
+
+1. After the first projection (every material a liquid), the yield test:
+   Eq. 7, the strain rate ``D = (grad u + grad u^T) / 2`` by central differences;
+   Eq. 8, the frictional stress ``|sigma_f|_F = k p`` from the projection's pressure ``p``
+   (clamped at 0: grains carry no tension; ``k``: friction_coefficient);
+   Eq. 9, the stress that would stop the cell's deformation in one step,
+   ``|sigma_r|_F = rho |D|_F dx^2 / dt``;
+   Eq. 10, rigid when ``|sigma_r|_F < |sigma_f|_F + c``. A strain rate below float32
+   round-off (``|D| dt < RIGID_STRAIN``) is rigid too: material at rest or in free fall.
+2. Rigid cells are grouped into 6-connected components by a lock-free union-find (each
+   cell hooks the root of its group onto the smaller root with ``atomic_min``, then points
+   at its root; the root is the group's smallest cell index, so the labelling is
+   deterministic). Flowing cells sealed in by rigid ones and solids (no air next to them)
+   join the groups: incompressible and enclosed, they cannot flow. Each group's faces take
+   one rigid motion (Eq. 11) ``u(x) = v + w x (x - x_c)``, with ``v`` and ``w = I^-1 L``
+   from the group's mass, momentum, angular momentum and true inertia tensor (each cell a
+   uniform cube): the projection conserves linear and angular momentum. (The paper writes
+   ``(x - x_c) x w``: the same motion with ``w`` negated.) A group resting on a still solid
+   that can carry its weight (a floor, the top of a ball: the weight lies inside the
+   contact's friction cone) is held still, as in Zhu & Bridson. A cohesionless cell of a held
+   group with nothing under it (over an opening) hangs only by the group's rigidity: it
+   flows instead, so that sand runs out of a silo rather than bridging it as one body.
+3. Every other face goes back to its velocity before the first projection and is projected
+   again with the rigid groups as moving solids: the flowing material stays
+   incompressible against them, and the second pressure is the one that carries it on them.
+4. Eq. 12, ``u += dt / rho div sigma_f``, on the faces of flowing cells, with ``sigma_f =
+   nu D`` and ``nu = k p / |D|_F`` from the second pressure. Normal stresses live at cell
+   centres and shear stresses on cell edges (a staggered stress, so that a flowing layer
+   one cell thick feels the friction at its base; free-surface edges carry none); rigid
+   cells resist their neighbours' sliding as much as Eq. 10 lets them. ``nu`` is at most
+   ``dx^2 / dt`` (Eq. 10 says so for flowing cells), applied in FLOW_ITERATIONS explicit
+   sweeps so that no sweep reverses a shear.
+
+The liquid phase (paper §4.3) runs through the same steps with other parameters: liquid
+particles of a material with ``liquid_*`` keys yield with those (a low friction angle, a
+yield stress and a viscosity added to ``nu``: mud), and those of a material without them
+are a plain liquid that skips all of this.
+
+Signs: Eq. 8-9 carry the paper's soil-mechanics sign (compression positive). Eq. 12 adds
+``div sigma`` to the velocity, which dissipates only with the Cauchy sign: a stress that
+resists the deformation D points along +D, like a viscous one. So ``sigma = +nu D`` here;
+with the paper's minus signs Eq. 12 would amplify shear.
+
+Units: pressure.py solves for ``s = p dt / (rho dx)``, so ``p / rho = s dx / dt``; the
+stresses here are divided by the density (m^2/s^2), and so is the cohesion.
+
+The solver's arrays are ndarrays in one argument pack (``GRANULAR``, GranularSolver.pack),
+the scene's materials included (``yield_of``, one row per material): every kernel here
+compiles once per backend, whatever the grid's shape or the scene's materials (launch.py).
+"""
+
+import math
+from contextlib import contextmanager
+
+import numpy as np
+import taichi as ti
+
+from simcore.solver.advection import midpoint_step
+from simcore.solver.binning import cell_of, flat, unflat
+from simcore.solver.boundary import copy_faces
+from simcore.solver.launch import CellArray, Cells, Layout, cells, kernel
+from simcore.solver.state import (
+    AIR,
+    FLUID,
+    GRID,
+    LIQUID,
+    NEIGHBOURS,
+    PARTICLES,
+    SOLID,
+    Box,
+    MacGrid,
+    Particles,
+    array,
+    axis,
+    axis_members,
+    face_offset,
+    per_axis,
+)
+from simcore.solver.transfer import in_bounds
+
+REPOSE_CALIBRATION = 0.82  # see friction_coefficient
+NU_MAX = 1.0  # the frictional viscosity's cap, in dx^2 / dt: what Eq. 10 allows a flowing cell
+FLOW_ITERATIONS = 4  # Eq. 12 in this many explicit sweeps of dt / FLOW_ITERATIONS (stable: see flow)
+RIGID_STRAIN = 1e-5  # |D|_F dt below this is round-off: the cell is rigid
+STILL_SOLID = 1e-6  # m/s: a solid moving slower than this holds a rigid group still
+
+
+def friction_coefficient(friction_angle: float) -> float:
+    """The coefficient k of |sigma_f|_F = k p (Eq. 8, where the paper has k = sqrt(3) sin Phi).
+
+    We match the Drucker-Prager cone to Mohr-Coulomb in plane shear, where the shear stress
+    is |sigma_f|_F / sqrt(2): k = sqrt(2) tan(Phi) makes a sheared layer slide exactly when
+    tau / p = tan(Phi), so that Phi is the angle of repose an artist asks for, scaled by
+    REPOSE_CALIBRATION, measured with the poured heap of tests/solver/phases/test_granular.py at 64 cells
+    (docs/granular.md, *Calibration*): the rigid test (Eq. 10) freezes slow avalanches a
+    little early, which steepens heaps. With it heaps settle within about 1 degree of Phi
+    for Phi = 30 and 40; with the paper's sqrt(3) sin(Phi) they come out several degrees
+    too steep for Phi = 30.
+    """
+    return REPOSE_CALIBRATION * math.sqrt(2.0) * math.tan(math.radians(friction_angle))
+
+
+def yield_parameters(material) -> np.ndarray:
+    """(yields, k, c / rho, viscosity) of a material's particles: row 0 for grains and dust
+    particles (granular materials only), row 1 for the liquid phase (its ``liquid_*`` keys;
+    all zero, the phase is a plain liquid that does not yield)."""
+    dry = (1.0, friction_coefficient(material.friction_angle), material.cohesion / material.density, 0.0) \
+        if material.kind == "granular" else (0.0, 0.0, 0.0, 0.0)
+    wet = (float(material.viscous_liquid), friction_coefficient(material.liquid_friction_angle),
+           material.liquid_cohesion / material.density, material.liquid_viscosity)
+    return np.array([dry, wet])
+
+
+@ti.func
+def cell_velocity(grid: ti.template(), I):
+    """The velocity at the centre of cell I: the mean of its two faces per axis."""
+    v = ti.math.vec3(0.0)
+    for a in ti.static(range(3)):
+        u = ti.static(axis(grid, "u", a))
+        v[a] = 0.5 * (u[I] + u[I + ti.Vector.unit(3, a, ti.i32)])
+    return v
+
+
+@ti.func
+def find(parent: ti.template(), f: ti.i32) -> ti.i32:
+    """The root of cell f's group (no path compression: other threads may be hooking)."""
+    g = f
+    while parent[g] != g:
+        g = parent[g]
+    return g
+
+
+# The solver's arrays (GranularSolver), named as its attributes but for ``cell_mass`` (its
+# ``mass``) and ``rigid_count`` (its ``_count``): Taichi 1.7 tells the ndarrays of a kernel's
+# argument packs apart by their member names alone, and PARTICLES has a ``mass`` and a ``count``.
+GRANULAR = Layout(
+    yield_of=array(dtype=ti.types.vector(4, ti.f32), ndim=2), supported=Cells(ti.i8),
+    friction=Cells(ti.f32), cohesion=Cells(ti.f32),
+    viscosity=Cells(ti.f32), cell_mass=Cells(ti.f32), rigid=Cells(ti.i8),
+    nu=Cells(ti.f32), **per_axis("u_star", ti.f32), s_flow=Cells(ti.f32),
+    parent=array(dtype=ti.i32, ndim=1), g_mass=array(dtype=ti.f64, ndim=1),
+    g_mr=array(dtype=ti.types.vector(3, ti.f64), ndim=1), g_mu=array(dtype=ti.types.vector(3, ti.f64), ndim=1),
+    g_mrxu=array(dtype=ti.types.vector(3, ti.f64), ndim=1),
+    g_mrr=array(dtype=ti.types.matrix(3, 3, ti.f64), ndim=1), g_held=array(dtype=ti.i32, ndim=1),
+    pocket=array(dtype=ti.i32, ndim=1), vented=array(dtype=ti.i32, ndim=1),
+    rigid_count=array(dtype=ti.i32, ndim=1))
+
+
+class GranularSolver:
+    """Per-cell granular properties, the yield test, rigid groups and frictional flow of one grid.
+    Kernels take it as a ``GRANULAR.type`` argument (its ``pack``)."""
+
+    def __init__(self, grid: MacGrid, materials, wall_friction: float, gravity):
+        shape = grid.shape
+        cells = shape[0] * shape[1] * shape[2]
+        # Per material (Scene.materials order) and phase slot (0: grains and dust particles,
+        # 1: the liquid phase, paper §4.3): whether its particles yield, the friction
+        # coefficient k (Eq. 8), c / rho and a kinematic viscosity (Eq. 12).
+        self.yield_of = ti.Vector.ndarray(4, ti.f32, (max(1, len(materials)), 2))
+        self.yield_of.from_numpy(np.array([yield_parameters(m) for m in materials] or [np.zeros((2, 4))],
+                                          np.float32))
+        self.wall_friction = float(wall_friction)
+        g = np.asarray(gravity, float)
+        self.down = ti.math.vec3(*(g / np.linalg.norm(g) if np.linalg.norm(g) > 0 else g))
+        # The grid axis closest to gravity and the step along it (-1 for -Z), for _support.
+        self.down_axis = int(np.argmax(np.abs(g))) if np.linalg.norm(g) > 0 else -1
+        self.down_step = int(np.sign(g[self.down_axis])) if self.down_axis >= 0 else 0
+        self.supported = CellArray(ti.i8, shape)
+        # Per cell: the mass-weighted k, c / rho and viscosity of its yielding particles, its
+        # particle mass, the rigid flag and the frictional viscosity nu = |sigma| / |D|.
+        self.friction = CellArray(ti.f32, shape)
+        self.cohesion = CellArray(ti.f32, shape)
+        self.viscosity = CellArray(ti.f32, shape)
+        self.mass = CellArray(ti.f32, shape)
+        self.rigid = CellArray(ti.i8, shape)
+        self.nu = CellArray(ti.f32, shape)
+        # The velocities before the first projection, which the second one starts from.
+        self.u_star = [CellArray(ti.f32, u.shape) for u in grid.u]
+        # The kinematic pressure of the second projection (rigid groups as solids), kept as
+        # its warm start.
+        self.s_flow = CellArray(ti.f32, shape)
+        # Rigid groups, indexed by flat cell index (a group lives at its root cell): the
+        # union-find parent, then the group's sums (positions in cells relative to the root)
+        # and finally its rigid motion.
+        self.parent = ti.ndarray(ti.i32, cells)
+        self.g_mass = ti.ndarray(ti.f64, cells)
+        self.g_mr = ti.Vector.ndarray(3, ti.f64, cells)  # sum m r, then the centre
+        self.g_mu = ti.Vector.ndarray(3, ti.f64, cells)  # sum m u, then the velocity v
+        self.g_mrxu = ti.Vector.ndarray(3, ti.f64, cells)  # sum m r x u, then w (per cell)
+        self.g_mrr = ti.Matrix.ndarray(3, 3, ti.f64, cells)  # sum m r r^T
+        self.g_held = ti.ndarray(ti.i32, cells)
+        # Components of the flowing cells, and whether each touches air (_seal_pockets).
+        self.pocket = ti.ndarray(ti.i32, cells)
+        self.vented = ti.ndarray(ti.i32, cells)
+        self._count = ti.ndarray(ti.i32, 2)
+        self.pack = GRANULAR.pack(
+            **axis_members("u_star", self.u_star), cell_mass=self.mass, rigid_count=self._count,
+            **{name: getattr(self, name) for name in GRANULAR.members if hasattr(self, name)})
+
+    def mark_cells(self, particles: Particles, grid: MacGrid, box) -> None:
+        """Set ``grid.granular`` and the cells' granular properties from the binned particles
+        (after P2G and classify_cells)."""
+        _mark_cells(particles, grid, self, box)
+
+    def save_predicted(self, grid: MacGrid, box) -> None:
+        """Keep the velocities about to be projected (after gravity and the walls)."""
+        for a in range(3):
+            copy_faces(grid.u[a], self.u_star[a], a, box)
+
+    def rigidify(self, grid: MacGrid, s, dt: float, box) -> None:
+        """Lines 11-13 on the projected velocities of ``grid`` (``s``: the projection's
+        kinematic pressure, an ndarray of the grid's cells): the yield test, the rigid groups
+        and their motion (Eq. 7, 9-11). The faces of rigid groups take their motion; every
+        other face goes back to its velocity before the projection, for the second
+        projection (rigid_as_solid)."""
+        _yield_test(grid, self, s, dt, box)
+        self._label_groups(grid, box, moments=False)  # which groups are held
+        if self.down_axis >= 0:
+            _support(grid, self, self.down, self.wall_friction, self.down_axis, self.down_step, box)
+            _release_unsupported(grid, self, box)
+        _flowing_cells(grid, self, box)
+        _components(grid, self.pocket, AHEAD_6, box)
+        _seal_pockets(grid, self, box)
+        self._label_groups(grid, box)
+        _rigid_motion(grid, self, box)
+        for a in range(3):
+            _rigid_faces(grid, self, a, box)
+
+    def _label_groups(self, grid: MacGrid, box, moments: bool = True) -> None:
+        """The rigid cells' groups, whether each is held and (``moments``) their sums."""
+        _start_groups(grid, self, box)
+        _components(grid, self.parent, AHEAD_6, box)
+        _accumulate(grid, self, self.down, self.wall_friction, moments, box)
+
+    @contextmanager
+    def rigid_as_solid(self, grid: MacGrid, box):
+        """Within the block, rigid cells are labelled SOLID (their faces carry the groups'
+        rigid motion), so that a second projection makes the flowing material incompressible
+        against them and gives the pressure that carries it; on exit they are FLUID again."""
+        _relabel_rigid(grid.label, self.rigid, SOLID, box)
+        try:
+            yield
+        finally:
+            _relabel_rigid(grid.label, self.rigid, FLUID, box)
+
+    def flow(self, grid: MacGrid, dt: float, box) -> None:
+        """Lines 14-15: the frictional stress (Eq. 8) from the second projection's pressure
+        (``s_flow``) decelerates the flowing material (Eq. 12)."""
+        _viscosity(grid, self, dt, box)
+        for _ in range(FLOW_ITERATIONS):
+            for a in range(3):
+                _frictional_flow(grid, self, a, dt / FLOW_ITERATIONS, box)
+            for a in range(3):
+                copy_faces(grid.u_next[a], grid.u[a], a, box)
+
+    def move_rigid_particles(self, particles: Particles, grid: MacGrid) -> None:
+        """After G2P: particles in a rigid cell take its group's motion exactly (Eq. 11 at
+        the particle, and its gradient as APIC's c), rather than an interpolation that near
+        the group's surface would mix in extrapolated air faces."""
+        _move_rigid_particles(particles, grid, self)
+
+    def advect(self, particles: Particles, grid: MacGrid, dt: float) -> None:
+        """Algorithm 1, line 1: particles of the last substep's rigid groups turn and move
+        with their group exactly (their cells and groups are still those of that substep:
+        nothing has moved since); the others by advection.midpoint_step."""
+        _advect(particles, grid, self, dt)
+
+    def count_rigid(self, grid: MacGrid, box) -> tuple[int, int]:
+        """(rigid cells, rigid groups) of the last step, for tests and statistics."""
+        _count_rigid(grid, self, box)
+        counts = self._count.to_numpy()
+        return int(counts[0]), int(counts[1])
+
+
+# Each kernel loops over a box of cells: (i, j) in parallel, k serially.
+@kernel
+def _mark_cells(particles: PARTICLES.type, grid: GRID.type, solver: GRANULAR.type, box: Box):
+    """A FLUID cell is granular (under the yield condition) when yielding particles carry at
+    least half its mass: grains and dust particles, and liquid particles whose material gives
+    its liquid phase a yield condition. Its k, c / rho and viscosity are their mass-weighted
+    means."""
+    for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
+        for k in range(box[2], box[5]):
+            I = ti.Vector([i, j, k])
+            m_all, m_yield = 0.0, 0.0
+            sums = ti.math.vec3(0.0)  # m k, m c / rho, m viscosity
+            if grid.label[I] == FLUID:
+                start = grid.cell_start[flat(grid, I)]
+                for q in range(start, start + grid.particle_count[I]):
+                    p = particles.sorted[q]
+                    m = particles.mass[p]
+                    m_all += m
+                    params = solver.yield_of[ti.cast(particles.material[p], ti.i32),
+                                             1 if particles.phase[p] == LIQUID else 0]
+                    if params[0] > 0.0:
+                        m_yield += m
+                        sums += m * params[1:4]
+            is_granular = m_yield > 0.0 and 2.0 * m_yield >= m_all
+            grid.granular[I] = 1 if is_granular else 0
+            solver.cell_mass[I] = m_all
+            means = sums / m_yield if is_granular else ti.math.vec3(0.0)
+            solver.friction[I] = means[0]
+            solver.cohesion[I] = means[1]
+            solver.viscosity[I] = means[2]
+
+
+@ti.func
+def velocity_gradient(grid: ti.template(), I):
+    """grad[a, b] = d u_a / d x_b at the centre of cell I. Diagonal terms are exact MAC
+    differences; the cross derivatives are central differences of cell-centred velocities,
+    one-sided where a neighbour is not fluid, zero where neither is."""
+    v0 = cell_velocity(grid, I)
+    top = ti.Vector(grid.label.shape) - 1
+    grad = ti.math.mat3(0.0)
+    for b in ti.static(range(3)):
+        e = ti.Vector.unit(3, b, ti.i32)
+        u = ti.static(axis(grid, "u", b))
+        grad[b, b] = (u[I + e] - u[I]) / grid.dx
+        up = in_bounds(I + e, grid.label.shape) and grid.label[ti.min(I + e, top)] == FLUID
+        dn = in_bounds(I - e, grid.label.shape) and grid.label[ti.max(I - e, 0)] == FLUID
+        if up or dn:
+            vp, vm, h = v0, v0, 0.0
+            if up:
+                vp = cell_velocity(grid, I + e)
+                h += 1.0
+            if dn:
+                vm = cell_velocity(grid, I - e)
+                h += 1.0
+            for a in ti.static(range(3)):
+                if ti.static(a != b):
+                    grad[a, b] = (vp[a] - vm[a]) / (h * grid.dx)
+    return grad
+
+
+@ti.func
+def strain_rate(grid: ti.template(), I):
+    """Eq. 7 at the centre of cell I."""
+    grad = velocity_gradient(grid, I)
+    return 0.5 * (grad + grad.transpose())
+
+
+@kernel
+def _yield_test(grid: GRID.type, solver: GRANULAR.type, s: cells(ti.f32), dt: ti.f32, box: Box):
+    """Eq. 7, 9 and 10 per granular cell: rigid when |sigma_r| < |sigma_f| + c."""
+    for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
+        for k in range(box[2], box[5]):
+            I = ti.Vector([i, j, k])
+            is_rigid = 0
+            if grid.granular[I] == 1:
+                d_norm = strain_rate(grid, I).norm()  # Eq. 7
+                p = ti.max(s[I], 0.0) * grid.dx / dt  # p / rho
+                sigma_r = d_norm * grid.dx * grid.dx / dt  # |sigma_r|_F of Eq. 9
+                sigma_f = solver.friction[I] * p  # |sigma_f|_F of Eq. 8
+                if d_norm * dt < RIGID_STRAIN or sigma_r < sigma_f + solver.cohesion[I]:  # Eq. 10
+                    is_rigid = 1
+            solver.rigid[I] = is_rigid
+
+
+@kernel
+def _start_groups(grid: GRID.type, solver: GRANULAR.type, box: Box):
+    """Every rigid cell a group of its own (parent = itself, zero sums); others no group."""
+    for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
+        for k in range(box[2], box[5]):
+            f = flat(grid, ti.Vector([i, j, k]))
+            solver.parent[f] = -1
+            if solver.rigid[i, j, k] == 1:
+                start_group(f, solver.parent, solver.g_mass, solver.g_mr, solver.g_mu, solver.g_mrxu, solver.g_mrr,
+                            solver.g_held)
+
+
+@ti.func
+def start_group(f, parent: ti.template(), g_mass: ti.template(), g_mr: ti.template(), g_mu: ti.template(),
+                g_mrxu: ti.template(), g_mrr: ti.template(), g_held: ti.template()):
+    """Rigid cell f as a group of its own: its own parent, zero sums."""
+    parent[f] = f
+    g_mass[f] = 0.0
+    g_mr[f] = ti.Vector.zero(ti.f64, 3)
+    g_mu[f] = ti.Vector.zero(ti.f64, 3)
+    g_mrxu[f] = ti.Vector.zero(ti.f64, 3)
+    g_mrr[f] = ti.Matrix.zero(ti.f64, 3, 3)
+    g_held[f] = 0
+
+
+@ti.func
+def union(parent: ti.template(), a: ti.i32, b: ti.i32):
+    """Join the groups of cells a and b: hook the larger root onto the smaller one. If the
+    larger root was hooked meanwhile (atomic_min returns another parent), the link it had
+    may have been replaced, so its old parent is joined with b in turn."""
+    x, y = a, b
+    while True:
+        rx, ry = find(parent, x), find(parent, y)
+        if rx == ry:
+            break
+        hi, lo = ti.max(rx, ry), ti.min(rx, ry)
+        old = ti.atomic_min(parent[hi], lo)
+        if old == hi:
+            break
+        x, y = old, lo
+
+
+AHEAD_6 = ((1, 0, 0), (0, 1, 0), (0, 0, 1))  # with each pair visited from its first cell: 6-connected
+
+
+@kernel
+def _components(grid: GRID.type, parent: array(dtype=ti.i32, ndim=1), ahead: ti.template(), box: Box):
+    """Connected components of the cells with parent >= 0 (each started as its own root),
+    linked through the offsets ``ahead``; afterwards every member points at its root. Rigid
+    groups, like the pressure's flux, connect through faces: cells meeting at an edge or a
+    corner only are two groups (a 26-connected labelling glues flowing grains to the heap
+    and steepens it by several degrees)."""
+    for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
+        for k in range(box[2], box[5]):
+            I = ti.Vector([i, j, k])
+            f = flat(grid, I)
+            if parent[f] >= 0:
+                for q in ti.static(range(len(ahead))):
+                    J = I + ti.Vector(ahead[q])
+                    if box[0] <= J[0] < box[3] and box[1] <= J[1] < box[4] and box[2] <= J[2] < box[5]:
+                        g = flat(grid, ti.min(ti.max(J, 0), ti.Vector(grid.label.shape) - 1))
+                        if parent[g] >= 0:
+                            union(parent, f, g)
+    for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
+        for k in range(box[2], box[5]):
+            f = flat(grid, ti.Vector([i, j, k]))
+            if parent[f] >= 0:
+                parent[f] = find(parent, f)
+
+
+@kernel
+def _flowing_cells(grid: GRID.type, solver: GRANULAR.type, box: Box):
+    """Start the components of the fluid cells that are not rigid."""
+    for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
+        for k in range(box[2], box[5]):
+            f = flat(grid, ti.Vector([i, j, k]))
+            solver.pocket[f] = f if grid.label[i, j, k] == FLUID and solver.rigid[i, j, k] == 0 else -1
+            solver.vented[f] = 0
+
+
+@kernel
+def _seal_pockets(grid: GRID.type, solver: GRANULAR.type, box: Box):
+    """A component of flowing cells with no air cell next to it is sealed in by rigid cells
+    and solids: it cannot flow (it is incompressible), and the second projection would be
+    singular there (no pressure level is fixed). Its cells become rigid, joining the group
+    around them."""
+    for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
+        for k in range(box[2], box[5]):
+            I = ti.Vector([i, j, k])
+            f = flat(grid, I)
+            if solver.pocket[f] >= 0:
+                for q in ti.static(range(6)):
+                    J = I + ti.Vector(NEIGHBOURS[q])
+                    if in_bounds(J, grid.label.shape):
+                        if grid.label[J] == AIR:
+                            solver.vented[solver.pocket[f]] = 1
+    for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
+        for k in range(box[2], box[5]):
+            f = flat(grid, ti.Vector([i, j, k]))
+            if solver.pocket[f] >= 0:
+                if solver.vented[solver.pocket[f]] == 0:
+                    solver.rigid[i, j, k] = 1
+
+
+@kernel
+def _support(grid: GRID.type, solver: GRANULAR.type, down: ti.math.vec3, wall_mu: ti.f32, axis: ti.template(),
+             step: ti.i32, box: Box):
+    """supported = a rigid cell with a column of supported rigid cells beneath it (along
+    gravity) standing on a solid that carries its weight (supports). One serial scan per
+    column, from its lowest cell up."""
+    n = grid.label.shape
+    b = ti.static((axis + 1) % 3)
+    c = ti.static((axis + 2) % 3)
+    e = ti.Vector.unit(3, axis, ti.i32) * step  # one cell down
+    for u, v in ti.ndrange((box[b], box[3 + b]), (box[c], box[3 + c])):
+        for h in range(box[3 + axis] - box[axis]):
+            I = ti.Vector([0, 0, 0])
+            I[axis] = box[axis] + h if step < 0 else box[3 + axis] - 1 - h
+            I[b] = u
+            I[c] = v
+            value = 0
+            if solver.rigid[I] == 1:
+                J = I + e
+                if not in_bounds(J, n):
+                    value = 1 if supports(-ti.cast(e, ti.f32), down, wall_mu) else 0
+                else:
+                    K = ti.min(ti.max(J, 0), ti.Vector(n) - 1)
+                    if grid.label[K] == SOLID:
+                        if grid.solid_v[K].norm() < STILL_SOLID:
+                            value = 1 if supports(grid.solid_n[K], down, grid.solid_mu[K]) else 0
+                    elif solver.rigid[K] == 1:
+                        value = ti.cast(solver.supported[K], ti.i32)
+            solver.supported[I] = value
+
+
+@kernel
+def _release_unsupported(grid: GRID.type, solver: GRANULAR.type, box: Box):
+    """A rigid cell of a held group with nothing under it (over an opening, on the steep
+    side of a ball) hangs only by the group's rigidity; without the cohesion to carry its
+    own weight (c / rho < g dx) it flows instead."""
+    g_dx = 9.81 * grid.dx
+    for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
+        for k in range(box[2], box[5]):
+            if solver.rigid[i, j, k] == 1 and solver.supported[i, j, k] == 0 and solver.cohesion[i, j, k] < g_dx:
+                if solver.g_held[solver.parent[flat(grid, ti.Vector([i, j, k]))]] == 1:
+                    solver.rigid[i, j, k] = 0
+
+
+@ti.func
+def supports(normal, down, mu) -> bool:
+    """Can a still solid surface with outward normal ``normal`` and friction ``mu`` hold a
+    rigid group up against gravity (direction ``down``)? When the weight lies inside the
+    contact's friction cone: -down . n >= cos(atan(mu)). A floor does, a wall or the
+    underside of a ball does not; without gravity nothing is held."""
+    return mu > 0.0 and -down.dot(normal) * ti.sqrt(1.0 + mu * mu) >= 1.0
+
+
+@ti.func
+def flush(root, sums, g_mass: ti.template(), g_mr: ti.template(), g_mu: ti.template(), g_mrxu: ti.template(),
+          g_mrr: ti.template()):
+    g_mass[root] += sums[0]
+    for a in ti.static(range(3)):
+        g_mr[root][a] += sums[1 + a]
+        g_mu[root][a] += sums[4 + a]
+        g_mrxu[root][a] += sums[7 + a]
+        for b in ti.static(range(3)):
+            g_mrr[root][a, b] += sums[10 + 3 * a + b]
+
+
+@kernel
+def _accumulate(grid: GRID.type, solver: GRANULAR.type, down: ti.math.vec3, wall_mu: ti.f32,
+                moments: ti.template(),
+                box: Box):
+    """Whether each group rests on a still solid that holds it (supports) and, with
+    ``moments``, its mass, first and second moments, momentum and angular momentum
+    (positions in cells relative to the root cell, so float64 sums stay exact). A column's
+    run of cells in one group is summed locally and added to the group once."""
+    n = grid.label.shape
+    for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
+        run_root = -1
+        sums = ti.Vector.zero(ti.f64, 19)  # m, m r, m u, m r x u + spin, m r r^T
+        for k in range(box[2], box[5]):
+            I = ti.Vector([i, j, k])
+            if solver.rigid[I] == 1:
+                root = solver.parent[flat(grid, I)]
+                if ti.static(moments):
+                    if root != run_root:
+                        if run_root >= 0:
+                            flush(run_root, sums, solver.g_mass, solver.g_mr, solver.g_mu, solver.g_mrxu,
+                                  solver.g_mrr)
+                        run_root = root
+                        sums = ti.Vector.zero(ti.f64, 19)
+                    r = ti.cast(I - unflat(n, root), ti.f64)
+                    m = ti.cast(solver.cell_mass[I], ti.f64)
+                    u = ti.cast(cell_velocity(grid, I), ti.f64)
+                    # Orbital angular momentum about the root, plus the cell's own spin: a
+                    # uniform cube turning at w = curl(u) / 2 has (m / 6) w (in cells).
+                    grad = velocity_gradient(grid, I) * grid.dx
+                    spin = 0.5 * ti.Vector([grad[2, 1] - grad[1, 2], grad[0, 2] - grad[2, 0],
+                                            grad[1, 0] - grad[0, 1]])
+                    L = m * r.cross(u) + (m / 6.0) * ti.cast(spin, ti.f64)
+                    sums[0] += m
+                    for a in ti.static(range(3)):
+                        sums[1 + a] += m * r[a]
+                        sums[4 + a] += m * u[a]
+                        sums[7 + a] += L[a]
+                        for b in ti.static(range(3)):
+                            sums[10 + 3 * a + b] += m * r[a] * r[b]
+                held = False
+                for q in ti.static(range(6)):
+                    J = I + ti.Vector(NEIGHBOURS[q])
+                    if not in_bounds(J, n):  # a domain wall, facing into the grid
+                        held |= supports(-ti.Vector(NEIGHBOURS[q], ti.f32), down, wall_mu)
+                    elif grid.label[J] == SOLID:
+                        if grid.solid_v[J].norm() < STILL_SOLID:
+                            held |= supports(grid.solid_n[J], down, grid.solid_mu[J])
+                if held:
+                    ti.atomic_max(solver.g_held[root], 1)
+        if ti.static(moments):
+            if run_root >= 0:
+                flush(run_root, sums, solver.g_mass, solver.g_mr, solver.g_mu, solver.g_mrxu, solver.g_mrr)
+
+
+@kernel
+def _rigid_motion(grid: GRID.type, solver: GRANULAR.type, box: Box):
+    """Eq. 11 at every root: the centre c, velocity v and angular velocity w (in m/s per
+    cell) of the rigid motion with the group's momentum and angular momentum about c,
+    w = I^-1 L with I = tr(S) 1 - S + M/6 1 (S = sum m (r - c)(r - c)^T; M/6 per axis is
+    the cells' own inertia as unit cubes). Held groups get v = w = 0."""
+    for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
+        for k in range(box[2], box[5]):
+            f = flat(grid, ti.Vector([i, j, k]))
+            if solver.rigid[i, j, k] == 1 and solver.parent[f] == f:
+                M = solver.g_mass[f]
+                c = ti.Vector.zero(ti.f64, 3)
+                v = ti.Vector.zero(ti.f64, 3)
+                w = ti.Vector.zero(ti.f64, 3)
+                if M > 0.0:
+                    c = solver.g_mr[f] / M
+                    if solver.g_held[f] == 0:
+                        v = solver.g_mu[f] / M
+                        L = solver.g_mrxu[f] - M * c.cross(v)
+                        S = solver.g_mrr[f] - M * c.outer_product(c)
+                        inertia = (S.trace() + M / 6.0) * ti.Matrix.identity(ti.f64, 3) - S
+                        w = inertia.inverse() @ L
+                solver.g_mr[f] = c
+                solver.g_mu[f] = v
+                solver.g_mrxu[f] = w
+
+
+@ti.func
+def group_velocity(grid: ti.template(), root, g_c: ti.template(), g_v: ti.template(), g_w: ti.template(), x):
+    """Eq. 11: the velocity of group ``root`` at ``x`` (float64, in cells from the grid's
+    origin, a cell centre at i + 1/2), and w (per cell)."""
+    r = x - (ti.cast(unflat(grid.label.shape, root), ti.f64) + 0.5) - g_c[root]
+    return g_v[root] + g_w[root].cross(r), g_w[root]
+
+
+@kernel
+def _rigid_faces(grid: GRID.type, solver: GRANULAR.type, a: ti.template(), box: Box):
+    """Faces of a rigid group's cells take its motion (Eq. 11): inside the group, at its
+    surface and where other material meets it (which must not flow into it). Other faces
+    not on a solid go back to u_star."""
+    u, u_star = ti.static(axis(grid, "u", a), axis(solver, "u_star", a))
+    g_c, g_v, g_w = ti.static(solver.g_mr, solver.g_mu, solver.g_mrxu)
+    n = grid.label.shape
+    e = ti.Vector.unit(3, a, ti.i32)
+    for i, j in ti.ndrange((box[0], box[3] + e[0]), (box[1], box[4] + e[1])):
+        for k in range(box[2], box[5] + e[2]):
+            I = ti.Vector([i, j, k])
+            if in_bounds(I, n) and in_bounds(I - e, n):
+                lo, hi = I - e, I
+                if grid.label[lo] != SOLID and grid.label[hi] != SOLID:
+                    root = -1
+                    if solver.rigid[lo] == 1:
+                        root = solver.parent[flat(grid, lo)]
+                    elif solver.rigid[hi] == 1:
+                        root = solver.parent[flat(grid, hi)]
+                    if root >= 0:
+                        x = ti.cast(I, ti.f64) + ti.cast(face_offset(a), ti.f64)
+                        v, _ = group_velocity(grid, root, g_c, g_v, g_w, x)
+                        u[I] = ti.cast(v[a], ti.f32)
+                    else:
+                        u[I] = u_star[I]
+
+
+@kernel
+def _viscosity(grid: GRID.type, solver: GRANULAR.type, dt: ti.f32, box: Box):
+    """The frictional stress of Eq. 8 as sigma_f = nu D with nu = k p / |D|_F, plus the liquid
+    phase's viscosity (paper §4.3: a viscous liquid is the yield condition with other
+    parameters), capped at NU_MAX dx^2 / dt (the explicit Eq. 12 then never reverses a shear in one step).
+    Rigid cells resist their neighbours' sliding as much as the cap allows; air, liquid and
+    solid cells carry no stress."""
+    s = ti.static(solver.s_flow)
+    cap = NU_MAX * grid.dx * grid.dx / dt
+    for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
+        for k in range(box[2], box[5]):
+            I = ti.Vector([i, j, k])
+            value = 0.0
+            if solver.rigid[I] == 1:
+                value = cap
+            elif grid.granular[I] == 1 and grid.label[I] == FLUID:
+                d_norm = strain_rate(grid, I).norm()
+                p = ti.max(s[I], 0.0) * grid.dx / dt  # p / rho
+                value = cap
+                if solver.friction[I] * p + solver.viscosity[I] * d_norm < cap * d_norm:
+                    value = solver.friction[I] * p / d_norm + solver.viscosity[I]
+            solver.nu[I] = value
+
+
+@ti.func
+def edge_stress(grid: ti.template(), nu: ti.template(), a: ti.template(), b: ti.template(), J):
+    """sigma_ab = nu D_ab on the edge along the third axis at the corner J shared by cells
+    J, J - e_a, J - e_b and J - e_a - e_b: D_ab from the four faces around the edge, nu the
+    cells' mean. An edge touching air or the outside is a free surface (no shear stress)."""
+    ea = ti.Vector.unit(3, a, ti.i32)
+    eb = ti.Vector.unit(3, b, ti.i32)
+    n = grid.label.shape
+    result = 0.0
+    if in_bounds(J, n) and in_bounds(J - ea - eb, n):
+        cells = (J, J - ea, J - eb, J - ea - eb)
+        free = False
+        mean = 0.0
+        for q in ti.static(range(4)):
+            free |= grid.label[cells[q]] == AIR
+            mean += 0.25 * nu[cells[q]]
+        if not free and mean > 0.0:
+            ua, ub = ti.static(axis(grid, "u", a), axis(grid, "u", b))
+            d_ab = 0.5 * (ua[J] - ua[J - eb] + ub[J] - ub[J - ea]) / grid.dx
+            result = mean * d_ab
+    return result
+
+
+@kernel
+def _frictional_flow(grid: GRID.type, solver: GRANULAR.type, a: ti.template(), dt: ti.f32, box: Box):
+    """Eq. 12, u_a += dt (div sigma)_a, on the faces of flowing granular cells (not on a
+    solid, not on a rigid group). The normal stress lives at cell centres, the shear stress
+    on edges, so that a flowing layer one cell thick still feels the friction at its base."""
+    u_a, u_next = ti.static(axis(grid, "u", a), axis(grid, "u_next", a))
+    n = grid.label.shape
+    ea = ti.Vector.unit(3, a, ti.i32)
+    for i, j in ti.ndrange((box[0], box[3] + ea[0]), (box[1], box[4] + ea[1])):
+        for k in range(box[2], box[5] + ea[2]):
+            I = ti.Vector([i, j, k])
+            u = u_a[I]
+            if in_bounds(I, n) and in_bounds(I - ea, n):
+                lo, hi = I - ea, I
+                if grid.label[lo] != SOLID and grid.label[hi] != SOLID and solver.rigid[lo] == 0 \
+                        and solver.rigid[hi] == 0 and (grid.granular[lo] == 1 or grid.granular[hi] == 1):
+                    d_hi = (u_a[hi + ea] - u_a[hi]) / grid.dx
+                    d_lo = (u_a[I] - u_a[lo]) / grid.dx
+                    div = (solver.nu[hi] * d_hi - solver.nu[lo] * d_lo) / grid.dx
+                    for b in ti.static(range(3)):
+                        if ti.static(b != a):
+                            eb = ti.Vector.unit(3, b, ti.i32)
+                            div += (edge_stress(grid, solver.nu, a, b, I + eb)
+                                    - edge_stress(grid, solver.nu, a, b, I)) / grid.dx
+                    u += dt * div
+            u_next[I] = u
+
+
+@kernel
+def _count_rigid(grid: GRID.type, solver: GRANULAR.type, box: Box):
+    solver.rigid_count[0] = 0
+    solver.rigid_count[1] = 0
+    for i, j, k in ti.ndrange((box[0], box[3]), (box[1], box[4]), (box[2], box[5])):
+        if solver.rigid[i, j, k] == 1:
+            f = flat(grid, ti.Vector([i, j, k]))
+            solver.rigid_count[0] += 1
+            if solver.parent[f] == f:
+                solver.rigid_count[1] += 1
+
+
+@kernel
+def _relabel_rigid(label: cells(ti.i8), rigid: cells(ti.i8), value: ti.i8, box: Box):
+    for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
+        for k in range(box[2], box[5]):
+            if rigid[i, j, k] == 1:
+                label[i, j, k] = value
+
+
+@kernel
+def _move_rigid_particles(particles: PARTICLES.type, grid: GRID.type, solver: GRANULAR.type):
+    g_c, g_v, g_w = ti.static(solver.g_mr, solver.g_mu, solver.g_mrxu)
+    for p in range(particles.count[None]):
+        I = cell_of(grid, particles.x[p])
+        if solver.rigid[I] == 1:
+            root = solver.parent[flat(grid, I)]
+            x_cells = ti.cast((particles.x[p] - grid.origin) / grid.dx, ti.f64)  # in cells
+            v_rigid, w = group_velocity(grid, root, g_c, g_v, g_w, x_cells)
+            particles.v[p] = ti.cast(v_rigid, ti.f32)
+            # grad (w x r) = [w]_x, per cell: divide by dx for per meter.
+            skew = ti.Matrix([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]], ti.f64)
+            particles.c[p] = ti.cast(skew / grid.dx, ti.f32)
+
+
+@ti.func
+def rotate(r, axis_angle):
+    """r turned by the rotation vector axis_angle (Rodrigues' formula)."""
+    theta = axis_angle.norm()
+    result = r
+    if theta > 1e-12:
+        k = axis_angle / theta
+        result = r * ti.cos(theta) + k.cross(r) * ti.sin(theta) + k * k.dot(r) * (1.0 - ti.cos(theta))
+    return result
+
+
+@kernel
+def _advect(particles: PARTICLES.type, grid: GRID.type, solver: GRANULAR.type, dt: ti.f32):
+    g_c, g_v, g_w = ti.static(solver.g_mr, solver.g_mu, solver.g_mrxu)
+    n = grid.label.shape
+    for p in range(particles.count[None]):
+        I = cell_of(grid, particles.x[p])
+        if solver.rigid[I] == 1:
+            # x_new = c + v dt + R(w dt) (x - c): a rigid motion, exact for any turn per step
+            # (the midpoint rule would lose a fraction (w dt)^2 / 2 of its angular momentum).
+            root = solver.parent[flat(grid, I)]
+            centre = grid.origin + (ti.cast(unflat(n, root), ti.f32) + 0.5 + ti.cast(g_c[root], ti.f32)) * grid.dx
+            w = ti.cast(g_w[root], ti.f32) / grid.dx  # rad/s
+            v_rigid = ti.cast(g_v[root], ti.f32)
+            r = rotate(particles.x[p] - centre, w * dt)
+            particles.x[p] = centre + v_rigid * dt + r
+            particles.v[p] = v_rigid + w.cross(r)
+        else:
+            particles.x[p] += midpoint_step(particles.v[p], particles.c[p], dt)

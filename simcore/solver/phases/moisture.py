@@ -1,0 +1,219 @@
+"""Moisture: diffusion between particles and the granular-liquid transition (paper §5.4).
+
+Algorithm 1, lines 17-18 and 24-25, once per substep after G2P (the particles are where
+P2G binned them):
+
+1. Eq. 19, particles to cell centres: ``M_g = sum_i W_i M_i / sum_i W_i`` over the grains and
+   liquid particles around the centre (dust particles and the cloud carry none), with the
+   trilinear weights of P2G times the particle's volume ``V_i = m_i / rho_i``. The cell's
+   filled fraction ``phi_g = sum_i W_i V_i / dx^3`` is kept.
+2. Eq. 20, one backward-Euler step of ``dM/dt = gamma laplacian M`` over the cells at least
+   ``PHI_MIN`` full, solved by the project's MGPCG as a screened Poisson problem
+   (``pressure.PressureSolver.diffuse``); every other cell, air and solids are walls (no
+   flux), so the step keeps ``sum_g M_g`` up to the solver's tolerance.
+3. Back to particles as an increment, ``M_i += sum_g W_ig dM_g / phi_g``: particle i takes
+   its share of the water that came into cell g, so ``sum_i V_i M_i`` (the water) is kept
+   exactly by the transfer (``sum_i W_ig V_i = phi_g dx^3``). A partly filled cell changes
+   faster than the grid step assumed (it holds less material).
+   What the grid cannot see, a particle's deviation from the interpolated ``M_g`` (sub-cell
+   detail), decays as diffusion would decay it: at the rate of the grid's fastest mode,
+   ``12 gamma / dx^2``, toward ``sum_g W_ig M_g``. That relaxation keeps the water exactly
+   too (``sum_i V_i sum_g W_ig M_g = sum_g M_g phi_g dx^3 = sum_i V_i M_i``), and with
+   ``gamma = 0`` nothing changes. The result is clamped to [0, 1].
+4. Evaporation (optional): particles in cells next to air lose ``M *= exp(-e dt)``.
+5. Eq. 21: a grain whose moisture reaches ``M_th`` becomes a liquid particle (phase 2); a
+   liquid particle of a granular material whose moisture falls below ``M_th - hysteresis``
+   becomes a grain again. Liquid materials' particles stay liquid (they carry moisture to
+   the grains they touch); dust particles never become liquid.
+
+The kernels take the particles, the grid and the moisture's own arrays (``MOISTURE``, with the
+materials' densities and kinds as small per-material arrays) as argument packs and the
+settings as runtime arguments: they compile once per process, whatever the scene.
+"""
+
+import math
+
+import numpy as np
+import taichi as ti
+
+from simcore.solver.boundary import clamped_stencil, corner_weight, sample_cells
+from simcore.solver.launch import CellArray, Cells, Layout, kernel
+from simcore.solver.pressure import PressureSolver
+from simcore.solver.state import (
+    DUST,
+    FLUID,
+    GRANULAR,
+    GRID,
+    LIQUID,
+    PARTICLES,
+    SOLID,
+    Box,
+    MacGrid,
+    Particles,
+    array,
+)
+
+PHI_MIN = 0.25  # a cell takes part in Eq. 20 when its particles fill at least this fraction of it
+SUBCELL_RATE = 12.0  # the particles' sub-cell deviation decays at SUBCELL_RATE gamma / dx^2 (see module doc)
+
+# The moisture's arrays (Moisture): cell fields, and per material its density and whether it
+# turns liquid (indexed by a particle's ``material``). ``unknowns`` is Moisture.label: a
+# kernel's packs must not share an array's name (Taichi 1.7 mixes them up), and GRID has a
+# ``label``.
+MOISTURE = Layout(
+    water=Cells(ti.f32), before=Cells(ti.f32), gain=Cells(ti.f32),
+    filled=Cells(ti.f32), unknowns=Cells(ti.i8), density_of=array(dtype=ti.f32, ndim=1),
+    turns_liquid=array(dtype=ti.i8, ndim=1))
+
+
+@ti.func
+def cell_stencil(grid: ti.template(), x):
+    """P2G's trilinear stencil of cell centres around x (clamped into the grid, as
+    boundary.sample_cells reads it): the lower corner and the fractions."""
+    base, f, _ = clamped_stencil(grid.label.shape, (x - grid.origin) / grid.dx - 0.5)
+    return base, f
+
+
+class Moisture:
+    """The moisture field of one grid and the phase flags it sets. Kernels take its arrays as
+    a ``MOISTURE.type`` argument (its ``pack``)."""
+
+    def __init__(self, settings, materials, grid: MacGrid):
+        self.settings = settings
+        self.dx = grid.dx
+        shape = grid.shape
+        self.water = CellArray(ti.f32, shape)  # sum W V M, then M_g (Eq. 19)
+        self.before = CellArray(ti.f32, shape)  # M_g before Eq. 20
+        self.gain = CellArray(ti.f32, shape)  # Eq. 20's change per unit of filled fraction
+        self.filled = CellArray(ti.f32, shape)  # sum W V / dx^3
+        for values in (self.water, self.before, self.gain, self.filled):
+            values.fill(0.0)
+        self.label = CellArray(ti.i8, shape)  # FLUID: an unknown of Eq. 20
+        self.label.fill(SOLID)
+        self.density_of = ti.ndarray(ti.f32, max(1, len(materials)))
+        self.density_of.from_numpy(np.array([m.density for m in materials] or [1.0], np.float32))
+        self.turns_liquid = ti.ndarray(ti.i8, max(1, len(materials)))  # granular materials
+        self.turns_liquid.from_numpy(np.array([m.kind == "granular" for m in materials] or [0], np.int8))
+        self._last_box = None
+        self.pack = MOISTURE.pack(unknowns=self.label,
+                                  **{name: getattr(self, name) for name in MOISTURE.members if name != "unknowns"})
+
+    def step(self, particles: Particles, grid: MacGrid, pressure: PressureSolver, dt: float, box) -> int:
+        """Lines 17-18 and 24-25 (Eq. 19-21) inside ``box`` (every particle's cell and one
+        more); returns the CG iterations of Eq. 20."""
+        self.to_grid(particles, grid, box)
+        iterations = self.diffuse(pressure, dt, box)
+        self.to_particles(particles, grid, dt, box)
+        return iterations
+
+    def to_grid(self, particles: Particles, grid: MacGrid, box) -> None:
+        """Eq. 19: the particles' moisture and filled fraction at the cell centres."""
+        reset = _union(box, self._last_box)
+        self._last_box = box
+        _clear(self, reset)
+        _splat(particles, grid, self)
+        self.concentrate(box)
+
+    def concentrate(self, box) -> None:
+        """M_g from the sums of Eq. 19, and which cells are unknowns of Eq. 20."""
+        _concentration(self, box)
+
+    def diffuse(self, pressure: PressureSolver, dt: float, box) -> int:
+        """Eq. 20: one backward-Euler step of the cell moisture; returns the CG iterations."""
+        if self.settings.gamma <= 0.0:
+            return 0
+        return pressure.diffuse(self.water, self.label, screening(self.settings.gamma, dt, self.dx), box)
+
+    def to_particles(self, particles: Particles, grid: MacGrid, dt: float, box) -> None:
+        """Eq. 20's change back to the particles, evaporation, and Eq. 21's phase flags."""
+        s = self.settings
+        relax = 1.0 - math.exp(-SUBCELL_RATE * s.gamma * dt / self.dx**2)
+        _gain(self, box)
+        _gather(particles, grid, self, relax, math.exp(-s.evaporation * dt), s.evaporation > 0.0, s.threshold,
+                s.threshold - s.hysteresis)
+
+
+def screening(gamma: float, dt: float, dx: float) -> float:
+    """Eq. 20 as the screened Poisson problem of PressureSolver.diffuse: (c + A) M = c M_old
+    with A the 7-point Laplacian times dx^2 and c = dx^2 / (gamma dt)."""
+    return dx * dx / (gamma * dt)
+
+
+def _union(a, b):
+    if b is None:
+        return a
+    return tuple(min(a[i], b[i]) for i in range(3)) + tuple(max(a[i], b[i]) for i in range(3, 6))
+
+
+@kernel
+def _clear(moisture: MOISTURE.type, box: Box):
+    for i, j, k in ti.ndrange((box[0], box[3]), (box[1], box[4]), (box[2], box[5])):
+        moisture.water[i, j, k] = 0.0
+        moisture.filled[i, j, k] = 0.0
+        moisture.unknowns[i, j, k] = SOLID
+
+
+@kernel
+def _splat(particles: PARTICLES.type, grid: GRID.type, moisture: MOISTURE.type):
+    """Eq. 19's sums: sum W V M and sum W V at the cell centres around each grain and liquid
+    particle (V = m / rho), the filled fraction in units of dx^3."""
+    for p in range(particles.count[None]):
+        if particles.phase[p] != DUST:
+            volume = particles.mass[p] / moisture.density_of[ti.cast(particles.material[p], ti.i32)] / grid.dx**3
+            base, f = cell_stencil(grid, particles.x[p])
+            for di, dj, dk in ti.static(ti.ndrange(2, 2, 2)):
+                I = base + ti.Vector([di, dj, dk])
+                w = corner_weight(f, di, dj, dk) * volume
+                moisture.water[I] += w * particles.moisture[p]
+                moisture.filled[I] += w
+
+
+@kernel
+def _concentration(moisture: MOISTURE.type, box: Box):
+    """Eq. 19, M_g = sum W V M / sum W V, in every cell that particles reach; those filled
+    enough to diffuse are the unknowns of Eq. 20 (FLUID)."""
+    for i, j, k in ti.ndrange((box[0], box[3]), (box[1], box[4]), (box[2], box[5])):
+        m = 0.0
+        if moisture.filled[i, j, k] > 0.0:
+            m = moisture.water[i, j, k] / moisture.filled[i, j, k]
+        if moisture.filled[i, j, k] >= PHI_MIN:
+            moisture.unknowns[i, j, k] = FLUID
+        moisture.water[i, j, k] = m
+        moisture.before[i, j, k] = m
+
+
+@kernel
+def _gain(moisture: MOISTURE.type, box: Box):
+    """Eq. 20's change per unit of filled fraction, dM_g / phi_g, on its unknowns (0 elsewhere):
+    a particle's share of cell g's new water is its weight times this."""
+    for i, j, k in ti.ndrange((box[0], box[3]), (box[1], box[4]), (box[2], box[5])):
+        g = 0.0
+        if moisture.unknowns[i, j, k] == FLUID:
+            g = (moisture.water[i, j, k] - moisture.before[i, j, k]) / moisture.filled[i, j, k]
+        moisture.gain[i, j, k] = g
+
+
+@kernel
+def _gather(particles: PARTICLES.type, grid: GRID.type, moisture: MOISTURE.type, relax: ti.f32, keep: ti.f32,
+            evaporate: ti.template(), wet: ti.f32, dry: ti.f32):
+    """Eq. 20's change back to the particles (each its share of its cells' water), the decay of
+    their sub-cell deviation from the grid's field, evaporation next to air, and Eq. 21."""
+    top = ti.Vector(grid.label.shape) - 1
+    for p in range(particles.count[None]):
+        # (Locals are not named like a pack's members, x, c, phase: Taichi forbids that.)
+        phase_p = particles.phase[p]
+        if phase_p != DUST:
+            xp = particles.x[p]
+            m = particles.moisture[p]
+            m += sample_cells(moisture.gain, grid, xp) + relax * (sample_cells(moisture.before, grid, xp) - m)
+            if ti.static(evaporate):
+                cell = ti.min(ti.max(ti.cast(ti.floor((xp - grid.origin) / grid.dx), ti.i32), 0), top)
+                if grid.exposed[cell] == 1:
+                    m *= keep
+            m = ti.min(ti.max(m, 0.0), 1.0)
+            particles.moisture[p] = m
+            if moisture.turns_liquid[ti.cast(particles.material[p], ti.i32)] == 1:  # Eq. 21
+                if phase_p == GRANULAR and m >= wet:
+                    particles.phase[p] = ti.cast(LIQUID, ti.u8)
+                elif phase_p == LIQUID and m < dry:
+                    particles.phase[p] = ti.cast(GRANULAR, ti.u8)

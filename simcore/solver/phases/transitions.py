@@ -1,0 +1,411 @@
+"""Transitions between grains, dust particles and the dust cloud (paper §5.1-5.3).
+
+Algorithm 1 lines 5-10 (:meth:`Transitions.break_up`) and 21-22 (:meth:`Transitions.condense`),
+each a module function on the particles and the cloud:
+
+* The air-neighbour test: a particle is exposed when its cell or one of the 26 around it is
+  an air cell (boundary.mark_exposed).
+* Eq. 16, the relative velocity to the neighbours within h = dx / sqrt(2), weighted by
+  m_i W(d, h) with W = max(0, 1 - d^2 / h^2) (the particle itself left out).
+* A particle is *fast* when ``|u_rel| > u_rel`` or ``|u| > u_max``.
+* To the cloud (lines 7-8): a fast particle that is exposed, where the cloud is thinner than
+  CLOUD_CAP of the material's bulk density (a cloud is a dilute suspension; past that, the
+  grain fragments or stays). The particle is removed and its
+  mass splatted into the cloud with its momentum (dust.DustCloud.deposit). This follows
+  §5.2's summary ("close to the surface" and either speed test) rather than line 7's
+  grouping, which would turn fast grains deep inside a body into cloud with no air to hold it.
+* Fragmentation (lines 9-10, Eq. 15): a fast granular particle with no air neighbour breaks
+  into ``n = round(1 / alpha)`` dust particles of mass ``m / n``: alpha falls linearly from
+  ``alpha_max`` at the threshold to ``alpha_min`` at twice it, the children keep
+  the parent's velocity, shrink to ``r n^(-1/3)`` (the same volume) and are scattered inside
+  its radius. Dust particles never fragment again. With the cloud off (``[dust]`` disabled)
+  the grains that would become cloud fragment instead: the paper's Fig. 14(b).
+* Condensation (Eq. 17-18): where ``rho_c = beta * sum of the N-cell neighbourhood's rho``
+  reaches ``rho_th`` and the cloud is slower than ``u_min``, the fraction beta of each of
+  the N cells becomes dust particles at the cloud's centre of mass: exactly the removed mass,
+  in pieces no heavier than a seeded grain. Cells are visited in 27 (or 8) passes of
+  disjoint neighbourhoods, so no mass is taken twice.
+* Discarding: still cloud thinner than DISCARD_FRACTION * rho_th per cell can never gather
+  into a particle; the paper drops it. We do too, and count it in ``discarded``.
+
+All masses moved are summed in float64 (``moved``): the bake reports them and the tests check
+that each transition moves exactly the mass it removes.
+
+The kernels take the particles, the grid, the cloud and the transitions' own arrays as argument
+packs (``TRANSITIONS``) and the thresholds as runtime arguments: they compile once per
+process, whatever the scene, its resolution or the particle count.
+"""
+
+import numpy as np
+import taichi as ti
+
+from simcore.solver.binning import bin_particles, cell_of, flat
+from simcore.solver.launch import CellArray, Cells, Layout, cells, kernel
+from simcore.solver.phases.dust import CLOUD, DustCloud, centre_velocity, deposit
+from simcore.solver.state import DUST, GRANULAR, GRID, LIQUID, PARTICLES, SOLID, Box, array, copy_particle
+from simcore.solver.transfer import in_bounds
+
+REMOVE = -1  # a particle's flag: it becomes cloud
+DISCARD_FRACTION = 1e-3  # still cloud below this fraction of rho_th per cell is dropped
+MAX_PIECES = 8  # the most dust particles one condensing neighbourhood makes
+CLOUD_CAP = 0.05  # a cell's cloud holds at most this fraction of the material's bulk density
+OFF = -1.0  # a threshold that is switched off
+
+# The transitions' arrays (Transitions): the masses moved, the per-cell velocity bounds and the
+# condensation's spawns (one cell each when condensation is off).
+TRANSITIONS = Layout(
+    moved=array(dtype=ti.f64, ndim=1), v_lo=Cells(ti.math.vec3), v_hi=Cells(ti.math.vec3),
+    spawn_mass=Cells(ti.f32), spawn_x=Cells(ti.math.vec3),
+    spawn_v=Cells(ti.math.vec3))
+
+
+@ti.func
+def relative_velocity(particles: ti.template(), grid: ti.template(), p, h2):
+    """Eq. 16: u_p minus the m W(d, h)-weighted mean velocity of the particles around it."""
+    x = particles.x[p]
+    c = cell_of(grid, x)
+    sw, swv = 0.0, ti.math.vec3(0.0)
+    for off in ti.grouped(ti.ndrange((-1, 2), (-1, 2), (-1, 2))):
+        J = c + off
+        if in_bounds(J, grid.label.shape):
+            start = grid.cell_start[flat(grid, J)]
+            for q in range(start, start + grid.particle_count[J]):
+                i = particles.sorted[q]
+                w = ti.max(0.0, 1.0 - (particles.x[i] - x).norm_sqr() / h2)
+                if i != p and w > 0.0:
+                    sw += particles.mass[i] * w
+                    swv += particles.mass[i] * w * particles.v[i]
+    u_rel = ti.math.vec3(0.0)
+    if sw > 0.0:
+        u_rel = particles.v[p] - swv / sw
+    return u_rel
+
+
+@kernel
+def _velocity_bounds(particles: PARTICLES.type, grid: GRID.type, transitions: TRANSITIONS.type):
+    """Per cell, the bounding box of its particles' velocities."""
+    n = transitions.v_lo.shape
+    for i, j in ti.ndrange(n[0], n[1]):
+        for k in range(n[2]):
+            transitions.v_lo[i, j, k] = ti.math.vec3(3.0e38)
+            transitions.v_hi[i, j, k] = ti.math.vec3(-3.0e38)
+    for p in range(particles.count[None]):
+        cell = cell_of(grid, particles.x[p])
+        ti.atomic_min(transitions.v_lo[cell], particles.v[p])
+        ti.atomic_max(transitions.v_hi[cell], particles.v[p])
+
+
+@ti.func
+def relative_speed_bound(grid: ti.template(), v_lo: ti.template(), v_hi: ti.template(), c, u):
+    """An upper bound of |u_rel| (Eq. 16) for a particle of velocity u in cell c: the farthest
+    corner of its 27 cells' velocity box (a weighted mean lies inside it). It skips the
+    neighbour sums wherever the material moves as one."""
+    lo, hi = u, u
+    for off in ti.grouped(ti.ndrange((-1, 2), (-1, 2), (-1, 2))):
+        J = c + off
+        if in_bounds(J, grid.label.shape):
+            lo = ti.min(lo, v_lo[J])
+            hi = ti.max(hi, v_hi[J])
+    return ti.max(u - lo, hi - u).norm()
+
+
+@ti.func
+def pieces(excess, alpha_min, alpha_max) -> ti.i32:
+    """Eq. 15's 1/alpha: alpha from alpha_max at the threshold (excess = speed / threshold
+    = 1) down to alpha_min at twice it."""
+    alpha = alpha_max - (alpha_max - alpha_min) * ti.min(ti.max(excess - 1.0, 0.0), 1.0)
+    return ti.max(2, ti.cast(ti.round(1.0 / alpha), ti.i32))
+
+
+@kernel
+def _decide(particles: PARTICLES.type, grid: GRID.type, transitions: TRANSITIONS.type,
+            cloud_rho: cells(ti.f32), rho_cap: ti.f32, cloud_on: ti.template(), u_max: ti.f32,
+            u_rel: ti.f32, h2: ti.f32, alpha_min: ti.f32, alpha_max: ti.f32) -> ti.i32:
+    """Lines 5-9 per particle: flag = REMOVE (to the cloud), n >= 2 (fragments) or 0.
+    Returns the particles the fragments add. ``cloud_rho`` is the cloud's density (read only
+    when ``cloud_on``)."""
+    added = 0
+    for p in range(particles.count[None]):
+        # (Locals are not named like a pack's members, c, phase, exposed: Taichi forbids that.)
+        fate = 0
+        phase_p = particles.phase[p]
+        if phase_p != LIQUID:
+            speed = particles.v[p].norm()
+            fast = u_max > 0.0 and speed > u_max
+            cell = cell_of(grid, particles.x[p])
+            excess = 0.0
+            if u_rel > 0.0 and not fast:
+                if relative_speed_bound(grid, transitions.v_lo, transitions.v_hi, cell, particles.v[p]) > u_rel:
+                    excess = relative_velocity(particles, grid, p, h2).norm() / u_rel
+            rel_fast = excess > 1.0
+            at_air = grid.exposed[cell] == 1
+            if rel_fast or fast:
+                room = False  # is the cloud here thinner than the cap?
+                if ti.static(cloud_on):
+                    room = cloud_rho[cell] < rho_cap
+                if at_air and room:
+                    fate = REMOVE
+                elif phase_p == GRANULAR:
+                    fate = pieces(ti.max(excess, speed / u_max if fast else 0.0), alpha_min, alpha_max)
+        particles.flag[p] = fate
+        if fate > 0:
+            added += fate - 1
+    return added
+
+
+@ti.func
+def random_in_ball(r):
+    d = ti.math.vec3(1.0)
+    while d.norm_sqr() > 1.0:
+        d = 2.0 * ti.math.vec3(ti.random(), ti.random(), ti.random()) - 1.0
+    return r * d
+
+
+@kernel
+def _to_cloud(particles: PARTICLES.type, grid: GRID.type, cloud: CLOUD.type, n: ti.i32,
+              transitions: TRANSITIONS.type) -> ti.i32:
+    """Line 8: the mass and momentum of the REMOVE particles go to the cloud; returns how many."""
+    removed = 0
+    for p in range(n):
+        if particles.flag[p] == REMOVE:
+            deposit(cloud, grid, particles.x[p], particles.mass[p], particles.v[p])
+            transitions.moved[0] += ti.cast(particles.mass[p], ti.f64)
+            removed += 1
+    return removed
+
+
+@kernel
+def _fragment(particles: PARTICLES.type, n: ti.i32, first_id: ti.i32, transitions: TRANSITIONS.type):
+    """Line 10, Eq. 15: a particle flagged n >= 2 becomes n dust particles of mass m / n and
+    radius r n^(-1/3), scattered inside its radius with its velocity (it is the first)."""
+    for p in range(n):
+        fate = particles.flag[p]
+        if fate >= 2:
+            m = particles.mass[p]
+            m_child = m / fate
+            r_child = particles.radius[p] * ti.pow(ti.cast(fate, ti.f32), -1.0 / 3.0)
+            for _ in range(fate - 1):
+                q = ti.atomic_add(particles.count[None], 1)
+                copy_particle(particles, p, q)
+                particles.x[q] += random_in_ball(particles.radius[p])
+                particles.mass[q] = m_child
+                particles.radius[q] = r_child
+                particles.phase[q] = ti.cast(DUST, ti.u8)
+                particles.id[q] = first_id + q - n
+                particles.flag[q] = 0
+            particles.mass[p] = m - (fate - 1) * m_child
+            particles.radius[p] = r_child
+            particles.phase[p] = ti.cast(DUST, ti.u8)
+            transitions.moved[1] += ti.cast(m, ti.f64)
+
+
+@ti.func
+def neighbourhood(cloud: ti.template(), I, reach: ti.template()):
+    """Eq. 17's N cells around I (reach 1: the 27 cells I +- 1; reach 0: the 8 cells I + {0, 1}^3),
+    as (sum of rho, sum of rho times the cell centre in cells)."""
+    lo = 0 if ti.static(reach == 0) else -1
+    total, moment = 0.0, ti.math.vec3(0.0)
+    for off in ti.grouped(ti.ndrange((lo, 2), (lo, 2), (lo, 2))):
+        J = I + off
+        if in_bounds(J, cloud.rho.shape):
+            total += cloud.rho[J]
+            moment += cloud.rho[J] * (J + 0.5)
+    return total, moment
+
+
+@ti.func
+def piece_count(m, m_piece) -> ti.i32:
+    """How many dust particles condensed mass m becomes: none heavier than a grain, at most
+    MAX_PIECES."""
+    return ti.min(MAX_PIECES, ti.cast(ti.ceil(m / m_piece), ti.i32))
+
+
+@kernel
+def _condense_pass(cloud: CLOUD.type, grid: GRID.type, colour: ti.types.vector(3, ti.i32),
+                   reach: ti.template(), beta: ti.f32, rho_th: ti.f32, u_min: ti.f32,
+                   transitions: TRANSITIONS.type):
+    """Eq. 17-18 at the cells I = colour + span B (neighbourhoods of one pass are disjoint):
+    rho_c = beta sum_N rho; when rho_c >= rho_th and |u_d| < u_min, take beta of each of
+    the N cells (Eq. 18) into a spawn at their centre of mass."""
+    span = 2 if ti.static(reach == 0) else 3
+    lo = 0 if ti.static(reach == 0) else -1
+    m = (ti.Vector(cloud.rho.shape) + span - 1) // span
+    for B in ti.grouped(ti.ndrange(m[0], m[1], m[2])):
+        I = colour + span * B
+        if in_bounds(I, cloud.rho.shape):
+            total, moment = neighbourhood(cloud, I, reach)
+            rho_c = beta * total
+            if rho_c >= rho_th and grid.label[I] != SOLID:
+                v = centre_velocity(cloud, I)
+                if v.norm() < u_min:
+                    taken = 0.0
+                    for off in ti.grouped(ti.ndrange((lo, 2), (lo, 2), (lo, 2))):
+                        J = I + off
+                        if in_bounds(J, cloud.rho.shape):
+                            dm = beta * cloud.rho[J]
+                            cloud.rho[J] -= dm
+                            taken += dm
+                    transitions.spawn_mass[I] = taken * cloud.dx**3
+                    transitions.spawn_x[I] = cloud.origin + moment / total * cloud.dx
+                    transitions.spawn_v[I] = v
+
+
+@kernel
+def _any_condensing(cloud: CLOUD.type, rho_th: ti.f32, beta: ti.f32, u_min: ti.f32,
+                    reach: ti.template(), box: Box) -> ti.i32:
+    """Whether some still cell's neighbourhood holds rho_th / beta: one launch that lets
+    the 27 (or 8) ordered passes be skipped when none does."""
+    found = 0
+    for I in ti.grouped(ti.ndrange((box[0], box[3]), (box[1], box[4]), (box[2], box[5]))):
+        total, _ = neighbourhood(cloud, I, reach)
+        if beta * total >= rho_th:
+            if centre_velocity(cloud, I).norm() < u_min:
+                found = 1
+    return found
+
+
+@kernel
+def _count_pieces(transitions: TRANSITIONS.type, m_piece: ti.f32) -> ti.i32:
+    n = transitions.spawn_mass.shape
+    total = 0
+    for i, j in ti.ndrange(n[0], n[1]):
+        for k in range(n[2]):
+            if transitions.spawn_mass[i, j, k] > 0.0:
+                total += piece_count(transitions.spawn_mass[i, j, k], m_piece)
+    return total
+
+
+@kernel
+def _spawn(particles: PARTICLES.type, transitions: TRANSITIONS.type, m_piece: ti.f32, r_piece: ti.f32,
+           material: ti.i32, first_id: ti.i32, n: ti.i32, dx: ti.f32):
+    """Line 22: the condensed mass of each cell becomes dust particles (at most MAX_PIECES,
+    none heavier than a grain unless capped), scattered within half a cell of its centre of
+    mass, with the cloud's velocity."""
+    cells = transitions.spawn_mass.shape
+    for ci, cj in ti.ndrange(cells[0], cells[1]):
+        for ck in range(cells[2]):
+            I = ti.Vector([ci, cj, ck])
+            m = transitions.spawn_mass[I]
+            if m > 0.0:
+                k = piece_count(m, m_piece)
+                m_each = m / k
+                for j in range(k):
+                    q = ti.atomic_add(particles.count[None], 1)
+                    particles.x[q] = transitions.spawn_x[I] + random_in_ball(0.5 * dx)
+                    particles.v[q] = transitions.spawn_v[I]
+                    particles.c[q] = ti.math.mat3(0.0)
+                    particles.mass[q] = m - (k - 1) * m_each if j == 0 else m_each
+                    particles.radius[q] = r_piece * ti.pow(m_each / m_piece, 1.0 / 3.0)
+                    particles.moisture[q] = 0.0
+                    particles.phase[q] = ti.cast(DUST, ti.u8)
+                    particles.material[q] = ti.cast(material, ti.u8)
+                    particles.id[q] = first_id + q - n
+                    particles.flag[q] = 0
+                transitions.moved[2] += ti.cast(m, ti.f64)
+                transitions.spawn_mass[I] = 0.0
+
+
+@kernel
+def _discard(cloud: CLOUD.type, floor: ti.f32, u_min: ti.f32, box: Box) -> ti.f64:
+    """Still cloud too thin to ever condense is dropped; returns the density removed."""
+    lost = ti.f64(0.0)
+    for I in ti.grouped(ti.ndrange((box[0], box[3]), (box[1], box[4]), (box[2], box[5]))):
+        r = cloud.rho[I]
+        if 0.0 < r < floor:
+            if centre_velocity(cloud, I).norm() < u_min:
+                lost += ti.cast(r, ti.f64)
+                cloud.rho[I] = 0.0
+    return lost
+
+
+class Transitions:
+    """The transition thresholds of a scene and the masses moved so far. Kernels take its
+    arrays as a ``TRANSITIONS.type`` argument (its ``pack``)."""
+
+    def __init__(self, settings, grid, cloud: DustCloud | None, dust_material: int, grain_mass: float,
+                 grain_radius: float, bulk_density: float):
+        self.settings = settings
+        self.cloud = cloud
+        self.dx = grid.dx
+        self.h2 = 0.5 * grid.dx**2  # h = dx / sqrt(2)
+        self.dust_material = dust_material
+        self.grain_mass, self.grain_radius = float(grain_mass), float(grain_radius)
+        self.rho_cap = CLOUD_CAP * float(bulk_density)
+        self.moved = ti.ndarray(ti.f64, 3)  # kg: to the cloud, fragmented, condensed
+        self.moved.fill(0.0)
+        self.v_lo = CellArray(ti.f32, grid.shape, (3,))  # per cell velocity bounds
+        self.v_hi = CellArray(ti.f32, grid.shape, (3,))
+        # The condensation's spawns: one cell (never used) unless the cloud condenses.
+        spawns = grid.shape if cloud is not None and settings.rho_th is not None else (1, 1, 1)
+        self.spawn_mass = CellArray(ti.f32, spawns)
+        self.spawn_mass.fill(0.0)
+        self.spawn_x = CellArray(ti.f32, spawns, (3,))
+        self.spawn_v = CellArray(ti.f32, spawns, (3,))
+        # _decide reads the cloud's density; without a cloud, a cell it never reads.
+        self.cloud_rho = cloud.rho if cloud is not None else CellArray(ti.f32, (1, 1, 1))
+        self.pack = TRANSITIONS.pack(**{name: getattr(self, name) for name in TRANSITIONS.members})
+
+    @property
+    def masses(self) -> dict:
+        to_cloud, fragmented, condensed = (float(m) for m in self.moved.to_numpy())
+        return {"to_cloud": to_cloud, "fragmented": fragmented, "condensed": condensed}
+
+    def break_up(self, state, grid, ensure_capacity) -> None:
+        """Lines 5-10 on the particles after G2P (binned by this substep's P2G, which their
+        positions still match): grains and dust to the cloud, grains to dust particles."""
+        s = self.settings
+        cloud_on = self.cloud is not None
+        if s.u_max is None and s.u_rel is None:
+            return
+        thresholds = (self.cloud_rho, self.rho_cap, cloud_on, s.u_max or OFF, s.u_rel or OFF,
+                      self.h2, s.alpha_min, s.alpha_max)
+        if s.u_rel is not None:
+            _velocity_bounds(state.particles, grid, self)
+        added = _decide(state.particles, grid, self, *thresholds)
+        if state.particles.n + added > state.particles.capacity:
+            ensure_capacity(state.particles.n + added)  # a new arrays object: bin and decide again
+            bin_particles(state.particles, grid)
+            _decide(state.particles, grid, self, *thresholds)
+        p = state.particles
+        n = p.n
+        if cloud_on and _to_cloud(p, grid, self.cloud, n, self):
+            self.cloud.absorb_deposits()
+        _fragment(p, n, p.next_id, self)
+        p.next_id += p.n - n
+        p.remove_flagged()
+
+    def condense(self, state, grid, ensure_capacity) -> None:
+        """Lines 21-22, then drop the still cloud too thin to ever condense."""
+        s, cloud = self.settings, self.cloud
+        if s.rho_th is None:
+            return
+        reach = 1 if s.neighbourhood == 27 else 0
+        if _any_condensing(cloud, s.rho_th, s.beta, s.u_min, reach, cloud.last_box):
+            self._condense_passes(cloud, grid, reach)
+            self._spawn_pieces(state, ensure_capacity)
+        lost = _discard(cloud, DISCARD_FRACTION * s.rho_th, s.u_min, cloud.last_box)
+        cloud.discarded += float(lost) * self.dx**3
+        cloud.active = cloud.mass() > 0.0
+
+    def _condense_passes(self, cloud, grid, reach: int) -> None:
+        """Eq. 17-18 in 27 (or 8) ordered passes of disjoint neighbourhoods."""
+        s = self.settings
+        span = 3 if reach else 2
+        for colour in np.ndindex(span, span, span):
+            _condense_pass(cloud, grid, ti.Vector(colour, ti.i32), reach, s.beta, s.rho_th, s.u_min, self)
+
+    def _spawn_pieces(self, state, ensure_capacity) -> None:
+        """Line 22: the passes' spawns become dust particles."""
+        count = _count_pieces(self, self.grain_mass)
+        if count:
+            ensure_capacity(state.particles.n + count)
+            p = state.particles
+            n = p.n
+            _spawn(p, self, self.grain_mass, self.grain_radius, self.dust_material, p.next_id, n, self.dx)
+            p.next_id += p.n - n
+
+    def state(self) -> dict:
+        return {"moved": self.moved.to_numpy()}
+
+    def restore(self, state: dict) -> None:
+        self.moved.from_numpy(state["moved"])

@@ -1,0 +1,260 @@
+"""Kernels compile once (simcore/solver/launch.py): not again for a new Simulation, a growth of the
+particle arrays, a scene with other materials or, with run-time shapes, another resolution;
+the bake shows its compilation; both shape modes give the same particles; `simcore warmup`."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from simcore.io.ply import read_particles
+
+TIMEOUT = 600
+
+SCENE = """\
+[scene]
+name = "compile_{name}"
+frames = 4
+
+[domain]
+min = [0.0, 0.0, 0.0]
+max = [0.4, 0.4, 0.4]
+resolution = {resolution}
+
+[materials.water]
+kind = "liquid"
+
+[materials.sand]
+preset = "dry_sand"
+friction_angle = {angle}
+
+[[emitters]]
+material = "water"
+shape = "box"
+min = [0.0, 0.0, 0.0]
+max = [0.15, 0.4, 0.15]
+
+[[emitters]]
+material = "sand"
+shape = "box"
+min = [0.25, 0.1, 0.0]
+max = [0.4, 0.3, 0.1]
+
+[[emitters]]
+material = "water"
+shape = "box"
+min = [0.18, 0.18, 0.3]
+max = [0.22, 0.22, 0.34]
+velocity = [0.0, 0.0, -1.0]
+start_frame = 1
+end_frame = 4
+"""
+
+
+def scene_file(tmp_path: Path, name: str, resolution: int = 12, angle: float = 30.0) -> Path:
+    path = tmp_path / f"{name}.toml"
+    path.write_text(SCENE.format(name=name, resolution=resolution, angle=angle))
+    return path
+
+
+@pytest.fixture(scope="module")
+def sims(taichi_cpu):
+    from simcore.scene import load_scene
+    from simcore.solver.launch import COMPILES
+    from simcore.solver.simulation import Simulation
+
+    return COMPILES, load_scene, Simulation
+
+
+def advance(sim, frames: int) -> None:
+    for _ in range(frames):
+        sim.advance_frame()
+
+
+def test_a_second_simulation_another_material_and_a_growth_compile_nothing(sims, tmp_path):
+    """After one bake of the scene, a new Simulation with another friction angle and a growth
+    of its particle arrays (a new Particles) compile no kernel."""
+    compiles, load_scene, Simulation = sims
+    first = Simulation(load_scene(scene_file(tmp_path, "first")))
+    advance(first, 3)
+    first.particle_arrays()  # what each frame's write reads
+    before = compiles.kernels
+    sim = Simulation(load_scene(scene_file(tmp_path, "other", angle=38.0)))
+    advance(sim, 1)
+    capacity = sim.state.particles.capacity
+    sim.ensure_capacity(capacity + 1)  # as an emission or a transition that runs out of room does
+    assert sim.state.particles.capacity == 2 * capacity
+    advance(sim, 2)
+    assert compiles.kernels == before
+
+
+def test_another_resolution_compiles_nothing_with_run_time_shapes(sims, tmp_path):
+    """With SIMCORE_KERNEL_SHAPES=runtime (the suite's mode) a scene at another resolution
+    compiles no kernel either."""
+    from simcore.solver import launch
+
+    assert launch.RUNTIME_SHAPES
+    compiles, load_scene, Simulation = sims
+    advance(Simulation(load_scene(scene_file(tmp_path, "a", resolution=12))), 2)
+    before = compiles.kernels
+    advance(Simulation(load_scene(scene_file(tmp_path, "b", resolution=15))), 2)
+    assert compiles.kernels == before
+
+
+def bake(scene: Path, out: Path, env: dict, *extra: str) -> list[dict]:
+    result = subprocess.run([sys.executable, "-m", "simcore", "bake", str(scene), "--out", str(out), "--arch",
+                             "cpu",
+                             "--progress", "json", *extra], capture_output=True, text=True, timeout=TIMEOUT,
+                            env={**os.environ, **env})
+    assert result.returncode == 0, result.stderr
+    return [json.loads(line) for line in result.stdout.splitlines()]
+
+
+def test_the_shape_specialised_kernels_give_the_suites_particles(sims, tmp_path):
+    """A bake with the default, shape-specialised kernels (a subprocess) and one with
+    run-time shapes give the same particles, to float rounding, after 4 frames of water,
+    sand and an inflow; the JSON progress reports the compilation before the first frame."""
+    scene = scene_file(tmp_path, "modes")
+    events = bake(scene, tmp_path / "static", {"SIMCORE_KERNEL_SHAPES": "static"})
+    compile_events = [e for e in events if e["event"] == "compile"]
+    first_frame = next(i for i, e in enumerate(events) if e["event"] == "frame" and e["frame"] == 2)
+    assert compile_events and events.index(compile_events[0]) < first_frame
+    done = [e for e in compile_events if e.get("done")]
+    assert done and done[0]["kernels"] > 10 and done[0]["seconds"] >= 0.0
+    bake(scene, tmp_path / "runtime", {"SIMCORE_KERNEL_SHAPES": "runtime"})
+    a = read_particles(tmp_path / "static" / "particles" / "particles_0004.ply")
+    b = read_particles(tmp_path / "runtime" / "particles" / "particles_0004.ply")
+    assert len(a) == len(b) > 1000
+    np.testing.assert_array_equal(a["id"], b["id"])
+    for axis in "xyz":
+        assert np.abs(a[axis] - b[axis]).max() < 1e-4  # m: dx is 3.3 cm
+
+
+def test_a_bad_shape_mode_is_refused_in_one_line(tmp_path):
+    result = subprocess.run([sys.executable, "-c", "import simcore.solver.launch"], capture_output=True, text=True,
+                            timeout=TIMEOUT, env={**os.environ, "SIMCORE_KERNEL_SHAPES": "fast"})
+    assert result.returncode != 0
+    assert "SIMCORE_KERNEL_SHAPES: allowed: static, runtime; got: 'fast'" in result.stderr
+
+
+def test_warmup_compiles_the_phases_and_says_what_it_did(tmp_path):
+    result = subprocess.run([sys.executable, "-m", "simcore", "warmup", "--arch", "cpu"], capture_output=True,
+                            text=True, timeout=TIMEOUT)
+    assert result.returncode == 0, result.stderr
+    summary = result.stdout.splitlines()[0]
+    assert summary.startswith("warmup on x64: ")
+    reached, of = (int(n) for n in summary.split("; ")[1].split(" kernels")[0].split(" of "))
+    assert reached >= 0.9 * of  # a few rare kernels may be left for the first bake that needs them
+    for tag in ("liquid/apic", "liquid/flip", "liquid/pic", "sand/apic", "mud/apic"):
+        assert tag in result.stderr
+
+
+def test_auto_never_picks_a_software_vulkan_device():
+    """Where every Vulkan device is a CPU one (Mesa's llvmpipe), or there is none, auto runs on
+    Taichi's CPU backend."""
+    from simcore.solver.vulkan_probe import only_software_vulkan
+
+    code = "from simcore.solver.device import init_taichi; print(init_taichi('auto'))"
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=TIMEOUT)
+    assert result.returncode == 0, result.stderr
+    if only_software_vulkan():
+        assert result.stdout.split()[-1] in ("x64", "arm64", "cuda")
+
+
+def test_a_kernel_error_still_names_its_line_twice(taichi_cpu):
+    """Source excerpts are formatted once per AST node (simcore/solver/taichi_front_end.py):
+    an error in a kernel names its file, line and the code under a caret, the second time
+    too."""
+    import taichi as ti
+
+    from simcore.solver.launch import kernel
+
+    @kernel
+    def broken():  # no annotations: this file's are strings (from __future__ import annotations)
+        y = ti.f32(1.0) + not_defined_anywhere  # noqa: F821
+        y += 1.0
+
+    line = broken.fn.__code__.co_firstlineno + 2
+    for _ in range(2):
+        with pytest.raises(Exception) as error:
+            broken()
+        text = str(error.value)
+        assert f'{Path(__file__).name}", line {line}' in text
+        assert "not_defined_anywhere" in text and "^" in text
+
+
+
+CONSTANTS_PROBE = """
+import taichi as ti
+from simcore.solver.device import init_taichi
+init_taichi("cpu")
+from simcore.solver import launch
+from simcore.solver.state import GRID, MacGrid
+
+@launch.kernel
+def cell_of_point(grid: GRID.type, x: ti.math.vec3) -> ti.math.ivec3:
+    return ti.floor((x - grid.origin) / grid.dx, ti.i32)
+
+a = MacGrid((4, 4, 4), (0.0, 0.0, 0.0), 0.25)
+b = MacGrid((4, 4, 4), (1.0, 0.0, 0.0), 0.5)
+got = [list(cell_of_point(g, ti.math.vec3(1.3, 0.6, 0.1))) for g in (a, b, a)]
+print(launch.RUNTIME_SHAPES, len(cell_of_point._by_shapes) - 1, got)
+"""
+
+
+def run_probe(tmp_path: Path, text: str, env: dict) -> str:
+    """Run ``text`` as a script (Taichi reads a kernel's source from its file); its stdout."""
+    script = tmp_path / "probe.py"
+    script.write_text(text)
+    result = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=TIMEOUT,
+                            env={**os.environ, **env})
+    assert result.returncode == 0, result.stderr
+    return result.stdout.strip().splitlines()[-1]
+
+
+@pytest.mark.parametrize("mode, instances", [("static", 2), ("runtime", 0)])
+def test_the_grids_dx_and_origin_are_literals_of_a_static_instance(tmp_path, mode, instances):
+    """launch.Constant: two grids of one shape but another dx and origin get one kernel
+    instance each with the default shapes (their dx and origin compiled in), none beyond the
+    shared one with run-time shapes; both read the right values."""
+    runtime, extra, got = run_probe(tmp_path, CONSTANTS_PROBE, {"SIMCORE_KERNEL_SHAPES": mode}).split(" ", 2)
+    assert runtime == str(mode == "runtime") and int(extra) == instances
+    assert json.loads(got) == [[5, 2, 0], [0, 1, 0], [5, 2, 0]]
+
+
+LAUNCH_PROBE = """
+import numpy as np
+import taichi as ti
+from taichi.lang import impl
+from simcore.solver.device import init_taichi
+init_taichi("cpu")
+from simcore.solver.launch import kernel
+
+@kernel(cfg_optimization=False)
+def add(values: ti.types.ndarray(dtype=ti.f32, ndim=1), amount: ti.f32):
+    for i in range(values.shape[0]):
+        values[i] += amount * (i + 1)
+
+values = ti.ndarray(ti.f32, 5)
+values.fill(0.0)
+for amount in (1.0, 2.0, 3.5):
+    add(values, amount)
+(plan,) = add._launches.values()
+print(values.to_numpy().tolist(), plan._ctx is not None, impl.get_runtime().prog.config().cfg_optimization)
+"""
+
+
+def test_a_kept_launch_context_serves_every_launch_and_compile_options_are_restored(tmp_path):
+    """On the CPU a plan keeps one launch context (arrays written by address): launches of
+    one kernel with new numbers each time all reach the same array. A kernel's compile options
+    hold only while it compiles."""
+    line = run_probe(tmp_path, LAUNCH_PROBE, {})
+    values, kept, cfg = line.rsplit(" ", 2)
+    np.testing.assert_allclose(json.loads(values), 6.5 * np.arange(1, 6))
+    assert kept == "True" and cfg == "True"
