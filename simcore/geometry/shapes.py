@@ -17,33 +17,27 @@ from __future__ import annotations
 import math
 import os
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
+from simcore.geometry.transform import (
+    Transform,
+    box_corners,
+    interpolate_transform,
+    motion_samples,
+    transformed_bounds,
+)
 from simcore.io.meshfile import MeshFileError, TriangleMesh, clip_to_box, read_triangle_mesh, require_closed
 from simcore.io.openvdb_shim import import_openvdb
-from simcore.scene import Collider, Keyframe, Shape, Transform
+
+if TYPE_CHECKING:
+    from simcore.scene import Collider, Shape
 
 MESH_LIMIT_ENV = "SIMCORE_MESH_LIMIT_GB"
 MESH_LIMIT_GB = 4.0  # the largest level set (host lattice, its device copy, OpenVDB's grid) by default
 REACH_PAD_CELLS = 6  # how far beyond the domain's walls (cells) a collider's level set still reaches
 CLIP_GAIN = 2.0  # a mesh is cut to its reach only when that makes the work this many times smaller
-
-
-def interpolate_transform(keys: tuple[Keyframe, ...], frame: float) -> Transform:
-    """Linear interpolation of location, rotation and scale; held outside the keyed range."""
-    if frame <= keys[0].frame:
-        return keys[0].transform
-    if frame >= keys[-1].frame:
-        return keys[-1].transform
-    for k0, k1 in zip(keys, keys[1:]):
-        if k0.frame <= frame <= k1.frame:
-            s = (frame - k0.frame) / (k1.frame - k0.frame)
-            lerp = lambda a, b: tuple((1 - s) * x + s * y for x, y in zip(a, b))  # noqa: E731
-            a, b = k0.transform, k1.transform
-            return Transform(lerp(a.location, b.location), lerp(a.rotation_euler, b.rotation_euler),
-                             lerp(a.scale, b.scale))
-    return keys[-1].transform
 
 
 @dataclass
@@ -91,10 +85,7 @@ def local_bounds(shape: Shape, level_set: LocalLevelSet | None = None) -> tuple[
 
 def world_bounds(shape: Shape, matrix: np.ndarray, level_set: LocalLevelSet | None = None):
     """World-space axis-aligned bounds of the transformed local bounds (8 corners)."""
-    lo, hi = local_bounds(shape, level_set)
-    corners = np.array([np.where(c, hi, lo) for c in np.ndindex(2, 2, 2)])
-    world = corners @ matrix[:3, :3].T + matrix[:3, 3]
-    return world.min(axis=0), world.max(axis=0)
+    return transformed_bounds(box_corners(*local_bounds(shape, level_set)), matrix)
 
 
 @dataclass(frozen=True)
@@ -227,7 +218,7 @@ def reach_box(domain: tuple, transforms: list[Transform], pad: float) -> tuple[n
     dense sampling of the motion, :func:`motion_samples`), plus a sliver for the chords
     between the samples (a turn of at most a degree strays 4e-5 of the radius from its chord)."""
     lo, hi = np.asarray(domain[0], float) - pad, np.asarray(domain[1], float) + pad
-    corners = np.array([np.where(c, hi, lo) for c in np.ndindex(2, 2, 2)])
+    corners = box_corners(lo, hi)
     images = []
     for t in transforms:
         inverse = np.linalg.inv(t.matrix())
@@ -244,20 +235,6 @@ def collider_voxel(collider: Collider, dx: float, domain: tuple | None = None):
     poses = motion_samples(collider.keyframes, collider.shape.transform)
     voxel = dx / max(max(abs(s) for s in t.scale) for t in poses)
     return voxel, None if domain is None else reach_box(domain, poses, REACH_PAD_CELLS * dx)
-
-
-def motion_samples(keys: tuple[Keyframe, ...], fallback: Transform) -> list[Transform]:
-    """Poses along a keyframed motion (every key and at least 16 steps, and one per degree of
-    turn, between two keys), or ``[fallback]`` when it does not move."""
-    if not keys:
-        return [fallback]
-    poses = [keys[0].transform]
-    for k0, k1 in zip(keys, keys[1:]):
-        turn = max(abs(b - a) for a, b in zip(k0.transform.rotation_euler, k1.transform.rotation_euler))
-        steps = max(16, math.ceil(math.degrees(turn)))
-        poses += [interpolate_transform(keys, k0.frame + (k1.frame - k0.frame) * i / steps)
-                  for i in range(1, steps + 1)]
-    return poses
 
 
 class ColliderGeometry:
@@ -285,11 +262,3 @@ class ColliderGeometry:
 
     def matrix_at(self, frame: float) -> np.ndarray:
         return self.transform_at(frame).matrix()
-
-
-def velocity_matrix(m_old: np.ndarray, m_new: np.ndarray, dt: float) -> np.ndarray:
-    """Affine map x -> v(x) of a body that moved from m_old to m_new in dt, for points x at
-    the new pose: the point now at x was at M_old M_new^-1 x, so v = (I - M_old M_new^-1) x / dt."""
-    if dt <= 0:
-        return np.zeros((4, 4))
-    return (np.eye(4) - m_old @ np.linalg.inv(m_new)) / dt

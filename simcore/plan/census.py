@@ -22,11 +22,11 @@ import numpy as np
 
 from simcore.geometry.shapes import (
     ColliderGeometry,
-    interpolate_transform,
     local_sdf,
     mesh_level_set,
     world_bounds,
 )
+from simcore.geometry.transform import interpolate_transform
 from simcore.plan.memory import stream_particles
 from simcore.scene import Emitter, Scene
 

@@ -23,6 +23,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from simcore.geometry.shapes import collider_voxel, plan_lattice
+from simcore.geometry.transform import box_corners, transformed_bounds
 from simcore.scene import Emitter, Scene, Shape, Transform, Vortex, Wind
 
 # -- the field table ---------------------------------------------------------------------------
@@ -283,12 +284,6 @@ def _level_set_bytes(points: np.ndarray, voxel: float) -> int:
     return 4 * int(np.prod(hi - lo + 1))
 
 
-def _world_bounds(lo: np.ndarray, hi: np.ndarray, matrix: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    corners = np.array([np.where(c, hi, lo) for c in np.ndindex(2, 2, 2)])
-    world = corners @ matrix[:3, :3].T + matrix[:3, 3]
-    return world.min(axis=0), world.max(axis=0)
-
-
 # -- the particle count ---------------------------------------------------------------------------
 @dataclass
 class _EmitterSize:
@@ -315,7 +310,7 @@ def _emitter_size(scene: Scene, e: Emitter) -> _EmitterSize:
         voxel = dx / max(abs(s) for t in transforms for s in t.scale) / 2
         level_set = _level_set_bytes(geometry.points, voxel)
     lo, hi = geometry.local_bounds(voxel)
-    bounds = [_world_bounds(lo, hi, t.matrix()) for t in transforms]
+    bounds = [transformed_bounds(box_corners(lo, hi), t.matrix()) for t in transforms]
     w_lo, w_hi = np.min([b[0] for b in bounds], axis=0), np.max([b[1] for b in bounds], axis=0)
     cell_lo = np.clip(np.floor((w_lo - origin) / dx).astype(int), 0, shape - 1)
     cell_hi = np.clip(np.ceil((w_hi - origin) / dx).astype(int), 1, shape)

@@ -32,6 +32,7 @@ from typing import Any
 
 import numpy as np
 
+from simcore.geometry.transform import Keyframe, Transform, box_corners, transformed_bounds
 from simcore.io.meshfile import MeshFileError, read_triangle_mesh, require_closed
 from simcore.scene.presets import PRESETS
 
@@ -121,26 +122,6 @@ class Material:
 
 
 @dataclass(frozen=True)
-class Transform:
-    location: Vec3 = (0.0, 0.0, 0.0)
-    rotation_euler: Vec3 = (0.0, 0.0, 0.0)  # radians, XYZ order (Blender's default)
-    scale: Vec3 = (1.0, 1.0, 1.0)
-
-    def matrix(self) -> np.ndarray:
-        """The 4x4 world matrix ``T(location) @ Rz @ Ry @ Rx @ S(scale)``: Blender's
-        ``matrix_world`` for the XYZ euler order."""
-        rx, ry, rz = self.rotation_euler
-        cx, sx, cy, sy, cz, sz = math.cos(rx), math.sin(rx), math.cos(ry), math.sin(ry), math.cos(rz), math.sin(rz)
-        r_x = np.array([[1, 0, 0], [0, cx, -sx], [0, sx, cx]])
-        r_y = np.array([[cy, 0, sy], [0, 1, 0], [-sy, 0, cy]])
-        r_z = np.array([[cz, -sz, 0], [sz, cz, 0], [0, 0, 1]])
-        m = np.eye(4)
-        m[:3, :3] = r_z @ r_y @ r_x @ np.diag(self.scale)
-        m[:3, 3] = self.location
-        return m
-
-
-@dataclass(frozen=True)
 class Shape:
     """A solid region in its local frame. Only the fields of its ``kind`` are meaningful."""
 
@@ -170,12 +151,6 @@ class Emitter:
     @property
     def animated(self) -> bool:
         return len(self.keyframes) > 1
-
-
-@dataclass(frozen=True)
-class Keyframe:
-    frame: float
-    transform: Transform
 
 
 @dataclass(frozen=True)
@@ -846,12 +821,7 @@ def _transformed_bounds(shape: Shape, mesh_points: np.ndarray | None) -> tuple[n
         center = m[:3, :3] @ shape.center + m[:3, 3]
         r = shape.radius * max(shape.transform.scale)
         return center - r, center + r
-    if shape.kind == "box":
-        points = np.array([[(shape.min, shape.max)[(i >> a) & 1][a] for a in range(3)] for i in range(8)])
-    else:
-        points = mesh_points
-    world = points @ m[:3, :3].T + m[:3, 3]
-    return world.min(axis=0), world.max(axis=0)
+    return transformed_bounds(box_corners(shape.min, shape.max) if shape.kind == "box" else mesh_points, m)
 
 
 # --- typed reading of TOML tables -----------------------------------------------------------

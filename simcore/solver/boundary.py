@@ -9,7 +9,8 @@ nearest solid. Domain walls are exact planes; everything outside the grid is sol
 import numpy as np
 import taichi as ti
 
-from simcore.geometry.shapes import ColliderGeometry, velocity_matrix
+from simcore.geometry.shapes import ColliderGeometry
+from simcore.geometry.transform import velocity_matrix
 from simcore.solver.device import run_serially
 from simcore.solver.launch import CellArray, cells, kernel
 from simcore.solver.state import (

@@ -7,7 +7,7 @@ fill never doubles material already there). An inflow emitter refills its shape 
 every substep, so it keeps its volume at the seeding density and its flux follows how fast
 the material leaves it; particles inside an active inflow take its velocity. The jitter is
 seeded by the emitter's index and the substep, so a resumed bake continues the same
-sequence. A keyframed emitter moves like a collider (shapes.interpolate_transform): it
+sequence. A keyframed emitter moves like a collider (geometry/transform.py): it
 seeds where it is at the time, and its particles add the velocity of its centre's motion
 to the emitter's own ``velocity``. Its particles start with the emitter's ``moisture``, else
 the material's.
@@ -18,7 +18,8 @@ import math
 import numpy as np
 import taichi as ti
 
-from simcore.geometry.shapes import interpolate_transform, local_sdf, mesh_level_set, world_bounds
+from simcore.geometry.shapes import local_sdf, mesh_level_set, world_bounds
+from simcore.geometry.transform import interpolate_transform
 from simcore.scene import Emitter, Material
 from simcore.solver.boundary import DeviceShape, shape_sdf, solid_phi_at
 from simcore.solver.launch import CellArray, cells, kernel
