@@ -1,4 +1,4 @@
-"""Shared set-up of the test suite.
+"""Shared set-up of the test suite: one CPU Taichi runtime, the scene-file builder.
 
 One Taichi runtime for the whole run (``device.init_taichi`` keeps the running one), and
 kernels that read the grid's shape at run time (``SIMCORE_KERNEL_SHAPES=runtime``, set before
@@ -6,6 +6,9 @@ simcore is imported and inherited by every ``simcore bake`` a test starts): each
 compiles once for the whole suite, whatever the scenes' resolutions, and Taichi's offline cache
 serves it to the subprocesses. Bakes use the shape-specialised kernels (the default);
 tests/solver/test_compile.py checks that both give the same results.
+
+The TOML writer and the scene builder are plain functions in ``support.py`` (hypothesis tests
+and module-level helpers call them directly); the fixtures below wrap them.
 """
 
 import os
@@ -24,3 +27,12 @@ def taichi_cpu():
     import taichi
 
     return taichi
+
+
+@pytest.fixture
+def scene_file(tmp_path):
+    """``scene_file(scene, name="scene.toml", **fill)``: write a scene (a dict, or TOML text
+    formatted with ``fill``) into this test's folder and return its path."""
+    from support import write_scene
+
+    return lambda scene, name="scene.toml", **fill: write_scene(tmp_path, scene, name, **fill)

@@ -1,0 +1,92 @@
+"""What many test files share and that is not a fixture: the suite's one TOML writer and its
+scene-file builder (``conftest.py`` offers both as fixtures too).
+
+The writer writes anything a test or hypothesis makes, hostile values included (``nan``,
+``inf``, control characters in strings, inline tables, dates), exactly (``repr`` of every
+float): the add-on's ``blender_addon/toml_writer.py`` rounds floats to Blender's precision and
+refuses what a scene may not hold, so it cannot write the bad files the tests need.
+"""
+
+from __future__ import annotations
+
+import datetime
+import math
+import re
+import textwrap
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+DATA = Path(__file__).resolve().parent / "data"
+SCENES = REPO / "scenes"
+CUBE_OBJ = DATA / "unit_cube.obj"
+
+
+def toml_string(s: str) -> str:
+    """A TOML basic string: quote, backslash and control characters escaped."""
+    out = []
+    for ch in s:
+        if ch in '"\\':
+            out.append("\\" + ch)
+        elif ord(ch) < 0x20 or ord(ch) == 0x7F:
+            out.append(f"\\u{ord(ch):04x}")
+        else:
+            out.append(ch)
+    return '"' + "".join(out) + '"'
+
+
+def toml_key(k: str) -> str:
+    return k if re.fullmatch(r"[A-Za-z0-9_-]+", k) else toml_string(k)
+
+
+def toml_value(v) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, str):
+        return toml_string(v)
+    if isinstance(v, float):
+        if math.isnan(v):
+            return "nan"
+        if math.isinf(v):
+            return "inf" if v > 0 else "-inf"
+        text = repr(v)
+        return text if any(c in text for c in ".en") else text + ".0"
+    if isinstance(v, int):
+        return str(v)
+    if isinstance(v, (datetime.datetime, datetime.date, datetime.time)):
+        return v.isoformat()
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(toml_value(x) for x in v) + "]"
+    if isinstance(v, dict):
+        return "{" + ", ".join(f"{toml_key(k)} = {toml_value(x)}" for k, x in v.items()) + "}"
+    raise TypeError(type(v))
+
+
+def to_toml(d: dict, prefix: str = "") -> str:
+    """Scalars and inline values first, then sub-tables and arrays of tables."""
+    lines, tables = [], []
+    for k, v in d.items():
+        if isinstance(v, dict) or (isinstance(v, list) and v and all(isinstance(x, dict) for x in v)):
+            tables.append((k, v))
+        else:
+            lines.append(f"{toml_key(k)} = {toml_value(v)}")
+    for k, v in tables:
+        name = f"{prefix}.{toml_key(k)}" if prefix else toml_key(k)
+        for item in v if isinstance(v, list) else [v]:
+            lines.append(f"\n[[{name}]]" if isinstance(v, list) else f"\n[{name}]")
+            lines.append(to_toml(item, name).rstrip("\n"))
+    return "\n".join(lines) + "\n"
+
+
+def write_scene(folder: Path, scene: dict | str, name: str = "scene.toml", **fill) -> Path:
+    """Write a scene file into ``folder``: a dict through :func:`to_toml`, or TOML text
+    (dedented; ``fill`` is substituted with ``str.format`` when given). Returns its path."""
+    path = Path(folder) / name
+    path.parent.mkdir(parents=True, exist_ok=True)
+    if isinstance(scene, dict):
+        text = to_toml(scene)
+    else:
+        text = textwrap.dedent(scene)
+        if fill:
+            text = text.format(**fill)
+    path.write_text(text)
+    return path
