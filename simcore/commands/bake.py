@@ -12,11 +12,20 @@ import json
 import signal
 import sys
 import time
+import warnings
 from contextlib import contextmanager
 from dataclasses import asdict, replace
 from pathlib import Path
 
 from simcore import __version__
+from simcore.commands.arguments import (
+    PROGRESS,
+    add_allow_outside,
+    add_scale,
+    frames_of,
+    parse_scale,
+    report_error,
+)
 from simcore.commands.mesh import frame_mesh
 from simcore.io.atomic import atomic_write_bytes, remove_stale_temporaries
 from simcore.io.cache_files import free_if_cache
@@ -37,7 +46,7 @@ from simcore.io.manifest import (
 from simcore.io.meshfile import MeshFileError
 from simcore.io.ply import write_particles
 from simcore.io.vdb import write_dust
-from simcore.scene import Scene
+from simcore.scene import ARCHES, Scene, load_scene
 
 EXIT_OK, EXIT_BAD_INPUT, EXIT_FAILED, EXIT_INTERRUPTED = 0, 2, 3, 130
 
@@ -234,6 +243,37 @@ def stats_row(frame_stats, counts: dict, masses: dict, moved: dict | None = None
 
 
 # -- the bake ---------------------------------------------------------------------------------
+HELP = "simulate a scene into a cache folder"
+
+
+def add_arguments(parser) -> None:
+    parser.add_argument("scene", help="scene file (TOML, docs/scene-format.md)")
+    parser.add_argument("--out", required=True, help="cache folder (docs/cache-format.md)")
+    parser.add_argument("--frames", help="N (frames 1..N) or A-B; default: the scene's frames")
+    parser.add_argument("--arch", choices=ARCHES, help="compute backend; default: the scene's solver.arch")
+    parser.add_argument("--resume", action="store_true", help="continue an interrupted bake")
+    parser.add_argument("--progress", choices=PROGRESS, default="bar",
+                        help="bar (stderr), json (one object per line on stdout) or none")
+    parser.add_argument("--no-surface", action="store_true",
+                        help="leave out the liquid's surface meshes (build them later with simcore mesh)")
+    add_allow_outside(parser)
+    add_scale(parser)
+
+
+def run(args) -> int:
+    """The command: the scene is read (and refused) before anything is written."""
+    frames = frames_of(args)
+    scene = load_scene(args.scene, allow_outside_paths=args.allow_outside_paths, scale=parse_scale(args.scale))
+    try:
+        with warnings.catch_warnings():  # numpy's overflow warnings: the blow-up guard reports instead
+            warnings.simplefilter("ignore", RuntimeWarning)
+            return bake(scene, args.out, frames=frames, arch=args.arch, resume=args.resume,
+                        progress=args.progress, surface=not args.no_surface)
+    except BakeError as exc:
+        report_error(str(exc), args.progress)
+        return exc.exit_code
+
+
 def bake(scene: Scene, out: str | Path, frames: tuple[int, int] | None = None, arch: str | None = None,
          resume: bool = False, progress: str = "bar", surface: bool = True) -> int:
     """Bake ``scene`` into ``out``; return the exit status (0 done, 130 stopped by a signal).

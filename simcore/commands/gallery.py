@@ -37,6 +37,7 @@ import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
+from simcore.commands.arguments import usage_errors
 from simcore.io.atomic import atomic_write_text
 from simcore.io.manifest import CacheError, read_manifest, read_stats
 from simcore.scene import gallery as paper
@@ -68,6 +69,9 @@ class Job:
 
     def image(self, frame: int) -> Path:
         return self.cache / f"{self.entry.name}_{frame:04d}.png"
+
+
+HELP = "bake the paper's scenes (scenes/gallery.toml) and render stills"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -110,6 +114,7 @@ def plan(entries: list[paper.Entry], args: argparse.Namespace) -> list[Job]:
     return jobs
 
 
+@usage_errors(ValueError)
 def run(args: argparse.Namespace) -> int:
     """The ``gallery`` command; ValueError (paper.GalleryError among them) for bad input."""
     resolution = parse_resolution(args.resolution)

@@ -10,17 +10,46 @@ colliders and the domain walls, as the solver saw them (``grid.solid_phi``).
 from __future__ import annotations
 
 import math
+import sys
 import time
 from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 
+from simcore.commands.arguments import UsageError, add_allow_outside, frames_of
 from simcore.io.liquid_mesh import LiquidMesh, write_liquid_mesh
 from simcore.io.lock import CacheLock, CacheLocked
 from simcore.io.manifest import LAYERS, CacheError, layer_path, read_manifest, write_manifest
 from simcore.io.ply import PHASE_LIQUID, read_particles
-from simcore.scene import Scene, SceneError, SurfaceSettings, load_scene
+from simcore.scene import ARCHES, Scene, SceneError, SurfaceSettings, load_scene
+
+HELP = "(re)build the liquid surface meshes of a bake from its particles"
+
+
+def add_arguments(parser) -> None:
+    parser.add_argument("cache")
+    parser.add_argument("--frames", help="N (frames 1..N) or A-B; default: every finished frame")
+    parser.add_argument("--refinement", type=int, help="fine SDF cells per simulation cell, 1..4 "
+                        "(default: the scene's [surface])")
+    parser.add_argument("--adaptivity", type=float, help="OpenVDB mesh adaptivity, 0..1 (default: the scene's)")
+    parser.add_argument("--arch", choices=ARCHES, default="auto", help="compute backend for the SDF")
+    add_allow_outside(parser)
+
+
+def run(args) -> int:
+    from simcore.solver.device import ArchError
+
+    try:
+        remesh(args.cache, frames_of(args), args.refinement, args.adaptivity, args.arch,
+               report=lambda text: print(text, file=sys.stderr, flush=True),
+               allow_outside_paths=args.allow_outside_paths)
+    except (MeshError, ArchError) as exc:
+        raise UsageError(str(exc)) from None
+    except KeyboardInterrupt:  # every mesh written so far is complete (atomic writes)
+        print("simcore mesh: stopped; the meshes written so far are complete", file=sys.stderr)
+        return 130
+    return 0
 
 
 def surface_radius(scene: Scene) -> float:

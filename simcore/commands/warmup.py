@@ -20,6 +20,10 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
+from simcore.commands.arguments import usage_errors
+from simcore.scene import ARCHES
+from simcore.solver.device import ArchError
+
 FRAMES = 6
 
 _LIQUID = """
@@ -193,6 +197,14 @@ def warmup(arch: str = "auto", report=print) -> dict:
             "not_reached": missing}
 
 
+HELP = "compile the solver's kernels ahead of any bake (once per machine and Taichi version)"
+
+
+def add_arguments(parser) -> None:
+    parser.add_argument("--arch", choices=ARCHES, default="auto", help="compute backend (default: auto)")
+
+
+@usage_errors(ArchError)
 def run(args) -> int:
     """The command: print the figures (docs/benchmarks.md, "Compilation")."""
     print(f"simcore warmup: compiling the solver's kernels on {args.arch}", file=sys.stderr, flush=True)

@@ -17,8 +17,10 @@ import tempfile
 import time
 from pathlib import Path
 
+from simcore.commands.arguments import usage_errors
 from simcore.commands.bench import paper as paper_bench
 from simcore.scene import ARCHES
+from simcore.solver.device import ArchError
 
 BLOCK_FRAMES = 6  # the default timed frames of the block and dust cases
 
@@ -48,6 +50,9 @@ shape = "box"
 min = [{lo_xy}, {lo_xy}, {lo_z}]
 max = [{hi_xy}, {hi_xy}, {hi_z}]
 """
+
+
+HELP = "time the solver on a block of water or sand, or a dust scene"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -196,6 +201,7 @@ def dust_scene_text(case: str, particles: int, resolution: int, frames: int, tra
                                             top=0.45 + volume / 0.6 / (length - 0.05))
 
 
+@usage_errors(ArchError, ValueError)
 def run(args) -> int:
     if args.paper:
         return paper_bench.run(args)
