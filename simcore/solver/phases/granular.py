@@ -1,56 +1,10 @@
 """The granular phase: rigid-plastic Drucker-Prager flow (paper §4.1, after Zhu & Bridson 2005).
 
-Algorithm 1, lines 11-15, in every cell that holds granular material (``grid.granular``),
-around a second pressure projection (step.py):
-
-1. After the first projection (every material a liquid), the yield test:
-   Eq. 7, the strain rate ``D = (grad u + grad u^T) / 2`` by central differences;
-   Eq. 8, the frictional stress ``|sigma_f|_F = k p`` from the projection's pressure ``p``
-   (clamped at 0: grains carry no tension; ``k``: friction_coefficient);
-   Eq. 9, the stress that would stop the cell's deformation in one step,
-   ``|sigma_r|_F = rho |D|_F dx^2 / dt``;
-   Eq. 10, rigid when ``|sigma_r|_F < |sigma_f|_F + c``. A strain rate below float32
-   round-off (``|D| dt < RIGID_STRAIN``) is rigid too: material at rest or in free fall.
-2. Rigid cells are grouped into 6-connected components by a lock-free union-find (each
-   cell hooks the root of its group onto the smaller root with ``atomic_min``, then points
-   at its root; the root is the group's smallest cell index, so the labelling is
-   deterministic). Flowing cells sealed in by rigid ones and solids (no air next to them)
-   join the groups: incompressible and enclosed, they cannot flow. Each group's faces take
-   one rigid motion (Eq. 11) ``u(x) = v + w x (x - x_c)``, with ``v`` and ``w = I^-1 L``
-   from the group's mass, momentum, angular momentum and true inertia tensor (each cell a
-   uniform cube): the projection conserves linear and angular momentum. (The paper writes
-   ``(x - x_c) x w``: the same motion with ``w`` negated.) A group resting on a still solid
-   that can carry its weight (a floor, the top of a ball: the weight lies inside the
-   contact's friction cone) is held still, as in Zhu & Bridson. A cohesionless cell of a held
-   group with nothing under it (over an opening) hangs only by the group's rigidity: it
-   flows instead, so that sand runs out of a silo rather than bridging it as one body.
-3. Every other face goes back to its velocity before the first projection and is projected
-   again with the rigid groups as moving solids: the flowing material stays
-   incompressible against them, and the second pressure is the one that carries it on them.
-4. Eq. 12, ``u += dt / rho div sigma_f``, on the faces of flowing cells, with ``sigma_f =
-   nu D`` and ``nu = k p / |D|_F`` from the second pressure. Normal stresses live at cell
-   centres and shear stresses on cell edges (a staggered stress, so that a flowing layer
-   one cell thick feels the friction at its base; free-surface edges carry none); rigid
-   cells resist their neighbours' sliding as much as Eq. 10 lets them. ``nu`` is at most
-   ``dx^2 / dt`` (Eq. 10 says so for flowing cells), applied in FLOW_ITERATIONS explicit
-   sweeps so that no sweep reverses a shear.
-
-The liquid phase (paper §4.3) runs through the same steps with other parameters: liquid
-particles of a material with ``liquid_*`` keys yield with those (a low friction angle, a
-yield stress and a viscosity added to ``nu``: mud), and those of a material without them
-are a plain liquid that skips all of this.
-
-Signs: Eq. 8-9 carry the paper's soil-mechanics sign (compression positive). Eq. 12 adds
-``div sigma`` to the velocity, which dissipates only with the Cauchy sign: a stress that
-resists the deformation D points along +D, like a viscous one. So ``sigma = +nu D`` here;
-with the paper's minus signs Eq. 12 would amplify shear.
-
-Units: pressure.py solves for ``s = p dt / (rho dx)``, so ``p / rho = s dx / dt``; the
-stresses here are divided by the density (m^2/s^2), and so is the cohesion.
-
-The solver's arrays are ndarrays in one argument pack (``GRANULAR``, GranularSolver.pack),
-the scene's materials included (``yield_of``, one row per material): every kernel here
-compiles once per backend, whatever the grid's shape or the scene's materials (launch.py).
+Algorithm 1, lines 11-15, around a second pressure projection (step.py): the yield test
+(Eq. 7-10), rigid groups found by a lock-free union-find and moved as rigid bodies (Eq. 11),
+and the frictional stress's flow (Eq. 8, 12); the liquid phase's yield condition (§4.3, mud)
+runs through the same steps. docs/granular.md explains the steps, the signs and units, and
+where this departs from the paper.
 """
 
 import math
@@ -82,15 +36,15 @@ from simcore.solver.state import (
 )
 from simcore.solver.transfer import in_bounds
 
-REPOSE_CALIBRATION = 0.82  # see friction_coefficient
+REPOSE_CALIBRATION = 0.82  # see friction_slope
 NU_MAX = 1.0  # the frictional viscosity's cap, in dx^2 / dt: what Eq. 10 allows a flowing cell
 FLOW_ITERATIONS = 4  # Eq. 12 in this many explicit sweeps of dt / FLOW_ITERATIONS (stable: see flow)
 RIGID_STRAIN = 1e-5  # |D|_F dt below this is round-off: the cell is rigid
 STILL_SOLID = 1e-6  # m/s: a solid moving slower than this holds a rigid group still
 
 
-def friction_coefficient(friction_angle: float) -> float:
-    """The coefficient k of |sigma_f|_F = k p (Eq. 8, where the paper has k = sqrt(3) sin Phi).
+def friction_slope(friction_angle: float) -> float:
+    """The slope k of the Drucker-Prager cone, |sigma_f|_F = k p (Eq. 8, where the paper has k = sqrt(3) sin Phi).
 
     We match the Drucker-Prager cone to Mohr-Coulomb in plane shear, where the shear stress
     is |sigma_f|_F / sqrt(2): k = sqrt(2) tan(Phi) makes a sheared layer slide exactly when
@@ -108,9 +62,9 @@ def yield_parameters(material) -> np.ndarray:
     """(yields, k, c / rho, viscosity) of a material's particles: row 0 for grains and dust
     particles (granular materials only), row 1 for the liquid phase (its ``liquid_*`` keys;
     all zero, the phase is a plain liquid that does not yield)."""
-    dry = (1.0, friction_coefficient(material.friction_angle), material.cohesion / material.density, 0.0) \
+    dry = (1.0, friction_slope(material.friction_angle), material.cohesion / material.density, 0.0) \
         if material.kind == "granular" else (0.0, 0.0, 0.0, 0.0)
-    wet = (float(material.viscous_liquid), friction_coefficient(material.liquid_friction_angle),
+    wet = (float(material.viscous_liquid), friction_slope(material.liquid_friction_angle),
            material.liquid_cohesion / material.density, material.liquid_viscosity)
     return np.array([dry, wet])
 
@@ -139,7 +93,7 @@ def find(parent: ti.template(), f: ti.i32) -> ti.i32:
 # argument packs apart by their member names alone, and PARTICLES has a ``mass`` and a ``count``.
 GRANULAR = Layout(
     yield_of=array(dtype=ti.types.vector(4, ti.f32), ndim=2), supported=Cells(ti.i8),
-    friction=Cells(ti.f32), cohesion=Cells(ti.f32),
+    friction_slope=Cells(ti.f32), cohesion=Cells(ti.f32),
     viscosity=Cells(ti.f32), cell_mass=Cells(ti.f32), rigid=Cells(ti.i8),
     nu=Cells(ti.f32), **per_axis("u_star", ti.f32), s_flow=Cells(ti.f32),
     parent=array(dtype=ti.i32, ndim=1), g_mass=array(dtype=ti.f64, ndim=1),
@@ -159,7 +113,7 @@ class GranularSolver:
         cells = shape[0] * shape[1] * shape[2]
         # Per material (Scene.materials order) and phase slot (0: grains and dust particles,
         # 1: the liquid phase, paper §4.3): whether its particles yield, the friction
-        # coefficient k (Eq. 8), c / rho and a kinematic viscosity (Eq. 12).
+        # slope k (Eq. 8), c / rho and a kinematic viscosity (Eq. 12).
         self.yield_of = ti.Vector.ndarray(4, ti.f32, (max(1, len(materials)), 2))
         self.yield_of.from_numpy(np.array([yield_parameters(m) for m in materials] or [np.zeros((2, 4))],
                                           np.float32))
@@ -172,7 +126,7 @@ class GranularSolver:
         self.supported = CellArray(ti.i8, shape)
         # Per cell: the mass-weighted k, c / rho and viscosity of its yielding particles, its
         # particle mass, the rigid flag and the frictional viscosity nu = |sigma| / |D|.
-        self.friction = CellArray(ti.f32, shape)
+        self.friction_slope = CellArray(ti.f32, shape)
         self.cohesion = CellArray(ti.f32, shape)
         self.viscosity = CellArray(ti.f32, shape)
         self.mass = CellArray(ti.f32, shape)
@@ -303,7 +257,7 @@ def _mark_cells(particles: PARTICLES.type, grid: GRID.type, solver: GRANULAR.typ
             grid.granular[I] = 1 if is_granular else 0
             solver.cell_mass[I] = m_all
             means = sums / m_yield if is_granular else ti.math.vec3(0.0)
-            solver.friction[I] = means[0]
+            solver.friction_slope[I] = means[0]
             solver.cohesion[I] = means[1]
             solver.viscosity[I] = means[2]
 
@@ -354,7 +308,7 @@ def _yield_test(grid: GRID.type, solver: GRANULAR.type, s: cells(ti.f32), dt: ti
                 d_norm = strain_rate(grid, I).norm()  # Eq. 7
                 p = ti.max(s[I], 0.0) * grid.dx / dt  # p / rho
                 sigma_r = d_norm * grid.dx * grid.dx / dt  # |sigma_r|_F of Eq. 9
-                sigma_f = solver.friction[I] * p  # |sigma_f|_F of Eq. 8
+                sigma_f = solver.friction_slope[I] * p  # |sigma_f|_F of Eq. 8
                 if d_norm * dt < RIGID_STRAIN or sigma_r < sigma_f + solver.cohesion[I]:  # Eq. 10
                     is_rigid = 1
             solver.rigid[I] = is_rigid
@@ -665,8 +619,8 @@ def _viscosity(grid: GRID.type, solver: GRANULAR.type, dt: ti.f32, box: Box):
                 d_norm = strain_rate(grid, I).norm()
                 p = ti.max(s[I], 0.0) * grid.dx / dt  # p / rho
                 value = cap
-                if solver.friction[I] * p + solver.viscosity[I] * d_norm < cap * d_norm:
-                    value = solver.friction[I] * p / d_norm + solver.viscosity[I]
+                if solver.friction_slope[I] * p + solver.viscosity[I] * d_norm < cap * d_norm:
+                    value = solver.friction_slope[I] * p / d_norm + solver.viscosity[I]
             solver.nu[I] = value
 
 
