@@ -1,28 +1,10 @@
 """``simcore gallery``: bake the paper's scenes and render their still frames through the add-on.
 
-    simcore gallery [NAMES or SETS ...] --out DIR [--scale S | --paper-scale] [--frames N]
-                    [--resolution WxH] [--samples N] [--registry FILE]
-
-The entries come from the registry (scenes/gallery.toml, read by simcore.scene.gallery): entry names
-or set names (``table1``, ``fig12`` .. ``fig15``; ``all``, the default, for every entry).
-For each entry, in registry order:
-
-1. **Bake** it with ``simcore bake SCENE --out DIR/NAME --scale S --frames 1-N --progress
-   none`` in its own process, S being ``--scale``, 1 with ``--paper-scale``, or else the
-   entry's ``cpu_scale``; N ``--frames`` or else the entry's ``frames``. The bake is skipped
-   when DIR/NAME already holds a complete one of the same scene file (its SHA-256) and scale
-   reaching frame N: the manifest says so.
-2. **Render** its stills (the ``[scene.render]`` table's ``stills``, those up to N; N when
-   none is) in a separate Blender process, ``scenes/render_gallery.py``, which loads the bake
-   with the add-on, to ``DIR/NAME/NAME_FFFF.png``.
-3. **Index** them in ``DIR/gallery.json`` (rewritten atomically after each entry, keeping the
-   images of entries not rendered this time): per image the entry, figure, scene file, scale,
-   grid, particles at that frame, thresholds, frames, bake and render seconds.
-
-Bad input (an unknown name or set, a bad registry key, a bad option) is one ``error:`` line
-and exit status 2 before anything runs. An entry that fails (its scene file refused: 2; its
-bake or render failed: 3) is one ``error:`` line naming it; the others still run, finished
-images stay, and the exit status is the worst of them. Nothing here imports Taichi or bpy.
+For each entry of the registry (scenes/gallery.toml, read by simcore.scene.gallery) named on
+the command line: bake it in its own process (skipped when the folder already holds it),
+render its stills in a Blender process (``scenes/render_gallery.py``), and index them in
+``DIR/gallery.json``. The options, the skip rule and the exit statuses: docs/cli.md, "simcore
+gallery"; the images: docs/gallery.md. Nothing here imports Taichi or bpy.
 """
 
 from __future__ import annotations

@@ -1,15 +1,10 @@
 """``simcore warmup``: compile the solver's kernels ahead of any bake.
 
-Kernels do not depend on the scene (launch.py), so what one bake compiles every later bake
-on the machine loads from Taichi's offline cache. ``warmup`` bakes a few tiny scenes that
-together reach every phase (APIC, PIC and FLIP liquids with a moving collider, a continuous
-emitter and the surface mesh; sand on a mesh collider with rigid groups, the dust cloud, every
-transition, wind, a vortex and an explosion; mud with moisture and its liquid phase) for a few
-frames each, into a temporary folder. On a CPU each scene runs twice, with the loops forced
-serial and forced parallel (device.run_serially chooses between them by the size of the work,
-so a bake of another size may need the other variant). Run it once on a farm node's image or
-after an upgrade of Taichi; it reports the kernels it compiled and those the scenes did not
-reach (they compile in the first bake that needs them).
+Kernels do not depend on the scene (launch.py), so what one bake compiles every later bake on
+the machine loads from Taichi's offline cache. ``warmup`` bakes a few tiny scenes that together
+reach every phase, on a CPU with the loops forced serial and then parallel, and reports the
+kernels it compiled and those the scenes did not reach (docs/compilation.md, "The compile, made
+visible").
 """
 
 from __future__ import annotations

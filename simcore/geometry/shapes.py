@@ -1,15 +1,10 @@
-"""Shapes on the host: transforms, keyframes and local signed distance fields.
+"""Shapes on the host: local signed distance fields of emitters and colliders, placed in the world.
 
-Every emitter and collider shape is a local SDF (analytic for boxes and spheres; a dense
-level set made by OpenVDB's own mesh-to-level-set for meshes) placed in the world by a 4x4
-matrix, keyframed for moving colliders. boundary.py rasterises colliders onto the grid each
-substep and emitters.py fills shapes with particles; this module only says *where* a shape
-is, what is inside it and how fast each of its points moves.
-
-A mesh's level set covers only the part of its local frame that can reach the domain (a
-1 km ground plane in a 2 m domain costs a 2 m lattice), an open mesh collider is a solid
-shell around its surface, an emitter must be closed, and a lattice too big to hold is
-refused up front (docs/meshes.md).
+Each shape is a local SDF (analytic for boxes and spheres; for meshes a dense level set made
+by OpenVDB's mesh-to-level-set, covering only what can reach the domain) placed by a 4x4
+matrix and keyframed for moving colliders (geometry/transform.py). This module says where a
+shape is, what is inside it and how fast its points move; boundary.py rasterises colliders and
+emitters.py fills shapes. What meshes are accepted or refused: docs/meshes.md.
 """
 
 from __future__ import annotations

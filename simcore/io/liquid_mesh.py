@@ -1,24 +1,8 @@
 """The liquid surface on disk: one binary little-endian PLY triangle mesh per frame.
 
-Layout (exactly this; :func:`read_liquid_mesh` is a strict reader of it, use meshio or
-Blender for general PLY files)::
-
-    ply
-    format binary_little_endian 1.0
-    element vertex V
-    property float x            world coordinates, metres, Z up
-    property float y
-    property float z
-    property float vx           only when the mesh carries velocities (m/s)
-    property float vy
-    property float vz
-    element face T
-    property list uchar int vertex_indices     always 3 indices, counter-clockwise seen
-    end_header                                 from outside (outward normals)
-
-followed by V packed vertex records and T packed face records (13 bytes each). Files are
-written atomically and byte-for-byte deterministically; an empty mesh is a valid PLY with
-0 vertices and 0 faces. No Taichi here: :class:`LiquidMesh` is plain NumPy.
+The layout is docs/cache-format.md's "Liquid files"; :func:`read_liquid_mesh` is a strict reader
+of exactly it (use meshio or Blender for general PLY files). Files are written atomically and
+byte-for-byte deterministically. No Taichi here: :class:`LiquidMesh` is plain NumPy.
 """
 
 from __future__ import annotations

@@ -1,23 +1,9 @@
 """The dust layer on disk: one OpenVDB file per frame (``dust/dust_NNNN.vdb``).
 
-Each file holds two grids (docs/cache-format.md, "Dust files"):
-
-* ``density``: a ``FloatGrid`` of the cloud's density (kg/m^3), grid class fog volume,
-  background 0; only the voxels whose density is not 0 are active, and the tree is pruned;
-* ``velocity``: a ``Vec3SGrid`` of the cloud's velocity (m/s), background (0, 0, 0),
-  active only where the density is positive (a voxel whose velocity is exactly zero stays
-  inactive: it reads as the background, which is the same value).
-
-**Transform.** The simulation stores the cloud at cell centres: cell (i, j, k) of the domain
-spans ``origin + (i, j, k) * dx .. origin + (i + 1, j + 1, k + 1) * dx``, ``origin`` being the
-domain's min corner (meters, Z up). OpenVDB puts voxel (i, j, k)'s *centre* at index
-coordinates (i, j, k), so both grids get the linear transform "scale by dx, then translate
-by ``origin + dx / 2``": voxel (i, j, k)'s centre is the cell centre and the voxel covers
-exactly the cell. Blender, Houdini and any OpenVDB reader place the cloud where the
-simulation had it, with no conversion.
-
-The dense arrays go through OpenVDB's own ``copyFromArray`` / ``copyToArray`` (no per-voxel
-Python), and files are written atomically (``simcore.io.atomic.atomic_output``).
+Two grids, ``density`` and ``velocity``, whose voxels are the simulation's cells (the grids,
+their active voxels and their transform: docs/cache-format.md, "Dust files"). The dense arrays
+go through OpenVDB's own ``copyFromArray`` / ``copyToArray`` (no per-voxel Python); files are
+written atomically (``simcore.io.atomic.atomic_output``).
 """
 
 from __future__ import annotations

@@ -1,32 +1,11 @@
 """Kernels that compile once: state in argument packs of ndarrays, and a lean launch.
 
-Every kernel of the solver takes its state as ndarrays grouped in argument packs (a
-``Layout``: the particles, the MAC grid, a phase's arrays), never as fields captured through
-``ti.template()``. A kernel's instance then depends on its template arguments (an axis, the
-transfer scheme, a serial flag) and on the shapes of the grid arrays it is given, nothing
-else: not the Simulation, not the particle count (particle arrays are 1-D ndarrays of any
-length), not the scene's materials or forces (numbers in packs or arguments). Grid arrays are
-flat ndarrays read through ``View``s whose shape is a constant of the instance (one Taichi
-kernel per grid shape, ``Kernel._by_shapes``): their index arithmetic folds as a field's does.
-The grid's ``dx`` and origin (``Constant`` members) are literals of the instance too. With
-``SIMCORE_KERNEL_SHAPES=runtime`` the views read the shape, and the Constants their values, at
-run time, and one instance serves every grid (the test suite's mode). Taichi's offline cache
-serves every instance to later processes. (With fields, each new field object, hence each
-Simulation and each growth of the particle arrays, compiled every kernel again.)
-
-Taichi's own launch walks every member of every pack at every launch (its template mapper,
-then its argument setter: 8 us a member on the 2-core reference VM, 0.3 ms for a launch with
-the particles and the grid). ``kernel`` plans a launch once per kernel instance and set of
-packs (which arguments are fixed objects, which numbers change per call). On the CPU the plan
-keeps its launch context, with the arrays written once by address, and a launch writes only
-its numbers (18 us for a kernel given the grid's 35-array pack, against 62 us with a new
-context a launch and 202 us through Taichi's path); elsewhere each launch writes a new one.
-A plan holds weak references and is valid while its packs live.
-Arguments that are not packs, ndarrays, numbers or vectors (a numpy array) take Taichi's path.
-
-``COMPILES`` counts the kernel instances this process has prepared (frontend, and the backend
-compile or the offline cache's load) and the seconds they took; ``COMPILES.listen`` lets a
-progress report show them while they happen. docs/compilation.md has the whole story.
+Every kernel takes its state as ndarrays grouped in argument packs (a :class:`Layout`), grid
+arrays as flat ndarrays read through ``View``s whose shape (and the grid's ``dx`` and origin,
+``Constant``s) are constants of the instance, so an instance depends on its template arguments
+and the grid's shape only. ``kernel`` plans a launch once per instance and set of packs;
+``COMPILES`` counts the instances prepared. docs/compilation.md explains the design and its
+costs.
 """
 
 import contextlib

@@ -1,36 +1,10 @@
 """Free-surface pressure projection solved with multigrid-preconditioned CG (MGPCG).
 
-Projection (paper Eq. 1, Algorithm 1 line 4): find ``p`` so that
-``u <- u - dt/rho grad p`` is divergence free in fluid cells, with ``p = 0`` in air
-(free surface, Dirichlet) and no flux through solid faces (Neumann; their velocity is the
-solid's, set by boundary.py). We solve for the kinematic pressure ``s = p dt / (rho dx)``,
-which turns the system into the integer 7-point stencil
-
-    sum_{n not solid} (s_i - s_n) = -sum_a (u_a[i + e_a] - u_a[i])        (A s = b)
-
-and the update into ``u_a -= s_i - s_{i - e_a}``. The same MGPCG solves the screened
-Poisson problems of implicit diffusion (``diffuse``: ``(c + A) x = c x_old`` with
-``c = dx^2 / (lambda dt)``, every non-solid cell an unknown, zero flux through solids): the
-shift ``c`` is one more diagonal term, ``c 4^l`` on multigrid level ``l`` (the coarse cells
-are twice as wide). The preconditioner is one multigrid
-V-cycle (McAdams et al. 2010): coarse cells are air if any child is air, else fluid if any
-child is fluid, else solid; symmetric red-black Gauss-Seidel smoothing; restriction
-``0.5 * sum of children`` and piecewise-constant prolongation, so the V-cycle is symmetric
-and CG stays valid. Dot products accumulate in float64. The previous solution warm-starts
-the next solve. Every loop runs over the fluid's bounding box (and its coarse images), and
-within it over each column's span of fluid cells (the lowest to the highest, ``span``), so
-the cost follows the liquid rather than the domain or the air above a shallow sheet. A CG
-iteration is two kernel launches whatever the depth (``_precondition``, ``_cg_step``), which
-take their arrays in argument packs (``SOLVER``: level 0's and CG's; ``COARSE``: the coarse
-levels', up to MAX_LEVELS) and read their boxes from an array (``level_box``): a launch, and
-each argument of it, cost more than most of these loops on a CPU, where they also run
-serially unless the box is large (device.run_serially). CG's step runs the next V-cycle's
-first half sweep, and the prolongation corrects only the cells the next half sweep reads. A
-serial run of half sweeps is one wavefront over the i planes (``smooth``). Values outside
-the fluid cells (z, d, q, r, b) are never read: every stencil reads fluid neighbours only,
-and the prolongation reads fluid coarse cells only. The arrays are ndarrays, so a kernel
-compiles once whatever the grid's shape; the V-cycle's (its levels unrolled) once per depth
-and per the levels' serial flags, a handful of instances across every scene.
+The projection of paper Eq. 1 (Algorithm 1, line 4) for the kinematic pressure
+``s = p dt / (rho dx)``, and the screened Poisson problems of implicit diffusion (``diffuse``:
+the dust cloud's Eq. 14, moisture's Eq. 20), preconditioned by one multigrid V-cycle
+(McAdams et al. 2010). docs/pressure.md explains the system, the V-cycle and how the loops
+follow the fluid; docs/benchmarks.md measures them.
 """
 
 import math

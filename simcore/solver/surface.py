@@ -1,24 +1,10 @@
 """The liquid surface (paper §4.3): a signed distance field (SDF) of the liquid particles on a
 grid finer than the simulation grid, meshed by OpenVDB's level-set-to-mesh.
 
-The SDF is Zhu & Bridson's (2005, "Animating sand as a fluid", §3.3) averaged-centre level set:
-at a fine grid point x, over the particles i within a support R,
-
-    k_i = k(|x - x_i| / R),  k(s) = max(0, 1 - s^2)^3,
-    xbar = sum k_i x_i / sum k_i,   phi(x) = |x - xbar| - r,
-
-r being the particles' surface radius; where no particle reaches, phi is the narrow band's
-positive background. R = :data:`SUPPORT_PER_RADIUS` r, calibrated so that the mesh of a still
-ball of seeded particles has the ball's volume (docs/surface.md). The grid covers only the
-particles' bounding box plus R and a margin; its points lie on the global lattice of
-spacing h = dx / refinement whose point I is at ``domain_min + (I + 0.5) h``, which is also
-where OpenVDB puts voxel I's centre. Near solids the SDF is clipped, phi = max(phi, -phi_solid),
-so the surface never enters a collider or crosses a domain wall.
-
-Each call allocates its own ``ti.ndarray``s (freed when it returns): the particles scatter their
-kernel sums into the grid (binned into blocks wider than 2 R and scattered one block colour at a
-time, so plain adds replace atomics and the result is deterministic), a second pass forms phi,
-and OpenVDB meshes it.
+The SDF is Zhu & Bridson's (2005, "Animating sand as a fluid", §3.3) averaged-centre level set,
+its support calibrated on still balls and clipped against the solids; the grid covers only the
+particles' bounding box. docs/surface.md explains the SDF, the fine grid, the scatter and the
+calibration.
 """
 
 import math

@@ -1,18 +1,10 @@
 """Work that Taichi 1.7's Python front end repeats, done once.
 
 The front end runs for every kernel instance in every process, even when the offline cache
-holds the compiled kernel: the cache's key is computed from the front end's output. On a warm
-cache it is most of the time to a bake's first frame (docs/compilation.md, "The first frame").
-Two things it redoes for nothing are remembered here. Importing this module applies both;
-the results are the same objects or the same text as before, so cache keys and error
-messages do not change.
-
-- ``_remember_source_positions``: the source excerpt for every AST node visited (file, line,
-  the code and a caret line, wrapped with ``textwrap``), formatted in case an error is raised
-  there. 101,360 ``textwrap.wrap`` calls, 2.9 s of a warm dam break.
-- ``_remember_sources``: each ``ti.func``'s source file and lines. These are read again with
-  ``inspect`` (tokenize, module lookup) and each line re-filled with ``textwrap.fill`` at every
-  call of the function inside a kernel: about 1,400 calls in a mudslide's first frame.
+holds the compiled kernel. Importing this module remembers two things it redoes for nothing
+(``_remember_source_positions``: the source excerpts of AST nodes; ``_remember_sources``: each
+``ti.func``'s source); the results are the same objects or text as before, so cache keys and
+error messages do not change. What they cost: docs/compilation.md, "The first frame".
 """
 
 import functools

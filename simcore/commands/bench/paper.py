@@ -1,30 +1,11 @@
 """``simcore bench --paper``: the paper's Table 1 against this solver.
 
-Every Table 1 entry of the gallery registry (:func:`simcore.scene.gallery.load_gallery`) is baked in
-its own process (one scene's arrays and compiled kernels must not weigh on the next).
-Untimed: the warm-up frame that compiles the kernels and the frames up to the entry's start
-frame (``START_FRAMES``, when its action is under way; ``--start-frame``
-overrides it), then a rehearsal of the timed frames, rolled back from a checkpoint (kernels
-that compile on first use or on a growth of the particle arrays stay out of the timing,
-:func:`rehearse`). Timed: ``--frames`` frames from the start frame, the simulation only (no
-cache writing). The parent prints one table: the scene (the
-paper's title and figure), our grid and the paper's, the particles (ours at the end of the
-timed frames, the paper's), ms per substep, substeps per 1/24 s frame, ms per 1/24 s frame,
-the paper's time per frame (GTX 1080) and the ratio paper / ours (above 1: faster than the
-paper). On the CPU each entry runs at its ``cpu_scale`` (cells per axis times the scale;
-``--scale`` overrides it) and a header line says so; on a GPU at the paper's scale, 1.
-
-A second table gives the device memory per particle slot and per cell: simcore.plan.memory's
-estimate against what Taichi allocated in the run (its SNode trees), and the process's
-resident memory growth.
-
-``--scaling [NAME]`` bakes one entry four times: at two particle counts on the same grid
-(every material's particles_per_cell halved and doubled) and at two resolutions with the
-same particles per cell (cells times 4), and prints ms per substep against the ratios of
-particles and of cells.
-
-The child process is ``python -m simcore.commands.bench.paper --one NAME [...]``: one JSON line on
-stdout. This module has no kernels.
+Bakes every Table 1 entry of the gallery registry, each in its own process
+(``python -m simcore.commands.bench.paper --one NAME``, one JSON line back), times frames of
+action after an untimed warm-up and a rolled-back rehearsal (:func:`rehearse`), and prints our
+ms per frame against the paper's and the device memory per particle and per cell;
+``--scaling`` bakes one entry at two particle counts and two resolutions. What each column
+means, and the figures: docs/benchmarks.md, "Table 1 against the paper". No kernels here.
 """
 
 from __future__ import annotations

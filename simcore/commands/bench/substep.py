@@ -1,15 +1,11 @@
-"""``simcore bench``: time the solver on a falling block of water or of sand, on the
-paper's dust scenes (a sandstorm, an explosion) or on a mudslide (moisture, the liquid
-phase, dust and the liquid's surface mesh).
+"""``simcore bench``: ms per substep, phase by phase, on a falling block of water or of sand, the
+paper's dust scenes (a sandstorm, an explosion) or a mudslide (moisture, the liquid phase, dust
+and the liquid's surface mesh).
 
-Prints ms per substep split by phase (advect + emit, P2G, projection, the granular yield
-step, G2P, moisture, the wind's drag, the transitions, the dust cloud), the PLY write time
-per frame (I/O), the liquid surface's meshing time per frame when the case has liquid,
-substeps per 1/24 s frame and seconds per frame, with the backend. The first frame and a
-rehearsal of the timed frames, rolled back (paper_bench.rehearse), compile the kernels and
-are left out of the figures.
-
-``--paper`` runs the paper's Table 1 instead (simcore/commands/bench/paper.py).
+Also the PLY write and the surface's meshing per frame, substeps and seconds per frame, with
+the backend. The first frame and a rolled-back rehearsal of the timed frames
+(:func:`simcore.commands.bench.paper.rehearse`) compile the kernels and are left out. ``--paper``
+runs the paper's Table 1 instead (paper.py). Figures: docs/benchmarks.md.
 """
 
 import argparse

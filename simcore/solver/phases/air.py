@@ -1,20 +1,10 @@
 """The scene's ``[[forces]]``: the ambient air's prescribed motion and explosions.
 
-* ``wind``: a uniform air velocity while the force is on.
-* ``vortex``: the spiral tornado of the paper's Fig. 8, a Rankine vortex about an axis:
-  tangential speed ``speed * r / R`` inside the core radius ``R``, ``speed * R / r`` outside,
-  an ``inflow`` toward the axis with the same radial profile, and an ``updraft`` along the
-  axis weighted by ``exp(-(r / R)^2)``.
-* ``explosion``: a radial velocity kick ``strength * (1 - d / radius)`` for ``d < radius``,
-  given to particles and air once, in the substep where the scene reaches its ``frame``.
-
-The air velocity ``w(x)`` is what the dust cloud's velocity relaxes to (``[dust] air_drag``)
-and what surface grains are dragged toward: a particle next to an air cell relaxes to it at
-the rate ``particle_drag * (r_material / r_p)^2`` (Stokes drag: the force grows with the
-radius, the mass with its cube), so the smaller dust particles follow the wind faster.
-
-Kernels read the forces as data (``AIR_FORCES``, AirForces.pack: per-force arrays, their
-counts and the per-material radii), so a scene's forces and materials compile nothing new.
+Winds, the spiral vortex of the paper's Fig. 8 (a Rankine vortex) and explosions' radial
+kicks; the air velocity ``w(x)`` that the dust cloud relaxes to (Eq. 13) and that drags surface
+grains (Stokes drag). The profiles are in docs/scene-format.md (``[[forces]]``), the drag in
+docs/dust.md. Kernels read the forces as data (``AIR_FORCES``, :meth:`AirForces.pack`), so a
+scene's forces and materials compile nothing new.
 """
 
 import numpy as np

@@ -1,34 +1,9 @@
 """The dust cloud: an Eulerian density field with its own velocity (paper §4.2, Eq. 13-14).
 
-State on the simulation's grid: the cloud density ``rho`` (kg/m^3, cell centres) and the
-velocity ``u`` of the dust-laden air (MAC faces, like the particles' grid). Each substep
-(Algorithm 1, lines 19-20), after the particles:
-
-1. Eq. 13, the air: ``u`` is advected semi-Lagrangian (RK2 backtrace), relaxes toward the
-   ambient wind ``w(x)`` at the ``air_drag`` rate, ``u += (1 - exp(-k dt)) (w - u)``, and is
-   projected to be divergence free with granular/liquid cells and colliders as obstacles
-   moving with their own velocity (to a relative residual of AIR_TOLERANCE: the air only
-   carries the dust, and a visual cloud needs no more). The outer layer of cells is
-   open air (pressure zero) on the sides and at the top, so a wind blows through the box and
-   a vortex can draw air in and lift it; the floor, the colliders and the material are
-   closed. Air sealed in by material has no open boundary; a tiny diagonal shift (AIR_SHIFT)
-   keeps its pressure problem solvable. The dust itself never crosses a wall; dust that a
-   moving collider sweeps over is pushed out of it along the collider's normal.
-2. Eq. 14, the dust: ``rho`` is transported by ``u`` plus the settling velocity (along
-   gravity, between air cells only) with a finite-volume MUSCL scheme (minmod slopes, the
-   upwind face value ``rho_L + (1 - c)/2 minmod``). Every face flux leaves one cell and
-   enters the next, so the transport conserves mass exactly; it is bounded (TVD slopes) and
-   positive (a cell's outflow is scaled down to what it holds), sub-cycled at half a cell
-   per step. No flux crosses a solid or a wall. Then implicit diffusion,
-   ``(I - lambda dt laplacian) rho' = rho`` with zero flux through solids, solved by the
-   project's MGPCG (pressure.PressureSolver.diffuse), and dissipation ``rho *= exp(-d dt)``,
-   whose loss is counted in ``discarded``.
-
-Grains become cloud through :func:`deposit` (transitions.py): mass splatted trilinearly
-into the non-solid cells around the particle, momentum mixed into ``u``.
-
-The cloud's arrays are ndarrays; kernels take them as one ``CLOUD`` argument pack
-(DustCloud.pack), the forces as an ``AIR_FORCES`` pack (wind.py).
+Algorithm 1, lines 19-20: the dust-laden air (Eq. 13: advected, relaxed toward the wind,
+projected around the material) and the density's conservative MUSCL transport, implicit
+diffusion and dissipation (Eq. 14); :func:`deposit` takes in grains that become cloud
+(transitions.py). docs/dust.md explains the schemes, the boundaries and the limits.
 """
 
 import math

@@ -1,34 +1,9 @@
 """Moisture: diffusion between particles and the granular-liquid transition (paper §5.4).
 
-Algorithm 1, lines 17-18 and 24-25, once per substep after G2P (the particles are where
-P2G binned them):
-
-1. Eq. 19, particles to cell centres: ``M_g = sum_i W_i M_i / sum_i W_i`` over the grains and
-   liquid particles around the centre (dust particles and the cloud carry none), with the
-   trilinear weights of P2G times the particle's volume ``V_i = m_i / rho_i``. The cell's
-   filled fraction ``phi_g = sum_i W_i V_i / dx^3`` is kept.
-2. Eq. 20, one backward-Euler step of ``dM/dt = gamma laplacian M`` over the cells at least
-   ``PHI_MIN`` full, solved by the project's MGPCG as a screened Poisson problem
-   (``pressure.PressureSolver.diffuse``); every other cell, air and solids are walls (no
-   flux), so the step keeps ``sum_g M_g`` up to the solver's tolerance.
-3. Back to particles as an increment, ``M_i += sum_g W_ig dM_g / phi_g``: particle i takes
-   its share of the water that came into cell g, so ``sum_i V_i M_i`` (the water) is kept
-   exactly by the transfer (``sum_i W_ig V_i = phi_g dx^3``). A partly filled cell changes
-   faster than the grid step assumed (it holds less material).
-   What the grid cannot see, a particle's deviation from the interpolated ``M_g`` (sub-cell
-   detail), decays as diffusion would decay it: at the rate of the grid's fastest mode,
-   ``12 gamma / dx^2``, toward ``sum_g W_ig M_g``. That relaxation keeps the water exactly
-   too (``sum_i V_i sum_g W_ig M_g = sum_g M_g phi_g dx^3 = sum_i V_i M_i``), and with
-   ``gamma = 0`` nothing changes. The result is clamped to [0, 1].
-4. Evaporation (optional): particles in cells next to air lose ``M *= exp(-e dt)``.
-5. Eq. 21: a grain whose moisture reaches ``M_th`` becomes a liquid particle (phase 2); a
-   liquid particle of a granular material whose moisture falls below ``M_th - hysteresis``
-   becomes a grain again. Liquid materials' particles stay liquid (they carry moisture to
-   the grains they touch); dust particles never become liquid.
-
-The kernels take the particles, the grid and the moisture's own arrays (``MOISTURE``, with the
-materials' densities and kinds as small per-material arrays) as argument packs and the
-settings as runtime arguments: they compile once per process, whatever the scene.
+Algorithm 1, lines 17-18 and 24-25, once per substep after G2P: particles to cells (Eq. 19),
+one implicit diffusion step on the grid (Eq. 20), the change back to the particles keeping the
+water exactly, evaporation, and the phase flags (Eq. 21). docs/moisture.md explains each step,
+what is conserved and the limits.
 """
 
 import math

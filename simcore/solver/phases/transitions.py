@@ -1,39 +1,9 @@
-"""Transitions between grains, dust particles and the dust cloud (paper §5.1-5.3).
+"""Transitions between grains, dust particles and the dust cloud (paper §5.1-5.3, Eq. 15-18).
 
-Algorithm 1 lines 5-10 (:meth:`Transitions.break_up`) and 21-22 (:meth:`Transitions.condense`),
-each a module function on the particles and the cloud:
-
-* The air-neighbour test: a particle is exposed when its cell or one of the 26 around it is
-  an air cell (boundary.mark_exposed).
-* Eq. 16, the relative velocity to the neighbours within h = dx / sqrt(2), weighted by
-  m_i W(d, h) with W = max(0, 1 - d^2 / h^2) (the particle itself left out).
-* A particle is *fast* when ``|u_rel| > u_rel`` or ``|u| > u_max``.
-* To the cloud (lines 7-8): a fast particle that is exposed, where the cloud is thinner than
-  CLOUD_CAP of the material's bulk density (a cloud is a dilute suspension; past that, the
-  grain fragments or stays). The particle is removed and its
-  mass splatted into the cloud with its momentum (dust.DustCloud.deposit). This follows
-  §5.2's summary ("close to the surface" and either speed test) rather than line 7's
-  grouping, which would turn fast grains deep inside a body into cloud with no air to hold it.
-* Fragmentation (lines 9-10, Eq. 15): a fast granular particle with no air neighbour breaks
-  into ``n = round(1 / alpha)`` dust particles of mass ``m / n``: alpha falls linearly from
-  ``alpha_max`` at the threshold to ``alpha_min`` at twice it, the children keep
-  the parent's velocity, shrink to ``r n^(-1/3)`` (the same volume) and are scattered inside
-  its radius. Dust particles never fragment again. With the cloud off (``[dust]`` disabled)
-  the grains that would become cloud fragment instead: the paper's Fig. 14(b).
-* Condensation (Eq. 17-18): where ``rho_c = beta * sum of the N-cell neighbourhood's rho``
-  reaches ``rho_th`` and the cloud is slower than ``u_min``, the fraction beta of each of
-  the N cells becomes dust particles at the cloud's centre of mass: exactly the removed mass,
-  in pieces no heavier than a seeded grain. Cells are visited in 27 (or 8) passes of
-  disjoint neighbourhoods, so no mass is taken twice.
-* Discarding: still cloud thinner than DISCARD_FRACTION * rho_th per cell can never gather
-  into a particle; the paper drops it. We do too, and count it in ``discarded``.
-
-All masses moved are summed in float64 (``moved``): the bake reports them and the tests check
-that each transition moves exactly the mass it removes.
-
-The kernels take the particles, the grid, the cloud and the transitions' own arrays as argument
-packs (``TRANSITIONS``) and the thresholds as runtime arguments: they compile once per
-process, whatever the scene, its resolution or the particle count.
+Algorithm 1 lines 5-10 (:meth:`Transitions.break_up`: the air-neighbour test, Eq. 16's relative
+velocity, grains to cloud and fragmentation, Eq. 15) and lines 21-22 (:meth:`Transitions.condense`:
+condensation, Eq. 17-18, and the discarding of thin still cloud), every mass moved counted in
+float64. docs/dust.md explains the rules, their departures from Algorithm 1 and the bookkeeping.
 """
 
 import numpy as np
