@@ -88,9 +88,9 @@ def find(parent: ti.template(), f: ti.i32) -> ti.i32:
     return g
 
 
-# The solver's arrays (GranularSolver), named as its attributes but for ``cell_mass`` (its
-# ``mass``) and ``rigid_count`` (its ``_count``): Taichi 1.7 tells the ndarrays of a kernel's
-# argument packs apart by their member names alone, and PARTICLES has a ``mass`` and a ``count``.
+# The solver's arrays (GranularSolver), named as its attributes; ``cell_mass`` and
+# ``rigid_count`` are not ``mass`` and ``count`` because Taichi 1.7 tells the ndarrays of a
+# kernel's argument packs apart by their member names alone, and PARTICLES has those two.
 GRANULAR = Layout(
     yield_of=array(dtype=ti.types.vector(4, ti.f32), ndim=2), supported=Cells(ti.i8),
     friction_slope=Cells(ti.f32), cohesion=Cells(ti.f32),
@@ -129,7 +129,7 @@ class GranularSolver:
         self.friction_slope = CellArray(ti.f32, shape)
         self.cohesion = CellArray(ti.f32, shape)
         self.viscosity = CellArray(ti.f32, shape)
-        self.mass = CellArray(ti.f32, shape)
+        self.cell_mass = CellArray(ti.f32, shape)
         self.rigid = CellArray(ti.i8, shape)
         self.nu = CellArray(ti.f32, shape)
         # The velocities before the first projection, which the second one starts from.
@@ -150,9 +150,9 @@ class GranularSolver:
         # Components of the flowing cells, and whether each touches air (_seal_pockets).
         self.pocket = ti.ndarray(ti.i32, cells)
         self.vented = ti.ndarray(ti.i32, cells)
-        self._count = ti.ndarray(ti.i32, 2)
+        self.rigid_count = ti.ndarray(ti.i32, 2)
         self.pack = GRANULAR.pack(
-            **axis_members("u_star", self.u_star), cell_mass=self.mass, rigid_count=self._count,
+            **axis_members("u_star", self.u_star),
             **{name: getattr(self, name) for name in GRANULAR.members if hasattr(self, name)})
 
     def mark_cells(self, particles: Particles, grid: MacGrid, box) -> None:
@@ -226,7 +226,7 @@ class GranularSolver:
     def count_rigid(self, grid: MacGrid, box) -> tuple[int, int]:
         """(rigid cells, rigid groups) of the last step, for tests and statistics."""
         _count_rigid(grid, self, box)
-        counts = self._count.to_numpy()
+        counts = self.rigid_count.to_numpy()
         return int(counts[0]), int(counts[1])
 
 
