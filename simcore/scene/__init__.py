@@ -1,6 +1,6 @@
 """The scene layer: the model of a scene file, its reader and the presets (no Taichi, no bpy)."""
 
-from simcore.scene.model import (
+from simcore.scene.reader import (
     ARCHES,
     COORDINATE_MAX,
     DX_RANGE,
