@@ -27,36 +27,24 @@ from pathlib import Path
 import bpy
 import numpy as np
 
-from . import cache, paths, toml_writer
+from . import cache, paths, scene_schema, toml_writer
 
 MESH_FOLDER = "meshes"
 
-#: The material keys the engine's scene schema accepts, each read from the emitter's
-#: material settings (None: leave the key out and take the engine's default).
-MATERIAL_KEYS = {
-    "kind": lambda m: m.kind.lower(),
-    "density": lambda m: m.density,
-    "particles_per_cell": lambda m: m.particles_per_cell,
-    "moisture": lambda m: m.moisture,
-    # The yield condition while liquid (wet grains above the threshold; a liquid always).
-    "liquid_friction_angle": lambda m: math.degrees(m.liquid_friction_angle),  # degrees, as friction_angle
-    "liquid_cohesion": lambda m: m.liquid_cohesion,
-    "liquid_viscosity": lambda m: m.liquid_viscosity,
-}
-#: The keys of granular materials only (the engine refuses them on a liquid).
-GRANULAR_KEYS = {
-    "friction_angle": lambda m: math.degrees(m.friction_angle),  # the engine's is in degrees
-    "cohesion": lambda m: m.cohesion,
-    "grain_radius": lambda m: m.grain_radius or None,  # 0: derived from the grid
-}
-#: ``[dust]``'s keys, each the domain's dust setting of the same name.
-DUST_KEYS = ("diffusion", "dissipation", "air_drag", "settling_speed")
-#: ``[transitions]``' thresholds that may be absent (their test off), each with its switch.
-OPTIONAL_THRESHOLDS = (("u_max", "use_u_max"), ("u_rel", "use_u_rel"), ("rho_th", "use_rho_th"))
-TRANSITION_KEYS = ("u_min", "beta", "alpha_min", "alpha_max")  # always written (with neighbourhood)
-#: ``[moisture]``'s and ``[surface]``'s keys, each the domain's setting of the same name.
-MOISTURE_KEYS = ("gamma", "threshold", "hysteresis", "evaporation")
-SURFACE_KEYS = ("refinement", "adaptivity", "velocity")
+#: The material keys written, each the emitter's material setting of the same name (the
+#: preset's values are in those settings already): the keys of either kind, then those of
+#: granular materials only (the engine refuses them on a liquid).
+MATERIAL_KEYS = tuple(sorted(scene_schema.keys("materials", "preset"),
+                             key=lambda name: scene_schema.TABLES["materials"][name]["granular"]))
+#: ``[dust]``'s, ``[moisture]``'s and ``[surface]``'s keys, each the domain's setting of the same name.
+DUST_KEYS = scene_schema.keys("dust", "enabled")
+MOISTURE_KEYS = scene_schema.keys("moisture", "enabled")
+SURFACE_KEYS = scene_schema.keys("surface", "enabled")
+#: ``[transitions]``' thresholds that may be absent (their test off), each with its switch
+#: (``use_u_max``...), and the keys always written.
+OPTIONAL_THRESHOLDS = tuple((name, f"use_{name}") for name in scene_schema.keys("transitions", "enabled")
+                            if scene_schema.default("transitions", name) is None)
+TRANSITION_KEYS = scene_schema.keys("transitions", "enabled", *(name for name, _ in OPTIONAL_THRESHOLDS))
 #: Blender's force-field Strength as simcore's air speed: a Wind of strength S blows at
 #: S * WIND_SPEED_PER_STRENGTH m/s along its object's +Z; a Vortex of strength S turns at
 #: |S| * VORTEX_SPEED_PER_STRENGTH m/s at its core radius.
@@ -201,7 +189,7 @@ def _transitions_table(settings, granular: bool) -> dict:
     table = {"enabled": True}
     table.update({key: getattr(values, key) for key, switch in OPTIONAL_THRESHOLDS if getattr(values, switch)})
     table.update({key: getattr(values, key) for key in TRANSITION_KEYS})
-    table["neighbourhood"] = int(values.neighbourhood)
+    table["neighbourhood"] = int(values.neighbourhood)  # an enum of "8", "27"
     return table
 
 
@@ -231,9 +219,21 @@ def _surface_table(settings, liquid: bool) -> dict:
 
 
 def _material(material) -> dict:
-    keys = {**MATERIAL_KEYS, **(GRANULAR_KEYS if material.kind == "GRANULAR" else {})}
-    table = {key: read(material) for key, read in keys.items()}
-    return {key: value for key, value in table.items() if value is not None}
+    """``[materials.NAME]`` of an emitter's material: angles in degrees (the engine's), a
+    grain radius of 0 left out (the engine derives it from the grid)."""
+    table = {}
+    for key in MATERIAL_KEYS:
+        spec = scene_schema.TABLES["materials"][key]
+        if spec["granular"] and material.kind != "GRANULAR":
+            continue
+        value = getattr(material, key)
+        if key == "kind":
+            value = value.lower()
+        elif spec["unit"] == "degrees":
+            value = math.degrees(value)
+        if value or key != "grain_radius":
+            table[key] = value
+    return table
 
 
 def _emitter(obj, depsgraph, material: str, poses: list[tuple[int, object]] | None, mesh_path: Path) -> dict:

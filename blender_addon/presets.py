@@ -21,11 +21,15 @@ from pathlib import Path
 import bpy
 from bl_operators.presets import AddPresetBase
 
+from . import scene_schema
+
 FOLDER = Path(__file__).parent / "presets"
 MATERIAL_PRESETS = FOLDER / "material"
 TRANSITION_PRESETS = FOLDER / "transitions"
-TRANSITION_VALUES = ("use_u_max", "u_max", "use_u_rel", "u_rel", "use_rho_th", "rho_th", "u_min", "beta",
-                     "neighbourhood", "alpha_min", "alpha_max")
+#: The transition settings a preset holds: each ``[transitions]`` key, after its switch
+#: (``use_u_max``) for a threshold that may be absent.
+TRANSITION_VALUES = tuple(value for name in scene_schema.keys("transitions", "enabled") for value in (
+    (f"use_{name}", name) if scene_schema.default("transitions", name) is None else (name,)))
 
 
 def _display_name(path: str) -> str:
@@ -80,9 +84,7 @@ class SIMCORE_OT_material_preset_add(AddPresetBase, bpy.types.Operator):
     preset_menu = SIMCORE_MT_material_presets.__name__
     preset_subdir = SIMCORE_MT_material_presets.preset_subdir
     preset_defines = ["material = bpy.context.object.simcore.emitter.material"]
-    preset_values = [f"material.{name}" for name in (
-        "kind", "density", "particles_per_cell", "friction_angle", "cohesion", "grain_radius", "moisture",
-        "liquid_friction_angle", "liquid_cohesion", "liquid_viscosity")]
+    preset_values = [f"material.{name}" for name in scene_schema.keys("materials", "preset")]
 
 
 class SIMCORE_OT_transition_preset_add(AddPresetBase, bpy.types.Operator):

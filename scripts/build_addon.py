@@ -7,6 +7,10 @@ Install it with Blender's *Edit > Preferences > Get Extensions > Install from Di
 ``blender --command extension install-file -r user_default -e ZIP``. The builder,
 ``blender_ext.py``, ships inside the ``bpy`` wheel (a dependency of this project); it is
 found without importing bpy and run by this Python.
+
+The add-on reads the engine's scene keys from ``blender_addon/scene_schema.json``; the build
+refuses a stale one (``python -m simcore.scene.published --write`` rewrites it) and checks
+that the zip holds it.
 """
 
 from __future__ import annotations
@@ -16,7 +20,10 @@ import importlib.util
 import subprocess
 import sys
 import tomllib
+import zipfile
 from pathlib import Path
+
+from simcore.scene import published
 
 ROOT = Path(__file__).resolve().parent.parent
 SOURCE = ROOT / "blender_addon"
@@ -35,6 +42,9 @@ def extension_builder() -> Path:
 
 def build(output_dir: Path) -> Path:
     """Build the zip into ``output_dir``; return its path."""
+    if published.ADDON_SCHEMA in published.stale():
+        raise SystemExit(f"build_addon: error: {published.ADDON_SCHEMA.relative_to(ROOT)} is stale; "
+                         "run python -m simcore.scene.published --write")
     manifest = tomllib.loads((SOURCE / "blender_manifest.toml").read_text(encoding="utf-8"))
     output = output_dir.resolve() / f"{manifest['id']}-{manifest['version']}.zip"
     output.parent.mkdir(parents=True, exist_ok=True)
@@ -43,6 +53,9 @@ def build(output_dir: Path) -> Path:
     if done.returncode != 0 or not output.is_file():
         said = (done.stdout + done.stderr).strip().splitlines()
         raise SystemExit(f"build_addon: error: {said[-1] if said else f'exit status {done.returncode}'}")
+    with zipfile.ZipFile(output) as archive:
+        if published.ADDON_SCHEMA.name not in archive.namelist():
+            raise SystemExit(f"build_addon: error: the zip lacks {published.ADDON_SCHEMA.name}")
     return output
 
 

@@ -145,9 +145,10 @@ def main(argv: list[str] | None = None) -> int:
     if args.write:
         write()
         return 0
-    for path in stale():
-        print(f"{path.relative_to(ROOT)}: stale; run python -m simcore.scene.published --write", file=sys.stderr)
-    return 1 if stale() else 0
+    old = stale()
+    for path in old:
+        print(f"{path}: stale; run python -m simcore.scene.published --write", file=sys.stderr)
+    return 1 if old else 0
 
 
 if __name__ == "__main__":

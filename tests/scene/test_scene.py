@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import copy
 import hashlib
-import json
 import math
 from pathlib import Path
 
 import pytest
+from support import to_toml
 
 from simcore.scene import (
     DustSettings,
@@ -20,6 +20,7 @@ from simcore.scene import (
     Vortex,
     Wind,
     load_scene,
+    schema,
 )
 
 REPO = Path(__file__).resolve().parents[2]
@@ -51,44 +52,6 @@ def base() -> dict:
             }
         ],
     }
-
-
-def _toml_value(v) -> str:
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, str):
-        return json.dumps(v)
-    if isinstance(v, float) and not math.isfinite(v):
-        return "nan" if math.isnan(v) else ("inf" if v > 0 else "-inf")
-    if isinstance(v, (int, float)):
-        return repr(v)
-    if isinstance(v, list):
-        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
-    if isinstance(v, dict):
-        return "{" + ", ".join(f"{_toml_key(k)} = {_toml_value(x)}" for k, x in v.items()) + "}"
-    raise TypeError(v)
-
-
-def _toml_key(k: str) -> str:
-    return k if k.replace("_", "").replace("-", "").isalnum() else json.dumps(k)
-
-
-def to_toml(d: dict, prefix: str = "") -> str:
-    """A minimal TOML writer: scalars and inline values, tables, arrays of tables."""
-    out = []
-    tables = []
-    for k, v in d.items():
-        is_aot = isinstance(v, list) and v and all(isinstance(x, dict) for x in v)
-        if isinstance(v, dict) or is_aot:
-            tables.append((k, v))
-        else:
-            out.append(f"{_toml_key(k)} = {_toml_value(v)}")
-    for k, v in tables:
-        name = f"{prefix}.{_toml_key(k)}" if prefix else _toml_key(k)
-        for item in v if isinstance(v, list) else [v]:
-            out.append(f"\n[[{name}]]" if isinstance(v, list) else f"\n[{name}]")
-            out.append(to_toml(item, name))
-    return "\n".join(out)
 
 
 def set_key(d: dict, dotted: str, value) -> None:
@@ -497,17 +460,21 @@ def test_shipped_scenes_exist_with_expected_values():
 ALLOWED_TOP = "scene, domain, solver, materials, emitters, colliders, dust, transitions, forces, moisture, surface"
 
 
+def listed(*names: str) -> str:
+    """Keys as an unknown-key error lists them."""
+    return ", ".join(names)
+
+
 @pytest.mark.parametrize("changes, key, fragments", [
-    ({"scene.fsp": 30}, "scene.fsp", ["unknown key", "name, fps, frames, gravity", '"fsp"']),
-    ({"domain.size": 1}, "domain.size", ["unknown key", "min, max, resolution, wall_friction", '"size"']),
+    ({"scene.fsp": 30}, "scene.fsp", ["unknown key", listed(*schema.SCENE.names), '"fsp"']),
+    ({"domain.size": 1}, "domain.size", ["unknown key", listed(*schema.DOMAIN.names), '"size"']),
     ({"solver.substeps": 1}, "solver.substeps", ["unknown key", "max_substeps", '"substeps"']),
     ({"materials.water.viscosity": 1}, "materials.water.viscosity",
-     ["unknown key", "kind, preset, density, particles_per_cell, moisture, friction_angle, cohesion, "
-      "grain_radius, liquid_friction_angle, liquid_cohesion, liquid_viscosity", '"viscosity"']),
+     ["unknown key", listed(*schema.MATERIAL.names), '"viscosity"']),
     ({"emitters[0].colour": "red"}, "emitters[0].colour", ["unknown key", "material", '"colour"']),
     ({"colliders[0].velocity": [0, 0, 0]}, "colliders[0].velocity", ["unknown key", "friction", '"velocity"']),
     ({"colliders[0].keyframes[1].value": 1}, "colliders[0].keyframes[1].value",
-     ["unknown key", "frame, location, rotation_euler, scale", '"value"']),
+     ["unknown key", listed(*schema.KEYFRAME.names), '"value"']),
 ])
 def test_unknown_key(tmp_path, changes, key, fragments):
     assert_error(scene_with(tmp_path, changes), key, *fragments)
@@ -1000,11 +967,11 @@ def test_vortex_axis_of_extreme_length_is_normalised(tmp_path, axis):
     assert math.hypot(*vortex.axis) == pytest.approx(1.0)
 
 
-_DUST_KEYS = "enabled, diffusion, dissipation, air_drag, settling_speed"
-_TRANSITION_KEYS = "enabled, u_max, u_rel, rho_th, u_min, beta, neighbourhood, alpha_min, alpha_max"
-_WIND_KEYS = "kind, velocity, start_frame, end_frame, particle_drag"
-_VORTEX_KEYS = "kind, center, axis, speed, radius, updraft, inflow, start_frame, end_frame, particle_drag"
-_EXPLOSION_KEYS = "kind, center, frame, strength, radius"
+_DUST_KEYS = listed(*schema.DUST.names)
+_TRANSITION_KEYS = listed(*schema.TRANSITIONS.names)
+_WIND_KEYS = listed("kind", *schema.FORCES["wind"].names)
+_VORTEX_KEYS = listed("kind", *schema.FORCES["vortex"].names)
+_EXPLOSION_KEYS = listed("kind", *schema.FORCES["explosion"].names)
 
 
 def _t(**keys) -> dict:

@@ -37,9 +37,10 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
+from support import to_toml
 
 from simcore.io.meshfile import load_triangle_mesh
-from simcore.scene import Scene, SceneError, load_scene
+from simcore.scene import Scene, SceneError, load_scene, schema
 
 CUBE_OBJ = (Path(__file__).resolve().parents[1] / "data" / "unit_cube.obj").read_text()
 REQUIRED_TOP = ("domain", "materials", "emitters")
@@ -47,64 +48,6 @@ REQUIRED_TOP = ("domain", "materials", "emitters")
 REPRODUCIBLE = dict(database=None, derandomize=True, deadline=None, print_blob=True,
                     suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large,
                                            HealthCheck.filter_too_much])
-
-
-# --- a TOML writer that can write anything hypothesis makes ------------------------------------
-
-
-def toml_string(s: str) -> str:
-    out = []
-    for ch in s:
-        if ch in '"\\':
-            out.append("\\" + ch)
-        elif ord(ch) < 0x20 or ord(ch) == 0x7F:
-            out.append(f"\\u{ord(ch):04x}")
-        else:
-            out.append(ch)
-    return '"' + "".join(out) + '"'
-
-
-def toml_key(k: str) -> str:
-    return k if re.fullmatch(r"[A-Za-z0-9_-]+", k) else toml_string(k)
-
-
-def toml_value(v) -> str:
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, str):
-        return toml_string(v)
-    if isinstance(v, float):
-        if math.isnan(v):
-            return "nan"
-        if math.isinf(v):
-            return "inf" if v > 0 else "-inf"
-        text = repr(v)
-        return text if any(c in text for c in ".en") else text + ".0"
-    if isinstance(v, int):
-        return str(v)
-    if isinstance(v, (datetime.datetime, datetime.date, datetime.time)):
-        return v.isoformat()
-    if isinstance(v, list):
-        return "[" + ", ".join(toml_value(x) for x in v) + "]"
-    if isinstance(v, dict):
-        return "{" + ", ".join(f"{toml_key(k)} = {toml_value(x)}" for k, x in v.items()) + "}"
-    raise TypeError(type(v))
-
-
-def to_toml(d: dict, prefix: str = "") -> str:
-    """Scalars and inline values first, then sub-tables and arrays of tables."""
-    lines, tables = [], []
-    for k, v in d.items():
-        if isinstance(v, dict) or (isinstance(v, list) and v and all(isinstance(x, dict) for x in v)):
-            tables.append((k, v))
-        else:
-            lines.append(f"{toml_key(k)} = {toml_value(v)}")
-    for k, v in tables:
-        name = f"{prefix}.{toml_key(k)}" if prefix else toml_key(k)
-        for item in v if isinstance(v, list) else [v]:
-            lines.append(f"\n[[{name}]]" if isinstance(v, list) else f"\n[{name}]")
-            lines.append(to_toml(item, name))
-    return "\n".join(lines) + "\n"
 
 
 # --- the scenes ----------------------------------------------------------------------------------
@@ -396,13 +339,45 @@ SPECIALS = [
 ]
 
 
+#: The declared sections a top-level table's keys come from (the shape and transform keys too).
+DECLARED = {"scene": [schema.SCENE], "domain": [schema.DOMAIN], "solver": [schema.SOLVER],
+            "materials": [schema.MATERIAL], "dust": [schema.DUST], "transitions": [schema.TRANSITIONS],
+            "moisture": [schema.MOISTURE], "surface": [schema.SURFACE], "forces": list(schema.FORCES.values()),
+            **{table: [section, schema.TRANSFORM, *schema.SHAPES.values()]
+               for table, section in (("emitters", schema.EMITTER), ("colliders", schema.COLLIDER))}}
+
+
+def declared_range(path):
+    """The declared range of the key at ``path``, if it has bounds."""
+    for section in DECLARED.get(path[0], ()):
+        if isinstance(path[-1], str) and path[-1] in section.names:
+            within = section[path[-1]].range
+            return within if within is not None and (within.lo is not None or within.hi is not None) else None
+    return None
+
+
+def edges(within) -> list:
+    """A declared range's bounds and the numbers just beyond them."""
+    out = []
+    for bound, outward in ((within.lo, -math.inf), (within.hi, math.inf)):
+        if bound is not None:
+            out += [bound, math.nextafter(bound, outward), bound + (1 if outward > 0 else -1)]
+    return out
+
+
 @st.composite
 def mutated_scene(draw) -> dict:
     data = draw(st.sampled_from([full_scene, full_scene, minimal_scene]))()
     for _ in range(draw(st.integers(1, 3))):
         paths = [p for p, _ in all_paths(data)]
         op = draw(st.sampled_from(["replace", "perturb", "delete", "unknown", "special", "special", "number",
-                                   "number", "shape", "mesh"]))
+                                   "number", "shape", "mesh", "edge", "edge"]))
+        if op == "edge":  # a declared key at a bound of its declared range, or just beyond it
+            leaves = [(p, r) for p, _ in all_paths(data) if (r := declared_range(p)) is not None]
+            if leaves:
+                path, within = draw(st.sampled_from(leaves))
+                parent_of(data, path)[path[-1]] = draw(st.sampled_from(edges(within)))
+            continue
         if op == "number":  # a number, or one of a vector's, made extreme
             leaves = [p for p, v in all_paths(data) if isinstance(v, (int, float)) and not isinstance(v, bool)]
             if leaves:
