@@ -5,7 +5,7 @@ executable), the ``simcore --version`` handshake, and a running bake: its JSON p
 lines (``simcore bake --progress json``), its exit status and its cancellation;
 ``simcore mesh``, which rebuilds a bake's liquid surface meshes, run the same way; and
 ``simcore free``. The engine's
-contract is in the README (*Commands*). Plain Python: no ``bpy`` here, and never taichi in
+contract is in docs/cli.md. Plain Python: no ``bpy`` here, and never taichi in
 Blender's process.
 """
 
