@@ -11,8 +11,10 @@ import taichi as ti
 
 from simcore.geometry.shapes import ColliderGeometry
 from simcore.geometry.transform import velocity_matrix
+from simcore.solver.allocation import allocate
+from simcore.solver.declarations import LEVEL_SET, STAND_IN_LEVEL_SET
 from simcore.solver.device import run_serially
-from simcore.solver.launch import CellArray, cells, kernel
+from simcore.solver.launch import cells, kernel
 from simcore.solver.state import (
     AIR,
     FLUID,
@@ -204,8 +206,8 @@ class DeviceShape:
     def __init__(self, shape, level_set=None):
         self.shape = shape
         self.level_set = level_set
-        values = level_set.values if level_set is not None else np.zeros((2, 2, 2), np.float32)
-        self.values = CellArray(ti.f32, values.shape)
+        values = level_set.values if level_set is not None else np.zeros(STAND_IN_LEVEL_SET, np.float32)
+        self.values = allocate(LEVEL_SET, level_set=values.shape)["values"]
         self.values.from_numpy(values.astype(np.float32))
 
     def arguments(self, matrix: np.ndarray, scale: float, velocity: np.ndarray | None = None):

@@ -18,11 +18,14 @@ import math
 import numpy as np
 import taichi as ti
 
+from simcore.geometry.lattice import SeedingLattice, emitter_voxel
 from simcore.geometry.shapes import local_sdf, mesh_level_set, world_bounds
 from simcore.geometry.transform import interpolate_transform
 from simcore.scene import Emitter, Material
+from simcore.solver.allocation import allocate
 from simcore.solver.boundary import DeviceShape, shape_sdf, solid_phi_at
-from simcore.solver.launch import CellArray, cells, kernel
+from simcore.solver.declarations import OCCUPANCY
+from simcore.solver.launch import cells, kernel
 from simcore.solver.state import GRANULAR, GRID, LIQUID, PARTICLES, array
 
 PHASE_OF_KIND = {"liquid": LIQUID, "granular": GRANULAR}
@@ -52,24 +55,17 @@ class EmitterSource:
         transforms = [k.transform for k in emitter.keyframes] or [emitter.shape.transform]
         self.level_set = None
         if emitter.shape.kind == "mesh":
-            scale = max(abs(s) for t in transforms for s in t.scale)
-            self.level_set = mesh_level_set(emitter.shape, dx / scale / 2, role="emitter")
+            self.level_set = mesh_level_set(emitter.shape, emitter_voxel(transforms, dx), role="emitter")
         self.device = DeviceShape(emitter.shape, self.level_set)
         bounds = [world_bounds(emitter.shape, t.matrix(), self.level_set) for t in transforms]
-        lo, hi = np.min([b[0] for b in bounds], axis=0), np.max([b[1] for b in bounds], axis=0)
         self.centre_local = self._local_centre()
         self.place(1.0)
-        origin = np.asarray(origin, float)
-        self.cell_lo = np.clip(np.floor((lo - origin) / dx).astype(int), 0, np.array(shape) - 1)
-        self.cell_hi = np.clip(np.ceil((hi - origin) / dx).astype(int), 1, np.array(shape))
-        self.origin = origin
-        ppc = material.particles_per_cell
-        self.k = round(ppc ** (1.0 / 3.0)) if round(ppc ** (1.0 / 3.0)) ** 3 == ppc else 1
+        self.lattice = SeedingLattice.covering(bounds, origin, dx, shape, material.particles_per_cell)
         # Sub-cell occupancy over the emitter's cells: a fill never doubles existing material.
-        self.sub_origin = ti.math.vec3(*(origin + self.cell_lo * dx))
-        self.sub_h = dx / self.k
-        self.occupied = CellArray(ti.i8, tuple((self.cell_hi - self.cell_lo) * self.k))
-        self.max_particles = int(np.prod(self.cell_hi - self.cell_lo)) * ppc  # its cells, full
+        self.sub_origin = ti.math.vec3(*self.lattice.sub_origin)
+        self.sub_h = self.lattice.sub_h
+        self.occupied = allocate(OCCUPANCY, sub_cells=self.lattice.sub_shape)["occupied"]
+        self.max_particles = self.lattice.cells * material.particles_per_cell  # its cells, full
         self.mass = particle_mass(material, dx)
         self.radius = particle_radius(material, dx)
         self.phase = PHASE_OF_KIND[material.kind]
@@ -114,16 +110,7 @@ class EmitterSource:
     def candidates(self, seed: tuple[int, ...]) -> np.ndarray:
         """Jittered sample points (float32, world) inside the shape, ``ppc`` per grid cell;
         ``seed`` (non-negative integers) picks the jitter."""
-        rng = np.random.default_rng([self.index, *seed])
-        ppc, k = self.material.particles_per_cell, self.k
-        cells = np.stack(np.meshgrid(*[np.arange(a, b) for a, b in zip(self.cell_lo, self.cell_hi)],
-                                     indexing="ij"), axis=-1).reshape(-1, 1, 3)
-        if k > 1:
-            sub = np.stack(np.meshgrid(*[np.arange(k)] * 3, indexing="ij"), axis=-1).reshape(1, -1, 3)
-            local = (sub + rng.random((len(cells), ppc, 3))) / k
-        else:
-            local = rng.random((len(cells), ppc, 3))
-        points = (self.origin + (cells + local) * self.dx).reshape(-1, 3)
+        points = self.lattice.jittered(np.random.default_rng([self.index, *seed]))
         q = points @ self.to_local[:3, :3].T + self.to_local[:3, 3]
         inside = local_sdf(self.emitter.shape, q, self.level_set) < 0
         return points[inside].astype(np.float32)

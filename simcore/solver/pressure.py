@@ -38,8 +38,10 @@ import math
 import numpy as np
 import taichi as ti
 
+from simcore.solver.allocation import allocate
+from simcore.solver.declarations import PRESSURE, multigrid_levels
 from simcore.solver.device import run_serially
-from simcore.solver.launch import CellArray, Cells, Layout, cells, kernel, views
+from simcore.solver.launch import Cells, Layout, cells, kernel, views
 from simcore.solver.state import AIR, FLUID, NEIGHBOURS, SOLID, Box, array, box_cells, face_column
 
 SELF_FLUID = 1 << 16  # stencil word flag: the cell itself is fluid
@@ -140,35 +142,21 @@ class PressureSolver:
         self.tolerance = float(tolerance)
         self.max_iterations = int(max_iterations)
         self.pre_smooth, self.post_smooth, self.bottom_smooth = pre_smooth, post_smooth, bottom_smooth
-        shapes = [tuple(shape)]
-        while len(shapes) < 2 or (max(shapes[-1]) > 8 and min(shapes[-1]) > 2):
-            shapes.append(tuple(math.ceil(n / 2) for n in shapes[-1]))
+        shapes = multigrid_levels(shape)
         if len(shapes) > MAX_LEVELS:
             raise ValueError(f"a grid of {tuple(shape)} cells needs {len(shapes)} multigrid levels; "
                              f"the solver has at most {MAX_LEVELS} (pressure.MAX_LEVELS)")
         self.shapes = shapes
-        # Level 0 is the grid's own labels (set in project); coarse levels are ours.
-        self.label = [None] + [CellArray(ti.i8, s) for s in shapes[1:]]
-        self.info = [CellArray(ti.i32, s) for s in shapes]  # stencil words (_stencil_info)
-        self.span = [CellArray(ti.i32, s[:2], (2,)) for s in shapes]  # fluid k range per column
-        self.r = [CellArray(ti.f32, s) for s in shapes]
-        self.z = [CellArray(ti.f32, s) for s in shapes]
-        self.s = CellArray(ti.f32, shape)  # solution, kept between solves (warm start)
-        self.d = CellArray(ti.f32, shape)  # CG search direction
-        self.q = CellArray(ti.f32, shape)  # A d
-        self.b = CellArray(ti.f32, shape)  # right-hand side
-        self.x = CellArray(ti.f32, shape)  # diffuse's unknowns
+        vars(self).update(allocate(PRESSURE, levels=shapes))
+        self.label = [None, *self.label]  # level 0 is the grid's own labels (set in project)
         self.shift = 0.0  # of the solve in progress
-        self.acc = ti.ndarray(ti.f64, 2)  # float64 reduction accumulators
-        self.level_box = ti.Vector.ndarray(6, ti.i32, len(shapes))  # self.boxes, which the solve's kernels read
         self.serial_levels = (False,) * len(shapes)
         self.boxes = []
         self.last_residual = 0.0
         self.pack = SOLVER.pack(info0=self.info[0], span0=self.span[0], r0=self.r[0], z0=self.z[0], d=self.d,
                                 q=self.q, b=self.b, acc=self.acc, level_box=self.level_box)
         # The levels below the depth: one placeholder array of each kind.
-        unused = {"info": CellArray(ti.i32, (1, 1, 1)), "span": CellArray(ti.i32, (1, 1), (2,)),
-                  "r": CellArray(ti.f32, (1, 1, 1)), "z": CellArray(ti.f32, (1, 1, 1))}
+        unused = {name: getattr(self, f"placeholder_{name}") for name in LEVEL_MEMBERS}
         self.coarse = COARSE.pack(**{f"{name}{l}": getattr(self, name)[l] if l < len(shapes) else unused[name]
                                      for l in range(1, MAX_LEVELS) for name in LEVEL_MEMBERS})
 

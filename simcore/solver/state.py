@@ -16,7 +16,10 @@ shifted by ``-dx/2`` along ``a``. ``face_offset(a)`` gives that offset in cell u
 import numpy as np
 import taichi as ti
 
-from simcore.solver.launch import CellArray, Cells, Constant, Layout, element_ndarray, kernel
+from simcore.solver import declarations
+from simcore.solver.allocation import allocate
+from simcore.solver.declarations import DTYPES, PARTICLE_STATE
+from simcore.solver.launch import Cells, Constant, Layout, kernel
 
 # Particle phases (the cache's ``phase`` property).
 GRANULAR, DUST, LIQUID = 0, 1, 2
@@ -99,19 +102,12 @@ class Particles:
     """Lagrangian particles. ``c[p]`` holds the APIC affine vectors c_a (row ``a``), Eq. 4-6.
     Kernels take it as a ``PARTICLES.type`` argument (its ``pack``)."""
 
-    LAYOUT = {"x": ((3,), np.float32), "v": ((3,), np.float32), "c": ((3, 3), np.float32),
-              "mass": ((), np.float32), "radius": ((), np.float32), "moisture": ((), np.float32),
-              "phase": ((), np.uint8), "material": ((), np.uint8), "id": ((), np.int32)}
-    DTYPES = {np.float32: ti.f32, np.uint8: ti.u8, np.int32: ti.i32}
+    LAYOUT = {name: (declarations.PARTICLES[name].element, DTYPES[declarations.PARTICLES[name].dtype])
+              for name in PARTICLE_STATE}  # name -> (element shape, numpy dtype)
 
     def __init__(self, capacity: int):
         self.capacity = capacity
-        for name, (shape, dtype) in self.LAYOUT.items():  # material: index into Scene.materials
-            setattr(self, name, element_ndarray(self.DTYPES[dtype], shape, capacity))
-        for name in ("slot", "sorted", "flag", "hole", "mover"):
-            setattr(self, name, ti.ndarray(ti.i32, capacity))
-        self.moves = ti.ndarray(ti.i32, 2)
-        self.count = ti.ndarray(ti.i32, ())
+        vars(self).update(allocate(declarations.PARTICLES, slots=capacity))
         self.count[None] = 0
         self.pack = PARTICLES.pack(**{name: getattr(self, name) for name in PARTICLES.members})
         # Host-side counter of ids handed out; stable across frames and resumes.
@@ -256,31 +252,7 @@ class MacGrid:
         self.shape = tuple(int(s) for s in shape)
         self.origin = ti.math.vec3(*origin)
         self.dx = float(dx)
-        nx, ny, nz = self.shape
-        face_shapes = [(nx + 1, ny, nz), (nx, ny + 1, nz), (nx, ny, nz + 1)]
-        # Velocity u_a, mass m_a (Eq. 3-4), the P2G velocity kept for FLIP and a scratch copy:
-        # one array per axis a.
-        self.u = [CellArray(ti.f32, s) for s in face_shapes]
-        self.m = [CellArray(ti.f32, s) for s in face_shapes]
-        self.u_p2g = [CellArray(ti.f32, s) for s in face_shapes]
-        self.u_next = [CellArray(ti.f32, s) for s in face_shapes]
-        # Cells.
-        self.label = CellArray(ti.i8, self.shape)
-        self.particle_count = CellArray(ti.i32, self.shape)
-        # 1 where a FLUID cell is granular (granular.py): the yield step and Eq. 22 act there.
-        self.granular = CellArray(ti.i8, self.shape)
-        # 1 where a cell is at the surface, next to an AIR cell (boundary.mark_exposed).
-        self.exposed = CellArray(ti.i8, self.shape)
-        self.cell_start = ti.ndarray(ti.i32, nx * ny * nz + 1)  # binning.py
-        self.fluid_box = ti.Vector.ndarray(6, ti.i32, ())  # bounds of the FLUID cells
-        self.fluid_span = CellArray(ti.i32, (nx, ny), (2,))  # per column: FLUID k range [lo, hi)
-        self.particle_box = ti.Vector.ndarray(6, ti.i32, ())  # of the cells with particles (binning.py)
-        # Colliders and walls rasterised at cell centres: signed distance (negative inside a
-        # solid), the solid's velocity and its friction coefficient (mu of Eq. 22).
-        self.solid_phi = CellArray(ti.f32, self.shape)
-        self.solid_v = CellArray(ti.f32, self.shape, (3,))
-        self.solid_n = CellArray(ti.f32, self.shape, (3,))  # outward unit normal
-        self.solid_mu = CellArray(ti.f32, self.shape)
+        vars(self).update(allocate(declarations.GRID, cells=self.shape))
         self.pack = GRID.pack(
             **axis_members("u", self.u), **axis_members("m", self.m), **axis_members("u_p2g", self.u_p2g),
             **axis_members("u_next", self.u_next),

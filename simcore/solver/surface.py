@@ -29,7 +29,9 @@ import taichi as ti
 
 from simcore.io.liquid_mesh import LiquidMesh
 from simcore.io.openvdb_shim import import_openvdb
+from simcore.solver.allocation import new_array
 from simcore.solver.boundary import corner_weight
+from simcore.solver.declarations import SURFACE
 
 __all__ = ["SUPPORT_PER_RADIUS", "LiquidMesh", "build_liquid_mesh"]
 
@@ -200,7 +202,7 @@ def build_liquid_mesh(positions, velocities, radius: float, domain_min, dx: floa
     grid = FineGrid.around(positions, support, domain_min, h)
 
     weight, offset, momentum = _kernel_sums(grid, positions, velocities, support)
-    phi = ti.ndarray(ti.f32, shape=grid.shape)
+    phi = new_array(SURFACE["phi"], grid.shape)
     _form_level_set(weight, offset, float(radius), band, phi)
     del offset
     if solid_phi is not None:
@@ -210,9 +212,10 @@ def build_liquid_mesh(positions, velocities, radius: float, domain_min, dx: floa
     del phi
     if not with_velocity:
         return LiquidMesh(points, triangles, None)
-    out = ti.ndarray(ti.math.vec3, shape=max(len(points), 1))
+    out = new_array(SURFACE["vertex_velocities"], len(points))
     if len(points):
-        _vertex_velocities(_vec3_ndarray(grid.local(points)), h, weight, momentum, out)
+        vertices = _vec3_ndarray(SURFACE["vertex_positions"], grid.local(points))
+        _vertex_velocities(vertices, h, weight, momentum, out)
     return LiquidMesh(points, triangles, out.to_numpy()[:len(points)])
 
 
@@ -230,13 +233,14 @@ def _kernel_sums(grid: FineGrid, positions: np.ndarray, velocities, support: flo
     order = np.argsort(flat, kind="stable")
     start = np.zeros(int(np.prod(blocks)) + 1, np.int32)
     np.cumsum(np.bincount(flat, minlength=len(start) - 1), out=start[1:])
-    x = _vec3_ndarray(local[order])
-    v = _vec3_ndarray(np.asarray(velocities, np.float32)[order] if with_velocity else np.zeros((1, 3)))
-    starts = ti.ndarray(ti.i32, shape=len(start))
+    x = _vec3_ndarray(SURFACE["positions"], local[order])
+    v = _vec3_ndarray(SURFACE["velocities"],
+                      np.asarray(velocities, np.float32)[order] if with_velocity else np.zeros((1, 3)))
+    starts = new_array(SURFACE["starts"], len(start))
     starts.from_numpy(start)
-    weight = ti.ndarray(ti.f32, shape=grid.shape)
-    offset = ti.ndarray(ti.math.vec3, shape=grid.shape)
-    momentum = ti.ndarray(ti.math.vec3, shape=grid.shape if with_velocity else (1, 1, 1))
+    weight = new_array(SURFACE["weight"], grid.shape)
+    offset = new_array(SURFACE["offset"], grid.shape)
+    momentum = new_array(SURFACE["momentum"], grid.shape if with_velocity else (1, 1, 1))
     for array in (weight, offset, momentum):
         array.fill(0.0)
     extent = ti.Vector([int(n) for n in blocks], ti.i32)
@@ -257,7 +261,7 @@ def _clip(phi, solid_phi: np.ndarray, grid: FineGrid, domain_min, dx: float, ban
     cell_lo = np.clip(cell_lo, 0, top)
     cell_hi = np.clip(cell_hi, cell_lo, top)
     block = np.ascontiguousarray(solid_phi[tuple(slice(a, b + 1) for a, b in zip(cell_lo, cell_hi))])
-    solid = ti.ndarray(ti.f32, shape=block.shape)
+    solid = new_array(SURFACE["solid"], block.shape)
     solid.from_numpy(block)
     cell0 = grid.local(np.asarray(domain_min, np.float64) + (cell_lo + 0.5) * dx)
     _clip_to_solids(phi, solid, grid.h, ti.math.vec3(*cell0), dx, band)
@@ -276,8 +280,8 @@ def _mesh_level_set(phi: np.ndarray, grid: FineGrid, band: float, adaptivity: fl
     return np.asarray(points, np.float32).reshape(-1, 3), faces[:, ::-1].astype(np.int32)
 
 
-def _vec3_ndarray(values: np.ndarray):
-    array = ti.ndarray(ti.math.vec3, shape=len(values))
+def _vec3_ndarray(declaration, values: np.ndarray):
+    array = new_array(declaration, len(values))
     array.from_numpy(np.ascontiguousarray(values, dtype=np.float32))
     return array
 

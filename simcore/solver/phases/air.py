@@ -21,7 +21,9 @@ import numpy as np
 import taichi as ti
 
 from simcore.scene import Explosion, Vortex, Wind
+from simcore.solver.allocation import allocate
 from simcore.solver.binning import cell_of
+from simcore.solver.declarations import AIR
 from simcore.solver.launch import Layout, kernel
 from simcore.solver.state import GRID, LIQUID, PARTICLES, array
 
@@ -55,13 +57,7 @@ class AirForces:
         self.explosions = [f for f in forces if isinstance(f, Explosion)]
         self.winds, self.vortices = winds, vortices
         n_w, n_v = max(1, len(winds)), max(1, len(vortices))
-        self.wind_v = ti.Vector.ndarray(3, ti.f32, n_w)
-        self.wind_on = ti.ndarray(ti.f32, n_w)  # 1 while the wind blows
-        self.wind_drag = ti.ndarray(ti.f32, n_w)
-        self.vortex = ti.Vector.ndarray(3, ti.f32, (n_v, 2))  # centre, axis
-        self.vortex_shape = ti.Vector.ndarray(4, ti.f32, n_v)  # speed, radius, updraft, inflow
-        self.vortex_on = ti.ndarray(ti.f32, n_v)
-        self.vortex_drag = ti.ndarray(ti.f32, n_v)
+        vars(self).update(allocate(AIR, winds=len(winds), vortices=len(vortices), materials=len(materials)))
         wind_v, wind_drag = np.zeros((n_w, 3), np.float32), np.zeros(n_w, np.float32)
         vortex, vortex_shape = np.zeros((n_v, 2, 3), np.float32), np.zeros((n_v, 4), np.float32)
         vortex_drag = np.zeros(n_v, np.float32)
@@ -81,7 +77,6 @@ class AirForces:
         self.vortex_on.fill(0.0)
         self._on = None  # the on flags set_frame last wrote (winds, vortices)
         # r_material per material (Scene.materials order), for the drag law.
-        self.radius_of = ti.ndarray(ti.f32, max(1, len(materials)))
         self.radius_of.from_numpy(np.array([particle_radius_of(m) for m in materials.values()] or [1.0],
                                            np.float32))
         self.pack = AIR_FORCES.pack(**{name: getattr(self, name) for name in AIR_FORCES.members})

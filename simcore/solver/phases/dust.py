@@ -36,6 +36,7 @@ import math
 import numpy as np
 import taichi as ti
 
+from simcore.solver.allocation import allocate
 from simcore.solver.boundary import (
     copy_faces,
     corner_weight,
@@ -43,7 +44,8 @@ from simcore.solver.boundary import (
     solid_face_velocity,
     trilinear,
 )
-from simcore.solver.launch import CellArray, Cells, Constant, Layout, cells, kernel
+from simcore.solver.declarations import DUST
+from simcore.solver.launch import Cells, Constant, Layout, cells, kernel
 from simcore.solver.phases.air import AIR_FORCES, explosion_kick, velocity
 from simcore.solver.state import (
     AIR,
@@ -99,25 +101,7 @@ class DustCloud:
         self.shape = grid.shape
         self.dx = grid.dx
         self.origin = grid.origin
-        nx, ny, nz = self.shape
-        face_shapes = [(nx + 1, ny, nz), (nx, ny + 1, nz), (nx, ny, nz + 1)]
-        self.rho = CellArray(ti.f32, self.shape)
-        self.u = [CellArray(ti.f32, s) for s in face_shapes]
-        self.u_old = [CellArray(ti.f32, s) for s in face_shapes]
-        self.flux = [CellArray(ti.f32, s) for s in face_shapes]
-        self.v_dust = [CellArray(ti.f32, s) for s in face_shapes]  # the dust's transport velocity
-        # The air projection's labels: FLUID = air (an unknown), SOLID = obstacle, AIR = sky.
-        self.label = CellArray(ti.i8, self.shape)
-        self.s_air = CellArray(ti.f32, self.shape)  # its pressure, the next warm start
-        self.open_cells = CellArray(ti.i8, self.shape)  # FLUID where dust may diffuse
-        self.outflow = CellArray(ti.f32, self.shape)  # per cell: the positivity factor
-        # Deposits of the substep: mass (kg) and momentum (kg m/s) per cell.
-        self.add_mass = CellArray(ti.f32, self.shape)
-        self.add_momentum = CellArray(ti.f32, self.shape, (3,))
-        self.centre_velocity = CellArray(ti.f32, self.shape, (3,))  # for export
-        self.acc = ti.ndarray(ti.f64, 2)
-        self.max_face = ti.ndarray(ti.f32, ())  # the fastest transport of the last substep
-        self.bounds = ti.Vector.ndarray(6, ti.i32, ())
+        vars(self).update(allocate(DUST, cells=self.shape))
         self.last_box = (0, 0, 0) + self.shape  # of the last step: all the dust lies in it
         g = np.asarray(gravity, float)
         down = g / np.linalg.norm(g) if np.linalg.norm(g) > 0 else np.zeros(3)

@@ -60,9 +60,11 @@ import numpy as np
 import taichi as ti
 
 from simcore.solver.advection import midpoint_step
+from simcore.solver.allocation import allocate
 from simcore.solver.binning import cell_of, flat, unflat
 from simcore.solver.boundary import copy_faces
-from simcore.solver.launch import CellArray, Cells, Layout, cells, kernel
+from simcore.solver.declarations import GRANULAR as GRANULAR_ARRAYS
+from simcore.solver.launch import Cells, Layout, cells, kernel
 from simcore.solver.state import (
     AIR,
     FLUID,
@@ -135,8 +137,8 @@ def find(parent: ti.template(), f: ti.i32) -> ti.i32:
 
 
 # The solver's arrays (GranularSolver), named as its attributes but for ``cell_mass`` (its
-# ``mass``) and ``rigid_count`` (its ``_count``): Taichi 1.7 tells the ndarrays of a kernel's
-# argument packs apart by their member names alone, and PARTICLES has a ``mass`` and a ``count``.
+# ``mass``): Taichi 1.7 tells the ndarrays of a kernel's argument packs apart by their member
+# names alone, and PARTICLES has a ``mass`` and a ``count``.
 GRANULAR = Layout(
     yield_of=array(dtype=ti.types.vector(4, ti.f32), ndim=2), supported=Cells(ti.i8),
     friction=Cells(ti.f32), cohesion=Cells(ti.f32),
@@ -156,11 +158,10 @@ class GranularSolver:
 
     def __init__(self, grid: MacGrid, materials, wall_friction: float, gravity):
         shape = grid.shape
-        cells = shape[0] * shape[1] * shape[2]
         # Per material (Scene.materials order) and phase slot (0: grains and dust particles,
         # 1: the liquid phase, paper §4.3): whether its particles yield, the friction
         # coefficient k (Eq. 8), c / rho and a kinematic viscosity (Eq. 12).
-        self.yield_of = ti.Vector.ndarray(4, ti.f32, (max(1, len(materials)), 2))
+        vars(self).update(allocate(GRANULAR_ARRAYS, cells=shape, materials=len(materials)))
         self.yield_of.from_numpy(np.array([yield_parameters(m) for m in materials] or [np.zeros((2, 4))],
                                           np.float32))
         self.wall_friction = float(wall_friction)
@@ -169,36 +170,8 @@ class GranularSolver:
         # The grid axis closest to gravity and the step along it (-1 for -Z), for _support.
         self.down_axis = int(np.argmax(np.abs(g))) if np.linalg.norm(g) > 0 else -1
         self.down_step = int(np.sign(g[self.down_axis])) if self.down_axis >= 0 else 0
-        self.supported = CellArray(ti.i8, shape)
-        # Per cell: the mass-weighted k, c / rho and viscosity of its yielding particles, its
-        # particle mass, the rigid flag and the frictional viscosity nu = |sigma| / |D|.
-        self.friction = CellArray(ti.f32, shape)
-        self.cohesion = CellArray(ti.f32, shape)
-        self.viscosity = CellArray(ti.f32, shape)
-        self.mass = CellArray(ti.f32, shape)
-        self.rigid = CellArray(ti.i8, shape)
-        self.nu = CellArray(ti.f32, shape)
-        # The velocities before the first projection, which the second one starts from.
-        self.u_star = [CellArray(ti.f32, u.shape) for u in grid.u]
-        # The kinematic pressure of the second projection (rigid groups as solids), kept as
-        # its warm start.
-        self.s_flow = CellArray(ti.f32, shape)
-        # Rigid groups, indexed by flat cell index (a group lives at its root cell): the
-        # union-find parent, then the group's sums (positions in cells relative to the root)
-        # and finally its rigid motion.
-        self.parent = ti.ndarray(ti.i32, cells)
-        self.g_mass = ti.ndarray(ti.f64, cells)
-        self.g_mr = ti.Vector.ndarray(3, ti.f64, cells)  # sum m r, then the centre
-        self.g_mu = ti.Vector.ndarray(3, ti.f64, cells)  # sum m u, then the velocity v
-        self.g_mrxu = ti.Vector.ndarray(3, ti.f64, cells)  # sum m r x u, then w (per cell)
-        self.g_mrr = ti.Matrix.ndarray(3, 3, ti.f64, cells)  # sum m r r^T
-        self.g_held = ti.ndarray(ti.i32, cells)
-        # Components of the flowing cells, and whether each touches air (_seal_pockets).
-        self.pocket = ti.ndarray(ti.i32, cells)
-        self.vented = ti.ndarray(ti.i32, cells)
-        self._count = ti.ndarray(ti.i32, 2)
         self.pack = GRANULAR.pack(
-            **axis_members("u_star", self.u_star), cell_mass=self.mass, rigid_count=self._count,
+            **axis_members("u_star", self.u_star), cell_mass=self.mass, rigid_count=self.rigid_count,
             **{name: getattr(self, name) for name in GRANULAR.members if hasattr(self, name)})
 
     def mark_cells(self, particles: Particles, grid: MacGrid, box) -> None:
@@ -272,7 +245,7 @@ class GranularSolver:
     def count_rigid(self, grid: MacGrid, box) -> tuple[int, int]:
         """(rigid cells, rigid groups) of the last step, for tests and statistics."""
         _count_rigid(grid, self, box)
-        counts = self._count.to_numpy()
+        counts = self.rigid_count.to_numpy()
         return int(counts[0]), int(counts[1])
 
 

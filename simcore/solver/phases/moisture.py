@@ -36,8 +36,10 @@ import math
 import numpy as np
 import taichi as ti
 
+from simcore.solver.allocation import allocate
 from simcore.solver.boundary import clamped_stencil, corner_weight, sample_cells
-from simcore.solver.launch import CellArray, Cells, Layout, kernel
+from simcore.solver.declarations import MOISTURE as MOISTURE_ARRAYS
+from simcore.solver.launch import Cells, Layout, kernel
 from simcore.solver.pressure import PressureSolver
 from simcore.solver.state import (
     DUST,
@@ -82,17 +84,11 @@ class Moisture:
         self.settings = settings
         self.dx = grid.dx
         shape = grid.shape
-        self.water = CellArray(ti.f32, shape)  # sum W V M, then M_g (Eq. 19)
-        self.before = CellArray(ti.f32, shape)  # M_g before Eq. 20
-        self.gain = CellArray(ti.f32, shape)  # Eq. 20's change per unit of filled fraction
-        self.filled = CellArray(ti.f32, shape)  # sum W V / dx^3
+        vars(self).update(allocate(MOISTURE_ARRAYS, cells=shape, materials=len(materials)))
         for values in (self.water, self.before, self.gain, self.filled):
             values.fill(0.0)
-        self.label = CellArray(ti.i8, shape)  # FLUID: an unknown of Eq. 20
         self.label.fill(SOLID)
-        self.density_of = ti.ndarray(ti.f32, max(1, len(materials)))
         self.density_of.from_numpy(np.array([m.density for m in materials] or [1.0], np.float32))
-        self.turns_liquid = ti.ndarray(ti.i8, max(1, len(materials)))  # granular materials
         self.turns_liquid.from_numpy(np.array([m.kind == "granular" for m in materials] or [0], np.int8))
         self._last_box = None
         self.pack = MOISTURE.pack(unknowns=self.label,

@@ -39,8 +39,11 @@ process, whatever the scene, its resolution or the particle count.
 import numpy as np
 import taichi as ti
 
+from simcore.solver.allocation import allocate
 from simcore.solver.binning import bin_particles, cell_of, flat
-from simcore.solver.launch import CellArray, Cells, Layout, cells, kernel
+from simcore.solver.declarations import NO_CLOUD
+from simcore.solver.declarations import TRANSITIONS as TRANSITIONS_ARRAYS
+from simcore.solver.launch import Cells, Layout, cells, kernel
 from simcore.solver.phases.dust import CLOUD, DustCloud, centre_velocity, deposit
 from simcore.solver.state import DUST, GRANULAR, GRID, LIQUID, PARTICLES, SOLID, Box, array, copy_particle
 from simcore.solver.transfer import in_bounds
@@ -331,18 +334,13 @@ class Transitions:
         self.dust_material = dust_material
         self.grain_mass, self.grain_radius = float(grain_mass), float(grain_radius)
         self.rho_cap = CLOUD_CAP * float(bulk_density)
-        self.moved = ti.ndarray(ti.f64, 3)  # kg: to the cloud, fragmented, condensed
-        self.moved.fill(0.0)
-        self.v_lo = CellArray(ti.f32, grid.shape, (3,))  # per cell velocity bounds
-        self.v_hi = CellArray(ti.f32, grid.shape, (3,))
         # The condensation's spawns: one cell (never used) unless the cloud condenses.
         spawns = grid.shape if cloud is not None and settings.rho_th is not None else (1, 1, 1)
-        self.spawn_mass = CellArray(ti.f32, spawns)
+        vars(self).update(allocate(TRANSITIONS_ARRAYS, cells=grid.shape, spawns=spawns))
+        self.moved.fill(0.0)
         self.spawn_mass.fill(0.0)
-        self.spawn_x = CellArray(ti.f32, spawns, (3,))
-        self.spawn_v = CellArray(ti.f32, spawns, (3,))
         # _decide reads the cloud's density; without a cloud, a cell it never reads.
-        self.cloud_rho = cloud.rho if cloud is not None else CellArray(ti.f32, (1, 1, 1))
+        self.cloud_rho = cloud.rho if cloud is not None else allocate(NO_CLOUD)["cloud_rho"]
         self.pack = TRANSITIONS.pack(**{name: getattr(self, name) for name in TRANSITIONS.members})
 
     @property
