@@ -1,17 +1,10 @@
 """How many particles a scene's emitters put in, counted on the host without baking.
 
-A one-shot fill is counted the way emitters.EmitterSource seeds it: one jittered point in
-each of the ``particles_per_cell = k^3`` sub-cells of every cell (``ppc`` uniform points a
-cell when ``ppc`` is not a cube), kept inside the emitter's shape and outside every
-collider, both where they are at the emitter's start frame; the jitter has its own fixed
-seed, so the count is the bake's to within its sampling noise (well under 1 % for a fill of
-10k). An inflow adds, after its first fill, its stream: its shadow along its velocity x its
-speed x its active time at the seeding density (memory.stream_particles), times
-REFILL_EXCESS, what the shipped inflows measure (an inflow refills the sub-cells its
-particles vacate every substep while they move less than a sub-cell a substep, so its box
-holds up to twice the seeding density). Overlap between emitters (a fill never doubles
-material already there) and the dust particles the transitions make are not counted: this is
-the material a scene puts in, the figure of the paper's Table 1.
+A one-shot fill is counted on the emitter's seeding lattice (geometry/lattice.py) at its
+start frame, inside its shape and outside every collider; an inflow adds its stream
+(memory.stream_particles) times REFILL_EXCESS. Overlaps and the transitions' dust are not
+counted: this is the material a scene puts in, the figure of the paper's Table 1
+(docs/memory.md, "The census").
 """
 
 from __future__ import annotations
@@ -20,6 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from simcore.geometry.lattice import SeedingLattice, emitter_voxel, sub_cells_per_axis
 from simcore.geometry.shapes import (
     ColliderGeometry,
     local_sdf,
@@ -60,29 +54,22 @@ def count_particles(scene: Scene) -> Census:
 def _fill(scene: Scene, emitter: Emitter, solids: list[ColliderGeometry]) -> int:
     """Sample points of one fill inside its shape and outside every solid."""
     d = scene.domain
-    dx, origin, shape = d.dx, np.asarray(d.min, float), np.array(d.shape)
     ppc = scene.materials[emitter.material].particles_per_cell
-    k = round(ppc ** (1 / 3))
-    k, repeat = (k, 1) if k**3 == ppc else (1, ppc)
+    # A cube seeds one point a sub-cell; otherwise ppc uniform points a cell, counted as one
+    # point a cell, ppc times.
+    repeat = 1 if sub_cells_per_axis(ppc) ** 3 == ppc else ppc
     frame = float(emitter.start_frame)
     transform = interpolate_transform(emitter.keyframes, frame) if emitter.keyframes else emitter.shape.transform
     level_set = None
-    if emitter.shape.kind == "mesh":  # as EmitterSource: half a cell over its largest scale
-        scales = [abs(s) for t in ([x.transform for x in emitter.keyframes] or [transform]) for s in t.scale]
-        level_set = mesh_level_set(emitter.shape, dx / max(scales) / 2, role="emitter")
+    if emitter.shape.kind == "mesh":  # as EmitterSource
+        transforms = [x.transform for x in emitter.keyframes] or [transform]
+        level_set = mesh_level_set(emitter.shape, emitter_voxel(transforms, d.dx), role="emitter")
     matrix = transform.matrix()
     to_local = np.linalg.inv(matrix)
-    lo, hi = world_bounds(emitter.shape, matrix, level_set)
-    cell_lo = np.clip(np.floor((lo - origin) / dx).astype(int), 0, shape - 1)
-    cell_hi = np.clip(np.ceil((hi - origin) / dx).astype(int), 1, shape)
-    n = (cell_hi - cell_lo) * k  # sub-cells per axis
+    lattice = SeedingLattice.covering([world_bounds(emitter.shape, matrix, level_set)], d.min, d.dx, d.shape, ppc)
     solid_locals = [(g, np.linalg.inv(g.matrix_at(frame))) for g in solids]
-    rng = np.random.default_rng(0)
     total = 0
-    flat = np.arange(int(np.prod(n)))
-    for start in range(0, len(flat), CHUNK_POINTS):
-        index = np.stack(np.unravel_index(flat[start:start + CHUNK_POINTS], n), axis=1)
-        points = origin + (cell_lo * k + index + rng.random(index.shape)) * (dx / k)
+    for points in lattice.jittered_sub_cells(np.random.default_rng(0), CHUNK_POINTS):
         keep = local_sdf(emitter.shape, points @ to_local[:3, :3].T + to_local[:3, 3], level_set) < 0
         for geometry, inverse in solid_locals:
             q = points[keep] @ inverse[:3, :3].T + inverse[:3, 3]

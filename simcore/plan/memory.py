@@ -8,9 +8,9 @@ machine has free (:func:`available_bytes`) and raises :class:`MemoryRefusal`, on
 the estimate and the keys to change, before the bake starts. :func:`describe` is the line
 ``simcore validate`` prints.
 
-The byte counts come from the field declarations, written down below in one table per part
-(``FIELDS``) with the line of the declaration each entry mirrors; tests/plan/test_memory.py builds
-real simulations and checks the table against the bytes Taichi itself reports allocating.
+The device bytes come from the arrays' declarations (simcore/solver/declarations.py), the
+ones the solver allocates from; tests/plan/test_memory.py checks them against the bytes Taichi
+itself reports allocating for real simulations.
 """
 
 from __future__ import annotations
@@ -22,89 +22,19 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from simcore.geometry.shapes import collider_voxel, plan_lattice
+from simcore.geometry.lattice import SeedingLattice, emitter_voxel
+from simcore.geometry.shapes import collider_voxel, local_bounds, plan_lattice
 from simcore.geometry.transform import box_corners, transformed_bounds
 from simcore.scene import Emitter, Scene, Shape, Transform, Vortex, Wind
+from simcore.solver import declarations as declared
 
-# -- the field table ---------------------------------------------------------------------------
-# Each entry: (field, bytes per element, what it is declared over). The units:
-#   "slot"   a particle slot of the Particles arrays (their capacity, not the live count)
-#   "cell"   a grid cell (nx * ny * nz)
-#   "face"   a MAC face, all three axes ((nx + 1) ny nz + nx (ny + 1) nz + nx ny (nz + 1))
-#   "level"  a cell of every multigrid level, the finest (the grid itself) included
-#   "coarse" a cell of the coarse multigrid levels only
-#   "material" one per material (at least one)
-#   "fixed"  a constant number of bytes
-# A vec3 (f32) element is 12 bytes, a mat3 36, an f64 8, an i8/u8 1.
-FIELDS: dict[str, tuple[tuple[str, int, str], ...]] = {
-    # state.py, Particles.__init__; x..id are Particles.LAYOUT.
-    "particles": (
-        ("x", 12, "slot"), ("v", 12, "slot"), ("c", 36, "slot"), ("mass", 4, "slot"),
-        ("radius", 4, "slot"), ("moisture", 4, "slot"), ("phase", 1, "slot"), ("material", 1, "slot"),
-        ("id", 4, "slot"), ("slot", 4, "slot"), ("sorted", 4, "slot"), ("flag", 4, "slot"),
-        ("hole", 4, "slot"), ("mover", 4, "slot"), ("count", 4, "fixed"), ("moves", 8, "fixed"),
-    ),
-    # state.py, MacGrid.__init__.
-    "grid": (
-        ("u", 4, "face"), ("m", 4, "face"), ("u_p2g", 4, "face"), ("u_next", 4, "face"),
-        ("label", 1, "cell"), ("particle_count", 4, "cell"), ("granular", 1, "cell"), ("exposed", 1, "cell"),
-        ("cell_start", 4, "cell"), ("cell_start[-1]", 4, "fixed"), ("fluid_box", 24, "fixed"),
-        ("particle_box", 24, "fixed"), ("fluid_span", 8, "grid_column"),
-        ("solid_phi", 4, "cell"), ("solid_v", 12, "cell"), ("solid_n", 12, "cell"), ("solid_mu", 4, "cell"),
-    ),
-    # pressure.py, PressureSolver.__init__.
-    "pressure": (
-        ("label", 1, "coarse"), ("info", 4, "level"), ("span", 8, "column"), ("r", 4, "level"),
-        ("z", 4, "level"), ("s", 4, "cell"), ("d", 4, "cell"), ("q", 4, "cell"), ("b", 4, "cell"),
-        ("x", 4, "cell"), ("acc", 16, "fixed"), ("level_box", 24, "levels"),
-    ),
-    # granular.py, GranularSolver.__init__: when a material is granular or
-    # has a viscous liquid phase.
-    "granular": (
-        ("yield_of", 32 * 2, "material"), ("supported", 1, "cell"), ("friction", 4, "cell"),
-        ("cohesion", 4, "cell"), ("viscosity", 4, "cell"), ("mass", 4, "cell"), ("rigid", 1, "cell"),
-        ("nu", 4, "cell"), ("u_star", 4, "face"), ("s_flow", 4, "cell"), ("parent", 4, "cell"),
-        ("g_mass", 8, "cell"), ("g_mr", 24, "cell"), ("g_mu", 24, "cell"), ("g_mrxu", 24, "cell"),
-        ("g_mrr", 72, "cell"), ("g_held", 4, "cell"), ("pocket", 4, "cell"), ("vented", 4, "cell"),
-        ("_count", 8, "fixed"),
-    ),
-    # dust.py, DustCloud.__init__: when [dust] is on.
-    "dust": (
-        ("rho", 4, "cell"), ("u", 4, "face"), ("u_old", 4, "face"), ("flux", 4, "face"), ("v_dust", 4, "face"),
-        ("label", 1, "cell"), ("s_air", 4, "cell"), ("open_cells", 1, "cell"), ("outflow", 4, "cell"),
-        ("add_mass", 4, "cell"), ("add_momentum", 12, "cell"), ("centre_velocity", 12, "cell"),
-        ("acc", 16, "fixed"), ("max_face", 4, "fixed"), ("bounds", 24, "fixed"),
-    ),
-    # moisture.py, Moisture.__init__: when [moisture] is on.
-    "moisture": (
-        ("water", 4, "cell"), ("before", 4, "cell"), ("gain", 4, "cell"), ("filled", 4, "cell"),
-        ("label", 1, "cell"), ("density_of", 4, "material"), ("turns_liquid", 1, "material"),
-    ),
-    # transitions.py, Transitions.__init__: when [transitions] is on ...
-    "transitions": (("moved", 24, "fixed"), ("v_lo", 12, "cell"), ("v_hi", 12, "cell")),
-    # ... and when the cloud is on and rho_th is set.
-    "condensation": (("spawn_mass", 4, "cell"), ("spawn_x", 12, "cell"), ("spawn_v", 12, "cell")),
-    # wind.py, AirForces.__init__ (the per-force arrays are below).
-    "forces": (("radius_of", 4, "material"),),
-}
-# wind.py, AirForces.__init__: per wind (at least one) wind_v, wind_on, wind_drag; per vortex (at
-# least one) vortex (2 vec3), vortex_shape (vec4), vortex_on, vortex_drag.
-WIND_BYTES, VORTEX_BYTES = 12 + 4 + 4, 24 + 16 + 4 + 4
-# boundary.py, DeviceShape.values: an analytic shape's stand-in level set.
-STAND_IN_LEVEL_SET_BYTES = 2 * 2 * 2 * 4
-LEVEL_SET_BAND = 3  # shapes.mesh_level_set's exterior_band: the lattice reaches band + 1 voxels out
-
-# surface.py (build_liquid_mesh, _kernel_sums, _clip): ti.ndarrays per fine grid point:
-# weight f32, offset vec3, phi f32, and momentum vec3 when the mesh has velocities.
-SURFACE_POINT_BYTES, SURFACE_MOMENTUM_BYTES = 4 + 12 + 4, 12
-SURFACE_PARTICLE_BYTES = 12 + 12  # the liquid positions and velocities as ndarrays
+# The device's arrays are simcore/solver/declarations.py's; the surface's fine grid:
 SUPPORT_PER_RADIUS, MARGIN_POINTS = 3.5, 2  # surface.SUPPORT_PER_RADIUS and surface.MARGIN_POINTS
-# emitters.py Simulation._emit: emission_mask reads the candidate points (vec3) and writes a
-# mask (i32); on a GPU these numpy arrays are copied to the device for the launch.
-EMISSION_DEVICE_BYTES = 12 + 4
+LEVEL_SET_BAND = 3  # shapes.mesh_level_set's exterior_band: the lattice reaches band + 1 voxels out
+SLOT_BYTES = declared.PARTICLES.nbytes(slots=1)["particle"]  # a particle slot's bytes on the device
 
 # -- host copies (numpy), per frame and per transient ---------------------------------------------
-LAYOUT_BYTES = 78  # Particles.to_numpy: the LAYOUT fields x .. id (state.py)
+LAYOUT_BYTES = sum(declared.PARTICLES[n].nbytes(1) for n in declared.PARTICLE_STATE)  # Particles.to_numpy
 PLY_BYTES = 41  # io/ply.py PARTICLE_DTYPE
 # bake._write: the raw arrays, phase_totals' float64 masses and masks, and the PLY body
 # (the structured array, its tobytes and the header joined to it: three copies).
@@ -128,7 +58,8 @@ SURFACE_HOST_PARTICLE_BYTES = 12 + 12 + 24 + 12 + 24 + 8 + 8 + 12 + 12
 EMISSION_HOST_BYTES = 168  # 163 measured (tracemalloc) for the silo's box
 # Simulation.ensure_capacity: old.to_numpy (LAYOUT) and, per field in turn, the full new array
 # (the largest, c, 36 bytes a slot).
-GROWTH_HOST_BYTES, GROWTH_HOST_SLOT_BYTES = LAYOUT_BYTES, 36
+GROWTH_HOST_BYTES = LAYOUT_BYTES
+GROWTH_HOST_SLOT_BYTES = max(declared.PARTICLES[n].nbytes(1) for n in declared.PARTICLE_STATE)
 # Python, numpy, Taichi's runtime and LLVM with the compiled kernels: a bake of sand_pour at
 # 54 x 54 x 64 holds 0.43 GB after two frames (measured), of which 62 MB are its fields.
 HOST_RUNTIME_BYTES = 512 * 2**20
@@ -264,12 +195,8 @@ class _ShapeGeometry:
 
     def local_bounds(self, voxel: float | None) -> tuple[np.ndarray, np.ndarray]:
         """shapes.local_bounds; for a mesh the bounds of its level-set lattice at ``voxel``."""
-        s = self.shape
-        if s.kind == "box":
-            return np.asarray(s.min, float), np.asarray(s.max, float)
-        if s.kind == "sphere":
-            c = np.asarray(s.center, float)
-            return c - s.radius, c + s.radius
+        if self.shape.kind != "mesh":
+            return local_bounds(self.shape)
         lo, hi = _lattice(self.points, voxel)
         return lo * voxel, hi * voxel
 
@@ -279,9 +206,11 @@ def _lattice(points: np.ndarray, voxel: float) -> tuple[np.ndarray, np.ndarray]:
     return plan_lattice(points, voxel, LEVEL_SET_BAND).lattice
 
 
-def _level_set_bytes(points: np.ndarray, voxel: float) -> int:
-    lo, hi = _lattice(points, voxel)
-    return 4 * int(np.prod(hi - lo + 1))
+def _level_set_bytes(lattice: tuple[np.ndarray, np.ndarray] | None) -> int:
+    """Bytes of a device level set (boundary.DeviceShape) on ``lattice`` (lo, hi inclusive),
+    the stand-in's when None."""
+    shape = declared.STAND_IN_LEVEL_SET if lattice is None else tuple(lattice[1] - lattice[0] + 1)
+    return _part(declared.LEVEL_SET, level_set=shape).total
 
 
 # -- the particle count ---------------------------------------------------------------------------
@@ -298,24 +227,20 @@ class _EmitterSize:
 def _emitter_size(scene: Scene, e: Emitter) -> _EmitterSize:
     """One emitter, mirroring emitters.EmitterSource.__init__ for its cells and level set."""
     d = scene.domain
-    dx, shape, origin = d.dx, np.array(d.shape), np.asarray(d.min, float)
+    dx = d.dx
     material = scene.materials[e.material]
     ppc = material.particles_per_cell
     transforms = [k.transform for k in e.keyframes] or [e.shape.transform]
     poses = [_ShapeGeometry(e.shape, t) for t in transforms]
     geometry = max(poses, key=lambda g: g.volume())  # a keyframed emitter may scale
-    voxel = None
-    level_set = STAND_IN_LEVEL_SET_BYTES
+    voxel, lattice = None, None
     if e.shape.kind == "mesh":
-        voxel = dx / max(abs(s) for t in transforms for s in t.scale) / 2
-        level_set = _level_set_bytes(geometry.points, voxel)
+        voxel = emitter_voxel(transforms, dx)
+        lattice = _lattice(geometry.points, voxel)
     lo, hi = geometry.local_bounds(voxel)
     bounds = [transformed_bounds(box_corners(lo, hi), t.matrix()) for t in transforms]
-    w_lo, w_hi = np.min([b[0] for b in bounds], axis=0), np.max([b[1] for b in bounds], axis=0)
-    cell_lo = np.clip(np.floor((w_lo - origin) / dx).astype(int), 0, shape - 1)
-    cell_hi = np.clip(np.ceil((w_hi - origin) / dx).astype(int), 1, shape)
-    box_cells = int(np.prod(cell_hi - cell_lo))
-    k = round(ppc ** (1.0 / 3.0)) if round(ppc ** (1.0 / 3.0)) ** 3 == ppc else 1
+    seeding = SeedingLattice.covering(bounds, d.min, dx, d.shape, ppc)
+    occupied = _part(declared.OCCUPANCY, sub_cells=seeding.sub_shape).total
     per_m3 = ppc / dx**3
     domain_volume = float(np.prod(np.subtract(d.max, d.min)))
     fill = min(geometry.volume(), domain_volume) * per_m3
@@ -325,7 +250,7 @@ def _emitter_size(scene: Scene, e: Emitter) -> _EmitterSize:
     moisture = material.moisture if e.moisture is None else e.moisture
     starts_liquid = scene.moisture.enabled and moisture >= scene.moisture.threshold
     grains = material.kind == "granular" and not starts_liquid
-    return _EmitterSize(fill, inflow, box_cells, box_cells * k**3, level_set, grains)
+    return _EmitterSize(fill, inflow, seeding.cells, occupied, _level_set_bytes(lattice), grains)
 
 
 def stream_particles(scene: Scene, e: Emitter) -> float:
@@ -376,25 +301,9 @@ def _dust_per_grain(scene: Scene) -> int:
 
 
 # -- sizes of the parts ---------------------------------------------------------------------------
-def _pressure_levels(shape: tuple[int, int, int]) -> list[tuple[int, ...]]:
-    """pressure.PressureSolver's multigrid shapes."""
-    shapes = [tuple(shape)]
-    while len(shapes) < 2 or (max(shapes[-1]) > 8 and min(shapes[-1]) > 2):
-        shapes.append(tuple(math.ceil(n / 2) for n in shapes[-1]))
-    return shapes
-
-
-def _table_part(name: str, units: dict[str, int]) -> Part:
-    """Bytes of a part of FIELDS over the unit counts; slots go to the particle side."""
-    particle = cell = fixed = 0
-    for _, size, unit in FIELDS[name]:
-        if unit == "slot":
-            particle += size * units["slot"]
-        elif unit in ("fixed", "material", "levels"):
-            fixed += size * units[unit]
-        else:
-            cell += size * units[unit]
-    return Part(particle, cell, fixed)
+def _part(arrays: declared.Arrays, **sizes) -> Part:
+    """Bytes of the declared ``arrays`` at ``sizes``, by what they grow with."""
+    return Part(**arrays.nbytes(**sizes))
 
 
 def _surface_points(scene: Scene) -> int:
@@ -425,12 +334,7 @@ def estimate(scene: Scene) -> MemoryEstimate:
     nx, ny, nz = d.shape
     cells = nx * ny * nz
     faces = (nx + 1) * ny * nz + nx * (ny + 1) * nz + nx * ny * (nz + 1)
-    levels = _pressure_levels(d.shape)
-    level_cells = sum(math.prod(s) for s in levels)
     materials = list(scene.materials.values())
-    units = {"cell": cells, "face": faces, "level": level_cells, "coarse": level_cells - cells,
-             "column": sum(s[0] * s[1] for s in levels), "grid_column": nx * ny, "levels": len(levels), "fixed": 1,
-             "material": max(1, len(materials))}
 
     # The particles: every fill and inflow (at most the domain full), and the transitions' dust.
     sizes = [_emitter_size(scene, e) for e in scene.emitters]
@@ -444,29 +348,29 @@ def estimate(scene: Scene) -> MemoryEstimate:
     slots = capacity + previous
 
     device: dict[str, Part] = {}
-    device["particles"] = _table_part("particles", dict(units, slot=capacity))
+    device["particles"] = _part(declared.PARTICLES, slots=capacity)
     if previous:  # the arrays before the last growth, while it copies them
-        device["growth"] = _table_part("particles", dict(units, slot=previous))
-    device["grid"] = _table_part("grid", units)
-    device["pressure"] = _table_part("pressure", units)
+        device["growth"] = _part(declared.PARTICLES, slots=previous)
+    device["grid"] = _part(declared.GRID, cells=d.shape)
+    device["pressure"] = _part(declared.PRESSURE, levels=declared.multigrid_levels(d.shape))
     if any(m.kind == "granular" or m.viscous_liquid for m in materials):
-        device["granular"] = _table_part("granular", units)
+        device["granular"] = _part(declared.GRANULAR, cells=d.shape, materials=len(materials))
     if scene.dust.enabled:
-        device["dust"] = _table_part("dust", units)
+        device["dust"] = _part(declared.DUST, cells=d.shape)
     if scene.moisture.enabled:
-        device["moisture"] = _table_part("moisture", units)
+        device["moisture"] = _part(declared.MOISTURE, cells=d.shape, materials=len(materials))
     if scene.transitions.enabled:
-        device["transitions"] = _table_part("transitions", units)
-        if scene.dust.enabled and scene.transitions.rho_th is not None:
-            device["transitions"] = _added(device["transitions"], _table_part("condensation", units))
-    winds = sum(isinstance(f, Wind) for f in scene.forces)
-    vortices = sum(isinstance(f, Vortex) for f in scene.forces)
-    device["forces"] = _added(_table_part("forces", units),
-                              Part(fixed=WIND_BYTES * max(1, winds) + VORTEX_BYTES * max(1, vortices)))
+        condenses = scene.dust.enabled and scene.transitions.rho_th is not None
+        spawns = d.shape if condenses else (1, 1, 1)
+        device["transitions"] = _part(declared.TRANSITIONS, cells=d.shape, spawns=spawns)
+        if not scene.dust.enabled:
+            device["transitions"] = _added(device["transitions"], _part(declared.NO_CLOUD))
+    device["forces"] = _part(declared.AIR, winds=sum(isinstance(f, Wind) for f in scene.forces),
+                             vortices=sum(isinstance(f, Vortex) for f in scene.forces), materials=len(materials))
     device["emitters"] = Part(particle=sum(s.occupied for s in sizes), cell=sum(s.level_set for s in sizes))
     collider_sets = [_collider_level_set(c, d) for c in scene.colliders]
     device["colliders"] = Part(cell=sum(collider_sets))
-    device_at_start = (_table_part("particles", dict(units, slot=first)).total
+    device_at_start = (_part(declared.PARTICLES, slots=first).total
                        + sum(part.total for name, part in device.items() if name not in ("particles", "growth")))
 
     # Transients on the device: the surface's ndarrays while a frame is meshed, or the largest
@@ -474,11 +378,12 @@ def estimate(scene: Scene) -> MemoryEstimate:
     liquid = particles if scene.moisture.enabled else math.ceil(sum(
         s.fill + s.inflow for s, e in zip(sizes, scene.emitters) if scene.materials[e.material].kind == "liquid"))
     points = _surface_points(scene) if scene.surface.enabled and liquid > 0 else 0
-    per_point = SURFACE_POINT_BYTES + (SURFACE_MOMENTUM_BYTES if scene.surface.velocity else 0)
-    surface = Part(particle=liquid * SURFACE_PARTICLE_BYTES, cell=points * per_point + 4 * cells) if points \
-        else Part()
+    surface = Part()
+    if points:  # the block starts and the vertices' arrays are not counted (known only once meshed)
+        surface = _part(declared.SURFACE, fine=points, fine_velocity=points if scene.surface.velocity else 1,
+                        blocks=0, solid_block=d.shape, liquid=liquid, vertices=0)
     candidates = max((s.box_cells * n for s, n in zip(sizes, ppc)), default=0)
-    emission = Part(particle=candidates * EMISSION_DEVICE_BYTES)
+    emission = _part(declared.EMISSION, candidates=candidates)
     if surface.total >= emission.total:
         device["surface"] = surface
     else:
@@ -504,12 +409,11 @@ def _collider_level_set(collider, domain) -> int:
     dx over its largest scale (shapes.ColliderGeometry), on the lattice shapes.plan_lattice
     cuts to the part that can reach the domain."""
     if collider.shape.kind != "mesh":
-        return STAND_IN_LEVEL_SET_BYTES
+        return _level_set_bytes(None)
     points, _ = _mesh_triangles(collider.shape)
     lo = np.asarray(domain.min, float)
     voxel, reach = collider_voxel(collider, domain.dx, (lo, lo + np.asarray(domain.shape) * domain.dx))
-    lattice = plan_lattice(points, voxel, LEVEL_SET_BAND, reach).lattice
-    return STAND_IN_LEVEL_SET_BYTES if lattice is None else 4 * int(np.prod(lattice[1] - lattice[0] + 1))
+    return _level_set_bytes(plan_lattice(points, voxel, LEVEL_SET_BAND, reach).lattice)
 
 
 def _host_parts(scene: Scene, particles: int, capacity: int, cells: int, faces: int, liquid: int, points: int,

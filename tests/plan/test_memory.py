@@ -59,21 +59,33 @@ def test_memory_module_does_not_import_taichi():
     assert subprocess.run([sys.executable, "-c", code], cwd=REPO).returncode == 0
 
 
-def test_table_matches_the_declarations():
-    """The particle table mirrors Particles.LAYOUT plus its scratch arrays; the surface's
-    constants are surface.py's."""
+def test_the_estimate_reads_the_declarations():
+    """The particle arrays are solver/declarations.py's (98 bytes a slot, 78 of state that
+    the host copies); the surface's constants are surface.py's."""
     import numpy as np
 
-    from simcore.solver import surface
+    from simcore.solver import declarations, surface
     from simcore.solver.state import Particles
 
-    table = {name: size for name, size, unit in memory.FIELDS["particles"] if unit == "slot"}
-    for name, (shape, dtype) in Particles.LAYOUT.items():
-        assert table[name] == int(np.prod(shape, dtype=int)) * np.dtype(dtype).itemsize, name
+    assert memory.SLOT_BYTES == 98 and memory.LAYOUT_BYTES == 78
     assert memory.LAYOUT_BYTES == sum(int(np.prod(s, dtype=int)) * np.dtype(d).itemsize
                                       for s, d in Particles.LAYOUT.values())
-    assert sum(table.values()) == 98
+    assert tuple(Particles.LAYOUT) == declarations.PARTICLE_STATE
     assert (memory.SUPPORT_PER_RADIUS, memory.MARGIN_POINTS) == (surface.SUPPORT_PER_RADIUS, surface.MARGIN_POINTS)
+
+
+# Where an ndarray may be made: the allocator and the launcher's own array types.
+ALLOCATORS = {"allocation.py", "launch.py"}
+ALLOCATION = re.compile(r"\b(ti\.ndarray|ti\.field|(Vector|Matrix)\.(ndarray|field)|CellArray|element_ndarray)\(")
+
+
+def test_every_device_array_is_allocated_from_a_declaration():
+    """No solver module makes an ndarray but through solver/allocation.py (so every array has
+    its declaration, which the estimate reads)."""
+    found = [f"{path.relative_to(REPO)}:{n}: {line.strip()}"
+             for path in sorted((REPO / "simcore" / "solver").rglob("*.py")) if path.name not in ALLOCATORS
+             for n, line in enumerate(path.read_text().splitlines(), 1) if ALLOCATION.search(line.split("#")[0])]
+    assert not found, "\n".join(found)
 
 
 def test_linear_in_particles_and_cells(tmp_path):
@@ -316,17 +328,17 @@ def measured():
 
 @pytest.mark.parametrize("name, grow, scale", MEASURED)
 def test_estimate_matches_the_fields_taichi_allocates(measured, name, grow, scale):
-    """The table gives the arrays of a freshly built Simulation to within 0.1% of the bytes
-    Taichi holds (measured: within 30 bytes), and after the arrays double up to the estimated
-    particle count, everything it then holds (the old particle arrays are freed once copied:
-    the estimate's "growth" part is their peak while they are)."""
+    """The declarations give the arrays of a freshly built Simulation to the byte Taichi
+    holds, and after the arrays double up to the estimated particle count, everything it then
+    holds (the old particle arrays are freed once copied: the estimate's "growth" part is
+    their peak while they are)."""
     scene, row = measured[name]
     e = estimate(scene)
-    assert e.device_at_start == pytest.approx(row["fields"], rel=1e-3)
+    assert e.device_at_start == row["fields"]
     if grow:
         transient = e.device.get("surface", e.device.get("emission"))
         assert e.device["growth"].total > 0
-        assert e.device_bytes - transient.total - e.device["growth"].total == pytest.approx(row["grown"], rel=1e-3)
+        assert e.device_bytes - transient.total - e.device["growth"].total == row["grown"]
     assert row["live"] <= e.particles
     if name == "sand_horse":  # a one-shot fill of a mesh, no transitions: the count itself
         assert e.particles == pytest.approx(row["live"], rel=0.02)

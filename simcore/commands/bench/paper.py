@@ -264,7 +264,7 @@ def bake_one(entry: paper.Entry, arch: str, scale: float, frames: int, start_fra
     probe = Particles(PROBE_SLOTS)
     slot = (device_array_bytes() - probe_before - PARTICLES_FIXED) / PROBE_SLOTS
     del probe
-    slot_estimate = sum(b for _, b, unit in memory.FIELDS["particles"] if unit == "slot")
+    slot_estimate = memory.SLOT_BYTES
     cells = e.cells
     return Bake(
         name=entry.name, sha256=scene.sha256, arch=arch, scale=scale, grid=tuple(scene.domain.shape), cells=cells,

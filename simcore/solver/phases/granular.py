@@ -171,7 +171,7 @@ class GranularSolver:
         self.down_axis = int(np.argmax(np.abs(g))) if np.linalg.norm(g) > 0 else -1
         self.down_step = int(np.sign(g[self.down_axis])) if self.down_axis >= 0 else 0
         self.pack = GRANULAR.pack(
-            **axis_members("u_star", self.u_star), cell_mass=self.mass, rigid_count=self.rigid_count,
+            **axis_members("u_star", self.u_star), cell_mass=self.mass,
             **{name: getattr(self, name) for name in GRANULAR.members if hasattr(self, name)})
 
     def mark_cells(self, particles: Particles, grid: MacGrid, box) -> None:
