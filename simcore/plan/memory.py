@@ -1,16 +1,9 @@
 """How much memory a bake needs, and whether the machine has it (docs/memory.md).
 
-:func:`estimate` sizes a scene without allocating anything (and without importing Taichi):
-the particle count it will reach, the cells of its grid, the bytes of every Taichi field a
-:class:`simcore.solver.simulation.Simulation` declares for them (``device``) and the numpy copies
-the bake makes on the host each frame (``host``). :func:`check` compares that with what the
-machine has free (:func:`available_bytes`) and raises :class:`MemoryRefusal`, one line with
-the estimate and the keys to change, before the bake starts. :func:`describe` is the line
-``simcore validate`` prints.
-
-The device bytes come from the arrays' declarations (simcore/solver/declarations.py), the
-ones the solver allocates from; tests/plan/test_memory.py checks them against the bytes Taichi
-itself reports allocating for real simulations.
+:func:`estimate` sizes a scene without allocating anything or importing Taichi: the particles
+it reaches, its cells, the device bytes of the arrays the solver declares
+(solver/declarations.py) and the host's numpy copies. :func:`check` refuses a bake that would
+not fit (:class:`MemoryRefusal`, one line); :func:`describe` is ``simcore validate``'s line.
 """
 
 from __future__ import annotations
@@ -28,7 +21,7 @@ from simcore.geometry.transform import box_corners, transformed_bounds
 from simcore.scene import Emitter, Scene, Shape, Transform, Vortex, Wind
 from simcore.solver import declarations as declared
 
-# The device's arrays are simcore/solver/declarations.py's; the surface's fine grid:
+# The surface's fine grid (surface.py imports Taichi, so its constants are repeated; a test checks them).
 SUPPORT_PER_RADIUS, MARGIN_POINTS = 3.5, 2  # surface.SUPPORT_PER_RADIUS and surface.MARGIN_POINTS
 LEVEL_SET_BAND = 3  # shapes.mesh_level_set's exterior_band: the lattice reaches band + 1 voxels out
 SLOT_BYTES = declared.PARTICLES.nbytes(slots=1)["particle"]  # a particle slot's bytes on the device
@@ -218,7 +211,7 @@ def _level_set_bytes(lattice: tuple[np.ndarray, np.ndarray] | None) -> int:
 class _EmitterSize:
     fill: float  # particles of one fill of its shape
     inflow: float  # particles an inflow adds after its first fill
-    box_cells: int  # cells of its bounding box (EmitterSource.cell_lo .. cell_hi)
+    box_cells: int  # cells of its seeding lattice (EmitterSource.lattice)
     occupied: int  # bytes of its sub-cell occupancy field
     level_set: int  # bytes of its device level set (mesh) or the stand-in
     granular: bool  # its particles are grains (which the transitions can break up)
