@@ -189,7 +189,8 @@ GRANULAR = Arrays(
     Array("rigid_count", "i32", (2,)))
 
 # dust.py DustCloud: the density, per axis the air's velocity, its previous value, the
-# flux and the dust's transport velocity; the air projection's labels, its pressure (the
+# flux and the dust's transport velocity; the air projection's labels (FLUID = air, an
+# unknown; SOLID = obstacle; AIR = sky), its pressure (the
 # warm start), the cells where dust may diffuse, the positivity factor; the substep's mass
 # and momentum deposits, the centre velocity for export; accumulators, the fastest
 # transport of the last substep, the dust's box.
