@@ -1,5 +1,6 @@
-"""What many test files share and that is not a fixture: the suite's one TOML writer and its
-scene-file builder (``conftest.py`` offers both as fixtures too).
+"""What many test files share and that is not a fixture: the repository's paths, the suite's one
+TOML writer, its scene-file builder (``conftest.py`` offers it as the ``scene_file`` fixture
+too) and a PNG reader for the rendered images.
 
 The writer writes anything a test or hypothesis makes, hostile values included (``nan``,
 ``inf``, control characters in strings, inline tables, dates), exactly (``repr`` of every
@@ -12,8 +13,14 @@ from __future__ import annotations
 import datetime
 import math
 import re
+import struct
 import textwrap
+import zlib
 from pathlib import Path
+
+import numpy as np
+
+from simcore.scene import Scene, load_scene
 
 REPO = Path(__file__).resolve().parents[1]
 DATA = Path(__file__).resolve().parent / "data"
@@ -90,3 +97,44 @@ def write_scene(folder: Path, scene: dict | str, name: str = "scene.toml", **fil
             text = text.format(**fill)
     path.write_text(text)
     return path
+
+
+def make_scene(folder: Path, scene: dict | str, name: str = "scene.toml", **fill) -> Scene:
+    """The scene of a file written by :func:`write_scene`, as ``load_scene`` reads it."""
+    return load_scene(write_scene(folder, scene, name, **fill))
+
+
+def read_png(path: Path) -> np.ndarray:
+    """Decode an 8-bit non-interlaced RGB/RGBA PNG into (height, width, channels) uint8."""
+    data = path.read_bytes()
+    assert data[:8] == b"\x89PNG\r\n\x1a\n"
+    offset, chunks = 8, {}
+    while offset < len(data):
+        (length,), kind = struct.unpack(">I", data[offset:offset + 4]), data[offset + 4:offset + 8]
+        chunks.setdefault(kind, []).append(data[offset + 8:offset + 8 + length])
+        offset += 12 + length
+    width, height, depth, color, _, _, interlace = struct.unpack(">IIBBBBB", chunks[b"IHDR"][0])
+    assert (depth, interlace) == (8, 0) and color in (2, 6), "expected 8-bit RGB(A)"
+    channels = 3 if color == 2 else 4
+    raw = np.frombuffer(zlib.decompress(b"".join(chunks[b"IDAT"])), np.uint8).reshape(height, -1)
+    image = np.zeros((height, width * channels), np.int32)
+    for y in range(height):
+        kind, line = raw[y, 0], raw[y, 1:].astype(np.int32)
+        above = image[y - 1] if y else np.zeros_like(line)
+        if kind in (0, 2):
+            image[y] = (line + (above if kind == 2 else 0)) % 256
+            continue
+        row = image[y]  # Sub, Average and Paeth depend on the left neighbour: go pixel by pixel
+        for x in range(line.size):
+            left = row[x - channels] if x >= channels else 0
+            corner = above[x - channels] if x >= channels else 0
+            if kind == 1:
+                guess = left
+            elif kind == 3:
+                guess = (left + above[x]) // 2
+            else:
+                p = left + above[x] - corner
+                guess = min((abs(p - left), 0, left), (abs(p - above[x]), 1, above[x]),
+                            (abs(p - corner), 2, corner))[2]
+            row[x] = (line[x] + guess) % 256
+    return image.reshape(height, width, channels).astype(np.uint8)

@@ -27,13 +27,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from support import REPO
 
 from simcore.io.liquid_mesh import read_liquid_mesh
 from simcore.io.ply import PHASE_GRANULAR, PHASE_LIQUID, read_particles, write_particles
 from simcore.io.vdb import write_dust
 from simcore.scene.presets import PRESETS
 
-ROOT = Path(__file__).resolve().parents[2]
 SESSION = Path(__file__).with_name("addon_session.py")
 MARKER = "SESSION-RESULT "
 EXTENSION = "bl_ext.user_default.simcore"
@@ -66,7 +66,7 @@ def session_result(stdout: str, stderr: str, expect_error: bool = False) -> dict
 def zip_path(tmp_path_factory) -> Path:
     """The extension zip, built by the repository's build command."""
     out = tmp_path_factory.mktemp("dist")
-    proc = subprocess.run([sys.executable, str(ROOT / "scripts" / "build_addon.py"), "--output-dir", str(out)],
+    proc = subprocess.run([sys.executable, str(REPO / "scripts" / "build_addon.py"), "--output-dir", str(out)],
                           capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr
     return Path(proc.stdout.strip().splitlines()[-1])
@@ -123,7 +123,7 @@ def test_installed_extension_registers_and_unregisters(home):
 def test_the_same_folder_is_a_legacy_addon(tmp_path):
     """Copied into scripts/addons, it registers through ``bl_info`` under its folder's name."""
     scripts = tmp_path / "scripts"
-    shutil.copytree(ROOT / "blender_addon", scripts / "addons" / "simcore_legacy",
+    shutil.copytree(REPO / "blender_addon", scripts / "addons" / "simcore_legacy",
                     ignore=shutil.ignore_patterns("__pycache__"))
     proc = subprocess.run([sys.executable, str(SESSION), "register", json.dumps({"module": "simcore_legacy"})],
                           capture_output=True, text=True, timeout=120,

@@ -15,6 +15,7 @@ import tomllib
 from pathlib import Path
 
 import pytest
+from support import write_scene
 
 import simcore
 from blender_addon import cache, engine, toml_writer
@@ -63,13 +64,13 @@ def test_the_engine_accepts_the_dust_transition_and_force_tables_as_written(tmp_
                             "radius": 0.2, "updraft": -0.8, "inflow": 0.3, "particle_drag": 1.0},
                            {"kind": "explosion", "center": [0.5, 0.5, 0.3], "frame": 3, "strength": 4.0,
                             "radius": 0.3}]}
-    path = write_scene(tmp_path, document)
+    path = addon_scene(tmp_path, document)
     assert engine.validate(engine.solver_command(sys.executable), path).startswith(f"{path}: ok")
     scene = load_scene(path)
     assert scene.dust.enabled and scene.dust.diffusion == 0.002
     assert scene.transitions.enabled and scene.transitions.u_rel is None and scene.transitions.neighbourhood == 27
     assert [type(force).__name__ for force in scene.forces] == ["Wind", "Vortex", "Explosion"]
-    off = write_scene(tmp_path / "off", {**SCENE, "dust": {"enabled": False}, "transitions": {"enabled": False}})
+    off = addon_scene(tmp_path / "off", {**SCENE, "dust": {"enabled": False}, "transitions": {"enabled": False}})
     scene = load_scene(off)
     assert not scene.dust.enabled and not scene.transitions.enabled
 
@@ -96,7 +97,7 @@ def test_the_engine_accepts_the_moisture_surface_and_moving_emitter_tables_as_wr
                 "moisture": {"enabled": True, "gamma": 0.02, "threshold": 0.5, "hysteresis": 0.1,
                              "evaporation": 0.05},
                 "surface": {"enabled": True, "refinement": 3, "adaptivity": 0.25, "velocity": False}}
-    path = write_scene(tmp_path, document)
+    path = addon_scene(tmp_path, document)
     assert engine.validate(engine.solver_command(sys.executable), path).startswith(f"{path}: ok")
     scene = load_scene(path)
     mud, water = scene.materials["mud"], scene.materials["water"]
@@ -111,7 +112,7 @@ def test_the_engine_accepts_the_moisture_surface_and_moving_emitter_tables_as_wr
             scene.moisture.evaporation) == (True, 0.02, 0.5, 0.1, 0.05)
     assert (scene.surface.enabled, scene.surface.refinement, scene.surface.adaptivity, scene.surface.velocity) == \
         (True, 3, 0.25, False)
-    off = write_scene(tmp_path / "off", {**SCENE, "moisture": {"enabled": False}, "surface": {"enabled": False}})
+    off = addon_scene(tmp_path / "off", {**SCENE, "moisture": {"enabled": False}, "surface": {"enabled": False}})
     scene = load_scene(off)
     assert not scene.moisture.enabled and not scene.surface.enabled
 
@@ -150,11 +151,9 @@ SCENE = {
 }
 
 
-def write_scene(folder: Path, document: dict) -> Path:
-    path = folder / cache.SCENE_NAME
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(toml_writer.dumps(document), encoding="utf-8")
-    return path
+def addon_scene(folder: Path, document: dict) -> Path:
+    """``document`` written by the add-on's TOML writer where its engine looks for the scene."""
+    return write_scene(folder, toml_writer.dumps(document), cache.SCENE_NAME)
 
 
 def start_bake(folder: Path, frames: tuple[int, int], resume: bool = False) -> engine.BakeProcess:
@@ -172,7 +171,7 @@ def wait_for(process: engine.BakeProcess, condition, timeout: float = 240.0) -> 
 
 
 def test_cancel_stops_after_a_written_frame_and_resume_finishes(tmp_path):
-    write_scene(tmp_path, SCENE)
+    addon_scene(tmp_path, SCENE)
     assert load_scene(tmp_path / cache.SCENE_NAME).info.frames == 400
     bake = start_bake(tmp_path, (1, 400))
     wait_for(bake, lambda s: s.frame is not None and s.frame >= 2)
@@ -199,7 +198,7 @@ def test_mesh_process_rebuilds_the_surface_frame_by_frame(tmp_path):
     events, and its errors the engine's one line."""
     water = {**SCENE, "scene": {"name": "water", "frames": 2}, "materials": {"water": {"kind": "liquid"}},
              "emitters": [{**SCENE["emitters"][0], "material": "water"}]}
-    write_scene(tmp_path, water)
+    addon_scene(tmp_path, water)
     assert start_bake(tmp_path, (1, 2)).wait(timeout=240).state == "done"
     assert cache.layer_pattern(cache.read_manifest(tmp_path), "liquid") == "liquid/liquid_{frame:04d}.ply"
     command = engine.solver_command(sys.executable)
@@ -219,7 +218,7 @@ def test_mesh_process_rebuilds_the_surface_frame_by_frame(tmp_path):
 def test_engine_error_is_its_one_line_message(tmp_path):
     outside = json.loads(json.dumps(SCENE))
     outside["emitters"][0]["max"] = [0.7, 0.7, 1.3]
-    write_scene(tmp_path, outside)
+    addon_scene(tmp_path, outside)
     status = start_bake(tmp_path, (1, 3)).wait(timeout=120)
     assert (status.state, status.exit_code) == ("failed", engine.EXIT_BAD_INPUT)
     assert status.error.startswith(f"{tmp_path / cache.SCENE_NAME}: emitters[0]: lies outside the domain; ")
@@ -261,7 +260,7 @@ def test_the_status_shows_the_solver_compiling_until_the_first_frame():
 def test_free_bake_deletes_only_the_listed_files(tmp_path):
     """The add-on frees through `simcore free` (an argument list): the listed files go, the
     exported scene and a user's notes stay, and a second free is a one-line error."""
-    write_scene(tmp_path, SCENE)
+    addon_scene(tmp_path, SCENE)
     assert start_bake(tmp_path, (1, 2)).wait(timeout=120).state == "done"
     notes = tmp_path / "particles" / "notes.txt"
     notes.write_text("mine")

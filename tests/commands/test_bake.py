@@ -21,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from support import write_scene
 
 from simcore.io.ply import read_particles
 
@@ -61,11 +62,9 @@ EVENTS = {"message", "start", "compile", "frame", "done", "stopped", "error"}
 # --- helpers ---------------------------------------------------------------------------------
 
 
-def write_scene(folder: Path, text: str = SCENE, name: str = "tiny.toml") -> Path:
-    folder.mkdir(parents=True, exist_ok=True)
-    path = folder / name
-    path.write_text(text)
-    return path
+def tiny_scene(folder: Path, text: str = SCENE) -> Path:
+    """The small dam break (or ``text``, an edit of it) as ``folder/tiny.toml``."""
+    return write_scene(folder, text, "tiny.toml")
 
 
 def edited(*replacements: tuple[str, str]) -> str:
@@ -220,7 +219,7 @@ class Bake:
 def baked(tmp_path_factory):
     """(scene, cache, completed process) of a full bake; read only: copy it to change it."""
     root = tmp_path_factory.mktemp("baked")
-    scene = write_scene(root)
+    scene = tiny_scene(root)
     out = root / "cache"
     proc = bake(scene, out)
     assert proc.returncode == 0, proc.stderr[-3000:]
@@ -230,7 +229,7 @@ def baked(tmp_path_factory):
 def copy_cache(baked, tmp_path: Path) -> tuple[Path, Path]:
     """A private copy of the shared bake and its scene file (same bytes, so same SHA-256)."""
     scene, out, _ = baked
-    new_scene = write_scene(tmp_path, scene.read_text())
+    new_scene = tiny_scene(tmp_path, scene.read_text())
     new_out = tmp_path / "cache"
     shutil.copytree(out, new_out)
     return new_scene, new_out
@@ -268,7 +267,7 @@ def test_full_bake_progress_and_cache(baked):
 
 
 def test_progress_none_prints_nothing_on_stdout(tmp_path):
-    scene = write_scene(tmp_path)
+    scene = tiny_scene(tmp_path)
     proc = bake(scene, tmp_path / "cache", "--frames", "2", progress="none")
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert proc.stdout == ""
@@ -279,7 +278,7 @@ def test_progress_none_prints_nothing_on_stdout(tmp_path):
 
 
 def test_resume_after_kill(tmp_path):
-    scene = write_scene(tmp_path)
+    scene = tiny_scene(tmp_path)
     out = tmp_path / "cache"
     run = Bake(scene, out)
     run.read_until("frame", 3)
@@ -304,7 +303,7 @@ def test_resume_after_kill(tmp_path):
 
 @pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGINT], ids=["SIGTERM", "SIGINT"])
 def test_stop_by_signal_then_resume(tmp_path, signum):
-    scene = write_scene(tmp_path)
+    scene = tiny_scene(tmp_path)
     out = tmp_path / "cache"
     run = Bake(scene, out)
     reported = run.read_until("frame", 3)["frame"]
@@ -331,7 +330,7 @@ def test_stop_by_signal_then_resume(tmp_path, signum):
 
 
 def test_stop_during_startup_exits_130(tmp_path):
-    scene = write_scene(tmp_path)
+    scene = tiny_scene(tmp_path)
     out = tmp_path / "cache"
     run = Bake(scene, out)
     run.read_until("start")
@@ -365,7 +364,7 @@ def test_resume_extends_the_frame_range(baked, tmp_path):
 
 
 def test_resume_after_crash_between_checkpoint_and_manifest(tmp_path):
-    scene = write_scene(tmp_path)
+    scene = tiny_scene(tmp_path)
     out = tmp_path / "cache"
     assert bake(scene, out, "--frames", "4").returncode == 0
     committed = manifest(out)  # frames 1..4
@@ -399,7 +398,7 @@ def test_resume_refused_when_the_scene_changed(baked, tmp_path):
 
 
 def test_resume_refused_without_a_cache(tmp_path):
-    scene = write_scene(tmp_path)
+    scene = tiny_scene(tmp_path)
     out = tmp_path / "nothing-here"
     proc = bake(scene, out, "--resume", progress="none")
     assert proc.returncode == 2
@@ -442,7 +441,7 @@ def test_rebake_frees_only_the_old_caches_files(baked, tmp_path):
 
 
 def test_frame_range(tmp_path):
-    scene = write_scene(tmp_path)
+    scene = tiny_scene(tmp_path)
     out = tmp_path / "cache"
     proc = bake(scene, out, "--frames", "3-5")
     assert proc.returncode == 0, proc.stderr[-3000:]
@@ -455,7 +454,7 @@ def test_frame_range(tmp_path):
 
 @pytest.mark.parametrize("frames", ["0", "5-2", "abc", "0-3", "-3", "3-", "1.5", ""])
 def test_bad_frames_write_nothing(tmp_path, frames):
-    scene = write_scene(tmp_path)
+    scene = tiny_scene(tmp_path)
     out = tmp_path / "cache"
     proc = bake(scene, out, "--frames", frames, progress="none")
     assert proc.returncode == 2
@@ -464,7 +463,7 @@ def test_bad_frames_write_nothing(tmp_path, frames):
 
 
 def test_unavailable_arch_writes_nothing(tmp_path):
-    scene = write_scene(tmp_path)
+    scene = tiny_scene(tmp_path)
     out = tmp_path / "cache"
     proc = simcore("bake", scene, "--out", out, "--arch", "metal", "--progress", "none")
     assert proc.returncode == 2
@@ -493,7 +492,7 @@ BAD_SCENES = {
 @pytest.mark.parametrize("progress", ["bar", "json"])
 def test_bad_scene_bake_writes_nothing(tmp_path, case, progress):
     replacements, key, problem = BAD_SCENES[case]
-    scene = write_scene(tmp_path, edited(*replacements), name="bad_scene.toml")
+    scene = write_scene(tmp_path, edited(*replacements), "bad_scene.toml")
     out = tmp_path / "cache"
     proc = bake(scene, out, progress=progress)
     assert proc.returncode == 2
@@ -517,7 +516,7 @@ def test_missing_scene_file(tmp_path):
 
 
 def test_validate_good_scene(tmp_path):
-    proc = simcore("validate", write_scene(tmp_path))
+    proc = simcore("validate", tiny_scene(tmp_path))
     assert proc.returncode == 0, proc.stderr
     assert "tiny" in proc.stdout and "8 frames" in proc.stdout and "16x16x16" in proc.stdout
     assert proc.stderr == ""
@@ -606,7 +605,7 @@ def test_blender_imports_a_baked_frame(baked, tmp_path):
 
 def test_blow_up_exits_3_and_keeps_the_frames_written(tmp_path):
     # 1e4 m/s is far past the blow-up guard (1000 domain lengths per second = 500 m/s here)
-    scene = write_scene(tmp_path, edited(("velocity = [0.0, 0.0, 0.0]", "velocity = [10000.0, 0.0, 0.0]")))
+    scene = tiny_scene(tmp_path, edited(("velocity = [0.0, 0.0, 0.0]", "velocity = [10000.0, 0.0, 0.0]")))
     out = tmp_path / "cache"
     proc = bake(scene, out)
     assert proc.returncode == 3, proc.stderr[-3000:]

@@ -11,7 +11,7 @@ import sys
 from pathlib import Path
 
 import pytest
-from test_preview import read_png
+from support import REPO, read_png, write_scene
 
 from simcore.scene.gallery import GalleryError, load_gallery
 
@@ -79,7 +79,7 @@ frames = 4
 """
 
 OPTIONS = ["--resolution", "96x54", "--samples", "4"]
-DOCS = Path(__file__).resolve().parents[2] / "scripts" / "gallery_docs.py"
+DOCS = REPO / "scripts" / "gallery_docs.py"
 
 
 def gallery(folder: Path, *args: str, registry: str = "registry.toml") -> subprocess.CompletedProcess:
@@ -95,8 +95,8 @@ def write_registry(folder: Path, name: str = "registry.toml", render_extra: str 
 @pytest.fixture(scope="module")
 def first_run(tmp_path_factory):
     folder = tmp_path_factory.mktemp("gallery")
-    (folder / "tiny.toml").write_text(SCENE)
-    (folder / "broken.toml").write_text(SCENE.replace("[dust]", "[dust]\nsettle = 1"))  # an unknown key
+    write_scene(folder, SCENE, "tiny.toml")
+    write_scene(folder, SCENE.replace("[dust]", "[dust]\nsettle = 1"), "broken.toml")  # an unknown key
     write_registry(folder)
     return folder, gallery(folder, "tiny", "--out", "out")
 

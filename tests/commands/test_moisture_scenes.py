@@ -15,25 +15,18 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from support import SCENES, write_scene
 
+from simcore.geometry.shapes import ColliderGeometry, local_sdf
 from simcore.scene import load_scene
-from simcore.solver.device import init_taichi
+from simcore.solver.simulation import Simulation
 from simcore.solver.state import GRANULAR, LIQUID
 
-SCENES = Path(__file__).resolve().parents[2] / "scenes"
 MOISTURE_SCENES = ["mudslide", "concrete", "wet_ablation_a", "wet_ablation_b", "wet_ablation_c"]
 RESOLUTION = 36  # cells along X (the scene ships at the paper's 128; loaded at --scale 36/128): dx = 5.6 cm
 PARTICLES_PER_CELL = 8  # the scene ships with 64 (the paper's 300k particles at 128 cells)
 FRAMES = 12  # half a second: the slide is running down the valley by then
 SCALE = RESOLUTION / 128  # --scale from the paper's 128 cells along X
-
-
-@pytest.fixture(scope="module")
-def ti():
-    init_taichi("cpu")
-    import taichi
-
-    return taichi
 
 
 @pytest.mark.parametrize("name", MOISTURE_SCENES)
@@ -53,15 +46,10 @@ def small_mudslide(tmp_path) -> Path:
         assert n == 1, key
     (tmp_path / "assets").mkdir(exist_ok=True)  # mesh paths stay inside the scene's folder
     shutil.copy(SCENES / "assets" / "mountain.obj", tmp_path / "assets" / "mountain.obj")
-    path = tmp_path / "mudslide_small.toml"
-    path.write_text(text)
-    return path
+    return write_scene(tmp_path, text, "mudslide_small.toml")
 
 
-def test_a_short_mudslide(ti, tmp_path):
-    from simcore.geometry.shapes import ColliderGeometry, local_sdf
-    from simcore.solver.simulation import Simulation
-
+def test_a_short_mudslide(taichi_cpu, tmp_path):
     scene = load_scene(small_mudslide(tmp_path), scale=SCALE)
     assert scene.domain.resolution == RESOLUTION
     assert scene.moisture.enabled and scene.dust.enabled and scene.transitions.enabled

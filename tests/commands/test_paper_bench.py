@@ -6,6 +6,7 @@ import subprocess
 import sys
 
 import pytest
+from support import write_scene
 
 from simcore.commands.bench.paper import format_scaling
 from simcore.commands.bench.substep import bench_scene_text
@@ -42,7 +43,7 @@ def cells(line: str) -> list[str]:
 def tiny(tmp_path_factory):
     """The table for a 32^3 water block at its cpu_scale (0.5: 16^3), one timed frame."""
     folder = tmp_path_factory.mktemp("paper")
-    (folder / "tiny_block.toml").write_text(bench_scene_text(4000, 32, 4, "apic", 2.0))
+    write_scene(folder, bench_scene_text(4000, 32, 4, "apic", 2.0), "tiny_block.toml")
     (folder / "gallery.toml").write_text(GALLERY)
     proc = bench("--gallery", str(folder / "gallery.toml"), "--frames", "1", "--arch", "cpu")
     assert proc.returncode == 0, proc.stderr[-3000:]

@@ -74,11 +74,11 @@ def test_half_scale_halves_the_cells_and_leaves_an_eighth_of_the_particles(name)
     assert ratio == pytest.approx(1 / 8, rel=EIGHTH_TOLERANCE)
 
 
-def test_a_small_scale_keeps_three_cells_on_the_thinnest_axis(tmp_path):
-    path = tmp_path / "slab.toml"
-    path.write_text('[domain]\nmin = [0, 0, 0]\nmax = [1, 1, 0.1]\nresolution = 64\n'
-                    '[materials.w]\nkind = "liquid"\n'
-                    '[[emitters]]\nmaterial = "w"\nshape = "box"\nmin = [0, 0, 0]\nmax = [0.5, 0.5, 0.05]\n')
+def test_a_small_scale_keeps_three_cells_on_the_thinnest_axis(scene_file):
+    path = scene_file('[domain]\nmin = [0, 0, 0]\nmax = [1, 1, 0.1]\nresolution = 64\n'
+                      '[materials.w]\nkind = "liquid"\n'
+                      '[[emitters]]\nmaterial = "w"\nshape = "box"\nmin = [0, 0, 0]\nmax = [0.5, 0.5, 0.05]\n',
+                      "slab.toml")
     scene = load_scene(path, scale=0.05)  # 64 x 0.05 = 3 cells on X would leave Z under one
     assert min(scene.domain.shape) == 3 and scene.domain.resolution == 21
 

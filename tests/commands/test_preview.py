@@ -4,20 +4,19 @@ from __future__ import annotations
 
 import importlib.util
 import json
-import struct
 import subprocess
 import sys
-import zlib
 from pathlib import Path
 
 import numpy as np
 import pytest
+from support import SCENES, read_png, write_scene
 
 from simcore.io import manifest as mf
 from simcore.io.ply import write_particles
 from simcore.io.vdb import write_dust
 
-SCRIPT = Path(__file__).resolve().parents[2] / "scenes" / "render_preview.py"
+SCRIPT = SCENES / "render_preview.py"
 
 pytestmark = pytest.mark.skipif(importlib.util.find_spec("bpy") is None, reason="needs bpy (Blender as a module)")
 
@@ -129,12 +128,11 @@ print("BOUNDS=" + json.dumps(bounds))
 """
 
 
-def make_scene(folder: Path) -> Path:
+def wedge_scene(folder: Path) -> Path:
+    """SCENE_TOML in ``folder``, its wedge in ``folder/assets``."""
     (folder / "assets").mkdir(parents=True)
     (folder / "assets" / "wedge.obj").write_text(WEDGE_OBJ)
-    path = folder / "scene.toml"
-    path.write_text(SCENE_TOML)
-    return path
+    return write_scene(folder, SCENE_TOML)
 
 
 def collider_bounds(blend: Path) -> dict:
@@ -147,42 +145,6 @@ def collider_bounds(blend: Path) -> dict:
     assert proc.returncode == 0, proc.stderr[-3000:]
     line = next(line for line in proc.stdout.splitlines() if line.startswith("BOUNDS="))
     return json.loads(line.removeprefix("BOUNDS="))
-
-
-def read_png(path: Path) -> np.ndarray:
-    """Decode an 8-bit non-interlaced RGB/RGBA PNG into (height, width, channels) uint8."""
-    data = path.read_bytes()
-    assert data[:8] == b"\x89PNG\r\n\x1a\n"
-    offset, chunks = 8, {}
-    while offset < len(data):
-        (length,), kind = struct.unpack(">I", data[offset:offset + 4]), data[offset + 4:offset + 8]
-        chunks.setdefault(kind, []).append(data[offset + 8:offset + 8 + length])
-        offset += 12 + length
-    width, height, depth, color, _, _, interlace = struct.unpack(">IIBBBBB", chunks[b"IHDR"][0])
-    assert (depth, interlace) == (8, 0) and color in (2, 6), "expected 8-bit RGB(A)"
-    channels = 3 if color == 2 else 4
-    raw = np.frombuffer(zlib.decompress(b"".join(chunks[b"IDAT"])), np.uint8).reshape(height, -1)
-    image = np.zeros((height, width * channels), np.int32)
-    for y in range(height):
-        kind, line = raw[y, 0], raw[y, 1:].astype(np.int32)
-        above = image[y - 1] if y else np.zeros_like(line)
-        if kind in (0, 2):
-            image[y] = (line + (above if kind == 2 else 0)) % 256
-            continue
-        row = image[y]  # Sub, Average and Paeth depend on the left neighbour: go pixel by pixel
-        for x in range(line.size):
-            left = row[x - channels] if x >= channels else 0
-            corner = above[x - channels] if x >= channels else 0
-            if kind == 1:
-                guess = left
-            elif kind == 3:
-                guess = (left + above[x]) // 2
-            else:
-                p = left + above[x] - corner
-                guess = min((abs(p - left), 0, left), (abs(p - above[x]), 1, above[x]),
-                            (abs(p - corner), 2, corner))[2]
-            row[x] = (line[x] + guess) % 256
-    return image.reshape(height, width, channels).astype(np.uint8)
 
 
 # cells of the 20^3 grid: x 0.2..0.6, y 0.05..0.3, z 0.05..0.45, in front of the particles (seen from -Y)
@@ -229,7 +191,7 @@ def test_render_preview_reports_missing_inputs(tmp_path, frame, message):
 
 
 def test_render_preview_draws_the_scene_colliders(tmp_path):
-    cache = make_cache(tmp_path / "cache", frame=3, scene=make_scene(tmp_path / "scene"))
+    cache = make_cache(tmp_path / "cache", frame=3, scene=wedge_scene(tmp_path / "scene"))
     output, blend = tmp_path / "preview.png", tmp_path / "preview.blend"
     proc = run_preview(str(cache), "--frame", "3", "--output", str(output), "--resolution", "160x90",
                        "--samples", "4", "--save-blend", str(blend))
@@ -243,7 +205,7 @@ def test_render_preview_draws_the_scene_colliders(tmp_path):
 
 
 def test_render_preview_without_colliders(tmp_path):
-    cache = make_cache(tmp_path / "cache", scene=make_scene(tmp_path / "scene"))
+    cache = make_cache(tmp_path / "cache", scene=wedge_scene(tmp_path / "scene"))
     blend = tmp_path / "preview.blend"
     proc = run_preview(str(cache), "--output", str(tmp_path / "x.png"), "--resolution", "32x18", "--samples", "1",
                        "--no-colliders", "--save-blend", str(blend))

@@ -19,10 +19,10 @@ import subprocess
 import sys
 import textwrap
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
+from support import CUBE_OBJ
 from test_bake import (
     FRAMES,
     PARTICLES,
@@ -36,9 +36,9 @@ from test_bake import (
     manifest,
     simcore,
     stats,
+    tiny_scene,
     total_mass,
     tree,
-    write_scene,
 )
 
 from simcore.io.lock import LOCK_NAME, CacheLock
@@ -49,7 +49,7 @@ from simcore.io.manifest import write_manifest
 def baked(tmp_path_factory):
     """(scene, cache, process) of a full bake of the small dam break; copy it to change it."""
     root = tmp_path_factory.mktemp("reliable")
-    scene = write_scene(root)
+    scene = tiny_scene(root)
     proc = bake(scene, root / "cache")
     assert proc.returncode == 0, proc.stderr[-3000:]
     return scene, root / "cache", proc
@@ -62,7 +62,7 @@ def test_a_second_writer_is_refused_while_a_bake_runs(tmp_path):
     """While a bake runs, another bake, `simcore mesh` and `simcore free` into the same folder
     are refused in one line naming the running bake; the first goes on untouched, and
     stopped, leaves a cache that verifies and no lock file."""
-    scene = write_scene(tmp_path)
+    scene = tiny_scene(tmp_path)
     out = tmp_path / "cache"
     first = Bake(scene, out, "--frames", "1-2000")  # long enough to outlive the other commands
     first.read_until("frame", 2)
@@ -85,7 +85,7 @@ def test_a_second_writer_is_refused_while_a_bake_runs(tmp_path):
 def test_a_lock_held_in_this_process_refuses_a_bake_and_dies_with_its_holder(tmp_path):
     """The lock is the operating system's: while held, a bake is refused; a process killed
     with the lock held leaves the file, and the next bake takes it over."""
-    scene = write_scene(tmp_path)
+    scene = tiny_scene(tmp_path)
     out = tmp_path / "cache"
     out.mkdir()
     with CacheLock(out, "mesh"):
@@ -118,7 +118,7 @@ def test_kill_9_at_random_points_then_resume_until_done(tmp_path):
     """Kill a 40-frame bake with SIGKILL at random moments (during start-up, between frames,
     in the middle of writing one) and resume, until it finishes. Every frame finished before
     a kill stays byte-identical; the end result is complete and verifies."""
-    scene = write_scene(tmp_path)
+    scene = tiny_scene(tmp_path)
     out = tmp_path / "cache"
     last = 40
     rng = np.random.default_rng(7)
@@ -187,7 +187,7 @@ def test_a_full_disk_stops_with_one_line_and_a_valid_cache(tmp_path, monkeypatch
     from simcore.io.verify import verify_cache
     from simcore.scene import load_scene
 
-    scene_path = write_scene(tmp_path)
+    scene_path = tiny_scene(tmp_path)
     out = tmp_path / "cache"
     synced = _fail_the_nth_file_sync(monkeypatch, nth)
     with pytest.raises(BakeError) as failure:
@@ -213,7 +213,7 @@ def test_a_full_disk_in_the_first_frame_leaves_no_cache(tmp_path, monkeypatch):
     from simcore.commands.bake import bake as bake_in_process
     from simcore.scene import load_scene
 
-    scene_path = write_scene(tmp_path)
+    scene_path = tiny_scene(tmp_path)
     out = tmp_path / "cache"
     _fail_the_nth_file_sync(monkeypatch, 3)  # frame 1's stats, after its particles and liquid mesh
     with pytest.raises(BakeError) as failure:
@@ -229,7 +229,7 @@ def test_a_real_full_disk(tmp_path):
     probe = subprocess.run(["unshare", "-rm", "true"], capture_output=True)
     if probe.returncode != 0:
         pytest.skip("no unprivileged mount namespace here (unshare -rm)")
-    scene = write_scene(tmp_path)
+    scene = tiny_scene(tmp_path)
     disk, copy = tmp_path / "disk", tmp_path / "copy"
     disk.mkdir()
     script = (f"mount -t tmpfs -o size=1536k none {disk} && "
@@ -372,7 +372,7 @@ def test_an_explosion_that_blows_up_is_named_with_its_frame(tmp_path):
         strength = 10000.0
         radius = 0.3
         """)
-    scene = write_scene(tmp_path, text)
+    scene = tiny_scene(tmp_path, text)
     out = tmp_path / "cache"
     proc = bake(scene, out, "--no-surface")
     assert proc.returncode == 3, proc.stderr[-2000:]
@@ -392,7 +392,7 @@ def test_an_explosion_that_blows_up_is_named_with_its_frame(tmp_path):
 def test_refused_bake_writes_nothing_when_memory_would_not_fit(tmp_path):
     """A domain of 1024 cells a side full of water needs far more memory than any machine
     here: refused before anything is written, with the estimate and the keys to change."""
-    scene = write_scene(tmp_path, edited(("resolution = 16", "resolution = 1024"),
+    scene = tiny_scene(tmp_path, edited(("resolution = 16", "resolution = 1024"),
                                          ("max = [0.25, 0.25, 0.125]", "max = [0.5, 0.5, 0.5]")))
     out = tmp_path / "cache"
     proc = bake(scene, out)
@@ -406,8 +406,8 @@ def test_a_scene_mesh_outside_the_scene_folder_needs_the_flag(tmp_path):
     allows it (`--allow-outside-paths`)."""
     assets = tmp_path / "assets"
     assets.mkdir()
-    shutil.copy(Path(__file__).resolve().parents[1] / "data" / "unit_cube.obj", assets / "cube.obj")
-    scene = write_scene(tmp_path / "scenes", SCENE + textwrap.dedent("""
+    shutil.copy(CUBE_OBJ, assets / "cube.obj")
+    scene = tiny_scene(tmp_path / "scenes", SCENE + textwrap.dedent("""
         [[colliders]]
         shape = "mesh"
         path = "../assets/cube.obj"

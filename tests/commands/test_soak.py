@@ -12,7 +12,8 @@ import signal
 
 import numpy as np
 import pytest
-from test_bake import Bake, manifest, simcore, stats, total_mass, write_scene
+from support import write_scene
+from test_bake import Bake, manifest, simcore, stats, total_mass
 
 from simcore.io.ply import read_particles
 

@@ -2,6 +2,7 @@
 exit 2, nothing written), what is repaired, how open and non-manifold meshes behave, and
 meshes far bigger than the domain or with very many triangles."""
 
+import shutil
 import subprocess
 import sys
 import textwrap
@@ -9,13 +10,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from support import CUBE_OBJ, SCENES, make_scene, write_scene
 
 from simcore.commands.cli import main
 from simcore.geometry.shapes import ColliderGeometry, mesh_level_set, plan_lattice
 from simcore.io.meshfile import MeshFileError, count_open_edges, read_triangle_mesh
 from simcore.scene import Collider, Keyframe, Shape, Transform
-
-CUBE_OBJ = (Path(__file__).resolve().parents[1] / "data" / "unit_cube.obj").read_text()
 
 
 # -- building meshes ------------------------------------------------------------------------------
@@ -167,9 +167,7 @@ def scene_with_mesh(folder: Path, role: str, mesh: str, extra: str = "") -> Path
         body = f'[[emitters]]\nmaterial = "water"\nshape = "mesh"\npath = "{mesh}"\n{extra}'
     else:
         body = EMITTER_BOX + f'[[colliders]]\nshape = "mesh"\npath = "{mesh}"\n{extra}'
-    path = folder / "hostile.toml"
-    path.write_text(SCENE + textwrap.dedent(body))
-    return path
+    return write_scene(folder, SCENE + textwrap.dedent(body), "hostile.toml")
 
 
 @pytest.mark.parametrize("role", ["emitters", "colliders"])
@@ -254,7 +252,7 @@ def test_open_edge_counts(tmp_path):
 @pytest.fixture()
 def cube_obj(tmp_path) -> Path:
     path = tmp_path / "cube.obj"
-    path.write_text(CUBE_OBJ)
+    shutil.copy(CUBE_OBJ, path)
     return path
 
 
@@ -262,7 +260,7 @@ def cube_obj(tmp_path) -> Path:
 def test_closed_mesh_level_sets_are_unchanged(cube_obj, asset, h):
     """A closed mesh's level set is bit for bit what it was; with a domain that cuts its
     lattice, the part kept is the same sub-block."""
-    path = cube_obj if asset is None else Path(__file__).resolve().parents[2] / "scenes" / "assets" / asset
+    path = cube_obj if asset is None else SCENES / "assets" / asset
     values, lo = reference_level_set(path, h)
     level_set = mesh_level_set(mesh_shape(path), h)
     assert np.array_equal(level_set.values, values) and np.allclose(level_set.origin, lo * h)
@@ -510,19 +508,14 @@ def test_a_mesh_that_never_reaches_the_domain(tmp_path):
 
 
 # -- a bake: water falls on an open ground plane --------------------------------------------------
-def test_water_rests_on_an_open_km_plane(tmp_path):
+def test_water_rests_on_an_open_km_plane(tmp_path, taichi_cpu):
     """A short bake: water thrown down at 3 m/s onto a 1 km single-quad ground never passes
     it (before: the plane was never solid, and the kilometre aborted the bake)."""
-    from simcore.scene import load_scene
-    from simcore.solver.device import init_taichi
-
-    init_taichi("cpu")
     from simcore.solver.simulation import Simulation
 
     write_obj(tmp_path / "ground.obj", *plane(0.3, 500.0))
-    path = tmp_path / "plane.toml"
-    path.write_text(SCENE.replace("resolution = 8", "resolution = 16").replace("frames = 2", "frames = 24")
-                    + textwrap.dedent("""
+    ground = SCENE.replace("resolution = 8", "resolution = 16").replace("frames = 2", "frames = 24")
+    sim = Simulation(make_scene(tmp_path, ground + textwrap.dedent("""
         [[emitters]]
         material = "water"
         shape = "box"
@@ -533,8 +526,7 @@ def test_water_rests_on_an_open_km_plane(tmp_path):
         [[colliders]]
         shape = "mesh"
         path = "ground.obj"
-        """))
-    sim = Simulation(load_scene(path))
+        """), "plane.toml"))
     z0 = sim.particle_arrays()["position"][:, 2].min()
     for _ in range(5):
         sim.advance_frame()

@@ -4,14 +4,11 @@ whatever order the device arrays hold them in (P2G sorts them by cell every few 
 import numpy as np
 import pytest
 
-from simcore.solver.device import init_taichi
+from simcore.solver.state import Particles
 
 
 @pytest.fixture(scope="module")
-def particles_of():
-    init_taichi("cpu")
-    from simcore.solver.state import Particles
-
+def particles_of(taichi_cpu):
     def make(ids: list[int]):
         """Particles whose device rows hold ``ids`` in that order, every field a function of
         the id (and of the row, for ``moisture``: it tells equal ids apart)."""

@@ -1,15 +1,15 @@
 """Colliders, emitters and frictional walls: moving and mesh SDFs, inflow, Eq. 22."""
 
+import shutil
 import textwrap
-from pathlib import Path
 
 import numpy as np
 import pytest
+from support import CUBE_OBJ, make_scene
 
-from simcore.scene import load_scene
-from simcore.solver.device import init_taichi
+from simcore.solver.simulation import Simulation
 
-CUBE_OBJ = (Path(__file__).resolve().parents[1] / "data" / "unit_cube.obj").read_text()
+pytestmark = pytest.mark.usefixtures("taichi_cpu")
 
 BASE = """
 [scene]
@@ -29,20 +29,11 @@ kind = "liquid"
 """
 
 
-@pytest.fixture(scope="module")
-def Simulation():
-    init_taichi("cpu")
-    from simcore.solver.simulation import Simulation
-
-    return Simulation
-
-
 def scene(tmp_path, body: str, wall_friction: float = 0.0, name: str = "scene.toml",
           gravity: str = "[0.0, 0.0, -9.81]", resolution: int = 16):
-    path = tmp_path / name
+    """BASE followed by ``body``: the water's emitters and the colliders."""
     text = BASE.format(wall_friction=wall_friction, gravity=gravity, resolution=resolution)
-    path.write_text(text + textwrap.dedent(body))
-    return load_scene(path)
+    return make_scene(tmp_path, text + textwrap.dedent(body), name)
 
 
 def box_sdf(points, center, half):
@@ -50,7 +41,7 @@ def box_sdf(points, center, half):
     return np.linalg.norm(np.maximum(d, 0), axis=1) + np.minimum(d.max(axis=1), 0)
 
 
-def test_moving_sphere_pushes_water_and_stays_empty(tmp_path, Simulation):
+def test_moving_sphere_pushes_water_and_stays_empty(tmp_path):
     """A keyframed sphere sweeps through a pool: no particle is ever inside it, and the
     water just ahead of it is pushed along (its velocity enters the boundary condition)."""
     sim = Simulation(scene(tmp_path, """
@@ -85,10 +76,10 @@ def test_moving_sphere_pushes_water_and_stays_empty(tmp_path, Simulation):
             assert a["velocity"][ahead, 0].mean() > 0.4
 
 
-def test_mesh_collider_through_openvdb(tmp_path, Simulation):
+def test_mesh_collider_through_openvdb(tmp_path):
     """A mesh cube (OBJ, made a level set by OpenVDB) placed, scaled and rotated in the
     water's way: the water never enters it."""
-    (tmp_path / "cube.obj").write_text(CUBE_OBJ)
+    shutil.copy(CUBE_OBJ, tmp_path / "cube.obj")
     sim = Simulation(scene(tmp_path, """
         [[emitters]]
         material = "water"
@@ -114,9 +105,9 @@ def test_mesh_collider_through_openvdb(tmp_path, Simulation):
     assert x[:, 2].min() < 0.1
 
 
-def test_mesh_emitter_fills_its_volume(tmp_path, Simulation):
+def test_mesh_emitter_fills_its_volume(tmp_path):
     """A mesh emitter fills its inside: particles * (dx^3 / ppc) is the mesh's volume."""
-    (tmp_path / "cube.obj").write_text(CUBE_OBJ)
+    shutil.copy(CUBE_OBJ, tmp_path / "cube.obj")
     sim = Simulation(scene(tmp_path, """
         [[emitters]]
         material = "water"
@@ -133,7 +124,7 @@ def test_mesh_emitter_fills_its_volume(tmp_path, Simulation):
     assert a["mass"].sum() == pytest.approx(1000.0 * 0.5 * 0.3 * 0.4, rel=0.05)
 
 
-def test_continuous_inflow_rate_and_stop(tmp_path, Simulation):
+def test_continuous_inflow_rate_and_stop(tmp_path):
     """Without gravity, an inflow at 1 m/s through a 0.25 x 0.25 m box adds ppc |v| A / dx^3
     particles per second while it is active (frames 1-12), and none after."""
     sim = Simulation(scene(tmp_path, gravity="[0.0, 0.0, 0.0]", body="""
@@ -161,7 +152,7 @@ def test_continuous_inflow_rate_and_stop(tmp_path, Simulation):
     assert len(np.unique(ids)) == len(ids)  # ids stay unique as the arrays grow
 
 
-def bottom_layer_speed(tmp_path, Simulation, mu: float) -> float:
+def bottom_layer_speed(tmp_path, mu: float) -> float:
     sim = Simulation(scene(tmp_path, """
         [[emitters]]
         material = "water"
@@ -177,17 +168,17 @@ def bottom_layer_speed(tmp_path, Simulation, mu: float) -> float:
     return float(a["velocity"][bottom, 0].mean())
 
 
-def test_liquid_slides_freely_on_frictional_walls(tmp_path, Simulation):
+def test_liquid_slides_freely_on_frictional_walls(tmp_path):
     """The frictional condition (Eq. 22) is the granular phase's (paper §6.2); a liquid
     slides along a wall as freely with mu = 1 as with mu = 0 (the granular side is in
     test_granular.py)."""
-    free = bottom_layer_speed(tmp_path, Simulation, 0.0)
-    rough = bottom_layer_speed(tmp_path, Simulation, 1.0)
+    free = bottom_layer_speed(tmp_path, 0.0)
+    rough = bottom_layer_speed(tmp_path, 1.0)
     assert free > 0.9  # a free-slip wall: the floor itself adds no drag
     assert rough == pytest.approx(free, rel=0.02)
 
 
-def test_overlapping_fills_never_double_the_material(tmp_path, Simulation):
+def test_overlapping_fills_never_double_the_material(tmp_path):
     """A second emitter over material that is already there only fills free sub-cells."""
     box = """
         [[emitters]]
@@ -202,7 +193,7 @@ def test_overlapping_fills_never_double_the_material(tmp_path, Simulation):
     assert two == one
 
 
-def test_small_grid_bakes(tmp_path, Simulation):
+def test_small_grid_bakes(tmp_path):
     """The coarsest grid the scene format allows (4 cells a side) still gets a working
     multigrid and keeps still water still."""
     sim = Simulation(scene(tmp_path, """
@@ -217,7 +208,7 @@ def test_small_grid_bakes(tmp_path, Simulation):
     assert stats.max_speed < 0.5
 
 
-def test_moving_emitter_seeds_along_its_path_with_its_motion_and_moisture(tmp_path, Simulation):
+def test_moving_emitter_seeds_along_its_path_with_its_motion_and_moisture(tmp_path):
     """Without gravity, a small inflow keyframed from x = 0.1 to x = 0.9 over frames 1-13
     (1.6 m/s) seeds where it is; its particles carry the emitter's velocity plus its motion
     (so, weightless, they travel along with it), and the emitter's moisture."""
@@ -278,7 +269,7 @@ def reference_extrapolation(label: np.ndarray, u: list[np.ndarray], box) -> list
     return out
 
 
-def test_extrapolation_matches_its_rule_on_scattered_fluid(Simulation):
+def test_extrapolation_matches_its_rule_on_scattered_fluid():
     """Scattered FLUID cells (columns with gaps, solids, cells at the walls): the
     extrapolation, which visits only the faces a FLUID cell can reach in each column,
     changes exactly the faces its rule says and to the same values."""

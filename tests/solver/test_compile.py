@@ -12,8 +12,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from support import write_scene
 
 from simcore.io.ply import read_particles
+from simcore.scene import load_scene
+from simcore.solver.launch import COMPILES
+from simcore.solver.simulation import Simulation
 
 TIMEOUT = 600
 
@@ -57,19 +61,9 @@ end_frame = 4
 """
 
 
-def scene_file(tmp_path: Path, name: str, resolution: int = 12, angle: float = 30.0) -> Path:
-    path = tmp_path / f"{name}.toml"
-    path.write_text(SCENE.format(name=name, resolution=resolution, angle=angle))
-    return path
-
-
-@pytest.fixture(scope="module")
-def sims(taichi_cpu):
-    from simcore.scene import load_scene
-    from simcore.solver.launch import COMPILES
-    from simcore.solver.simulation import Simulation
-
-    return COMPILES, load_scene, Simulation
+def compile_scene(folder: Path, name: str, resolution: int = 12, angle: float = 30.0) -> Path:
+    """SCENE as ``folder/{name}.toml``."""
+    return write_scene(folder, SCENE.format(name=name, resolution=resolution, angle=angle), f"{name}.toml")
 
 
 def advance(sim, frames: int) -> None:
@@ -77,34 +71,32 @@ def advance(sim, frames: int) -> None:
         sim.advance_frame()
 
 
-def test_a_second_simulation_another_material_and_a_growth_compile_nothing(sims, tmp_path):
+def test_a_second_simulation_another_material_and_a_growth_compile_nothing(taichi_cpu, tmp_path):
     """After one bake of the scene, a new Simulation with another friction angle and a growth
     of its particle arrays (a new Particles) compile no kernel."""
-    compiles, load_scene, Simulation = sims
-    first = Simulation(load_scene(scene_file(tmp_path, "first")))
+    first = Simulation(load_scene(compile_scene(tmp_path, "first")))
     advance(first, 3)
     first.particle_arrays()  # what each frame's write reads
-    before = compiles.kernels
-    sim = Simulation(load_scene(scene_file(tmp_path, "other", angle=38.0)))
+    before = COMPILES.kernels
+    sim = Simulation(load_scene(compile_scene(tmp_path, "other", angle=38.0)))
     advance(sim, 1)
     capacity = sim.state.particles.capacity
     sim.ensure_capacity(capacity + 1)  # as an emission or a transition that runs out of room does
     assert sim.state.particles.capacity == 2 * capacity
     advance(sim, 2)
-    assert compiles.kernels == before
+    assert COMPILES.kernels == before
 
 
-def test_another_resolution_compiles_nothing_with_run_time_shapes(sims, tmp_path):
+def test_another_resolution_compiles_nothing_with_run_time_shapes(taichi_cpu, tmp_path):
     """With SIMCORE_KERNEL_SHAPES=runtime (the suite's mode) a scene at another resolution
     compiles no kernel either."""
     from simcore.solver import launch
 
     assert launch.RUNTIME_SHAPES
-    compiles, load_scene, Simulation = sims
-    advance(Simulation(load_scene(scene_file(tmp_path, "a", resolution=12))), 2)
-    before = compiles.kernels
-    advance(Simulation(load_scene(scene_file(tmp_path, "b", resolution=15))), 2)
-    assert compiles.kernels == before
+    advance(Simulation(load_scene(compile_scene(tmp_path, "a", resolution=12))), 2)
+    before = COMPILES.kernels
+    advance(Simulation(load_scene(compile_scene(tmp_path, "b", resolution=15))), 2)
+    assert COMPILES.kernels == before
 
 
 def bake(scene: Path, out: Path, env: dict, *extra: str) -> list[dict]:
@@ -116,11 +108,11 @@ def bake(scene: Path, out: Path, env: dict, *extra: str) -> list[dict]:
     return [json.loads(line) for line in result.stdout.splitlines()]
 
 
-def test_the_shape_specialised_kernels_give_the_suites_particles(sims, tmp_path):
+def test_the_shape_specialised_kernels_give_the_suites_particles(tmp_path):
     """A bake with the default, shape-specialised kernels (a subprocess) and one with
     run-time shapes give the same particles, to float rounding, after 4 frames of water,
     sand and an inflow; the JSON progress reports the compilation before the first frame."""
-    scene = scene_file(tmp_path, "modes")
+    scene = compile_scene(tmp_path, "modes")
     events = bake(scene, tmp_path / "static", {"SIMCORE_KERNEL_SHAPES": "static"})
     compile_events = [e for e in events if e["event"] == "compile"]
     first_frame = next(i for i, e in enumerate(events) if e["event"] == "frame" and e["frame"] == 2)

@@ -3,27 +3,14 @@
 Physical checks with stated tolerances, on Taichi's CPU backend.
 """
 
-import textwrap
-
 import numpy as np
 import pytest
+from support import SCENES, make_scene
 
 from simcore.scene import load_scene
-from simcore.solver.device import init_taichi
+from simcore.solver.simulation import Simulation
 
-
-@pytest.fixture(scope="module")
-def taichi_cpu():
-    init_taichi("cpu")
-    from simcore.solver.simulation import Simulation
-
-    return Simulation
-
-
-def make_scene(tmp_path, text: str, name: str = "scene.toml"):
-    path = tmp_path / name
-    path.write_text(textwrap.dedent(text))
-    return load_scene(path)
+pytestmark = pytest.mark.usefixtures("taichi_cpu")
 
 
 TANK = """
@@ -58,8 +45,8 @@ def tank(tmp_path, transfer="apic", gravity="[0.0, 0.0, -9.81]", shape="box",
                                             shape_keys=shape_keys), f"tank_{transfer}.toml")
 
 
-def test_still_water_stays_still_and_keeps_its_volume(tmp_path, taichi_cpu):
-    sim = taichi_cpu(tank(tmp_path))
+def test_still_water_stays_still_and_keeps_its_volume(tmp_path):
+    sim = Simulation(tank(tmp_path))
     z0 = sim.particle_arrays()["position"][:, 2]
     for _ in range(24):  # 1 s
         stats = sim.advance_frame()
@@ -106,10 +93,10 @@ BLOB = "center = [0.5, 0.5, 0.5]\nradius = 0.3"
 
 
 @pytest.mark.parametrize("transfer", ["apic", "pic"])
-def test_transfers_angular_momentum(tmp_path, taichi_cpu, transfer):
+def test_transfers_angular_momentum(tmp_path, transfer):
     """P2G -> G2P round trips: APIC conserves the grid's angular momentum to round-off, PIC
     loses a visible part of it on every transfer."""
-    sim = taichi_cpu(tank(tmp_path, transfer, "[0.0, 0.0, 0.0]", "sphere", BLOB))
+    sim = Simulation(tank(tmp_path, transfer, "[0.0, 0.0, 0.0]", "sphere", BLOB))
     center = np.array([0.5, 0.5, 0.5])
     spin(sim, np.array([0.0, 0.0, 2.0]), center)
     p, grid = sim.state.particles, sim.state.grid
@@ -145,7 +132,7 @@ def reference_p2g(grid, x, v, mass, a):
 
 
 @pytest.mark.parametrize("blocks", ["cpu", "gpu"])
-def test_p2g_defines_every_face_within_reach_of_the_particles(tmp_path, taichi_cpu, blocks):
+def test_p2g_defines_every_face_within_reach_of_the_particles(tmp_path, blocks):
     """P2G clears and fills only the faces within transfer.REACH cells of the particles'
     cells (the region every later phase works in): there it matches a numpy P2G, including
     faces an earlier substep left values on and no particle reaches now. Both block layouts:
@@ -154,7 +141,7 @@ def test_p2g_defines_every_face_within_reach_of_the_particles(tmp_path, taichi_c
     from simcore.solver.transfer import REACH
 
     small_blob = "center = [0.5, 0.5, 0.5]\nradius = 0.15"
-    sim = taichi_cpu(tank(tmp_path, "apic", "[0.0, 0.0, 0.0]", "sphere", small_blob))
+    sim = Simulation(tank(tmp_path, "apic", "[0.0, 0.0, 0.0]", "sphere", small_blob))
     if blocks == "gpu":
         sim.transfer.cpu, sim.transfer.stride = False, 1
     p, grid = sim.state.particles, sim.state.grid
@@ -185,7 +172,7 @@ def test_p2g_defines_every_face_within_reach_of_the_particles(tmp_path, taichi_c
         assert abs(m.sum(where=region) - mass.sum()) < 1e-5 * mass.sum()  # Eq. 3's weights sum to 1
 
 
-def test_sort_moves_every_channel_of_a_particle_into_cell_order(tmp_path, taichi_cpu):
+def test_sort_moves_every_channel_of_a_particle_into_cell_order(tmp_path):
     """binning.sort_particles with a forced move: afterwards the rows are in cell order (C
     order, k fastest), each row still holds one particle's values in every channel, and
     ``sorted`` is the identity; a rebinning then finds every cell's particles at its
@@ -193,7 +180,7 @@ def test_sort_moves_every_channel_of_a_particle_into_cell_order(tmp_path, taichi
     from simcore.solver import binning
     from simcore.solver.state import Particles
 
-    sim = taichi_cpu(tank(tmp_path))
+    sim = Simulation(tank(tmp_path))
     p, grid = sim.state.particles, sim.state.grid
     n = p.n
     rng = np.random.default_rng(1)
@@ -231,12 +218,12 @@ def particle_angular_momentum(arrays, center) -> float:
     return float((arrays["mass"][:, None] * np.cross(r, arrays["velocity"]))[:, 2].sum())
 
 
-def test_rotating_blob_keeps_spinning_with_apic_not_pic(tmp_path, taichi_cpu):
+def test_rotating_blob_keeps_spinning_with_apic_not_pic(tmp_path):
     """The full step (with the free-surface projection) for 0.5 s without gravity."""
     center = np.array([0.5, 0.5, 0.5])
     kept = {}
     for transfer in ("apic", "pic"):
-        sim = taichi_cpu(tank(tmp_path, transfer, "[0.0, 0.0, 0.0]", "sphere", BLOB))
+        sim = Simulation(tank(tmp_path, transfer, "[0.0, 0.0, 0.0]", "sphere", BLOB))
         spin(sim, np.array([0.0, 0.0, 2.0]), center)
         L0 = particle_angular_momentum(sim.particle_arrays(), center)
         for _ in range(12):
@@ -252,14 +239,12 @@ def box_sdf(points, lo, hi):
     return np.linalg.norm(np.maximum(d, 0), axis=1) + np.minimum(d.max(axis=1), 0)
 
 
-def test_dam_break_front_advances_and_nothing_leaks(taichi_cpu):
+def test_dam_break_front_advances_and_nothing_leaks():
     """The shipped default scene: the front (the farthest 0.1% of the water) moves forward
     monotonically until it reaches the far wall; no particle is ever outside the domain or
     inside the obstacle."""
-    from pathlib import Path
-
-    scene = load_scene(Path(__file__).resolve().parents[2] / "scenes" / "dam_break.toml")
-    sim = taichi_cpu(scene)
+    scene = load_scene(SCENES / "dam_break.toml")
+    sim = Simulation(scene)
     lo, hi = np.asarray(scene.domain.min), np.asarray(scene.domain.max)
     obstacle = scene.colliders[0].shape
     dx = sim.dx

@@ -7,12 +7,13 @@ from pathlib import Path
 import meshio
 import numpy as np
 import pytest
+from support import write_scene
 
 from simcore.commands.cli import main
 from simcore.io.liquid_mesh import read_liquid_mesh
 from simcore.io.manifest import layer_path, read_manifest, read_stats
 
-POOL = """
+POOL = textwrap.dedent("""
     [scene]
     name = "pool"
     frames = 3
@@ -31,15 +32,14 @@ POOL = """
     shape = "sphere"
     center = [0.5, 0.25, 0.45]
     radius = 0.1
-"""
+""")
 BLOCK_VOLUME = 0.5 * 0.25 * 0.25
 
 
 @pytest.fixture(scope="module")
 def baked(tmp_path_factory):
     folder = tmp_path_factory.mktemp("pool")
-    scene = folder / "pool.toml"
-    scene.write_text(textwrap.dedent(POOL))
+    scene = write_scene(folder, POOL, "pool.toml")
     assert main(["bake", str(scene), "--out", str(folder / "cache"), "--progress", "none"]) == 0
     return scene, folder / "cache"
 
@@ -103,18 +103,16 @@ def test_simcore_mesh_refuses_a_changed_scene(baked, tmp_path, capsys):
     assert err.count("\n") == 1 and "changed since the bake" in err
 
 
-def test_no_surface_leaves_the_layer_out(tmp_path):
-    scene = tmp_path / "pool.toml"
-    scene.write_text(textwrap.dedent(POOL).replace("frames = 3", "frames = 1"))
+def test_no_surface_leaves_the_layer_out(tmp_path, scene_file):
+    scene = scene_file(POOL.replace("frames = 3", "frames = 1"), "pool.toml")
     out = tmp_path / "cache"
     assert main(["bake", str(scene), "--out", str(out), "--progress", "none", "--no-surface"]) == 0
     assert "liquid" not in read_manifest(out)["layers"] and not (out / "liquid").exists()
 
 
-def test_a_frame_without_liquid_has_an_empty_valid_mesh(tmp_path):
-    scene = tmp_path / "sand.toml"
-    text = textwrap.dedent(POOL).replace("frames = 3", "frames = 1")
-    scene.write_text(text.replace('kind = "liquid"', 'kind = "granular"') + "[surface]\nenabled = true\n")
+def test_a_frame_without_liquid_has_an_empty_valid_mesh(tmp_path, scene_file):
+    text = POOL.replace("frames = 3", "frames = 1").replace('kind = "liquid"', 'kind = "granular"')
+    scene = scene_file(text + "[surface]\nenabled = true\n", "sand.toml")
     out = tmp_path / "cache"
     assert main(["bake", str(scene), "--out", str(out), "--progress", "none"]) == 0
     mesh = read_liquid_mesh(Path(out) / "liquid" / "liquid_0001.ply")

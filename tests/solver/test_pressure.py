@@ -11,7 +11,6 @@ the sum of the values and matches its dense solve too.
 import numpy as np
 import pytest
 
-from simcore.solver.device import init_taichi
 from simcore.solver.launch import CellArray
 from simcore.solver.state import AIR, FLUID, SOLID
 
@@ -19,13 +18,7 @@ SHAPE = (12, 10, 14)  # two multigrid levels: small enough for a dense solve
 DEEP = (40, 36, 44)  # four levels: the fused coarse cycle runs every kind of level
 NEIGHBOURS = ((1, 0, 0), (-1, 0, 0), (0, 1, 0), (0, -1, 0), (0, 0, 1), (0, 0, -1))
 
-
-@pytest.fixture(scope="module")
-def ti():
-    init_taichi("cpu")
-    import taichi
-
-    return taichi
+pytestmark = pytest.mark.usefixtures("taichi_cpu")
 
 
 def random_labels(seed: int, shape=SHAPE) -> np.ndarray:
@@ -122,7 +115,7 @@ def loops(request, monkeypatch):
 
 
 @pytest.mark.parametrize("seed", [1, 2])
-def test_projection_matches_the_dense_solve(ti, seed, loops):
+def test_projection_matches_the_dense_solve(seed, loops):
     from simcore.solver.pressure import PressureSolver
 
     label = random_labels(seed)
@@ -144,7 +137,7 @@ def test_projection_matches_the_dense_solve(ti, seed, loops):
     assert np.abs(divergence(grid, cells)).max() <= 1e-4 * np.abs(b).max()
 
 
-def test_a_deep_hierarchy_converges_to_the_tolerance(ti, loops):
+def test_a_deep_hierarchy_converges_to_the_tolerance(loops):
     """Four levels (all in one launch of the V-cycle): the residual of the returned pressure,
     recomputed in float64, is within the tolerance."""
     from simcore.solver.pressure import PressureSolver
@@ -165,7 +158,7 @@ def test_a_deep_hierarchy_converges_to_the_tolerance(ti, loops):
     assert np.abs(np.where(fluid, divergence_field(grid), 0.0)).max() <= 1e-4 * np.abs(b).max()
 
 
-def test_the_serial_v_cycle_is_the_parallel_one_to_the_bit(ti):
+def test_the_serial_v_cycle_is_the_parallel_one_to_the_bit():
     """One V-cycle of the four-level problem with every loop serial (the half sweeps as one
     wavefront over the i planes, pressure.smooth) and with every loop parallel (one loop a
     half sweep): the same preconditioned residual z and search direction d, bit for bit."""
@@ -193,7 +186,7 @@ def test_the_serial_v_cycle_is_the_parallel_one_to_the_bit(ti):
     assert rz_serial == pytest.approx(rz_parallel, rel=1e-12)
 
 
-def test_the_warm_started_second_solve_needs_no_iteration(ti):
+def test_the_warm_started_second_solve_needs_no_iteration():
     from simcore.solver.pressure import PressureSolver
 
     label = random_labels(3)
@@ -208,7 +201,7 @@ def test_the_warm_started_second_solve_needs_no_iteration(ti):
     np.testing.assert_array_equal(solver.s.to_numpy(), before)
 
 
-def test_diffusion_keeps_the_sum_and_matches_the_dense_solve(ti):
+def test_diffusion_keeps_the_sum_and_matches_the_dense_solve():
     import taichi
 
     from simcore.solver.pressure import PressureSolver

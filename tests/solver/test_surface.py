@@ -33,10 +33,7 @@ needs_bpy = pytest.mark.skipif(importlib.util.find_spec("bpy") is None, reason="
 
 
 @pytest.fixture(scope="module")
-def surface():
-    from simcore.solver.device import init_taichi
-
-    init_taichi("cpu")
+def surface(taichi_cpu):
     import simcore.solver.surface
 
     return simcore.solver.surface

@@ -5,27 +5,15 @@ kernel, a conservative and bounded transport, the air's forces, mass bookkeeping
 phases, Table 2's "no dust" row, and a still cloud that condenses and piles up.
 """
 
-import textwrap
-
 import numpy as np
 import pytest
+import taichi as ti
+from support import make_scene
 
-from simcore.scene import DustSettings, Explosion, Vortex, Wind, load_scene
-from simcore.solver.device import init_taichi
+from simcore.scene import DustSettings, Explosion, Vortex, Wind
+from simcore.solver.simulation import Simulation
 
-
-@pytest.fixture(scope="module")
-def ti():
-    init_taichi("cpu")
-    import taichi
-
-    return taichi
-
-
-def make_scene(tmp_path, text: str, name: str = "scene.toml"):
-    path = tmp_path / name
-    path.write_text(textwrap.dedent(text))
-    return load_scene(path)
+pytestmark = pytest.mark.usefixtures("taichi_cpu")
 
 
 def bare_cloud(n: int, dx: float, settings: DustSettings, forces=()):
@@ -64,7 +52,7 @@ def moments(rho: np.ndarray, dx: float):
 
 # -- Eq. 14: diffusion and transport -------------------------------------------------------------
 @pytest.mark.parametrize("diffusion", [2e-3, 1e-2])
-def test_puff_spreads_like_the_heat_kernel(ti, diffusion):
+def test_puff_spreads_like_the_heat_kernel(diffusion):
     """A Gaussian puff under Eq. 14 with u = 0 stays Gaussian with sigma^2 = sigma0^2 + 2 lambda t.
     Backward Euler on the 7-point Laplacian grows the second moment by exactly 2 lambda dt a
     step, so the variance matches to 1%; the profile matches the analytic Gaussian to 3% (L2)."""
@@ -89,7 +77,7 @@ def test_puff_spreads_like_the_heat_kernel(ti, diffusion):
     assert np.linalg.norm(rho - analytic) / np.linalg.norm(analytic) < 0.03
 
 
-def test_transport_in_a_wind_is_conservative_bounded_and_on_time(ti):
+def test_transport_in_a_wind_is_conservative_bounded_and_on_time():
     """A puff carried by a steady wind for 0.3 s: mass kept to 1e-6, no new extrema (the
     MUSCL slopes are TVD), and its centre moves by wind * t to within a fifth of a cell (the
     box's sides are open to the air, so the wind blows through it)."""
@@ -110,7 +98,7 @@ def test_transport_in_a_wind_is_conservative_bounded_and_on_time(ti):
     np.testing.assert_allclose(c, np.add(start, np.multiply(wind, 0.3)), atol=0.2 * dx)
 
 
-def test_settling_carries_the_cloud_down_and_the_floor_stops_it(ti):
+def test_settling_carries_the_cloud_down_and_the_floor_stops_it():
     """Settling at 0.2 m/s for 2 s: a puff 0.3 m up sinks into the floor's layer of cells
     (its centre within a quarter cell of theirs) without losing mass (no flux through a wall)."""
     n, dx = 24, 1.0 / 24
@@ -126,7 +114,7 @@ def test_settling_carries_the_cloud_down_and_the_floor_stops_it(ti):
 
 
 # -- forces -----------------------------------------------------------------------------------------
-def test_vortex_and_explosion_follow_their_formulas(ti):
+def test_vortex_and_explosion_follow_their_formulas():
     """The Rankine vortex: tangential speed = speed at r = R and speed / 2 at r = 2R, updraft on
     the axis, inflow toward it; an explosion kicks a particle radially by strength (1 - d / R)."""
     from simcore.solver.launch import kernel
@@ -192,15 +180,13 @@ def all_masses(sim) -> dict:
     return masses
 
 
-def test_every_transition_moves_exactly_the_mass_it_removes(ti, tmp_path):
+def test_every_transition_moves_exactly_the_mass_it_removes(tmp_path):
     """A powder block thrown into a corner with Table 2 (d)'s thresholds: all three transitions
     happen; at every call the mass leaving one phase arrives in another and in the transition's
     own float64 tally (to 1e-5 of the moved mass, plus 1e-6 of the cloud's mass: the cloud is
     float32, so a small deposit into dense cells rounds by float32's epsilon times their mass);
     over the run the sum granular + dust particles + cloud + discarded stays at the initial
     mass within 0.1%."""
-    from simcore.solver.simulation import Simulation
-
     sim = Simulation(make_scene(tmp_path, THROW.format(transitions="u_max = 1.0\nu_rel = 0.2\nrho_th = 0.03\n"
                                                                    "u_min = 0.03")))
     m0 = sum(all_masses(sim).values())
@@ -241,10 +227,8 @@ def test_every_transition_moves_exactly_the_mass_it_removes(ti, tmp_path):
     assert totals["dust_particles"] > 0.0 and totals["cloud"] > 0.0
 
 
-def test_table2_b_high_threshold_makes_no_dust(ti, tmp_path):
+def test_table2_b_high_threshold_makes_no_dust(tmp_path):
     """Table 2 (b): u_max = 100 and the relative test off: the same throw makes no dust at all."""
-    from simcore.solver.simulation import Simulation
-
     sim = Simulation(make_scene(tmp_path, THROW.format(transitions="u_max = 100.0")))
     m0 = all_masses(sim)["granular"]
     for _ in range(12):
@@ -279,12 +263,10 @@ u_min = 0.05
 """
 
 
-def test_still_dense_cloud_condenses_into_dust_that_falls_and_piles(ti, tmp_path):
+def test_still_dense_cloud_condenses_into_dust_that_falls_and_piles(tmp_path):
     """A still cloud of 2 kg/m^3 hanging 0.3 m up becomes dust particles (Eq. 17-18), which
     fall and settle on the floor: after 1 s nearly all of the cloud's mass lies in dust
     particles within 4 cells of the floor, nearly still, and no mass is lost (1e-6)."""
-    from simcore.solver.simulation import Simulation
-
     sim = Simulation(make_scene(tmp_path, STILL))
     n = sim.state.grid.shape
     rho = np.zeros(n, np.float32)

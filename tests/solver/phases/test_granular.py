@@ -4,27 +4,13 @@ Physical checks with stated tolerances, on Taichi's CPU backend: the angle of re
 creep at rest, cohesion, rigid groups in free fall, and sand with water in one scene.
 """
 
-import textwrap
-
 import numpy as np
 import pytest
+from support import make_scene
 
-from simcore.scene import load_scene
-from simcore.solver.device import init_taichi
+from simcore.solver.simulation import Simulation
 
-
-@pytest.fixture(scope="module")
-def Simulation():
-    init_taichi("cpu")
-    from simcore.solver.simulation import Simulation
-
-    return Simulation
-
-
-def make_scene(tmp_path, text: str, name: str):
-    path = tmp_path / name
-    path.write_text(textwrap.dedent(text))
-    return load_scene(path)
+pytestmark = pytest.mark.usefixtures("taichi_cpu")
 
 
 def run(sim, frames: int) -> dict:
@@ -94,7 +80,7 @@ def heap_slope(position: np.ndarray, dx: float) -> tuple[float, float]:
 
 
 @pytest.fixture(scope="module", params=[30.0, 40.0], ids=["phi30", "phi40"])
-def poured_heap(request, tmp_path_factory, Simulation):
+def poured_heap(request, tmp_path_factory, taichi_cpu):
     """A heap poured for 2 s (48 frames) and left to settle for 1 s."""
     phi = request.param
     sim = Simulation(make_scene(tmp_path_factory.mktemp("pour"), POUR.format(phi=phi), "pour.toml"))
@@ -161,7 +147,7 @@ def sand(tmp_path, name: str, lo, hi, cohesion: float = 0.0, depth: float = 1.0,
                                             velocity=list(velocity)), f"{name}.toml")
 
 
-def test_resting_block_does_not_creep(tmp_path, Simulation):
+def test_resting_block_does_not_creep(tmp_path):
     """A block of sand filling the floor wall to wall stays put for 2 s: every grain moves
     less than 5 % of a cell (the rigid test holds it, Eq. 10, and the floor holds the group)."""
     sim = Simulation(sand(tmp_path, "rest", (0.0, 0.0, 0.0), (1.0, 1.0, 0.3)))
@@ -173,7 +159,7 @@ def test_resting_block_does_not_creep(tmp_path, Simulation):
 
 
 @pytest.mark.parametrize("cohesion, stands", [(2000.0, True), (0.0, False)])
-def test_cohesion_holds_up_a_vertical_wall(tmp_path, Simulation, cohesion, stands):
+def test_cohesion_holds_up_a_vertical_wall(tmp_path, cohesion, stands):
     """A 0.4 m vertical wall of sand against the domain's side: with c = 2 kPa (Eq. 10) it
     stands (its face moves less than a tenth of a cell in 1 s; Rankine's critical height
     4 c / (rho g) tan(45 + Phi/2) is 0.88 m); without cohesion it slumps: its toe runs out
@@ -192,7 +178,7 @@ def test_cohesion_holds_up_a_vertical_wall(tmp_path, Simulation, cohesion, stand
         assert face < 50.0
 
 
-def test_block_in_free_fall_is_one_rigid_body(tmp_path, Simulation):
+def test_block_in_free_fall_is_one_rigid_body(tmp_path):
     """A spinning clump of slightly cohesive sand (c = 100 Pa: dry grains would fly apart,
     as real ones do) falling freely moves as one rigid body (Eq. 11): the distances between
     its grains change by less than 1 % of a cell over 0.25 s (95 % of the pairs; a grain
@@ -232,7 +218,7 @@ def test_block_in_free_fall_is_one_rigid_body(tmp_path, Simulation):
     assert c1[2] < c0[2] - 0.8 * 0.5 * 9.81 * t * t  # falling (first order in time: a little late)
 
 
-def test_sand_and_water_share_a_scene(tmp_path, Simulation):
+def test_sand_and_water_share_a_scene(tmp_path):
     """A block of sand and a block of water, 0.3 m tall, collapse at the two ends of a tank
     for half a second: no NaN, the total mass is exactly what was emitted and every grain
     keeps its phase; the water falls to under 60 % of its height, the sand, which only
@@ -280,7 +266,7 @@ def test_sand_and_water_share_a_scene(tmp_path, Simulation):
 
 
 @pytest.mark.parametrize("mu, slides", [(0.0, True), (1.0, False)])
-def test_walls_hold_sand_by_their_friction(tmp_path, Simulation, mu, slides):
+def test_walls_hold_sand_by_their_friction(tmp_path, mu, slides):
     """Eq. 22 with the walls' own friction: a slab of sand pushed along a frictionless floor
     keeps sliding as one body; on a floor with mu = 1 it is held."""
     sim = Simulation(sand(tmp_path, f"slide_{mu:g}", (0.0, 0.0, 0.0), (0.4, 1.0, 0.125), wall_friction=mu,

@@ -10,18 +10,14 @@ import textwrap
 
 import numpy as np
 import pytest
+from support import make_scene
 
-from simcore.scene import Material, MoistureSettings, load_scene
-from simcore.solver.device import init_taichi
+from simcore.scene import Material, MoistureSettings
+from simcore.solver import boundary
+from simcore.solver.simulation import Simulation
 from simcore.solver.state import DUST, GRANULAR, LIQUID
 
-
-@pytest.fixture(scope="module")
-def ti():
-    init_taichi("cpu")
-    import taichi
-
-    return taichi
+pytestmark = pytest.mark.usefixtures("taichi_cpu")
 
 
 def bare_moisture(n: int, dx: float, settings: MoistureSettings, materials=(Material("sand", "granular"),)):
@@ -53,7 +49,7 @@ def cell_average_heat_kernel(n: int, dx: float, wet: int, gamma: float, t: float
 
 
 @pytest.mark.parametrize("gamma", [2e-3, 1e-2, 5e-2])
-def test_a_single_wet_cell_spreads_like_the_heat_kernel(ti, gamma):
+def test_a_single_wet_cell_spreads_like_the_heat_kernel(gamma):
     # Spread to sqrt(2 gamma t) = 5 cells, far from the walls: the 7-point stencil's own error
     # is then 1.5% (it is 2.9% at 3.5 cells and falls as 1 / sigma^2), backward Euler adds 0.2%.
     n, dx, wet = 41, 0.02, 20
@@ -75,12 +71,6 @@ def test_a_single_wet_cell_spreads_like_the_heat_kernel(ti, gamma):
     l2 = np.linalg.norm(result - exact) / np.linalg.norm(exact)
     assert l2 < 0.02, f"relative L2 error {l2:.4f} against the heat kernel (gamma {gamma})"
     assert result.sum() == pytest.approx(1.0, abs=1e-5)  # zero-flux walls keep it
-
-
-def make_scene(tmp_path, text: str):
-    path = tmp_path / "scene.toml"
-    path.write_text(textwrap.dedent(text))
-    return load_scene(path)
 
 
 BLOCK = """
@@ -110,9 +100,6 @@ BLOCK = """
 def still_block(tmp_path, gamma=0.05, hysteresis=0.0):
     """A still, weightless block of sand (8 particles per cell); binned and labelled as in a
     substep, so that the moisture step can run on it directly."""
-    from simcore.solver import boundary
-    from simcore.solver.simulation import Simulation
-
     sim = Simulation(make_scene(tmp_path, BLOCK.format(gamma=gamma, hysteresis=hysteresis)))
     sim.transfer.p2g(sim.state.particles, sim.state.grid)
     box = boundary.classify_cells(sim.state.grid)
@@ -134,7 +121,7 @@ def set_moisture(sim, values: np.ndarray, phase: np.ndarray | None = None) -> No
     p.from_numpy(a)
 
 
-def test_diffusion_between_particles_keeps_the_water_and_evens_it_out(ti, tmp_path):
+def test_diffusion_between_particles_keeps_the_water_and_evens_it_out(tmp_path):
     sim, box = still_block(tmp_path, gamma=0.05)
     x = sim.state.particles.to_numpy()["x"]
     set_moisture(sim, np.where(x[:, 0] < 0.5, 0.35, 0.0).astype(np.float32))  # the left half damp
@@ -152,7 +139,7 @@ def test_diffusion_between_particles_keeps_the_water_and_evens_it_out(ti, tmp_pa
 
 
 @pytest.mark.parametrize("hysteresis", [0.0, 0.1])
-def test_the_threshold_moves_exactly_the_particles_past_it_both_ways(ti, tmp_path, hysteresis):
+def test_the_threshold_moves_exactly_the_particles_past_it_both_ways(tmp_path, hysteresis):
     sim, box = still_block(tmp_path, gamma=0.0, hysteresis=hysteresis)  # no diffusion: values stay put
     n = sim.state.particles.n
     rng = np.random.default_rng(3)
@@ -180,7 +167,7 @@ def test_the_threshold_moves_exactly_the_particles_past_it_both_ways(ti, tmp_pat
         assert np.any(was_liquid & (drier < 0.4) & (a["phase"] == LIQUID))  # held by the hysteresis
 
 
-def test_a_liquid_material_wets_sand_and_stays_liquid(ti, tmp_path):
+def test_a_liquid_material_wets_sand_and_stays_liquid(tmp_path):
     text = BLOCK.format(gamma=0.05, hysteresis=0.0) + textwrap.dedent("""
         [[emitters]]
         material = "water"
@@ -189,9 +176,6 @@ def test_a_liquid_material_wets_sand_and_stays_liquid(ti, tmp_path):
         min = [0.25, 0.25, 0.75]
         max = [0.75, 0.75, 0.875]
     """)
-    from simcore.solver import boundary
-    from simcore.solver.simulation import Simulation
-
     sim = Simulation(make_scene(tmp_path, text))
     sim.transfer.p2g(sim.state.particles, sim.state.grid)
     box = boundary.classify_cells(sim.state.grid)
@@ -208,11 +192,8 @@ def test_a_liquid_material_wets_sand_and_stays_liquid(ti, tmp_path):
     assert water_volume(sim) == pytest.approx(before, rel=1e-4)
 
 
-def test_evaporation_dries_only_the_surface(ti, tmp_path):
+def test_evaporation_dries_only_the_surface(tmp_path):
     text = BLOCK.format(gamma=0.0, hysteresis=0.0) + "evaporation = 2.0\n"
-    from simcore.solver import boundary
-    from simcore.solver.simulation import Simulation
-
     sim = Simulation(make_scene(tmp_path, text))
     sim.transfer.p2g(sim.state.particles, sim.state.grid)
     box = boundary.classify_cells(sim.state.grid)
@@ -253,8 +234,6 @@ COLUMN = """
 
 def spread_after(tmp_path, liquid_phase: str, frames: int = 12) -> tuple[float, np.ndarray]:
     """How far (m) a soaked column has run out along x after ``frames``, and its phases."""
-    from simcore.solver.simulation import Simulation
-
     sim = Simulation(make_scene(tmp_path, COLUMN.format(liquid_phase=liquid_phase)))
     for _ in range(frames):
         sim.advance_frame()
@@ -263,7 +242,7 @@ def spread_after(tmp_path, liquid_phase: str, frames: int = 12) -> tuple[float, 
     return float(np.percentile(a["x"][:, 0], 99)), a["phase"]
 
 
-def test_the_liquid_phase_yield_condition_makes_mud_viscous(ti, tmp_path):
+def test_the_liquid_phase_yield_condition_makes_mud_viscous(tmp_path):
     """Soaked grains (moisture 1 > M_th) are liquid from the first substep. Without liquid_*
     keys they run out like water (Fig. 9(c)); with a yield stress and a viscosity (paper §4.3)
     the same column slumps and stops: the liquid phase's parameters control its viscosity."""
