@@ -8,7 +8,8 @@ serves it to the subprocesses. Bakes use the shape-specialised kernels (the defa
 tests/solver/test_compile.py checks that both give the same results.
 
 The TOML writer and the scene builder are plain functions in ``support.py`` (hypothesis tests
-and module-level helpers call them directly); the fixtures below wrap them.
+and module-level helpers call them directly); the fixtures below wrap them. tests/README.md
+shows the suite's layout (one folder per layer of simcore) and what each shared piece is for.
 """
 
 import os

@@ -134,14 +134,27 @@ def test_the_same_folder_is_a_legacy_addon(tmp_path):
 
 
 # -- scene setup and export -------------------------------------------------------------------------
+def validated(scene_file: Path) -> dict:
+    """An exported scene file that ``simcore validate`` accepts, as TOML."""
+    proc = subprocess.run([sys.executable, "-m", "simcore", "validate", str(scene_file)], capture_output=True,
+                          text=True, timeout=60)
+    assert proc.returncode == 0, proc.stderr
+    return tomllib.loads(scene_file.read_text())
+
+
+def edited_copy(baked, home: Path, folder: Path, name: str, step: str) -> dict:
+    """The main scene's file copied to ``folder/name.blend``, changed and exported by the session's
+    ``step``: its result and the blend's path."""
+    blend = folder / f"{name}.blend"
+    shutil.copy(baked["blend"], blend)
+    return {"blend": str(blend), **session(home, step, blend=str(blend))}
+
+
 def test_export_writes_a_scene_that_validates(baked):
     scene_file = Path(baked["export"]["scene"])
     assert scene_file == baked["cache"] / "scene.toml"
     assert baked["export"]["message"] == f"{scene_file}: ok"
-    proc = subprocess.run([sys.executable, "-m", "simcore", "validate", str(scene_file)], capture_output=True,
-                          text=True, timeout=60)
-    assert proc.returncode == 0, proc.stderr
-    scene = tomllib.loads(scene_file.read_text())
+    scene = validated(scene_file)
     assert scene["scene"] == {"name": "Domain", "fps": 24.0, "frames": FRAMES, "gravity": [0.0, 0.0, -9.81]}
     assert scene["domain"] == {"min": [-0.5, -0.5, 0.0], "max": [0.5, 0.5, 1.0], "resolution": 14,
                                "wall_friction": 0.3}
@@ -178,19 +191,13 @@ def test_export_writes_a_scene_that_validates(baked):
 @pytest.fixture(scope="module")
 def phases(baked, home, tmp_path_factory) -> dict:
     """A copy of the main scene with the dust, transitions and forces on, exported."""
-    folder = tmp_path_factory.mktemp("phases")
-    blend = folder / "phases.blend"
-    shutil.copy(baked["blend"], blend)
-    return {"blend": str(blend), **session(home, "phases", blend=str(blend))}
+    return edited_copy(baked, home, tmp_path_factory.mktemp("phases"), "phases", "phases")
 
 
 def test_dust_transitions_and_forces_export_and_validate(phases):
     scene_file = Path(phases["scene"])
     assert (phases["error"], phases["message"]) == ("", f"{scene_file}: ok")  # validated by the engine
-    proc = subprocess.run([sys.executable, "-m", "simcore", "validate", str(scene_file)], capture_output=True,
-                          text=True, timeout=60)
-    assert proc.returncode == 0, proc.stderr
-    scene = tomllib.loads(scene_file.read_text())
+    scene = validated(scene_file)
     assert scene["dust"] == {"enabled": True, "diffusion": 0.002, "dissipation": 0.0, "air_drag": 2.0,
                              "settling_speed": 0.05}
     # Table 1, "Interaction 2", from the domain's preset; u_rel switched off, so left out
@@ -218,19 +225,13 @@ def test_dust_transitions_and_forces_export_and_validate(phases):
 def wet(baked, home, tmp_path_factory) -> dict:
     """A copy of the main scene with the moisture on, muddy sand on a keyframed path and a box
     of water, exported."""
-    folder = tmp_path_factory.mktemp("wet")
-    blend = folder / "wet.blend"
-    shutil.copy(baked["blend"], blend)
-    return {"blend": str(blend), **session(home, "moisture", blend=str(blend))}
+    return edited_copy(baked, home, tmp_path_factory.mktemp("wet"), "wet", "moisture")
 
 
 def test_moisture_liquid_phase_moving_emitters_and_surface_export_and_validate(wet):
     scene_file = Path(wet["scene"])
     assert (wet["error"], wet["message"]) == ("", f"{scene_file}: ok")  # validated by the engine
-    proc = subprocess.run([sys.executable, "-m", "simcore", "validate", str(scene_file)], capture_output=True,
-                          text=True, timeout=60)
-    assert proc.returncode == 0, proc.stderr
-    scene = tomllib.loads(scene_file.read_text())
+    scene = validated(scene_file)
     assert scene["moisture"] == {"enabled": True, "gamma": 0.02, "threshold": 0.5, "hysteresis": 0.1,
                                  "evaporation": 0.05}
     assert scene["surface"] == {"enabled": True, "refinement": 3, "adaptivity": 0.25, "velocity": False}

@@ -280,8 +280,8 @@ def test_the_engine_runs_an_argument_list_never_a_shell(tmp_path, monkeypatch):
     process the add-on starts gets a list of arguments and no shell."""
     monkeypatch.chdir(tmp_path)  # where a shell would have run `touch pwned`
     canary = tmp_path / "pwned"
-    hostile = tmp_path / "scene; touch pwned; $(touch pwned) `touch pwned`.toml"
-    hostile.write_text('[scene]\nname = "x"\n')
+    name = "scene; touch pwned; $(touch pwned) `touch pwned`.toml"
+    hostile = write_scene(tmp_path, '[scene]\nname = "x"\n', name)
     command = engine.solver_command(sys.executable)
     with pytest.raises(engine.SolverError, match=r"domain"):  # simcore read the file: it lacks a domain
         engine.validate(command, hostile)
