@@ -34,13 +34,14 @@ POOL = textwrap.dedent("""
     radius = 0.1
 """)
 BLOCK_VOLUME = 0.5 * 0.25 * 0.25
+CPU = ("--arch", "cpu")  # the in-process commands keep the suite's one CPU runtime (conftest.py)
 
 
 @pytest.fixture(scope="module")
 def baked(tmp_path_factory):
     folder = tmp_path_factory.mktemp("pool")
     scene = write_scene(folder, POOL, "pool.toml")
-    assert main(["bake", str(scene), "--out", str(folder / "cache"), "--progress", "none"]) == 0
+    assert main(["bake", str(scene), "--out", str(folder / "cache"), "--progress", "none", *CPU]) == 0
     return scene, folder / "cache"
 
 
@@ -73,12 +74,12 @@ def test_simcore_mesh_rebuilds_the_same_files_and_can_refine_them(baked, tmp_pat
     _, cache = baked
     original = (cache / "liquid" / "liquid_0002.ply").read_bytes()
     (cache / "liquid" / "liquid_0002.ply").unlink()
-    assert main(["mesh", str(cache), "--frames", "2-2"]) == 0
+    assert main(["mesh", str(cache), "--frames", "2-2", *CPU]) == 0
     assert (cache / "liquid" / "liquid_0002.ply").read_bytes() == original  # deterministic
-    assert main(["mesh", str(cache), "--frames", "3-3", "--refinement", "1"]) == 0
+    assert main(["mesh", str(cache), "--frames", "3-3", "--refinement", "1", *CPU]) == 0
     coarse = read_liquid_mesh(layer_path(cache, "liquid", 3))
     assert 0 < len(coarse.triangles) and edges_are_closed(coarse.triangles)
-    assert main(["mesh", str(cache), "--frames", "3-3"]) == 0  # back to the scene's refinement
+    assert main(["mesh", str(cache), "--frames", "3-3", *CPU]) == 0  # back to the scene's refinement
     assert main(["mesh", str(cache), "--frames", "2-7"]) == 2
     assert main(["mesh", str(cache), "--refinement", "9"]) == 2
     err = capsys.readouterr().err
@@ -106,7 +107,7 @@ def test_simcore_mesh_refuses_a_changed_scene(baked, tmp_path, capsys):
 def test_no_surface_leaves_the_layer_out(tmp_path, scene_file):
     scene = scene_file(POOL.replace("frames = 3", "frames = 1"), "pool.toml")
     out = tmp_path / "cache"
-    assert main(["bake", str(scene), "--out", str(out), "--progress", "none", "--no-surface"]) == 0
+    assert main(["bake", str(scene), "--out", str(out), "--progress", "none", "--no-surface", *CPU]) == 0
     assert "liquid" not in read_manifest(out)["layers"] and not (out / "liquid").exists()
 
 
@@ -114,6 +115,6 @@ def test_a_frame_without_liquid_has_an_empty_valid_mesh(tmp_path, scene_file):
     text = POOL.replace("frames = 3", "frames = 1").replace('kind = "liquid"', 'kind = "granular"')
     scene = scene_file(text + "[surface]\nenabled = true\n", "sand.toml")
     out = tmp_path / "cache"
-    assert main(["bake", str(scene), "--out", str(out), "--progress", "none"]) == 0
+    assert main(["bake", str(scene), "--out", str(out), "--progress", "none", *CPU]) == 0
     mesh = read_liquid_mesh(Path(out) / "liquid" / "liquid_0001.ply")
     assert len(mesh.vertices) == 0 and len(mesh.triangles) == 0
