@@ -8,6 +8,8 @@ module may import its own layer and the layers below it; imports under ``if TYPE
 from __future__ import annotations
 
 import ast
+import subprocess
+import sys
 from pathlib import Path
 
 PACKAGE = Path(__file__).resolve().parents[1] / "simcore"
@@ -123,3 +125,13 @@ def test_the_checks_see_a_wrong_import(tmp_path):
     assert {"taichi", "simcore.commands.cli", "simcore.scene.model"} <= found
     assert "simcore.plan.memory" not in found
     assert _layer("simcore.commands.cli") > _layer("simcore.io.vdb")
+
+
+def test_the_command_line_starts_without_taichi():
+    """Every command module imports the Taichi side of the solver only inside ``run``: the parser
+    (``simcore --help``, ``validate``, ``info``, ``free``) never starts Taichi."""
+    code = ("import sys\nfrom simcore.commands import cli\ncli._parser()\n"
+            "loaded = sorted(m for m in sys.modules if m == 'taichi' or m.startswith('taichi.'))\n"
+            "sys.exit(f'taichi imported: {loaded[:5]}' if loaded else 0)")
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=PACKAGE.parent)
+    assert result.returncode == 0, result.stderr[-2000:]

@@ -46,7 +46,9 @@ from simcore.io.manifest import (
 from simcore.io.meshfile import MeshFileError
 from simcore.io.ply import write_particles
 from simcore.io.vdb import write_dust
+from simcore.plan.memory import check
 from simcore.scene import ARCHES, Scene, load_scene
+from simcore.solver.device import ArchError, init_taichi
 
 EXIT_OK, EXIT_BAD_INPUT, EXIT_FAILED, EXIT_INTERRUPTED = 0, 2, 3, 130
 
@@ -281,8 +283,6 @@ def bake(scene: Scene, out: str | Path, frames: tuple[int, int] | None = None, a
 
     Nothing is written until the scene, the frame range, the backend and the memory estimate
     are known to be good; then the folder's lock is taken (one writer per cache)."""
-    from simcore.solver.device import ArchError, init_taichi
-
     if not surface:
         scene = replace(scene, surface=replace(scene.surface, enabled=False))
     out = Path(out)
@@ -341,8 +341,6 @@ def _resume_range(scene: Scene, out: Path, frames: tuple[int, int] | None) -> tu
 
 def _check_memory(scene: Scene, arch_name: str) -> None:
     """Refuse, before anything is written, a bake whose memory estimate does not fit."""
-    from simcore.plan.memory import check
-
     try:
         check(scene, arch_name)
     except ValueError as exc:  # MemoryRefusal, or a malformed SIMCORE_MEMORY_LIMIT

@@ -23,6 +23,7 @@ from simcore.io.lock import CacheLock, CacheLocked
 from simcore.io.manifest import LAYERS, CacheError, layer_path, read_manifest, write_manifest
 from simcore.io.ply import PHASE_LIQUID, read_particles
 from simcore.scene import ARCHES, Scene, SceneError, SurfaceSettings, load_scene
+from simcore.solver.device import ArchError, init_taichi
 
 HELP = "(re)build the liquid surface meshes of a bake from its particles"
 
@@ -38,8 +39,6 @@ def add_arguments(parser) -> None:
 
 
 def run(args) -> int:
-    from simcore.solver.device import ArchError
-
     try:
         remesh(args.cache, frames_of(args), args.refinement, args.adaptivity, args.arch,
                report=lambda text: print(text, file=sys.stderr, flush=True),
@@ -124,7 +123,6 @@ def _remesh(out: Path, frames, refinement, adaptivity, arch, report, allow_outsi
 
 def _remesh_frames(out: Path, manifest: dict, scene, settings, frames: range, arch: str, report) -> int:
     from simcore.solver.boundary import ColliderSet
-    from simcore.solver.device import init_taichi
     from simcore.solver.state import MacGrid
 
     arch_name = init_taichi(arch)

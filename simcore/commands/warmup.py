@@ -16,7 +16,9 @@ from dataclasses import replace
 from pathlib import Path
 
 from simcore.commands.arguments import usage_errors
-from simcore.scene import ARCHES
+from simcore.commands.bake import bake
+from simcore.scene import ARCHES, load_scene
+from simcore.solver import device
 from simcore.solver.device import ArchError
 
 FRAMES = 6
@@ -159,9 +161,6 @@ TRANSFERS = {"liquid": ("apic", "pic", "flip"), "sand": ("apic",), "mud": ("apic
 
 def warmup(arch: str = "auto", report=print) -> dict:
     """Bake the warmup scenes; return what was compiled (kernels, seconds, not reached)."""
-    from simcore.commands.bake import bake
-    from simcore.scene import load_scene
-    from simcore.solver import device
     from simcore.solver.launch import COMPILES, KERNELS
 
     name = device.init_taichi(arch)

@@ -18,7 +18,10 @@ import time
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
+from simcore.plan import memory
+from simcore.scene import ARCHES, SceneError, load_scene
 from simcore.scene import gallery as paper
+from simcore.solver.device import device_name, init_taichi
 
 DEFAULT_FRAMES = 4  # timed frames per entry
 # The frame the timed frames start from, per Table 1 entry (frames START+1 .. START+N are
@@ -77,8 +80,6 @@ def _positive_float(text: str) -> float:
 
 def run(args) -> int:
     """``simcore bench --paper``: the table (or the scaling runs); 0, or 3 when a scene failed."""
-    from simcore.solver.device import init_taichi
-
     entries = table1_entries(args.gallery, args.only)
     scaling = None
     if args.scaling is not None:
@@ -143,8 +144,6 @@ def _done(entry: paper.Entry, row: dict, seconds: float) -> str:
 
 
 def header(arch: str, scale: float | None, frames: int) -> str:
-    from simcore.solver.device import device_name
-
     what = (f"the CPU backend ({arch}, {device_name(arch)}): REDUCED SCALE, "
             + (f"every scene at scale {scale:g}" if scale else "each scene at its cpu_scale")
             + " (cells per axis x scale, particles about x scale^3) against the paper's full-size rows"
@@ -206,8 +205,6 @@ class Bake:
 def load_scaled(path: Path, scale: float, ppc_factor: float = 1.0):
     """The scene at ``path`` with cells per axis times ``scale`` (scene.load_scene's
     ``scale``) and every material's particles_per_cell times ``ppc_factor`` (at least 1)."""
-    from simcore.scene import load_scene
-
     scene = load_scene(path, scale=scale)
     if ppc_factor != 1.0:
         scene = replace(scene, materials={
@@ -219,7 +216,6 @@ def load_scaled(path: Path, scale: float, ppc_factor: float = 1.0):
 def bake_one(entry: paper.Entry, arch: str, scale: float, frames: int, start_frame: int,
              ppc_factor: float = 1.0) -> Bake:
     """Bake ``entry`` (in this process, whose Taichi is initialised on ``arch``) and measure it."""
-    from simcore.plan import memory
     from simcore.solver.simulation import Simulation
     from simcore.solver.state import Particles
 
@@ -319,9 +315,6 @@ def bake_in_child(entry: paper.Entry, gallery: Path, arch: str, scale: float, fr
 def _child_main(argv: list[str]) -> int:
     """``python -m simcore.commands.bench.paper --one NAME ...``: one JSON line (the Bake and its
     derived figures) on stdout; ``error: ...`` on stderr and exit 2 (bad input) or 3."""
-    from simcore.scene import ARCHES
-    from simcore.solver.device import init_taichi
-
     p = argparse.ArgumentParser(prog="python -m simcore.commands.bench.paper",
                                 description="bake one Table 1 entry")
     p.add_argument("--one", required=True, metavar="NAME")
@@ -332,7 +325,6 @@ def _child_main(argv: list[str]) -> int:
     p.add_argument("--start-frame", type=int, default=None)
     p.add_argument("--ppc-factor", type=_positive_float, default=1.0)
     args = p.parse_args(argv)
-    from simcore.scene import SceneError
     from simcore.solver.simulation import SimulationError
 
     try:

@@ -15,8 +15,10 @@ from pathlib import Path
 
 from simcore.commands.arguments import usage_errors
 from simcore.commands.bench import paper as paper_bench
-from simcore.scene import ARCHES
-from simcore.solver.device import ArchError
+from simcore.commands.mesh import frame_mesh
+from simcore.io.ply import particles_to_bytes
+from simcore.scene import ARCHES, load_scene
+from simcore.solver.device import ArchError, device_name, init_taichi
 
 BLOCK_FRAMES = 6  # the default timed frames of the block and dust cases
 
@@ -204,10 +206,6 @@ def run(args) -> int:
     if args.only or args.scaling or args.scale or args.start_frame:
         raise ValueError("--only, --scale, --start-frame and --scaling go with --paper")
     args.frames = args.frames or BLOCK_FRAMES
-    from simcore.commands.mesh import frame_mesh
-    from simcore.io.ply import particles_to_bytes
-    from simcore.scene import load_scene
-    from simcore.solver.device import device_name, init_taichi
 
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "bench.toml"
