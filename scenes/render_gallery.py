@@ -9,7 +9,7 @@ process per entry, with one JSON argument, the job:
   ``blender_addon``);
 * ``stills``: ``[{"frame": N, "output": "PATH.png"}, ...]``;
 * ``resolution``: ``[width, height]``; ``samples``: Cycles samples per pixel;
-* ``render``: the entry's ``[scene.render]`` table as simcore.scene.gallery validated it, with its
+* ``render``: the entry's ``[scene.render]`` table as simcore.scene.gallery_registry validated it, with its
   defaults filled in: ``camera`` and ``target`` (m; null: a 3/4 view from -Y framing the
   domain), ``lens`` (mm), ``dust_density`` (m^2/kg), ``dust_color`` (null: the add-on's tan),
   ``radius_scale``, ``liquid_color`` (null: the add-on's clear water), ``floor``, ``box``,

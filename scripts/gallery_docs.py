@@ -21,7 +21,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from simcore.scene.gallery import GALLERY, load_gallery  # noqa: E402
+from simcore.scene.gallery_registry import GALLERY, load_gallery  # noqa: E402
 
 FIGURES = {"fig12": "Fig. 12: the transition thresholds (Table 2) on one throw",
            "fig13": "Fig. 13: Interaction 1 with APIC, FLIP and PIC",
@@ -61,7 +61,7 @@ the particles about times its cube) unless told otherwise. `simcore gallery all 
 --out /data/gallery` bakes at scale 1 (on CUDA when there is one: the scenes' `arch` is
 `auto`), and `--scale S` at any other.
 
-**The `[scene.render]` keys** (simcore/scene/gallery.py checks them; a bad one is refused before
+**The `[scene.render]` keys** (simcore/scene/gallery_registry.py checks them; a bad one is refused before
 anything runs): `camera` and `target` ([x, y, z] in meters; neither: a 3/4 view from -Y
 framing the domain), `lens` (mm, 35 by default), `stills` (frames, default the last),
 `dust_density` (the dust volume's Density, m²/kg, 100), `dust_color`, `radius_scale` (1),

@@ -1,6 +1,6 @@
 """``simcore gallery``: bake the paper's scenes and render their still frames through the add-on.
 
-For each entry of the registry (scenes/gallery.toml, read by simcore.scene.gallery) named on
+For each entry of the registry (scenes/gallery.toml, read by simcore.scene.gallery_registry) named on
 the command line: bake it in its own process (skipped when the folder already holds it),
 render its stills in a Blender process (``scenes/render_gallery.py``), and index them in
 ``DIR/gallery.json``. The options, the skip rule and the exit statuses: docs/cli.md, "simcore
@@ -22,9 +22,9 @@ from pathlib import Path
 from simcore.commands.arguments import usage_errors
 from simcore.io.atomic import atomic_write_text
 from simcore.io.manifest import CacheError, read_manifest, read_stats
-from simcore.scene import gallery as paper
+from simcore.scene import gallery_registry as registry
 
-RENDERER = paper.SCENES / "render_gallery.py"
+RENDERER = registry.SCENES / "render_gallery.py"
 INDEX = "gallery.json"
 RESULT_MARKER = "GALLERY-RESULT "  # scenes/render_gallery.py's result line
 THRESHOLDS = ("u_max", "u_rel", "rho_th", "u_min")
@@ -43,7 +43,7 @@ class EntryFailure(Exception):
 class Job:
     """What the gallery does for one entry."""
 
-    entry: paper.Entry
+    entry: registry.Entry
     cache: Path  # DIR/NAME: the bake, and the entry's images
     scale: float
     frames: int  # bakes frames 1..frames
@@ -70,7 +70,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--resolution", default="640x360", metavar="WxH", help="image size (default 640x360)")
     parser.add_argument("--samples", type=int, default=16, metavar="N",
                         help="Cycles samples per pixel (default 16)")
-    parser.add_argument("--registry", type=Path, default=paper.GALLERY, metavar="FILE",
+    parser.add_argument("--registry", type=Path, default=registry.GALLERY, metavar="FILE",
                         help="the gallery registry (default: scenes/gallery.toml)")
 
 
@@ -85,7 +85,7 @@ def parse_resolution(text: str) -> tuple[int, int]:
     return width, height
 
 
-def plan(entries: list[paper.Entry], args: argparse.Namespace) -> list[Job]:
+def plan(entries: list[registry.Entry], args: argparse.Namespace) -> list[Job]:
     """The jobs for the selected ``entries`` under the command line's options."""
     jobs = []
     for entry in entries:
@@ -98,7 +98,7 @@ def plan(entries: list[paper.Entry], args: argparse.Namespace) -> list[Job]:
 
 @usage_errors(ValueError)
 def run(args: argparse.Namespace) -> int:
-    """The ``gallery`` command; ValueError (paper.GalleryError among them) for bad input."""
+    """The ``gallery`` command; ValueError (registry.GalleryError among them) for bad input."""
     resolution = parse_resolution(args.resolution)
     if args.samples < 1:
         raise ValueError(f"--samples: allowed: 1 or more; got {args.samples}")
@@ -106,7 +106,7 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError(f"--frames: allowed: 1 or more; got {args.frames}")
     if args.scale is not None and not args.scale > 0:
         raise ValueError(f"--scale: allowed: a number above 0; got {args.scale:g}")
-    jobs = plan(paper.select(paper.load_gallery(args.registry), args.names), args)
+    jobs = plan(registry.select(registry.load_gallery(args.registry), args.names), args)
     args.out.mkdir(parents=True, exist_ok=True)
     status = 0
     for job in jobs:

@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 from support import REPO, read_png, write_scene
 
-from simcore.scene.gallery import GalleryError, load_gallery
+from simcore.scene.gallery_registry import GalleryError, load_gallery
 
 pytestmark = pytest.mark.skipif(importlib.util.find_spec("bpy") is None, reason="needs bpy (Blender as a module)")
 

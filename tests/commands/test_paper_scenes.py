@@ -20,7 +20,7 @@ import pytest
 from simcore.commands.cli import main
 from simcore.plan.census import count_particles
 from simcore.scene import SCALE_RANGE, SceneError, load_scene
-from simcore.scene.gallery import load_gallery
+from simcore.scene.gallery_registry import load_gallery
 
 ENTRIES = load_gallery()
 TABLE1 = [e for e in ENTRIES if e.table1 is not None]

@@ -20,7 +20,7 @@ from pathlib import Path
 
 from simcore.plan import memory
 from simcore.scene import ARCHES, SceneError, load_scene
-from simcore.scene import gallery as paper
+from simcore.scene import gallery_registry as registry
 from simcore.solver.device import device_name, init_taichi
 
 DEFAULT_FRAMES = 4  # timed frames per entry
@@ -68,7 +68,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--scaling", nargs="?", const=SCALING_ENTRY, default=None, metavar="NAME",
                         help=f"with --paper: one entry (default {SCALING_ENTRY}) at two particle counts and two "
                              f"resolutions")
-    parser.add_argument("--gallery", type=Path, default=paper.GALLERY, help=argparse.SUPPRESS)
+    parser.add_argument("--gallery", type=Path, default=registry.GALLERY, help=argparse.SUPPRESS)
 
 
 def _positive_float(text: str) -> float:
@@ -111,22 +111,22 @@ def run(args) -> int:
     return 3 if failed else 0
 
 
-def table1_entries(gallery: Path, only: list[str] | None) -> list[paper.Entry]:
+def table1_entries(gallery: Path, only: list[str] | None) -> list[registry.Entry]:
     """The registry's Table 1 entries, or those of them ``only`` names (PaperBenchError,
     one line, for a name that is not one)."""
     try:
-        entries = [e for e in paper.load_gallery(gallery) if e.table1 is not None]
-        return paper.select(entries, only or [])
-    except paper.GalleryError as exc:
+        entries = [e for e in registry.load_gallery(gallery) if e.table1 is not None]
+        return registry.select(entries, only or [])
+    except registry.GalleryError as exc:
         raise PaperBenchError(f"--only: {exc}" if only else str(exc)) from None
 
 
-def default_scale(entry: paper.Entry, arch: str) -> float:
+def default_scale(entry: registry.Entry, arch: str) -> float:
     """The entry's cpu_scale on the CPU, the paper's scale (1) on a GPU."""
     return entry.cpu_scale if arch in HOST_ARCHES else 1.0
 
 
-def _start(entry: paper.Entry, args) -> int:
+def _start(entry: registry.Entry, args) -> int:
     return args.start_frame or START_FRAMES.get(entry.name, FIRST_TIMED)
 
 
@@ -135,7 +135,7 @@ def _timed(start: int, frames: int) -> str:
     return f"{start + 1}-{start + frames}"
 
 
-def _done(entry: paper.Entry, row: dict, seconds: float) -> str:
+def _done(entry: registry.Entry, row: dict, seconds: float) -> str:
     """The progress line after an entry: its wall clock, warm-up and the scene file's hash."""
     if "error" in row:
         return f"{entry.name}: failed after {seconds:.0f} s: {row['error']}"
@@ -213,7 +213,7 @@ def load_scaled(path: Path, scale: float, ppc_factor: float = 1.0):
     return scene
 
 
-def bake_one(entry: paper.Entry, arch: str, scale: float, frames: int, start_frame: int,
+def bake_one(entry: registry.Entry, arch: str, scale: float, frames: int, start_frame: int,
              ppc_factor: float = 1.0) -> Bake:
     """Bake ``entry`` (in this process, whose Taichi is initialised on ``arch``) and measure it."""
     from simcore.solver.simulation import Simulation
@@ -296,7 +296,7 @@ def resident_bytes() -> int:
         return 0
 
 
-def bake_in_child(entry: paper.Entry, gallery: Path, arch: str, scale: float, frames: int, start_frame: int,
+def bake_in_child(entry: registry.Entry, gallery: Path, arch: str, scale: float, frames: int, start_frame: int,
                   ppc_factor: float = 1.0) -> dict:
     """Run ``--one`` for ``entry`` in a fresh process; its Bake as a dict with the derived
     figures, or ``{"error": line}`` when it failed."""
@@ -318,7 +318,7 @@ def _child_main(argv: list[str]) -> int:
     p = argparse.ArgumentParser(prog="python -m simcore.commands.bench.paper",
                                 description="bake one Table 1 entry")
     p.add_argument("--one", required=True, metavar="NAME")
-    p.add_argument("--gallery", type=Path, default=paper.GALLERY)
+    p.add_argument("--gallery", type=Path, default=registry.GALLERY)
     p.add_argument("--arch", default="auto", choices=ARCHES + HOST_ARCHES)
     p.add_argument("--scale", type=_positive_float, default=None)
     p.add_argument("--frames", type=int, default=DEFAULT_FRAMES)
@@ -349,7 +349,7 @@ TABLE_COLUMNS = ("scene", "our grid", "paper grid", "particles (ours)", "particl
                  "substeps / frame", "ms / frame", "paper ms / frame", "paper / ours")
 
 
-def table_row(entry: paper.Entry, row: dict) -> list[str]:
+def table_row(entry: registry.Entry, row: dict) -> list[str]:
     """One row of the table: the paper's figures and ours (or the error)."""
     t = entry.table1
     scene = f"{t.title} ({entry.figure})"
@@ -364,7 +364,7 @@ def table_row(entry: paper.Entry, row: dict) -> list[str]:
             f"{ratio:.3g}"]
 
 
-def format_table(entries: list[paper.Entry], rows: list[dict]) -> str:
+def format_table(entries: list[registry.Entry], rows: list[dict]) -> str:
     return markdown(TABLE_COLUMNS, [table_row(e, r) for e, r in zip(entries, rows)])
 
 
@@ -372,7 +372,7 @@ MEMORY_COLUMNS = ("scene", "B / slot (est.)", "B / slot (Taichi)", "B / cell (es
                   "B / particle at peak (est.)", "device peak (est.)", "fields held (Taichi)", "RSS growth")
 
 
-def format_memory(entries: list[paper.Entry], rows: list[dict]) -> str:
+def format_memory(entries: list[registry.Entry], rows: list[dict]) -> str:
     """The device memory table: per particle slot and per cell, the estimate (simcore.plan.memory)
     against Taichi's allocation in the run; the cell figures are the fields of a freshly built
     Simulation other than its particle arrays, over the cells."""
@@ -419,7 +419,7 @@ def scaling_runs(base: float) -> list[tuple[str, float, float]]:
             ("coarser grid", base, 1.0), ("finer grid", finer, 1.0)]
 
 
-def _run_scaling(entry: paper.Entry, args, arch: str, frames: int) -> int:
+def _run_scaling(entry: registry.Entry, args, arch: str, frames: int) -> int:
     base = args.scale or (SCALING_CPU_SCALE if arch in HOST_ARCHES else 1.0)
     start = _start(entry, args)
     print(f"simcore bench --paper --scaling: {entry.table1.title} ({entry.figure}) on {arch}, frames "
