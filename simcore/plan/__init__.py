@@ -1,0 +1,1 @@
+"""Planning a bake before it runs: the memory estimate and the particle census (no Taichi)."""
