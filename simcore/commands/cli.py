@@ -1,4 +1,4 @@
-"""The ``simcore`` command: bake, validate, info, mesh, free, bench, gallery, warmup.
+"""The ``simcore`` command: bake, mesh, validate, info, usd, free, bench, warmup, gallery.
 
 One subcommand a module of simcore/commands, each with ``HELP`` (its line in ``simcore
 --help``), ``add_arguments(parser)`` and ``run(args) -> exit status``. Bad input prints one
@@ -20,6 +20,7 @@ COMMANDS = {  # name -> module, in the order of ``simcore --help``
     "mesh": "simcore.commands.mesh",
     "validate": "simcore.commands.validate",
     "info": "simcore.commands.info",
+    "usd": "simcore.commands.usd",
     "free": "simcore.commands.free",
     "bench": "simcore.commands.bench.substep",
     "warmup": "simcore.commands.warmup",
