@@ -27,6 +27,7 @@ from simcore.commands.arguments import (
     report_error,
 )
 from simcore.commands.mesh import frame_mesh
+from simcore.commands.usd import stage_spec
 from simcore.io.atomic import atomic_write_bytes, remove_stale_temporaries
 from simcore.io.cache_files import free_if_cache
 from simcore.io.liquid_mesh import write_liquid_mesh
@@ -34,6 +35,8 @@ from simcore.io.lock import CacheLock, CacheLocked
 from simcore.io.manifest import (
     CHECKPOINT_NAME,
     LAYERS,
+    STAGE_FILES,
+    STAGE_NAME,
     STATS_NAME,
     CacheError,
     layer_path,
@@ -45,6 +48,7 @@ from simcore.io.manifest import (
 )
 from simcore.io.meshfile import MeshFileError
 from simcore.io.ply import write_particles
+from simcore.io.usd_stage import StageWriter
 from simcore.io.vdb import write_dust
 from simcore.plan.memory import check
 from simcore.scene import ARCHES, Scene, load_scene
@@ -155,7 +159,8 @@ def stop_on_signals():
 class CacheWriter:
     """Writes frames, stats, checkpoint and manifest in the crash-safe order."""
 
-    def __init__(self, out: Path, scene: Scene, frame_start: int, frame_end: int, arch: str):
+    def __init__(self, out: Path, scene: Scene, frame_start: int, frame_end: int, arch: str, usd: bool = False):
+        """``usd``: also keep the USD stage ``CACHE/stage.usda`` covering the finished frames."""
         self.out = out
         self.rows: list[dict] = []
         self.files: list[str] = []
@@ -179,6 +184,11 @@ class CacheWriter:
             "checkpoint": CHECKPOINT_NAME,
             "files": self.files,
         }
+        self.stage = None
+        if usd:
+            self.manifest["stage"] = STAGE_NAME
+            self.stage = StageWriter(out / STAGE_NAME, stage_spec(out, self.manifest, scene,
+                                                                  range(frame_start, frame_end + 1)))
 
     def adopt(self, manifest: dict, rows: list[dict], last_frame: int) -> None:
         """Continue an existing cache whose frames up to ``last_frame`` are finished (the
@@ -189,6 +199,9 @@ class CacheWriter:
             for layer in self.layers:
                 if layer_path(self.out, layer, frame).is_file():  # a layer switched on since has none
                     self._record(layer_path(self.out, layer, frame))
+        if self.stage is not None:  # the clips a stopped bake had not written yet, and the root
+            for path in self.stage.write_all(last_frame, missing_only=True) + self.stage.files(last_frame):
+                self._record(path)
         self.manifest["last_frame"] = last_frame
         self.manifest["frames_completed"] = last_frame - self.manifest["frame_start"] + 1
         write_manifest(self.out, self.manifest)
@@ -226,6 +239,9 @@ class CacheWriter:
             domain = self.manifest["domain"]
             self._record(write_dust(layer_path(self.out, "dust", frame), density, velocity, domain["min"],
                                     domain["dx"]))
+        if self.stage is not None:  # its root, written last, covers exactly the frames up to this one
+            for path in self.stage.add_frame(frame):
+                self._record(path)
         stats_row["wall_seconds"] = round(time.perf_counter() - started, 4)
         self.rows.append(stats_row)
         self._record(write_stats(self.out, self.rows))
@@ -258,6 +274,8 @@ def add_arguments(parser) -> None:
                         help="bar (stderr), json (one object per line on stdout) or none")
     parser.add_argument("--no-surface", action="store_true",
                         help="leave out the liquid's surface meshes (build them later with simcore mesh)")
+    parser.add_argument("--usd", action="store_true",
+                        help="keep a USD stage of the bake, CACHE/stage.usda, up to date after each frame")
     add_allow_outside(parser)
     add_scale(parser)
 
@@ -270,16 +288,17 @@ def run(args) -> int:
         with warnings.catch_warnings():  # numpy's overflow warnings: the blow-up guard reports instead
             warnings.simplefilter("ignore", RuntimeWarning)
             return bake(scene, args.out, frames=frames, arch=args.arch, resume=args.resume,
-                        progress=args.progress, surface=not args.no_surface)
+                        progress=args.progress, surface=not args.no_surface, usd=args.usd)
     except BakeError as exc:
         report_error(str(exc), args.progress)
         return exc.exit_code
 
 
 def bake(scene: Scene, out: str | Path, frames: tuple[int, int] | None = None, arch: str | None = None,
-         resume: bool = False, progress: str = "bar", surface: bool = True) -> int:
+         resume: bool = False, progress: str = "bar", surface: bool = True, usd: bool = False) -> int:
     """Bake ``scene`` into ``out``; return the exit status (0 done, 130 stopped by a signal).
-    ``surface=False`` leaves out the liquid's surface meshes whatever the scene says.
+    ``surface=False`` leaves out the liquid's surface meshes whatever the scene says; ``usd``
+    keeps the stage ``out/stage.usda`` (a resumed bake whose cache has one keeps it anyway).
 
     Nothing is written until the scene, the frame range, the backend and the memory estimate
     are known to be good; then the folder's lock is taken (one writer per cache)."""
@@ -306,7 +325,8 @@ def bake(scene: Scene, out: str | Path, frames: tuple[int, int] | None = None, a
         try:
             if resume:  # again under the lock: another bake may have moved it on meanwhile
                 first, last = _resume_range(scene, out, frames)
-            return _bake_frames(scene, out, first, last, arch_name, resume, Progress(progress, first, last), stop)
+            return _bake_frames(scene, out, first, last, arch_name, resume, Progress(progress, first, last), stop,
+                                usd)
         finally:
             lock.release()
             if created and not any(out.iterdir()):  # refused or failed before its first file
@@ -348,19 +368,19 @@ def _check_memory(scene: Scene, arch_name: str) -> None:
 
 
 def _bake_frames(scene: Scene, out: Path, first: int, last: int, arch_name: str, resume: bool,
-                 report: Progress, stop: StopFlag) -> int:
+                 report: Progress, stop: StopFlag, usd: bool = False) -> int:
     """The bake proper, holding the folder's lock."""
     from simcore.solver.launch import COMPILES
 
     COMPILES.listen(report.compiled)
     try:
-        return _simulate_frames(scene, out, first, last, arch_name, resume, report, stop)
+        return _simulate_frames(scene, out, first, last, arch_name, resume, report, stop, usd)
     finally:
         COMPILES.forget(report.compiled)
 
 
 def _simulate_frames(scene: Scene, out: Path, first: int, last: int, arch_name: str, resume: bool,
-                     report: Progress, stop: StopFlag) -> int:
+                     report: Progress, stop: StopFlag, usd: bool = False) -> int:
     from simcore.solver.simulation import Simulation, SimulationError
 
     report.emit(event="start", arch=arch_name, frame_start=first, frame_end=last)
@@ -370,6 +390,9 @@ def _simulate_frames(scene: Scene, out: Path, first: int, last: int, arch_name: 
         folder, name = pattern.split("/")
         remove_stale_temporaries(out / folder, names=(name.split("{")[0],), recursive=False)
     remove_stale_temporaries(out / "checkpoint", names=("state.npz.",), recursive=False)
+    remove_stale_temporaries(out, names=(STAGE_NAME + ".",), recursive=False)
+    remove_stale_temporaries(out / "stage_clips", names=tuple(n.split("/")[1].split("{")[0] for n in STAGE_FILES),
+                             recursive=False)
     try:
         sim = Simulation(scene, frame_start=first)
     except (ImportError, MeshFileError) as exc:  # no OpenVDB bindings; a mesh's level set too big
@@ -377,8 +400,8 @@ def _simulate_frames(scene: Scene, out: Path, first: int, last: int, arch_name: 
     except Exception as exc:  # a solver bug must still be one line, with nothing written
         raise BakeError(f"internal error setting up the simulation: {type(exc).__name__}: {_first_line(exc)} "
                         "(please report this)", EXIT_FAILED) from None
-    writer = CacheWriter(out, scene, first, last, arch_name)
     manifest = read_manifest(out) if resume else None
+    writer = CacheWriter(out, scene, first, last, arch_name, usd=usd or bool(manifest and manifest.get("stage")))
     if manifest is not None and manifest["last_frame"] is not None:
         _resume(writer, sim, manifest, out)
         report.message(f"resuming after frame {sim.frame}")

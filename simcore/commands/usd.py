@@ -24,7 +24,7 @@ from simcore.scene import Collider, Scene, SceneError, load_scene
 HELP = "write one USD stage (points, liquid mesh, dust volume, colliders) for a bake"
 
 SPHERE_SEGMENTS = (48, 24)  # around, pole to pole: as the preview draws a sphere collider
-BOX_QUADS = [(0, 1, 3, 2), (4, 5, 7, 6), (0, 1, 5, 4), (2, 3, 7, 6), (0, 2, 6, 4), (1, 3, 7, 5)]  # box_corners' order
+BOX_QUADS = [(0, 1, 3, 2), (4, 5, 7, 6), (0, 1, 5, 4), (2, 3, 7, 6), (0, 2, 6, 4), (1, 3, 7, 5)]  # of box_corners
 
 
 def add_arguments(parser) -> None:

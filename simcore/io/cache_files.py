@@ -13,7 +13,16 @@ import re
 from dataclasses import dataclass, field
 from pathlib import Path, PurePosixPath
 
-from simcore.io.manifest import CHECKPOINT_NAME, LAYERS, MANIFEST_NAME, STATS_NAME, CacheError, read_manifest
+from simcore.io.manifest import (
+    CHECKPOINT_NAME,
+    LAYERS,
+    MANIFEST_NAME,
+    STAGE_FILES,
+    STAGE_NAME,
+    STATS_NAME,
+    CacheError,
+    read_manifest,
+)
 
 _FRAME_FILE = {layer: re.compile(re.escape(pattern).replace(r"\{frame:04d\}", r"(\d{4,})"))
                for layer, pattern in LAYERS.items()}
@@ -28,8 +37,13 @@ def frame_file(rel: str) -> tuple[str, int] | None:
     return None
 
 
+_STAGE_FILE = [re.compile(re.escape(name).replace(r"\{frame:04d\}", r"\d{4,}"))
+               for name in (STAGE_NAME, *STAGE_FILES)]
+
+
 def _is_cache_name(rel: str) -> bool:
-    return rel in (STATS_NAME, CHECKPOINT_NAME) or frame_file(rel) is not None
+    return (rel in (STATS_NAME, CHECKPOINT_NAME) or frame_file(rel) is not None
+            or any(p.fullmatch(rel) for p in _STAGE_FILE))
 
 
 def inside(folder: Path, rel: str) -> Path | None:

@@ -13,6 +13,9 @@ from simcore.io.atomic import atomic_write_text
 MANIFEST_NAME = "manifest.json"
 STATS_NAME = "stats.jsonl"
 CHECKPOINT_NAME = "checkpoint/state.npz"
+#: The bake's USD stage (``bake --usd``): the root layer, and its clips folder (simcore/io/usd_stage.py).
+STAGE_NAME = "stage.usda"
+STAGE_FILES = ("stage_clips/manifest.usda", "stage_clips/static.usdc", "stage_clips/frame_{frame:04d}.usdc")
 FORMAT_NAME = "simcore-cache"
 FORMAT_VERSION = 1
 
