@@ -12,7 +12,8 @@ through USD itself) both read them.
   ``manifestAssetPath`` naming the attributes the clips hold (``NAME_clips/manifest.usda``);
 * ``/World/Grains``, ``/World/DustParticles``, ``/World/LiquidParticles``: ``UsdGeomPoints``
   with ``points``, ``velocities``, ``widths`` (2 x radius), ``ids`` and the vertex primvars
-  ``mass``, ``moisture`` (float) and ``phase`` (int), exactly the PLY's float32 values;
+  ``mass``, ``moisture`` (float), ``phase`` and ``id`` (int: Blender 5.0 does not read
+  ``ids``), exactly the PLY's float32 values;
 * ``/World/LiquidSurface``: ``UsdGeomMesh`` of the liquid layer, topology per frame;
 * ``/World/DustCloud``: ``UsdVolVolume`` whose ``OpenVDBAsset`` fields ``density`` and
   ``velocity`` have a per-frame ``filePath`` to the cache's own VDB file, relative to the
@@ -137,7 +138,7 @@ def _clip_attributes(spec: StageSpec) -> dict[str, dict[str, str]]:
     """``{prim path: {attribute: Sdf type name}}`` of everything the clips hold (the manifest)."""
     points = {"points": "point3f[]", "velocities": "vector3f[]", "widths": "float[]", "ids": "int64[]",
               "extent": "float3[]", "primvars:mass": "float[]", "primvars:moisture": "float[]",
-              "primvars:phase": "int[]"}
+              "primvars:phase": "int[]", "primvars:id": "int[]"}
     attrs = {f"{WORLD}/{name}": dict(points) for name in PHASE_PRIMS.values()}
     if "liquid" in spec.layers:
         attrs[f"{WORLD}/{LIQUID_PRIM}"] = {"points": "point3f[]", "velocities": "vector3f[]", "extent": "float3[]",
@@ -194,6 +195,7 @@ def frame_values(spec: StageSpec, paths: StagePaths, frame: int) -> dict:
             (prim, "primvars:mass"): Vt.FloatArray.FromNumpy(p["mass"]),
             (prim, "primvars:moisture"): Vt.FloatArray.FromNumpy(p["moisture"]),
             (prim, "primvars:phase"): Vt.IntArray.FromNumpy(p["phase"].astype(np.int32)),
+            (prim, "primvars:id"): Vt.IntArray.FromNumpy(p["id"]),
         })
     if "liquid" in spec.layers:
         mesh = read_liquid_mesh(spec.cache / spec.layers["liquid"].format(frame=frame))
@@ -251,7 +253,7 @@ def _static_stage(stage, spec: StageSpec) -> None:
         points.CreateWidthsAttr()
         points.SetWidthsInterpolation(UsdGeom.Tokens.vertex)
         primvars = UsdGeom.PrimvarsAPI(points)
-        for primvar, kind in (("mass", "float[]"), ("moisture", "float[]"), ("phase", "int[]")):
+        for primvar, kind in (("mass", "float[]"), ("moisture", "float[]"), ("phase", "int[]"), ("id", "int[]")):
             primvars.CreatePrimvar(primvar, Sdf.ValueTypeNames.Find(kind), UsdGeom.Tokens.vertex)
     if "liquid" in spec.layers:
         mesh = UsdGeom.Mesh.Define(stage, f"{WORLD}/{LIQUID_PRIM}")
@@ -262,6 +264,7 @@ def _static_stage(stage, spec: StageSpec) -> None:
         for name in DUST_FIELDS:
             asset = UsdVol.OpenVDBAsset.Define(stage, f"{WORLD}/{DUST_PRIM}/{name}")
             asset.CreateFieldNameAttr(name)
+            asset.CreateFilePathAttr()  # declared (values in the clips): Blender reads only an authored one
             volume.CreateFieldRelationship(name, asset.GetPath())
     UsdGeom.Scope.Define(stage, f"{WORLD}/{COLLIDERS}")
     for collider in spec.colliders:
@@ -340,3 +343,40 @@ class StageWriter:
             if not (missing_only and self.paths.clip(frame).is_file()):
                 written.append(write_clip(self.paths, self.spec, frame))
         return written + [write_root(self.paths, self.spec, last_frame)]
+
+
+# -- checking ------------------------------------------------------------------------------------
+def check_stage(root: str | Path, cache: str | Path, layers: dict, frames: tuple[int, int]) -> list[str]:
+    """Problems (one line each) of the stage ``root`` against the cache's files over ``frames``:
+    its time range, a clip per frame, each phase's point count and ids equal to the frame's
+    PLY, and the dust fields' files resolving to the frame's VDB."""
+    Sdf, Usd, UsdGeom, _, _ = _pxr()
+    root, cache = Path(root), Path(cache)
+    try:
+        stage = Usd.Stage.Open(str(root))
+    except Exception as exc:  # pxr.Tf.ErrorException: not a layer USD can read
+        return [f"{root.name}: unreadable ({(str(exc).strip().splitlines() or ['?'])[-1].strip()})"]
+    first, last = frames
+    if (stage.GetStartTimeCode(), stage.GetEndTimeCode()) != (first, last):
+        return [f"{root.name}: covers frames {stage.GetStartTimeCode():g}-{stage.GetEndTimeCode():g}, "
+                f"the finished frames are {first}-{last}"]
+    paths, problems = StagePaths.of(root), []
+    for frame in range(first, last + 1):
+        if not paths.clip(frame).is_file():
+            problems.append(f"frame {frame}: {paths.clip(frame).relative_to(root.parent).as_posix()}: missing")
+            continue
+        try:
+            records = read_particles(cache / layers["particles"].format(frame=frame))
+        except (OSError, ValueError):
+            continue  # the particle check reports it
+        for code, name in PHASE_PRIMS.items():
+            ids = UsdGeom.Points(stage.GetPrimAtPath(f"{WORLD}/{name}")).GetIdsAttr().Get(frame)
+            if not np.array_equal(np.asarray(ids if ids is not None else [], np.int64),
+                                  records["id"][records["phase"] == code]):
+                problems.append(f"frame {frame}: {root.name}: {name} differ from the particle file")
+        if "dust" in layers:
+            asset = stage.GetPrimAtPath(f"{WORLD}/{DUST_PRIM}/density").GetAttribute("filePath").Get(frame)
+            expected = (cache / layers["dust"].format(frame=frame)).resolve()
+            if asset is None or not asset.resolvedPath or Path(asset.resolvedPath).resolve() != expected:
+                problems.append(f"frame {frame}: {root.name}: the dust field does not name {expected.name}")
+    return problems

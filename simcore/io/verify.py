@@ -3,7 +3,8 @@
 Every file the manifest lists must be present, inside the folder and readable by its own
 reader; every finished frame must have its particle file and its row in ``stats.jsonl``,
 and the particle file must hold the counts per phase that the row records; the checkpoint
-must load (as plain arrays, never pickles) and be for the last frame or the one after.
+must load (as plain arrays, never pickles) and be for the last frame or the one after; a USD
+stage (``bake --usd``) must cover exactly the finished frames and show their particles and dust.
 """
 
 from __future__ import annotations
@@ -25,6 +26,7 @@ from simcore.io.manifest import (
     read_stats,
 )
 from simcore.io.ply import PHASE_DUST, PHASE_GRANULAR, PHASE_LIQUID, read_particles
+from simcore.io.usd_stage import check_stage
 from simcore.io.vdb import read_dust
 
 PHASES = {"granular": PHASE_GRANULAR, "dust_particles": PHASE_DUST, "liquid": PHASE_LIQUID}  # stats.jsonl's names
@@ -72,6 +74,8 @@ def verify_cache(folder: str | Path) -> Verification:
     for frame in range(first, last + 1):
         _check_frame(report, folder, manifest, listed, rows.get(frame), frame, domain_shape)
     _check_checkpoint(report, folder, listed, last)
+    if manifest.get("stage"):
+        _check_stage(report, folder, manifest, listed, (first, last))
     for rel in sorted(listed):
         found = frame_file(rel)
         if found and not first <= found[1] <= last:
@@ -145,6 +149,17 @@ def _check_checkpoint(report: Verification, folder: Path, listed: set[str], last
         return
     if frame not in (last, last + 1):
         report.problem(f"{CHECKPOINT_NAME}: is for frame {frame}, the manifest's last frame is {last}")
+
+
+def _check_stage(report: Verification, folder: Path, manifest: dict, listed: set[str], frames) -> None:
+    """The USD stage of ``bake --usd`` covers exactly the finished frames and shows their files."""
+    name = manifest["stage"]
+    if name not in listed or not (folder / name).is_file():
+        report.problem(f"{name}: missing (the manifest names a USD stage)")
+        return
+    report.files_checked += 1
+    for problem in check_stage(folder / name, folder, manifest["layers"], frames):
+        report.problem(problem)
 
 
 def _reason(exc: BaseException) -> str:
