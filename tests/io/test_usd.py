@@ -186,11 +186,8 @@ def test_the_stage_is_one_clip_a_frame_and_verifies(baked):
     assert proc.returncode == 0 and proc.stdout.startswith("verified: frames 1-4"), proc.stdout
 
 
-def test_a_resumed_bake_extends_the_stage_to_its_finished_frames(baked, tmp_path):
-    """A bake stopped after frame 2 (its manifest set back, the stage left at frame 2) and
-    resumed has a stage over exactly frames 1-4 again."""
-    cache = tmp_path / "cache"
-    shutil.copytree(baked, cache)
+def test_simcore_usd_writes_a_stage_for_a_frame_range_in_either_format(baked, tmp_path):
+    """``--frames 1-2`` ends the stage at frame 2; a ``.usdc`` root covers every finished frame."""
     out = simcore("usd", str(baked), "--out", str(tmp_path / "short.usda"), "--frames", "1-2")
     assert out.returncode == 0, out.stderr
     assert open_stage(tmp_path / "short.usda").GetEndTimeCode() == 2.0
