@@ -248,6 +248,53 @@ def test_blender_imports_points_with_their_attributes_and_the_volume_sequence(ba
     assert result["grids"] == ["density", "velocity"]
 
 
+#: The render comparison: per pixel the largest of |R|, |G|, |B| differences, 0..1 (8-bit PNG).
+RENDER = {"frame": FRAMES, "size": [96, 72], "samples": 16, "dust_density": 0.5}
+MEAN_BOUND, P99_BOUND = 0.004, 0.05
+CELL = 0.5 / 16  # the shot's dx, m
+
+
+def pixel_difference(a: np.ndarray, b: np.ndarray) -> tuple[float, float]:
+    """The mean and the 99th percentile over the image of each pixel's largest channel difference."""
+    d = np.abs(a - b).max(axis=-1)
+    return float(d.mean()), float(np.percentile(d, 99))
+
+
+@needs_bpy
+def test_a_cycles_render_of_the_imported_stage_matches_the_native_loaders(baked, tmp_path):
+    """Frame 4 (the dust cloud, its particles, the liquid surface) in Cycles, once from the stage
+    through Blender's USD importer and once from the cache through the add-on's loader, with
+    one camera, sun, diffuse grey for every surface and a Principled Volume of the grid
+    ``density``: the images differ by at most MEAN_BOUND on average and P99_BOUND at the 99th
+    percentile of pixels.
+
+    Measured (96x72, 16 samples, seed 0, frames 2 and 4, seeds 0-2): mean 0.0007-0.0011, 99th
+    percentile 0.012-0.016 (3-4 levels of 255), all of it the volume's sampling noise (the
+    points and the mesh render identically); the bounds leave a margin of 3-4x. Moving the
+    imported stage by one cell (1/32 m) gives mean 0.011, 99th percentile 0.21-0.24; moving
+    the dust cloud alone by two cells gives 0.010 and 0.13: both fail the bounds, which this
+    test checks too. The liquid particles and the colliders are left out of the stage's image,
+    as the loader does not show them (the surface shows the liquid; the artist has the colliders).
+    """
+    manifest = json.loads((baked / "manifest.json").read_text())
+    d = manifest["domain"]
+    domain = [d["min"], [lo + n * d["dx"] for lo, n in zip(d["min"], d["shape"])]]
+    assert d["dx"] == CELL
+    args = {**RENDER, "stage": str(baked / "stage.usda"), "cache": str(baked), "domain": domain,
+            "out": str(tmp_path), "moves": {"stage_moved": ["World", CELL],
+                                            "cloud_moved": ["DustCloud", 2 * CELL]}}
+    proc = subprocess.run([sys.executable, __file__, "render", json.dumps(args)], capture_output=True, text=True,
+                          timeout=300)
+    assert proc.returncode == 0 and MARKER in proc.stdout, proc.stderr[-3000:]
+    image = {name: np.load(tmp_path / f"{name}.npy") for name in ("imported", "native", *args["moves"])}
+    assert image["native"].shape == (72, 96, 3) and image["native"].std() > 0.05, "an empty picture"
+    mean, p99 = pixel_difference(image["imported"], image["native"])
+    assert mean < MEAN_BOUND and p99 < P99_BOUND, (mean, p99)
+    for moved in args["moves"]:
+        mean, p99 = pixel_difference(image[moved], image["native"])
+        assert mean > MEAN_BOUND and p99 > P99_BOUND, (moved, mean, p99)
+
+
 def blender_session(args: dict) -> dict:
     """Import the stage and read every frame's evaluated point clouds and volume file."""
     import bpy
@@ -281,7 +328,138 @@ def blender_session(args: dict) -> dict:
     return result
 
 
+# -- the render comparison (Blender side) ---------------------------------------------------------
+def _look(scene, domain: tuple, size, samples: int) -> None:
+    """The render both scenes share: Cycles on the CPU, a fixed seed, a sun, a grey sky and a
+    camera on the domain from the front left; the Standard view transform (no tone curve)."""
+    import bpy
+    from mathutils import Vector
+
+    lo, hi = Vector(domain[0]), Vector(domain[1])
+    centre = (lo + hi) / 2
+    scene.render.engine = "CYCLES"
+    scene.cycles.device = "CPU"
+    scene.cycles.samples, scene.cycles.seed = samples, 0
+    scene.cycles.use_adaptive_sampling = scene.cycles.use_denoising = False
+    scene.cycles.max_bounces = 2
+    scene.cycles.volume_biased = True  # ray marching, as before Blender 5.0: a tenth of the time
+    scene.render.resolution_x, scene.render.resolution_y = size
+    scene.render.resolution_percentage = 100
+    scene.view_settings.view_transform = "Standard"
+    scene.render.image_settings.file_format = "PNG"
+    world = bpy.data.worlds.new("Sky")
+    world.node_tree.nodes["Background"].inputs["Color"].default_value = (0.05, 0.05, 0.05, 1.0)
+    scene.world = world
+    sun = bpy.data.objects.new("Sun", bpy.data.lights.new("Sun", "SUN"))
+    sun.data.energy = 3.0
+    sun.rotation_euler = (0.6, 0.25, -0.7)
+    scene.collection.objects.link(sun)
+    camera = bpy.data.objects.new("Camera", bpy.data.cameras.new("Camera"))
+    camera.location = centre + (hi - lo).length * Vector((0.45, -0.85, 0.6))
+    camera.rotation_euler = (centre - camera.location).to_track_quat("-Z", "Y").to_euler()
+    camera.data.lens = 40.0
+    scene.collection.objects.link(camera)
+    scene.camera = camera
+
+
+def _materials(density: float):
+    """One diffuse grey for every surface; the dust a Principled Volume of the grid
+    ``density`` times ``density``."""
+    import bpy
+
+    plain = bpy.data.materials.new("Plain")
+    nodes = plain.node_tree.nodes
+    nodes.remove(nodes["Principled BSDF"])
+    diffuse = nodes.new("ShaderNodeBsdfDiffuse")
+    diffuse.inputs["Color"].default_value = (0.7, 0.7, 0.7, 1.0)
+    plain.node_tree.links.new(diffuse.outputs["BSDF"], nodes["Material Output"].inputs["Surface"])
+    dust = bpy.data.materials.new("Dust")
+    nodes = dust.node_tree.nodes
+    nodes.remove(nodes["Principled BSDF"])
+    volume = nodes.new("ShaderNodeVolumePrincipled")
+    volume.inputs["Density"].default_value = density
+    volume.inputs["Density Attribute"].default_value = "density"
+    dust.node_tree.links.new(volume.outputs["Volume"], nodes["Material Output"].inputs["Volume"])
+    return plain, dust
+
+
+def _render(scene, path: Path) -> np.ndarray:
+    """Render the scene's frame to ``path`` (PNG) and return its RGB pixels, 0..1, rows from the bottom."""
+    import bpy
+
+    scene.render.filepath = str(path)
+    bpy.ops.render.render(write_still=True)
+    image = bpy.data.images.load(str(path))
+    pixels = np.empty(len(image.pixels), np.float32)
+    image.pixels.foreach_get(pixels)
+    return pixels.reshape(image.size[1], image.size[0], 4)[..., :3]
+
+
+def _imported_stage(args: dict, plain, dust) -> None:
+    """The stage through Blender's USD importer, its liquid particles and colliders hidden
+    (the native loader shows the liquid as its surface and leaves the colliders to the artist)."""
+    import bpy
+
+    bpy.ops.wm.usd_import(filepath=args["stage"], set_frame_range=True)
+    hidden = [bpy.data.objects[name] for name in ("LiquidParticles", "Colliders")]
+    for obj in bpy.context.scene.objects:
+        if any(obj == h or obj in h.children_recursive for h in hidden):
+            obj.hide_render = True
+        elif obj.type in ("MESH", "POINTCLOUD"):
+            obj.data.materials.clear()
+            obj.data.materials.append(plain)
+        elif obj.type == "VOLUME":
+            obj.data.materials.clear()
+            obj.data.materials.append(dust)
+
+
+def _native_cache(args: dict, plain, dust) -> None:
+    """The cache through the add-on's loader (blender_addon/loader.py), the add-on's
+    materials swapped for the shared ones."""
+    import bpy
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
+    from blender_addon import geometry_nodes, loader, properties
+
+    properties.register()
+    domain = bpy.data.objects.new("Domain", None)
+    bpy.context.scene.collection.objects.link(domain)
+    domain.simcore.role = "DOMAIN"
+    settings = domain.simcore.domain
+    settings.cache_directory = args["cache"]
+    loader.load_cache(bpy.context, domain)
+    geometry_nodes.set_inputs(loader._cache_modifier(settings.particles_object), Granular_Material=plain,
+                              Dust_Material=plain, Liquid_Material=plain)
+    geometry_nodes.set_inputs(loader._cache_modifier(settings.liquid_object), Liquid_Material=plain)
+    settings.dust_object.data.materials.clear()
+    settings.dust_object.data.materials.append(dust)
+
+
+def render_session(args: dict) -> dict:
+    """Render frame ``frame`` of the stage imported (``imported``), then with each of the
+    ``moves`` ``{image: [object, meters along x]}`` applied in turn, then of the cache
+    loaded by the add-on (``native``): one camera, light and shading; each image goes to
+    ``out/IMAGE.npy``."""
+    import bpy
+
+    out = Path(args["out"])
+    for source in ("imported", "native"):
+        bpy.ops.wm.read_factory_settings(use_empty=True)
+        scene = bpy.context.scene
+        _look(scene, args["domain"], args["size"], args["samples"])
+        plain, dust = _materials(args["dust_density"])
+        (_imported_stage if source == "imported" else _native_cache)(args, plain, dust)
+        scene.frame_set(args["frame"])
+        np.save(out / f"{source}.npy", _render(scene, out / f"{source}.png"))
+        for image, (name, dx) in (args["moves"].items() if source == "imported" else ()):
+            bpy.data.objects[name].location.x += dx
+            scene.frame_set(args["frame"])
+            np.save(out / f"{image}.npy", _render(scene, out / f"{image}.png"))
+            bpy.data.objects[name].location.x -= dx
+    return {"images": ["imported", *args["moves"], "native"]}
+
 if __name__ == "__main__":
-    if sys.argv[1:2] != ["blender"]:
-        sys.exit("usage: python tests/io/test_usd.py blender '{json arguments}'")
-    print(MARKER + json.dumps(blender_session(json.loads(sys.argv[2]))), flush=True)
+    sessions = {"blender": blender_session, "render": render_session}
+    if sys.argv[1:2] not in ([name] for name in sessions):
+        sys.exit("usage: python tests/io/test_usd.py blender|render '{json arguments}'")
+    print(MARKER + json.dumps(sessions[sys.argv[1]](json.loads(sys.argv[2]))), flush=True)
