@@ -199,13 +199,15 @@ class CacheWriter:
             for layer in self.layers:
                 if layer_path(self.out, layer, frame).is_file():  # a layer switched on since has none
                     self._record(layer_path(self.out, layer, frame))
-        if self.stage is not None:  # the clips a stopped bake had not written yet, and the root
+        if self.stage is not None:  # the clips a stopped bake had not written yet
             for path in self.stage.write_all(last_frame, missing_only=True) + self.stage.files(last_frame):
                 self._record(path)
         self.manifest["last_frame"] = last_frame
         self.manifest["frames_completed"] = last_frame - self.manifest["frame_start"] + 1
         write_manifest(self.out, self.manifest)
         self.committed = last_frame
+        if self.stage is not None:  # the stage's root follows the manifest: it never shows an unfinished frame
+            self.stage.cover(last_frame)
 
     def _record(self, path: Path) -> None:
         rel = path.relative_to(self.out).as_posix()
@@ -239,8 +241,8 @@ class CacheWriter:
             domain = self.manifest["domain"]
             self._record(write_dust(layer_path(self.out, "dust", frame), density, velocity, domain["min"],
                                     domain["dx"]))
-        if self.stage is not None:  # its root, written last, covers exactly the frames up to this one
-            for path in self.stage.add_frame(frame):
+        if self.stage is not None:  # the frame's clip; the root, once the manifest lists the frame
+            for path in self.stage.add_clip(frame) + [self.stage.paths.root]:
                 self._record(path)
         stats_row["wall_seconds"] = round(time.perf_counter() - started, 4)
         self.rows.append(stats_row)
@@ -250,6 +252,8 @@ class CacheWriter:
         self.manifest["frames_completed"] = frame - self.manifest["frame_start"] + 1
         write_manifest(self.out, self.manifest)
         self.committed = frame
+        if self.stage is not None:
+            self.stage.cover(frame)
 
 
 def stats_row(frame_stats, counts: dict, masses: dict, moved: dict | None = None) -> dict:

@@ -136,7 +136,7 @@ def write_stage(cache: str | Path, out: str | Path, frames: tuple[int, int] | No
     writer = StageWriter(paths.root, stage_spec(cache, manifest, bake_scene(cache, manifest, allow_outside_paths),
                                                 range(a, b + 1)))
     try:
-        return writer.write_all(b)
+        return writer.write_all(b) + [writer.cover(b)]
     except (OSError, ValueError) as exc:
         for path in writer.files(b):
             path.unlink(missing_ok=True)

@@ -330,19 +330,23 @@ class StageWriter:
         self._started = True
         return [write_manifest_layer(self.paths, self.spec), write_static(self.paths, self.spec)]
 
-    def add_frame(self, frame: int) -> list[Path]:
-        """Write ``frame``'s clip, then the root covering ``frame_start .. frame`` (the commit
-        point); returns the files written."""
-        return self._start() + [write_clip(self.paths, self.spec, frame), write_root(self.paths, self.spec, frame)]
+    def add_clip(self, frame: int) -> list[Path]:
+        """Write ``frame``'s clip (and, the first time, the manifest and static layers);
+        returns the files written. The stage shows the frame once :meth:`cover` rewrites the root."""
+        return self._start() + [write_clip(self.paths, self.spec, frame)]
 
     def write_all(self, last_frame: int, missing_only: bool = False) -> list[Path]:
         """Clips for every frame up to ``last_frame`` (with ``missing_only`` only those not on
-        disk), then the root; returns the files written."""
+        disk); returns the files written."""
         written = self._start()
         for frame in range(self.spec.frame_start, last_frame + 1):
             if not (missing_only and self.paths.clip(frame).is_file()):
                 written.append(write_clip(self.paths, self.spec, frame))
-        return written + [write_root(self.paths, self.spec, last_frame)]
+        return written
+
+    def cover(self, last_frame: int) -> Path:
+        """The commit point: the root, listing the clips ``frame_start .. last_frame`` (written)."""
+        return write_root(self.paths, self.spec, last_frame)
 
 
 # -- checking ------------------------------------------------------------------------------------

@@ -10,6 +10,7 @@ from __future__ import annotations
 import importlib.util
 import json
 import shutil
+import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -195,6 +196,95 @@ def test_simcore_usd_writes_a_stage_for_a_frame_range_in_either_format(baked, tm
     assert proc.returncode == 0, proc.stderr
     assert open_stage(tmp_path / "all.usdc").GetEndTimeCode() == FRAMES
 
+
+# -- a stopped, killed and resumed bake -----------------------------------------------------------
+def bake_until(scene: Path, out: Path, frame: int, signum: int, *extra: str) -> int:
+    """Bake (JSON progress) until it reports ``frame``, send it ``signum``; its exit status."""
+    proc = subprocess.Popen([sys.executable, "-m", "simcore", "bake", str(scene), "--out", str(out),
+                             "--progress", "json", *extra], stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
+                            text=True)
+    try:
+        for line in proc.stdout:
+            event = json.loads(line)
+            assert event["event"] not in ("done", "error"), event
+            if event["event"] == "frame" and event["frame"] >= frame:
+                break
+        proc.send_signal(signum)
+        return proc.wait(timeout=300)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        proc.stdout.close()
+
+
+def stage_frames(cache: Path) -> int:
+    """The stage's last frame, after checking it as usd-core reads it: it starts at frame 1,
+    lists one clip a frame up to its end, each a layer on disk, and its particles at the last
+    frame are that frame's PLY."""
+    from pxr import Sdf, Usd, UsdGeom
+
+    from simcore.io.ply import read_particles
+    from simcore.io.usd_stage import PHASE_PRIMS
+
+    stage = open_stage(cache / "stage.usda")
+    start, end = stage.GetStartTimeCode(), stage.GetEndTimeCode()
+    assert start == 1.0 and end == int(end), (start, end)
+    end = int(end)
+    clips = Usd.ClipsAPI(stage.GetPrimAtPath("/World")).GetClipAssetPaths()
+    assert [c.path for c in clips] == [f"./stage_clips/frame_{f:04d}.usdc" for f in range(1, end + 1)]
+    assert all(Sdf.Layer.FindOrOpen(str(cache / c.path)) is not None for c in clips)
+    records = read_particles(cache / f"particles/particles_{end:04d}.ply")
+    for code, name in PHASE_PRIMS.items():
+        points = UsdGeom.Points(stage.GetPrimAtPath(f"/World/{name}")).GetPointsAttr().Get(end)
+        p = records[records["phase"] == code]
+        assert np.array_equal(np.asarray(points).reshape(-1, 3), np.stack([p["x"], p["y"], p["z"]], 1)), name
+    return end
+
+
+#: ``python -c KILLED_BEFORE_COMMIT FRAME ARGS...``: ``simcore ARGS...`` that SIGKILLs itself at
+#: the worst moment, with every file of frame FRAME written but the manifest not yet listing it.
+KILLED_BEFORE_COMMIT = """\
+import os, signal, sys
+import simcore.commands.bake as bake
+frame, commit = int(sys.argv[1]), bake.write_manifest
+def write_manifest(out, manifest):
+    if manifest["last_frame"] == frame:
+        os.kill(os.getpid(), signal.SIGKILL)
+    commit(out, manifest)
+bake.write_manifest = write_manifest
+from simcore.commands.cli import main
+sys.exit(main(sys.argv[2:]))
+"""
+
+
+def test_a_killed_stopped_and_resumed_bake_keeps_a_stage_of_its_finished_frames(tmp_path):
+    """Killed (SIGKILL) just before the manifest lists frame 3, whose files (its clip too) are
+    written: the stage reads and covers frames 1-2, the finished ones, as its root follows the
+    manifest. A resume (without ``--usd``) keeps the stage; stopped by SIGTERM, the stage
+    covers exactly the finished frames and verifies; resumed to the end, it covers them all."""
+    frames = 6
+    scene = tmp_path / "shot.toml"
+    scene.write_text(SHOT.replace("frames = 4", f"frames = {frames}"))
+    cache = tmp_path / "cache"
+    manifest = lambda: json.loads((cache / "manifest.json").read_text())  # noqa: E731
+
+    proc = subprocess.run([sys.executable, "-c", KILLED_BEFORE_COMMIT, "3", "bake", str(scene), "--out",
+                           str(cache), "--usd", "--progress", "none"], capture_output=True, text=True, timeout=600)
+    assert proc.returncode == -signal.SIGKILL, proc.stderr[-3000:]
+    assert manifest()["last_frame"] == 2 and (cache / "stage_clips/frame_0003.usdc").is_file()
+    assert stage_frames(cache) == 2
+
+    assert bake_until(scene, cache, 3, signal.SIGTERM, "--resume") == 130
+    last = manifest()["last_frame"]
+    assert 3 <= last < frames and stage_frames(cache) == last
+    proc = simcore("info", str(cache), "--verify")
+    assert proc.returncode == 0 and proc.stdout.startswith(f"verified: frames 1-{last}"), proc.stdout
+
+    proc = simcore("bake", str(scene), "--out", str(cache), "--resume", "--progress", "none")
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert stage_frames(cache) == frames
+    proc = simcore("info", str(cache), "--verify")
+    assert proc.returncode == 0 and proc.stdout.startswith(f"verified: frames 1-{frames}"), proc.stdout
 
 # -- a hostile cache ---------------------------------------------------------------------------
 @pytest.mark.parametrize("damage, message", [
