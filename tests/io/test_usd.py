@@ -358,13 +358,14 @@ def test_a_cycles_render_of_the_imported_stage_matches_the_native_loaders(baked,
     ``density``: the images differ by at most MEAN_BOUND on average and P99_BOUND at the 99th
     percentile of pixels.
 
-    Measured (96x72, 16 samples, seed 0, frames 2 and 4, seeds 0-2): mean 0.0007-0.0011, 99th
-    percentile 0.012-0.016 (3-4 levels of 255), all of it the volume's sampling noise (the
-    points and the mesh render identically); the bounds leave a margin of 3-4x. Moving the
-    imported stage by one cell (1/32 m) gives mean 0.011, 99th percentile 0.21-0.24; moving
-    the dust cloud alone by two cells gives 0.010 and 0.13: both fail the bounds, which this
-    test checks too. The liquid particles and the colliders are left out of the stage's image,
-    as the loader does not show them (the surface shows the liquid; the artist has the colliders).
+    Measured (96x72, 16 samples; frames 2-4, seeds 0-2): mean 0.0007-0.0011, 99th percentile
+    0.012-0.016 (3-4 levels of 255), all of it the volume's sampling noise (the points and the
+    mesh render identically); the bounds leave a margin of 3-4x. At frame 4, moving the imported
+    stage by one cell (1/32 m) gives mean 0.011, 99th percentile 0.25; moving the dust cloud
+    alone by two cells 0.010 and 0.12 (by one cell still 0.0057 and 0.067): both moves fail the
+    bounds, which this test checks too. The liquid particles and the colliders are left out of
+    the stage's image, as the loader does not show them (the surface shows the liquid; the
+    artist has the colliders); the usd-core tests above check them.
     """
     manifest = json.loads((baked / "manifest.json").read_text())
     d = manifest["domain"]
