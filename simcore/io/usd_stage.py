@@ -361,9 +361,10 @@ def check_stage(root: str | Path, cache: str | Path, layers: dict, frames: tuple
     except Exception as exc:  # pxr.Tf.ErrorException: not a layer USD can read
         return [f"{root.name}: unreadable ({(str(exc).strip().splitlines() or ['?'])[-1].strip()})"]
     first, last = frames
-    if (stage.GetStartTimeCode(), stage.GetEndTimeCode()) != (first, last):
-        return [f"{root.name}: covers frames {stage.GetStartTimeCode():g}-{stage.GetEndTimeCode():g}, "
-                f"the finished frames are {first}-{last}"]
+    start, end = stage.GetStartTimeCode(), stage.GetEndTimeCode()
+    if (start, end) != (first, last):
+        behind = " (a bake killed before its root caught up: --resume rewrites it)" if end < last else ""
+        return [f"{root.name}: covers frames {start:g}-{end:g}, the finished frames are {first}-{last}{behind}"]
     paths, problems = StagePaths.of(root), []
     for frame in range(first, last + 1):
         if not paths.clip(frame).is_file():

@@ -241,42 +241,58 @@ def stage_frames(cache: Path) -> int:
     return end
 
 
-#: ``python -c KILLED_BEFORE_COMMIT FRAME ARGS...``: ``simcore ARGS...`` that SIGKILLs itself at
-#: the worst moment, with every file of frame FRAME written but the manifest not yet listing it.
-KILLED_BEFORE_COMMIT = """\
+#: ``python -c KILLED FRAME before|after ARGS...``: ``simcore ARGS...`` that SIGKILLs itself at
+#: the manifest's commit of frame FRAME: just before it (every other file of the frame written)
+#: or just after it (before the stage's root).
+KILLED = """\
 import os, signal, sys
 import simcore.commands.bake as bake
-frame, commit = int(sys.argv[1]), bake.write_manifest
+frame, when, commit = int(sys.argv[1]), sys.argv[2], bake.write_manifest
 def write_manifest(out, manifest):
-    if manifest["last_frame"] == frame:
+    if manifest["last_frame"] == frame and when == "before":
         os.kill(os.getpid(), signal.SIGKILL)
     commit(out, manifest)
+    if manifest["last_frame"] == frame:
+        os.kill(os.getpid(), signal.SIGKILL)
 bake.write_manifest = write_manifest
 from simcore.commands.cli import main
-sys.exit(main(sys.argv[2:]))
+sys.exit(main(sys.argv[3:]))
 """
 
 
+def killed(frame: int, when: str, *args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-c", KILLED, str(frame), when, *args], capture_output=True,
+                          text=True, timeout=600)
+
+
 def test_a_killed_stopped_and_resumed_bake_keeps_a_stage_of_its_finished_frames(tmp_path):
-    """Killed (SIGKILL) just before the manifest lists frame 3, whose files (its clip too) are
-    written: the stage reads and covers frames 1-2, the finished ones, as its root follows the
-    manifest. A resume (without ``--usd``) keeps the stage; stopped by SIGTERM, the stage
-    covers exactly the finished frames and verifies; resumed to the end, it covers them all."""
+    """A bake killed (SIGKILL) just before its manifest lists frame 3, whose clip is written:
+    the stage reads and covers frames 1-2, the finished ones. Resumed (without ``--usd``: the
+    cache keeps its stage) and killed just after the manifest lists frame 3: the stage covers
+    1-2, one frame behind, and ``info --verify`` says so. Resumed and stopped by SIGTERM: it
+    covers exactly the finished frames and verifies; resumed to the end, all of them."""
     frames = 6
     scene = tmp_path / "shot.toml"
     scene.write_text(SHOT.replace("frames = 4", f"frames = {frames}"))
     cache = tmp_path / "cache"
+    bake = ("bake", str(scene), "--out", str(cache), "--progress", "none")
     manifest = lambda: json.loads((cache / "manifest.json").read_text())  # noqa: E731
 
-    proc = subprocess.run([sys.executable, "-c", KILLED_BEFORE_COMMIT, "3", "bake", str(scene), "--out",
-                           str(cache), "--usd", "--progress", "none"], capture_output=True, text=True, timeout=600)
+    proc = killed(3, "before", *bake, "--usd")
     assert proc.returncode == -signal.SIGKILL, proc.stderr[-3000:]
     assert manifest()["last_frame"] == 2 and (cache / "stage_clips/frame_0003.usdc").is_file()
     assert stage_frames(cache) == 2
 
-    assert bake_until(scene, cache, 3, signal.SIGTERM, "--resume") == 130
+    proc = killed(3, "after", *bake, "--resume")
+    assert proc.returncode == -signal.SIGKILL, proc.stderr[-3000:]
+    assert manifest()["last_frame"] == 3 and stage_frames(cache) == 2
+    proc = simcore("info", str(cache), "--verify")
+    assert proc.returncode != 0 and "covers frames 1-2, the finished frames are 1-3" in proc.stdout + proc.stderr
+    assert "--resume rewrites it" in proc.stdout + proc.stderr
+
+    assert bake_until(scene, cache, 4, signal.SIGTERM, "--resume") == 130
     last = manifest()["last_frame"]
-    assert 3 <= last < frames and stage_frames(cache) == last
+    assert 4 <= last < frames and stage_frames(cache) == last
     proc = simcore("info", str(cache), "--verify")
     assert proc.returncode == 0 and proc.stdout.startswith(f"verified: frames 1-{last}"), proc.stdout
 
