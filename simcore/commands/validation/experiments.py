@@ -164,7 +164,8 @@ def repose(folder: Path, phi: float, resolution: int = 64, cfl: float = 2.0) -> 
 # one quarter: the opening's corner sits in the corner of the domain, whose frictionless walls
 # are its planes of mirror symmetry (a quarter of the cells for the same opening). The bin is
 # 1.25 D wide (its full width 2.5 D: Beverloo's law holds beyond about 2 D), filled 2.5 D deep,
-# and drains into a pit deep enough to hold what leaves it until the fill is down to 1.5 D.
+# and drains into a pit deep enough to hold what leaves it until the fill is down to 1.5 D (water:
+# all of it).
 SILO = """
 [scene]
 name = "silo"
@@ -243,13 +244,14 @@ def silo_scene(opening: int, kind: str = "granular", cfl: float = 2.0) -> tuple[
     dx = SILO_DX
     half = opening / 2  # the quarter opening, in cells
     width = math.ceil(1.25 * opening)
-    pit = math.ceil((SILO_FILL - SILO_STEADY) * opening) + 4
+    drained = SILO_FILL if kind == "liquid" else SILO_FILL - SILO_STEADY  # water drains to the end
+    pit = math.ceil(drained * opening) + 4
     plate = pit
     plate_top = plate + 2
     fill_top = plate_top + math.ceil(SILO_FILL * opening)
     top = fill_top + 2
     # Beverloo, W = 0.58 rho sqrt(g) D^2.5, drains the band in this time; water faster
-    duration = 1.2 * (SILO_FILL - SILO_STEADY) * opening * width ** 2 * 4 / (0.58 * math.sqrt(9.81 / dx)
+    duration = 1.2 * drained * opening * width ** 2 * 4 / (0.58 * math.sqrt(9.81 / dx)
                                                                             * opening ** 2.5)
     friction = 'friction_angle = 30.0' if kind == "granular" else ""
     frames = max(4, math.ceil(duration * SILO_FPS))
@@ -277,3 +279,47 @@ def discharge(folder: Path, opening: int, kind: str = "granular", cfl: float = 2
         depths.append(mass / (1600.0 * area))
     return Discharge(opening, kind, sim.dx, np.array(times), np.array(masses), np.array(depths))
 
+
+
+SILO_START = 0.1  # s: the flow's start-up, left out of the fits
+PLATE = 2  # cells: the plate's thickness (the head over the opening's exit is the fill's depth plus it)
+
+
+def steady_rate(drain: Discharge) -> Measurement:
+    """Beverloo: the rate does not depend on the fill's height while it is above 1.5 D. The rate in
+    the upper half of that band against the lower half: their relative difference, within 10 %."""
+    low = SILO_STEADY * drain.opening * drain.dx
+    high = drain.depth[drain.time >= SILO_START].max()
+    middle = 0.5 * (low + high)
+    upper = drain.rate(deeper_than=middle, after=SILO_START)
+    lower = drain.rate(deeper_than=low, shallower_than=middle, after=SILO_START)
+    change = (upper - lower) / (0.5 * (upper + lower))
+    return Measurement("silo_height", {"opening": drain.opening, "kind": drain.kind}, change, 0.0,
+                       HEIGHT_TOLERANCE, {"upper_rate": round(upper, 4), "lower_rate": round(lower, 4)})
+
+
+def beverloo(drains: list[Discharge]) -> Measurement:
+    """Beverloo: the rate grows as D^2.5; the exponent fitted to the rates over the band, +- 0.3."""
+    openings = np.array([d.opening for d in drains], float)
+    rates = np.array([d.rate(deeper_than=SILO_STEADY * d.opening * d.dx, after=SILO_START) for d in drains])
+    exponent = float(np.polyfit(np.log(openings), np.log(rates), 1)[0])
+    return Measurement("beverloo", {"openings": tuple(int(o) for o in openings)}, exponent, BEVERLOO_EXPONENT,
+                       BEVERLOO_TOLERANCE, {"rates": tuple(round(float(r), 4) for r in rates)})
+
+
+def head_and_rate(drain: Discharge, frames: int = 3) -> tuple[np.ndarray, np.ndarray]:
+    """The head over the opening's exit (m) and the rate (kg/s), by centred differences over ``frames``."""
+    t, m = drain.time, drain.mass
+    rate = (m[:-2 * frames] - m[2 * frames:]) / (t[2 * frames:] - t[:-2 * frames])
+    head = drain.depth[frames:-frames] + PLATE * drain.dx
+    chosen = (t[frames:-frames] >= SILO_START) & (drain.depth[frames:-frames] > drain.dx) & (rate > 0)
+    return head[chosen], rate[chosen]
+
+
+def torricelli(drain: Discharge) -> Measurement:
+    """The control: water drains as sqrt(H) (Torricelli); the exponent of the rate against the head,
+    fitted while the water is deeper than one cell, +- 0.1 (our tolerance: the issue states none)."""
+    head, rate = head_and_rate(drain)
+    exponent = float(np.polyfit(np.log(head), np.log(rate), 1)[0])
+    return Measurement("torricelli", {"opening": drain.opening, "kind": drain.kind}, exponent, TORRICELLI_EXPONENT,
+                       0.1, {"samples": int(len(head))})

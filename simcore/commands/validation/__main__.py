@@ -1,0 +1,5 @@
+import sys
+
+from simcore.commands.validation.report import main
+
+sys.exit(main())

@@ -1,0 +1,211 @@
+"""docs/validation.md: every experiment over its full grid, a plot each, the commit and the command.
+
+``python -m simcore.commands.validation [--only NAME ...] [--out DIR]`` runs the sections
+(slow: the repose grid and the silos take a while on a laptop's CPU), draws each section's
+plots into docs/images/validation/ and writes the page. A section is a name, a title, the law it
+checks, a function that runs its experiments into a list of Measurements, and its plots; adding
+one (the walls' release, sliding and incline, say) is a function in experiments.py and a
+Section in SECTIONS.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import os
+import subprocess
+import tempfile
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from simcore.commands.validation import experiments as ex
+from simcore.commands.validation.experiments import Measurement
+from simcore.solver.device import init_taichi
+
+REPO = Path(__file__).resolve().parents[3]
+COMMAND = "python -m simcore.commands.validation"
+
+REPOSE_ANGLES = (20.0, 25.0, 30.0, 35.0, 40.0, 45.0)
+REPOSE_RESOLUTIONS = (32, 64)
+REPOSE_CFLS = (1.0, 2.0)
+SILO_OPENINGS = (6, 8, 10, 12, 16)
+WATER_OPENING = 8
+
+
+@dataclass(frozen=True)
+class Section:
+    name: str
+    title: str
+    law: str  # the reference and the tolerance, in words (markdown)
+    run: Callable[[Path], tuple[list[Measurement], dict]]  # its measurements and whatever its plots draw
+    plots: tuple[Callable[[list[Measurement], dict, Path], str], ...]  # each draws a PNG, returns its caption
+
+
+def _pyplot():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+# -- repose -------------------------------------------------------------------------------------
+def run_repose(folder: Path) -> tuple[list[Measurement], dict]:
+    runs = [ex.repose(folder, phi, resolution, cfl)
+            for resolution in REPOSE_RESOLUTIONS for cfl in REPOSE_CFLS for phi in REPOSE_ANGLES]
+    return runs, {}
+
+
+def plot_repose(runs: list[Measurement], _data: dict, path: Path) -> str:
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(5.5, 4.5))
+    phi = np.array(REPOSE_ANGLES)
+    ax.plot(phi, phi, "k-", lw=1, label="angle = Φ")
+    ax.fill_between(phi, phi - ex.REPOSE_TOLERANCE, phi + ex.REPOSE_TOLERANCE, color="0.85", label="±3°")
+    for (resolution, cfl), marker in zip([(r, c) for r in REPOSE_RESOLUTIONS for c in REPOSE_CFLS], "os^D"):
+        chosen = [m for m in runs if m.config["resolution"] == resolution and m.config["cfl"] == cfl]
+        ax.plot([m.config["phi"] for m in chosen], [m.value for m in chosen], marker=marker, ls="--",
+                label=f"{resolution} cells, CFL {cfl:g}")
+    ax.set_xlabel("friction angle Φ (°)")
+    ax.set_ylabel("angle of repose of the poured heap (°)")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return "The poured heap's angle of repose (mean of its flanks) against its friction angle Φ."
+
+
+# -- silo ---------------------------------------------------------------------------------------
+def run_silo(folder: Path) -> tuple[list[Measurement], dict]:
+    drains = [ex.discharge(folder, opening) for opening in SILO_OPENINGS]
+    water = ex.discharge(folder, WATER_OPENING, kind="liquid")
+    runs = [ex.beverloo(drains), *[ex.steady_rate(d) for d in drains], ex.torricelli(water)]
+    return runs, {"drains": drains, "water": water}
+
+
+def plot_beverloo(runs: list[Measurement], data: dict, path: Path) -> str:
+    plt = _pyplot()
+    fit = next(m for m in runs if m.experiment == "beverloo")
+    openings = np.array(fit.config["openings"], float)
+    rates = np.array(fit.details["rates"])
+    fig, ax = plt.subplots(figsize=(5.5, 4.5))
+    ax.loglog(openings, rates, "o", label=f"simulated (fitted exponent {fit.value:.2f})")
+    law = rates[0] * (openings / openings[0]) ** ex.BEVERLOO_EXPONENT
+    ax.loglog(openings, law, "k-", lw=1, label="Beverloo, ∝ D^2.5")
+    ax.set_xlabel("opening D (cells)")
+    ax.set_ylabel("discharge rate (kg/s)")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return "The silo's discharge rate against its opening (log-log), with the D^2.5 law through the smallest."
+
+
+def plot_height(runs: list[Measurement], data: dict, path: Path) -> str:
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(5.5, 4.5))
+    for drain in data["drains"]:
+        head, rate = ex.head_and_rate(drain)
+        steady = drain.rate(deeper_than=ex.SILO_STEADY * drain.opening * drain.dx, after=ex.SILO_START)
+        depth = (head / drain.dx - ex.PLATE) / drain.opening
+        ax.plot(depth, rate / steady, ".-", ms=3, lw=0.8, label=f"D = {drain.opening} cells")
+    ax.axhspan(1 - ex.HEIGHT_TOLERANCE, 1 + ex.HEIGHT_TOLERANCE, color="0.85", label="±10 %")
+    ax.axvline(ex.SILO_STEADY, color="k", lw=0.8, ls=":")
+    ax.set_xlabel("fill height H / D")
+    ax.set_ylabel("rate / its mean over H > 1.5 D")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return "The sand's discharge rate against the fill height (each opening's rate over its mean while H > 1.5 D)."
+
+
+def plot_water(runs: list[Measurement], data: dict, path: Path) -> str:
+    plt = _pyplot()
+    water = data["water"]
+    head, rate = ex.head_and_rate(water)
+    fit = next(m for m in runs if m.experiment == "torricelli")
+    fig, ax = plt.subplots(figsize=(5.5, 4.5))
+    ax.loglog(head, rate, ".", label=f"water, D = {water.opening} cells (fitted exponent {fit.value:.2f})")
+    ax.loglog(head, rate[0] * np.sqrt(head / head[0]), "k-", lw=1, label="Torricelli, ∝ √H")
+    ax.set_xlabel("head over the opening H (m)")
+    ax.set_ylabel("discharge rate (kg/s)")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return "The control: water drains through the same silo as √H."
+
+
+SECTIONS = (
+    Section("repose", "Angle of repose", "A heap poured gently settles at its friction angle Φ, within ±3°, at 32 "
+            "and 64 cells and CFL 1 and 2 (experiments.repose).", run_repose, (plot_repose,)),
+    Section("silo", "Silo discharge (Beverloo)", "The discharge rate through a square opening of D = 6-16 cells "
+            "grows as D^2.5 (fitted exponent 2.5 ± 0.3) and does not depend on the fill height within 10 % while "
+            "the fill is above 1.5 D; water, the control, drains as √H (experiments.beverloo, steady_rate, "
+            "torricelli).", run_silo, (plot_beverloo, plot_height, plot_water)),
+)
+
+
+def _commit() -> str:
+    try:
+        out = subprocess.run(["git", "-C", str(REPO), "rev-parse", "--short", "HEAD"], capture_output=True,
+                             text=True, check=True).stdout.strip()
+        dirty = subprocess.run(["git", "-C", str(REPO), "status", "--porcelain", "--untracked-files=no"],
+                               capture_output=True, text=True, check=True).stdout.strip()
+        return out + (" (with uncommitted changes)" if dirty else "")
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
+def _table(runs: list[Measurement]) -> list[str]:
+    keys = list(dict.fromkeys(k for m in runs for k in m.config))
+    lines = ["| experiment | " + " | ".join(keys) + " | measured | reference | tolerance | result | details |",
+             "|" + " --- |" * (len(keys) + 6)]
+    for m in runs:
+        config = " | ".join(str(m.config.get(k, "")) for k in keys)
+        details = ", ".join(f"{k} {v}" for k, v in m.details.items())
+        lines.append(f"| {m.experiment} | {config} | {m.value:.3f} | {m.reference:g} | ±{m.tolerance:g} | "
+                     f"{'pass' if m.passed else '**fail**'} | {details} |")
+    return lines
+
+
+def write_report(sections, out: Path, images: Path, folder: Path) -> Path:
+    images.mkdir(parents=True, exist_ok=True)
+    commit = _commit()
+    lines = ["# Validation", "",
+             "The solver against laboratory laws, each experiment a scene, a measurement, a reference and a",
+             "tolerance (`simcore/commands/validation/experiments.py`); the tests call the same functions at",
+             "small sizes (tests/solver/phases/test_granular.py, test_silo.py). Regenerate this page with",
+             f"`{COMMAND}` (`pip install -e .[validation]` for matplotlib).", "",
+             f"Made at commit `{commit}` on {datetime.date.today().isoformat()}, Taichi's CPU backend, "
+             f"{os.cpu_count()} cores, with `{COMMAND}`.", ""]
+    for section in sections:
+        start = time.time()
+        runs, data = section.run(folder / section.name)
+        lines += [f"## {section.title}", "", section.law, "", *_table(runs), "",
+                  f"({time.time() - start:.0f} s.)", ""]
+        for plot in section.plots:
+            name = f"{section.name}_{plot.__name__.removeprefix('plot_')}.png"
+            caption = plot(runs, data, images / name)
+            lines += [f"![{caption}](images/validation/{name})", "", f"*{caption}*", ""]
+        print(f"{section.name}: {sum(m.passed for m in runs)} of {len(runs)} pass", flush=True)
+    out.write_text("\n".join(lines))
+    return out
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(prog=COMMAND, description=__doc__.splitlines()[0])
+    parser.add_argument("--only", nargs="*", choices=[s.name for s in SECTIONS], help="run only these sections")
+    parser.add_argument("--out", type=Path, default=REPO / "docs" / "validation.md")
+    args = parser.parse_args(argv)
+    init_taichi("cpu")
+    sections = [s for s in SECTIONS if not args.only or s.name in args.only]
+    with tempfile.TemporaryDirectory() as folder:
+        write_report(sections, args.out, args.out.parent / "images" / "validation", Path(folder))
+    return 0
