@@ -307,18 +307,21 @@ def beverloo(drains: list[Discharge]) -> Measurement:
                        BEVERLOO_TOLERANCE, {"rates": tuple(round(float(r), 4) for r in rates)})
 
 
-def head_and_rate(drain: Discharge, frames: int = 3) -> tuple[np.ndarray, np.ndarray]:
-    """The head over the opening's exit (m) and the rate (kg/s), by centred differences over ``frames``."""
+def head_and_rate(drain: Discharge, deeper_than: float = SILO_STEADY, frames: int = 3) -> tuple[np.ndarray, ...]:
+    """The head over the opening's exit (m) and the rate (kg/s), by centred differences over ``frames``,
+    while the fill is deeper than ``deeper_than`` openings."""
     t, m = drain.time, drain.mass
     rate = (m[:-2 * frames] - m[2 * frames:]) / (t[2 * frames:] - t[:-2 * frames])
     head = drain.depth[frames:-frames] + PLATE * drain.dx
-    chosen = (t[frames:-frames] >= SILO_START) & (drain.depth[frames:-frames] > drain.dx) & (rate > 0)
+    depth = drain.depth[frames:-frames]
+    chosen = (t[frames:-frames] >= SILO_START) & (depth > deeper_than * drain.opening * drain.dx) & (rate > 0)
     return head[chosen], rate[chosen]
 
 
 def torricelli(drain: Discharge) -> Measurement:
     """The control: water drains as sqrt(H) (Torricelli); the exponent of the rate against the head,
-    fitted while the water is deeper than one cell, +- 0.1 (our tolerance: the issue states none)."""
+    fitted while the water is deeper than 1.5 D (the sand's band; Torricelli wants H >> D), +- 0.1
+    (our tolerance: the issue states none)."""
     head, rate = head_and_rate(drain)
     exponent = float(np.polyfit(np.log(head), np.log(rate), 1)[0])
     return Measurement("torricelli", {"opening": drain.opening, "kind": drain.kind}, exponent, TORRICELLI_EXPONENT,

@@ -14,6 +14,7 @@ import argparse
 import datetime
 import os
 import subprocess
+import sys
 import tempfile
 import time
 from collections.abc import Callable
@@ -37,11 +38,22 @@ WATER_OPENING = 8
 
 
 @dataclass(frozen=True)
+class Grid:
+    """The configurations the report runs (the command's options narrow them)."""
+
+    angles: tuple[float, ...] = REPOSE_ANGLES
+    resolutions: tuple[int, ...] = REPOSE_RESOLUTIONS
+    cfls: tuple[float, ...] = REPOSE_CFLS
+    openings: tuple[int, ...] = SILO_OPENINGS
+    water_opening: int = WATER_OPENING
+
+
+@dataclass(frozen=True)
 class Section:
     name: str
     title: str
     law: str  # the reference and the tolerance, in words (markdown)
-    run: Callable[[Path], tuple[list[Measurement], dict]]  # its measurements and whatever its plots draw
+    run: Callable[[Path, Grid], tuple[list[Measurement], dict]]  # its measurements and what its plots draw
     plots: tuple[Callable[[list[Measurement], dict, Path], str], ...]  # each draws a PNG, returns its caption
 
 
@@ -55,19 +67,24 @@ def _pyplot():
 
 
 # -- repose -------------------------------------------------------------------------------------
-def run_repose(folder: Path) -> tuple[list[Measurement], dict]:
-    runs = [ex.repose(folder, phi, resolution, cfl)
-            for resolution in REPOSE_RESOLUTIONS for cfl in REPOSE_CFLS for phi in REPOSE_ANGLES]
-    return runs, {}
+def run_repose(folder: Path, grid: Grid) -> tuple[list[Measurement], dict]:
+    runs = []
+    for resolution in grid.resolutions:
+        for cfl in grid.cfls:
+            for phi in grid.angles:
+                runs.append(ex.repose(folder, phi, resolution, cfl))
+                print(runs[-1], flush=True)
+    return runs, {"grid": grid}
 
 
-def plot_repose(runs: list[Measurement], _data: dict, path: Path) -> str:
+def plot_repose(runs: list[Measurement], data: dict, path: Path) -> str:
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(5.5, 4.5))
-    phi = np.array(REPOSE_ANGLES)
+    grid = data["grid"]
+    phi = np.array(grid.angles)
     ax.plot(phi, phi, "k-", lw=1, label="angle = Φ")
     ax.fill_between(phi, phi - ex.REPOSE_TOLERANCE, phi + ex.REPOSE_TOLERANCE, color="0.85", label="±3°")
-    for (resolution, cfl), marker in zip([(r, c) for r in REPOSE_RESOLUTIONS for c in REPOSE_CFLS], "os^D"):
+    for (resolution, cfl), marker in zip([(r, c) for r in grid.resolutions for c in grid.cfls], "os^D"):
         chosen = [m for m in runs if m.config["resolution"] == resolution and m.config["cfl"] == cfl]
         ax.plot([m.config["phi"] for m in chosen], [m.value for m in chosen], marker=marker, ls="--",
                 label=f"{resolution} cells, CFL {cfl:g}")
@@ -81,9 +98,9 @@ def plot_repose(runs: list[Measurement], _data: dict, path: Path) -> str:
 
 
 # -- silo ---------------------------------------------------------------------------------------
-def run_silo(folder: Path) -> tuple[list[Measurement], dict]:
-    drains = [ex.discharge(folder, opening) for opening in SILO_OPENINGS]
-    water = ex.discharge(folder, WATER_OPENING, kind="liquid")
+def run_silo(folder: Path, grid: Grid) -> tuple[list[Measurement], dict]:
+    drains = [ex.discharge(folder, opening) for opening in grid.openings]
+    water = ex.discharge(folder, grid.water_opening, kind="liquid")
     runs = [ex.beverloo(drains), *[ex.steady_rate(d) for d in drains], ex.torricelli(water)]
     return runs, {"drains": drains, "water": water}
 
@@ -110,7 +127,7 @@ def plot_height(runs: list[Measurement], data: dict, path: Path) -> str:
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(5.5, 4.5))
     for drain in data["drains"]:
-        head, rate = ex.head_and_rate(drain)
+        head, rate = ex.head_and_rate(drain, deeper_than=0.5)
         steady = drain.rate(deeper_than=ex.SILO_STEADY * drain.opening * drain.dx, after=ex.SILO_START)
         depth = (head / drain.dx - ex.PLATE) / drain.opening
         ax.plot(depth, rate / steady, ".-", ms=3, lw=0.8, label=f"D = {drain.opening} cells")
@@ -175,7 +192,7 @@ def _table(runs: list[Measurement]) -> list[str]:
     return lines
 
 
-def write_report(sections, out: Path, images: Path, folder: Path) -> Path:
+def write_report(sections, grid: Grid, out: Path, images: Path, folder: Path, command: str = COMMAND) -> Path:
     images.mkdir(parents=True, exist_ok=True)
     commit = _commit()
     lines = ["# Validation", "",
@@ -184,10 +201,10 @@ def write_report(sections, out: Path, images: Path, folder: Path) -> Path:
              "small sizes (tests/solver/phases/test_granular.py, test_silo.py). Regenerate this page with",
              f"`{COMMAND}` (`pip install -e .[validation]` for matplotlib).", "",
              f"Made at commit `{commit}` on {datetime.date.today().isoformat()}, Taichi's CPU backend, "
-             f"{os.cpu_count()} cores, with `{COMMAND}`.", ""]
+             f"{os.cpu_count()} cores, with `{command}`.", ""]
     for section in sections:
         start = time.time()
-        runs, data = section.run(folder / section.name)
+        runs, data = section.run(folder / section.name, grid)
         lines += [f"## {section.title}", "", section.law, "", *_table(runs), "",
                   f"({time.time() - start:.0f} s.)", ""]
         for plot in section.plots:
@@ -202,10 +219,14 @@ def write_report(sections, out: Path, images: Path, folder: Path) -> Path:
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog=COMMAND, description=__doc__.splitlines()[0])
     parser.add_argument("--only", nargs="*", choices=[s.name for s in SECTIONS], help="run only these sections")
+    parser.add_argument("--angles", nargs="*", type=float, help=f"friction angles (default {REPOSE_ANGLES})")
+    parser.add_argument("--openings", nargs="*", type=int, help=f"silo openings, cells (default {SILO_OPENINGS})")
     parser.add_argument("--out", type=Path, default=REPO / "docs" / "validation.md")
     args = parser.parse_args(argv)
+    grid = Grid(tuple(args.angles or REPOSE_ANGLES), openings=tuple(args.openings or SILO_OPENINGS))
+    command = " ".join([COMMAND, *(argv if argv is not None else sys.argv[1:])])
     init_taichi("cpu")
     sections = [s for s in SECTIONS if not args.only or s.name in args.only]
     with tempfile.TemporaryDirectory() as folder:
-        write_report(sections, args.out, args.out.parent / "images" / "validation", Path(folder))
+        write_report(sections, grid, args.out, args.out.parent / "images" / "validation", Path(folder), command)
     return 0
