@@ -169,6 +169,43 @@ SECTIONS = (
 )
 
 
+ABOUT = """\
+## What CI runs, and what only this page runs
+
+- **repose** (tests/solver/phases/test_granular.py): CI pours 4 heaps at 32 cells, Φ = 20° and
+  45° at CFL 1 and 2 (about 25 s); this page Φ = 20-45° in steps of 5°, at 32 and 64 cells and
+  CFL 1 and 2.
+- **silo** (tests/solver/phases/test_silo.py): CI drains openings of 6 cells (until the fill is
+  down to 1.5 D) and 8 cells (0.5 s, for the exponent), and water through 6 cells (about 40 s);
+  this page openings of 6-16 cells (the command's `--openings`) and water through 8.
+
+Where a target is not met yet, the test asserts it all the same as a strict `xfail` that names the
+measured figure (a model that meets it turns the run red until the mark goes); no tolerance is
+wider than the issue's (issue 20).
+
+## Adding an experiment
+
+An experiment is a function of `experiments.py`, `(folder, **config) -> Measurement`: it writes
+its scene, bakes it in memory, measures one number and returns it with the law's value and the
+tolerance (`Measurement.passed`). A test calls it at a small size and asserts `m.passed`; the
+report adds a `Section` to `SECTIONS` in `report.py` (its name, title, the law in words, a
+function that runs the configurations and returns the measurements, and its plots). The walls'
+experiments (tests/solver/test_walls.py: release, sliding, incline) fit in a few lines each, e.g.
+for sliding:
+
+```python
+def sliding(folder, mu, thickness, resolution=16) -> Measurement:
+    sim = bake(folder, SLAB.format(mu=mu, thickness=thickness, resolution=resolution), "slide")
+    distance = ...  # the slab's travel until it stops
+    return Measurement("sliding", {"mu": mu, "thickness": thickness}, distance,
+                       1.0 / (2 * mu * 9.81), 0.15 / (2 * mu * 9.81))
+```
+
+and a `Section("walls", ..., run=lambda folder, grid: ([sliding(folder, mu, t) for ...], {}),
+plots=(plot_measured,))`, where a plot draws the measured values against their references.
+"""
+
+
 def _commit() -> str:
     try:
         out = subprocess.run(["git", "-C", str(REPO), "rev-parse", "--short", "HEAD"], capture_output=True,
@@ -201,7 +238,7 @@ def write_report(sections, grid: Grid, out: Path, images: Path, folder: Path, co
              "small sizes (tests/solver/phases/test_granular.py, test_silo.py). Regenerate this page with",
              f"`{COMMAND}` (`pip install -e .[validation]` for matplotlib).", "",
              f"Made at commit `{commit}` on {datetime.date.today().isoformat()}, Taichi's CPU backend, "
-             f"{os.cpu_count()} cores, with `{command}`.", ""]
+             f"{os.cpu_count()} cores, with `{command}`.", "", ABOUT]
     for section in sections:
         start = time.time()
         runs, data = section.run(folder / section.name, grid)
