@@ -173,8 +173,8 @@ ABOUT = """\
 ## What CI runs, and what only this page runs
 
 - **repose** (tests/solver/phases/test_granular.py): CI pours 4 heaps at 32 cells, Φ = 20° and
-  45° at CFL 1 and 2 (about 25 s); this page Φ = 20-45° in steps of 5°, at 32 and 64 cells and
-  CFL 1 and 2.
+  45° at CFL 1 and 2, and the calibration's two, Φ = 30° and 40° at 64 cells and CFL 2 (about
+  1 min in all); this page Φ = 20-45° in steps of 5°, at 32 and 64 cells and CFL 1 and 2.
 - **silo** (tests/solver/phases/test_silo.py): CI drains openings of 6 cells (until the fill is
   down to 1.5 D) and 8 cells (0.5 s, for the exponent), and water through 6 cells (about 40 s);
   this page openings of 6-16 cells (the command's `--openings`) and water through 8.

@@ -23,31 +23,32 @@ def run(sim, frames: int) -> dict:
 # -- angle of repose ---------------------------------------------------------------------------
 # The pour of simcore/commands/validation/experiments.py (a quasi-2-D slab between frictionless
 # side walls, a rough floor, sand fed gently just above the heap's top). CI pours at 32 cells the
-# extreme angles of the issue's range at CFL 1 and 2; `python -m simcore.commands.validation`
-# runs Phi = 20-45 at 32 and 64 cells and both CFL numbers (docs/validation.md).
-CI_REPOSE = [(20.0, 1.0), (20.0, 2.0), (45.0, 1.0), (45.0, 2.0)]  # (Phi, CFL) at 32 cells
-CI_RESOLUTION = 32
+# extreme angles of the issue's range at CFL 1 and 2, and the calibration's two heaps (Phi = 30
+# and 40 at 64 cells, CFL 2); `python -m simcore.commands.validation` runs Phi = 20-45 at 32 and
+# 64 cells and both CFL numbers (docs/validation.md).
+CI_REPOSE = [(20.0, 32, 1.0), (20.0, 32, 2.0), (45.0, 32, 1.0), (45.0, 32, 2.0),  # (Phi, cells, CFL)
+             (30.0, 64, 2.0), (40.0, 64, 2.0)]
 # Where the issue's target (issue 20) is not met yet: the angle measured (docs/validation.md).
 # The test asserts the target there too, as a strict xfail; an entry goes when the model meets it.
-NOT_YET_MET = {(20.0, 1.0): 9.7, (20.0, 2.0): 9.7, (45.0, 1.0): 37.4}
-STILL_SPREADING = {(20.0, 1.0), (20.0, 2.0)}  # these heaps have not settled after 1 s: they creep on
+NOT_YET_MET = {(20.0, 32, 1.0): 9.7, (20.0, 32, 2.0): 9.7, (45.0, 32, 1.0): 37.4}
+STILL_SPREADING = {(20.0, 32, 1.0), (20.0, 32, 2.0)}  # not settled after 1 s: they creep on
 
 
-@pytest.fixture(scope="module", params=CI_REPOSE, ids=[f"phi{p:g}-cfl{c:g}" for p, c in CI_REPOSE])
+@pytest.fixture(scope="module", params=CI_REPOSE, ids=[f"phi{p:g}-{n}-cfl{c:g}" for p, n, c in CI_REPOSE])
 def poured_heap(request, tmp_path_factory, taichi_cpu):
     """A heap poured (for 0.8-2.6 s, more at steeper angles) and left to settle for 1 s."""
-    phi, cfl = request.param
-    return phi, cfl, experiments.poured_heap(tmp_path_factory.mktemp("pour"), phi, CI_RESOLUTION, cfl)
+    phi, resolution, cfl = request.param
+    return request.param, experiments.poured_heap(tmp_path_factory.mktemp("pour"), phi, resolution, cfl)
 
 
 def test_poured_heap_settles_at_the_friction_angle(poured_heap, request):
     """The heap's flanks settle within 3 degrees of the friction angle (their mean), and the
     heap is at rest. (At 32 cells a flank's fit spans 5-12 columns: the two flanks of one heap
     differ by up to 7 degrees from run to run, so their difference is reported, not asserted.)"""
-    phi, cfl, sim = poured_heap
-    if (phi, cfl) in NOT_YET_MET:
-        request.applymarker(pytest.mark.xfail(strict=True, reason=f"issue 20: {NOT_YET_MET[phi, cfl]} deg"))
-    m = experiments.repose_angle(sim, phi, CI_RESOLUTION, cfl)
+    config, sim = poured_heap
+    if config in NOT_YET_MET:
+        request.applymarker(pytest.mark.xfail(strict=True, reason=f"issue 20: {NOT_YET_MET[config]} deg"))
+    m = experiments.repose_angle(sim, *config)
     assert m.passed, m
     assert m.details["median_speed"] < 0.01  # m/s
 
@@ -56,8 +57,8 @@ def test_settled_heap_does_not_creep(poured_heap, request):
     """Over 2 more seconds the heap does not creep: its grains move by less than a
     twentieth of a cell on average, and 97 % of them not at all (less than 1/1000 of a cell;
     the rest are stragglers rolling down at its foot)."""
-    phi, cfl, sim = poured_heap
-    if (phi, cfl) in STILL_SPREADING:
+    config, sim = poured_heap
+    if config in STILL_SPREADING:
         request.applymarker(pytest.mark.xfail(strict=True, reason="issue 20: the heap spreads at 10 deg"))
     before = sim.particle_arrays()
     after = run(sim, 48)
