@@ -163,7 +163,7 @@ def repose(folder: Path, phi: float, resolution: int = 64, cfl: float = 2.0) -> 
 # A square silo with a square opening of D cells in the middle of its floor plate, simulated as
 # one quarter: the opening's corner sits in the corner of the domain, whose frictionless walls
 # are its planes of mirror symmetry (a quarter of the cells for the same opening). The bin is
-# 1.25 D wide (its full width 2.5 D: Beverloo's law holds beyond about 2 D), filled 2.5 D deep,
+# 1.25 D wide (its full width 2.5 D: Beverloo's law holds beyond about 2 D), filled 2.5 D deep (water 5 D),
 # and drains into a pit deep enough to hold what leaves it until the fill is down to 1.5 D (water:
 # all of it).
 SILO = """
@@ -207,6 +207,7 @@ friction = 0.5
 SILO_DX = 0.01  # m: the law is in cells, the size only sets the time scale
 SILO_FPS = 48
 SILO_FILL = 2.5  # the fill's starting depth, in openings
+WATER_FILL = 5.0  # deeper: water takes longer to reach its steady outflow than sand
 SILO_STEADY = 1.5  # the law holds while the fill is deeper than this, in openings
 BEVERLOO_EXPONENT = 2.5
 BEVERLOO_TOLERANCE = 0.3  # the issue's target, on the fitted exponent
@@ -244,11 +245,12 @@ def silo_scene(opening: int, kind: str = "granular", cfl: float = 2.0) -> tuple[
     dx = SILO_DX
     half = opening / 2  # the quarter opening, in cells
     width = math.ceil(1.25 * opening)
-    drained = SILO_FILL if kind == "liquid" else SILO_FILL - SILO_STEADY  # water drains to the end
+    fill = WATER_FILL if kind == "liquid" else SILO_FILL
+    drained = fill if kind == "liquid" else fill - SILO_STEADY  # water drains to the end
     pit = math.ceil(drained * opening) + 4
     plate = pit
     plate_top = plate + 2
-    fill_top = plate_top + math.ceil(SILO_FILL * opening)
+    fill_top = plate_top + math.ceil(fill * opening)
     top = fill_top + 2
     # Beverloo, W = 0.58 rho sqrt(g) D^2.5, drains the band in this time; water faster
     duration = 1.2 * drained * opening * width ** 2 * 4 / (0.58 * math.sqrt(9.81 / dx)

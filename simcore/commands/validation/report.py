@@ -66,6 +66,15 @@ def _pyplot():
     return plt
 
 
+def _plain_log_ticks(ax) -> None:
+    """Log axes labelled with plain numbers."""
+    from matplotlib.ticker import NullFormatter, ScalarFormatter
+
+    for axis in (ax.xaxis, ax.yaxis):
+        axis.set_major_formatter(ScalarFormatter())
+        axis.set_minor_formatter(NullFormatter())
+
+
 # -- repose -------------------------------------------------------------------------------------
 def run_repose(folder: Path, grid: Grid) -> tuple[list[Measurement], dict]:
     runs = []
@@ -114,6 +123,7 @@ def plot_beverloo(runs: list[Measurement], data: dict, path: Path) -> str:
     ax.loglog(openings, rates, "o", label=f"simulated (fitted exponent {fit.value:.2f})")
     law = rates[0] * (openings / openings[0]) ** ex.BEVERLOO_EXPONENT
     ax.loglog(openings, law, "k-", lw=1, label="Beverloo, ∝ D^2.5")
+    _plain_log_ticks(ax)
     ax.set_xlabel("opening D (cells)")
     ax.set_ylabel("discharge rate (kg/s)")
     ax.legend(fontsize=8)
@@ -150,6 +160,7 @@ def plot_water(runs: list[Measurement], data: dict, path: Path) -> str:
     fig, ax = plt.subplots(figsize=(5.5, 4.5))
     ax.loglog(head, rate, ".", label=f"water, D = {water.opening} cells (fitted exponent {fit.value:.2f})")
     ax.loglog(head, rate[0] * np.sqrt(head / head[0]), "k-", lw=1, label="Torricelli, ∝ √H")
+    _plain_log_ticks(ax)
     ax.set_xlabel("head over the opening H (m)")
     ax.set_ylabel("discharge rate (kg/s)")
     ax.legend(fontsize=8)
