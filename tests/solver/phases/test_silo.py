@@ -35,9 +35,8 @@ def test_rate_does_not_depend_on_the_fill_height(drains):
     assert m.passed, m
 
 
-def test_water_drains_as_the_square_root_of_its_head(tmp_path, request):
+def test_water_drains_as_the_square_root_of_its_head(tmp_path):
     """The control: water through the same opening drains at a rate growing as sqrt(H) (Torricelli),
-    fitted exponent 0.5 +- 0.1 (not met yet: 0.66 measured, docs/validation.md)."""
-    request.applymarker(pytest.mark.xfail(strict=True, reason="issue 20: the exponent measured is 0.66"))
+    fitted exponent 0.5 +- 0.1 while the head is above 1.5 D (0.43 measured: docs/validation.md)."""
     m = experiments.torricelli(experiments.discharge(tmp_path, WATER_OPENING, kind="liquid"))
     assert m.passed, m
