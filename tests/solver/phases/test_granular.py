@@ -28,9 +28,12 @@ def run(sim, frames: int) -> dict:
 # 64 cells and both CFL numbers (docs/validation.md).
 CI_REPOSE = [(20.0, 32, 1.0), (20.0, 32, 2.0), (45.0, 32, 1.0), (45.0, 32, 2.0),  # (Phi, cells, CFL)
              (30.0, 64, 2.0), (40.0, 64, 2.0)]
-# Where the issue's target (issue 20) is not met yet: the angle measured (docs/validation.md).
-# The test asserts the target there too, as a strict xfail; an entry goes when the model meets it.
-NOT_YET_MET = {(20.0, 32, 1.0): 9.7, (20.0, 32, 2.0): 9.7, (45.0, 32, 1.0): 37.4}
+# Where the issue's target (issue 20) is not met yet: the angles measured (docs/validation.md).
+# The test asserts the target there too, as an xfail, strict where every run misses it (the
+# 45-degree heap at CFL 1 came out at 37.4, 38.5 and 42.2 in three runs); an entry goes when the
+# model meets it.
+NOT_YET_MET = {(20.0, 32, 1.0): ("9.7", True), (20.0, 32, 2.0): ("9.7", True),  # (measured, strict)
+               (45.0, 32, 1.0): ("37.4-42.2", False)}
 STILL_SPREADING = {(20.0, 32, 1.0), (20.0, 32, 2.0)}  # not settled after 1 s: they creep on
 
 
@@ -47,7 +50,8 @@ def test_poured_heap_settles_at_the_friction_angle(poured_heap, request):
     differ by up to 7 degrees from run to run, so their difference is reported, not asserted.)"""
     config, sim = poured_heap
     if config in NOT_YET_MET:
-        request.applymarker(pytest.mark.xfail(strict=True, reason=f"issue 20: {NOT_YET_MET[config]} deg"))
+        measured, strict = NOT_YET_MET[config]
+        request.applymarker(pytest.mark.xfail(strict=strict, reason=f"issue 20: {measured} deg"))
     m = experiments.repose_angle(sim, *config)
     assert m.passed, m
     assert m.details["median_speed"] < 0.01  # m/s
