@@ -190,9 +190,10 @@ ABOUT = """\
   down to 1.5 D) and 8 cells (0.5 s, for the exponent), and water through 6 cells (about 40 s);
   this page openings of 6-16 cells (the command's `--openings`) and water through 8.
 
-Where a target is not met yet, the test asserts it all the same as a strict `xfail` that names the
-measured figure (a model that meets it turns the run red until the mark goes); no tolerance is
-wider than the issue's (issue 20).
+Where a target is not met yet, the test asserts it all the same as an `xfail` that names the
+measured figure: strict where every run misses it (a model that meets it turns the run red until
+the mark goes), not strict where runs straddle the band (the 45° heaps at 32 cells: the bake is
+not bit-deterministic). No tolerance is wider than the issue's (issue 20).
 
 ## Adding an experiment
 

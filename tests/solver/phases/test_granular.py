@@ -29,11 +29,11 @@ def run(sim, frames: int) -> dict:
 CI_REPOSE = [(20.0, 32, 1.0), (20.0, 32, 2.0), (45.0, 32, 1.0), (45.0, 32, 2.0),  # (Phi, cells, CFL)
              (30.0, 64, 2.0), (40.0, 64, 2.0)]
 # Where the issue's target (issue 20) is not met yet: the angles measured (docs/validation.md).
-# The test asserts the target there too, as an xfail, strict where every run misses it (the
-# 45-degree heap at CFL 1 came out at 37.4, 38.5 and 42.2 in three runs); an entry goes when the
-# model meets it.
+# The test asserts the target there too, as an xfail, strict where every run misses it; the
+# 45-degree heaps at 32 cells straddle the band from run to run (the bake is not deterministic:
+# 37.4, 38.5, 42.2 at CFL 1; 44.1, 45.0, 45.7, 48.1 at CFL 2). An entry goes when the model meets it.
 NOT_YET_MET = {(20.0, 32, 1.0): ("9.7", True), (20.0, 32, 2.0): ("9.7", True),  # (measured, strict)
-               (45.0, 32, 1.0): ("37.4-42.2", False)}
+               (45.0, 32, 1.0): ("37.4-42.2", False), (45.0, 32, 2.0): ("44.1-48.1", False)}
 STILL_SPREADING = {(20.0, 32, 1.0), (20.0, 32, 2.0)}  # not settled after 1 s: they creep on
 
 
