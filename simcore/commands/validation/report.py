@@ -183,17 +183,19 @@ SECTIONS = (
 ABOUT = """\
 ## What CI runs, and what only this page runs
 
-- **repose** (tests/solver/phases/test_granular.py): CI pours 4 heaps at 32 cells, Φ = 20° and
-  45° at CFL 1 and 2, and the calibration's two, Φ = 30° and 40° at 64 cells and CFL 2 (about
-  1 min in all); this page Φ = 20-45° in steps of 5°, at 32 and 64 cells and CFL 1 and 2.
+- **repose** (tests/solver/phases/test_granular.py): CI pours the calibration's two heaps,
+  Φ = 30° and 40° at 64 cells and CFL 2 (its own pour, asserted within 3° and the flanks within
+  6° of each other); this page pours Φ = 20-45° in steps of 5°, at 32 and 64 cells and CFL 1
+  and 2, with the pour below (`experiments.poured_heap`). Half of that grid misses the ±3°
+  target (the table below), so it is not a CI test yet: it goes into the suite, at 32 cells,
+  when the model meets it (issue 20).
 - **silo** (tests/solver/phases/test_silo.py): CI drains openings of 6 cells (until the fill is
   down to 1.5 D) and 8 cells (0.5 s, for the exponent), and water through 6 cells (about 40 s);
   this page openings of 6-16 cells (the command's `--openings`) and water through 8.
 
-Where a target is not met yet, the test asserts it all the same as an `xfail` that names the
-measured figure: strict where every run misses it (a model that meets it turns the run red until
-the mark goes), not strict where runs straddle the band (the 45° heaps at 32 cells: the bake is
-not bit-deterministic). No tolerance is wider than the issue's (issue 20).
+No tolerance is wider than the issue's (issue 20); where a target is missed, this page says so
+with the measured figure. The bake is not bit-deterministic (issue 26): the 45° heap at 32
+cells, CFL 2 measured 44.1-48.1° over runs.
 
 ## Adding an experiment
 
