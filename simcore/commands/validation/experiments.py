@@ -113,10 +113,11 @@ def pour_scene(phi: float, resolution: int = 64, cfl: float = 2.0) -> tuple[str,
                        floor=FLOOR), frames
 
 
-def heap_slope(position: np.ndarray, dx: float) -> tuple[float, float]:
+def heap_slope(position: np.ndarray, dx: float, min_columns: int = 3) -> tuple[float, float]:
     """The slope angles (degrees) of the heap's two flanks: the surface height of each
     column of cells (the 98th percentile of its particles' heights) fitted by a line
-    between a quarter and three quarters of the heap's height."""
+    between a quarter and three quarters of the heap's height, over at least ``min_columns``
+    columns a flank (else ValueError)."""
     x, z = position[:, 0], position[:, 2]
     columns = np.floor(x / dx).astype(int)
     centres = (np.arange(columns.max() + 1) + 0.5) * dx
@@ -129,7 +130,7 @@ def heap_slope(position: np.ndarray, dx: float) -> tuple[float, float]:
     angles = []
     for flank in (centres < peak, centres > peak):
         chosen = flank & band
-        if chosen.sum() < 3:
+        if chosen.sum() < min_columns:
             raise ValueError(f"the heap's flank is too short to measure ({chosen.sum()} columns)")
         slope = np.polyfit(centres[chosen], height[chosen], 1)[0]
         angles.append(float(np.degrees(np.arctan(abs(slope)))))

@@ -11,6 +11,7 @@ Section in SECTIONS.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import datetime
 import os
 import subprocess
@@ -66,6 +67,21 @@ def _pyplot():
     return plt
 
 
+@contextlib.contextmanager
+def _figure(path: Path, xlabel: str, ylabel: str):
+    """One plot of the report: an axes to draw on, labelled, with its legend, saved to ``path``
+    (PNG) on leaving."""
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(5.5, 4.5))
+    yield ax
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
 def _plain_log_ticks(ax) -> None:
     """Log axes labelled with plain numbers."""
     from matplotlib.ticker import NullFormatter, ScalarFormatter
@@ -87,22 +103,15 @@ def run_repose(folder: Path, grid: Grid) -> tuple[list[Measurement], dict]:
 
 
 def plot_repose(runs: list[Measurement], data: dict, path: Path) -> str:
-    plt = _pyplot()
-    fig, ax = plt.subplots(figsize=(5.5, 4.5))
-    grid = data["grid"]
-    phi = np.array(grid.angles)
-    ax.plot(phi, phi, "k-", lw=1, label="angle = Φ")
-    ax.fill_between(phi, phi - ex.REPOSE_TOLERANCE, phi + ex.REPOSE_TOLERANCE, color="0.85", label="±3°")
-    for (resolution, cfl), marker in zip([(r, c) for r in grid.resolutions for c in grid.cfls], "os^D"):
-        chosen = [m for m in runs if m.config["resolution"] == resolution and m.config["cfl"] == cfl]
-        ax.plot([m.config["phi"] for m in chosen], [m.value for m in chosen], marker=marker, ls="--",
-                label=f"{resolution} cells, CFL {cfl:g}")
-    ax.set_xlabel("friction angle Φ (°)")
-    ax.set_ylabel("angle of repose of the poured heap (°)")
-    ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    with _figure(path, "friction angle Φ (°)", "angle of repose of the poured heap (°)") as ax:
+        grid = data["grid"]
+        phi = np.array(grid.angles)
+        ax.plot(phi, phi, "k-", lw=1, label="angle = Φ")
+        ax.fill_between(phi, phi - ex.REPOSE_TOLERANCE, phi + ex.REPOSE_TOLERANCE, color="0.85", label="±3°")
+        for (resolution, cfl), marker in zip([(r, c) for r in grid.resolutions for c in grid.cfls], "os^D"):
+            chosen = [m for m in runs if m.config["resolution"] == resolution and m.config["cfl"] == cfl]
+            ax.plot([m.config["phi"] for m in chosen], [m.value for m in chosen], marker=marker, ls="--",
+                    label=f"{resolution} cells, CFL {cfl:g}")
     return "The poured heap's angle of repose (mean of its flanks) against its friction angle Φ."
 
 
@@ -115,58 +124,37 @@ def run_silo(folder: Path, grid: Grid) -> tuple[list[Measurement], dict]:
 
 
 def plot_beverloo(runs: list[Measurement], data: dict, path: Path) -> str:
-    plt = _pyplot()
     fit = next(m for m in runs if m.experiment == "beverloo")
     openings = np.array(fit.config["openings"], float)
     rates = np.array(fit.details["rates"])
-    fig, ax = plt.subplots(figsize=(5.5, 4.5))
-    ax.loglog(openings, rates, "o", label=f"simulated (fitted exponent {fit.value:.2f})")
-    law = rates[0] * (openings / openings[0]) ** ex.BEVERLOO_EXPONENT
-    ax.loglog(openings, law, "k-", lw=1, label="Beverloo, ∝ D^2.5")
-    _plain_log_ticks(ax)
-    ax.set_xlabel("opening D (cells)")
-    ax.set_ylabel("discharge rate (kg/s)")
-    ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    with _figure(path, "opening D (cells)", "discharge rate (kg/s)") as ax:
+        ax.loglog(openings, rates, "o", label=f"simulated (fitted exponent {fit.value:.2f})")
+        law = rates[0] * (openings / openings[0]) ** ex.BEVERLOO_EXPONENT
+        ax.loglog(openings, law, "k-", lw=1, label="Beverloo, ∝ D^2.5")
+        _plain_log_ticks(ax)
     return "The silo's discharge rate against its opening (log-log), with the D^2.5 law through the smallest."
 
 
 def plot_height(runs: list[Measurement], data: dict, path: Path) -> str:
-    plt = _pyplot()
-    fig, ax = plt.subplots(figsize=(5.5, 4.5))
-    for drain in data["drains"]:
-        head, rate = ex.head_and_rate(drain, deeper_than=0.5)
-        steady = drain.rate(deeper_than=ex.SILO_STEADY * drain.opening * drain.dx, after=ex.SILO_START)
-        depth = (head / drain.dx - ex.PLATE) / drain.opening
-        ax.plot(depth, rate / steady, ".-", ms=3, lw=0.8, label=f"D = {drain.opening} cells")
-    ax.axhspan(1 - ex.HEIGHT_TOLERANCE, 1 + ex.HEIGHT_TOLERANCE, color="0.85", label="±10 %")
-    ax.axvline(ex.SILO_STEADY, color="k", lw=0.8, ls=":")
-    ax.set_xlabel("fill height H / D")
-    ax.set_ylabel("rate / its mean over H > 1.5 D")
-    ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    with _figure(path, "fill height H / D", "rate / its mean over H > 1.5 D") as ax:
+        for drain in data["drains"]:
+            head, rate = ex.head_and_rate(drain, deeper_than=0.5)
+            steady = drain.rate(deeper_than=ex.SILO_STEADY * drain.opening * drain.dx, after=ex.SILO_START)
+            depth = (head / drain.dx - ex.PLATE) / drain.opening
+            ax.plot(depth, rate / steady, ".-", ms=3, lw=0.8, label=f"D = {drain.opening} cells")
+        ax.axhspan(1 - ex.HEIGHT_TOLERANCE, 1 + ex.HEIGHT_TOLERANCE, color="0.85", label="±10 %")
+        ax.axvline(ex.SILO_STEADY, color="k", lw=0.8, ls=":")
     return "The sand's discharge rate against the fill height (each opening's rate over its mean while H > 1.5 D)."
 
 
 def plot_water(runs: list[Measurement], data: dict, path: Path) -> str:
-    plt = _pyplot()
     water = data["water"]
     head, rate = ex.head_and_rate(water)
     fit = next(m for m in runs if m.experiment == "torricelli")
-    fig, ax = plt.subplots(figsize=(5.5, 4.5))
-    ax.loglog(head, rate, ".", label=f"water, D = {water.opening} cells (fitted exponent {fit.value:.2f})")
-    ax.loglog(head, rate[0] * np.sqrt(head / head[0]), "k-", lw=1, label="Torricelli, ∝ √H")
-    _plain_log_ticks(ax)
-    ax.set_xlabel("head over the opening H (m)")
-    ax.set_ylabel("discharge rate (kg/s)")
-    ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    with _figure(path, "head over the opening H (m)", "discharge rate (kg/s)") as ax:
+        ax.loglog(head, rate, ".", label=f"water, D = {water.opening} cells (fitted exponent {fit.value:.2f})")
+        ax.loglog(head, rate[0] * np.sqrt(head / head[0]), "k-", lw=1, label="Torricelli, ∝ √H")
+        _plain_log_ticks(ax)
     return "The control: water drains through the same silo as √H."
 
 

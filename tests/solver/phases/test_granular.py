@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 from support import make_scene
 
+from simcore.commands.validation.experiments import heap_slope
 from simcore.solver.simulation import Simulation
 
 pytestmark = pytest.mark.usefixtures("taichi_cpu")
@@ -54,29 +55,6 @@ min = [-1.0, -1.0, -1.0]
 max = [2.0, 2.0, 0.03]
 friction = 0.6
 """
-FLOOR = 0.03
-
-
-def heap_slope(position: np.ndarray, dx: float) -> tuple[float, float]:
-    """The slope angles (degrees) of the heap's two flanks: the surface height of each
-    column of cells (the 98th percentile of its particles' heights) fitted by a line
-    between a quarter and three quarters of the heap's height."""
-    x, z = position[:, 0], position[:, 2]
-    columns = np.floor(x / dx).astype(int)
-    centres = (np.arange(columns.max() + 1) + 0.5) * dx
-    height = np.full(len(centres), FLOOR)
-    for c in np.unique(columns):
-        height[c] = np.percentile(z[columns == c], 98)
-    top = height.max()
-    peak = centres[np.argmax(height)]
-    band = (height > FLOOR + 0.25 * (top - FLOOR)) & (height < FLOOR + 0.75 * (top - FLOOR))
-    angles = []
-    for flank in (centres < peak, centres > peak):
-        chosen = flank & band
-        assert chosen.sum() >= 5, "the heap's flank is too short to measure"
-        slope = np.polyfit(centres[chosen], height[chosen], 1)[0]
-        angles.append(float(np.degrees(np.arctan(abs(slope)))))
-    return angles[0], angles[1]
 
 
 @pytest.fixture(scope="module", params=[30.0, 40.0], ids=["phi30", "phi40"])
@@ -93,7 +71,7 @@ def test_poured_heap_settles_at_the_friction_angle(poured_heap):
     within 6 degrees of each other, and the heap is at rest."""
     phi, sim = poured_heap
     a = sim.particle_arrays()
-    left, right = heap_slope(a["position"], sim.dx)
+    left, right = heap_slope(a["position"], sim.dx, min_columns=5)
     assert abs((left + right) / 2 - phi) <= 3.0, (left, right)
     assert abs(left - right) <= 6.0, (left, right)
     assert np.median(np.linalg.norm(a["velocity"], axis=1)) < 0.01  # m/s
