@@ -159,8 +159,10 @@ def stop_on_signals():
 class CacheWriter:
     """Writes frames, stats, checkpoint and manifest in the crash-safe order."""
 
-    def __init__(self, out: Path, scene: Scene, frame_start: int, frame_end: int, arch: str, usd: bool = False):
-        """``usd``: also keep the USD stage ``CACHE/stage.usda`` covering the finished frames."""
+    def __init__(self, out: Path, scene: Scene, frame_start: int, frame_end: int, arch: str, usd: bool = False,
+                 device: dict | None = None):
+        """``usd``: also keep the USD stage ``CACHE/stage.usda`` covering the finished frames;
+        ``device``: the device.Device the bake runs on (its manifest entry)."""
         self.out = out
         self.rows: list[dict] = []
         self.files: list[str] = []
@@ -179,6 +181,7 @@ class CacheWriter:
             "domain": {"min": list(domain.min), "max": list(domain.max), "dx": domain.dx,
                        "shape": list(domain.shape)},
             "arch": arch,
+            **({"device": device} if device else {}),
             "layers": {name: LAYERS[name] for name in self.layers},
             "stats": STATS_NAME,
             "checkpoint": CHECKPOINT_NAME,
@@ -385,10 +388,12 @@ def _bake_frames(scene: Scene, out: Path, first: int, last: int, arch_name: str,
 
 def _simulate_frames(scene: Scene, out: Path, first: int, last: int, arch_name: str, resume: bool,
                      report: Progress, stop: StopFlag, usd: bool = False) -> int:
+    from simcore.solver.device import running_device
     from simcore.solver.simulation import Simulation, SimulationError
 
-    report.emit(event="start", arch=arch_name, frame_start=first, frame_end=last)
-    report.message(f"simcore {__version__}: baking {scene.info.name} frames {first}-{last} on {arch_name}")
+    device = running_device()
+    report.emit(event="start", arch=arch_name, device=device.manifest(), frame_start=first, frame_end=last)
+    report.message(f"simcore {__version__}: baking {scene.info.name} frames {first}-{last} on {device.describe()}")
     remove_stale_temporaries(out, names=("manifest.json.", "stats.jsonl."), recursive=False)
     for pattern in LAYERS.values():
         folder, name = pattern.split("/")
@@ -405,7 +410,8 @@ def _simulate_frames(scene: Scene, out: Path, first: int, last: int, arch_name: 
         raise BakeError(f"internal error setting up the simulation: {type(exc).__name__}: {_first_line(exc)} "
                         "(please report this)", EXIT_FAILED) from None
     manifest = read_manifest(out) if resume else None
-    writer = CacheWriter(out, scene, first, last, arch_name, usd=usd or bool(manifest and manifest.get("stage")))
+    writer = CacheWriter(out, scene, first, last, arch_name, usd=usd or bool(manifest and manifest.get("stage")),
+                         device=device.manifest())
     if manifest is not None and manifest["last_frame"] is not None:
         _resume(writer, sim, manifest, out)
         report.message(f"resuming after frame {sim.frame}")

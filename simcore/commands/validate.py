@@ -31,6 +31,7 @@ def summary(scene) -> str:
         + (f" (--scale {scene.scale:g}: resolution {d.resolution})" if scene.scale != 1.0 else ""),
         _particles(scene),
         f"solver {scene.solver.transfer}, cfl {scene.solver.cfl:g}, arch {scene.solver.arch}",
+        _device(scene.solver.arch),
         f"materials: {', '.join(_material(m) for m in scene.materials.values())}",
         f"emitters: {len(scene.emitters)}, colliders: {len(scene.colliders)}",
         _dust(scene.dust),
@@ -42,6 +43,16 @@ def summary(scene) -> str:
         describe(estimate(scene)),
     ]
     return "\n".join(lines)
+
+
+def _device(arch: str) -> str:
+    """The device a bake of the scene would run on here (the backend ``arch`` picks)."""
+    from simcore.solver.device import ArchError, planned_device
+
+    try:
+        return f"device: {planned_device(arch).describe()}"
+    except ArchError as exc:
+        return f"device: none ({exc})"
 
 
 def _particles(scene) -> str:

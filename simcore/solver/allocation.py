@@ -4,8 +4,9 @@ import taichi as ti
 
 from simcore.solver.declarations import Array, Arrays
 from simcore.solver.launch import CellArray, element_ndarray
+from simcore.solver.reductions import ACC
 
-TAICHI_TYPES = {"f32": ti.f32, "f64": ti.f64, "i32": ti.i32, "i8": ti.i8, "u8": ti.u8}
+TAICHI_TYPES = {"f32": ti.f32, "f64": ti.f64, "i32": ti.i32, "i8": ti.i8, "u8": ti.u8, "acc": ACC}
 
 
 def new_array(array: Array, size=None):

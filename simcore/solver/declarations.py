@@ -16,8 +16,10 @@ import numpy as np
 
 Shape = tuple[int, ...]
 
-# Bytes of one component of each element type (Taichi's and numpy's alike).
-DTYPES = {"f32": np.float32, "f64": np.float64, "i32": np.int32, "i8": np.int8, "u8": np.uint8}
+# Bytes of one component of each element type (Taichi's and numpy's alike). "acc": an
+# accumulator, float64 where the device has it, else float32 (solver/reductions.py); the
+# estimate counts it at its widest.
+DTYPES = {"f32": np.float32, "f64": np.float64, "i32": np.int32, "i8": np.int8, "u8": np.uint8, "acc": np.float64}
 
 # The sizes a shape can follow, and which side of the estimate (memory.Part) each grows with.
 SIZES = {
@@ -156,7 +158,7 @@ GRID = Arrays(
 # pressure.py PressureSolver over multigrid_levels: the coarse levels' labels (level 0 is the
 # grid's own), per level the stencil words (_stencil_info), the fluid k range per column, the
 # residual and the correction; on the grid the solution s (kept as the warm start), the CG
-# direction d, q = A d, the right-hand side b and diffuse's unknowns x; float64 reduction
+# direction d, q = A d, the right-hand side b and diffuse's unknowns x; the reductions'
 # accumulators; the level boxes the kernels read; one placeholder of each per-level array
 # for the levels below the depth.
 PRESSURE = Arrays(
@@ -165,7 +167,7 @@ PRESSURE = Arrays(
     _cells("span", "i32", (2,), lambda levels: [s[:2] for s in levels], "levels"),
     _cells("r", "f32", shape=list, over="levels"), _cells("z", "f32", shape=list, over="levels"),
     *(_cells(name, "f32", shape=lambda levels: levels[0], over="levels") for name in "sdqbx"),
-    Array("acc", "f64", (2,)), Array("level_box", "i32", lambda levels: (len(levels),), (6,), "levels"),
+    Array("acc", "acc", (2,)), Array("level_box", "i32", lambda levels: (len(levels),), (6,), "levels"),
     _cells("placeholder_info", "i32", shape=(1, 1, 1), over=None),
     _cells("placeholder_span", "i32", (2,), (1, 1), over=None),
     _cells("placeholder_r", "f32", shape=(1, 1, 1), over=None),
@@ -175,16 +177,16 @@ PRESSURE = Arrays(
 # supported, the mass-weighted k, c / rho and viscosity of the yielding particles, the
 # particle mass, the rigid flag and nu = |sigma| / |D|; the velocities before the first
 # projection (u_star); the second projection's pressure (s_flow); the rigid groups by flat
-# cell index (union-find parent, float64 sums, held flags); the flowing cells' components
+# cell index (union-find parent, the accumulators' sums, held flags); the flowing cells' components
 # and whether each touches air; the rigid counts.
 GRANULAR = Arrays(
     Array("yield_of", "f32", lambda n: (max(1, n), 2), (4,), "materials"),
     _cells("supported", "i8"),
     *(_cells(name, "f32") for name in ("friction_slope", "cohesion", "viscosity", "cell_mass")),
     _cells("rigid", "i8"), _cells("nu", "f32"), _cells("u_star", "f32", shape=faces), _cells("s_flow", "f32"),
-    Array("parent", "i32", flat, over="cells"), Array("g_mass", "f64", flat, over="cells"),
-    *(Array(name, "f64", flat, (3,), "cells") for name in ("g_mr", "g_mu", "g_mrxu")),
-    Array("g_mrr", "f64", flat, (3, 3), "cells"),
+    Array("parent", "i32", flat, over="cells"), Array("g_mass", "acc", flat, over="cells"),
+    *(Array(name, "acc", flat, (3,), "cells") for name in ("g_mr", "g_mu", "g_mrxu")),
+    Array("g_mrr", "acc", flat, (3, 3), "cells"),
     *(Array(name, "i32", flat, over="cells") for name in ("g_held", "pocket", "vented")),
     Array("rigid_count", "i32", (2,)))
 
@@ -198,7 +200,7 @@ DUST = Arrays(
     _cells("rho", "f32"), *(_cells(name, "f32", shape=faces) for name in ("u", "u_old", "flux", "v_dust")),
     _cells("label", "i8"), _cells("s_air", "f32"), _cells("open_cells", "i8"), _cells("outflow", "f32"),
     _cells("add_mass", "f32"), _cells("add_momentum", "f32", (3,)), _cells("centre_velocity", "f32", (3,)),
-    Array("acc", "f64", (2,)), Array("max_face", "f32", ()), Array("bounds", "i32", (), (6,)))
+    Array("acc", "acc", (2,)), Array("max_face", "f32", ()), Array("bounds", "i32", (), (6,)))
 
 # moisture.py Moisture: sum W V M then M_g (Eq. 19), M_g before Eq. 20, Eq. 20's change per
 # unit of filled fraction, sum W V / dx^3, the labels (FLUID: an unknown of Eq. 20); per
@@ -211,7 +213,7 @@ MOISTURE = Arrays(
 # transitions.py Transitions: the kg moved (to the cloud, fragmented, condensed), the per cell
 # velocity bounds, the condensation's spawns (over "spawns").
 TRANSITIONS = Arrays(
-    Array("moved", "f64", (3,)), _cells("v_lo", "f32", (3,)), _cells("v_hi", "f32", (3,)),
+    Array("moved", "acc", (3,)), _cells("v_lo", "f32", (3,)), _cells("v_hi", "f32", (3,)),
     _cells("spawn_mass", "f32", over="spawns"), _cells("spawn_x", "f32", (3,), over="spawns"),
     _cells("spawn_v", "f32", (3,), over="spawns"))
 # Without a cloud, the density the transitions read: a cell they never read.

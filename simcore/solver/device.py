@@ -4,11 +4,18 @@
 never picks a software Vulkan device (llvmpipe, lavapipe, SwiftShader: vulkan_probe.py), where
 Taichi's CPU backend is many times faster. An explicit backend that this machine cannot run is
 an error, never a silent fallback (``vulkan`` on a software device is still honoured).
+
+The device's floats: 64-bit where it has them (the group sums, the pressure solve's dot
+products and the mass accounts accumulate in f64), else f32 only (Metal; a Vulkan device
+without shaderFloat64; any backend with ``SIMCORE_DEVICE_F64=0``): reductions.py. The kernels'
+signatures are built when their modules are imported, so the choice is made once a process,
+by the first of init_taichi and ``device_f64`` to run. docs/backends.md.
 """
 
 import contextlib
 import io
 import os
+from dataclasses import dataclass
 
 ORDER = ("cuda", "vulkan", "metal", "cpu")
 # On the CPU a parallel loop wakes Taichi's worker threads and waits for them: 0.1-0.3 ms a
@@ -28,11 +35,113 @@ CPU_TASK_ITERATIONS = 512
 HEAVY_ITEMS_PER_TASK = 8
 
 
+F64_VARIABLE = "SIMCORE_DEVICE_F64"
+NO_F64 = ("metal",)  # backends whose devices have no 64-bit floats (Apple GPUs)
+
+
 class ArchError(RuntimeError):
     pass
 
 
+@dataclass(frozen=True)
+class Device:
+    """The device a simulation runs on: Taichi's backend ("x64", "cuda", "vulkan", ...), the
+    device's name, and whether its arrays and sums may use 64-bit floats."""
+
+    backend: str
+    name: str
+    f64: bool
+
+    @property
+    def floats(self) -> str:
+        return "f64" if self.f64 else "f32 only"
+
+    def describe(self) -> str:
+        return f"{self.backend} ({self.name}), device floats: {self.floats}"
+
+    def manifest(self) -> dict:
+        return {"backend": self.backend, "name": self.name, "floats": "f64" if self.f64 else "f32"}
+
+
 _started: dict = {}  # (arch, debug) -> the backend's name, for the runtime now running
+_f64: list = [None]  # the process's float choice, once made
+_running: list = [None]  # the Device of the runtime now running
+
+
+def device_f64(backend: str | None = None) -> bool:
+    """Do the device's arrays, arguments and atomics use 64-bit floats? Fixed at the first
+    call: SIMCORE_DEVICE_F64 (0 or 1) if set, else whether ``backend`` has them (f64 when
+    no backend is named yet)."""
+    if _f64[0] is None:
+        forced = os.environ.get(F64_VARIABLE)
+        if forced not in (None, "", "0", "1"):
+            raise ArchError(f"{F64_VARIABLE}={forced!r}: use 0 (f32 only on the device) or 1 (f64)")
+        _f64[0] = forced == "1" if forced else backend is None or _has_f64(backend)
+    return _f64[0]
+
+
+def _wanted_f64(backend: str) -> bool:
+    """What device_f64(backend) answers, without fixing it."""
+    if _f64[0] is not None:
+        return _f64[0]
+    forced = os.environ.get(F64_VARIABLE)
+    return forced == "1" if forced in ("0", "1") else _has_f64(backend)
+
+
+def _has_f64(backend: str) -> bool:
+    if backend in NO_F64:
+        return False
+    if backend == "vulkan":
+        from simcore.solver.vulkan_probe import taichi_device, vulkan_devices
+
+        devices = vulkan_devices()
+        return not devices or taichi_device(devices).float64
+    return True
+
+
+def _available(name: str, arch: str) -> bool:
+    """Can Taichi run ``name`` here (asked quietly: the Vulkan loader first, so that a
+    machine without a Vulkan device prints no RHI error)? ``auto`` never takes a software
+    Vulkan device."""
+    import taichi as ti
+    from taichi.lang.misc import is_arch_supported
+
+    if name == "vulkan":
+        from simcore.solver.vulkan_probe import vulkan_devices
+
+        devices = vulkan_devices()
+        if not devices or (arch == "auto" and all(d.software for d in devices)):
+            return False
+    return is_arch_supported(getattr(ti, name))
+
+
+def _candidates(arch: str):
+    """The backends init_taichi(arch) tries, in order, each with its floats (device_f64)."""
+    for name in ORDER if arch == "auto" else (arch,):
+        if not _available(name, arch):
+            continue
+        f64 = _wanted_f64(name)
+        if f64 and not _has_f64(name):
+            if arch == "auto":
+                continue
+            raise ArchError(f"the {name} device has no 64-bit floats and this process loaded the solver with "
+                            f"them; run it with {F64_VARIABLE}=0")
+        yield name, f64
+
+
+def planned_device(arch: str = "auto") -> Device:
+    """The device init_taichi(arch) would start, found without starting Taichi (ArchError
+    when there is none)."""
+    import platform
+
+    for name, f64 in _candidates(arch):
+        cpu = "arm64" if platform.machine().lower() in ("arm64", "aarch64") else "x64"
+        return Device(cpu if name == "cpu" else name, device_name(name), f64)
+    raise ArchError(_unavailable(arch))
+
+
+def _unavailable(arch: str) -> str:
+    return f"arch {arch!r} is not available on this machine; use --arch auto or cpu"
 
 
 def init_taichi(arch: str = "auto", debug: bool = False) -> str:
@@ -42,22 +151,14 @@ def init_taichi(arch: str = "auto", debug: bool = False) -> str:
     one process share them)."""
     os.environ.setdefault("ENABLE_TAICHI_HEADER_PRINT", "false")
     import taichi as ti
-    from taichi.lang.misc import is_arch_supported
 
     if (arch, debug) in _started and ti.lang.impl.get_runtime().prog is not None:
         return _started[(arch, debug)]
     _started.clear()
 
     ti.set_logging_level(ti.ERROR)
-    wanted = ORDER if arch == "auto" else (arch,)
-    for name in wanted:
-        if not is_arch_supported(getattr(ti, name)):
-            continue
-        if arch == "auto" and name == "vulkan":
-            from simcore.solver.vulkan_probe import only_software_vulkan
-
-            if only_software_vulkan():
-                continue
+    for name, f64 in _candidates(arch):
+        device_f64(name)
         with contextlib.redirect_stdout(io.StringIO()):  # Taichi's banner; stdout stays ours
             ti.reset()
             ti.init(arch=getattr(ti, name), default_fp=ti.f32, debug=debug, log_level=ti.ERROR,
@@ -65,16 +166,30 @@ def init_taichi(arch: str = "auto", debug: bool = False) -> str:
         chosen = ti.lang.impl.current_cfg().arch
         if name == "cpu" or chosen not in (ti.x64, ti.arm64):
             _started[(arch, debug)] = chosen.name
+            _running[0] = Device(chosen.name, device_name(name), f64)
             return chosen.name
-    raise ArchError(f"arch {arch!r} is not available on this machine; use --arch auto or cpu")
+    raise ArchError(_unavailable(arch))
 
 
 _forced_serial: list = [None]  # serial_loops' choice while it is in force
 
 
+def running_device() -> Device | None:
+    """The device of the runtime init_taichi started (None before)."""
+    return _running[0]
+
+
 def device_name(arch: str) -> str:
-    """The device a backend runs on, in words, for benchmark headers: the GPU's name on CUDA
-    (nvidia-smi), else the host's processor and thread count."""
+    """The device a backend runs on, in words, for benchmark headers and manifests: the GPU's
+    name on CUDA (nvidia-smi) and Vulkan (the loader), else the host's processor and thread
+    count."""
+    if arch == "vulkan":
+        from simcore.solver.vulkan_probe import taichi_device, vulkan_devices
+
+        devices = vulkan_devices()
+        return taichi_device(devices).name if devices else "Vulkan device"
+    if arch == "metal":
+        return "Apple GPU"
     if arch == "cuda":
         import subprocess
 

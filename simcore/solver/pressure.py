@@ -16,6 +16,7 @@ from simcore.solver.allocation import allocate
 from simcore.solver.declarations import PRESSURE, multigrid_levels
 from simcore.solver.device import run_serially
 from simcore.solver.launch import Cells, Layout, cells, kernel, views
+from simcore.solver.reductions import ACC
 from simcore.solver.state import AIR, FLUID, NEIGHBOURS, SOLID, Box, array, box_cells, face_column
 
 SELF_FLUID = 1 << 16  # stencil word flag: the cell itself is fluid
@@ -37,7 +38,7 @@ SPAN = ti.types.vector(2, ti.i32)  # a column's fluid k range [lo, hi)
 SPANS = Cells(SPAN, 2)
 LEVEL_TYPES = {"info": WORDS, "span": SPANS, "r": CELLS, "z": CELLS}
 SOLVER = Layout(info0=WORDS, span0=SPANS, r0=CELLS, z0=CELLS, d=CELLS, q=CELLS, b=CELLS,
-                acc=array(dtype=ti.f64, ndim=1), level_box=array(dtype=Box, ndim=1))
+                acc=array(dtype=ACC, ndim=1), level_box=array(dtype=Box, ndim=1))
 COARSE = Layout(**{f"{name}{l}": LEVEL_TYPES[name] for l in range(1, MAX_LEVELS) for name in LEVEL_MEMBERS})
 
 
@@ -224,23 +225,23 @@ class PressureSolver:
 
 @kernel
 def _start(solver: SOLVER.type, s: cells(ti.f32), shift: ti.f32,
-           serial: ti.template()) -> ti.types.vector(2, ti.f64):
+           serial: ti.template()) -> ti.types.vector(2, ACC):
     """r = b - (shift + A) s and the first V-cycle's first half sweep; (|b|^2, |r|^2)."""
     return residual(solver.info0, solver.span0, solver.b, s, solver.r0, solver.z0, solver.acc, shift,
                     solver.level_box[0], serial)
 
 
 @kernel
-def _cg_step(solver: SOLVER.type, s: cells(ti.f32), alpha: ti.f64, shift: ti.f32, serial: ti.template()) -> ti.f64:
+def _cg_step(solver: SOLVER.type, s: cells(ti.f32), alpha: ACC, shift: ti.f32, serial: ti.template()) -> ACC:
     """s += alpha d, r -= alpha q and the next V-cycle's first half sweep; |r|^2."""
     return cg_update(solver.info0, solver.span0, s, solver.r0, solver.z0, solver.d, solver.q, alpha, shift,
                      solver.acc, solver.level_box[0], serial)
 
 
 @kernel(cfg_optimization=False)
-def _precondition(solver: SOLVER.type, coarse: COARSE.type, rz_old: ti.f64, shift: ti.f32, serial: ti.template(),
+def _precondition(solver: SOLVER.type, coarse: COARSE.type, rz_old: ACC, shift: ti.f32, serial: ti.template(),
                   pre_smooth: ti.template(), post_smooth: ti.template(),
-                  bottom_smooth: ti.template()) -> ti.types.vector(2, ti.f64):
+                  bottom_smooth: ti.template()) -> ti.types.vector(2, ACC):
     """z = M^-1 r by one symmetric V-cycle (McAdams et al. 2010), then CG's next search
     direction d = z + (r.z / rz_old) d (d = z when ``rz_old`` is 0) and q = (shift + A) d;
     returns (r . z, d . q). Level 0's first half sweep is already done (``_start``,
@@ -348,7 +349,7 @@ def residual(info: ti.template(), span: ti.template(), b: ti.template(), s: ti.t
                 s[I] = 0.0
     ti.loop_config(serialize=serial)
     for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
-        b2, r2 = ti.f64(0.0), ti.f64(0.0)  # per column, then one atomic add each
+        b2, r2 = ACC(0.0), ACC(0.0)  # per column, then one atomic add each
         lo, hi = column(span, i, j)
         for k in range(lo, hi):
             I = ti.Vector([i, j, k])
@@ -356,13 +357,13 @@ def residual(info: ti.template(), span: ti.template(), b: ti.template(), s: ti.t
                 diag, nsum = stencil(info, s, I)
                 res = b[I] - ((diag + shift) * s[I] - nsum)
                 r[I] = res
-                b2 += ti.cast(b[I], ti.f64) * ti.cast(b[I], ti.f64)
-                r2 += ti.cast(res, ti.f64) * ti.cast(res, ti.f64)
+                b2 += ti.cast(b[I], ACC) * ti.cast(b[I], ACC)
+                r2 += ti.cast(res, ACC) * ti.cast(res, ACC)
             first_half_sweep(info, r, z, I, shift)
         if hi > lo:
             acc[0] += b2
             acc[1] += r2
-    return ti.Vector([acc[0], acc[1]], ti.f64)
+    return ti.Vector([acc[0], acc[1]], ACC)
 
 
 @ti.func
@@ -491,14 +492,14 @@ def up_direction(info: ti.template(), span: ti.template(), r: ti.template(), z: 
     acc[1] = 0.0
     ti.loop_config(serialize=serial)
     for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
-        rz = ti.f64(0.0)
+        rz = ACC(0.0)
         lo, hi = column(span, i, j)
         for k in range(lo, hi):
             I = ti.Vector([i, j, k])
             if is_fluid(info, I):
                 if (i + j + k) % 2 == 0:
                     relax(info, r, z, I, shift)
-                rz += ti.cast(r[I], ti.f64) * ti.cast(z[I], ti.f64)
+                rz += ti.cast(r[I], ACC) * ti.cast(z[I], ACC)
         if hi > lo:  # one atomic add per column that holds fluid
             acc[0] += rz
     beta = ti.cast(acc[0] / rz_old if rz_old > 0.0 else 0.0, ti.f32)
@@ -509,17 +510,17 @@ def up_direction(info: ti.template(), span: ti.template(), r: ti.template(), z: 
             d[i, j, k] = z[i, j, k] + beta * d[i, j, k]
     ti.loop_config(serialize=serial)
     for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
-        dq = ti.f64(0.0)
+        dq = ACC(0.0)
         lo, hi = column(span, i, j)
         for k in range(lo, hi):
             I = ti.Vector([i, j, k])
             if is_fluid(info, I):
                 diag, nsum = stencil(info, d, I)
                 q[I] = (diag + shift) * d[I] - nsum
-                dq += ti.cast(d[I], ti.f64) * ti.cast(q[I], ti.f64)
+                dq += ti.cast(d[I], ACC) * ti.cast(q[I], ACC)
         if hi > lo:
             acc[1] += dq
-    return ti.Vector([acc[0], acc[1]], ti.f64)
+    return ti.Vector([acc[0], acc[1]], ACC)
 
 
 @ti.func
@@ -531,13 +532,13 @@ def cg_update(info: ti.template(), span: ti.template(), s: ti.template(), r: ti.
     a = ti.cast(alpha, ti.f32)
     ti.loop_config(serialize=serial)
     for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
-        r2 = ti.f64(0.0)
+        r2 = ACC(0.0)
         lo, hi = column(span, i, j)
         for k in range(lo, hi):
             I = ti.Vector([i, j, k])
             if is_fluid(info, I):
                 s[I] += a * d[I]
-                rr = ti.cast(r[I] - a * q[I], ti.f64)
+                rr = ti.cast(r[I] - a * q[I], ACC)
                 r[I] = ti.cast(rr, ti.f32)
                 r2 += rr * rr
             first_half_sweep(info, r, z, I, shift)

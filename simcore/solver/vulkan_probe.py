@@ -3,8 +3,9 @@
 ``arch = "auto"`` must not pick a software Vulkan device (Mesa's llvmpipe/lavapipe, Google's
 SwiftShader): on a machine whose only Vulkan device is one, Taichi's CPU backend is many times
 faster. Taichi does not say which device it opened, so this asks the loader, with the three
-calls that need no window or surface: vkCreateInstance, vkEnumeratePhysicalDevices and
-vkGetPhysicalDeviceProperties (deviceType 4 is VK_PHYSICAL_DEVICE_TYPE_CPU).
+calls that need no window or surface: vkCreateInstance, vkEnumeratePhysicalDevices,
+vkGetPhysicalDeviceProperties (deviceType 4 is VK_PHYSICAL_DEVICE_TYPE_CPU) and
+vkGetPhysicalDeviceFeatures (shaderFloat64: whether its shaders have 64-bit floats, device.py).
 """
 
 import ctypes
@@ -14,6 +15,8 @@ from dataclasses import dataclass
 VK_STRUCTURE_TYPE_APPLICATION_INFO = 0
 VK_STRUCTURE_TYPE_INSTANCE_CREATE_INFO = 1
 VK_PHYSICAL_DEVICE_TYPE_CPU = 4
+SHADER_FLOAT64 = 39  # VkPhysicalDeviceFeatures.shaderFloat64: the 40th of its 55 VkBool32 members
+FEATURES = 55
 SOFTWARE_NAMES = ("llvmpipe", "lavapipe", "swiftshader", "softpipe")
 
 
@@ -42,6 +45,7 @@ class _PhysicalDeviceProperties(ctypes.Structure):
 class VulkanDevice:
     name: str
     device_type: int
+    float64: bool = True
 
     @property
     def software(self) -> bool:
@@ -73,7 +77,10 @@ def vulkan_devices() -> list[VulkanDevice] | None:
         for handle in handles[:count.value]:
             props = _PhysicalDeviceProperties()
             vk.vkGetPhysicalDeviceProperties(ctypes.c_void_p(handle), ctypes.byref(props))
-            devices.append(VulkanDevice(props.deviceName.decode(errors="replace"), props.deviceType))
+            features = (ctypes.c_uint32 * FEATURES)()
+            vk.vkGetPhysicalDeviceFeatures(ctypes.c_void_p(handle), features)
+            devices.append(VulkanDevice(props.deviceName.decode(errors="replace"), props.deviceType,
+                                        bool(features[SHADER_FLOAT64])))
         return devices
     finally:
         vk.vkDestroyInstance(instance, None)
@@ -83,3 +90,8 @@ def only_software_vulkan() -> bool:
     """Does every Vulkan device of this machine run in software (or is there none)?"""
     devices = vulkan_devices()
     return not devices or all(d.software for d in devices)
+
+
+def taichi_device(devices: list[VulkanDevice]) -> VulkanDevice:
+    """The device Taichi opens: its first hardware one, else its first."""
+    return next((d for d in devices if not d.software), devices[0])

@@ -22,6 +22,7 @@ from simcore.solver.boundary import (
 from simcore.solver.declarations import DUST
 from simcore.solver.launch import Cells, Constant, Layout, cells, kernel
 from simcore.solver.phases.air import AIR_FORCES, explosion_kick, velocity
+from simcore.solver.reductions import ACC
 from simcore.solver.state import (
     AIR,
     FLUID,
@@ -61,7 +62,7 @@ CLOUD = Layout(
     **per_axis("flux", ti.f32), **per_axis("v_dust", ti.f32), air_label=Cells(ti.i8),
     s_air=Cells(ti.f32), open_cells=Cells(ti.i8), outflow=Cells(ti.f32),
     add_mass=Cells(ti.f32), add_momentum=Cells(ti.math.vec3),
-    centre_velocity=Cells(ti.math.vec3), cloud_acc=array(dtype=ti.f64, ndim=1),
+    centre_velocity=Cells(ti.math.vec3), cloud_acc=array(dtype=ACC, ndim=1),
     max_face=array(dtype=ti.f32, ndim=0), bounds=array(dtype=Box, ndim=0),
     origin=Constant(ti.math.vec3), dx=Constant(ti.f32), settling=ti.math.vec3)
 
@@ -93,7 +94,7 @@ class DustCloud:
 
     # -- mass ---------------------------------------------------------------------------
     def mass(self) -> float:
-        """The cloud's total mass, kg (summed in float64)."""
+        """The cloud's total mass, kg (summed on the device in reductions.ACC)."""
         return float(_total(self.rho, self.acc)) * self.dx**3
 
     def absorb_deposits(self) -> None:
@@ -211,12 +212,12 @@ def deposit(cloud: ti.template(), grid: ti.template(), x, m, v):
 
 
 @kernel
-def _total(values: cells(ti.f32), acc: array(dtype=ti.f64, ndim=1)) -> ti.f64:
+def _total(values: cells(ti.f32), acc: array(dtype=ACC, ndim=1)) -> ACC:
     acc[0] = 0.0
     n = values.shape
     for i, j in ti.ndrange(n[0], n[1]):
         for k in range(n[2]):
-            acc[0] += ti.cast(values[i, j, k], ti.f64)
+            acc[0] += ti.cast(values[i, j, k], ACC)
     return acc[0]
 
 
@@ -439,25 +440,25 @@ def _apply_flux(cloud: CLOUD.type, box: Box):
 
 
 @kernel
-def _clamp_negative(rho: cells(ti.f32), acc: array(dtype=ti.f64, ndim=1), box: Box) -> ti.f64:
+def _clamp_negative(rho: cells(ti.f32), acc: array(dtype=ACC, ndim=1), box: Box) -> ACC:
     """rho = max(rho, 0); returns the density added (summed over cells, >= 0)."""
     acc[1] = 0.0
     for I in ti.grouped(ti.ndrange((box[0], box[3]), (box[1], box[4]), (box[2], box[5]))):
         if rho[I] < 0.0:
-            acc[1] += ti.cast(-rho[I], ti.f64)
+            acc[1] += ti.cast(-rho[I], ACC)
             rho[I] = 0.0
     return acc[1]
 
 
 @kernel
-def _dissipate(rho: cells(ti.f32), factor: ti.f32, acc: array(dtype=ti.f64, ndim=1),
-               box: Box) -> ti.f64:
+def _dissipate(rho: cells(ti.f32), factor: ti.f32, acc: array(dtype=ACC, ndim=1),
+               box: Box) -> ACC:
     """rho *= exp(-d dt); returns the density removed (summed over cells)."""
     acc[1] = 0.0
     for I in ti.grouped(ti.ndrange((box[0], box[3]), (box[1], box[4]), (box[2], box[5]))):
         lost = rho[I] * (1.0 - factor)
         rho[I] -= lost
-        acc[1] += ti.cast(lost, ti.f64)
+        acc[1] += ti.cast(lost, ACC)
     return acc[1]
 
 

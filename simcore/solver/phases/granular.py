@@ -19,6 +19,7 @@ from simcore.solver.binning import cell_of, flat, unflat
 from simcore.solver.boundary import copy_faces
 from simcore.solver.declarations import GRANULAR as GRANULAR_ARRAYS
 from simcore.solver.launch import Cells, Layout, cells, kernel
+from simcore.solver.reductions import ACC
 from simcore.solver.state import (
     AIR,
     FLUID,
@@ -98,10 +99,10 @@ GRANULAR = Layout(
     friction_slope=Cells(ti.f32), cohesion=Cells(ti.f32),
     viscosity=Cells(ti.f32), cell_mass=Cells(ti.f32), rigid=Cells(ti.i8),
     nu=Cells(ti.f32), **per_axis("u_star", ti.f32), s_flow=Cells(ti.f32),
-    parent=array(dtype=ti.i32, ndim=1), g_mass=array(dtype=ti.f64, ndim=1),
-    g_mr=array(dtype=ti.types.vector(3, ti.f64), ndim=1), g_mu=array(dtype=ti.types.vector(3, ti.f64), ndim=1),
-    g_mrxu=array(dtype=ti.types.vector(3, ti.f64), ndim=1),
-    g_mrr=array(dtype=ti.types.matrix(3, 3, ti.f64), ndim=1), g_held=array(dtype=ti.i32, ndim=1),
+    parent=array(dtype=ti.i32, ndim=1), g_mass=array(dtype=ACC, ndim=1),
+    g_mr=array(dtype=ti.types.vector(3, ACC), ndim=1), g_mu=array(dtype=ti.types.vector(3, ACC), ndim=1),
+    g_mrxu=array(dtype=ti.types.vector(3, ACC), ndim=1),
+    g_mrr=array(dtype=ti.types.matrix(3, 3, ACC), ndim=1), g_held=array(dtype=ti.i32, ndim=1),
     pocket=array(dtype=ti.i32, ndim=1), vented=array(dtype=ti.i32, ndim=1),
     rigid_count=array(dtype=ti.i32, ndim=1))
 
@@ -305,10 +306,10 @@ def start_group(f, parent: ti.template(), g_mass: ti.template(), g_mr: ti.templa
     """Rigid cell f as a group of its own: its own parent, zero sums."""
     parent[f] = f
     g_mass[f] = 0.0
-    g_mr[f] = ti.Vector.zero(ti.f64, 3)
-    g_mu[f] = ti.Vector.zero(ti.f64, 3)
-    g_mrxu[f] = ti.Vector.zero(ti.f64, 3)
-    g_mrr[f] = ti.Matrix.zero(ti.f64, 3, 3)
+    g_mr[f] = ti.Vector.zero(ACC, 3)
+    g_mu[f] = ti.Vector.zero(ACC, 3)
+    g_mrxu[f] = ti.Vector.zero(ACC, 3)
+    g_mrr[f] = ti.Matrix.zero(ACC, 3, 3)
     g_held[f] = 0
 
 
@@ -462,12 +463,12 @@ def _accumulate(grid: GRID.type, solver: GRANULAR.type, down: ti.math.vec3, wall
                 box: Box):
     """Whether each group rests on a still solid that holds it (supports) and, with
     ``moments``, its mass, first and second moments, momentum and angular momentum
-    (positions in cells relative to the root cell, so float64 sums stay exact). A column's
-    run of cells in one group is summed locally and added to the group once."""
+    (positions in cells relative to the root cell, so the sums, in reductions.ACC, stay
+    exact). A column's run of cells in one group is summed locally and added to the group once."""
     n = grid.label.shape
     for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
         run_root = -1
-        sums = ti.Vector.zero(ti.f64, 19)  # m, m r, m u, m r x u + spin, m r r^T
+        sums = ti.Vector.zero(ACC, 19)  # m, m r, m u, m r x u + spin, m r r^T
         for k in range(box[2], box[5]):
             I = ti.Vector([i, j, k])
             if solver.rigid[I] == 1:
@@ -478,16 +479,16 @@ def _accumulate(grid: GRID.type, solver: GRANULAR.type, down: ti.math.vec3, wall
                             flush(run_root, sums, solver.g_mass, solver.g_mr, solver.g_mu, solver.g_mrxu,
                                   solver.g_mrr)
                         run_root = root
-                        sums = ti.Vector.zero(ti.f64, 19)
-                    r = ti.cast(I - unflat(n, root), ti.f64)
-                    m = ti.cast(solver.cell_mass[I], ti.f64)
-                    u = ti.cast(cell_velocity(grid, I), ti.f64)
+                        sums = ti.Vector.zero(ACC, 19)
+                    r = ti.cast(I - unflat(n, root), ACC)
+                    m = ti.cast(solver.cell_mass[I], ACC)
+                    u = ti.cast(cell_velocity(grid, I), ACC)
                     # Orbital angular momentum about the root, plus the cell's own spin: a
                     # uniform cube turning at w = curl(u) / 2 has (m / 6) w (in cells).
                     grad = velocity_gradient(grid, I) * grid.dx
                     spin = 0.5 * ti.Vector([grad[2, 1] - grad[1, 2], grad[0, 2] - grad[2, 0],
                                             grad[1, 0] - grad[0, 1]])
-                    L = m * r.cross(u) + (m / 6.0) * ti.cast(spin, ti.f64)
+                    L = m * r.cross(u) + (m / 6.0) * ti.cast(spin, ACC)
                     sums[0] += m
                     for a in ti.static(range(3)):
                         sums[1 + a] += m * r[a]
@@ -521,16 +522,16 @@ def _rigid_motion(grid: GRID.type, solver: GRANULAR.type, box: Box):
             f = flat(grid, ti.Vector([i, j, k]))
             if solver.rigid[i, j, k] == 1 and solver.parent[f] == f:
                 M = solver.g_mass[f]
-                c = ti.Vector.zero(ti.f64, 3)
-                v = ti.Vector.zero(ti.f64, 3)
-                w = ti.Vector.zero(ti.f64, 3)
+                c = ti.Vector.zero(ACC, 3)
+                v = ti.Vector.zero(ACC, 3)
+                w = ti.Vector.zero(ACC, 3)
                 if M > 0.0:
                     c = solver.g_mr[f] / M
                     if solver.g_held[f] == 0:
                         v = solver.g_mu[f] / M
                         L = solver.g_mrxu[f] - M * c.cross(v)
                         S = solver.g_mrr[f] - M * c.outer_product(c)
-                        inertia = (S.trace() + M / 6.0) * ti.Matrix.identity(ti.f64, 3) - S
+                        inertia = (S.trace() + M / 6.0) * ti.Matrix.identity(ACC, 3) - S
                         w = inertia.inverse() @ L
                 solver.g_mr[f] = c
                 solver.g_mu[f] = v
@@ -539,9 +540,9 @@ def _rigid_motion(grid: GRID.type, solver: GRANULAR.type, box: Box):
 
 @ti.func
 def group_velocity(grid: ti.template(), root, g_c: ti.template(), g_v: ti.template(), g_w: ti.template(), x):
-    """Eq. 11: the velocity of group ``root`` at ``x`` (float64, in cells from the grid's
+    """Eq. 11: the velocity of group ``root`` at ``x`` (reductions.ACC, in cells from the grid's
     origin, a cell centre at i + 1/2), and w (per cell)."""
-    r = x - (ti.cast(unflat(grid.label.shape, root), ti.f64) + 0.5) - g_c[root]
+    r = x - (ti.cast(unflat(grid.label.shape, root), ACC) + 0.5) - g_c[root]
     return g_v[root] + g_w[root].cross(r), g_w[root]
 
 
@@ -566,7 +567,7 @@ def _rigid_faces(grid: GRID.type, solver: GRANULAR.type, a: ti.template(), box: 
                     elif solver.rigid[hi] == 1:
                         root = solver.parent[flat(grid, hi)]
                     if root >= 0:
-                        x = ti.cast(I, ti.f64) + ti.cast(face_offset(a), ti.f64)
+                        x = ti.cast(I, ACC) + ti.cast(face_offset(a), ACC)
                         v, _ = group_velocity(grid, root, g_c, g_v, g_w, x)
                         u[I] = ti.cast(v[a], ti.f32)
                     else:
@@ -675,11 +676,11 @@ def _move_rigid_particles(particles: PARTICLES.type, grid: GRID.type, solver: GR
         I = cell_of(grid, particles.x[p])
         if solver.rigid[I] == 1:
             root = solver.parent[flat(grid, I)]
-            x_cells = ti.cast((particles.x[p] - grid.origin) / grid.dx, ti.f64)  # in cells
+            x_cells = ti.cast((particles.x[p] - grid.origin) / grid.dx, ACC)  # in cells
             v_rigid, w = group_velocity(grid, root, g_c, g_v, g_w, x_cells)
             particles.v[p] = ti.cast(v_rigid, ti.f32)
             # grad (w x r) = [w]_x, per cell: divide by dx for per meter.
-            skew = ti.Matrix([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]], ti.f64)
+            skew = ti.Matrix([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]], ACC)
             particles.c[p] = ti.cast(skew / grid.dx, ti.f32)
 
 

@@ -3,7 +3,7 @@
 Algorithm 1 lines 5-10 (:meth:`Transitions.break_up`: the air-neighbour test, Eq. 16's relative
 velocity, grains to cloud and fragmentation, Eq. 15) and lines 21-22 (:meth:`Transitions.condense`:
 condensation, Eq. 17-18, and the discarding of thin still cloud), every mass moved counted in
-float64. docs/dust.md explains the rules, their departures from Algorithm 1 and the bookkeeping.
+reductions.ACC. docs/dust.md explains the rules, their departures from Algorithm 1 and the bookkeeping.
 """
 
 import numpy as np
@@ -15,6 +15,7 @@ from simcore.solver.declarations import NO_CLOUD
 from simcore.solver.declarations import TRANSITIONS as TRANSITIONS_ARRAYS
 from simcore.solver.launch import Cells, Layout, cells, kernel
 from simcore.solver.phases.dust import CLOUD, DustCloud, centre_velocity, deposit
+from simcore.solver.reductions import ACC
 from simcore.solver.state import DUST, GRANULAR, GRID, LIQUID, PARTICLES, SOLID, Box, array, copy_particle
 from simcore.solver.transfer import in_bounds
 
@@ -27,7 +28,7 @@ OFF = -1.0  # a threshold that is switched off
 # The transitions' arrays (Transitions): the masses moved, the per-cell velocity bounds and the
 # condensation's spawns (one cell each when condensation is off).
 TRANSITIONS = Layout(
-    moved=array(dtype=ti.f64, ndim=1), v_lo=Cells(ti.math.vec3), v_hi=Cells(ti.math.vec3),
+    moved=array(dtype=ACC, ndim=1), v_lo=Cells(ti.math.vec3), v_hi=Cells(ti.math.vec3),
     spawn_mass=Cells(ti.f32), spawn_x=Cells(ti.math.vec3),
     spawn_v=Cells(ti.math.vec3))
 
@@ -142,7 +143,7 @@ def _to_cloud(particles: PARTICLES.type, grid: GRID.type, cloud: CLOUD.type, n: 
     for p in range(n):
         if particles.flag[p] == REMOVE:
             deposit(cloud, grid, particles.x[p], particles.mass[p], particles.v[p])
-            transitions.moved[0] += ti.cast(particles.mass[p], ti.f64)
+            transitions.moved[0] += ti.cast(particles.mass[p], ACC)
             removed += 1
     return removed
 
@@ -169,7 +170,7 @@ def _fragment(particles: PARTICLES.type, n: ti.i32, first_id: ti.i32, transition
             particles.mass[p] = m - (fate - 1) * m_child
             particles.radius[p] = r_child
             particles.phase[p] = ti.cast(DUST, ti.u8)
-            transitions.moved[1] += ti.cast(m, ti.f64)
+            transitions.moved[1] += ti.cast(m, ACC)
 
 
 @ti.func
@@ -274,19 +275,19 @@ def _spawn(particles: PARTICLES.type, transitions: TRANSITIONS.type, m_piece: ti
                     particles.material[q] = ti.cast(material, ti.u8)
                     particles.id[q] = first_id + q - n
                     particles.flag[q] = 0
-                transitions.moved[2] += ti.cast(m, ti.f64)
+                transitions.moved[2] += ti.cast(m, ACC)
                 transitions.spawn_mass[I] = 0.0
 
 
 @kernel
-def _discard(cloud: CLOUD.type, floor: ti.f32, u_min: ti.f32, box: Box) -> ti.f64:
+def _discard(cloud: CLOUD.type, floor: ti.f32, u_min: ti.f32, box: Box) -> ACC:
     """Still cloud too thin to ever condense is dropped; returns the density removed."""
-    lost = ti.f64(0.0)
+    lost = ACC(0.0)
     for I in ti.grouped(ti.ndrange((box[0], box[3]), (box[1], box[4]), (box[2], box[5]))):
         r = cloud.rho[I]
         if 0.0 < r < floor:
             if centre_velocity(cloud, I).norm() < u_min:
-                lost += ti.cast(r, ti.f64)
+                lost += ti.cast(r, ACC)
                 cloud.rho[I] = 0.0
     return lost
 

@@ -1,0 +1,21 @@
+"""Sums on the device in the widest float it has: the accumulators' type and their sums.
+
+The rigid groups' moments (granular.py), the pressure solve's dot products and residuals
+(pressure.py), the cloud's totals (dust.py) and the mass moved by the transitions
+(transitions.py) accumulate in ``ACC``: float64 where the device has it, else float32
+(device.device_f64: Metal, a Vulkan device without shaderFloat64, SIMCORE_DEVICE_F64=0).
+Every such sum is blocked: each thread sums its column (or a column's run of one group's
+cells) in a local accumulator and adds it to the total once, so an f32 total of N cells adds
+N / n_z partial sums, each of n_z terms, and its rounding error grows with their lengths, not
+with N (Higham, "Accuracy and Stability of Numerical Algorithms", 2nd ed., sec. 4.2).
+docs/backends.md gives the f32 path's measured accuracy.
+"""
+
+import taichi as ti
+
+from simcore.solver.device import device_f64
+
+F64 = device_f64()
+ACC = ti.f64 if F64 else ti.f32  # the accumulators' float
+ACC_NAME = "f64" if F64 else "f32"  # its name in solver/declarations.py's terms
+
