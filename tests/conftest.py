@@ -30,6 +30,28 @@ def taichi_cpu():
     return taichi
 
 
+@pytest.fixture(scope="session")
+def vulkan():
+    """A Vulkan device for the tests marked ``vulkan`` (docs/testing.md, "The Vulkan tier"):
+    elsewhere they skip with one line; under CI (the ``CI`` variable set) they fail."""
+    from simcore.solver.vulkan_probe import vulkan_devices
+
+    devices = vulkan_devices()
+    if not devices:
+        reason = "no Vulkan device (apt-get install mesa-vulkan-drivers libvulkan1: docs/testing.md)"
+        if os.environ.get("CI"):
+            pytest.fail(f"CI is set and {reason}", pytrace=False)
+        pytest.skip(reason)
+    return devices
+
+
+@pytest.fixture(autouse=True)
+def _vulkan_marker(request):
+    """A test marked ``vulkan`` gets the ``vulkan`` fixture's check."""
+    if request.node.get_closest_marker("vulkan"):
+        request.getfixturevalue("vulkan")
+
+
 @pytest.fixture
 def scene_file(tmp_path):
     """``scene_file(scene, name="scene.toml", **fill)``: write a scene (a dict, or TOML text
