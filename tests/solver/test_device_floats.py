@@ -34,9 +34,9 @@ init_taichi("cpu")
 folder = Path({folder!r})
 kept = []  # the simulations stay alive, and with them their arrays
 for name in ("sand", "dust", "mud"):
-    path = write_scene(folder, {scenes!r}[name], name + ".toml")
-    assert bake(path, folder / name, frames=(1, 2), progress="none") == 0
-    sim = Simulation(load_scene(path))
+    scene = load_scene(write_scene(folder, {scenes!r}[name], name + ".toml"))
+    assert bake(scene, folder / name, frames=(1, 2), progress="none") == 0
+    sim = Simulation(scene)
     sim.advance_frame()
     kept.append(sim)
 
