@@ -73,19 +73,20 @@ def device_f64(backend: str | None = None) -> bool:
     call: SIMCORE_DEVICE_F64 (0 or 1) if set, else whether ``backend`` has them (f64 when
     no backend is named yet)."""
     if _f64[0] is None:
-        forced = os.environ.get(F64_VARIABLE)
-        if forced not in (None, "", "0", "1"):
-            raise ArchError(f"{F64_VARIABLE}={forced!r}: use 0 (f32 only on the device) or 1 (f64)")
-        _f64[0] = forced == "1" if forced else backend is None or _has_f64(backend)
+        _f64[0] = _wanted_f64(backend)
     return _f64[0]
 
 
-def _wanted_f64(backend: str) -> bool:
+def _wanted_f64(backend: str | None) -> bool:
     """What device_f64(backend) answers, without fixing it."""
     if _f64[0] is not None:
         return _f64[0]
-    forced = os.environ.get(F64_VARIABLE)
-    return forced == "1" if forced in ("0", "1") else _has_f64(backend)
+    forced = os.environ.get(F64_VARIABLE, "")
+    if forced not in ("", "0", "1"):
+        raise ArchError(f"{F64_VARIABLE}={forced!r}: use 0 (f32 only on the device) or 1 (f64)")
+    if forced:
+        return forced == "1"
+    return backend is None or _has_f64(backend)
 
 
 def _has_f64(backend: str) -> bool:

@@ -24,6 +24,7 @@ import pytest
 from support import write_scene
 
 from simcore.io.ply import read_particles
+from simcore.solver.device import device_name
 
 TIMEOUT = 300  # seconds for any one simcore process
 FRAMES = 8
@@ -249,6 +250,7 @@ def test_full_bake_progress_and_cache(baked):
     second = next(i for i, e in enumerate(evs) if e["event"] == "frame" and e["frame"] == 2)
     assert compiled and compiled[-1] < second
     start = next(e for e in evs if e["event"] == "start")
+    assert start.pop("device") == {"backend": "x64", "name": device_name("cpu"), "floats": "f64"}
     assert start == {"event": "start", "arch": "x64", "frame_start": 1, "frame_end": FRAMES}
     frames = [e for e in evs if e["event"] == "frame"]
     assert [e["frame"] for e in frames] == list(range(1, FRAMES + 1))
@@ -519,6 +521,8 @@ def test_validate_good_scene(tmp_path):
     proc = simcore("validate", tiny_scene(tmp_path))
     assert proc.returncode == 0, proc.stderr
     assert "tiny" in proc.stdout and "8 frames" in proc.stdout and "16x16x16" in proc.stdout
+    device = next(line for line in proc.stdout.splitlines() if line.startswith("device: "))
+    assert device.endswith((", device floats: f64", ", device floats: f32 only")), device
     assert proc.stderr == ""
 
 
