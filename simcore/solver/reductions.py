@@ -4,11 +4,13 @@ The rigid groups' moments (granular.py), the pressure solve's dot products and r
 (pressure.py), the cloud's totals (dust.py) and the mass moved by the transitions
 (transitions.py) accumulate in ``ACC``: float64 where the device has it, else float32
 (device.device_f64: Metal, a Vulkan device without shaderFloat64, SIMCORE_DEVICE_F64=0).
-Every such sum is blocked: each thread sums its column (or a column's run of one group's
-cells) in a local accumulator and adds it to the total once, so an f32 total of N cells adds
-N / n_z partial sums, each of n_z terms, and its rounding error grows with their lengths, not
-with N (Higham, "Accuracy and Stability of Numerical Algorithms", 2nd ed., sec. 4.2).
-docs/backends.md gives the f32 path's measured accuracy.
+The pressure solve's dot products and the rigid groups' moments are blocked sums: each
+thread sums its column (or a column's run of one group's cells) in a local accumulator and
+adds it to the total once, so an f32 total of N cells adds N / n_z partial sums of n_z terms
+each, and its rounding error grows with those lengths, not with N (Higham, "Accuracy and
+Stability of Numerical Algorithms", 2nd ed., sec. 4.2). The cloud's totals and the
+transitions' tallies add one value a cell or particle (Taichi reduces them per thread or
+per subgroup before the atomic add). docs/backends.md gives the f32 path's measured accuracy.
 """
 
 import taichi as ti
