@@ -104,9 +104,11 @@ def _available(name: str, arch: str) -> bool:
     """Can Taichi run ``name`` here (asked quietly: the Vulkan loader first, so that a
     machine without a Vulkan device prints no RHI error)? ``auto`` never takes a software
     Vulkan device."""
+    os.environ.setdefault("ENABLE_TAICHI_HEADER_PRINT", "false")
     import taichi as ti
     from taichi.lang.misc import is_arch_supported
 
+    ti.set_logging_level(ti.ERROR)  # not "libcuda.so lib not found" on every machine without CUDA
     if name == "vulkan":
         from simcore.solver.vulkan_probe import vulkan_devices
 
