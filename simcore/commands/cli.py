@@ -1,4 +1,4 @@
-"""The ``simcore`` command: bake, mesh, validate, info, usd, free, bench, warmup, gallery.
+"""The ``simcore`` command: bake, mesh, validate, info, usd, free, bench, warmup, gallery, wedge.
 
 One subcommand a module of simcore/commands, each with ``HELP`` (its line in ``simcore
 --help``), ``add_arguments(parser)`` and ``run(args) -> exit status``. Bad input prints one
@@ -25,6 +25,7 @@ COMMANDS = {  # name -> module, in the order of ``simcore --help``
     "bench": "simcore.commands.bench.substep",
     "warmup": "simcore.commands.warmup",
     "gallery": "simcore.commands.gallery",
+    "wedge": "simcore.commands.wedge",
 }
 
 
