@@ -3,7 +3,7 @@ with the simcore solver in a separate process, and load the caches render-safe.
 
 Both a Blender extension (``blender_manifest.toml``) and a legacy add-on (``bl_info``).
 The solver runs outside Blender (``engine.py``): taichi is never imported here, and the
-modules that do not touch Blender (``engine``, ``cache``, ``toml_writer``) import without
+modules that do not touch Blender (``engine``, ``wedge``, ``cache``, ``toml_writer``) import without
 ``bpy``, which is why the Blender modules are imported in :func:`register`.
 User guide: docs/blender-addon.md.
 """
@@ -20,9 +20,9 @@ bl_info = {
 
 
 def _modules():
-    from . import operators, preferences, presets, properties, ui
+    from . import operators, preferences, presets, properties, ui, wedge_panel
 
-    return (preferences, properties, presets, operators, ui)
+    return (preferences, properties, presets, operators, ui, wedge_panel)
 
 
 def register():

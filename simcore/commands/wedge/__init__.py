@@ -56,6 +56,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--scheduler", metavar="tcp://HOST:PORT",
                         help="a running Dask scheduler (workers started with `dask worker`); "
                              "default: an embedded cluster, one worker a GPU (or one)")
+    parser.add_argument("--variant", type=int, metavar="N",
+                        help="bake only the N-th variant (1-based, in the order of wedge.json), here and "
+                             "without Dask: one task of a render farm's job (docs/wedge.md, Flamenco)")
     parser.add_argument("--sheet", metavar="FRAME[,FRAME...]",
                         help="render these frames of every variant through Blender into DIR/sheet_FFFF.png")
     parser.add_argument("--resolution", default="320x180", metavar="WxH", help="a sheet tile's size (320x180)")
@@ -95,17 +98,36 @@ def run(args: argparse.Namespace) -> int:
             first, last = ranges[short[0]]
             raise UsageError(f"--sheet {still}: variant {short[0]} bakes frames {first}-{last}")
 
+    if args.variant is not None and not 1 <= args.variant <= len(variants):
+        raise UsageError(f"--variant: allowed: 1-{len(variants)} (the wedge has {len(variants)} variants); "
+                         f"got {args.variant}")
+
     out.mkdir(parents=True, exist_ok=True)
     for variant in variants:
         if not variant.scene.is_file() or variant.scene.read_text(encoding="utf-8") != checked.texts[variant.name]:
             atomic_write_text(variant.scene, checked.texts[variant.name])
     jobs = [cluster.BakeJob(v.name, str(v.scene.resolve()), str(v.cache.resolve()), ranges[v.name], scale,
                             args.arch, checked.meshes) for v in variants]
+    if args.variant is not None:
+        return bake_one(jobs[args.variant - 1], args.progress)
     wedge = Wedge(out, base, varies, variants, jobs, args)
     status = wedge.bake()
     if status == EXIT_OK and stills:
         status = wedge.contact_sheets(stills, resolution, args.samples)
     return status
+
+
+def bake_one(job: cluster.BakeJob, progress: str) -> int:
+    """One variant's bake, as a farm's task runs it (skipped when complete, resumed when it can)."""
+    result = cluster.run_bake(job)
+    if progress == "json":
+        print(json.dumps({"event": "variant", "variant": job.name, **result}), flush=True)
+    elif progress == "bar":
+        print(f"wedge: {job.name}: {result['state']} in {result['seconds']:.0f} s", file=sys.stderr)
+    if result["state"] == "failed":
+        print(f"error: {job.name}: {result['error']}", file=sys.stderr)
+        return EXIT_FAILED
+    return EXIT_STOPPED if result["state"] == "stopped" else EXIT_OK
 
 
 def _usage(parse, text):
