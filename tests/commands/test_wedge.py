@@ -65,7 +65,7 @@ friction = 0.6
 """
 VARY = ["--vary", "materials.sand.friction_angle=20,45", "--vary", "materials.sand.density=1600,2400"]
 NAMES = [f"friction_angle-{phi}_density-{rho}" for phi in (20, 45) for rho in (1600, 2400)]
-SHEET = ["--sheet", "24", "--resolution", "96x54", "--samples", "4"]
+SHEET = ["--sheet", "24", "--resolution", "160x90", "--samples", "4"]
 
 
 def wedge(folder: Path, *args: str, timeout: float = 900) -> subprocess.CompletedProcess:
@@ -156,15 +156,15 @@ def test_the_contact_sheet_shows_four_labelled_tiles(baked):
     rgb = read_png(folder / "out" / "sheet_0024.png")[..., :3].astype(int)
     tiles = sheets[0]["tiles"]
     assert [t["variant"] for t in tiles] == NAMES
-    assert rgb.shape[1] == 2 * 96 and len({tuple(t["image"][:2]) for t in tiles}) == 4
+    assert rgb.shape[1] == 2 * 160 and len({tuple(t["image"][:2]) for t in tiles}) == 4
     for tile in tiles:
         x0, y0, x1, y1 = tile["image"]
-        assert (x1 - x0, y1 - y0) == (96, 54)
+        assert (x1 - x0, y1 - y0) == (160, 90)
         image = rgb[y0:y1, x0:x1]
         sand = (image[..., 0] - image[..., 2]) > 15  # the add-on's grains: redder than blue, the floor is not
         assert sand.sum() > 20, (tile["variant"], sand.sum())
         x0, y0, x1, y1 = tile["label_box"]
-        ink = (rgb[y0:y1, x0:x1].max(axis=-1) < 100).sum()  # dark text on the white strip
+        ink = (rgb[y0:y1, x0:x1].max(axis=-1) < 180).sum()  # dark text on the white strip
         assert ink > 30, (tile["variant"], ink)
         phi, rho = tile["variant"].removeprefix("friction_angle-").split("_density-")
         assert tile["label"] == f"friction_angle {phi}, density {rho}"

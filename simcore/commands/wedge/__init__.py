@@ -17,6 +17,7 @@ import json
 import sys
 import time
 import uuid
+from dataclasses import replace
 from pathlib import Path
 
 from simcore.commands.arguments import (
@@ -171,7 +172,7 @@ class Wedge:
         stop_event = f"simcore-wedge-stop-{uuid.uuid4().hex[:12]}"
         with cluster.connect(self.scheduler, self.arch) as (client, options, pin_gpu):
             if pin_gpu:
-                todo = [cluster.BakeJob(**{**job.__dict__, "pin_gpu": True}) for job in todo]
+                todo = [replace(job, pin_gpu=True) for job in todo]
             from distributed import Event
 
             stop = Event(stop_event, client=client)
@@ -188,7 +189,7 @@ class Wedge:
                     self._follow(futures, timeout=STOP_WAIT_S)
                 except KeyboardInterrupt:
                     client.cancel(list(futures.values()))
-                for name, future in futures.items():
+                for name in futures:
                     if self.records[name]["state"] == "baking":
                         self._set(name, "stopped")
                 self._write()
