@@ -4,11 +4,16 @@ stops every bake after its frame and keeps the finished frames, and the variants
 
 from __future__ import annotations
 
+import importlib.util
+import json
+import subprocess
 import sys
 import time
+from pathlib import Path
 
 import pytest
 from support import write_scene
+from test_addon import blender_env, home, session_result, zip_path  # noqa: F401  (the fixtures)
 
 from blender_addon import wedge
 from simcore.io.lock import holder
@@ -16,6 +21,7 @@ from simcore.io.manifest import read_manifest
 from simcore.io.verify import verify_cache
 
 SOLVER = [sys.executable, "-m", "simcore"]
+WEDGE_SESSION = Path(__file__).with_name("wedge_session.py")
 SCENE = """
 [scene]
 name = "drop"
@@ -89,3 +95,23 @@ def test_a_missing_or_broken_index_lists_no_variant(tmp_path, text):
     if text:
         (tmp_path / wedge.INDEX).write_text(text)
     assert wedge.read_variants(tmp_path) == []
+
+
+@pytest.mark.skipif(importlib.util.find_spec("bpy") is None, reason="needs bpy (Blender as a module)")
+def test_the_wedge_panel_bakes_a_wedge_and_loads_its_variant(home, tmp_path):  # noqa: F811
+    """In Blender: the panel draws its list, the scheduler and sheet fields and Bake Wedge; the
+    blocking Bake Wedge exports the scene and bakes its variant; Load Variant shows it."""
+    job = json.dumps({"blend": str(tmp_path / "shot.blend")})
+    proc = subprocess.run([sys.executable, str(WEDGE_SESSION), job], capture_output=True, text=True,
+                          env=blender_env(home), timeout=600)
+    result = session_result(proc.stdout, proc.stderr)
+    assert ["list", "SIMCORE_UL_wedge_keys", []] in result["before"]
+    assert ["operator", "simcore.bake_wedge", None] in result["before"]
+    props = {entry[1] for entry in result["before"] if entry[0] == "prop"}
+    assert {"Wedge Folder", "Scheduler", "Sheet Frame", "Variant"} <= props
+    assert result["state"][:2] == [["FINISHED"], "done"], result["state"]
+    assert ["list", "SIMCORE_UL_wedge_keys", [["domain.wall_friction", "0.5"]]] in result["after"]
+    assert result["loaded"] == ["FINISHED"] and result["particles"] == "Domain Particles"
+    cache = tmp_path / "wedge" / "wall_friction-0.5"
+    assert Path(result["cache"]).resolve() == cache.resolve() and verify_cache(cache).ok
+    assert read_manifest(cache)["last_frame"] == 3
