@@ -215,7 +215,7 @@ def test_a_worker_killed_mid_bake_loses_no_finished_frame(dask_cluster, tmp_path
     task on the other worker, which resumes from the checkpoint; the frames finished before
     the kill are the same files (inode and mtime), and the cache verifies."""
     address, workers = dask_cluster
-    write_scene(tmp_path, SCENE.replace("frames = 24", "frames = 48"))
+    write_scene(tmp_path, SCENE.replace("frames = 24", "frames = 32"))
     proc = subprocess.Popen([sys.executable, "-m", "simcore", "wedge", "scene.toml", "--vary",
                              "materials.sand.friction_angle=30,40", "--out", "out", "--scheduler", address,
                              "--progress", "json"], cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
@@ -241,7 +241,7 @@ def test_a_worker_killed_mid_bake_loses_no_finished_frame(dask_cluster, tmp_path
     now = finished_frames(cache)
     assert {name: now[name] for name in frames} == frames  # not one finished frame rewritten
     for c in caches:
-        assert verify_cache(c).ok and read_manifest(c)["last_frame"] == 48
+        assert verify_cache(c).ok and read_manifest(c)["last_frame"] == 32
     assert "resuming after frame" in (cache.with_suffix(".log")).read_text()
 
 

@@ -112,7 +112,11 @@ def run(args: argparse.Namespace) -> int:
     if args.variant is not None:
         return bake_one(jobs[args.variant - 1], args.progress)
     wedge = Wedge(out, base, varies, variants, jobs, args)
-    status = wedge.bake()
+    try:
+        status = wedge.bake()
+    except KeyboardInterrupt:  # before the bakes were submitted (the cluster was starting)
+        print(f"wedge: stopped; {out / INDEX} lists the variants", file=sys.stderr)
+        return EXIT_STOPPED
     if status == EXIT_OK and stills:
         status = wedge.contact_sheets(stills, resolution, args.samples)
     return status
