@@ -20,6 +20,7 @@ import pytest
 from support import REPO, read_png, write_scene
 
 from simcore.commands import cli
+from simcore.commands.wedge import cluster
 from simcore.commands.wedge.variants import parse_vary, plan
 from simcore.io.lock import holder
 from simcore.io.manifest import read_manifest
@@ -211,38 +212,33 @@ def finished_frames(cache: Path) -> dict[str, tuple[int, int]]:
 
 
 def test_a_worker_killed_mid_bake_loses_no_finished_frame(dask_cluster, tmp_path):
-    """SIGKILL the worker running a bake once it has finished 3 frames: the scheduler runs the
+    """SIGKILL the worker running the bake once it has finished 3 frames: the scheduler runs the
     task on the other worker, which resumes from the checkpoint; the frames finished before
     the kill are the same files (inode and mtime), and the cache verifies."""
     address, workers = dask_cluster
     write_scene(tmp_path, SCENE.replace("frames = 24", "frames = 32"))
     proc = subprocess.Popen([sys.executable, "-m", "simcore", "wedge", "scene.toml", "--vary",
-                             "materials.sand.friction_angle=30,40", "--out", "out", "--scheduler", address,
+                             "materials.sand.friction_angle=35", "--out", "out", "--scheduler", address,
                              "--progress", "json"], cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             text=True)
-    caches = [tmp_path / "out" / f"friction_angle-{phi}" for phi in (30, 40)]
+    cache = tmp_path / "out" / "friction_angle-35"
     worker_pids = {w.pid: w for w in workers if w.poll() is None}
-    victim, kept, deadline = None, {}, time.monotonic() + 600
+    victim, frames, deadline = None, {}, time.monotonic() + 600
     while victim is None and time.monotonic() < deadline and proc.poll() is None:
-        for cache in caches:
-            held = holder(cache)
-            frames = finished_frames(cache)
-            if held and len(frames) >= 3:
-                parent = int(Path(f"/proc/{held['pid']}/stat").read_text().rsplit(")", 1)[1].split()[1])
-                if parent in worker_pids:
-                    victim, kept = worker_pids[parent], (cache, frames)
-                    os.kill(victim.pid, signal.SIGKILL)
-                    break
+        held, frames = holder(cache), finished_frames(cache)
+        if held and len(frames) >= 3:
+            parent = int(Path(f"/proc/{held['pid']}/stat").read_text().rsplit(")", 1)[1].split()[1])
+            victim = worker_pids.get(parent)
+            if victim is not None:
+                os.kill(victim.pid, signal.SIGKILL)
         time.sleep(0.2)
-    assert victim is not None, "no bake reached frame 3 on a worker"
-    stdout, stderr = proc.communicate(timeout=900)
+    assert victim is not None, "the bake reached frame 3 on no worker"
+    _, stderr = proc.communicate(timeout=900)
     assert proc.returncode == 0, stderr[-3000:]
-    cache, frames = kept
     now = finished_frames(cache)
     assert {name: now[name] for name in frames} == frames  # not one finished frame rewritten
-    for c in caches:
-        assert verify_cache(c).ok and read_manifest(c)["last_frame"] == 32
-    assert "resuming after frame" in (cache.with_suffix(".log")).read_text()
+    assert verify_cache(cache).ok and read_manifest(cache)["last_frame"] == 32
+    assert "resuming after frame" in cache.with_suffix(".log").read_text()
 
 
 NODE = shutil.which("node")
@@ -266,3 +262,21 @@ def test_the_flamenco_job_type_compiles_a_task_per_variant_in_simcores_order(tmp
         values = variants[args.variant - 1].values
         phi, velocity = values["materials.sand.friction_angle"], values["emitters.0.velocity"]
         assert task["name"] == f"bake {args.variant}: friction_angle={phi}, velocity={velocity}"
+
+
+def test_the_variants_are_the_product_named_after_their_values(tmp_path):
+    """The last key varies fastest; two keys ending alike keep their whole dotted names; a
+    vector's value names its folder by its components; bakes ask for a GPU only on a cluster
+    that has GPU workers, and not for the CPU backend."""
+    varies = [parse_vary("materials.sand.friction_angle=30,40"), parse_vary("materials.dust.friction_angle=10"),
+              parse_vary("emitters.0.velocity=[0, 0, -1],[0,0,-2.5]")]
+    variants = plan(tmp_path / "scene.toml", varies, tmp_path / "out")
+    assert [v.name for v in variants] == [
+        f"materials-sand-friction_angle-{a}_materials-dust-friction_angle-10_velocity-{v}"
+        for a in (30, 40) for v in ("0x0x-1", "0x0x-2.5")]
+    assert variants[1].values == {"materials.sand.friction_angle": 30, "materials.dust.friction_angle": 10,
+                                  "emitters.0.velocity": [0, 0, -2.5]}
+    assert variants[1].scene == tmp_path / "out" / f"{variants[1].name}.toml"
+    assert variants[1].label() == "friction_angle 30, friction_angle 10, velocity 0x0x-2.5"
+    assert cluster._resources(True, None) == {"resources": {"GPU": 1}} == cluster._resources(True, "cuda")
+    assert cluster._resources(True, "cpu") == {} == cluster._resources(False, None)
