@@ -245,7 +245,8 @@ NODE = shutil.which("node")
 JOB_TYPE = REPO / "scripts" / "flamenco" / "test_simcore_wedge.js"
 
 
-@pytest.mark.skipif(NODE is None, reason="needs Node.js (apt-get install nodejs)")
+# CI installs Node (.ci/run): there the test runs or fails, never skips.
+@pytest.mark.skipif(NODE is None and not os.environ.get("CI"), reason="needs Node.js (apt-get install nodejs)")
 def test_the_flamenco_job_type_compiles_a_task_per_variant_in_simcores_order(tmp_path):
     """The job type's compileJob (run under Node with stand-ins for Flamenco's objects) gives
     one task per variant, whose arguments simcore's parser reads as that variant, and a
