@@ -3,9 +3,10 @@
 Every kernel takes its state as ndarrays grouped in argument packs (a :class:`Layout`), grid
 arrays as flat ndarrays read through ``View``s whose shape (and the grid's ``dx`` and origin,
 ``Constant``s) are constants of the instance, so an instance depends on its template arguments
-and the grid's shape only. ``kernel`` plans a launch once per instance and set of packs;
-``COMPILES`` counts the instances prepared. docs/compilation.md explains the design and its
-costs.
+and the grid's shape only (``SIMCORE_KERNEL_SHAPES=runtime``: run-time values, read once into
+locals at the start of each loop body, and one instance for every shape). ``kernel`` plans a
+launch once per instance and set of packs; ``COMPILES`` counts the instances prepared.
+docs/compilation.md explains the design and its costs.
 """
 
 import contextlib
@@ -22,7 +23,7 @@ from taichi.lang.util import cook_dtype
 from taichi.types import ndarray_type, primitive_types
 from taichi.types.utils import is_signed
 
-from simcore.solver import taichi_front_end  # noqa: F401  (applied on import)
+from simcore.solver import taichi_front_end
 from simcore.solver.device import is_cpu
 
 
@@ -33,7 +34,8 @@ class Cells:
     (Taichi indexes an N-D ndarray by reloading its shape from the launch's argument buffer at
     every access, as it cannot tell that a store does not change it: stencil kernels ran 2-2.6x
     slower than on fields. A flat array indexed with the shape held as a number runs as fast as
-    a field: docs/benchmarks.md, "Compile once".)"""
+    a field: docs/benchmarks.md, "Compile once"; with the shape in locals read once per loop
+    body, about 1.5x slower: "Compile once, third pass".)"""
 
     def __init__(self, dtype, ndim: int = 3):
         self.dtype, self.ndim = dtype, ndim
@@ -43,7 +45,7 @@ class Constant:
     """A Layout member that is a number or vector fixed when the pack is made (the grid's dx
     and origin): a literal of the kernel instance, as a grid array's shape is (so that
     ``(x - origin) / dx`` folds and is not reloaded after every store), or under RUNTIME_SHAPES
-    a value the pack carries."""
+    a value the pack carries, read once per loop body."""
 
     def __init__(self, dtype):
         self.dtype = dtype
@@ -110,31 +112,41 @@ def views(*arrays) -> tuple:
 class View(tuple):
     """Inside a kernel: a flat ndarray ``arr`` seen as an N-D array of shape ``dims``: Python
     ints where the kernel instance is compiled for the grid's shape (the index arithmetic then
-    folds as a field's does), else the pack's shape values (RUNTIME_SHAPES). A tuple, so that
-    ``ti.static`` binds it to a name."""
+    folds as a field's does), else the pack's shape values bound to locals of the loop body
+    (RUNTIME_SHAPES). A tuple, so that ``ti.static`` binds it to a name."""
 
     def __new__(cls, arr, dims):
         view = tuple.__new__(cls, (arr,))
-        view.arr, view.dims = arr, tuple(dims)
+        view.arr, view._dims = arr, dims if callable(dims) else tuple(dims)
         return view
+
+    @property
+    def dims(self):
+        """The shape: ints, or the run-time values as bound in the block being built (a view
+        made at the kernel's top level and used in a loop reads the loop body's locals)."""
+        return self._dims() if callable(self._dims) else self._dims
 
     @property
     def shape(self):
         return self.dims
 
     def __getitem__(self, index):
-        ndim = len(self.dims)
+        dims = self.dims
+        ndim = len(dims)
         if not isinstance(index, (tuple, list)):
             index = [impl.subscript(None, index, a) for a in range(ndim)]  # a vector index
         flat = index[0]
         for a in range(1, ndim):
-            flat = flat * self.dims[a] + index[a]
+            flat = flat * dims[a] + index[a]
         return impl.subscript(None, self.arr, flat)
 
 
 # While a kernel instance is compiled: the shapes of its packs' grid arrays and the values of
-# their Constants, by pack type (empty under RUNTIME_SHAPES).
+# their Constants, by pack type (empty under RUNTIME_SHAPES); its packs as the kernel sees
+# them; the member names its code (and the ti.funcs it calls) reads.
 _compiling_statics: dict = {}
+_compiling_packs: list = []
+_compiling_members: set = set()
 _SHAPE = "__shape"  # a Cells member's shape, beside it in the pack (what RUNTIME_SHAPES reads)
 
 
@@ -149,15 +161,48 @@ class _ViewPack(_IntermediateArgPack):
             value = self._simcore_statics.get(key)
             if value is not None:  # a literal of this instance
                 return ti.Vector(list(value)) if isinstance(value, tuple) else value
+            return self._bound(key, lambda: [super(_ViewPack, self).__getitem__(key)])[0]
         entry = super().__getitem__(key)
         ndim = self._simcore_views.get(key)
         if ndim is None or entry is None:
             return entry
         dims = self._simcore_statics.get(key)
-        if dims is None:  # RUNTIME_SHAPES: the shape as the pack holds it
-            shape = super().__getitem__(key + _SHAPE)
-            dims = [impl.subscript(None, shape, a) for a in range(ndim)]
+        if dims is None:  # RUNTIME_SHAPES: the shape as the pack holds it, bound where used
+            if taichi_front_end.innermost_block() is None:
+                self._simcore_touched.add(key)  # bind it in the loops that follow
+            dims = lambda: self._bound(key + _SHAPE, lambda: self._shape_values(key, ndim))  # noqa: E731
         return View(entry, dims)
+
+    def _shape_values(self, key, ndim):
+        shape = super().__getitem__(key + _SHAPE)
+        return [impl.subscript(None, shape, a) for a in range(ndim)]
+
+    def _bound(self, member, load):
+        """Run-time values of the pack (a shape, a Constant) as local variables of the
+        innermost block being built, read from the launch's arguments once there (``load``)
+        and reused by the block's later statements. Read at each use instead, they would be
+        loaded again after every store, which LLVM cannot tell apart from the argument
+        buffer: stencils ran 2-2.6x slower (docs/benchmarks.md, "Compile once, third pass").
+        At the kernel's top level (serial code) they are read where used."""
+        block = taichi_front_end.innermost_block()
+        if block is None:
+            return load()
+        bound = taichi_front_end.visible((id(self), member))
+        if bound is None:
+            bound = block[(id(self), member)] = (self, [impl.expr_init(v) for v in load()])
+        return bound[1]
+
+    def _bind_members(self, names) -> None:
+        """Bind (``_bound``) the run-time shapes and Constants among ``names`` or read so far
+        at the kernel's top level (``level``'s ``getattr``); every one of a one-array pack (a
+        ``cells`` parameter, read by its parameter's name)."""
+        sole = len(self._simcore_views) == 1 and not self._simcore_constants
+        for key, ndim in self._simcore_views.items():
+            if key not in self._simcore_statics and (sole or key in names or key in self._simcore_touched):
+                self._bound(key + _SHAPE, lambda: self._shape_values(key, ndim))
+        for key in self._simcore_constants:
+            if key not in self._simcore_statics and key in names:
+                self._bound(key, lambda: [super(_ViewPack, self).__getitem__(key)])
 
     def _sole(self) -> str:
         (name,) = self._simcore_views
@@ -166,6 +211,63 @@ class _ViewPack(_IntermediateArgPack):
     @property
     def shape(self):
         return self[self._sole()].shape
+
+
+def _bind_at_top_block() -> None:
+    """At the start of each top-level loop body of the kernel being compiled: its packs'
+    run-time shapes and Constants that its code names, bound before any store (a use in an
+    inner loop or a branch then reads the loop body's locals, loop-invariant for LLVM)."""
+    for pack in _compiling_packs:
+        pack._bind_members(_compiling_members)
+
+
+taichi_front_end.at_each_top_block(_bind_at_top_block)
+
+
+_names_of: dict = {}  # a function -> _member_names (each ti.func read once a process)
+
+
+def _member_names(fn) -> frozenset:
+    """The attribute names in ``fn``'s source and in the ti.funcs it calls, transitively
+    (the pack members a kernel may read)."""
+    import ast
+    import inspect
+    import textwrap
+
+    names = _names_of.get(fn)
+    if names is not None:
+        return names
+    _names_of[fn] = frozenset()  # while it is read (a ti.func cannot recurse)
+    try:
+        tree = ast.parse(textwrap.dedent(inspect.getsource(fn)))
+    except (OSError, TypeError, SyntaxError):
+        return frozenset()
+    found = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Attribute):
+            found.add(node.attr)
+        elif isinstance(node, ast.Call):
+            callee = _resolve(node.func, fn)
+            if getattr(callee, "_is_taichi_function", False):
+                found |= _member_names(getattr(callee, "__wrapped__", callee))
+    names = _names_of[fn] = frozenset(found)
+    return names
+
+
+def _resolve(node, fn):
+    """The object a call's ``name`` or ``module.name`` refers to in ``fn``'s globals and
+    closure, or None."""
+    import ast
+
+    if isinstance(node, ast.Name):
+        scope = dict(fn.__globals__)
+        if fn.__closure__:
+            scope.update(zip(fn.__code__.co_freevars, (c.cell_contents for c in fn.__closure__ if c)))
+        return scope.get(node.id)
+    if isinstance(node, ast.Attribute):
+        base = _resolve(node.value, fn)
+        return getattr(base, node.attr, None) if base is not None else None
+    return None
 
 
 class _ViewsType(ArgPackType):
@@ -220,6 +322,8 @@ class _ViewsType(ArgPackType):
         pack._simcore_views = self.views
         pack._simcore_constants = self.constants
         pack._simcore_statics = _compiling_statics.get(id(self), {})
+        pack._simcore_touched = set()  # views made at the kernel's top level
+        _compiling_packs.append(pack)
         return pack
 
 
@@ -266,9 +370,11 @@ COMPILES = CompileLog()
 
 # Kernels are compiled for the shapes of the grid arrays they are given (one instance per
 # grid shape: index arithmetic with constant strides, as fast as Taichi's fields). With
-# SIMCORE_KERNEL_SHAPES=runtime they read the shapes at run time instead, and one instance
-# serves every shape: nothing compiles for a new resolution, but stencils run 2-2.6x slower
-# on the CPU (docs/benchmarks.md, "Compile once"). The test suite runs that way.
+# SIMCORE_KERNEL_SHAPES=runtime they read the shapes (and the Constants) at run time, once per
+# loop body (``_ViewPack._bound``), and one instance serves every shape: nothing compiles for a
+# new resolution, but stencils run about 1.5x slower on the CPU and a substep 5-30 % (the
+# remaining index arithmetic: docs/benchmarks.md, "Compile once, third pass"). The test suite
+# runs that way.
 _SHAPE_MODES = ("static", "runtime")
 _mode = os.environ.get("SIMCORE_KERNEL_SHAPES", "static")
 if _mode not in _SHAPE_MODES:
@@ -427,7 +533,10 @@ class Kernel:
         for a compile (``_compiling_statics``); under RUNTIME_SHAPES, the one kernel."""
         shapes = []
         _compiling_statics.clear()
+        _compiling_packs.clear()
         if RUNTIME_SHAPES:
+            _compiling_members.clear()
+            _compiling_members.update(_member_names(self.fn))
             return self._taichi_kernel(())
         for (kind, how), a in zip(self._kinds, args):
             if kind == "pack" and isinstance(how, _ViewsType) and (how.views or how.constants):
@@ -442,8 +551,11 @@ class Kernel:
         kernel = self._compiling(args)
         instances = len(kernel._primal.compiled_kernels)
         start = time.perf_counter()
-        with _compile_config(impl.get_runtime().prog.config(), self.compile_options):
-            result = kernel(*args)
+        try:
+            with _compile_config(impl.get_runtime().prog.config(), self.compile_options):
+                result = kernel(*args)
+        finally:
+            _compiling_packs.clear()  # Taichi's own kernels (to_numpy, fill) bind nothing
         if len(kernel._primal.compiled_kernels) > instances:
             COMPILES.record(self.__name__, time.perf_counter() - start)
         return result
@@ -453,7 +565,10 @@ class Kernel:
         primal = self._compiling(args)._primal
         instances = len(primal.compiled_kernels)
         start = time.perf_counter()
-        t_kernel = primal.compiled_kernels[primal.ensure_compiled(*args)]
+        try:
+            t_kernel = primal.compiled_kernels[primal.ensure_compiled(*args)]
+        finally:
+            _compiling_packs.clear()  # Taichi's own kernels (to_numpy, fill) bind nothing
         with _compile_config(prog.config(), self.compile_options):
             compiled = prog.compile_kernel(prog.config(), prog.get_device_caps(), t_kernel)
         if len(primal.compiled_kernels) > instances:

@@ -1,10 +1,14 @@
-"""Work that Taichi 1.7's Python front end repeats, done once.
+"""Taichi 1.7's Python front end: work it repeats, done once, and the blocks it opens.
 
 The front end runs for every kernel instance in every process, even when the offline cache
 holds the compiled kernel. Importing this module remembers two things it redoes for nothing
 (``_remember_source_positions``: the source excerpts of AST nodes; ``_remember_sources``: each
 ``ti.func``'s source); the results are the same objects or text as before, so cache keys and
 error messages do not change. What they cost: docs/compilation.md, "The first frame".
+
+It also follows the blocks of the kernel being built (``innermost_block``: a body of a
+non-static ``for``, ``while`` or ``if``), so that a value computed once in a block can be
+reused wherever that block's statements can see it (launch.py's bound views).
 """
 
 import functools
@@ -12,7 +16,7 @@ import textwrap
 import types
 
 from taichi.lang import kernel_impl
-from taichi.lang.ast import ast_transformer_utils
+from taichi.lang.ast import ast_transformer, ast_transformer_utils
 
 
 def _remember_source_positions() -> None:
@@ -65,7 +69,92 @@ class _TextwrapWithMemory(types.ModuleType):
         return getattr(textwrap, name)
 
 
+# The statement lists being built, innermost last: (a block of its own?, values kept there).
+# A list is a block of its own where it is the body of a non-static for, while or if (an
+# IR block); the kernel's and a ti.func's bodies, a static for's iterations and a static
+# if's branch are built into the block around them.
+_frames: list = []
+_block_bodies: set = set()  # ids of the statement lists that open a block
+
+
+def innermost_block() -> dict | None:
+    """The values kept in the innermost block being built below the kernel's top level (a
+    dict to fill), or None at the top level or outside a kernel."""
+    for opens, kept in reversed(_frames):
+        if opens:
+            return kept
+    return None
+
+
+def visible(key):
+    """A value kept under ``key`` in a block around the statement being built, or None."""
+    for _, kept in reversed(_frames):
+        if key in kept:
+            return kept[key]
+    return None
+
+
+_top_block_callbacks: list = []
+
+
+def at_each_top_block(callback) -> None:
+    """``callback()`` as each block directly below a kernel's top level opens (the body of a
+    top-level loop: an offloaded task), before its first statement."""
+    _top_block_callbacks.append(callback)
+
+
+def _follow_blocks() -> None:
+    transformer = ast_transformer.ASTTransformer
+    build_stmts = ast_transformer.build_stmts
+
+    def build_stmts_in_frame(ctx, stmts):
+        opens = id(stmts) in _block_bodies
+        top = opens and innermost_block() is None
+        _frames.append((opens, {}))
+        try:
+            if top:
+                for callback in _top_block_callbacks:
+                    callback()
+            return build_stmts(ctx, stmts)
+        finally:
+            _frames.pop()
+
+    def opening(build, is_static):
+        def build_with_blocks(ctx, node):
+            if is_static(ctx, node):
+                return build(ctx, node)
+            bodies = (id(node.body), id(node.orelse))
+            _block_bodies.update(bodies)
+            try:
+                return build(ctx, node)
+            finally:
+                _block_bodies.difference_update(bodies)
+
+        return staticmethod(build_with_blocks)
+
+    def static_for(ctx, node):
+        return transformer.get_decorator(ctx, node.iter) == "static"
+
+    def static_if(ctx, node):
+        return transformer.get_decorator(ctx, node.test) == "static"
+
+    build_while = transformer.build_While
+
+    def while_in_frame(ctx, node):  # its test too is built inside the loop's block
+        _frames.append((True, {}))
+        try:
+            return build_while(ctx, node)
+        finally:
+            _frames.pop()
+
+    ast_transformer.build_stmts = build_stmts_in_frame
+    transformer.build_For = opening(transformer.build_For, static_for)
+    transformer.build_While = opening(while_in_frame, lambda ctx, node: False)
+    transformer.build_If = opening(transformer.build_If, static_if)
+
+
 if not getattr(kernel_impl, "_simcore_front_end", False):
     _remember_source_positions()
     _remember_sources()
+    _follow_blocks()
     kernel_impl._simcore_front_end = True

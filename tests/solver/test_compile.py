@@ -1,6 +1,7 @@
 """Kernels compile once (simcore/solver/launch.py): not again for a new Simulation, a growth of the
-particle arrays, a scene with other materials or, with run-time shapes, another resolution;
-the bake shows its compilation; both shape modes give the same particles; `simcore warmup`."""
+particle arrays, a scene with other materials or, with run-time shapes, another resolution (in
+the process or in the offline cache); run-time shapes index as numpy does; the bake shows its
+compilation; both shape modes give the same particles; `simcore warmup`."""
 
 from __future__ import annotations
 
@@ -106,6 +107,23 @@ def bake(scene: Path, out: Path, env: dict, *extra: str) -> list[dict]:
                             env={**os.environ, **env})
     assert result.returncode == 0, result.stderr
     return [json.loads(line) for line in result.stdout.splitlines()]
+
+
+def cached_kernels() -> set[str]:
+    """The kernels in Taichi's offline cache (TI_OFFLINE_CACHE_FILE_PATH, or its default)."""
+    folder = Path(os.environ.get("TI_OFFLINE_CACHE_FILE_PATH", Path.home() / ".cache" / "taichi"))
+    return {path.name for path in folder.rglob("T*.tic")}
+
+
+def test_a_bake_at_another_resolution_finds_every_kernel_in_the_offline_cache(tmp_path):
+    """With run-time shapes (the suite's mode, inherited by the bakes), two bakes (processes)
+    of one scene at 12 and then 15 cells per axis: the second adds no kernel to the offline
+    cache (it compiles nothing for its resolution)."""
+    runtime = {"SIMCORE_KERNEL_SHAPES": "runtime"}
+    bake(compile_scene(tmp_path, "twelve", resolution=12), tmp_path / "twelve", runtime, "--frames", "2")
+    before = cached_kernels()
+    bake(compile_scene(tmp_path, "fifteen", resolution=15), tmp_path / "fifteen", runtime, "--frames", "2")
+    assert before and cached_kernels() - before == set()
 
 
 def test_the_shape_specialised_kernels_give_the_suites_particles(tmp_path):
@@ -250,3 +268,41 @@ def test_a_kept_launch_context_serves_every_launch_and_compile_options_are_resto
     values, kept, cfg = line.rsplit(" ", 2)
     np.testing.assert_allclose(json.loads(values), 6.5 * np.arange(1, 6))
     assert kept == "True" and cfg == "True"
+
+
+def test_bound_views_read_the_right_shape_in_every_block(taichi_cpu):
+    """A view's run-time shape is bound once per loop body (launch._ViewPack._bound): read
+    first inside a branch, a while loop's test or an inner loop, and again after them, it
+    indexes as numpy does, on two shapes with one kernel instance."""
+    import taichi as ti
+
+    from simcore.solver.launch import CellArray, cells, kernel
+
+    def shifted_sums(out, u, flag):  # annotated below: this file's annotations are strings
+        for i, j in ti.ndrange(u.shape[0] - 1, u.shape[1]):
+            if flag > 0:
+                out[i, j, 0] = u[i + 1, j, 0]  # first read inside a branch
+            else:
+                out[i, j, 0] = -u[i + 1, j, 0]
+            k = 1
+            while k < u.shape[2]:  # read in a while loop's test
+                out[i, j, k] = out[i, j, k - 1] + u[i, j, k]
+                k += 1
+            for m in range(u.shape[2]):  # and after the branch and the loop
+                out[i, j, m] += u[i, j, m]
+
+    shifted_sums.__annotations__ = {"out": cells(ti.f32), "u": cells(ti.f32), "flag": ti.i32}
+    shifted_sums = kernel(shifted_sums)
+    for shape in ((4, 5, 6), (7, 3, 2)):
+        values = np.arange(np.prod(shape), dtype=np.float32).reshape(shape)
+        u, out = CellArray(ti.f32, shape), CellArray(ti.f32, shape)
+        u.from_numpy(values)
+        out.fill(0.0)
+        shifted_sums(out, u, 1)
+        expected = np.zeros(shape, np.float32)
+        expected[:-1, :, 0] = values[1:, :, 0]
+        for k in range(1, shape[2]):
+            expected[:-1, :, k] = expected[:-1, :, k - 1] + values[:-1, :, k]
+        expected[:-1] += values[:-1]
+        np.testing.assert_array_equal(out.to_numpy(), expected)
+    assert shifted_sums.instances == 1
