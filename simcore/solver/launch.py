@@ -221,7 +221,6 @@ def _bind_at_top_block() -> None:
         pack._bind_members(_compiling_members)
 
 
-taichi_front_end.at_each_top_block(_bind_at_top_block)
 
 
 _names_of: dict = {}  # a function -> _member_names (each ti.func read once a process)
@@ -380,6 +379,9 @@ _mode = os.environ.get("SIMCORE_KERNEL_SHAPES", "static")
 if _mode not in _SHAPE_MODES:
     raise ValueError(f"SIMCORE_KERNEL_SHAPES: allowed: {', '.join(_SHAPE_MODES)}; got: {_mode!r}")
 RUNTIME_SHAPES = _mode == "runtime"
+if RUNTIME_SHAPES:
+    taichi_front_end.follow_blocks()
+    taichi_front_end.at_each_top_block(_bind_at_top_block)
 KERNELS: list = []  # every @kernel of the solver, in the order their modules define them
 
 

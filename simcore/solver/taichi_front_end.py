@@ -3,15 +3,20 @@
 The front end runs for every kernel instance in every process, even when the offline cache
 holds the compiled kernel. Importing this module remembers two things it redoes for nothing
 (``_remember_source_positions``: the source excerpts of AST nodes; ``_remember_sources``: each
-``ti.func``'s source); the results are the same objects or text as before, so cache keys and
-error messages do not change. What they cost: docs/compilation.md, "The first frame".
+``ti.func``'s source) and reads the one source line ``ti.kernel`` and ``ti.func`` look at when
+they decorate a function without ``inspect.getframeinfo`` (``_look_up_decorating_lines``);
+the results are the same objects or text as before, so cache keys and error messages do not
+change. What they cost: docs/compilation.md, "The first frame".
 
-It also follows the blocks of the kernel being built (``innermost_block``: a body of a
-non-static ``for``, ``while`` or ``if``), so that a value computed once in a block can be
-reused wherever that block's statements can see it (launch.py's bound views).
+``follow_blocks()`` makes it follow the blocks of the kernel being built (``innermost_block``:
+a body of a non-static ``for``, ``while`` or ``if``), so that a value computed once in a block
+can be reused wherever that block's statements can see it (launch.py's bound views).
 """
 
 import functools
+import inspect
+import linecache
+import sys
 import textwrap
 import types
 
@@ -54,6 +59,24 @@ def _remember_sources() -> None:
 
     kernel_impl.getsourcefile, kernel_impl.getsourcelines = getsourcefile, getsourcelines
     kernel_impl.textwrap = _TextwrapWithMemory()
+
+
+def _look_up_decorating_lines() -> None:
+    """``kernel_impl._inside_class`` (is a function being decorated in a class body?) with the
+    line read from ``linecache``: ``inspect.getframeinfo`` finds the frame's module by scanning
+    ``sys.modules`` for every decorated function, 1.3 s of a mudslide's first frame."""
+    patterns = kernel_impl._KERNEL_CLASS_STACKFRAME_STMT_RES
+
+    def _inside_class(level_of_class_stackframe):
+        try:
+            frame = sys._getframe(level_of_class_stackframe)
+        except ValueError:
+            return False
+        lineno = inspect._get_code_position(frame.f_code, frame.f_lasti)[0] or frame.f_lineno
+        first_statement = linecache.getline(frame.f_code.co_filename, lineno).strip()
+        return any(pattern.match(first_statement) for pattern in patterns)
+
+    kernel_impl._inside_class = _inside_class
 
 
 class _TextwrapWithMemory(types.ModuleType):
@@ -103,7 +126,11 @@ def at_each_top_block(callback) -> None:
     _top_block_callbacks.append(callback)
 
 
-def _follow_blocks() -> None:
+def follow_blocks() -> None:
+    """Follow the front end's blocks (``innermost_block``, ``at_each_top_block``); once."""
+    if getattr(ast_transformer, "_simcore_blocks", False):
+        return
+    ast_transformer._simcore_blocks = True
     transformer = ast_transformer.ASTTransformer
     build_stmts = ast_transformer.build_stmts
 
@@ -156,5 +183,5 @@ def _follow_blocks() -> None:
 if not getattr(kernel_impl, "_simcore_front_end", False):
     _remember_source_positions()
     _remember_sources()
-    _follow_blocks()
+    _look_up_decorating_lines()
     kernel_impl._simcore_front_end = True
