@@ -9,9 +9,12 @@ launch once per instance and set of packs; ``COMPILES`` counts the instances pre
 docs/compilation.md explains the design and its costs.
 """
 
+import ast
 import contextlib
+import inspect
 import math
 import os
+import textwrap
 import time
 import weakref
 
@@ -221,18 +224,12 @@ def _bind_at_top_block() -> None:
         pack._bind_members(_compiling_members)
 
 
-
-
 _names_of: dict = {}  # a function -> _member_names (each ti.func read once a process)
 
 
 def _member_names(fn) -> frozenset:
     """The attribute names in ``fn``'s source and in the ti.funcs it calls, transitively
     (the pack members a kernel may read)."""
-    import ast
-    import inspect
-    import textwrap
-
     names = _names_of.get(fn)
     if names is not None:
         return names
@@ -256,8 +253,6 @@ def _member_names(fn) -> frozenset:
 def _resolve(node, fn):
     """The object a call's ``name`` or ``module.name`` refers to in ``fn``'s globals and
     closure, or None."""
-    import ast
-
     if isinstance(node, ast.Name):
         scope = dict(fn.__globals__)
         if fn.__closure__:

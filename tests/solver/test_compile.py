@@ -109,21 +109,17 @@ def bake(scene: Path, out: Path, env: dict, *extra: str) -> list[dict]:
     return [json.loads(line) for line in result.stdout.splitlines()]
 
 
-def cached_kernels() -> set[str]:
-    """The kernels in Taichi's offline cache (TI_OFFLINE_CACHE_FILE_PATH, or its default)."""
-    folder = Path(os.environ.get("TI_OFFLINE_CACHE_FILE_PATH", Path.home() / ".cache" / "taichi"))
-    return {path.name for path in folder.rglob("T*.tic")}
-
-
 def test_a_bake_at_another_resolution_finds_every_kernel_in_the_offline_cache(tmp_path):
-    """With run-time shapes (the suite's mode, inherited by the bakes), two bakes (processes)
-    of one scene at 12 and then 15 cells per axis: the second adds no kernel to the offline
-    cache (it compiles nothing for its resolution)."""
-    runtime = {"SIMCORE_KERNEL_SHAPES": "runtime"}
-    bake(compile_scene(tmp_path, "twelve", resolution=12), tmp_path / "twelve", runtime, "--frames", "2")
-    before = cached_kernels()
-    bake(compile_scene(tmp_path, "fifteen", resolution=15), tmp_path / "fifteen", runtime, "--frames", "2")
-    assert before and cached_kernels() - before == set()
+    """With run-time shapes (the suite's mode), two bakes (processes) of one scene at 12 and
+    then 15 cells per axis into an offline cache of their own: the second adds no kernel to it
+    (it compiles nothing for its resolution)."""
+    cache = tmp_path / "kernel_cache"
+    env = {"SIMCORE_KERNEL_SHAPES": "runtime", "TI_OFFLINE_CACHE_FILE_PATH": str(cache)}
+    bake(compile_scene(tmp_path, "twelve", resolution=12), tmp_path / "twelve", env, "--frames", "2")
+    before = {path.name for path in cache.rglob("*.tic")}
+    bake(compile_scene(tmp_path, "fifteen", resolution=15), tmp_path / "fifteen", env, "--frames", "2")
+    after = {path.name for path in cache.rglob("*.tic")}
+    assert len(before) > 10 and after == before
 
 
 def test_the_shape_specialised_kernels_give_the_suites_particles(tmp_path):
