@@ -201,7 +201,8 @@ class _ViewPack(_IntermediateArgPack):
         ``cells`` parameter, read by its parameter's name)."""
         sole = len(self._simcore_views) == 1 and not self._simcore_constants
         for key, ndim in self._simcore_views.items():
-            if key not in self._simcore_statics and (sole or key in names or key in self._simcore_touched):
+            named = key in names or key.rstrip("012") in names  # a per-axis member: u0 for "u"
+            if key not in self._simcore_statics and (sole or named or key in self._simcore_touched):
                 self._bound(key + _SHAPE, lambda: self._shape_values(key, ndim))
         for key in self._simcore_constants:
             if key not in self._simcore_statics and key in names:
@@ -228,8 +229,8 @@ _names_of: dict = {}  # a function -> _member_names (each ti.func read once a pr
 
 
 def _member_names(fn) -> frozenset:
-    """The attribute names in ``fn``'s source and in the ti.funcs it calls, transitively
-    (the pack members a kernel may read)."""
+    """The attribute names and strings in ``fn``'s source and in the ti.funcs it calls,
+    transitively (the pack members a kernel may read: ``grid.u0``, ``axis(grid, "u", a)``)."""
     names = _names_of.get(fn)
     if names is not None:
         return names
@@ -242,6 +243,8 @@ def _member_names(fn) -> frozenset:
     for node in ast.walk(tree):
         if isinstance(node, ast.Attribute):
             found.add(node.attr)
+        elif isinstance(node, ast.Constant) and isinstance(node.value, str):
+            found.add(node.value)  # state.axis(grid, "u", a) reads u0, u1, u2
         elif isinstance(node, ast.Call):
             callee = _resolve(node.func, fn)
             if getattr(callee, "_is_taichi_function", False):
