@@ -314,32 +314,59 @@ def start_group(f, parent: ti.template(), g_mass: ti.template(), g_mr: ti.templa
 
 
 @ti.func
-def union(parent: ti.template(), a: ti.i32, b: ti.i32):
+def union(parent: ti.template(), a: ti.i32, b: ti.i32) -> ti.i32:
     """Join the groups of cells a and b: hook the larger root onto the smaller one. If the
     larger root was hooked meanwhile (atomic_min returns another parent), the link it had
-    may have been replaced, so its old parent is joined with b in turn."""
+    may have been replaced, so its old parent is joined with b in turn. Returns how many
+    parents it lowered (0: a and b were found in one group already)."""
     x, y = a, b
+    lowered = 0
     while True:
         rx, ry = find(parent, x), find(parent, y)
         if rx == ry:
             break
         hi, lo = ti.max(rx, ry), ti.min(rx, ry)
         old = ti.atomic_min(parent[hi], lo)
+        if old > lo:
+            lowered += 1
         if old == hi:
             break
         x, y = old, lo
+    return lowered
 
 
 AHEAD_6 = ((1, 0, 0), (0, 1, 0), (0, 0, 1))  # with each pair visited from its first cell: 6-connected
 
 
-@kernel
-def _components(grid: GRID.type, parent: array(dtype=ti.i32, ndim=1), ahead: ti.template(), box: Box):
+# A pass that links lowers some parent (parents only go down), so the passes end; the bound
+# only turns a backend that never settles into an error (llvmpipe needs a handful).
+MAX_LINK_PASSES = 100
+
+
+def _components(grid: MacGrid, parent, ahead: tuple, box) -> None:
     """Connected components of the cells with parent >= 0 (each started as its own root),
     linked through the offsets ``ahead``; afterwards every member points at its root. Rigid
     groups, like the pressure's flux, connect through faces: cells meeting at an edge or a
     corner only are two groups (a 26-connected labelling glues flowing grains to the heap
-    and steepens it by several degrees)."""
+    and steepens it by several degrees).
+
+    One linking pass is complete where a thread sees the other threads' links as they are
+    made (the CPU); a GPU's threads may read parents that others have since lowered, and
+    miss joins. So link and compress until a linking pass lowers no parent: within such a
+    pass nothing is written, every thread reads the true forest, and every pair of
+    neighbours shares a root (on the CPU: one pass that links, one that checks)."""
+    for _ in range(MAX_LINK_PASSES):
+        if _link(grid, parent, ahead, box) == 0:
+            return
+        _compress(grid, parent, box)
+    raise RuntimeError(f"granular._components: no fixed point after {MAX_LINK_PASSES} linking passes")
+
+
+@kernel
+def _link(grid: GRID.type, parent: array(dtype=ti.i32, ndim=1), ahead: ti.template(), box: Box) -> ti.i32:
+    """Union every member cell with its members at the offsets ``ahead``; returns how many
+    parents were lowered."""
+    lowered = 0
     for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
         for k in range(box[2], box[5]):
             I = ti.Vector([i, j, k])
@@ -350,7 +377,13 @@ def _components(grid: GRID.type, parent: array(dtype=ti.i32, ndim=1), ahead: ti.
                     if box[0] <= J[0] < box[3] and box[1] <= J[1] < box[4] and box[2] <= J[2] < box[5]:
                         g = flat(grid, ti.min(ti.max(J, 0), ti.Vector(grid.label.shape) - 1))
                         if parent[g] >= 0:
-                            union(parent, f, g)
+                            lowered += union(parent, f, g)
+    return lowered
+
+
+@kernel
+def _compress(grid: GRID.type, parent: array(dtype=ti.i32, ndim=1), box: Box):
+    """Every member cell points at its root (a root only ever points at itself)."""
     for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
         for k in range(box[2], box[5]):
             f = flat(grid, ti.Vector([i, j, k]))
