@@ -152,20 +152,11 @@ SCENES = {"water": WATER, "sand": SAND, "dust": DUST, "mud": MUD, "collider": CO
 CONFIGS = {"cpu": ("cpu", "1"), "vulkan": ("vulkan", "1"), "vulkan-f32": ("vulkan", "0"), "cpu-f32": ("cpu", "0")}
 COMPARED = [pytest.param("vulkan", marks=pytest.mark.vulkan), pytest.param("vulkan-f32", marks=pytest.mark.vulkan),
             "cpu-f32"]
-# Found by these tests: on Vulkan the rigid groups' connected components (granular._components,
-# a lock-free union-find) come out split (the slumping column's 376 rigid cells: 313 groups
-# where the CPU finds 1; all cells of its grid: 41 instead of 1), so sand stays rigid and
-# stops short (sand: 0.42 m/s where the CPU has 1.83 at frame 8), the thrown powder mostly
-# stays grains (cloud 0.04 kg, CPU 1.82) and the mud keeps 1.9 % more of its mass granular.
-# docs/backends.md, "Measured".
-SPLIT_GROUPS = pytest.mark.xfail(reason="Vulkan splits the rigid groups (granular._components)", strict=False)
 # The condensation is not repeatable bake to bake (f32 atomics into the cloud): two CPU f64
 # bakes of the powder had 0.20895 and 0.20875 kg of dust particles at frame 2, so its masses
 # cannot be exact between configurations either (CPU f32 against f64: 1.1e-4 kg).
 UNREPEATABLE = pytest.mark.xfail(reason="the condensation differs bake to bake by 1e-4 kg", strict=False)
-GRANULAR_SCENES = ("sand", "dust", "mud")
-KNOWN_GAPS = {(scene, vulkan): SPLIT_GROUPS for scene in GRANULAR_SCENES for vulkan in ("vulkan", "vulkan-f32")}
-KNOWN_GAPS["dust", "cpu-f32"] = UNREPEATABLE
+KNOWN_GAPS = {("dust", "cpu-f32"): UNREPEATABLE}
 
 
 class Bakes:
@@ -255,6 +246,40 @@ def test_water_particles_match_the_cpu(bakes, config):
         gap = np.abs(other.positions(frame) - ref.positions(frame)).max()
         print(f"water {config} frame {frame}: {gap:.2e} m")
         assert gap <= 1e-5, frame
+
+
+# The rigid groups' union-find (granular._components) on one backend, in its own Taichi
+# runtime: the sand scene's 32 x 4 x 16 grid all rigid, then two blocks a cell apart.
+COMPONENTS = """
+import sys
+import numpy as np
+from support import make_scene
+from simcore.solver.device import init_taichi
+init_taichi(sys.argv[1])
+from simcore.solver.phases import granular
+from simcore.solver.simulation import Simulation
+sim = Simulation(make_scene(sys.argv[2], sys.argv[3], "sand.toml"))
+grid, parent = sim.state.grid, sim.granular.parent
+shape = grid.label.shape
+cells = np.arange(np.prod(shape), dtype=np.int32).reshape(shape)
+apart = cells.copy()
+apart[shape[0] // 2] = -1
+for start in (cells, apart):
+    parent.from_numpy(start.ravel())
+    granular._components(grid, parent, granular.AHEAD_6, np.array([0, 0, 0, *shape], dtype=np.int32))
+    print(len(np.unique(parent.to_numpy()[start.ravel() >= 0])))
+"""
+
+
+@pytest.mark.parametrize("arch", ["cpu", pytest.param("vulkan", marks=pytest.mark.vulkan)])
+def test_rigid_groups_are_the_connected_blocks(tmp_path, arch):
+    """Every cell of the grid rigid is one group; cut by a plane of cells that are not, two."""
+    tests = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    path = os.pathsep.join([tests, os.environ.get("PYTHONPATH", "")])
+    proc = subprocess.run([sys.executable, "-c", COMPONENTS, arch, str(tmp_path), SAND],
+                          env={**os.environ, "PYTHONPATH": path}, capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.split() == ["1", "2"]
 
 
 def _plain(figures: dict) -> dict:
