@@ -249,7 +249,8 @@ def test_water_particles_match_the_cpu(bakes, config):
 
 
 # The rigid groups' union-find (granular._components) on one backend, in its own Taichi
-# runtime: the sand scene's 32 x 4 x 16 grid all rigid, then two blocks a cell apart.
+# runtime: the sand scene's 32 x 4 x 16 grid all rigid, two blocks a cell apart, and a block
+# inside the grid, labelled within its own box.
 COMPONENTS = """
 import sys
 import numpy as np
@@ -264,22 +265,26 @@ shape = grid.label.shape
 cells = np.arange(np.prod(shape), dtype=np.int32).reshape(shape)
 apart = cells.copy()
 apart[shape[0] // 2] = -1
-for start in (cells, apart):
+inside = np.full(shape, -1, dtype=np.int32)
+inside[2:-2, 1:, 1:-1] = cells[2:-2, 1:, 1:-1]
+whole, within = [0, 0, 0, *shape], [2, 1, 1, shape[0] - 2, shape[1], shape[2] - 1]
+for start, box in ((cells, whole), (apart, whole), (inside, within)):
     parent.from_numpy(start.ravel())
-    granular._components(grid, parent, granular.AHEAD_6, np.array([0, 0, 0, *shape], dtype=np.int32))
+    granular._components(grid, parent, granular.AHEAD_6, np.array(box, dtype=np.int32))
     print(len(np.unique(parent.to_numpy()[start.ravel() >= 0])))
 """
 
 
 @pytest.mark.parametrize("arch", ["cpu", pytest.param("vulkan", marks=pytest.mark.vulkan)])
 def test_rigid_groups_are_the_connected_blocks(tmp_path, arch):
-    """Every cell of the grid rigid is one group; cut by a plane of cells that are not, two."""
+    """Every cell of the grid rigid is one group; cut by a plane of cells that are not, two; a
+    block within a box short of the grid's walls, one."""
     tests = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
     path = os.pathsep.join([tests, os.environ.get("PYTHONPATH", "")])
     proc = subprocess.run([sys.executable, "-c", COMPONENTS, arch, str(tmp_path), SAND],
                           env={**os.environ, "PYTHONPATH": path}, capture_output=True, text=True)
     assert proc.returncode == 0, proc.stderr
-    assert proc.stdout.split() == ["1", "2"]
+    assert proc.stdout.split() == ["1", "2", "1"]
 
 
 def _plain(figures: dict) -> dict:

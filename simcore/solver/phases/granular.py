@@ -365,19 +365,19 @@ def _components(grid: MacGrid, parent, ahead: tuple, box) -> None:
 @kernel
 def _link(grid: GRID.type, parent: array(dtype=ti.i32, ndim=1), ahead: ti.template(), box: Box) -> ti.i32:
     """Union every member cell with its members at the offsets ``ahead``; returns how many
-    parents were lowered."""
+    parents were lowered. A thread a cell: on Vulkan (llvmpipe, Taichi 1.7.4) a serial loop
+    over a column's cells around union's loop stopped after a cell or two."""
     lowered = 0
-    for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
-        for k in range(box[2], box[5]):
-            I = ti.Vector([i, j, k])
-            f = flat(grid, I)
-            if parent[f] >= 0:
-                for q in ti.static(range(len(ahead))):
-                    J = I + ti.Vector(ahead[q])
-                    if box[0] <= J[0] < box[3] and box[1] <= J[1] < box[4] and box[2] <= J[2] < box[5]:
-                        g = flat(grid, ti.min(ti.max(J, 0), ti.Vector(grid.label.shape) - 1))
-                        if parent[g] >= 0:
-                            lowered += union(parent, f, g)
+    for i, j, k in ti.ndrange((box[0], box[3]), (box[1], box[4]), (box[2], box[5])):
+        I = ti.Vector([i, j, k])
+        f = flat(grid, I)
+        if parent[f] >= 0:
+            for q in ti.static(range(len(ahead))):
+                J = I + ti.Vector(ahead[q])
+                if box[0] <= J[0] < box[3] and box[1] <= J[1] < box[4] and box[2] <= J[2] < box[5]:
+                    g = flat(grid, J)
+                    if parent[g] >= 0:
+                        lowered += union(parent, f, g)
     return lowered
 
 
