@@ -339,7 +339,7 @@ AHEAD_6 = ((1, 0, 0), (0, 1, 0), (0, 0, 1))  # with each pair visited from its f
 
 
 # A pass that links lowers some parent (parents only go down), so the passes end; the bound
-# only turns a backend that never settles into an error (llvmpipe needs a handful).
+# only turns a backend that never settles into an error.
 MAX_LINK_PASSES = 100
 
 
@@ -350,11 +350,11 @@ def _components(grid: MacGrid, parent, ahead: tuple, box) -> None:
     corner only are two groups (a 26-connected labelling glues flowing grains to the heap
     and steepens it by several degrees).
 
-    One linking pass is complete where a thread sees the other threads' links as they are
-    made (the CPU); a GPU's threads may read parents that others have since lowered, and
-    miss joins. So link and compress until a linking pass lowers no parent: within such a
-    pass nothing is written, every thread reads the true forest, and every pair of
-    neighbours shares a root (on the CPU: one pass that links, one that checks)."""
+    One linking pass is complete only where every thread sees the others' links as they are
+    made, which a GPU's memory need not give. So link and compress until a linking pass
+    lowers no parent: such a pass writes nothing, so every thread reads the true forest and
+    every pair of neighbours shares a root (on the CPU and llvmpipe: one pass that links,
+    one that checks)."""
     for _ in range(MAX_LINK_PASSES):
         if _link(grid, parent, ahead, box) == 0:
             return
