@@ -314,43 +314,76 @@ def start_group(f, parent: ti.template(), g_mass: ti.template(), g_mr: ti.templa
 
 
 @ti.func
-def union(parent: ti.template(), a: ti.i32, b: ti.i32):
+def union(parent: ti.template(), a: ti.i32, b: ti.i32) -> ti.i32:
     """Join the groups of cells a and b: hook the larger root onto the smaller one. If the
     larger root was hooked meanwhile (atomic_min returns another parent), the link it had
-    may have been replaced, so its old parent is joined with b in turn."""
+    may have been replaced, so its old parent is joined with b in turn. Returns how many
+    parents it lowered (0: a and b were found in one group already)."""
     x, y = a, b
+    lowered = 0
     while True:
         rx, ry = find(parent, x), find(parent, y)
         if rx == ry:
             break
         hi, lo = ti.max(rx, ry), ti.min(rx, ry)
         old = ti.atomic_min(parent[hi], lo)
+        if old > lo:
+            lowered += 1
         if old == hi:
             break
         x, y = old, lo
+    return lowered
 
 
 AHEAD_6 = ((1, 0, 0), (0, 1, 0), (0, 0, 1))  # with each pair visited from its first cell: 6-connected
 
 
-@kernel
-def _components(grid: GRID.type, parent: array(dtype=ti.i32, ndim=1), ahead: ti.template(), box: Box):
+# A pass that links lowers some parent (parents only go down), so the passes end; the bound
+# only turns a backend that never settles into an error.
+MAX_LINK_PASSES = 100
+
+
+def _components(grid: MacGrid, parent, ahead: tuple, box) -> None:
     """Connected components of the cells with parent >= 0 (each started as its own root),
     linked through the offsets ``ahead``; afterwards every member points at its root. Rigid
     groups, like the pressure's flux, connect through faces: cells meeting at an edge or a
     corner only are two groups (a 26-connected labelling glues flowing grains to the heap
-    and steepens it by several degrees)."""
-    for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
-        for k in range(box[2], box[5]):
-            I = ti.Vector([i, j, k])
-            f = flat(grid, I)
-            if parent[f] >= 0:
-                for q in ti.static(range(len(ahead))):
-                    J = I + ti.Vector(ahead[q])
-                    if box[0] <= J[0] < box[3] and box[1] <= J[1] < box[4] and box[2] <= J[2] < box[5]:
-                        g = flat(grid, ti.min(ti.max(J, 0), ti.Vector(grid.label.shape) - 1))
-                        if parent[g] >= 0:
-                            union(parent, f, g)
+    and steepens it by several degrees).
+
+    One linking pass is complete only where every thread sees the others' links as they are
+    made, which a GPU's memory need not give. So link and compress until a linking pass
+    lowers no parent: such a pass writes nothing, so every thread reads the true forest and
+    every pair of neighbours shares a root (on the CPU and llvmpipe: one pass that links,
+    one that checks)."""
+    for _ in range(MAX_LINK_PASSES):
+        if _link(grid, parent, ahead, box) == 0:
+            return
+        _compress(grid, parent, box)
+    raise RuntimeError(f"granular._components: no fixed point after {MAX_LINK_PASSES} linking passes")
+
+
+@kernel
+def _link(grid: GRID.type, parent: array(dtype=ti.i32, ndim=1), ahead: ti.template(), box: Box) -> ti.i32:
+    """Union every member cell with its members at the offsets ``ahead``; returns how many
+    parents were lowered. A thread a cell: on Vulkan (llvmpipe, Taichi 1.7.4) a serial loop
+    over a column's cells around union's loop stopped after a cell or two."""
+    lowered = 0
+    for i, j, k in ti.ndrange((box[0], box[3]), (box[1], box[4]), (box[2], box[5])):
+        I = ti.Vector([i, j, k])
+        f = flat(grid, I)
+        if parent[f] >= 0:
+            for q in ti.static(range(len(ahead))):
+                J = I + ti.Vector(ahead[q])
+                if box[0] <= J[0] < box[3] and box[1] <= J[1] < box[4] and box[2] <= J[2] < box[5]:
+                    g = flat(grid, J)
+                    if parent[g] >= 0:
+                        lowered += union(parent, f, g)
+    return lowered
+
+
+@kernel
+def _compress(grid: GRID.type, parent: array(dtype=ti.i32, ndim=1), box: Box):
+    """Every member cell points at its root (a root only ever points at itself)."""
     for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
         for k in range(box[2], box[5]):
             f = flat(grid, ti.Vector([i, j, k]))
