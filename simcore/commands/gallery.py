@@ -10,7 +10,6 @@ gallery"; the images: docs/gallery.md. Nothing here imports Taichi or bpy.
 from __future__ import annotations
 
 import argparse
-import hashlib
 import json
 import subprocess
 import sys
@@ -21,7 +20,7 @@ from pathlib import Path
 
 from simcore.commands.arguments import usage_errors
 from simcore.io.atomic import atomic_write_text
-from simcore.io.manifest import CacheError, read_manifest, read_stats
+from simcore.io.manifest import baked_through, read_manifest, read_stats
 from simcore.scene import gallery_registry as registry
 
 RENDERER = registry.SCENES / "render_gallery.py"
@@ -136,21 +135,11 @@ def say(job: Job, text: str) -> None:
 # --- bake --------------------------------------------------------------------------------------
 
 
-def scene_sha256(path: Path) -> str:
-    return hashlib.sha256(path.read_bytes()).hexdigest()
-
-
 def holds_bake(job: Job) -> bool:
     """Whether the job's folder holds a complete bake of its scene file (same SHA-256), at its
     scale, of frames 1..job.frames at least."""
-    try:
-        manifest = read_manifest(job.cache)
-        same_scene = manifest["scene"]["sha256"] == scene_sha256(job.entry.scene)
-        last = manifest.get("last_frame")
-        return (same_scene and float(manifest.get("scale", 1.0)) == job.scale  # no key: baked before --scale
-                and manifest["frame_start"] == 1 and last is not None and last >= job.frames)
-    except (CacheError, OSError, KeyError, TypeError, ValueError):
-        return False
+    last = baked_through(job.cache, job.entry.scene, job.scale)
+    return last is not None and last >= job.frames
 
 
 @dataclass(frozen=True)

@@ -5,6 +5,7 @@ See ``docs/cache-format.md`` for the meaning of every key.
 
 from __future__ import annotations
 
+import hashlib
 import json
 from pathlib import Path
 
@@ -79,6 +80,22 @@ def read_manifest(cache_dir: str | Path) -> dict:
     if missing or not isinstance(data.get("scene"), dict) or "sha256" not in data["scene"]:
         raise CacheError(f"{path} is incomplete (missing: {', '.join(missing) or 'scene.sha256'})")
     return data
+
+
+def baked_through(cache_dir: str | Path, scene: str | Path, scale: float, first: int = 1) -> int | None:
+    """The last finished frame of the bake in ``cache_dir`` when it is a bake of the scene file
+    ``scene`` (the same bytes: SHA-256) at ``scale``, starting at frame ``first``; None when
+    there is no usable cache, it is of another scene, scale or first frame, or holds no frame.
+    What a command that skips or resumes bakes (gallery, wedge) asks before baking again."""
+    try:
+        manifest = read_manifest(cache_dir)
+        same = (manifest["scene"]["sha256"] == hashlib.sha256(Path(scene).read_bytes()).hexdigest()
+                and float(manifest.get("scale", 1.0)) == scale  # no key: baked before --scale
+                and manifest["frame_start"] == first)
+        last = manifest.get("last_frame")
+    except (CacheError, OSError, KeyError, TypeError, ValueError):
+        return None
+    return int(last) if same and last is not None else None
 
 
 def write_stats(cache_dir: str | Path, rows: list[dict]) -> Path:

@@ -18,7 +18,6 @@ not started yet return at once.
 
 from __future__ import annotations
 
-import hashlib
 import os
 import shutil
 import signal
@@ -30,7 +29,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from simcore.io.lock import holder
-from simcore.io.manifest import CacheError, read_manifest
+from simcore.io.manifest import CacheError, baked_through, read_manifest
 from simcore.io.verify import verify_cache
 
 EXIT_OK, EXIT_BAD_INPUT, EXIT_STOPPED = 0, 2, 130
@@ -57,21 +56,11 @@ class BakeJob:
         return Path(self.cache).with_suffix(".log")
 
 
-def scene_sha256(path: str | Path) -> str:
-    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
-
-
 def cache_state(job: BakeJob) -> str:
     """``complete`` (every frame, verified), ``resumable`` (a checkpoint of this scene file at
     this scale and first frame) or ``fresh``."""
-    try:
-        manifest = read_manifest(job.cache)
-        same = (manifest["scene"]["sha256"] == scene_sha256(job.scene)
-                and float(manifest.get("scale", 1.0)) == job.scale and manifest["frame_start"] == job.frames[0])
-        last = manifest["last_frame"]
-    except (CacheError, OSError, KeyError, TypeError, ValueError):
-        return "fresh"
-    if not same or last is None:
+    last = baked_through(job.cache, job.scene, job.scale, job.frames[0])
+    if last is None:
         return "fresh"
     if last >= job.frames[1] and verify_cache(job.cache).ok:
         return "complete"
