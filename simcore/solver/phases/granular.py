@@ -497,7 +497,15 @@ def _accumulate(grid: GRID.type, solver: GRANULAR.type, down: ti.math.vec3, wall
     """Whether each group rests on a still solid that holds it (supports) and, with
     ``moments``, its mass, first and second moments, momentum and angular momentum
     (positions in cells relative to the root cell, so the sums, in reductions.ACC, stay
-    exact). A column's run of cells in one group is summed locally and added to the group once."""
+    exact). A column's run of cells in one group is summed locally and added to the group once
+    (reductions.py: what keeps the f32 sums accurate).
+
+    A held group is marked with a plain store of 1, not an atomic: every writer writes the same
+    value and nothing reads it in this kernel. An integer atomic inside the serial loop over k
+    (whose bounds are run-time values) loses loop iterations on Mesa's llvmpipe with Taichi
+    1.7.4's SPIR-V: with ``ti.atomic_max(g_held[root], 1)`` here the powder's one group summed
+    no mass at all (docs/backends.md, "Measured"); float atomics and plain stores there are
+    fine."""
     n = grid.label.shape
     for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
         run_root = -1
@@ -538,7 +546,7 @@ def _accumulate(grid: GRID.type, solver: GRANULAR.type, down: ti.math.vec3, wall
                         if grid.solid_v[J].norm() < STILL_SOLID:
                             held |= supports(grid.solid_n[J], down, grid.solid_mu[J])
                 if held:
-                    ti.atomic_max(solver.g_held[root], 1)
+                    solver.g_held[root] = 1
         if ti.static(moments):
             if run_root >= 0:
                 flush(run_root, sums, solver.g_mass, solver.g_mr, solver.g_mu, solver.g_mrxu, solver.g_mrr)

@@ -24,6 +24,10 @@ DISCARD_FRACTION = 1e-3  # still cloud below this fraction of rho_th per cell is
 MAX_PIECES = 8  # the most dust particles one condensing neighbourhood makes
 CLOUD_CAP = 0.05  # a cell's cloud holds at most this fraction of the material's bulk density
 OFF = -1.0  # a threshold that is switched off
+# SERIAL_LOOPS: no integer atomic (ti.atomic_add on particles.count, an int ``+=`` into a
+# kernel's returned total) sits inside a serial loop with run-time bounds. On Mesa's llvmpipe
+# with Taichi 1.7.4's SPIR-V such a loop loses iterations (docs/backends.md, "Measured": the
+# fragmenting powder kept 0.197 kg of grains on Vulkan); float atomics there are fine.
 
 # The transitions' arrays (Transitions): the masses moved, the per-cell velocity bounds and the
 # condensation's spawns (one cell each when condensation is off).
@@ -151,15 +155,17 @@ def _to_cloud(particles: PARTICLES.type, grid: GRID.type, cloud: CLOUD.type, n: 
 @kernel
 def _fragment(particles: PARTICLES.type, n: ti.i32, first_id: ti.i32, transitions: TRANSITIONS.type):
     """Line 10, Eq. 15: a particle flagged n >= 2 becomes n dust particles of mass m / n and
-    radius r n^(-1/3), scattered inside its radius with its velocity (it is the first)."""
+    radius r n^(-1/3), scattered inside its radius with its velocity (it is the first). Its
+    n - 1 slots are taken with one atomic, outside the loop over them (SERIAL_LOOPS)."""
     for p in range(n):
         fate = particles.flag[p]
         if fate >= 2:
             m = particles.mass[p]
             m_child = m / fate
             r_child = particles.radius[p] * ti.pow(ti.cast(fate, ti.f32), -1.0 / 3.0)
-            for _ in range(fate - 1):
-                q = ti.atomic_add(particles.count[None], 1)
+            first = ti.atomic_add(particles.count[None], fate - 1)
+            for c in range(fate - 1):
+                q = first + c
                 copy_particle(particles, p, q)
                 particles.x[q] += random_in_ball(particles.radius[p])
                 particles.mass[q] = m_child
@@ -240,12 +246,12 @@ def _any_condensing(cloud: CLOUD.type, rho_th: ti.f32, beta: ti.f32, u_min: ti.f
 
 @kernel
 def _count_pieces(transitions: TRANSITIONS.type, m_piece: ti.f32) -> ti.i32:
+    """How many dust particles _spawn makes (a thread a cell: SERIAL_LOOPS)."""
     n = transitions.spawn_mass.shape
     total = 0
-    for i, j in ti.ndrange(n[0], n[1]):
-        for k in range(n[2]):
-            if transitions.spawn_mass[i, j, k] > 0.0:
-                total += piece_count(transitions.spawn_mass[i, j, k], m_piece)
+    for i, j, k in ti.ndrange(n[0], n[1], n[2]):
+        if transitions.spawn_mass[i, j, k] > 0.0:
+            total += piece_count(transitions.spawn_mass[i, j, k], m_piece)
     return total
 
 
@@ -254,29 +260,30 @@ def _spawn(particles: PARTICLES.type, transitions: TRANSITIONS.type, m_piece: ti
            material: ti.i32, first_id: ti.i32, n: ti.i32, dx: ti.f32):
     """Line 22: the condensed mass of each cell becomes dust particles (at most MAX_PIECES,
     none heavier than a grain unless capped), scattered within half a cell of its centre of
-    mass, with the cloud's velocity."""
+    mass, with the cloud's velocity. A thread a cell, taking its k slots with one atomic
+    (SERIAL_LOOPS)."""
     cells = transitions.spawn_mass.shape
-    for ci, cj in ti.ndrange(cells[0], cells[1]):
-        for ck in range(cells[2]):
-            I = ti.Vector([ci, cj, ck])
-            m = transitions.spawn_mass[I]
-            if m > 0.0:
-                k = piece_count(m, m_piece)
-                m_each = m / k
-                for j in range(k):
-                    q = ti.atomic_add(particles.count[None], 1)
-                    particles.x[q] = transitions.spawn_x[I] + random_in_ball(0.5 * dx)
-                    particles.v[q] = transitions.spawn_v[I]
-                    particles.c[q] = ti.math.mat3(0.0)
-                    particles.mass[q] = m - (k - 1) * m_each if j == 0 else m_each
-                    particles.radius[q] = r_piece * ti.pow(m_each / m_piece, 1.0 / 3.0)
-                    particles.moisture[q] = 0.0
-                    particles.phase[q] = ti.cast(DUST, ti.u8)
-                    particles.material[q] = ti.cast(material, ti.u8)
-                    particles.id[q] = first_id + q - n
-                    particles.flag[q] = 0
-                transitions.moved[2] += ti.cast(m, ACC)
-                transitions.spawn_mass[I] = 0.0
+    for ci, cj, ck in ti.ndrange(cells[0], cells[1], cells[2]):
+        I = ti.Vector([ci, cj, ck])
+        m = transitions.spawn_mass[I]
+        if m > 0.0:
+            k = piece_count(m, m_piece)
+            m_each = m / k
+            first = ti.atomic_add(particles.count[None], k)
+            for j in range(k):
+                q = first + j
+                particles.x[q] = transitions.spawn_x[I] + random_in_ball(0.5 * dx)
+                particles.v[q] = transitions.spawn_v[I]
+                particles.c[q] = ti.math.mat3(0.0)
+                particles.mass[q] = m - (k - 1) * m_each if j == 0 else m_each
+                particles.radius[q] = r_piece * ti.pow(m_each / m_piece, 1.0 / 3.0)
+                particles.moisture[q] = 0.0
+                particles.phase[q] = ti.cast(DUST, ti.u8)
+                particles.material[q] = ti.cast(material, ti.u8)
+                particles.id[q] = first_id + q - n
+                particles.flag[q] = 0
+            transitions.moved[2] += ti.cast(m, ACC)
+            transitions.spawn_mass[I] = 0.0
 
 
 @kernel
