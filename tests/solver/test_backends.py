@@ -65,8 +65,10 @@ max = [0.5, 0.1, 0.3]
 
 # Powder thrown into a corner with Table 2 (d)'s thresholds: to the cloud, fragmentation and
 # condensation, all three in the first frame (tests/solver/phases/test_dust.py's throw, at
-# half its resolution). Later frames differ from bake to bake on the same backend (f32
-# atomics: the condensation is chaotic).
+# half its resolution). Its masses are exact only because a bake repeats itself: the pieces
+# of a fragment and of a condensing cell are scattered by a hash of the particle's id or the
+# cell (transitions.scattered_in_ball), not by ti.random()'s per-thread streams, with which two
+# CPU bakes had 0.20895 and 0.20875 kg of dust particles at frame 2.
 DUST = """
 [scene]
 frames = 2
@@ -152,19 +154,6 @@ SCENES = {"water": WATER, "sand": SAND, "dust": DUST, "mud": MUD, "collider": CO
 CONFIGS = {"cpu": ("cpu", "1"), "vulkan": ("vulkan", "1"), "vulkan-f32": ("vulkan", "0"), "cpu-f32": ("cpu", "0")}
 COMPARED = [pytest.param("vulkan", marks=pytest.mark.vulkan), pytest.param("vulkan-f32", marks=pytest.mark.vulkan),
             "cpu-f32"]
-# The condensation is not repeatable bake to bake (f32 atomics into the cloud): two CPU f64
-# bakes of the powder had 0.20895 and 0.20875 kg of dust particles at frame 2, so its masses
-# cannot be exact between configurations either (CPU f32 against f64: 1.1e-4 kg).
-UNREPEATABLE = pytest.mark.xfail(reason="the condensation differs bake to bake by 1e-4 kg", strict=False)
-# Found by these tests: on Vulkan the thrown powder's rigid group (1 group on both backends)
-# sums no mass (granular._accumulate: 0 kg where the CPU has 2.025 at the first rigidify),
-# so it stops dead and nothing leaves the granular phase (cloud 0 kg, CPU 1.82).
-# docs/backends.md, "Measured".
-GROUP_SUMS = pytest.mark.xfail(reason="Vulkan's rigid group sums no mass (granular._accumulate)", strict=False)
-KNOWN_GAPS = {("dust", vulkan): GROUP_SUMS for vulkan in ("vulkan", "vulkan-f32")}
-KNOWN_GAPS["dust", "cpu-f32"] = UNREPEATABLE
-
-
 class Bakes:
     """The scenes' caches, each baked on first use."""
 
@@ -222,11 +211,9 @@ def figures(cache: Cache, scene: str) -> dict:
 
 @pytest.mark.parametrize("config", COMPARED)
 @pytest.mark.parametrize("scene", SCENES)
-def test_backend_matches_the_cpu(bakes, scene, config, request):
+def test_backend_matches_the_cpu(bakes, scene, config):
     """Every particle phase's mass, centroid, the fastest speed, the repose angle, the cloud's
     mass and the mesh's volume agree with the CPU's f64 bake within the issue's tolerances."""
-    if (scene, config) in KNOWN_GAPS:
-        request.applymarker(KNOWN_GAPS[scene, config])
     ref, other = bakes(scene, "cpu"), bakes(scene, config)
     a, b = figures(ref, scene), figures(other, scene)
     print(json.dumps({"scene": scene, "config": config, "ref": _plain(a), "other": _plain(b)}))

@@ -132,10 +132,26 @@ def _decide(particles: PARTICLES.type, grid: GRID.type, transitions: TRANSITIONS
 
 
 @ti.func
-def random_in_ball(r):
+def pcg_hash(x):
+    """A well-mixed u32 of the u32 x: the PCG hash of Jarzynski & Olano, "Hash Functions for
+    GPU Rendering", JCGT 9(3), 2020 (``- 1403630843`` is their ``+ 2891336453`` mod 2^32)."""
+    state = x * ti.cast(747796405, ti.u32) - ti.cast(1403630843, ti.u32)
+    word = (ti.bit_shr(state, ti.bit_shr(state, 28) + 4) ^ state) * ti.cast(277803737, ti.u32)
+    return ti.bit_shr(word, 22) ^ word
+
+
+@ti.func
+def scattered_in_ball(r, a, b, c):
+    """A point uniform in the ball of radius r about 0, a function of the integer keys
+    (a, b, c) alone (rejection from the cube, each try three more hashes). Not ti.random():
+    its streams are per thread, so which thread took a particle moved its pieces, and a bake
+    did not repeat itself, on the CPU nor from backend to backend (docs/backends.md)."""
+    h = pcg_hash(ti.cast(a, ti.u32) ^ pcg_hash(ti.cast(b, ti.u32) ^ pcg_hash(ti.cast(c, ti.u32))))
     d = ti.math.vec3(1.0)
     while d.norm_sqr() > 1.0:
-        d = 2.0 * ti.math.vec3(ti.random(), ti.random(), ti.random()) - 1.0
+        for q in ti.static(range(3)):
+            h = pcg_hash(h)
+            d[q] = 2.0 * ti.cast(ti.bit_shr(h, 8), ti.f32) / 16777216.0 - 1.0
     return r * d
 
 
@@ -167,7 +183,7 @@ def _fragment(particles: PARTICLES.type, n: ti.i32, first_id: ti.i32, transition
             for c in range(fate - 1):
                 q = first + c
                 copy_particle(particles, p, q)
-                particles.x[q] += random_in_ball(particles.radius[p])
+                particles.x[q] += scattered_in_ball(particles.radius[p], particles.id[p], c, 0)
                 particles.mass[q] = m_child
                 particles.radius[q] = r_child
                 particles.phase[q] = ti.cast(DUST, ti.u8)
@@ -270,9 +286,10 @@ def _spawn(particles: PARTICLES.type, transitions: TRANSITIONS.type, m_piece: ti
             k = piece_count(m, m_piece)
             m_each = m / k
             first = ti.atomic_add(particles.count[None], k)
+            cell = (ci * cells[1] + cj) * cells[2] + ck
             for j in range(k):
                 q = first + j
-                particles.x[q] = transitions.spawn_x[I] + random_in_ball(0.5 * dx)
+                particles.x[q] = transitions.spawn_x[I] + scattered_in_ball(0.5 * dx, first_id, cell, j)
                 particles.v[q] = transitions.spawn_v[I]
                 particles.c[q] = ti.math.mat3(0.0)
                 particles.mass[q] = m - (k - 1) * m_each if j == 0 else m_each
