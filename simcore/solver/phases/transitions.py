@@ -6,6 +6,8 @@ condensation, Eq. 17-18, and the discarding of thin still cloud), every mass mov
 reductions.ACC. docs/dust.md explains the rules, their departures from Algorithm 1 and the bookkeeping.
 """
 
+import math
+
 import numpy as np
 import taichi as ti
 
@@ -24,6 +26,7 @@ DISCARD_FRACTION = 1e-3  # still cloud below this fraction of rho_th per cell is
 MAX_PIECES = 8  # the most dust particles one condensing neighbourhood makes
 CLOUD_CAP = 0.05  # a cell's cloud holds at most this fraction of the material's bulk density
 OFF = -1.0  # a threshold that is switched off
+QUANTUM_FRACTION = 2.0**-16  # of a grain's mass: condensation's unit of mass (Transitions.quantum)
 # SERIAL_LOOPS: no integer atomic (ti.atomic_add on particles.count, an int ``+=`` into a
 # kernel's returned total) sits inside a serial loop with run-time bounds. On Mesa's llvmpipe
 # with Taichi 1.7.4's SPIR-V such a loop loses iterations (docs/backends.md, "Measured": the
@@ -218,11 +221,12 @@ def piece_count(m, m_piece) -> ti.i32:
 
 @kernel
 def _condense_pass(cloud: CLOUD.type, grid: GRID.type, colour: ti.types.vector(3, ti.i32),
-                   reach: ti.template(), beta: ti.f32, rho_th: ti.f32, u_min: ti.f32,
+                   reach: ti.template(), beta: ti.f32, rho_th: ti.f32, u_min: ti.f32, quantum: ti.f32,
                    transitions: TRANSITIONS.type):
     """Eq. 17-18 at the cells I = colour + span B (neighbourhoods of one pass are disjoint):
     rho_c = beta sum_N rho; when rho_c >= rho_th and |u_d| < u_min, take beta of each of
-    the N cells (Eq. 18) into a spawn at their centre of mass."""
+    the N cells (Eq. 18) into a spawn at their centre of mass. The spawn takes a whole number
+    of mass quanta (Transitions.quantum); the rest, less than one, goes back to the cell I."""
     span = 2 if ti.static(reach == 0) else 3
     lo = 0 if ti.static(reach == 0) else -1
     m = (ti.Vector(cloud.rho.shape) + span - 1) // span
@@ -241,7 +245,10 @@ def _condense_pass(cloud: CLOUD.type, grid: GRID.type, colour: ti.types.vector(3
                             dm = beta * cloud.rho[J]
                             cloud.rho[J] -= dm
                             taken += dm
-                    transitions.spawn_mass[I] = taken * cloud.dx**3
+                    m_taken = taken * cloud.dx**3
+                    m_spawn = ti.floor(m_taken / quantum) * quantum
+                    cloud.rho[I] += (m_taken - m_spawn) / cloud.dx**3
+                    transitions.spawn_mass[I] = m_spawn
                     transitions.spawn_x[I] = cloud.origin + moment / total * cloud.dx
                     transitions.spawn_v[I] = v
 
@@ -273,18 +280,18 @@ def _count_pieces(transitions: TRANSITIONS.type, m_piece: ti.f32) -> ti.i32:
 
 @kernel
 def _spawn(particles: PARTICLES.type, transitions: TRANSITIONS.type, m_piece: ti.f32, r_piece: ti.f32,
-           material: ti.i32, first_id: ti.i32, n: ti.i32, dx: ti.f32):
+           material: ti.i32, first_id: ti.i32, n: ti.i32, dx: ti.f32, quantum: ti.f32):
     """Line 22: the condensed mass of each cell becomes dust particles (at most MAX_PIECES,
     none heavier than a grain unless capped), scattered within half a cell of its centre of
-    mass, with the cloud's velocity. A thread a cell, taking its k slots with one atomic
-    (SERIAL_LOOPS)."""
+    mass, with the cloud's velocity, each a whole number of mass quanta. A thread a cell,
+    taking its k slots with one atomic (SERIAL_LOOPS)."""
     cells = transitions.spawn_mass.shape
     for ci, cj, ck in ti.ndrange(cells[0], cells[1], cells[2]):
         I = ti.Vector([ci, cj, ck])
         m = transitions.spawn_mass[I]
         if m > 0.0:
             k = piece_count(m, m_piece)
-            m_each = m / k
+            m_each = ti.floor(m / k / quantum) * quantum
             first = ti.atomic_add(particles.count[None], k)
             cell = (ci * cells[1] + cj) * cells[2] + ck
             for j in range(k):
@@ -328,6 +335,12 @@ class Transitions:
         self.h2 = 0.5 * grid.dx**2  # h = dx / sqrt(2)
         self.dust_material = dust_material
         self.grain_mass, self.grain_radius = float(grain_mass), float(grain_radius)
+        # Condensation makes dust particles of whole quanta of mass, a power of two near
+        # QUANTUM_FRACTION of a grain (about 1e-7 kg for fine powder): exact in f32 whatever
+        # the order and rounding of the cloud sums the mass came from, so a bake on any backend
+        # and precision gives its dust particles the same masses (docs/dust.md).
+        grain = self.grain_mass if self.grain_mass > 0 else 1.0
+        self.quantum = 2.0 ** math.floor(math.log2(grain * QUANTUM_FRACTION))
         self.rho_cap = CLOUD_CAP * float(bulk_density)
         # The condensation's spawns: one cell (never used) unless the cloud condenses.
         spawns = grid.shape if cloud is not None and settings.rho_th is not None else (1, 1, 1)
@@ -385,7 +398,8 @@ class Transitions:
         s = self.settings
         span = 3 if reach else 2
         for colour in np.ndindex(span, span, span):
-            _condense_pass(cloud, grid, ti.Vector(colour, ti.i32), reach, s.beta, s.rho_th, s.u_min, self)
+            _condense_pass(cloud, grid, ti.Vector(colour, ti.i32), reach, s.beta, s.rho_th, s.u_min, self.quantum,
+                           self)
 
     def _spawn_pieces(self, state, ensure_capacity) -> None:
         """Line 22: the passes' spawns become dust particles."""
@@ -394,7 +408,8 @@ class Transitions:
             ensure_capacity(state.particles.n + count)
             p = state.particles
             n = p.n
-            _spawn(p, self, self.grain_mass, self.grain_radius, self.dust_material, p.next_id, n, self.dx)
+            _spawn(p, self, self.grain_mass, self.grain_radius, self.dust_material, p.next_id, n, self.dx,
+                   self.quantum)
             p.next_id += p.n - n
 
     def state(self) -> dict:
