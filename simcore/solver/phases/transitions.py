@@ -26,7 +26,7 @@ DISCARD_FRACTION = 1e-3  # still cloud below this fraction of rho_th per cell is
 MAX_PIECES = 8  # the most dust particles one condensing neighbourhood makes
 CLOUD_CAP = 0.05  # a cell's cloud holds at most this fraction of the material's bulk density
 OFF = -1.0  # a threshold that is switched off
-QUANTUM_FRACTION = 2.0**-16  # of a grain's mass: condensation's unit of mass (Transitions.quantum)
+QUANTUM_FRACTION = 2.0**-8  # of rho_th dx^3: at most condensation's unit of mass (Transitions.quantum)
 # SERIAL_LOOPS: no integer atomic (ti.atomic_add on particles.count, an int ``+=`` into a
 # kernel's returned total) sits inside a serial loop with run-time bounds. On Mesa's llvmpipe
 # with Taichi 1.7.4's SPIR-V such a loop loses iterations (docs/backends.md, "Measured": the
@@ -335,12 +335,12 @@ class Transitions:
         self.h2 = 0.5 * grid.dx**2  # h = dx / sqrt(2)
         self.dust_material = dust_material
         self.grain_mass, self.grain_radius = float(grain_mass), float(grain_radius)
-        # Condensation makes dust particles of whole quanta of mass, a power of two near
-        # QUANTUM_FRACTION of a grain (about 1e-7 kg for fine powder): exact in f32 whatever
-        # the order and rounding of the cloud sums the mass came from, so a bake on any backend
-        # and precision gives its dust particles the same masses (docs/dust.md).
-        grain = self.grain_mass if self.grain_mass > 0 else 1.0
-        self.quantum = 2.0 ** math.floor(math.log2(grain * QUANTUM_FRACTION))
+        # Condensation takes whole quanta of mass: a power of two at most QUANTUM_FRACTION of
+        # the least mass that can condense (rho_th dx^3). Exact in f32 whatever the order and
+        # rounding of the cloud sums the mass came from, so a bake on any backend and precision
+        # gives its dust particles the same masses (docs/dust.md).
+        least = (settings.rho_th or 1.0) * float(grid.dx) ** 3
+        self.quantum = 2.0 ** math.floor(math.log2(least * QUANTUM_FRACTION))
         self.rho_cap = CLOUD_CAP * float(bulk_density)
         # The condensation's spawns: one cell (never used) unless the cloud condenses.
         spawns = grid.shape if cloud is not None and settings.rho_th is not None else (1, 1, 1)
