@@ -65,10 +65,14 @@ max = [0.5, 0.1, 0.3]
 
 # Powder thrown into a corner with Table 2 (d)'s thresholds: to the cloud, fragmentation and
 # condensation, all three in the first frame (tests/solver/phases/test_dust.py's throw, at
-# half its resolution). Its masses are exact only because a bake repeats itself: the pieces
-# of a fragment and of a condensing cell are scattered by a hash of the particle's id or the
-# cell (transitions.scattered_in_ball), not by ti.random()'s per-thread streams, with which two
-# CPU bakes had 0.20895 and 0.20875 kg of dust particles at frame 2.
+# half its resolution). Its masses can be compared exactly because (docs/backends.md,
+# "Measured") a bake repeats itself: the pieces of a fragment and of a condensing cell are
+# scattered by a hash of the grain's id or the cell (transitions.scattered_in_ball), not by
+# ti.random()'s per-thread streams, with which two CPU bakes had 0.20895 and 0.20875 kg of
+# dust particles at frame 2; and because condensation takes whole quanta of mass, exact in
+# f32, so the dust particles do not carry the cloud's last bits, which differ from backend
+# to backend. At frame 2 every configuration has the same masses bit for bit; later frames
+# differ by a few quanta (a cell at a quantum's edge), so the scene stops there.
 DUST = """
 [scene]
 frames = 2
