@@ -545,7 +545,7 @@ def _accumulate(grid: GRID.type, solver: GRANULAR.type, down: ti.math.vec3, wall
                     elif grid.label[J] == SOLID:
                         if grid.solid_v[J].norm() < STILL_SOLID:
                             held |= supports(grid.solid_n[J], down, grid.solid_mu[J])
-                if held:
+                if held and solver.g_held[root] == 0:  # read first: most of a floor's cells find it set
                     solver.g_held[root] = 1
         if ti.static(moments):
             if run_root >= 0:
