@@ -68,11 +68,12 @@ max = [0.5, 0.1, 0.3]
 # half its resolution). Its masses can be compared exactly because (docs/backends.md,
 # "Measured") a bake repeats itself: the pieces of a fragment and of a condensing cell are
 # scattered by a hash of the grain's id or the cell (transitions.scattered_in_ball), not by
-# ti.random()'s per-thread streams, with which two CPU bakes had 0.20895 and 0.20875 kg of
-# dust particles at frame 2; and because condensation takes whole quanta of mass, exact in
-# f32, so the dust particles do not carry the cloud's last bits, which differ from backend
-# to backend. At frame 2 every configuration has the same masses bit for bit; later frames
-# differ by a few quanta (a cell at a quantum's edge), so the scene stops there.
+# ti.random()'s per-thread streams, with which two bakes drifted apart wherever those loops
+# ran on several threads (test_a_bake_repeats_itself); and because condensation takes whole
+# quanta of mass, exact in f32, so the dust particles do not carry the cloud's last bits,
+# which differ from backend to backend. At frame 2 every configuration has the same masses
+# bit for bit; later frames differ by a few quanta (a cell at a quantum's edge), so the scene
+# stops there.
 DUST = """
 [scene]
 frames = 2
@@ -155,7 +156,8 @@ location = [0.8, 0.25, 0.2]
 
 SCENES = {"water": WATER, "sand": SAND, "dust": DUST, "mud": MUD, "collider": COLLIDER}
 # (backend, SIMCORE_DEVICE_F64) of each configuration; "cpu" is the reference.
-CONFIGS = {"cpu": ("cpu", "1"), "vulkan": ("vulkan", "1"), "vulkan-f32": ("vulkan", "0"), "cpu-f32": ("cpu", "0")}
+CONFIGS = {"cpu": ("cpu", "1"), "vulkan": ("vulkan", "1"), "vulkan-f32": ("vulkan", "0"), "cpu-f32": ("cpu", "0"),
+           "cpu-again": ("cpu", "1")}
 COMPARED = [pytest.param("vulkan", marks=pytest.mark.vulkan), pytest.param("vulkan-f32", marks=pytest.mark.vulkan),
             "cpu-f32"]
 class Bakes:
@@ -232,6 +234,19 @@ def test_backend_matches_the_cpu(bakes, scene, config):
     assert b["cloud"] == pytest.approx(a["cloud"], rel=0.01)
     if "volume" in a:
         assert b["volume"] == pytest.approx(a["volume"], rel=0.01)
+
+
+def test_a_bake_repeats_itself(bakes):
+    """Two CPU bakes of the powder, which fragments, turns to cloud and condenses, have the
+    same statistics and the same particles, bit for bit (in an order that follows thread
+    timing: compared sorted)."""
+    a, b = bakes("dust", "cpu"), bakes("dust", "cpu-again")
+    drop = ("wall_seconds",)
+    assert [{k: v for k, v in row.items() if k not in drop} for row in a.stats] == \
+        [{k: v for k, v in row.items() if k not in drop} for row in b.stats]
+    for frame in range(1, a.last + 1):
+        x, y = a.positions(frame), b.positions(frame)
+        assert np.array_equal(x[np.lexsort(x.T)], y[np.lexsort(y.T)]), frame
 
 
 @pytest.mark.parametrize("config", COMPARED)

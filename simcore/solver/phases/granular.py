@@ -501,7 +501,7 @@ def _accumulate(grid: GRID.type, solver: GRANULAR.type, down: ti.math.vec3, wall
     (reductions.py: what keeps the f32 sums accurate).
 
     A held group is marked with a plain store of 1, not an atomic: every writer writes the same
-    value and nothing reads it in this kernel. An integer atomic inside the serial loop over k
+    value, and only later kernels act on it. An integer atomic inside the serial loop over k
     (whose bounds are run-time values) loses loop iterations on Mesa's llvmpipe with Taichi
     1.7.4's SPIR-V: with ``ti.atomic_max(g_held[root], 1)`` here the powder's one group summed
     no mass at all (docs/backends.md, "Measured"); float atomics and plain stores there are
