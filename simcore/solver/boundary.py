@@ -1,4 +1,4 @@
-"""Solid boundaries: collider SDFs on the grid, solid faces, frictional walls (Eq. 22),
+"""Solid boundaries: collider SDFs on the grid, unilateral solid faces, Coulomb walls (Eq. 22),
 velocity extrapolation and particle projection out of solids.
 
 The solid signed distance ``phi`` (negative inside) is the minimum of the domain walls and
@@ -325,7 +325,10 @@ def face_neighbour_labels(grid: ti.template(), a: ti.template(), I):
 
 def enforce_solid_faces(grid: MacGrid, box) -> None:
     """Faces touching a solid cell or a wall carry the solid's velocity component along the
-    face's axis (no flux through a solid)."""
+    face's axis where the material would move into the solid (no flux through it); where it
+    moves away from the solid, the face keeps the material's velocity: a solid pushes but
+    never pulls (a unilateral contact), so material leaves walls, floors and colliders
+    freely. A face between two solids takes their velocity."""
     _enforce_solid_faces(grid, box, faces_serially(box))
 
 
@@ -340,7 +343,12 @@ def _enforce_solid_faces(grid: GRID.type, box: Box, serial: ti.template()):
                 I = ti.Vector([i, j, k])
                 lo, hi = face_neighbour_labels(grid, a, I)
                 if lo == SOLID or hi == SOLID:
-                    u[I] = solid_face_velocity(grid, a, I, lo, hi)
+                    vs = solid_face_velocity(grid, a, I, lo, hi)
+                    # The material's side is hi when the solid is lo: it leaves at u > vs.
+                    leaving = (lo == SOLID and hi != SOLID and u[I] > vs) or \
+                        (hi == SOLID and lo != SOLID and u[I] < vs)
+                    if not leaving:
+                        u[I] = vs
 
 
 @ti.func
@@ -385,10 +393,14 @@ def face_velocity(grid: ti.template(), a: ti.template(), I):
 
 
 @kernel
-def _friction(grid: GRID.type, box: Box, serial: ti.template()):
-    """Eq. 22 on faces of granular cells within one cell of a solid: remove the approach
-    velocity u.n < 0 and shrink the tangential velocity, u_T <- max(0, 1 - mu |u.n| / |u_T|)
-    u_T (relative to the solid's own velocity). Liquid slides freely (the paper applies the
+def _coulomb_friction(grid: GRID.type, s: cells(ti.f32), rigid: cells(ti.i8), box: Box, serial: ti.template()):
+    """Coulomb friction (Eq. 22 with the wall's normal force) on the faces of flowing granular
+    cells within one cell of a solid. The solid pushes the cells beside it with the
+    projection's pressure, which in one substep changes their velocity by s (pressure.py's
+    kinematic pressure, m/s) along the normal; friction takes at most mu s off the tangential
+    velocity relative to the solid: u_T <- max(0, 1 - mu s / |u_T|) u_T. A cell the solid does
+    not push (s <= 0: it is leaving or weightless) feels no friction. Rigid cells are left to
+    their group (granular._rigid_motion), liquid slides freely (the paper applies the
     frictional condition to sand cells only). Writes u_next; the caller copies it back."""
     ti.loop_config(serialize=serial)
     for i, j in ti.ndrange((box[0], box[3] + 1), (box[1], box[4] + 1)):
@@ -400,32 +412,28 @@ def _friction(grid: GRID.type, box: Box, serial: ti.template()):
                 I = ti.Vector([i, j, k])
                 u_next[I] = u[I]
                 lo, hi = face_neighbour_labels(grid, a, I)
-                sand = 0
-                if lo == FLUID:  # a FLUID neighbour is inside the grid
-                    sand |= grid.granular[I - e]
-                if hi == FLUID:
-                    sand |= grid.granular[I]
-                if sand and lo != SOLID and hi != SOLID:
+                if lo == FLUID and hi == FLUID:  # both inside the grid
+                    c0, c1 = I - e, I
+                    flowing = rigid[c0] == 0 and rigid[c1] == 0 and (grid.granular[c0] | grid.granular[c1]) == 1
                     # The face sees the solid through its two cells (their mean).
-                    c0 = ti.max(I - e, 0)
-                    c1 = ti.min(I, ti.Vector(grid.label.shape) - 1)
-                    if 0.5 * (grid.solid_phi[c0] + grid.solid_phi[c1]) < grid.dx:
+                    if flowing and 0.5 * (grid.solid_phi[c0] + grid.solid_phi[c1]) < grid.dx:
+                        load = 0.5 * (ti.max(s[c0], 0.0) + ti.max(s[c1], 0.0))
                         n = (grid.solid_n[c0] + grid.solid_n[c1]).normalized(1e-12)
                         vs = 0.5 * (grid.solid_v[c0] + grid.solid_v[c1])
                         mu = 0.5 * (grid.solid_mu[c0] + grid.solid_mu[c1])
                         rel = face_velocity(grid, a, I) - vs
-                        un = rel.dot(n)
-                        if un < 0.0:
-                            ut = rel - un * n
-                            ut_norm = ut.norm()
-                            scale = 0.0
-                            if ut_norm > 1e-12:
-                                scale = ti.max(0.0, 1.0 - mu * ti.abs(un) / ut_norm)
-                            u_next[I] = vs[a] + scale * ut[a]
+                        ut = rel - rel.dot(n) * n
+                        ut_norm = ut.norm()
+                        if load > 0.0 and ut_norm > 1e-12:
+                            scale = ti.max(0.0, 1.0 - mu * load / ut_norm)
+                            u_next[I] = u[I] - (1.0 - scale) * ut[a]
 
 
-def apply_friction(grid: MacGrid, box) -> None:
-    _friction(grid, box, faces_serially(box))
+def apply_friction(grid: MacGrid, box, s, rigid) -> None:
+    """Coulomb friction at solids on the flowing granular cells (``_coulomb_friction``), with
+    ``s`` the pressure that carries them (cells, kinematic) and ``rigid`` the rigid cells
+    (int8 cells, 1: left alone)."""
+    _coulomb_friction(grid, s, rigid, box, faces_serially(box))
     for a in range(3):
         copy_faces(grid.u_next[a], grid.u[a], a, box)
 

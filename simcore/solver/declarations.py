@@ -178,7 +178,8 @@ PRESSURE = Arrays(
 # particle mass, the rigid flag and nu = |sigma| / |D|; the velocities before the first
 # projection (u_star); the second projection's pressure (s_flow); the rigid groups by flat
 # cell index (union-find parent, the accumulators' sums, held flags); the flowing cells' components
-# and whether each touches air; the rigid counts.
+# and whether each touches air; per group its contacts with solids (load-weighted normal and solid
+# velocity, their mean mu, the push of the solids it leaves, the walls' impulse); the rigid counts.
 GRANULAR = Arrays(
     Array("yield_of", "f32", lambda n: (max(1, n), 2), (4,), "materials"),
     _cells("supported", "i8"),
@@ -188,6 +189,8 @@ GRANULAR = Arrays(
     *(Array(name, "acc", flat, (3,), "cells") for name in ("g_mr", "g_mu", "g_mrxu")),
     Array("g_mrr", "acc", flat, (3, 3), "cells"),
     *(Array(name, "i32", flat, over="cells") for name in ("g_held", "pocket", "vented")),
+    Array("g_normal", "acc", flat, (4,), "cells"),
+    *(Array(name, "acc", flat, (3,), "cells") for name in ("g_vsolid", "g_push", "g_impulse", "g_grip")),
     Array("rigid_count", "i32", (2,)))
 
 # dust.py DustCloud: the density, per axis the air's velocity, its previous value, the

@@ -46,13 +46,9 @@ def substep(sim, dt: float) -> int:
         box = boundary.classify_cells(grid)  # the fluid's bounds: later phases work inside
         if sim.granular:
             sim.granular.mark_cells(p, grid, box)
-        boundary.enforce_solid_faces(grid, box)
         if sim.granular:
-            # Line 16 (Eq. 22) acts on the velocity that moves into a solid, before the
-            # projection turns that approach into pressure, so that friction sees the full
-            # normal impulse.
-            boundary.apply_friction(grid, box)
             sim.granular.save_predicted(grid, box)
+        boundary.enforce_solid_faces(grid, box)
         iterations = sim.pressure.project(grid.u, grid.label, box)  # line 4
     if sim.granular:
         with timed("yield"):
@@ -64,6 +60,9 @@ def substep(sim, dt: float) -> int:
                 iterations += sim.pressure.project(grid.u, grid.label, box, sim.granular.s_flow)
         with timed("yield"):
             sim.granular.flow(grid, dt, box)  # lines 14-15 (Eq. 8, 12)
+            # Line 16 (Eq. 22): Coulomb friction from the pressure that carries the flowing
+            # cells on the solids (the rigid groups had theirs in rigidify).
+            boundary.apply_friction(grid, box, sim.granular.s_flow, sim.granular.rigid)
     with timed("g2p"):
         boundary.extrapolate_velocity(grid, box)
         sim.transfer.g2p(p, grid)  # line 23 (Eq. 5-6)

@@ -104,7 +104,9 @@ GRANULAR = Layout(
     g_mrxu=array(dtype=ti.types.vector(3, ACC), ndim=1),
     g_mrr=array(dtype=ti.types.matrix(3, 3, ACC), ndim=1), g_held=array(dtype=ti.i32, ndim=1),
     pocket=array(dtype=ti.i32, ndim=1), vented=array(dtype=ti.i32, ndim=1),
-    rigid_count=array(dtype=ti.i32, ndim=1))
+    g_normal=array(dtype=ti.types.vector(4, ACC), ndim=1), g_vsolid=array(dtype=ti.types.vector(3, ACC), ndim=1),
+    g_push=array(dtype=ti.types.vector(3, ACC), ndim=1), g_impulse=array(dtype=ti.types.vector(3, ACC), ndim=1),
+    g_grip=array(dtype=ti.types.vector(3, ACC), ndim=1), rigid_count=array(dtype=ti.i32, ndim=1))
 
 
 class GranularSolver:
@@ -121,6 +123,7 @@ class GranularSolver:
                                           np.float32))
         self.wall_friction = float(wall_friction)
         g = np.asarray(gravity, float)
+        self.gravity = float(np.linalg.norm(g))  # m/s^2, for _release_unsupported
         self.down = ti.math.vec3(*(g / np.linalg.norm(g) if np.linalg.norm(g) > 0 else g))
         # The grid axis closest to gravity and the step along it (-1 for -Z), for _support.
         self.down_axis = int(np.argmax(np.abs(g))) if np.linalg.norm(g) > 0 else -1
@@ -135,7 +138,9 @@ class GranularSolver:
         _mark_cells(particles, grid, self, box)
 
     def save_predicted(self, grid: MacGrid, box) -> None:
-        """Keep the velocities about to be projected (after gravity and the walls)."""
+        """Keep the velocities about to be projected (after gravity, before the walls: the
+        faces on solids are never read back, _rigid_faces, but their approach is part of the
+        normal force of _contact_load)."""
         for a in range(3):
             copy_faces(grid.u[a], self.u_star[a], a, box)
 
@@ -149,11 +154,12 @@ class GranularSolver:
         self._label_groups(grid, box, moments=False)  # which groups are held
         if self.down_axis >= 0:
             _support(grid, self, self.down, self.wall_friction, self.down_axis, self.down_step, box)
-            _release_unsupported(grid, self, box)
+            _release_unsupported(grid, self, self.gravity, box)
         _flowing_cells(grid, self, box)
         _components(grid, self.pocket, AHEAD_6, box)
         _seal_pockets(grid, self, box)
         self._label_groups(grid, box)
+        _contact_load(grid, self, s, self.wall_friction, box)
         _rigid_motion(grid, self, box)
         for a in range(3):
             _rigid_faces(grid, self, a, box)
@@ -457,11 +463,11 @@ def _support(grid: GRID.type, solver: GRANULAR.type, down: ti.math.vec3, wall_mu
 
 
 @kernel
-def _release_unsupported(grid: GRID.type, solver: GRANULAR.type, box: Box):
+def _release_unsupported(grid: GRID.type, solver: GRANULAR.type, g: ti.f32, box: Box):
     """A rigid cell of a held group with nothing under it (over an opening, on the steep
     side of a ball) hangs only by the group's rigidity; without the cohesion to carry its
-    own weight (c / rho < g dx) it flows instead."""
-    g_dx = 9.81 * grid.dx
+    own weight (c / rho < g dx, g the scene's gravity) it flows instead."""
+    g_dx = g * grid.dx
     for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
         for k in range(box[2], box[5]):
             if solver.rigid[i, j, k] == 1 and solver.supported[i, j, k] == 0 and solver.cohesion[i, j, k] < g_dx:
@@ -544,12 +550,119 @@ def _accumulate(grid: GRID.type, solver: GRANULAR.type, down: ti.math.vec3, wall
                 flush(run_root, sums, solver.g_mass, solver.g_mr, solver.g_mu, solver.g_mrxu, solver.g_mrr)
 
 
+@ti.func
+def predicted_velocity(solver: ti.template(), I):
+    """The velocity at the centre of cell I before the walls and the projection (u_star)."""
+    v = ti.math.vec3(0.0)
+    for a in ti.static(range(3)):
+        u = ti.static(axis(solver, "u_star", a))
+        v[a] = 0.5 * (u[I] + u[I + ti.Vector.unit(3, a, ti.i32)])
+    return v
+
+
+@kernel
+def _contact_load(grid: GRID.type, solver: GRANULAR.type, s: cells(ti.f32), wall_mu: ti.f32, box: Box):
+    """What the solids a rigid group touches do to it. Each rigid cell beside a solid (a face
+    neighbour that is a SOLID cell or the domain's wall) is pushed by it with the first
+    projection's pressure s (kinematic, m/s: the velocity it gives the cell in one substep).
+    Where the material presses on the solid (the face was held at the solid's velocity,
+    boundary.enforce_solid_faces), the contact can bring friction: per group the
+    load-weighted contact normal and total load, sum m s (n, 1) (g_normal), solid velocity
+    sum m s v_s (g_vsolid) and friction coefficient sum mu m s n (g_grip). Where the material
+    leaves the solid (the face kept the material's velocity), a solid does not push: that
+    push, sum m s n, is taken back from the group (g_push), so that a group under load (a
+    slab on a floor) leaves a wall at its own speed. The normal force itself is the impulse
+    the walls and the projection gave the group, sum m (u - u_star) over its cells
+    (g_impulse): a group at rest on a floor gets exactly its weight's, M g dt."""
+    for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
+        for k in range(box[2], box[5]):
+            f = flat(grid, ti.Vector([i, j, k]))
+            if solver.rigid[i, j, k] == 1 and solver.parent[f] == f:
+                solver.g_normal[f] = ti.Vector.zero(ACC, 4)
+                solver.g_vsolid[f] = ti.Vector.zero(ACC, 3)
+                solver.g_push[f] = ti.Vector.zero(ACC, 3)
+                solver.g_impulse[f] = ti.Vector.zero(ACC, 3)
+                solver.g_grip[f] = ti.Vector.zero(ACC, 3)
+    n = grid.label.shape
+    for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
+        for k in range(box[2], box[5]):
+            I = ti.Vector([i, j, k])
+            if solver.rigid[I] == 1:
+                root = solver.parent[flat(grid, I)]
+                m = solver.cell_mass[I]
+                load = ti.cast(m * ti.max(s[I], 0.0), ACC)  # kg m/s
+                for q in ti.static(range(6)):
+                    offset = ti.Vector(NEIGHBOURS[q])
+                    J = I + offset
+                    touching = False
+                    normal = -ti.cast(offset, ti.f32)  # a domain wall's, facing into the grid
+                    mu, vs = wall_mu, ti.math.vec3(0.0)
+                    if not in_bounds(J, n):
+                        touching = True
+                    elif grid.label[J] == SOLID:
+                        touching = True
+                        normal, mu, vs = grid.solid_n[J], grid.solid_mu[J], grid.solid_v[J]
+                    if touching:
+                        a = ti.static(q // 2)  # NEIGHBOURS: +x, -x, +y, -y, +z, -z
+                        face = I + ti.max(offset, 0)
+                        u = ti.static(axis(grid, "u", a))
+                        away = ti.cast(-offset[a], ti.f32)  # +1: the solid is on the low side
+                        if (u[face] - vs[a]) * away > 1e-6:
+                            solver.g_push[root] += load * ti.cast(-offset, ACC)
+                        elif load > 0.0:
+                            solver.g_normal[root] += load * ti.Vector([normal[0], normal[1], normal[2], 1.0], ACC)
+                            solver.g_vsolid[root] += load * ti.cast(vs, ACC)
+                            solver.g_grip[root] += load * ti.cast(mu * normal, ACC)
+                solver.g_impulse[root] += ti.cast(m * (cell_velocity(grid, I) - predicted_velocity(solver, I)), ACC)
+
+
+@ti.func
+def coulomb(v, w, M, contact, impulse, vsolid, grip, held):
+    """Coulomb friction on a rigid group (velocity v, angular velocity w, mass M) through its
+    centre. The contacts (_contact_load) have a load-weighted normal n and solid velocity
+    v_s; the normal force's impulse is N = impulse . n (what the walls and the pressure took
+    off its approach, and what stopping the group's own approach along n takes), its
+    friction coefficient mu that of the contacts along n (weighted
+    by m s n . n: opposite side walls that only squeeze the group cancel, as they do in n).
+    Relative to v_s, the sliding velocity
+    (across n) loses at most mu N / M. A group that friction stops, resting where the contact
+    can carry its weight (``held``), is at rest exactly: v = w = 0 (static friction, no creep)."""
+    total = contact[3]
+    along = ti.Vector([contact[0], contact[1], contact[2]])
+    if total > 0.0 and along.norm() > 1e-6 * total:
+        n = along.normalized()
+        vs = vsolid / total
+        mu = grip.dot(n) / along.norm()
+        rel = v - vs
+        vn = rel.dot(n)
+        vt = rel - vn * n
+        vt_norm = vt.norm()
+        # A rigid body cannot move into the solid it rests on (the first projection, which
+        # treats the group as liquid, lets its centre sink as a liquid slab would slump): the
+        # contact stops that approach too, and carries its impulse.
+        approach = ti.max(-vn, 0.0)
+        vn += approach
+        slip = mu * (ti.max(impulse.dot(n), 0.0) / M + approach)
+        if vt_norm <= slip:
+            vt = ti.Vector.zero(ACC, 3)
+            if held:
+                vn = 0.0
+                w = ti.Vector.zero(ACC, 3)
+        else:
+            vt *= 1.0 - slip / vt_norm
+        v = vs + vn * n + vt
+    elif held:
+        v = ti.Vector.zero(ACC, 3)
+        w = ti.Vector.zero(ACC, 3)
+    return v, w
+
+
 @kernel
 def _rigid_motion(grid: GRID.type, solver: GRANULAR.type, box: Box):
     """Eq. 11 at every root: the centre c, velocity v and angular velocity w (in m/s per
     cell) of the rigid motion with the group's momentum and angular momentum about c,
     w = I^-1 L with I = tr(S) 1 - S + M/6 1 (S = sum m (r - c)(r - c)^T; M/6 per axis is
-    the cells' own inertia as unit cubes). Held groups get v = w = 0."""
+    the cells' own inertia as unit cubes); then the solids' Coulomb friction (coulomb)."""
     for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
         for k in range(box[2], box[5]):
             f = flat(grid, ti.Vector([i, j, k]))
@@ -560,12 +673,14 @@ def _rigid_motion(grid: GRID.type, solver: GRANULAR.type, box: Box):
                 w = ti.Vector.zero(ACC, 3)
                 if M > 0.0:
                     c = solver.g_mr[f] / M
-                    if solver.g_held[f] == 0:
-                        v = solver.g_mu[f] / M
-                        L = solver.g_mrxu[f] - M * c.cross(v)
-                        S = solver.g_mrr[f] - M * c.outer_product(c)
-                        inertia = (S.trace() + M / 6.0) * ti.Matrix.identity(ACC, 3) - S
-                        w = inertia.inverse() @ L
+                    v = solver.g_mu[f] / M
+                    L = solver.g_mrxu[f] - M * c.cross(v)
+                    S = solver.g_mrr[f] - M * c.outer_product(c)
+                    inertia = (S.trace() + M / 6.0) * ti.Matrix.identity(ACC, 3) - S
+                    w = inertia.inverse() @ L
+                    v -= solver.g_push[f] / M  # no push from the solids it leaves (_contact_load)
+                    v, w = coulomb(v, w, M, solver.g_normal[f], solver.g_impulse[f] - solver.g_push[f],
+                                   solver.g_vsolid[f], solver.g_grip[f], solver.g_held[f] == 1)
                 solver.g_mr[f] = c
                 solver.g_mu[f] = v
                 solver.g_mrxu[f] = w
