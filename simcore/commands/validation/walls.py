@@ -21,7 +21,7 @@ G = 9.81
 FLOOR = 0.0625  # m, the floor collider's top
 DEPTH = 0.25  # m, the box across (y): the slabs span it
 SLAB_LENGTH = 0.25  # m along x
-FPS = 48
+FPS = 96
 
 SCENE = """
 [scene]
@@ -145,12 +145,13 @@ def sliding(folder: Path, mu: float, thickness: int, resolution: int = 16, v0: f
     for _ in range(frames):
         sim.advance_frame()
         a = sim.particle_arrays()
-        trace.append((sim.state.time, float(a["position"][:, 0].mean()) - x_start, float(a["velocity"][:, 0].mean())))
+        x, v = float(a["position"][:, 0].mean()), float(a["velocity"][:, 0].mean())
+        trace.append((sim.state.time, x - x_start, v))
         if abs(trace[-1][2]) < 1e-3 and sim.state.time > 0.5 * stop_time:
             break
     time, distance, speed = np.array(trace).T
-    return Measurement("sliding", {"mu": mu, "thickness": thickness, "resolution": resolution}, float(distance[-1]),
-                       reference, SLIDE_TOLERANCE * reference,
+    config = {"mu": mu, "thickness": thickness, "resolution": resolution}
+    return Measurement("sliding", config, float(distance[-1]), reference, SLIDE_TOLERANCE * reference,
                        {"stopped_at_s": round(float(time[-1]), 3), "speed": round(float(speed[-1]), 4),
                         "trace": trace})
 
@@ -180,8 +181,9 @@ def incline(folder: Path, theta: float, resolution: int = 16, mu: float = INCLIN
     frames = FPS if held else FPS // 2
     name = f"incline_{theta:g}_{resolution}"
     dx = 1.0 / resolution
-    text = slab_scene(name, resolution, thickness, x0=dx, v0=0.0, mu=mu, gravity=(G * math.sin(t), -G * math.cos(t)),
-                      frames=frames, cohesion=SLAB_COHESION)
+    gravity = (G * math.sin(t), -G * math.cos(t))
+    text = slab_scene(name, resolution, thickness, x0=dx, v0=0.0, mu=mu, gravity=gravity, frames=frames,
+                      cohesion=SLAB_COHESION)
     sim = bake(folder, text, name)
     start = sim.particle_arrays()["position"]
     trace = []

@@ -613,7 +613,8 @@ def _contact_load(grid: GRID.type, solver: GRANULAR.type, s: cells(ti.f32), wall
                             solver.g_normal[root] += load * ti.Vector([normal[0], normal[1], normal[2], 1.0], ACC)
                             solver.g_vsolid[root] += load * ti.cast(vs, ACC)
                             solver.g_grip[root] += load * ti.cast(mu * normal, ACC)
-                solver.g_impulse[root] += ti.cast(m * (cell_velocity(grid, I) - predicted_velocity(solver, I)), ACC)
+                change = cell_velocity(grid, I) - predicted_velocity(solver, I)
+                solver.g_impulse[root] += ti.cast(m * change, ACC)
 
 
 @ti.func
