@@ -25,6 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from simcore.commands.validation import experiments as ex
+from simcore.commands.validation import walls
 from simcore.commands.validation.experiments import Measurement
 from simcore.solver.device import init_taichi
 
@@ -36,6 +37,7 @@ REPOSE_RESOLUTIONS = (32, 64)
 REPOSE_CFLS = (1.0, 2.0)
 SILO_OPENINGS = (6, 8, 10, 12, 16)
 WATER_OPENING = 8
+WALL_RESOLUTIONS = (16, 64)
 
 
 @dataclass(frozen=True)
@@ -158,6 +160,57 @@ def plot_water(runs: list[Measurement], data: dict, path: Path) -> str:
     return "The control: water drains through the same silo as √H."
 
 
+# -- walls and friction -------------------------------------------------------------------------
+def run_walls(folder: Path, grid: Grid) -> tuple[list[Measurement], dict]:
+    """Release, sliding and incline at 16 and 64 cells; the traces go to the plots, not the table."""
+    runs, traces = [], {}
+    for resolution in WALL_RESOLUTIONS:
+        chosen = [lambda c=c: walls.release(folder, c, resolution) for c in walls.RELEASE_CASES]
+        chosen += [lambda m=m, t=t: walls.sliding(folder, m, t, resolution)
+                   for m in walls.SLIDE_MUS for t in walls.SLIDE_THICKNESSES]
+        chosen += [lambda a=a: walls.incline(folder, a, resolution)
+                   for a in (walls.HELD_ANGLE, walls.SLIDING_ANGLE)]
+        for experiment in chosen:
+            m = experiment()
+            if "trace" in m.details:
+                traces[(m.experiment, *m.config.values())] = m.details.pop("trace")
+            if "speeds" in m.details:
+                m.details["speeds"] = m.details["speeds"][-1:]  # the last frame's, the table's width
+            runs.append(m)
+            print(m, flush=True)
+    return runs, {"traces": traces}
+
+
+def plot_sliding(runs: list[Measurement], data: dict, path: Path) -> str:
+    with _figure(path, "Coulomb's stopping distance v0² / (2 μ g) (m)", "simulated stopping distance (m)") as ax:
+        line = np.array([0.0, 0.6])
+        ax.plot(line, line, "k-", lw=1, label="Coulomb")
+        band = walls.SLIDE_TOLERANCE
+        ax.fill_between(line, line * (1 - band), line * (1 + band), color="0.85", label="±15 %")
+        configs = [(r, t) for r in WALL_RESOLUTIONS for t in walls.SLIDE_THICKNESSES]
+        for (resolution, thickness), marker in zip(configs, "os^Dvp"):
+            chosen = [m for m in runs if m.experiment == "sliding" and m.config["resolution"] == resolution
+                      and m.config["thickness"] == thickness]
+            ax.plot([m.reference for m in chosen], [m.value for m in chosen], marker=marker, ls="",
+                    label=f"{resolution} cells, {thickness} cells thick")
+    return ("Slabs launched at 1 m/s along floors of μ = 0.1, 0.3 and 0.6: how far they slide, against "
+            "Coulomb's law.")
+
+
+def plot_incline(runs: list[Measurement], data: dict, path: Path) -> str:
+    with _figure(path, "time (s)", "mean speed down the slope (m/s)") as ax:
+        for key, trace in data["traces"].items():
+            if key[0] != "incline":
+                continue
+            time, speed = np.array(trace).T
+            ax.plot(time, speed, label=f"θ = {key[1]:g}°, {key[3]} cells")
+        for theta in (walls.HELD_ANGLE, walls.SLIDING_ANGLE):
+            a = walls.incline_acceleration(theta, walls.INCLINE_MU)
+            ax.plot([0.0, 0.5], [0.0, 0.5 * a], "k--", lw=1)
+    return ("A slab on a floor of μ = 0.5 with gravity tilted by θ: held at 20°, sliding at 35°; dashed, "
+            "g (sin θ − μ cos θ).")
+
+
 SECTIONS = (
     Section("repose", "Angle of repose", "A heap poured gently settles at its friction angle Φ, within ±3°, at 32 "
             "and 64 cells and CFL 1 and 2 (experiments.repose).", run_repose, (plot_repose,)),
@@ -165,6 +218,12 @@ SECTIONS = (
             "grows as D^2.5 (fitted exponent 2.5 ± 0.3) and does not depend on the fill height within 10 % while "
             "the fill is above 1.5 D; water, the control, drains as √H (experiments.beverloo, steady_rate, "
             "torricelli).", run_silo, (plot_beverloo, plot_height, plot_water)),
+    Section("walls", "Walls and friction", "Material moving off a wall at 1 m/s with μ = 0 keeps ≥ 98 % of its "
+            "speed over 0.1 s (a sand slab on a frictionless floor; water and sand in zero gravity); a slab "
+            "launched at 1 m/s on a floor of μ = 0.1, 0.3, 0.6 stops within ±15 % of v0² / (2 μ g), 2, 4 and 8 "
+            "cells thick; on a floor of μ = 0.5 with gravity tilted by θ, a slab at 20° moves < 0.1 cell in 1 s "
+            "and one at 35° accelerates at g (sin θ − μ cos θ) ± 15 % (walls.release, sliding, incline).",
+            run_walls, (plot_sliding, plot_incline)),
 )
 
 
