@@ -14,7 +14,7 @@ from simcore.geometry.transform import velocity_matrix
 from simcore.solver.allocation import allocate
 from simcore.solver.declarations import LEVEL_SET, STAND_IN_LEVEL_SET
 from simcore.solver.device import run_serially
-from simcore.solver.launch import cells, kernel
+from simcore.solver.launch import cells, kernel, views
 from simcore.solver.state import (
     AIR,
     FLUID,
@@ -29,6 +29,7 @@ from simcore.solver.state import (
     face_column,
     grown_box,
 )
+from simcore.solver.transfer import in_bounds
 
 BOX, SPHERE, MESH = 0, 1, 2
 KINDS = {"box": BOX, "sphere": SPHERE, "mesh": MESH}
@@ -392,16 +393,47 @@ def face_velocity(grid: ti.template(), a: ti.template(), I):
     return v
 
 
+@ti.func
+def solid_or_outside(grid: ti.template(), J) -> bool:
+    """Cell J is a SOLID cell or outside the grid (behind a domain wall)."""
+    n = ti.Vector(grid.label.shape)
+    return not in_bounds(J, n) or grid.label[ti.min(ti.max(J, 0), n - 1)] == SOLID
+
+
+@ti.func
+def approach_removed(grid: ti.template(), u_star0: ti.template(), u_star1: ti.template(), u_star2: ti.template(),
+                     I):
+    """How much approach velocity the solids took off cell I's faces on them (enforce_solid_faces,
+    from the velocities before it, u_star): sum over its faces on a solid of
+    max(0, u_star - u) toward the solid. A grain lying alone on a floor has g dt of it a
+    substep, a landing one its whole approach."""
+    removed = 0.0
+    for b in ti.static(range(3)):
+        u, u_star = ti.static(axis(grid, "u", b), views(u_star0, u_star1, u_star2)[b])
+        e = ti.Vector.unit(3, b, ti.i32)
+        for side in ti.static(range(2)):  # 0: the low face, the solid below; 1: the high face
+            F = I + e * side
+            J = I + e * (2 * side - 1)
+            if solid_or_outside(grid, J):
+                toward = -1.0 if side == 0 else 1.0
+                removed += ti.max(0.0, (u_star[F] - u[F]) * toward)
+    return removed
+
+
 @kernel
-def _coulomb_friction(grid: GRID.type, s: cells(ti.f32), rigid: cells(ti.i8), box: Box, serial: ti.template()):
+def _coulomb_friction(grid: GRID.type, s: cells(ti.f32), rigid: cells(ti.i8), u_star0: cells(ti.f32),
+                      u_star1: cells(ti.f32), u_star2: cells(ti.f32), box: Box, serial: ti.template()):
     """Coulomb friction (Eq. 22 with the wall's normal force) on the faces of flowing granular
-    cells within one cell of a solid. The solid pushes the cells beside it with the
-    projection's pressure, which in one substep changes their velocity by s (pressure.py's
-    kinematic pressure, m/s) along the normal; friction takes at most mu s off the tangential
-    velocity relative to the solid: u_T <- max(0, 1 - mu s / |u_T|) u_T. A cell the solid does
-    not push (s <= 0: it is leaving or weightless) feels no friction. Rigid cells are left to
-    their group (granular._rigid_motion), liquid slides freely (the paper applies the
-    frictional condition to sand cells only). Writes u_next; the caller copies it back."""
+    cells within one cell of a solid. The solid pushes the cells beside it: in one substep it
+    changes their velocity along the normal by the projection's pressure s (pressure.py's
+    kinematic pressure, m/s: the weight of the material above, in a layer), or at least by
+    the approach it took off their faces on it (approach_removed: a sparse layer, a single
+    grain, whose pressure is weak); friction takes at most mu times that load off the
+    tangential velocity relative to the solid: u_T <- max(0, 1 - mu load / |u_T|) u_T. A
+    cell the solid does not push (it is leaving, or weightless) feels no friction. Rigid
+    cells are left to their group (granular._rigid_motion), liquid slides freely (the paper
+    applies the frictional condition to sand cells only). Writes u_next; the caller copies
+    it back."""
     ti.loop_config(serialize=serial)
     for i, j in ti.ndrange((box[0], box[3] + 1), (box[1], box[4] + 1)):
         for a in ti.static(range(3)):
@@ -412,12 +444,19 @@ def _coulomb_friction(grid: GRID.type, s: cells(ti.f32), rigid: cells(ti.i8), bo
                 I = ti.Vector([i, j, k])
                 u_next[I] = u[I]
                 lo, hi = face_neighbour_labels(grid, a, I)
-                if lo == FLUID and hi == FLUID:  # both inside the grid
+                if lo != SOLID and hi != SOLID and (lo == FLUID or hi == FLUID):  # both inside the grid
                     c0, c1 = I - e, I
                     flowing = rigid[c0] == 0 and rigid[c1] == 0 and (grid.granular[c0] | grid.granular[c1]) == 1
-                    # The face sees the solid through its two cells (their mean).
+                    # The face sees the solid through its two cells (their mean; the load, the
+                    # mean of its FLUID cells').
                     if flowing and 0.5 * (grid.solid_phi[c0] + grid.solid_phi[c1]) < grid.dx:
-                        load = 0.5 * (ti.max(s[c0], 0.0) + ti.max(s[c1], 0.0))
+                        load = 0.0
+                        if lo == FLUID:
+                            load += ti.max(s[c0], approach_removed(grid, u_star0, u_star1, u_star2, c0))
+                        if hi == FLUID:
+                            load += ti.max(s[c1], approach_removed(grid, u_star0, u_star1, u_star2, c1))
+                        if lo == FLUID and hi == FLUID:
+                            load *= 0.5
                         n = (grid.solid_n[c0] + grid.solid_n[c1]).normalized(1e-12)
                         vs = 0.5 * (grid.solid_v[c0] + grid.solid_v[c1])
                         mu = 0.5 * (grid.solid_mu[c0] + grid.solid_mu[c1])
@@ -429,11 +468,11 @@ def _coulomb_friction(grid: GRID.type, s: cells(ti.f32), rigid: cells(ti.i8), bo
                             u_next[I] = u[I] - (1.0 - scale) * ut[a]
 
 
-def apply_friction(grid: MacGrid, box, s, rigid) -> None:
+def apply_friction(grid: MacGrid, box, s, rigid, u_star) -> None:
     """Coulomb friction at solids on the flowing granular cells (``_coulomb_friction``), with
-    ``s`` the pressure that carries them (cells, kinematic) and ``rigid`` the rigid cells
-    (int8 cells, 1: left alone)."""
-    _coulomb_friction(grid, s, rigid, box, faces_serially(box))
+    ``s`` the pressure that carries them (cells, kinematic), ``rigid`` the rigid cells (int8
+    cells, 1: left alone) and ``u_star`` the three axes' face velocities before the walls."""
+    _coulomb_friction(grid, s, rigid, *u_star, box, faces_serially(box))
     for a in range(3):
         copy_faces(grid.u_next[a], grid.u[a], a, box)
 

@@ -62,7 +62,7 @@ def substep(sim, dt: float) -> int:
             sim.granular.flow(grid, dt, box)  # lines 14-15 (Eq. 8, 12)
             # Line 16 (Eq. 22): Coulomb friction from the pressure that carries the flowing
             # cells on the solids (the rigid groups had theirs in rigidify).
-            boundary.apply_friction(grid, box, sim.granular.s_flow, sim.granular.rigid)
+            boundary.apply_friction(grid, box, sim.granular.s_flow, sim.granular.rigid, sim.granular.u_star)
     with timed("g2p"):
         boundary.extrapolate_velocity(grid, box)
         sim.transfer.g2p(p, grid)  # line 23 (Eq. 5-6)
