@@ -160,7 +160,7 @@ class GranularSolver:
         _seal_pockets(grid, self, box)
         self._label_groups(grid, box)
         _contact_load(grid, self, s, self.wall_friction, box)
-        _rigid_motion(grid, self, box)
+        _rigid_motion(grid, self, self.down * (self.gravity * dt), box)
         for a in range(3):
             _rigid_faces(grid, self, a, box)
 
@@ -569,7 +569,8 @@ def _contact_load(grid: GRID.type, solver: GRANULAR.type, s: cells(ti.f32), wall
     boundary.enforce_solid_faces), the contact can bring friction: per group the
     load-weighted contact normal and total load, sum m s (n, 1) (g_normal), solid velocity
     sum m s v_s (g_vsolid) and friction coefficient sum mu m s n (g_grip). Where the material
-    leaves the solid (the face kept the material's velocity), a solid does not push: that
+    leaves the solid (the face kept the material's velocity, and it leaves faster than the
+    push s would move it: not a face that round-off tipped), a solid does not push: that
     push, sum m s n, is taken back from the group (g_push), so that a group under load (a
     slab on a floor) leaves a wall at its own speed. The normal force itself is the impulse
     the walls and the projection gave the group, sum m (u - u_star) over its cells
@@ -607,7 +608,7 @@ def _contact_load(grid: GRID.type, solver: GRANULAR.type, s: cells(ti.f32), wall
                         face = I + ti.max(offset, 0)
                         u = ti.static(axis(grid, "u", a))
                         away = ti.cast(-offset[a], ti.f32)  # +1: the solid is on the low side
-                        if (u[face] - vs[a]) * away > 1e-6:
+                        if (u[face] - vs[a]) * away > s[I]:  # faster than the push would move it
                             solver.g_push[root] += load * ti.cast(-offset, ACC)
                         elif load > 0.0:
                             solver.g_normal[root] += load * ti.Vector([normal[0], normal[1], normal[2], 1.0], ACC)
@@ -618,11 +619,13 @@ def _contact_load(grid: GRID.type, solver: GRANULAR.type, s: cells(ti.f32), wall
 
 
 @ti.func
-def coulomb(v, w, M, contact, impulse, vsolid, grip, held):
+def coulomb(v, w, M, contact, impulse, g_dt, vsolid, grip, held):
     """Coulomb friction on a rigid group (velocity v, angular velocity w, mass M) through its
     centre. The contacts (_contact_load) have a load-weighted normal n and solid velocity
     v_s; the normal force's impulse is N = impulse . n (what the walls and the pressure took
-    off its approach, and what stopping the group's own approach along n takes), its
+    off its approach, and what stopping the group's own approach along n takes), at least its
+    weight's, -M g_dt . n (the projection's impulse falls short where the group's cells are
+    partly filled, as they are at the ends of a sliding slab), its
     friction coefficient mu that of the contacts along n (weighted
     by m s n . n: opposite side walls that only squeeze the group cancel, as they do in n).
     Relative to v_s, the sliding velocity
@@ -643,7 +646,7 @@ def coulomb(v, w, M, contact, impulse, vsolid, grip, held):
         # contact stops that approach too, and carries its impulse.
         approach = ti.max(-vn, 0.0)
         vn += approach
-        slip = mu * (ti.max(impulse.dot(n), 0.0) / M + approach)
+        slip = mu * ti.max(impulse.dot(n) / M + approach, -ti.cast(g_dt, ACC).dot(n))
         if vt_norm <= slip:
             vt = ti.Vector.zero(ACC, 3)
             if held:
@@ -659,11 +662,12 @@ def coulomb(v, w, M, contact, impulse, vsolid, grip, held):
 
 
 @kernel
-def _rigid_motion(grid: GRID.type, solver: GRANULAR.type, box: Box):
+def _rigid_motion(grid: GRID.type, solver: GRANULAR.type, g_dt: ti.math.vec3, box: Box):
     """Eq. 11 at every root: the centre c, velocity v and angular velocity w (in m/s per
     cell) of the rigid motion with the group's momentum and angular momentum about c,
     w = I^-1 L with I = tr(S) 1 - S + M/6 1 (S = sum m (r - c)(r - c)^T; M/6 per axis is
-    the cells' own inertia as unit cubes); then the solids' Coulomb friction (coulomb)."""
+    the cells' own inertia as unit cubes); then the solids' Coulomb friction (coulomb), with
+    g_dt the substep's gravity impulse per unit mass."""
     for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
         for k in range(box[2], box[5]):
             f = flat(grid, ti.Vector([i, j, k]))
@@ -679,8 +683,14 @@ def _rigid_motion(grid: GRID.type, solver: GRANULAR.type, box: Box):
                     S = solver.g_mrr[f] - M * c.outer_product(c)
                     inertia = (S.trace() + M / 6.0) * ti.Matrix.identity(ACC, 3) - S
                     w = inertia.inverse() @ L
-                    v -= solver.g_push[f] / M  # no push from the solids it leaves (_contact_load)
-                    v, w = coulomb(v, w, M, solver.g_normal[f], solver.g_impulse[f] - solver.g_push[f],
+                    # No push from the solids it leaves (_contact_load), where it still leaves
+                    # them without that push (else it is in contact, and round-off had its
+                    # face leave: a slab squeezed between two walls).
+                    push = solver.g_push[f] / M
+                    if (v - push).dot(push) <= 0.0:
+                        push = ti.Vector.zero(ACC, 3)
+                    v -= push
+                    v, w = coulomb(v, w, M, solver.g_normal[f], solver.g_impulse[f] - M * push, g_dt,
                                    solver.g_vsolid[f], solver.g_grip[f], solver.g_held[f] == 1)
                 solver.g_mr[f] = c
                 solver.g_mu[f] = v
