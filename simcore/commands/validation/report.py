@@ -174,8 +174,6 @@ def run_walls(folder: Path, grid: Grid) -> tuple[list[Measurement], dict]:
             m = experiment()
             if "trace" in m.details:
                 traces[(m.experiment, *m.config.values())] = m.details.pop("trace")
-            if "speeds" in m.details:
-                m.details["speeds"] = m.details["speeds"][-1:]  # the last frame's, the table's width
             runs.append(m)
             print(m, flush=True)
     return runs, {"traces": traces}

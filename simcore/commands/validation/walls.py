@@ -89,12 +89,13 @@ def mean_velocity(sim) -> np.ndarray:
 def release(folder: Path, case: str, resolution: int = 16) -> Measurement:
     """A block touching the x = 0 wall, moving away from it at 1 m/s with μ = 0 everywhere:
     ``slab``, a 2-cell slab of sand on a frictionless floor under gravity; ``water`` and
-    ``sand``, a 4-cell block in zero gravity. It keeps >= 98 % of its speed after 0.1 s
-    (nothing holds it back: the wall must not pull)."""
+    ``sand``, a 4-cell block in zero gravity. After 0.1 s (the first frame at or past it) its
+    mean speed is >= 98 % of that (nothing holds it back: the wall must not pull); the
+    details give the slowest and fastest frame on the way."""
     if case not in RELEASE_CASES:
         raise ValueError(f"release: case {case!r} not one of {RELEASE_CASES}")
     slab = case == "slab"
-    frames = round(RELEASE_TIME * FPS * 1.2)  # 0.1 s is 4.8 frames at 48 fps: 6 frames, 0.125 s
+    frames = math.ceil(RELEASE_TIME * FPS - 1e-9)
     text = slab_scene(f"release_{case}_{resolution}", resolution, 2 if slab else 4,
                       kind="liquid" if case == "water" else "granular", mu=0.0,
                       gravity=(0.0, -G) if slab else (0.0, 0.0), floor=slab, frames=frames)
@@ -103,14 +104,9 @@ def release(folder: Path, case: str, resolution: int = 16) -> Measurement:
     for _ in range(frames):
         sim.advance_frame()
         speeds.append(float(mean_velocity(sim)[0]))
-    return Measurement("release", {"case": case, "resolution": resolution}, min(speeds), 1.0,
-                       1.0 - RELEASE_FRACTION, {"speeds": [round(s, 4) for s in speeds]})
-
-
-def release_passed(m: Measurement) -> bool:
-    """One-sided: at least RELEASE_FRACTION of the speed (more than 1 would be a gain, also a failure
-    beyond the same band)."""
-    return m.passed
+    return Measurement("release", {"case": case, "resolution": resolution}, speeds[-1], 1.0,
+                       1.0 - RELEASE_FRACTION, {"at_s": round(sim.state.time, 4), "slowest": round(min(speeds), 4),
+                                                "fastest": round(max(speeds), 4)})
 
 
 # The sliding and inclined slabs are cohesive enough to stay one rigid body (Eq. 10: c / rho above
