@@ -159,7 +159,7 @@ class GranularSolver:
         _components(grid, self.pocket, AHEAD_6, box)
         _seal_pockets(grid, self, box)
         self._label_groups(grid, box)
-        _contact_load(grid, self, s, self.wall_friction, box)
+        _contact_load(grid, self, s, self.down, self.wall_friction, box)
         _rigid_motion(grid, self, self.down * (self.gravity * dt), box)
         for a in range(3):
             _rigid_faces(grid, self, a, box)
@@ -561,7 +561,8 @@ def predicted_velocity(solver: ti.template(), I):
 
 
 @kernel
-def _contact_load(grid: GRID.type, solver: GRANULAR.type, s: cells(ti.f32), wall_mu: ti.f32, box: Box):
+def _contact_load(grid: GRID.type, solver: GRANULAR.type, s: cells(ti.f32), down: ti.math.vec3, wall_mu: ti.f32,
+                  box: Box):
     """What the solids a rigid group touches do to it. Each rigid cell beside a solid (a face
     neighbour that is a SOLID cell or the domain's wall) is pushed by it with the first
     projection's pressure s (kinematic, m/s: the velocity it gives the cell in one substep).
@@ -572,7 +573,9 @@ def _contact_load(grid: GRID.type, solver: GRANULAR.type, s: cells(ti.f32), wall
     leaves the solid (the face kept the material's velocity, and it leaves faster than the
     push s would move it: not a face that round-off tipped), a solid does not push: that
     push, sum m s n, is taken back from the group (g_push), so that a group under load (a
-    slab on a floor) leaves a wall at its own speed. The normal force itself is the impulse
+    slab on a floor) leaves a wall at its own speed. A held group (resting on a solid that
+    carries its weight, _accumulate) counts only such contacts, the floors it rests on: the
+    walls beside it squeeze it but do not tilt its contact normal. The normal force itself is the impulse
     the walls and the projection gave the group, sum m (u - u_star) over its cells
     (g_impulse): a group at rest on a floor gets exactly its weight's, M g dt."""
     for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
@@ -610,7 +613,7 @@ def _contact_load(grid: GRID.type, solver: GRANULAR.type, s: cells(ti.f32), wall
                         away = ti.cast(-offset[a], ti.f32)  # +1: the solid is on the low side
                         if (u[face] - vs[a]) * away > s[I]:  # faster than the push would move it
                             solver.g_push[root] += load * ti.cast(-offset, ACC)
-                        elif load > 0.0:
+                        elif load > 0.0 and (solver.g_held[root] == 0 or supports(normal, down, mu)):
                             solver.g_normal[root] += load * ti.Vector([normal[0], normal[1], normal[2], 1.0], ACC)
                             solver.g_vsolid[root] += load * ti.cast(vs, ACC)
                             solver.g_grip[root] += load * ti.cast(mu * normal, ACC)
