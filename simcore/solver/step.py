@@ -1,7 +1,9 @@
 """One substep of the paper's Algorithm 1, as a pipeline of named phases.
 
 Line numbers refer to Algorithm 1. The yield step (lines 11-15) and the frictional walls
-(line 16) run when the scene has a granular material or a viscous liquid phase. With only
+(line 16, Coulomb's from the load the walls carry, after the frictional flow) run when the
+scene has a granular material or a viscous liquid phase; solid faces are unilateral for every
+material (boundary.enforce_solid_faces). With only
 plain liquids this is the paper's Fig. 9(c) case, an APIC liquid.
 
 Moisture (lines 17-18, 24-25) runs after G2P, where the particles still sit in the cells P2G
