@@ -4,8 +4,8 @@
 (slow: the repose grid and the silos take a while on a laptop's CPU), draws each section's
 plots into docs/images/validation/ and writes the page. A section is a name, a title, the law it
 checks, a function that runs its experiments into a list of Measurements, and its plots; adding
-one (the walls' release, sliding and incline, say) is a function in experiments.py and a
-Section in SECTIONS.
+one is a function in experiments.py (or a module beside it, as walls.py) and a Section in
+SECTIONS.
 """
 
 from __future__ import annotations
@@ -238,6 +238,9 @@ ABOUT = """\
   down to 1.5 D) and 8 cells (0.5 s, for the exponent), and water through 6 cells (about 40 s);
   this page openings of 6-16 cells (the command's `--openings`) and water through 8.
 
+- **walls** (tests/solver/test_walls.py): CI runs release, sliding and incline at 16 cells; this
+  page at 16 and 64 cells (`walls.py`).
+
 No tolerance is wider than the issue's (issue 20); where a target is missed, this page says so
 with the measured figure. The bake is not bit-deterministic (issue 26): the 45° heap at 32
 cells, CFL 2 measured 44.1-48.1° over runs.
@@ -249,19 +252,8 @@ its scene, bakes it in memory, measures one number and returns it with the law's
 tolerance (`Measurement.passed`). A test calls it at a small size and asserts `m.passed`; the
 report adds a `Section` to `SECTIONS` in `report.py` (its name, title, the law in words, a
 function that runs the configurations and returns the measurements, and its plots). The walls'
-experiments (tests/solver/test_walls.py: release, sliding, incline) fit in a few lines each, e.g.
-for sliding:
-
-```python
-def sliding(folder, mu, thickness, resolution=16) -> Measurement:
-    sim = bake(folder, SLAB.format(mu=mu, thickness=thickness, resolution=resolution), "slide")
-    distance = ...  # the slab's travel until it stops
-    return Measurement("sliding", {"mu": mu, "thickness": thickness}, distance,
-                       1.0 / (2 * mu * 9.81), 0.15 / (2 * mu * 9.81))
-```
-
-and a `Section("walls", ..., run=lambda folder, grid: ([sliding(folder, mu, t) for ...], {}),
-plots=(plot_measured,))`, where a plot draws the measured values against their references.
+experiments are in `walls.py` (release, sliding, incline), their section `run_walls`;
+`--only NAME` reruns one section and replaces it in this page.
 """
 
 
@@ -288,33 +280,62 @@ def _table(runs: list[Measurement]) -> list[str]:
     return lines
 
 
-def write_report(sections, grid: Grid, out: Path, images: Path, folder: Path, command: str = COMMAND) -> Path:
+def _section_text(section, runs, data, images: Path, started: float, commit: str, command: str,
+                  partial: bool) -> list[str]:
+    lines = [f"## {section.title}", "", section.law, ""]
+    if partial:
+        lines += [f"(This section: commit `{commit}`, {datetime.date.today().isoformat()}, `{command}`.)", ""]
+    lines += [*_table(runs), "", f"({time.time() - started:.0f} s.)", ""]
+    for plot in section.plots:
+        name = f"{section.name}_{plot.__name__.removeprefix('plot_')}.png"
+        caption = plot(runs, data, images / name)
+        lines += [f"![{caption}](images/validation/{name})", "", f"*{caption}*", ""]
+    return lines
+
+
+def _replace_section(page: str, title: str, text: str) -> str:
+    """``page`` with its section ``## title`` (up to the next ``## `` heading) replaced by
+    ``text``, or ``text`` appended."""
+    head = f"## {title}\n"
+    start = page.find(head)
+    if start < 0:
+        return page.rstrip("\n") + "\n\n" + text
+    end = page.find("\n## ", start + len(head))
+    return page[:start] + text + (page[end + 1:] if end >= 0 else "")
+
+
+def write_report(sections, grid: Grid, out: Path, images: Path, folder: Path, command: str = COMMAND,
+                 partial: bool = False) -> Path:
+    """Run ``sections`` and write the page; ``partial`` (the command's --only): replace just
+    those sections of the page there is, each with its own commit and command."""
     images.mkdir(parents=True, exist_ok=True)
     commit = _commit()
     lines = ["# Validation", "",
              "The solver against laboratory laws, each experiment a scene, a measurement, a reference and a",
-             "tolerance (`simcore/commands/validation/experiments.py`); the tests call the same functions at",
-             "small sizes (tests/solver/phases/test_granular.py, test_silo.py). Regenerate this page with",
-             f"`{COMMAND}` (`pip install -e .[validation]` for matplotlib).", "",
+             "tolerance (`simcore/commands/validation/experiments.py`, `walls.py`); the tests call the same",
+             "functions at small sizes (tests/solver/phases/test_granular.py, test_silo.py,",
+             f"tests/solver/test_walls.py). Regenerate this page with `{COMMAND}` (`pip install -e .[validation]`",
+             "for matplotlib).", "",
              f"Made at commit `{commit}` on {datetime.date.today().isoformat()}, Taichi's CPU backend, "
              f"{os.cpu_count()} cores, with `{command}`.", "", ABOUT]
+    page = out.read_text() if partial and out.exists() else None
     for section in sections:
         start = time.time()
         runs, data = section.run(folder / section.name, grid)
-        lines += [f"## {section.title}", "", section.law, "", *_table(runs), "",
-                  f"({time.time() - start:.0f} s.)", ""]
-        for plot in section.plots:
-            name = f"{section.name}_{plot.__name__.removeprefix('plot_')}.png"
-            caption = plot(runs, data, images / name)
-            lines += [f"![{caption}](images/validation/{name})", "", f"*{caption}*", ""]
+        text = _section_text(section, runs, data, images, start, commit, command, page is not None)
+        if page is not None:
+            page = _replace_section(page, section.title, "\n".join(text))
+        else:
+            lines += text
         print(f"{section.name}: {sum(m.passed for m in runs)} of {len(runs)} pass", flush=True)
-    out.write_text("\n".join(lines))
+    out.write_text(page if page is not None else "\n".join(lines))
     return out
 
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog=COMMAND, description=__doc__.splitlines()[0])
-    parser.add_argument("--only", nargs="*", choices=[s.name for s in SECTIONS], help="run only these sections")
+    parser.add_argument("--only", nargs="*", choices=[s.name for s in SECTIONS],
+                        help="run only these sections, replacing them in the page there is")
     parser.add_argument("--angles", nargs="*", type=float, help=f"friction angles (default {REPOSE_ANGLES})")
     parser.add_argument("--openings", nargs="*", type=int, help=f"silo openings, cells (default {SILO_OPENINGS})")
     parser.add_argument("--out", type=Path, default=REPO / "docs" / "validation.md")
@@ -324,5 +345,6 @@ def main(argv=None) -> int:
     init_taichi("cpu")
     sections = [s for s in SECTIONS if not args.only or s.name in args.only]
     with tempfile.TemporaryDirectory() as folder:
-        write_report(sections, grid, args.out, args.out.parent / "images" / "validation", Path(folder), command)
+        write_report(sections, grid, args.out, args.out.parent / "images" / "validation", Path(folder), command,
+                     partial=bool(args.only))
     return 0
