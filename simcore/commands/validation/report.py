@@ -49,6 +49,7 @@ class Grid:
     cfls: tuple[float, ...] = REPOSE_CFLS
     openings: tuple[int, ...] = SILO_OPENINGS
     water_opening: int = WATER_OPENING
+    wall_resolutions: tuple[int, ...] = WALL_RESOLUTIONS
 
 
 @dataclass(frozen=True)
@@ -164,7 +165,7 @@ def plot_water(runs: list[Measurement], data: dict, path: Path) -> str:
 def run_walls(folder: Path, grid: Grid) -> tuple[list[Measurement], dict]:
     """Release, sliding and incline at 16 and 64 cells; the traces go to the plots, not the table."""
     runs, traces = [], {}
-    for resolution in WALL_RESOLUTIONS:
+    for resolution in grid.wall_resolutions:
         chosen = [lambda c=c: walls.release(folder, c, resolution) for c in walls.RELEASE_CASES]
         chosen += [lambda m=m, t=t: walls.sliding(folder, m, t, resolution)
                    for m in walls.SLIDE_MUS for t in walls.SLIDE_THICKNESSES]
@@ -176,7 +177,7 @@ def run_walls(folder: Path, grid: Grid) -> tuple[list[Measurement], dict]:
                 traces[(m.experiment, *m.config.values())] = m.details.pop("trace")
             runs.append(m)
             print(m, flush=True)
-    return runs, {"traces": traces}
+    return runs, {"traces": traces, "resolutions": grid.wall_resolutions}
 
 
 def plot_sliding(runs: list[Measurement], data: dict, path: Path) -> str:
@@ -185,7 +186,7 @@ def plot_sliding(runs: list[Measurement], data: dict, path: Path) -> str:
         ax.plot(line, line, "k-", lw=1, label="Coulomb")
         band = walls.SLIDE_TOLERANCE
         ax.fill_between(line, line * (1 - band), line * (1 + band), color="0.85", label="±15 %")
-        configs = [(r, t) for r in WALL_RESOLUTIONS for t in walls.SLIDE_THICKNESSES]
+        configs = [(r, t) for r in data["resolutions"] for t in walls.SLIDE_THICKNESSES]
         for (resolution, thickness), marker in zip(configs, "os^Dvp"):
             chosen = [m for m in runs if m.experiment == "sliding" and m.config["resolution"] == resolution
                       and m.config["thickness"] == thickness]
@@ -338,9 +339,12 @@ def main(argv=None) -> int:
                         help="run only these sections, replacing them in the page there is")
     parser.add_argument("--angles", nargs="*", type=float, help=f"friction angles (default {REPOSE_ANGLES})")
     parser.add_argument("--openings", nargs="*", type=int, help=f"silo openings, cells (default {SILO_OPENINGS})")
+    parser.add_argument("--wall-resolutions", nargs="*", type=int,
+                        help=f"the walls' resolutions, cells (default {WALL_RESOLUTIONS})")
     parser.add_argument("--out", type=Path, default=REPO / "docs" / "validation.md")
     args = parser.parse_args(argv)
-    grid = Grid(tuple(args.angles or REPOSE_ANGLES), openings=tuple(args.openings or SILO_OPENINGS))
+    grid = Grid(tuple(args.angles or REPOSE_ANGLES), openings=tuple(args.openings or SILO_OPENINGS),
+                wall_resolutions=tuple(args.wall_resolutions or WALL_RESOLUTIONS))
     command = " ".join([COMMAND, *(argv if argv is not None else sys.argv[1:])])
     init_taichi("cpu")
     sections = [s for s in SECTIONS if not args.only or s.name in args.only]
