@@ -221,7 +221,11 @@ SECTIONS = (
             "speed over 0.1 s (a sand slab on a frictionless floor; water and sand in zero gravity); a slab "
             "launched at 1 m/s on a floor of μ = 0.1, 0.3, 0.6 stops within ±15 % of v0² / (2 μ g), 2, 4 and 8 "
             "cells thick; on a floor of μ = 0.5 with gravity tilted by θ, a slab at 20° moves < 0.1 cell in 1 s "
-            "and one at 35° accelerates at g (sin θ − μ cos θ) ± 15 % (walls.release, sliding, incline).",
+            "and one at 35° accelerates at g (sin θ − μ cos θ) ± 15 % (walls.release, sliding, incline). "
+            "Frames of 1/96 s; only the floor (a collider) rubs, the side walls the slabs span are "
+            "frictionless; the sliding and inclined slabs have c = 2 kPa, so that they stay one rigid body "
+            "and measure the floor's friction, not their ends' slump. The release is the speed at the "
+            "first frame past 0.1 s; the details give the slowest and fastest frame on the way.",
             run_walls, (plot_sliding, plot_incline)),
 )
 
