@@ -56,6 +56,11 @@ class SeedingLattice:
         return int(np.prod(self.cell_hi - self.cell_lo))
 
     @property
+    def shape(self) -> tuple[int, ...]:
+        """The grid cells along each axis."""
+        return tuple(int(n) for n in self.cell_hi - self.cell_lo)
+
+    @property
     def sub_shape(self) -> tuple[int, ...]:
         """The sub-cells along each axis."""
         return tuple(int(n) for n in (self.cell_hi - self.cell_lo) * self.k)

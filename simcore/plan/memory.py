@@ -212,7 +212,7 @@ class _EmitterSize:
     fill: float  # particles of one fill of its shape
     inflow: float  # particles an inflow adds after its first fill
     box_cells: int  # cells of its seeding lattice (EmitterSource.lattice)
-    occupied: int  # bytes of its sub-cell occupancy field
+    occupancy: Part  # its sub-cell occupancy (grows with ppc) and particles per cell
     level_set: int  # bytes of its device level set (mesh) or the stand-in
     granular: bool  # its particles are grains (which the transitions can break up)
 
@@ -233,7 +233,7 @@ def _emitter_size(scene: Scene, e: Emitter) -> _EmitterSize:
     lo, hi = geometry.local_bounds(voxel)
     bounds = [transformed_bounds(box_corners(lo, hi), t.matrix()) for t in transforms]
     seeding = SeedingLattice.covering(bounds, d.min, dx, d.shape, ppc)
-    occupied = _part(declared.OCCUPANCY, sub_cells=seeding.sub_shape).total
+    occupancy = _part(declared.OCCUPANCY, sub_cells=seeding.sub_shape, seeded_cells=seeding.shape)
     per_m3 = ppc / dx**3
     domain_volume = float(np.prod(np.subtract(d.max, d.min)))
     fill = min(geometry.volume(), domain_volume) * per_m3
@@ -243,7 +243,7 @@ def _emitter_size(scene: Scene, e: Emitter) -> _EmitterSize:
     moisture = material.moisture if e.moisture is None else e.moisture
     starts_liquid = scene.moisture.enabled and moisture >= scene.moisture.threshold
     grains = material.kind == "granular" and not starts_liquid
-    return _EmitterSize(fill, inflow, seeding.cells, occupied, _level_set_bytes(lattice), grains)
+    return _EmitterSize(fill, inflow, seeding.cells, occupancy, _level_set_bytes(lattice), grains)
 
 
 def stream_particles(scene: Scene, e: Emitter) -> float:
@@ -360,7 +360,8 @@ def estimate(scene: Scene) -> MemoryEstimate:
             device["transitions"] = _added(device["transitions"], _part(declared.NO_CLOUD))
     device["forces"] = _part(declared.AIR, winds=sum(isinstance(f, Wind) for f in scene.forces),
                              vortices=sum(isinstance(f, Vortex) for f in scene.forces), materials=len(materials))
-    device["emitters"] = Part(particle=sum(s.occupied for s in sizes), cell=sum(s.level_set for s in sizes))
+    device["emitters"] = Part(particle=sum(s.occupancy.particle for s in sizes),
+                              cell=sum(s.occupancy.cell + s.level_set for s in sizes))
     collider_sets = [_collider_level_set(c, d) for c in scene.colliders]
     device["colliders"] = Part(cell=sum(collider_sets))
     device_at_start = (_part(declared.PARTICLES, slots=first).total

@@ -25,6 +25,7 @@ DTYPES = {"f32": np.float32, "f64": np.float64, "i32": np.int32, "i8": np.int8, 
 SIZES = {
     "slots": "particle",  # particle slots: the particle arrays' capacity
     "sub_cells": "particle",  # an emitter's seeding lattice: its cells' k^3 sub-cells a cell (3-D)
+    "seeded_cells": "cell",  # an emitter's seeding lattice: its grid cells (3-D)
     "candidates": "particle",  # the points an emission tests
     "liquid": "particle",  # the liquid particles a frame's surface is built from
     "vertices": "particle",  # the vertices of a frame's liquid mesh
@@ -237,7 +238,7 @@ LEVEL_SET = Arrays(_cells("values", "f32", over="level_set"))
 STAND_IN_LEVEL_SET: Shape = (2, 2, 2)
 
 # emitters.py EmitterSource: 1 where a sub-cell of its seeding lattice holds a particle.
-OCCUPANCY = Arrays(_cells("occupied", "i8", over="sub_cells"))
+OCCUPANCY = Arrays(_cells("occupied", "i8", over="sub_cells"), _cells("held", "i32", over="seeded_cells"))
 
 # simulation.py Simulation._emit: the candidate points and the mask emission_mask writes (numpy
 # arrays; on a GPU copied to the device for the launch).

@@ -2,15 +2,15 @@
 
 Seeding is jittered-stratified: ``particles_per_cell = k^3`` puts one point in each of the
 k^3 sub-cells of every grid cell (uniform random points otherwise, with k = 1), keeping those
-inside the shape, outside every solid and in sub-cells that no particle occupies yet (a
-fill never doubles material already there). An inflow emitter refills its shape that way
-every substep, so it keeps its volume at the seeding density and its flux follows how fast
-the material leaves it; particles inside an active inflow take its velocity. The jitter is
-seeded by the emitter's index and the substep, so a resumed bake continues the same
-sequence. A keyframed emitter moves like a collider (geometry/transform.py): it
-seeds where it is at the time, and its particles add the velocity of its centre's motion
-to the emitter's own ``velocity``. Its particles start with the emitter's ``moisture``, else
-the material's.
+inside the shape, outside every solid and in sub-cells that no particle occupies yet, up to
+``particles_per_cell`` in each cell (a fill never doubles material already there). An inflow
+emitter refills its shape that way every substep, so it keeps its volume at the seeding
+density and its flux follows how fast the material leaves it; particles inside an active
+inflow take its velocity. The jitter is seeded by the emitter's index and the substep, so a
+resumed bake continues the same sequence. A keyframed emitter moves like a collider
+(geometry/transform.py): it seeds where it is at the time, and its particles add the
+velocity of its centre's motion to the emitter's own ``velocity``. Its particles start with
+the emitter's ``moisture``, else the material's.
 """
 
 import math
@@ -61,10 +61,12 @@ class EmitterSource:
         self.centre_local = self._local_centre()
         self.place(1.0)
         self.lattice = SeedingLattice.covering(bounds, origin, dx, shape, material.particles_per_cell)
-        # Sub-cell occupancy over the emitter's cells: a fill never doubles existing material.
+        # Sub-cell occupancy and particles per cell over the emitter's cells: a fill never doubles
+        # existing material.
         self.sub_origin = ti.math.vec3(*self.lattice.sub_origin)
         self.sub_h = self.lattice.sub_h
-        self.occupied = allocate(OCCUPANCY, sub_cells=self.lattice.sub_shape)["occupied"]
+        occupancy = allocate(OCCUPANCY, sub_cells=self.lattice.sub_shape, seeded_cells=self.lattice.shape)
+        self.occupied, self.held = occupancy["occupied"], occupancy["held"]
         self.max_particles = self.lattice.cells * material.particles_per_cell  # its cells, full
         self.mass = particle_mass(material, dx)
         self.radius = particle_radius(material, dx)
@@ -123,29 +125,61 @@ def sub_cell(x, origin, h, shape):
     return s, inside
 
 
+# A sub-cell's state while an emission is tested (emission_mask): a particle is in it, or
+# one of the candidate points would go there.
+FREE, OCCUPIED, WANTED = 0, 1, 2
+
+
 @kernel
-def mark_occupied(particles: PARTICLES.type, occupied: cells(ti.i8), origin: ti.math.vec3, h: ti.f32):
-    """occupied[s] = 1 for every sub-cell s of the emitter that holds a particle."""
+def mark_occupied(particles: PARTICLES.type, occupied: cells(ti.i8), held: cells(ti.i32), origin: ti.math.vec3,
+                  h: ti.f32, k: ti.i32):
+    """occupied[s] = OCCUPIED for every sub-cell s of the emitter that holds a particle, and
+    held[c] = the particles in each of its grid cells c (``k`` sub-cells a cell per axis)."""
     for I in ti.grouped(ti.ndrange(*occupied.shape)):
-        occupied[I] = 0
+        occupied[I] = FREE
+    for I in ti.grouped(ti.ndrange(*held.shape)):
+        held[I] = 0
     for p in range(particles.count[None]):
         s, inside = sub_cell(particles.x[p], origin, h, occupied.shape)
         if inside:
-            occupied[s] = 1
+            occupied[s] = OCCUPIED
+            held[s // k] += 1
 
 
 @kernel
-def emission_mask(grid: GRID.type, points: array(), mask: array(), occupied: cells(ti.i8),
-                  origin: ti.math.vec3, h: ti.f32):
-    """mask[i] = 1 where point i is outside every solid and its sub-cell holds no particle."""
+def emission_mask(grid: GRID.type, points: array(), mask: array(), occupied: cells(ti.i8), held: cells(ti.i32),
+                  origin: ti.math.vec3, h: ti.f32, k: ti.i32, ppc: ti.i32):
+    """mask[i] = 1 where point i is outside every solid, its sub-cell holds no particle, and
+    its grid cell, counting the points of the cell's earlier sub-cells (in their flat order),
+    still holds fewer than ``ppc`` particles: a refill tops each cell up to the seeding
+    density and no further. (Particles drift between sub-cells, so a cell holding ppc of them
+    can still have free sub-cells: filling those alone put 35 % too many particles into an
+    inflow's jet.) Deterministic: a point's rank depends on the sub-cells, not on threads."""
     for i in range(points.shape[0]):
         x = ti.math.vec3(points[i, 0], points[i, 1], points[i, 2])
         s, inside = sub_cell(x, origin, h, occupied.shape)
         ok = solid_phi_at(grid, x) > 0.0
         if inside:  # nested, not `and`: Taichi evaluates both operands of `and`
-            if occupied[s] == 1:
+            if occupied[s] == OCCUPIED:
                 ok = False
+        else:
+            ok = False
         mask[i] = 1 if ok else 0
+        if ok:
+            occupied[s] = WANTED
+    for i in range(points.shape[0]):
+        if mask[i] == 1:
+            x = ti.math.vec3(points[i, 0], points[i, 1], points[i, 2])
+            s, _ = sub_cell(x, origin, h, occupied.shape)
+            base = (s // k) * k
+            d = s - base
+            me = (d[0] * k + d[1]) * k + d[2]
+            rank = 0  # WANTED sub-cells before this one in its cell
+            for t in range(me):
+                if occupied[base + ti.Vector([t // (k * k), (t // k) % k, t % k])] == WANTED:
+                    rank += 1
+            if rank >= ppc - held[s // k]:
+                mask[i] = 0
 
 
 @kernel

@@ -116,13 +116,16 @@ class Simulation:
         self.state.particles = grown
 
     def _emit(self, source: EmitterSource, seed: tuple) -> None:
-        """Fill the sub-cells of the source's shape that no particle occupies."""
+        """Fill the sub-cells of the source's shape that no particle occupies, each cell up
+        to the seeding density."""
         points = source.candidates(seed)
         if len(points) == 0:
             return
         mask = np.zeros(len(points), dtype=np.int32)
-        mark_occupied(self.state.particles, source.occupied, source.sub_origin, source.sub_h)
-        emission_mask(self.state.grid, points, mask, source.occupied, source.sub_origin, source.sub_h)
+        k, ppc = source.lattice.k, source.material.particles_per_cell
+        mark_occupied(self.state.particles, source.occupied, source.held, source.sub_origin, source.sub_h, k)
+        emission_mask(self.state.grid, points, mask, source.occupied, source.held, source.sub_origin, source.sub_h,
+                      k, ppc)
         points = np.ascontiguousarray(points[mask == 1])
         if len(points) == 0:
             return
@@ -145,7 +148,8 @@ class Simulation:
                 self._emit(source, seed=(0, frame))
 
     def emit_inflow(self, frame: float) -> None:
-        """Continuous emitters refill the free sub-cells of their shape."""
+        """Continuous emitters refill the free sub-cells of their shape, up to the seeding
+        density in each cell."""
         for source in self.emitters:
             if source.emitter.continuous and source.active(frame):
                 source.place(frame)

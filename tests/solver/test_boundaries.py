@@ -144,6 +144,7 @@ def test_continuous_inflow_rate_and_stop(tmp_path):
     n12 = sim.state.particles.n
     rate = (n12 - n0) / (11 / 24)
     expected = 8 * 1.0 * 0.25 * 0.25 / dx**3
+    print(f"inflow: {rate:.0f} particles/s, expected {expected:.0f}")
     assert rate == pytest.approx(expected, rel=0.15)
     for _ in range(6):
         sim.advance_frame()
