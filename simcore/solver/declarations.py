@@ -25,6 +25,7 @@ DTYPES = {"f32": np.float32, "f64": np.float64, "i32": np.int32, "i8": np.int8, 
 SIZES = {
     "slots": "particle",  # particle slots: the particle arrays' capacity
     "sub_cells": "particle",  # an emitter's seeding lattice: its cells' k^3 sub-cells a cell (3-D)
+    "seeded_cells": "cell",  # an emitter's seeding lattice: its grid cells (3-D)
     "candidates": "particle",  # the points an emission tests
     "liquid": "particle",  # the liquid particles a frame's surface is built from
     "vertices": "particle",  # the vertices of a frame's liquid mesh
@@ -178,7 +179,8 @@ PRESSURE = Arrays(
 # particle mass, the rigid flag and nu = |sigma| / |D|; the velocities before the first
 # projection (u_star); the second projection's pressure (s_flow); the rigid groups by flat
 # cell index (union-find parent, the accumulators' sums, held flags); the flowing cells' components
-# and whether each touches air; the rigid counts.
+# and whether each touches air; per group its contacts with solids (load-weighted normal and solid
+# velocity, their mean mu, the push of the solids it leaves, the walls' impulse); the rigid counts.
 GRANULAR = Arrays(
     Array("yield_of", "f32", lambda n: (max(1, n), 2), (4,), "materials"),
     _cells("supported", "i8"),
@@ -188,6 +190,8 @@ GRANULAR = Arrays(
     *(Array(name, "acc", flat, (3,), "cells") for name in ("g_mr", "g_mu", "g_mrxu")),
     Array("g_mrr", "acc", flat, (3, 3), "cells"),
     *(Array(name, "i32", flat, over="cells") for name in ("g_held", "pocket", "vented")),
+    Array("g_normal", "acc", flat, (4,), "cells"),
+    *(Array(name, "acc", flat, (3,), "cells") for name in ("g_vsolid", "g_push", "g_impulse", "g_grip")),
     Array("rigid_count", "i32", (2,)))
 
 # dust.py DustCloud: the density, per axis the air's velocity, its previous value, the
@@ -234,7 +238,7 @@ LEVEL_SET = Arrays(_cells("values", "f32", over="level_set"))
 STAND_IN_LEVEL_SET: Shape = (2, 2, 2)
 
 # emitters.py EmitterSource: 1 where a sub-cell of its seeding lattice holds a particle.
-OCCUPANCY = Arrays(_cells("occupied", "i8", over="sub_cells"))
+OCCUPANCY = Arrays(_cells("occupied", "i8", over="sub_cells"), _cells("held", "i32", over="seeded_cells"))
 
 # simulation.py Simulation._emit: the candidate points and the mask emission_mask writes (numpy
 # arrays; on a GPU copied to the device for the launch).

@@ -1,7 +1,9 @@
 """One substep of the paper's Algorithm 1, as a pipeline of named phases.
 
 Line numbers refer to Algorithm 1. The yield step (lines 11-15) and the frictional walls
-(line 16) run when the scene has a granular material or a viscous liquid phase. With only
+(line 16, Coulomb's from the load the walls carry, after the frictional flow) run when the
+scene has a granular material or a viscous liquid phase; solid faces are unilateral for every
+material (boundary.enforce_solid_faces). With only
 plain liquids this is the paper's Fig. 9(c) case, an APIC liquid.
 
 Moisture (lines 17-18, 24-25) runs after G2P, where the particles still sit in the cells P2G
@@ -46,13 +48,9 @@ def substep(sim, dt: float) -> int:
         box = boundary.classify_cells(grid)  # the fluid's bounds: later phases work inside
         if sim.granular:
             sim.granular.mark_cells(p, grid, box)
-        boundary.enforce_solid_faces(grid, box)
         if sim.granular:
-            # Line 16 (Eq. 22) acts on the velocity that moves into a solid, before the
-            # projection turns that approach into pressure, so that friction sees the full
-            # normal impulse.
-            boundary.apply_friction(grid, box)
             sim.granular.save_predicted(grid, box)
+        boundary.enforce_solid_faces(grid, box)
         iterations = sim.pressure.project(grid.u, grid.label, box)  # line 4
     if sim.granular:
         with timed("yield"):
@@ -64,6 +62,9 @@ def substep(sim, dt: float) -> int:
                 iterations += sim.pressure.project(grid.u, grid.label, box, sim.granular.s_flow)
         with timed("yield"):
             sim.granular.flow(grid, dt, box)  # lines 14-15 (Eq. 8, 12)
+            # Line 16 (Eq. 22): Coulomb friction from the pressure that carries the flowing
+            # cells on the solids (the rigid groups had theirs in rigidify).
+            boundary.apply_friction(grid, box, sim.granular.s_flow, sim.granular.rigid, sim.granular.u_star)
     with timed("g2p"):
         boundary.extrapolate_velocity(grid, box)
         sim.transfer.g2p(p, grid)  # line 23 (Eq. 5-6)

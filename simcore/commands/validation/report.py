@@ -4,8 +4,8 @@
 (slow: the repose grid and the silos take a while on a laptop's CPU), draws each section's
 plots into docs/images/validation/ and writes the page. A section is a name, a title, the law it
 checks, a function that runs its experiments into a list of Measurements, and its plots; adding
-one (the walls' release, sliding and incline, say) is a function in experiments.py and a
-Section in SECTIONS.
+one is a function in experiments.py (or a module beside it, as walls.py) and a Section in
+SECTIONS.
 """
 
 from __future__ import annotations
@@ -25,6 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from simcore.commands.validation import experiments as ex
+from simcore.commands.validation import walls
 from simcore.commands.validation.experiments import Measurement
 from simcore.solver.device import init_taichi
 
@@ -36,6 +37,7 @@ REPOSE_RESOLUTIONS = (32, 64)
 REPOSE_CFLS = (1.0, 2.0)
 SILO_OPENINGS = (6, 8, 10, 12, 16)
 WATER_OPENING = 8
+WALL_RESOLUTIONS = (16, 64)
 
 
 @dataclass(frozen=True)
@@ -47,6 +49,7 @@ class Grid:
     cfls: tuple[float, ...] = REPOSE_CFLS
     openings: tuple[int, ...] = SILO_OPENINGS
     water_opening: int = WATER_OPENING
+    wall_resolutions: tuple[int, ...] = WALL_RESOLUTIONS
 
 
 @dataclass(frozen=True)
@@ -158,6 +161,55 @@ def plot_water(runs: list[Measurement], data: dict, path: Path) -> str:
     return "The control: water drains through the same silo as √H."
 
 
+# -- walls and friction -------------------------------------------------------------------------
+def run_walls(folder: Path, grid: Grid) -> tuple[list[Measurement], dict]:
+    """Release, sliding and incline at 16 and 64 cells; the traces go to the plots, not the table."""
+    runs, traces = [], {}
+    for resolution in grid.wall_resolutions:
+        chosen = [lambda c=c: walls.release(folder, c, resolution) for c in walls.RELEASE_CASES]
+        chosen += [lambda m=m, t=t: walls.sliding(folder, m, t, resolution)
+                   for m in walls.SLIDE_MUS for t in walls.SLIDE_THICKNESSES]
+        chosen += [lambda a=a: walls.incline(folder, a, resolution)
+                   for a in (walls.HELD_ANGLE, walls.SLIDING_ANGLE)]
+        for experiment in chosen:
+            m = experiment()
+            if "trace" in m.details:
+                traces[(m.experiment, *m.config.values())] = m.details.pop("trace")
+            runs.append(m)
+            print(m, flush=True)
+    return runs, {"traces": traces, "resolutions": grid.wall_resolutions}
+
+
+def plot_sliding(runs: list[Measurement], data: dict, path: Path) -> str:
+    with _figure(path, "Coulomb's stopping distance v0² / (2 μ g) (m)", "simulated stopping distance (m)") as ax:
+        line = np.array([0.0, 0.6])
+        ax.plot(line, line, "k-", lw=1, label="Coulomb")
+        band = walls.SLIDE_TOLERANCE
+        ax.fill_between(line, line * (1 - band), line * (1 + band), color="0.85", label="±15 %")
+        configs = [(r, t) for r in data["resolutions"] for t in walls.SLIDE_THICKNESSES]
+        for (resolution, thickness), marker in zip(configs, "os^Dvp"):
+            chosen = [m for m in runs if m.experiment == "sliding" and m.config["resolution"] == resolution
+                      and m.config["thickness"] == thickness]
+            ax.plot([m.reference for m in chosen], [m.value for m in chosen], marker=marker, ls="",
+                    label=f"{resolution} cells, {thickness} cells thick")
+    return ("Slabs launched at 1 m/s along floors of μ = 0.1, 0.3 and 0.6: how far they slide, against "
+            "Coulomb's law.")
+
+
+def plot_incline(runs: list[Measurement], data: dict, path: Path) -> str:
+    with _figure(path, "time (s)", "mean speed down the slope (m/s)") as ax:
+        for key, trace in data["traces"].items():
+            if key[0] != "incline":
+                continue
+            time, speed = np.array(trace).T
+            ax.plot(time, speed, label=f"θ = {key[1]:g}°, {key[3]} cells")
+        for theta in (walls.HELD_ANGLE, walls.SLIDING_ANGLE):
+            a = walls.incline_acceleration(theta, walls.INCLINE_MU)
+            ax.plot([0.0, 0.5], [0.0, 0.5 * a], "k--", lw=1)
+    return ("A slab on a floor of μ = 0.5 with gravity tilted by θ: held at 20°, sliding at 35°; dashed, "
+            "g (sin θ − μ cos θ).")
+
+
 SECTIONS = (
     Section("repose", "Angle of repose", "A heap poured gently settles at its friction angle Φ, within ±3°, at 32 "
             "and 64 cells and CFL 1 and 2 (experiments.repose).", run_repose, (plot_repose,)),
@@ -165,6 +217,16 @@ SECTIONS = (
             "grows as D^2.5 (fitted exponent 2.5 ± 0.3) and does not depend on the fill height within 10 % while "
             "the fill is above 1.5 D; water, the control, drains as √H (experiments.beverloo, steady_rate, "
             "torricelli).", run_silo, (plot_beverloo, plot_height, plot_water)),
+    Section("walls", "Walls and friction", "Material moving off a wall at 1 m/s with μ = 0 keeps ≥ 98 % of its "
+            "speed over 0.1 s (a sand slab on a frictionless floor; water and sand in zero gravity); a slab "
+            "launched at 1 m/s on a floor of μ = 0.1, 0.3, 0.6 stops within ±15 % of v0² / (2 μ g), 2, 4 and 8 "
+            "cells thick; on a floor of μ = 0.5 with gravity tilted by θ, a slab at 20° moves < 0.1 cell in 1 s "
+            "and one at 35° accelerates at g (sin θ − μ cos θ) ± 15 % (walls.release, sliding, incline). "
+            "Frames of 1/96 s; only the floor (a collider) rubs, the side walls the slabs span are "
+            "frictionless; the sliding and inclined slabs have c = 2 kPa, so that they stay one rigid body "
+            "and measure the floor's friction, not their ends' slump. The release is the speed at the "
+            "first frame past 0.1 s; the details give the slowest and fastest frame on the way.",
+            run_walls, (plot_sliding, plot_incline)),
 )
 
 
@@ -181,6 +243,9 @@ ABOUT = """\
   down to 1.5 D) and 8 cells (0.5 s, for the exponent), and water through 6 cells (about 40 s);
   this page openings of 6-16 cells (the command's `--openings`) and water through 8.
 
+- **walls** (tests/solver/test_walls.py): CI runs release, sliding and incline at 16 cells; this
+  page at 16 and 64 cells (`walls.py`).
+
 No tolerance is wider than the issue's (issue 20); where a target is missed, this page says so
 with the measured figure. The bake is not bit-deterministic (issue 26): the 45° heap at 32
 cells, CFL 2 measured 44.1-48.1° over runs.
@@ -192,19 +257,8 @@ its scene, bakes it in memory, measures one number and returns it with the law's
 tolerance (`Measurement.passed`). A test calls it at a small size and asserts `m.passed`; the
 report adds a `Section` to `SECTIONS` in `report.py` (its name, title, the law in words, a
 function that runs the configurations and returns the measurements, and its plots). The walls'
-experiments (tests/solver/test_walls.py: release, sliding, incline) fit in a few lines each, e.g.
-for sliding:
-
-```python
-def sliding(folder, mu, thickness, resolution=16) -> Measurement:
-    sim = bake(folder, SLAB.format(mu=mu, thickness=thickness, resolution=resolution), "slide")
-    distance = ...  # the slab's travel until it stops
-    return Measurement("sliding", {"mu": mu, "thickness": thickness}, distance,
-                       1.0 / (2 * mu * 9.81), 0.15 / (2 * mu * 9.81))
-```
-
-and a `Section("walls", ..., run=lambda folder, grid: ([sliding(folder, mu, t) for ...], {}),
-plots=(plot_measured,))`, where a plot draws the measured values against their references.
+experiments are in `walls.py` (release, sliding, incline), their section `run_walls`;
+`--only NAME` reruns one section and replaces it in this page.
 """
 
 
@@ -231,41 +285,74 @@ def _table(runs: list[Measurement]) -> list[str]:
     return lines
 
 
-def write_report(sections, grid: Grid, out: Path, images: Path, folder: Path, command: str = COMMAND) -> Path:
+def _section_text(section, runs, data, images: Path, started: float, commit: str, command: str,
+                  partial: bool) -> list[str]:
+    lines = [f"## {section.title}", "", section.law, ""]
+    if partial:
+        lines += [f"(This section: commit `{commit}`, {datetime.date.today().isoformat()}, `{command}`.)", ""]
+    lines += [*_table(runs), "", f"({time.time() - started:.0f} s.)", ""]
+    for plot in section.plots:
+        name = f"{section.name}_{plot.__name__.removeprefix('plot_')}.png"
+        caption = plot(runs, data, images / name)
+        lines += [f"![{caption}](images/validation/{name})", "", f"*{caption}*", ""]
+    return lines
+
+
+def _replace_section(page: str, title: str, text: str) -> str:
+    """``page`` with its section ``## title`` (up to the next ``## `` heading) replaced by
+    ``text``, or ``text`` appended."""
+    head = f"## {title}\n"
+    start = page.find(head)
+    if start < 0:
+        return page.rstrip("\n") + "\n\n" + text
+    end = page.find("\n## ", start + len(head))
+    return page[:start] + text + (page[end + 1:] if end >= 0 else "")
+
+
+def write_report(sections, grid: Grid, out: Path, images: Path, folder: Path, command: str = COMMAND,
+                 partial: bool = False) -> Path:
+    """Run ``sections`` and write the page; ``partial`` (the command's --only): replace just
+    those sections of the page there is, each with its own commit and command."""
     images.mkdir(parents=True, exist_ok=True)
     commit = _commit()
     lines = ["# Validation", "",
              "The solver against laboratory laws, each experiment a scene, a measurement, a reference and a",
-             "tolerance (`simcore/commands/validation/experiments.py`); the tests call the same functions at",
-             "small sizes (tests/solver/phases/test_granular.py, test_silo.py). Regenerate this page with",
-             f"`{COMMAND}` (`pip install -e .[validation]` for matplotlib).", "",
+             "tolerance (`simcore/commands/validation/experiments.py`, `walls.py`); the tests call the same",
+             "functions at small sizes (tests/solver/phases/test_granular.py, test_silo.py,",
+             f"tests/solver/test_walls.py). Regenerate this page with `{COMMAND}` (`pip install -e .[validation]`",
+             "for matplotlib).", "",
              f"Made at commit `{commit}` on {datetime.date.today().isoformat()}, Taichi's CPU backend, "
              f"{os.cpu_count()} cores, with `{command}`.", "", ABOUT]
+    page = out.read_text() if partial and out.exists() else None
     for section in sections:
         start = time.time()
         runs, data = section.run(folder / section.name, grid)
-        lines += [f"## {section.title}", "", section.law, "", *_table(runs), "",
-                  f"({time.time() - start:.0f} s.)", ""]
-        for plot in section.plots:
-            name = f"{section.name}_{plot.__name__.removeprefix('plot_')}.png"
-            caption = plot(runs, data, images / name)
-            lines += [f"![{caption}](images/validation/{name})", "", f"*{caption}*", ""]
+        text = _section_text(section, runs, data, images, start, commit, command, page is not None)
+        if page is not None:
+            page = _replace_section(page, section.title, "\n".join(text))
+        else:
+            lines += text
         print(f"{section.name}: {sum(m.passed for m in runs)} of {len(runs)} pass", flush=True)
-    out.write_text("\n".join(lines))
+    out.write_text(page if page is not None else "\n".join(lines))
     return out
 
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog=COMMAND, description=__doc__.splitlines()[0])
-    parser.add_argument("--only", nargs="*", choices=[s.name for s in SECTIONS], help="run only these sections")
+    parser.add_argument("--only", nargs="*", choices=[s.name for s in SECTIONS],
+                        help="run only these sections, replacing them in the page there is")
     parser.add_argument("--angles", nargs="*", type=float, help=f"friction angles (default {REPOSE_ANGLES})")
     parser.add_argument("--openings", nargs="*", type=int, help=f"silo openings, cells (default {SILO_OPENINGS})")
+    parser.add_argument("--wall-resolutions", nargs="*", type=int,
+                        help=f"the walls' resolutions, cells (default {WALL_RESOLUTIONS})")
     parser.add_argument("--out", type=Path, default=REPO / "docs" / "validation.md")
     args = parser.parse_args(argv)
-    grid = Grid(tuple(args.angles or REPOSE_ANGLES), openings=tuple(args.openings or SILO_OPENINGS))
+    grid = Grid(tuple(args.angles or REPOSE_ANGLES), openings=tuple(args.openings or SILO_OPENINGS),
+                wall_resolutions=tuple(args.wall_resolutions or WALL_RESOLUTIONS))
     command = " ".join([COMMAND, *(argv if argv is not None else sys.argv[1:])])
     init_taichi("cpu")
     sections = [s for s in SECTIONS if not args.only or s.name in args.only]
     with tempfile.TemporaryDirectory() as folder:
-        write_report(sections, grid, args.out, args.out.parent / "images" / "validation", Path(folder), command)
+        write_report(sections, grid, args.out, args.out.parent / "images" / "validation", Path(folder), command,
+                     partial=bool(args.only))
     return 0
