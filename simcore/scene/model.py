@@ -62,6 +62,7 @@ class SolverSettings:
     cfl: float = SOLVER.default("cfl")
     max_substeps: int = SOLVER.default("max_substeps")
     pressure_tolerance: float = SOLVER.default("pressure_tolerance")
+    density_correction: float = SOLVER.default("density_correction")
     arch: str = SOLVER.default("arch")
 
 

@@ -121,6 +121,9 @@ SOLVER = Section("[solver]", (
              "asks for it).", 64, 1, 10000),
     _number("pressure_tolerance", "Relative residual at which the pressure solve (conjugate gradients "
             "preconditioned by multigrid, MGPCG) stops.", 1e-6, 0, 0.1, lo_open=True),
+    _number("density_correction", "Fraction of a cell's excess particle volume (over the materials' rest "
+            "density) the pressure projection removes each substep, so that poured and piled material keeps "
+            "its volume (docs/pressure.md, *Density correction*); `0` turns it off.", 1.0, 0, 1),
     Key("arch", "choice", 'Compute backend. `"auto"` picks CUDA if available, then Vulkan or Metal, then the CPU.',
         "auto", choices=ARCHES),
 ))

@@ -135,7 +135,8 @@ class PressureSolver:
         self.coarse = COARSE.pack(**{f"{name}{l}": getattr(self, name)[l] if l < len(shapes) else unused[name]
                                      for l in range(1, MAX_LEVELS) for name in LEVEL_MEMBERS})
 
-    def project(self, u, label, box, s=None, tolerance: float | None = None, shift: float = 0.0) -> int:
+    def project(self, u, label, box, s=None, tolerance: float | None = None, shift: float = 0.0,
+                source=None) -> int:
         """Make the face velocities ``u`` (the three axes' arrays, e.g. a MacGrid's ``u``) of
         the cells labelled ``label`` divergence-free; return the CG iterations.
 
@@ -144,11 +145,15 @@ class PressureSolver:
         given: a second kind of solve keeps its own). ``tolerance`` overrides the relative
         residual the solve stops at. A small ``shift`` regularises a problem that may hold
         regions with no free surface (the air's sealed pockets): their constant pressure mode
-        is then finite, and its gradient, which is all the velocities see, is still zero."""
+        is then finite, and its gradient, which is all the velocities see, is still zero.
+        ``source`` (density.DensityCorrection) adds a divergence source to the right-hand side:
+        then ``sum_a (u_a[i + e_a] - u_a[i])`` becomes the source's value rather than zero."""
         s = self.s if s is None else s
         self._levels(label, box)
         b0, serial = self.boxes[0], self.serial_levels[0]
         _negative_divergence(*u, self.info[0], self.span[0], self.b, b0, serial)
+        if source is not None:
+            source.add_to(self.b, self.info[0], self.span[0], b0, serial)
         iterations = self._solve(s, shift, self.tolerance if tolerance is None else tolerance)
         _subtract_gradient(*u, label, s, self.span[0], b0, serial)
         return iterations

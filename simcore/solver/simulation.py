@@ -15,6 +15,7 @@ import taichi as ti
 from simcore.scene import Scene
 from simcore.solver import step, timestep
 from simcore.solver.boundary import ColliderSet
+from simcore.solver.density import DensityCorrection
 from simcore.solver.emitters import (
     EmitterSource,
     append_particles,
@@ -73,6 +74,8 @@ class Simulation:
         self.transfer = Transfer(scene.solver.transfer, scene.solver.flip_blend)
         self.pressure = PressureSolver(domain.shape, scene.solver.pressure_tolerance)
         materials = list(scene.materials.values())
+        self.density = (DensityCorrection(scene.solver.density_correction, materials, grid)
+                        if scene.solver.density_correction > 0 else None)
         self.granular = (GranularSolver(grid, materials, domain.wall_friction, scene.info.gravity)
                          if any(m.kind == "granular" or m.viscous_liquid for m in materials) else None)
         self.air = AirForces(scene.forces, scene.materials, lambda m: particle_radius(m, self.dx))

@@ -53,7 +53,12 @@ def substep(sim, dt: float) -> int:
             # normal impulse.
             boundary.apply_friction(grid, box)
             sim.granular.save_predicted(grid, box)
-        iterations = sim.pressure.project(grid.u, grid.label, box)  # line 4
+        if sim.density:
+            sim.density.prepare(p, grid, box, dt)
+        # Line 4. With a granular solver, this solve's pressure is the yield test's (Eq. 7), so
+        # it stays the incompressible one; the density correction goes into the flow's solve.
+        iterations = sim.pressure.project(grid.u, grid.label, box,
+                                          source=None if sim.granular else sim.density)
     if sim.granular:
         with timed("yield"):
             sim.granular.rigidify(grid, sim.pressure.s, dt, box)  # lines 11-13 (Eq. 7, 9-11)
@@ -61,7 +66,8 @@ def substep(sim, dt: float) -> int:
             # Everything but the rigid groups is projected again with them as moving solids:
             # incompressible against them, and with the pressure that carries it on them.
             with sim.granular.rigid_as_solid(grid, box):
-                iterations += sim.pressure.project(grid.u, grid.label, box, sim.granular.s_flow)
+                iterations += sim.pressure.project(grid.u, grid.label, box, sim.granular.s_flow,
+                                                   source=sim.density)
         with timed("yield"):
             sim.granular.flow(grid, dt, box)  # lines 14-15 (Eq. 8, 12)
     with timed("g2p"):
