@@ -25,6 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from simcore.commands.validation import experiments as ex
+from simcore.commands.validation import volume
 from simcore.commands.validation.experiments import Measurement
 from simcore.solver.device import init_taichi
 
@@ -158,6 +159,73 @@ def plot_water(runs: list[Measurement], data: dict, path: Path) -> str:
     return "The control: water drains through the same silo as √H."
 
 
+# -- volume -------------------------------------------------------------------------------------
+def run_volume(folder: Path, grid: Grid) -> tuple[list[Measurement], dict]:
+    """Each volume experiment with the correction as the scene has it (the default) and off."""
+    scenes = REPO / "scenes"
+    bakes = {}
+    for correction, key in ((None, "on"), (0.0, "off")):
+        bakes["sand", key] = volume.tap(folder / key, "granular", correction=correction)
+        bakes["water", key] = volume.tap(folder / key, "liquid", correction=correction)
+        bakes["dam break", key] = volume.dam_break(scenes, folder=folder / key, correction=correction)
+        bakes["concrete", key] = volume.concrete(scenes, folder=folder / key, correction=correction)
+        for name in ("sand", "water", "dam break", "concrete"):
+            print(name, key, bakes[name, key].summary(), flush=True)
+    runs = []
+    for key in ("on", "off"):
+        config = {"correction": key}
+        sand, water, dam = bakes["sand", key], bakes["water", key], bakes["dam break", key]
+        for name, run, tolerance in (("sand", sand, volume.GRANULAR_VOLUME_TOLERANCE),
+                                     ("water", water, volume.LIQUID_VOLUME_TOLERANCE)):
+            runs.append(Measurement(f"tap {name}: particles a cell (p95)", config, run.crowding[-1], run.seeded,
+                                    (volume.CROWDING_TOLERANCE - 1) * run.seeded, {"most": run.most[-1]}))
+            runs.append(Measurement(f"tap {name}: volume / (mass / density) - 1", config, run.volume_error[-1],
+                                    0.0, tolerance))
+        worst = dam.volume_error[np.argmax(np.abs(dam.volume_error))]
+        runs.append(Measurement("dam break: worst mesh volume / (mass / density) - 1", config, worst, 0.0, 0.03))
+        off = bakes["dam break", "off"]
+        for frame in (5, 9) if key == "on" else ():
+            front = dict(zip(dam.front_frames, dam.fronts))[frame]
+            reference = dict(zip(off.front_frames, off.fronts))[frame]
+            runs.append(Measurement(f"dam break: surge front at frame {frame} (m)", config, front, reference,
+                                    0.05 * reference))
+        concrete = bakes["concrete", key]
+        runs.append(Measurement("concrete pool, frame 48: liquid mesh volume / (mass / density) - 1", config,
+                                concrete.volume_error[-1], 0.0, 0.10, {"p95": concrete.crowding[-1]}))
+    return runs, {"bakes": bakes}
+
+
+def plot_volume(runs: list[Measurement], data: dict, path: Path) -> str:
+    with _figure(path, "frame", "mesh volume / (mass / density) - 1 (%)") as ax:
+        for (name, key), run in data["bakes"].items():
+            colour = {"sand": "C1", "water": "C0", "dam break": "C2", "concrete": "C3"}[name]
+            ax.plot(run.frames, 100 * run.volume_error, ls="-" if key == "on" else "--", marker=".", color=colour,
+                    label=f"{name}, correction {key}")
+        ax.axhspan(-5, 5, color="0.9", label="±5 %")
+    return ("The volume each bake's surface mesh encloses (the grains' for sand) against its mass / density, "
+            "frame by frame; solid: the density correction on (the default), dashed: off. Sand and water are "
+            "poured from the tap during frames 1-24, the concrete during frames 1-48.")
+
+
+def plot_crowding(runs: list[Measurement], data: dict, path: Path) -> str:
+    with _figure(path, "frame", "particles per occupied cell, 95th percentile") as ax:
+        for (name, key), run in data["bakes"].items():
+            colour = {"sand": "C1", "water": "C0", "dam break": "C2", "concrete": "C3"}[name]
+            ax.plot(run.frames, run.crowding, ls="-" if key == "on" else "--", marker=".", color=colour,
+                    label=f"{name}, correction {key}")
+        ax.axhline(volume.CROWDING_TOLERANCE * 8, color="k", lw=0.8, ls=":", label="2 × the seeded 8")
+    return "How crowded the particles are: the 95th percentile of the particles in a cell that holds any."
+
+
+def plot_front(runs: list[Measurement], data: dict, path: Path) -> str:
+    with _figure(path, "frame", "surge front, 99.9th percentile of x (m)") as ax:
+        for key in ("on", "off"):
+            run = data["bakes"]["dam break", key]
+            ax.plot(run.front_frames, run.fronts, ls="-" if key == "on" else "--", color="C2",
+                    label=f"dam break, correction {key}")
+    return "The dam break's surge front with the correction and without it."
+
+
 SECTIONS = (
     Section("repose", "Angle of repose", "A heap poured gently settles at its friction angle Φ, within ±3°, at 32 "
             "and 64 cells and CFL 1 and 2 (experiments.repose).", run_repose, (plot_repose,)),
@@ -165,6 +233,15 @@ SECTIONS = (
             "grows as D^2.5 (fitted exponent 2.5 ± 0.3) and does not depend on the fill height within 10 % while "
             "the fill is above 1.5 D; water, the control, drains as √H (experiments.beverloo, steady_rate, "
             "torricelli).", run_silo, (plot_beverloo, plot_height, plot_water)),
+    Section("volume", "Volume", "Poured, piled and splashing material keeps the volume its mass implies "
+            "(issue 21, the density correction of docs/pressure.md): sand and water poured from a tap for 1 s and "
+            "left for "
+            "1 s, at most 2 × the seeded 8 particles in a cell (95th percentile), the grains' occupied volume "
+            "within 10 % and the water's surface mesh within 5 % of mass / density; the concrete pool "
+            "(scenes/concrete.toml at its cpu_scale 0.5) within 10 % at the end of its pour; the dam break within "
+            "3 % over its whole bake, its surge front within 5 % of the solver's without the correction "
+            "(volume.py). The rows with the correction off are the solver before it, for comparison.",
+            run_volume, (plot_volume, plot_crowding, plot_front)),
 )
 
 

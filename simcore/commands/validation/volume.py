@@ -15,7 +15,6 @@ The tests (tests/solver/test_density.py) run them at small sizes; the validation
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -38,9 +37,6 @@ min = [0.0, 0.0, 0.0]
 max = [0.6, 0.6, 0.6]
 resolution = {resolution}
 wall_friction = 0.3
-
-[solver]
-density_correction = {correction}
 
 [materials.m]
 kind = "{kind}"
@@ -76,6 +72,8 @@ class VolumeRun:
     crowding: list = field(default_factory=list)  # the 95th percentile of particles per occupied cell
     most: list = field(default_factory=list)  # the most particles in one cell
     front: list = field(default_factory=list)  # m: the 99.9th percentile of x
+    front_frames: list = field(default_factory=list)  # the frames of ``fronts`` (bake_measured's front_every)
+    fronts: list = field(default_factory=list)  # m: the 99.9th percentile of x, without a mesh
     seconds: float = 0.0  # of wall time
 
     @property
@@ -123,9 +121,10 @@ def measure(sim: Simulation, run: VolumeRun, phase: int, densities: np.ndarray) 
 
 
 def bake_measured(path: Path, phase: int, every: int = 1, frames: int | None = None, scale: float = 1.0,
-                  last: bool = True) -> VolumeRun:
+                  last: bool = True, front_every: int | None = None) -> VolumeRun:
     """Bake the scene file ``path`` in memory (at ``scale``, ``frames`` of it or all) and measure
-    ``phase`` every ``every`` frames (and at the last frame when ``last``)."""
+    ``phase`` every ``every`` frames (and at the last frame when ``last``), and its front alone
+    every ``front_every`` frames."""
     import time
 
     scene = load_scene(path, scale=scale) if scale != 1.0 else load_scene(path)
@@ -139,6 +138,11 @@ def bake_measured(path: Path, phase: int, every: int = 1, frames: int | None = N
         sim.advance_frame()
         if f % every == 0 or (last and f == frames - 1):
             measure(sim, run, phase, densities)
+        if front_every and f % front_every == 0:
+            a = sim.particle_arrays()
+            x = a["position"][np.asarray(a["phase"]) == phase, 0]
+            run.front_frames.append(sim.frame)
+            run.fronts.append(float(np.percentile(x, 99.9)) if len(x) else 0.0)
     run.seconds = time.perf_counter() - start
     return run
 
@@ -146,11 +150,8 @@ def bake_measured(path: Path, phase: int, every: int = 1, frames: int | None = N
 def tap_scene(kind: str, resolution: int = 32, correction: float | None = None) -> str:
     pour = round(POUR_SECONDS * 24)
     text = TAP.format(kind=kind, frames=1 + pour + round(SETTLE_SECONDS * 24), resolution=resolution,
-                      correction=1.0 if correction is None else correction, density=DENSITY[kind],
-                      pour_frames=pour)
-    if correction is None:  # the scene's default
-        text = text.replace("[solver]\ndensity_correction = 1.0\n", "")
-    return text
+                      density=DENSITY[kind], pour_frames=pour)
+    return text if correction is None else with_correction(text, correction)
 
 
 def tap(folder: Path, kind: str, resolution: int = 32, correction: float | None = None) -> VolumeRun:
@@ -163,16 +164,37 @@ def tap(folder: Path, kind: str, resolution: int = 32, correction: float | None 
     return bake_measured(path, phase, every=6)
 
 
-def dam_break(scenes: Path, every: int = 4, frames: int | None = None) -> VolumeRun:
-    """The shipped dam break (scenes/dam_break.toml): mesh volume and surge front."""
-    return bake_measured(scenes / "dam_break.toml", LIQUID, every=every, frames=frames)
+def with_correction(text: str, correction: float) -> str:
+    """A scene file's ``text`` with ``solver.density_correction`` set to ``correction``."""
+    if "[solver]" in text:
+        return text.replace("[solver]", f"[solver]\ndensity_correction = {correction}", 1)
+    return text.replace("[materials.", f"[solver]\ndensity_correction = {correction}\n\n[materials.", 1)
 
 
-def concrete(scenes: Path, scale: float = 0.5, frames: int = 48) -> VolumeRun:
+def shipped(scenes: Path, name: str, folder: Path | None, correction: float | None) -> Path:
+    """scenes/NAME.toml, or a copy of it in ``folder`` with the correction set."""
+    path = scenes / f"{name}.toml"
+    if correction is None:
+        return path
+    folder.mkdir(parents=True, exist_ok=True)
+    copy = folder / f"{name}_{correction:g}.toml"
+    copy.write_text(with_correction(path.read_text(), correction))
+    return copy
+
+
+def dam_break(scenes: Path, every: int = 4, frames: int | None = None, front_every: int | None = 1,
+              folder: Path | None = None, correction: float | None = None) -> VolumeRun:
+    """The shipped dam break (scenes/dam_break.toml; with ``correction``, a copy in ``folder``
+    with it): mesh volume and surge front."""
+    return bake_measured(shipped(scenes, "dam_break", folder, correction), LIQUID, every=every, frames=frames,
+                         front_every=front_every)
+
+
+def concrete(scenes: Path, scale: float = 0.5, frames: int = 48, folder: Path | None = None,
+             correction: float | None = None) -> VolumeRun:
     """The concrete pool (scenes/concrete.toml at its cpu_scale) to the end of its pour (frame
     48): the liquid concrete's mesh volume."""
-    return bake_measured(scenes / "concrete.toml", LIQUID, every=12, frames=frames, scale=scale)
+    return bake_measured(shipped(scenes, "concrete", folder, correction), LIQUID, every=12, frames=frames,
+                         scale=scale)
 
 
-def relative(value: float, reference: float) -> float:
-    return value / reference - 1.0 if reference else math.inf
