@@ -33,18 +33,30 @@ import numpy as np
 import taichi as ti
 
 from simcore.solver.allocation import allocate
-from simcore.solver.binning import cell_of
-from simcore.solver.boundary import clamped_stencil, corner_weight
 from simcore.solver.declarations import DENSITY as DENSITY_ARRAYS
+from simcore.solver.device import run_serially
 from simcore.solver.launch import Cells, Layout, cells, kernel
 from simcore.solver.pressure import SELF_FLUID, SPAN
-from simcore.solver.state import DUST, GRID, NEIGHBOURS, PARTICLES, SOLID, Box, MacGrid, Particles, array
+from simcore.solver.state import (
+    DUST,
+    FLUID,
+    GRID,
+    NEIGHBOURS,
+    PARTICLES,
+    SOLID,
+    Box,
+    MacGrid,
+    Particles,
+    array,
+    axis,
+    box_cells,
+)
 
 # Eq. 1's e_c: phi_c - 1 clamped to [-LIMIT, LIMIT], then shrunk towards 0 by a band that
 # lets the particles' sampling noise (a few percent a cell) go uncorrected: chasing it would
 # stir the particles and, at the free surface, thin it out (measured in docs/pressure.md).
 LIMIT = 0.5  # a cell twice full asks for no more than one 1.5 times full does
-OVER_BAND = 0.1  # over-full: corrected beyond phi = 1.1
+OVER_BAND = 0.05  # over-full: corrected beyond phi = 1.05
 UNDER_BAND = 0.2  # under-full with fluid on all six sides: corrected below phi = 0.8
 # Under-full against a solid wall: only below phi = 0.6. A seeded shape that stops short of
 # a wall (the dam break's column, 2 cm off) leaves half-empty cells against it, which are no
@@ -62,17 +74,19 @@ class DensityCorrection:
         self.strength = float(strength)
         self.dx = grid.dx
         vars(self).update(allocate(DENSITY_ARRAYS, cells=grid.shape, materials=len(materials)))
-        self.rest_density_of.from_numpy(np.array([m.density for m in materials] or [1.0], np.float32))
+        densities = [m.density for m in materials] or [1.0]
+        self.rest_density_of.from_numpy(np.array(densities, np.float32))
+        # One rest density for the whole scene (a kernel constant), or 0: per cell, from its particles.
+        self.uniform = float(densities[0]) if len(set(densities)) == 1 else 0.0
         self.pack = DENSITY.pack(fraction=self.fraction, rest_density_of=self.rest_density_of)
         self.scale = 0.0  # beta dx / dt of the substep in progress
         self.solid_phi = grid.solid_phi
 
     def prepare(self, particles: Particles, grid: MacGrid, box, dt: float) -> None:
-        """phi_c over ``box`` (the FLUID cells' box grown by 2: boundary.classify_cells) for a
-        substep of ``dt`` seconds; the grid's labels must be this substep's."""
+        """phi_c on the FLUID cells of ``box`` (boundary.classify_cells' box and labels, this
+        substep's) from P2G's face masses, for a substep of ``dt`` seconds."""
         self.scale = self.strength * self.dx / dt
-        _clear(self.pack, box)
-        _splat(particles, grid, self.pack)
+        _volume_fraction(particles, grid, self.pack, self.uniform, box, run_serially(box_cells(box)))
 
     def add_to(self, b, info, span, box, serial: bool) -> None:
         """b += beta e_c dx / dt (Eq. 1) on the solve's unknowns (``info``: pressure.py's
@@ -80,28 +94,70 @@ class DensityCorrection:
         _add_source(b, self.fraction, self.solid_phi, info, span, self.scale, box, serial)
 
 
-@kernel
-def _clear(density: DENSITY.type, box: Box):
-    for i, j, k in ti.ndrange((box[0], box[3]), (box[1], box[4]), (box[2], box[5])):
-        density.fraction[i, j, k] = 0.0
+@ti.func
+def is_solid(grid: ti.template(), I) -> bool:
+    """Cell I is SOLID, or outside the grid (a domain wall)."""
+    n = grid.label.shape
+    solid = True
+    if 0 <= I[0] < n[0] and 0 <= I[1] < n[1] and 0 <= I[2] < n[2]:
+        solid = grid.label[I] == SOLID
+    return solid
 
 
-@kernel
-def _splat(particles: PARTICLES.type, grid: GRID.type, density: DENSITY.type):
-    """phi_c = sum_p W V_p / dx^3 at the cell centres around each non-dust particle; a weight
-    that falls in a SOLID cell goes to the particle's own cell."""
-    for p in range(particles.count[None]):
+@ti.func
+def rest_density(particles: ti.template(), grid: ti.template(), density: ti.template(), I):
+    """The rest density of cell I's own particles (binning.py's bins): sum m / sum m / rho."""
+    n = grid.label.shape
+    f = (I[0] * n[1] + I[1]) * n[2] + I[2]
+    mass, volume = 0.0, 0.0
+    for q in range(grid.cell_start[f], grid.cell_start[f] + grid.particle_count[I]):
+        p = particles.sorted[q]
         if particles.phase[p] != DUST:
-            xp = particles.x[p]
-            rho = density.rest_density_of[ti.cast(particles.material[p], ti.i32)]
-            volume = particles.mass[p] / rho / grid.dx**3
-            base, f, _ = clamped_stencil(grid.label.shape, (xp - grid.origin) / grid.dx - 0.5)
-            own = cell_of(grid, xp)
-            for di, dj, dk in ti.static(ti.ndrange(2, 2, 2)):
-                I = base + ti.Vector([di, dj, dk])
-                if grid.label[I] == SOLID:
-                    I = own
-                density.fraction[I] += corner_weight(f, di, dj, dk) * volume
+            mass += particles.mass[p]
+            volume += particles.mass[p] / density.rest_density_of[ti.cast(particles.material[p], ti.i32)]
+    rho = density.rest_density_of[0]
+    if volume > 0.0:
+        rho = mass / volume
+    return rho
+
+
+@kernel
+def _volume_fraction(particles: PARTICLES.type, grid: GRID.type, density: DENSITY.type, uniform: ti.f32,
+                     box: Box, serial: ti.template()):
+    """phi_c = sum_p W V_p / dx^3 from P2G's face masses, m_a = sum_p W_a m_p (Eq. 3): the
+    mean over the cell's six faces of m_a / (rho_c dx^3), rho_c the rest density (``uniform``,
+    or its particles' when 0). P2G sees no particle beyond a wall: a wall face's mass counts
+    twice (a particle reaches it from one side only), and a face whose cell has a wall across
+    a tangential axis is divided by 1 - 1/8 a wall side (the share of its trilinear weight
+    that lies in the wall), so that an evenly filled cell reads 1 against walls too."""
+    ti.loop_config(serialize=serial)
+    for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
+        lohi = grid.fluid_span[i, j]
+        for k in range(lohi[0], lohi[1]):
+            I = ti.Vector([i, j, k])
+            phi = 0.0
+            if grid.label[I] == FLUID:
+                walls = ti.Vector([0.0, 0.0, 0.0])  # solid sides per axis
+                lo_wall = ti.Vector([0, 0, 0])
+                hi_wall = ti.Vector([0, 0, 0])
+                for a in ti.static(range(3)):
+                    e = ti.Vector.unit(3, a, ti.i32)
+                    lo_wall[a] = ti.cast(is_solid(grid, I - e), ti.i32)
+                    hi_wall[a] = ti.cast(is_solid(grid, I + e), ti.i32)
+                    walls[a] = lo_wall[a] + hi_wall[a]
+                for a in ti.static(range(3)):
+                    m = ti.static(axis(grid, "m", a))
+                    e = ti.Vector.unit(3, a, ti.i32)
+                    face = 0.5 * ((1 + lo_wall[a]) * m[I] + (1 + hi_wall[a]) * m[I + e])
+                    for b in ti.static(range(3)):
+                        if ti.static(b != a):
+                            face /= 1.0 - 0.125 * walls[b]
+                    phi += face
+                rho = uniform
+                if rho <= 0.0:
+                    rho = rest_density(particles, grid, density, I)
+                phi /= 3.0 * rho * grid.dx**3
+            density.fraction[I] = phi
 
 
 @kernel

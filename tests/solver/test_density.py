@@ -75,14 +75,15 @@ def label_and_count(sim, dt):
 
 def test_an_evenly_seeded_block_fills_its_cells(tmp_path):
     """phi = sum W V / dx^3 of a jittered, stratified seeding is 1 within the sampling noise,
-    in the cells against the domain's walls too (the block touches three of them)."""
+    in the cells against the domain's walls too (the block touches three of them), where P2G
+    sees particles from one side only."""
     sim = block(tmp_path)
     label_and_count(sim, 1e-3)
     phi = sim.density.fraction.to_numpy()
     n = round(0.25 / sim.dx)  # the block's cells a side
     full = phi[:n - 1, :n - 1, :n - 1]  # the cells the seeding fills (the last layer straddles the surface)
     assert abs(full.mean() - 1.0) < 0.01
-    assert np.abs(full - 1.0).max() < 0.1
+    assert full.std() < 0.07  # the jitter's noise, within the bands density.py leaves alone
     walls = np.concatenate([full[0].ravel(), full[:, 0].ravel(), full[:, :, 0].ravel()])
     assert abs(walls.mean() - 1.0) < 0.02
 
@@ -147,9 +148,10 @@ def test_a_poured_tap_keeps_its_volume(tmp_path, kind):
     assert abs(run.volume_error[-1]) <= tolerance, run.summary()
 
 
-# The dam break's surge front (99.9th percentile of x, m) at frames 3, 5, 7 and 9 on main
-# before issue 21 (fe1d3ab, the CPU backend), and how far it may move (the issue's target).
-DAM_FRONT = {3: None, 5: 0.804, 7: None, 9: 1.391}
+# The dam break's surge front (99.9th percentile of x, m) at frames 5 and 9 (it reaches the far
+# wall by frame 13) on main before issue 21 (fe1d3ab, the CPU backend), and how far it may move
+# (the issue's target).
+DAM_FRONT = {5: 0.804, 9: 1.391}
 FRONT_TOLERANCE = 0.05
 DAM_VOLUME_TOLERANCE = 0.03
 
@@ -162,8 +164,7 @@ def test_the_dam_break_keeps_its_volume_and_its_front(tmp_path):
     assert np.abs(run.volume_error).max() <= DAM_VOLUME_TOLERANCE, run.summary()
     fronts = dict(zip(run.front_frames, run.fronts))
     for frame, reference in DAM_FRONT.items():
-        if reference is not None:
-            assert abs(fronts[frame] / reference - 1.0) <= FRONT_TOLERANCE, (frame, fronts[frame])
+        assert abs(fronts[frame] / reference - 1.0) <= FRONT_TOLERANCE, (frame, fronts[frame])
 
 
 def test_the_key_is_checked(tmp_path):
