@@ -9,8 +9,8 @@ same solve gets a divergence source from each cell's particle volume fraction
 
     phi_c = sum_p W(x_c - x_p) V_p / dx^3,      V_p = m_p / rho_p
 
-(trilinear W at the cell centres, rho_p the rest density of the particle's material, so an
-evenly seeded cell holds phi = 1), and asks for
+(W trilinear, rho_p the rest density of the particle's material, so an evenly seeded cell
+holds phi = 1), read off P2G's face masses (no pass over the particles of its own), and asks for
 
     div u = beta e_c / dt,     e_c = clamp(phi_c - 1, -LIMIT, LIMIT) shrunk by a band   (1)
 
@@ -24,9 +24,9 @@ adds ``beta e_c dx / dt`` to the right-hand side of cell c; the system and its
 preconditioner are unchanged, so the one solve does both. docs/pressure.md, "Density
 correction", explains the choices and measures them.
 
-Weights that fall in a solid cell go to the particle's own cell (a domain wall is handled by
-the clamped stencil, as in moisture.py's Eq. 19 sums), so a full cell against a wall reads
-phi = 1. Dust particles (the cloud's) are not bulk material and are left out.
+P2G sees no particle beyond a wall, so _volume_fraction compensates the faces next to one:
+a full cell against a wall reads phi = 1 too. Dust particles (the cloud's) are left out of a
+cell's rest density where the materials' densities differ.
 """
 
 import numpy as np
