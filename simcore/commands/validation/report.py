@@ -257,6 +257,9 @@ ABOUT = """\
 - **silo** (tests/solver/phases/test_silo.py): CI drains openings of 6 cells (until the fill is
   down to 1.5 D) and 8 cells (0.5 s, for the exponent), and water through 6 cells (about 40 s);
   this page openings of 6-16 cells (the command's `--openings`) and water through 8.
+- **volume** (tests/solver/test_density.py): CI pours the tap's sand and water (32 cells) and
+  bakes the dam break with the correction on; this page adds the concrete pool (scenes/concrete.toml
+  at scale 0.5, about a minute) and every bake with the correction off, for comparison.
 
 No tolerance is wider than the issue's (issue 20); where a target is missed, this page says so
 with the measured figure. The bake is not bit-deterministic (issue 26): the 45° heap at 32
