@@ -63,6 +63,7 @@ class SolverSettings:
     max_substeps: int = SOLVER.default("max_substeps")
     pressure_tolerance: float = SOLVER.default("pressure_tolerance")
     density_correction: float = SOLVER.default("density_correction")
+    granular_density_correction: float = SOLVER.default("granular_density_correction")
     arch: str = SOLVER.default("arch")
 
 

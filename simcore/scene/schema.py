@@ -124,6 +124,9 @@ SOLVER = Section("[solver]", (
     _number("density_correction", "Fraction of a cell's excess particle volume (over the materials' rest "
             "density) the pressure projection removes each substep, so that poured and piled material keeps "
             "its volume (docs/pressure.md, *Density correction*); `0` turns it off.", 1.0, 0, 1),
+    _number("granular_density_correction", "The same for cells that hold mostly grains. Off by default: on, "
+            "poured sand keeps its volume but its heaps settle far below their friction angle (docs/pressure.md, "
+            "*Density correction*).", 0.0, 0, 1),
     Key("arch", "choice", 'Compute backend. `"auto"` picks CUDA if available, then Vulkan or Metal, then the CPU.',
         "auto", choices=ARCHES),
 ))

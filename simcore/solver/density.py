@@ -40,6 +40,7 @@ from simcore.solver.pressure import SELF_FLUID, SPAN
 from simcore.solver.state import (
     DUST,
     FLUID,
+    GRANULAR,
     GRID,
     NEIGHBOURS,
     PARTICLES,
@@ -56,13 +57,13 @@ from simcore.solver.state import (
 # lets the particles' sampling noise (a few percent a cell) go uncorrected: chasing it would
 # stir the particles and, at the free surface, thin it out (measured in docs/pressure.md).
 LIMIT = 0.5  # a cell twice full asks for no more than one 1.5 times full does
-OVER_BAND = 0.05  # over-full: corrected beyond phi = 1.05
+OVER_BAND = 0.1  # over-full: corrected beyond phi = 1.1
 UNDER_BAND = 0.2  # under-full with fluid on all six sides: corrected below phi = 0.8
 # Under-full against a solid wall: only below phi = 0.6. A seeded shape that stops short of
 # a wall (the dam break's column, 2 cm off) leaves half-empty cells against it, which are no
 # free surface to the solve; pulling the material into them would slow the flow away from it.
 WALL_BAND = 0.4
-DENSITY = Layout(fraction=Cells(ti.f32), rest_density_of=array(dtype=ti.f32, ndim=1))
+DENSITY = Layout(fraction=Cells(ti.f32), grains=Cells(ti.i8), rest_density_of=array(dtype=ti.f32, ndim=1))
 
 
 class DensityCorrection:
@@ -70,28 +71,32 @@ class DensityCorrection:
     per cell (once a substep, after the cells are labelled); the pressure solver then calls
     ``add_to`` on its right-hand side (PressureSolver.project's ``source``)."""
 
-    def __init__(self, strength: float, materials, grid: MacGrid):
+    def __init__(self, strength: float, granular_strength: float, materials, grid: MacGrid):
         self.strength = float(strength)
+        self.granular_strength = float(granular_strength)
         self.dx = grid.dx
         vars(self).update(allocate(DENSITY_ARRAYS, cells=grid.shape, materials=len(materials)))
         densities = [m.density for m in materials] or [1.0]
         self.rest_density_of.from_numpy(np.array(densities, np.float32))
         # One rest density for the whole scene (a kernel constant), or 0: per cell, from its particles.
         self.uniform = float(densities[0]) if len(set(densities)) == 1 else 0.0
-        self.pack = DENSITY.pack(fraction=self.fraction, rest_density_of=self.rest_density_of)
-        self.scale = 0.0  # beta dx / dt of the substep in progress
+        self.pack = DENSITY.pack(fraction=self.fraction, grains=self.grains, rest_density_of=self.rest_density_of)
+        self.has_grains = any(m.kind == "granular" for m in materials)
+        self.scale = 0.0  # dx / dt of the substep in progress
         self.solid_phi = grid.solid_phi
 
     def prepare(self, particles: Particles, grid: MacGrid, box, dt: float) -> None:
         """phi_c on the FLUID cells of ``box`` (boundary.classify_cells' box and labels, this
         substep's) from P2G's face masses, for a substep of ``dt`` seconds."""
-        self.scale = self.strength * self.dx / dt
-        _volume_fraction(particles, grid, self.pack, self.uniform, box, run_serially(box_cells(box)))
+        self.scale = self.dx / dt
+        _volume_fraction(particles, grid, self.pack, self.uniform, int(self.has_grains), box,
+                         run_serially(box_cells(box)))
 
     def add_to(self, b, info, span, box, serial: bool) -> None:
         """b += beta e_c dx / dt (Eq. 1) on the solve's unknowns (``info``: pressure.py's
         stencil words, ``span``: its columns' k ranges)."""
-        _add_source(b, self.fraction, self.solid_phi, info, span, self.scale, box, serial)
+        _add_source(b, self.fraction, self.grains, self.solid_phi, info, span, self.strength * self.scale,
+                    self.granular_strength * self.scale, box, serial)
 
 
 @ti.func
@@ -106,30 +111,34 @@ def is_solid(grid: ti.template(), I) -> bool:
 
 @ti.func
 def rest_density(particles: ti.template(), grid: ti.template(), density: ti.template(), I):
-    """The rest density of cell I's own particles (binning.py's bins): sum m / sum m / rho."""
+    """The rest density of cell I's own particles (binning.py's bins), sum m / sum m / rho, and
+    whether grains (the GRANULAR phase) carry at least half of their mass."""
     n = grid.label.shape
     f = (I[0] * n[1] + I[1]) * n[2] + I[2]
-    mass, volume = 0.0, 0.0
+    mass, volume, grain_mass = 0.0, 0.0, 0.0
     for q in range(grid.cell_start[f], grid.cell_start[f] + grid.particle_count[I]):
         p = particles.sorted[q]
         if particles.phase[p] != DUST:
             mass += particles.mass[p]
             volume += particles.mass[p] / density.rest_density_of[ti.cast(particles.material[p], ti.i32)]
+            if particles.phase[p] == GRANULAR:
+                grain_mass += particles.mass[p]
     rho = density.rest_density_of[0]
     if volume > 0.0:
         rho = mass / volume
-    return rho
+    return rho, 2.0 * grain_mass >= mass and grain_mass > 0.0
 
 
 @kernel
 def _volume_fraction(particles: PARTICLES.type, grid: GRID.type, density: DENSITY.type, uniform: ti.f32,
-                     box: Box, serial: ti.template()):
+                     has_grains: ti.i32, box: Box, serial: ti.template()):
     """phi_c = sum_p W V_p / dx^3 from P2G's face masses, m_a = sum_p W_a m_p (Eq. 3): the
     mean over the cell's six faces of m_a / (rho_c dx^3), rho_c the rest density (``uniform``,
     or its particles' when 0). P2G sees no particle beyond a wall: a wall face's mass counts
     twice (a particle reaches it from one side only), and a face whose cell has a wall across
     a tangential axis is divided by 1 - 1/8 a wall side (the share of its trilinear weight
-    that lies in the wall), so that an evenly filled cell reads 1 against walls too."""
+    that lies in the wall), so that an evenly filled cell reads 1 against walls too. With
+    ``has_grains``, ``grains`` marks the cells whose mass is mostly grains."""
     ti.loop_config(serialize=serial)
     for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
         lohi = grid.fluid_span[i, j]
@@ -154,15 +163,21 @@ def _volume_fraction(particles: PARTICLES.type, grid: GRID.type, density: DENSIT
                             face /= 1.0 - 0.125 * walls[b]
                     phi += face
                 rho = uniform
-                if rho <= 0.0:
-                    rho = rest_density(particles, grid, density, I)
+                mostly_grains = False
+                if rho <= 0.0 or has_grains:
+                    rho_c, grains_c = rest_density(particles, grid, density, I)
+                    mostly_grains = grains_c
+                    if rho <= 0.0:
+                        rho = rho_c
                 phi /= 3.0 * rho * grid.dx**3
+                density.grains[I] = ti.cast(mostly_grains, ti.i8)
             density.fraction[I] = phi
 
 
 @kernel
-def _add_source(b: cells(ti.f32), fraction: cells(ti.f32), solid_phi: cells(ti.f32), info: cells(ti.i32),
-                span: cells(SPAN, 2), scale: ti.f32, box: Box, serial: ti.template()):
+def _add_source(b: cells(ti.f32), fraction: cells(ti.f32), grains: cells(ti.i8), solid_phi: cells(ti.f32),
+                info: cells(ti.i32), span: cells(SPAN, 2), scale: ti.f32, grain_scale: ti.f32, box: Box,
+                serial: ti.template()):
     """b += scale e_c (Eq. 1) on the unknowns of pressure.py's stencil words: over-full cells
     everywhere, under-full ones only where no neighbour is AIR (an under-full cell at the
     free surface is the surface), with the bands of the module's constants."""
@@ -185,7 +200,7 @@ def _add_source(b: cells(ti.f32), fraction: cells(ti.f32), solid_phi: cells(ti.f
                     elif fluid < 6 and against_wall(solid_phi, ti.Vector([i, j, k])):
                         band = WALL_BAND
                     e = ti.min(ti.max(e, -LIMIT) + band, 0.0)
-                b[i, j, k] += scale * e
+                b[i, j, k] += (grain_scale if grains[i, j, k] != 0 else scale) * e
 
 
 @ti.func

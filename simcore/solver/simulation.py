@@ -74,8 +74,10 @@ class Simulation:
         self.transfer = Transfer(scene.solver.transfer, scene.solver.flip_blend)
         self.pressure = PressureSolver(domain.shape, scene.solver.pressure_tolerance)
         materials = list(scene.materials.values())
-        self.density = (DensityCorrection(scene.solver.density_correction, materials, grid)
-                        if scene.solver.density_correction > 0 else None)
+        solver = scene.solver
+        self.density = (DensityCorrection(solver.density_correction, solver.granular_density_correction, materials,
+                                          grid)
+                        if self._corrects_density(scene) else None)
         self.granular = (GranularSolver(grid, materials, domain.wall_friction, scene.info.gravity)
                          if any(m.kind == "granular" or m.viscous_liquid for m in materials) else None)
         self.air = AirForces(scene.forces, scene.materials, lambda m: particle_radius(m, self.dx))
@@ -85,6 +87,14 @@ class Simulation:
         self.frame = frame_start
         self.colliders.update(frame_start, frame_start, 0.0)
         self._emit_starting(frame_start, first=True)
+
+    @staticmethod
+    def _corrects_density(scene: Scene) -> bool:
+        """Does the density correction act on anything: grains with their own strength, or
+        material that is or can turn liquid?"""
+        solver, materials = scene.solver, scene.materials.values()
+        liquid = scene.moisture.enabled or any(m.kind != "granular" or m.viscous_liquid for m in materials)
+        return solver.granular_density_correction > 0 or (solver.density_correction > 0 and liquid)
 
     def _transitions(self, scene: Scene) -> Transitions | None:
         """The transitions, with the first granular material as the one the cloud condenses

@@ -33,6 +33,7 @@ wall_friction = 0.3
 
 [solver]
 density_correction = {correction}
+granular_density_correction = {correction}
 
 [materials.m]
 kind = "{kind}"
@@ -141,8 +142,8 @@ def test_a_poured_tap_keeps_its_volume(tmp_path, kind):
     for 1 s: the 95th percentile of particles per occupied cell at most twice the seeded 8;
     the grains' occupied volume (their surface mesh's) within 10 % and the water's surface
     mesh within 5 % of mass / density. Without the correction: 26 grains a cell and -47 %
-    for sand, +12 % for water (docs/pressure.md)."""
-    run = volume.tap(tmp_path, kind)
+    for sand, +13 % for water (docs/pressure.md)."""
+    run = volume.tap(tmp_path, kind, correction=1.0)  # the grains' correction is off by default
     tolerance = volume.GRANULAR_VOLUME_TOLERANCE if kind == "granular" else volume.LIQUID_VOLUME_TOLERANCE
     assert run.crowding[-1] <= volume.CROWDING_TOLERANCE * run.seeded
     assert abs(run.volume_error[-1]) <= tolerance, run.summary()
@@ -178,3 +179,6 @@ def test_the_key_is_checked(tmp_path):
     assert "bad.toml" in text and "density_correction" in text and "1" in text and "0" in text
     off = make_scene(tmp_path, sim_text.replace("1.5", "0"), "off.toml")
     assert Simulation(off).density is None
+    sand = make_scene(tmp_path, sim_text.replace("1.5", "1").replace('"liquid"', '"granular"').replace(
+        "granular_density_correction = 1", "granular_density_correction = 0"), "sand.toml")
+    assert Simulation(sand).density is None  # nothing it would act on: dry grains, their correction off

@@ -156,7 +156,7 @@ def tap_scene(kind: str, resolution: int = 32, correction: float | None = None) 
 
 def tap(folder: Path, kind: str, resolution: int = 32, correction: float | None = None) -> VolumeRun:
     """Sand (``kind`` "granular") or water ("liquid") poured from a tap and left to settle; measured
-    at the end."""
+    at the end. ``correction`` sets both strengths (None: the scene's defaults, grains off)."""
     folder.mkdir(parents=True, exist_ok=True)
     path = folder / f"tap_{kind}_{resolution}.toml"
     path.write_text(tap_scene(kind, resolution, correction))
@@ -165,10 +165,12 @@ def tap(folder: Path, kind: str, resolution: int = 32, correction: float | None 
 
 
 def with_correction(text: str, correction: float) -> str:
-    """A scene file's ``text`` with ``solver.density_correction`` set to ``correction``."""
+    """A scene file's ``text`` with ``solver.density_correction`` and
+    ``granular_density_correction`` set to ``correction``."""
+    keys = f"density_correction = {correction}\ngranular_density_correction = {correction}"
     if "[solver]" in text:
-        return text.replace("[solver]", f"[solver]\ndensity_correction = {correction}", 1)
-    return text.replace("[materials.", f"[solver]\ndensity_correction = {correction}\n\n[materials.", 1)
+        return text.replace("[solver]", f"[solver]\n{keys}", 1)
+    return text.replace("[materials.", f"[solver]\n{keys}\n\n[materials.", 1)
 
 
 def shipped(scenes: Path, name: str, folder: Path | None, correction: float | None) -> Path:
