@@ -18,7 +18,9 @@ in over-full cells (phi > 1: the material spreads) and in under-full *interior* 
 AIR neighbour: the material closes the gap; at the free surface an under-full cell is just
 the surface). The bands (OVER_BAND, UNDER_BAND, WALL_BAND) leave the sampling noise alone.
 ``beta`` is the scene's ``solver.density_correction``: the fraction of a cell's excess
-volume one substep removes (0 turns the correction off). In the solver's units (pressure.py:
+volume one substep removes (0 turns the correction off); cells whose mass is mostly grains
+take ``solver.granular_density_correction`` (default 0: on, it keeps a heap's flanks flowing
+and breaks the repose calibration, docs/pressure.md). In the solver's units (pressure.py:
 the right-hand side is ``-sum_a (u_a[i + e_a] - u_a[i])``, velocities times one cell) Eq. 1
 adds ``beta e_c dx / dt`` to the right-hand side of cell c; the system and its
 preconditioner are unchanged, so the one solve does both. docs/pressure.md, "Density
