@@ -346,7 +346,7 @@ def estimate(scene: Scene) -> MemoryEstimate:
         device["growth"] = _part(declared.PARTICLES, slots=previous)
     device["grid"] = _part(declared.GRID, cells=d.shape)
     device["pressure"] = _part(declared.PRESSURE, levels=declared.multigrid_levels(d.shape))
-    if max(scene.solver.density_correction, scene.solver.granular_density_correction) > 0:
+    if scene.corrects_density:
         device["density"] = _part(declared.DENSITY, cells=d.shape, materials=len(materials))
     if any(m.kind == "granular" or m.viscous_liquid for m in materials):
         device["granular"] = _part(declared.GRANULAR, cells=d.shape, materials=len(materials))

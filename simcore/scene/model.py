@@ -241,3 +241,11 @@ class Scene:
     moisture: MoistureSettings = MoistureSettings()
     surface: SurfaceSettings = SurfaceSettings()
     scale: float = 1.0  # the --scale it was loaded at: domain.resolution is the file's times this
+
+    @property
+    def corrects_density(self) -> bool:
+        """Does the density correction (solver/density.py) act on anything: grains with their
+        own strength on, or material that is or can turn liquid with the liquids' on?"""
+        liquid = self.moisture.enabled or any(m.kind != "granular" or m.viscous_liquid
+                                              for m in self.materials.values())
+        return self.solver.granular_density_correction > 0 or (self.solver.density_correction > 0 and liquid)

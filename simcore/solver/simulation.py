@@ -77,7 +77,7 @@ class Simulation:
         solver = scene.solver
         self.density = (DensityCorrection(solver.density_correction, solver.granular_density_correction, materials,
                                           grid)
-                        if self._corrects_density(scene) else None)
+                        if scene.corrects_density else None)
         self.granular = (GranularSolver(grid, materials, domain.wall_friction, scene.info.gravity)
                          if any(m.kind == "granular" or m.viscous_liquid for m in materials) else None)
         self.air = AirForces(scene.forces, scene.materials, lambda m: particle_radius(m, self.dx))
@@ -87,14 +87,6 @@ class Simulation:
         self.frame = frame_start
         self.colliders.update(frame_start, frame_start, 0.0)
         self._emit_starting(frame_start, first=True)
-
-    @staticmethod
-    def _corrects_density(scene: Scene) -> bool:
-        """Does the density correction act on anything: grains with their own strength, or
-        material that is or can turn liquid?"""
-        solver, materials = scene.solver, scene.materials.values()
-        liquid = scene.moisture.enabled or any(m.kind != "granular" or m.viscous_liquid for m in materials)
-        return solver.granular_density_correction > 0 or (solver.density_correction > 0 and liquid)
 
     def _transitions(self, scene: Scene) -> Transitions | None:
         """The transitions, with the first granular material as the one the cloud condenses
