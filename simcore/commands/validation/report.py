@@ -25,8 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from simcore.commands.validation import experiments as ex
-from simcore.commands.validation import walls
-from simcore.commands.validation import volume
+from simcore.commands.validation import volume, walls
 from simcore.commands.validation.experiments import Measurement
 from simcore.solver.device import init_taichi
 
