@@ -100,7 +100,14 @@ def test_mesh_collider_through_openvdb(tmp_path):
         sim.advance_frame()
         x = sim.particle_arrays()["position"]
         local = (x - [0.5, 0.5, 0.2]) @ rot  # into the cube's frame (R^T x)
-        assert box_sdf(local, [0, 0, 0], [0.2, 0.2, 0.2]).min() > -0.1 * sim.dx
+        depth = box_sdf(local, [0, 0, 0], [0.2, 0.2, 0.2])
+        # Within a cell of an edge, two faces' distances are both small: there trilinear
+        # interpolation of the level set (voxel h = dx / 2) rounds the convex edge by up to
+        # h / 4, so the particles the solver keeps outside its level set may be that deep in
+        # the exact cube; on the faces the allowance stays a tenth of a cell.
+        near_edge = np.sort(0.2 - np.abs(local), axis=1)[:, 1] < sim.dx
+        assert depth[~near_edge].min() > -0.1 * sim.dx
+        assert depth[near_edge].min() > -0.25 * (sim.dx / 2)
     # The water came down around the cube and rests on the floor beside it.
     assert x[:, 2].min() < 0.1
 
