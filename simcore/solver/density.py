@@ -15,8 +15,9 @@ holds phi = 1), read off P2G's face masses (no pass over the particles of its ow
     div u = beta e_c / dt,     e_c = clamp(phi_c - 1, -LIMIT, LIMIT) shrunk by a band   (1)
 
 in over-full cells (phi > 1: the material spreads) and in under-full *interior* cells (no
-AIR neighbour: the material closes the gap; at the free surface an under-full cell is just
-the surface). The bands (OVER_BAND, UNDER_BAND, WALL_BAND) leave the sampling noise alone.
+AIR neighbour and no wall: the material closes the gap; at the free surface an under-full
+cell is just the surface, at a wall material leaving it). The bands (OVER_BAND, UNDER_BAND)
+leave the sampling noise alone.
 ``beta`` is the scene's ``solver.density_correction``: the fraction of a cell's excess
 volume one substep removes (0 turns the correction off); cells whose mass is mostly grains
 take ``solver.granular_density_correction`` (default 0: on, it keeps a heap's flanks flowing
@@ -59,12 +60,12 @@ from simcore.solver.state import (
 # lets the particles' sampling noise (a few percent a cell) go uncorrected: chasing it would
 # stir the particles and, at the free surface, thin it out (measured in docs/pressure.md).
 LIMIT = 0.5  # a cell twice full asks for no more than one 1.5 times full does
-OVER_BAND = 0.1  # over-full: corrected beyond phi = 1.1
+OVER_BAND = 0.15  # over-full: corrected beyond phi = 1.15
 UNDER_BAND = 0.2  # under-full with fluid on all six sides: corrected below phi = 0.8
-# Under-full against a solid wall: only below phi = 0.6. A seeded shape that stops short of
-# a wall (the dam break's column, 2 cm off) leaves half-empty cells against it, which are no
-# free surface to the solve; pulling the material into them would slow the flow away from it.
-WALL_BAND = 0.4
+# Under-full cells next to air or against a solid wall are never pulled full: the first is
+# the free surface, the second where material leaves a wall (boundary.enforce_solid_faces: a
+# solid pushes, never pulls), and pulling material back into it held a water block leaving a
+# wall at 0.95 of its speed (tests/solver/test_walls.py asks 0.98) and stirred still water.
 DENSITY = Layout(fraction=Cells(ti.f32), grains=Cells(ti.i8), rest_density_of=array(dtype=ti.f32, ndim=1))
 
 
@@ -181,8 +182,9 @@ def _add_source(b: cells(ti.f32), fraction: cells(ti.f32), grains: cells(ti.i8),
                 info: cells(ti.i32), span: cells(SPAN, 2), scale: ti.f32, grain_scale: ti.f32, box: Box,
                 serial: ti.template()):
     """b += scale e_c (Eq. 1) on the unknowns of pressure.py's stencil words: over-full cells
-    everywhere, under-full ones only where no neighbour is AIR (an under-full cell at the
-    free surface is the surface), with the bands of the module's constants."""
+    everywhere, under-full ones only where no neighbour is AIR or a wall (an under-full cell
+    at the free surface is the surface, at a wall material leaving it), with the bands of the
+    module's constants."""
     ti.loop_config(serialize=serial)
     for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
         lohi = span[i, j]
@@ -196,12 +198,10 @@ def _add_source(b: cells(ti.f32), fraction: cells(ti.f32), grains: cells(ti.i8),
                     fluid = 0  # fluid neighbours; (code >> 8) & 7 counts the non-solid ones
                     for q in ti.static(range(6)):
                         fluid += (code >> q) & 1
-                    band = UNDER_BAND
-                    if fluid < ((code >> 8) & 7):
-                        band = 1.0  # an AIR neighbour: the free surface, never pulled in
-                    elif fluid < 6 and against_wall(solid_phi, ti.Vector([i, j, k])):
-                        band = WALL_BAND
-                    e = ti.min(ti.max(e, -LIMIT) + band, 0.0)
+                    surface = fluid < ((code >> 8) & 7)  # an AIR neighbour
+                    if not surface and fluid < 6:
+                        surface = against_wall(solid_phi, ti.Vector([i, j, k]))
+                    e = 0.0 if surface else ti.min(ti.max(e, -LIMIT) + UNDER_BAND, 0.0)
                 b[i, j, k] += (grain_scale if grains[i, j, k] != 0 else scale) * e
 
 

@@ -63,11 +63,17 @@ def test_a_refused_value_fails_with_the_wedges_error_line(tmp_path):
     assert not (tmp_path / "w").exists()
 
 
+LONG = 2000  # frames of the bakes that are stopped
+
+
 def test_stop_ends_every_bake_after_its_frame_and_keeps_the_finished_frames(tmp_path):
-    scene = write_scene(tmp_path, SCENE)
+    # Frames enough that no bake can finish them before the stop arrives: the 8-cell sand is at
+    # rest within a few frames, and its later frames take milliseconds.
+    scene = write_scene(tmp_path, SCENE.replace("frames = 40", f"frames = {LONG}"))
     out = tmp_path / "w"
-    args = wedge.wedge_arguments(SOLVER, scene, out, [("materials.sand.friction_angle", "25,35")], (1, 40), "cpu")
-    process = wedge.WedgeProcess(args, (1, 40), cwd=tmp_path)
+    varies = [("materials.sand.friction_angle", "25,35")]
+    args = wedge.wedge_arguments(SOLVER, scene, out, varies, (1, LONG), "cpu")
+    process = wedge.WedgeProcess(args, (1, LONG), cwd=tmp_path)
     deadline = time.monotonic() + 400
     while time.monotonic() < deadline and not process.status.finished:
         process.poll()
@@ -86,7 +92,7 @@ def test_stop_ends_every_bake_after_its_frame_and_keeps_the_finished_frames(tmp_
         assert holder(cache) is None  # no bake goes on
         if (cache / "manifest.json").is_file():
             manifest = read_manifest(cache)
-            assert 2 <= manifest["last_frame"] < 40 and verify_cache(cache).ok
+            assert 2 <= manifest["last_frame"] < LONG and verify_cache(cache).ok
             assert variant["frames_done"] == manifest["frames_completed"]
 
 
