@@ -73,13 +73,19 @@ def yield_parameters(material) -> np.ndarray:
 
 
 @ti.func
-def cell_velocity(grid: ti.template(), I):
-    """The velocity at the centre of cell I: the mean of its two faces per axis."""
+def centred(pack: ti.template(), name: ti.template(), I):
+    """The mean of cell I's two faces per axis of the face arrays ``name`` of ``pack``."""
     v = ti.math.vec3(0.0)
     for a in ti.static(range(3)):
-        u = ti.static(axis(grid, "u", a))
+        u = ti.static(axis(pack, name, a))
         v[a] = 0.5 * (u[I] + u[I + ti.Vector.unit(3, a, ti.i32)])
     return v
+
+
+@ti.func
+def cell_velocity(grid: ti.template(), I):
+    """The velocity at the centre of cell I: the mean of its two faces per axis."""
+    return centred(grid, "u", I)
 
 
 @ti.func
@@ -561,11 +567,7 @@ def _accumulate(grid: GRID.type, solver: GRANULAR.type, down: ti.math.vec3, wall
 @ti.func
 def predicted_velocity(solver: ti.template(), I):
     """The velocity at the centre of cell I before the walls and the projection (u_star)."""
-    v = ti.math.vec3(0.0)
-    for a in ti.static(range(3)):
-        u = ti.static(axis(solver, "u_star", a))
-        v[a] = 0.5 * (u[I] + u[I + ti.Vector.unit(3, a, ti.i32)])
-    return v
+    return centred(solver, "u_star", I)
 
 
 @kernel
