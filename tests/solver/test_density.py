@@ -172,8 +172,8 @@ def test_the_dam_break_keeps_its_front(dam):
 
 
 @pytest.mark.xfail(reason="issue 21's 3 % target is missed: the mesh's worst volume error over the bake is "
-                   "-4.3 % (main: -5.3 %); an over-full band of 0.05 met it (-1.8 %) but stirred still water "
-                   "(docs/pressure.md)", strict=False)
+                   "-3.4 % (without the correction +7.2 %); an over-full band of 0.05 met it (-1.8 %) but stirred "
+                   "still water (docs/pressure.md)", strict=False)
 def test_the_dam_break_keeps_its_volume(dam):
     """The surface mesh's volume within 3 % of mass / density every 4th frame."""
     assert np.abs(dam.volume_error).max() <= DAM_VOLUME_TOLERANCE, dam.summary()
