@@ -585,8 +585,8 @@ def _contact_load(grid: GRID.type, solver: GRANULAR.type, s: cells(ti.f32), down
     push, sum m s n, is taken back from the group (g_push), so that a group under load (a
     slab on a floor) leaves a wall at its own speed. A held group (resting on a solid that
     carries its weight, _accumulate) counts only such contacts, the floors it rests on: the
-    walls beside it squeeze it but do not tilt its contact normal. The normal force itself is the impulse
-    the walls and the projection gave the group, sum m (u - u_star) over its cells
+    walls beside it squeeze it but do not tilt its contact normal. The normal force itself is
+    the impulse the walls and the projection gave the group, sum m (u - u_star) over its cells
     (g_impulse): a group at rest on a floor gets exactly its weight's, M g dt."""
     for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
         for k in range(box[2], box[5]):
@@ -638,11 +638,10 @@ def coulomb(v, w, M, contact, impulse, g_dt, vsolid, grip, held):
     v_s; the normal force's impulse is N = impulse . n (what the walls and the pressure took
     off its approach, and what stopping the group's own approach along n takes), at least its
     weight's, -M g_dt . n (the projection's impulse falls short where the group's cells are
-    partly filled, as they are at the ends of a sliding slab), its
-    friction coefficient mu that of the contacts along n (weighted
-    by m s n . n: opposite side walls that only squeeze the group cancel, as they do in n).
-    Relative to v_s, the sliding velocity
-    (across n) loses at most mu N / M. A group that friction stops, resting where the contact
+    partly filled, as they are at the ends of a sliding slab), and its friction coefficient
+    mu that of the contacts along n (weighted by m s n . n: opposite side walls that only
+    squeeze the group cancel, as they do in n). Relative to v_s, the sliding velocity (across
+    n) loses at most mu N / M. A group that friction stops, resting where the contact
     can carry its weight (``held``), is at rest exactly: v = w = 0 (static friction, no creep)."""
     total = contact[3]
     along = ti.Vector([contact[0], contact[1], contact[2]])
