@@ -173,6 +173,8 @@ class CacheWriter:
             "simcore_version": __version__,
             "scene": {"name": scene.info.name, "path": str(scene.path), "sha256": scene.sha256},
             "scale": scene.scale,
+            "seed": scene.info.seed,
+            "deterministic": scene.solver.deterministic,
             "fps": scene.info.fps,
             "frame_start": frame_start,
             "frame_end": frame_end,
@@ -283,6 +285,8 @@ def add_arguments(parser) -> None:
                         help="leave out the liquid's surface meshes (build them later with simcore mesh)")
     parser.add_argument("--usd", action="store_true",
                         help="keep a USD stage of the bake, CACHE/stage.usda, up to date after each frame")
+    parser.add_argument("--deterministic", action="store_true",
+                        help="bit-for-bit repeatable on this backend and machine (sets solver.deterministic)")
     add_allow_outside(parser)
     add_scale(parser)
 
@@ -291,6 +295,8 @@ def run(args) -> int:
     """The command: the scene is read (and refused) before anything is written."""
     frames = frames_of(args)
     scene = load_scene(args.scene, allow_outside_paths=args.allow_outside_paths, scale=parse_scale(args.scale))
+    if args.deterministic:
+        scene = replace(scene, solver=replace(scene.solver, deterministic=True))
     try:
         with warnings.catch_warnings():  # numpy's overflow warnings: the blow-up guard reports instead
             warnings.simplefilter("ignore", RuntimeWarning)
@@ -355,6 +361,11 @@ def _resume_range(scene: Scene, out: Path, frames: tuple[int, int] | None) -> tu
         raise BakeError(f"cannot resume: the cache in {out} was baked at --scale {baked_scale:g}, not "
                         f"{scene.scale:g} (its grid is {'x'.join(map(str, manifest['domain']['shape']))}); "
                         f"resume with --scale {baked_scale:g}, or bake again without --resume")
+    baked_deterministic = manifest.get("deterministic", False)
+    if baked_deterministic != scene.solver.deterministic:
+        flag = "with --deterministic" if baked_deterministic else "without --deterministic"
+        raise BakeError(f"cannot resume: the cache in {out} was baked {flag} (solver.deterministic = "
+                        f"{str(baked_deterministic).lower()}); resume {flag}, or bake again without --resume")
     first = manifest["frame_start"]
     last = frames[1] if frames else manifest["frame_end"]
     if frames and frames[0] != first:

@@ -34,6 +34,7 @@ class SceneInfo:
     fps: float = SCENE.default("fps")
     frames: int = SCENE.default("frames")
     gravity: Vec3 = SCENE.default("gravity")
+    seed: int = SCENE.default("seed")
 
 
 @dataclass(frozen=True)
@@ -64,6 +65,7 @@ class SolverSettings:
     pressure_tolerance: float = SOLVER.default("pressure_tolerance")
     density_correction: float = SOLVER.default("density_correction")
     granular_density_correction: float = SOLVER.default("granular_density_correction")
+    deterministic: bool = SOLVER.default("deterministic")
     arch: str = SOLVER.default("arch")
 
 

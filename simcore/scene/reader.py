@@ -159,6 +159,7 @@ def _read_info(t: Table, default_name: str) -> SceneInfo:
         fps=t.read(keys["fps"]),
         frames=t.read(keys["frames"]),
         gravity=t.read(keys["gravity"]),
+        seed=t.read(keys["seed"]),
     )
 
 

@@ -102,6 +102,9 @@ SCENE = Section("[scene]", (
     _number("fps", "Frames per second.", 24.0, 0, 1000, lo_open=True),
     _integer("frames", "Number of frames to bake: frames `1 … frames`.", 48, 1, 100000),
     Key("gravity", "vector", "Gravitational acceleration.", (0.0, 0.0, -9.81), unit="m/s²"),
+    _integer("seed", "Seed of every random choice of the bake (emitters' jitter, the transitions' pieces): "
+             "another seed gives another sample of the same scene (docs/reliability.md, *Repeatable bakes*).",
+             0, 0, 2**31 - 1),
 ))
 
 DOMAIN = Section("[domain]", (
@@ -127,6 +130,9 @@ SOLVER = Section("[solver]", (
     _number("granular_density_correction", "The same for cells that hold mostly grains. Off by default: on, "
             "poured sand keeps its volume but its heaps settle far below their friction angle (docs/pressure.md, "
             "*Density correction*).", 0.0, 0, 1),
+    Key("deterministic", "boolean", "Bit-for-bit repeatable bakes on one backend and machine: fixed-order sums "
+        "and particle orders (docs/reliability.md, *Repeatable bakes*); `simcore bake --deterministic` sets it.",
+        False),
     Key("arch", "choice", 'Compute backend. `"auto"` picks CUDA if available, then Vulkan or Metal, then the CPU.',
         "auto", choices=ARCHES),
 ))
