@@ -2,7 +2,14 @@
 
 After ``bin_particles``: ``grid.particle_count[c]`` particles lie in cell ``c``; their indices
 are ``particles.sorted[grid.cell_start[c] : grid.cell_start[c] + particle_count[c]]``
-(``c`` flattened in C order). P2G uses this to scatter without atomics (transfer.py).
+(``c`` flattened in C order), in the order of their ids. P2G uses this to scatter without
+atomics (transfer.py).
+
+The order within a cell is the ids' and not the order in which the threads counted the
+particles in, so every sum that runs over a cell's particles (P2G, the rigid groups' moments,
+the density correction, the transitions' means) adds them in the same order in every bake and
+after a resume, whatever the particles' order in memory (docs/reliability.md, *Repeatable
+bakes*).
 
 ``sort_particles`` goes one step further when the particles have drifted out of that order:
 it moves the particles themselves into it (``sorted`` becomes the identity), so that P2G
@@ -69,9 +76,27 @@ def _prefix_sum(grid: GRID.type):
 
 @kernel
 def _scatter(particles: PARTICLES.type, grid: GRID.type):
+    """sorted[cell_start[c] + slot[p]] = p, then each cell's run sorted by id."""
     for p in range(particles.count[None]):
         cell = cell_of(grid, particles.x[p])
         particles.sorted[grid.cell_start[flat(grid, cell)] + particles.slot[p]] = p
+    for c in range(grid.cell_start.shape[0] - 1):
+        sort_run_by_id(particles, grid.cell_start[c], grid.cell_start[c + 1])
+
+
+@ti.func
+def sort_run_by_id(particles: ti.template(), lo, hi):
+    """Insertion sort of sorted[lo:hi] by particle id: a cell holds a few particles (8 seeded,
+    rarely over 30), and the atomic count leaves them nearly in order when the particles lie
+    in memory sorted (sort_particles), so this is a few compares a particle."""
+    for q in range(lo + 1, hi):
+        p = particles.sorted[q]
+        key = particles.id[p]
+        r = q
+        while r > lo and particles.id[particles.sorted[r - 1]] > key:
+            particles.sorted[r] = particles.sorted[r - 1]
+            r -= 1
+        particles.sorted[r] = p
 
 
 def bin_particles(particles, grid) -> None:

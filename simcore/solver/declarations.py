@@ -160,15 +160,17 @@ GRID = Arrays(
 # grid's own), per level the stencil words (_stencil_info), the fluid k range per column, the
 # residual and the correction; on the grid the solution s (kept as the warm start), the CG
 # direction d, q = A d, the right-hand side b and diffuse's unknowns x; the reductions'
-# accumulators; the level boxes the kernels read; one placeholder of each per-level array
-# for the levels below the depth.
+# accumulators, per column and per row of level 0 (reductions.fixed_order_total); the level
+# boxes the kernels read; one placeholder of each per-level array for the levels below the depth.
 PRESSURE = Arrays(
     _cells("label", "i8", shape=lambda levels: levels[1:], over="levels"),
     _cells("info", "i32", shape=list, over="levels"),
     _cells("span", "i32", (2,), lambda levels: [s[:2] for s in levels], "levels"),
     _cells("r", "f32", shape=list, over="levels"), _cells("z", "f32", shape=list, over="levels"),
     *(_cells(name, "f32", shape=lambda levels: levels[0], over="levels") for name in "sdqbx"),
-    Array("acc", "acc", (2,)), Array("level_box", "i32", lambda levels: (len(levels),), (6,), "levels"),
+    Array("level_box", "i32", lambda levels: (len(levels),), (6,), "levels"),
+    _cells("columns", "acc", (2,), lambda levels: levels[0][:2], "levels"),
+    Array("rows", "acc", lambda levels: levels[0][:1], (2,), "levels"),
     _cells("placeholder_info", "i32", shape=(1, 1, 1), over=None),
     _cells("placeholder_span", "i32", (2,), (1, 1), over=None),
     _cells("placeholder_r", "f32", shape=(1, 1, 1), over=None),

@@ -16,7 +16,7 @@ from simcore.solver.allocation import allocate
 from simcore.solver.declarations import PRESSURE, multigrid_levels
 from simcore.solver.device import run_serially
 from simcore.solver.launch import Cells, Layout, cells, kernel, views
-from simcore.solver.reductions import ACC
+from simcore.solver.reductions import ACC, fixed_order_total
 from simcore.solver.state import AIR, FLUID, NEIGHBOURS, SOLID, Box, array, box_cells, face_column
 
 SELF_FLUID = 1 << 16  # stencil word flag: the cell itself is fluid
@@ -36,9 +36,11 @@ LABELS = Cells(ti.i8)
 WORDS = Cells(ti.i32)  # stencil words (_stencil_info)
 SPAN = ti.types.vector(2, ti.i32)  # a column's fluid k range [lo, hi)
 SPANS = Cells(SPAN, 2)
+PAIR = ti.types.vector(2, ACC)  # two sums at once: |b|^2 and |r|^2, or r.z and d.q
 LEVEL_TYPES = {"info": WORDS, "span": SPANS, "r": CELLS, "z": CELLS}
 SOLVER = Layout(info0=WORDS, span0=SPANS, r0=CELLS, z0=CELLS, d=CELLS, q=CELLS, b=CELLS,
-                acc=array(dtype=ACC, ndim=1), level_box=array(dtype=Box, ndim=1))
+                columns=Cells(PAIR, 2), rows=array(dtype=PAIR, ndim=1),
+                level_box=array(dtype=Box, ndim=1))
 COARSE = Layout(**{f"{name}{l}": LEVEL_TYPES[name] for l in range(1, MAX_LEVELS) for name in LEVEL_MEMBERS})
 
 
@@ -129,7 +131,8 @@ class PressureSolver:
         self.boxes = []
         self.last_residual = 0.0
         self.pack = SOLVER.pack(info0=self.info[0], span0=self.span[0], r0=self.r[0], z0=self.z[0], d=self.d,
-                                q=self.q, b=self.b, acc=self.acc, level_box=self.level_box)
+                                q=self.q, b=self.b, columns=self.columns, rows=self.rows,
+                                level_box=self.level_box)
         # The levels below the depth: one placeholder array of each kind.
         unused = {name: getattr(self, f"placeholder_{name}") for name in LEVEL_MEMBERS}
         self.coarse = COARSE.pack(**{f"{name}{l}": getattr(self, name)[l] if l < len(shapes) else unused[name]
@@ -232,15 +235,15 @@ class PressureSolver:
 def _start(solver: SOLVER.type, s: cells(ti.f32), shift: ti.f32,
            serial: ti.template()) -> ti.types.vector(2, ACC):
     """r = b - (shift + A) s and the first V-cycle's first half sweep; (|b|^2, |r|^2)."""
-    return residual(solver.info0, solver.span0, solver.b, s, solver.r0, solver.z0, solver.acc, shift,
-                    solver.level_box[0], serial)
+    return residual(solver.info0, solver.span0, solver.b, s, solver.r0, solver.z0, solver.columns, solver.rows,
+                    shift, solver.level_box[0], serial)
 
 
 @kernel
 def _cg_step(solver: SOLVER.type, s: cells(ti.f32), alpha: ACC, shift: ti.f32, serial: ti.template()) -> ACC:
     """s += alpha d, r -= alpha q and the next V-cycle's first half sweep; |r|^2."""
     return cg_update(solver.info0, solver.span0, s, solver.r0, solver.z0, solver.d, solver.q, alpha, shift,
-                     solver.acc, solver.level_box[0], serial)
+                     solver.columns, solver.rows, solver.level_box[0], serial)
 
 
 @kernel(cfg_optimization=False)
@@ -268,7 +271,7 @@ def _precondition(solver: SOLVER.type, coarse: COARSE.type, rz_old: ACC, shift: 
                               shift * ti.static(4.0**l), ti.static(serial[l]))
     info_1, span_1, r_1, z_1 = ti.static(level(solver, coarse, 1))
     return up_direction(solver.info0, solver.span0, solver.r0, solver.z0, info_1, z_1, solver.d, solver.q,
-                        box[0], post_smooth, shift, rz_old, solver.acc, serial[0])
+                        box[0], post_smooth, shift, rz_old, solver.columns, solver.rows, serial[0])
 
 
 # Each kernel loops over a box of cells: (i, j) in parallel, k serially (contiguous in memory).
@@ -341,11 +344,9 @@ def first_half_sweep(info: ti.template(), r: ti.template(), z: ti.template(), I,
 
 @ti.func
 def residual(info: ti.template(), span: ti.template(), b: ti.template(), s: ti.template(), r: ti.template(),
-             z: ti.template(), acc: ti.template(), shift, box, serial: ti.template()):
+             z: ti.template(), columns: ti.template(), rows: ti.template(), shift, box, serial: ti.template()):
     """r = b - (shift + A) s on fluid cells, and the V-cycle's first half sweep of r into z;
     returns (|b|^2, |r|^2). Zeroes s elsewhere."""
-    acc[0] = 0.0
-    acc[1] = 0.0
     ti.loop_config(serialize=serial)
     for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
         for k in range(box[2], box[5]):
@@ -354,7 +355,7 @@ def residual(info: ti.template(), span: ti.template(), b: ti.template(), s: ti.t
                 s[I] = 0.0
     ti.loop_config(serialize=serial)
     for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
-        b2, r2 = ACC(0.0), ACC(0.0)  # per column, then one atomic add each
+        b2, r2 = ACC(0.0), ACC(0.0)  # per column, then summed in a fixed order
         lo, hi = column(span, i, j)
         for k in range(lo, hi):
             I = ti.Vector([i, j, k])
@@ -365,10 +366,8 @@ def residual(info: ti.template(), span: ti.template(), b: ti.template(), s: ti.t
                 b2 += ti.cast(b[I], ACC) * ti.cast(b[I], ACC)
                 r2 += ti.cast(res, ACC) * ti.cast(res, ACC)
             first_half_sweep(info, r, z, I, shift)
-        if hi > lo:
-            acc[0] += b2
-            acc[1] += r2
-    return ti.Vector([acc[0], acc[1]], ACC)
+        columns[i, j] = ti.Vector([b2, r2], ACC)
+    return fixed_order_total(columns, rows, box, serial)
 
 
 @ti.func
@@ -487,14 +486,13 @@ def prolongate_and_smooth(info: ti.template(), span: ti.template(), r: ti.templa
 @ti.func
 def up_direction(info: ti.template(), span: ti.template(), r: ti.template(), z: ti.template(),
                  info_coarse: ti.template(), z_coarse: ti.template(), d: ti.template(), q: ti.template(),
-                 box, sweeps: ti.template(), shift, rz_old, acc: ti.template(), serial: ti.template()):
+                 box, sweeps: ti.template(), shift, rz_old, columns: ti.template(), rows: ti.template(),
+                 serial: ti.template()):
     """Level 0 of the V-cycle's way up, then CG's direction: returns (r . z, d . q) with
     d = z + (r . z / rz_old) d (z when rz_old is 0) and q = (shift + A) d. r . z is summed in
     the last (red) half sweep: it writes red cells and reads black ones, which no longer
     change."""
     prolongate_and_smooth(info, span, r, z, info_coarse, z_coarse, box, ti.static(2 * sweeps - 1), shift, serial)
-    acc[0] = 0.0
-    acc[1] = 0.0
     ti.loop_config(serialize=serial)
     for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
         rz = ACC(0.0)
@@ -505,9 +503,9 @@ def up_direction(info: ti.template(), span: ti.template(), r: ti.template(), z: 
                 if (i + j + k) % 2 == 0:
                     relax(info, r, z, I, shift)
                 rz += ti.cast(r[I], ACC) * ti.cast(z[I], ACC)
-        if hi > lo:  # one atomic add per column that holds fluid
-            acc[0] += rz
-    beta = ti.cast(acc[0] / rz_old if rz_old > 0.0 else 0.0, ti.f32)
+        columns[i, j] = ti.Vector([rz, 0.0], ACC)
+    rz_new = fixed_order_total(columns, rows, box, serial)[0]
+    beta = ti.cast(rz_new / rz_old if rz_old > 0.0 else 0.0, ti.f32)
     ti.loop_config(serialize=serial)
     for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
         lo, hi = column(span, i, j)
@@ -523,17 +521,16 @@ def up_direction(info: ti.template(), span: ti.template(), r: ti.template(), z: 
                 diag, nsum = stencil(info, d, I)
                 q[I] = (diag + shift) * d[I] - nsum
                 dq += ti.cast(d[I], ACC) * ti.cast(q[I], ACC)
-        if hi > lo:
-            acc[1] += dq
-    return ti.Vector([acc[0], acc[1]], ACC)
+        columns[i, j] = ti.Vector([dq, 0.0], ACC)
+    return ti.Vector([rz_new, fixed_order_total(columns, rows, box, serial)[0]], ACC)
 
 
 @ti.func
 def cg_update(info: ti.template(), span: ti.template(), s: ti.template(), r: ti.template(), z: ti.template(),
-              d: ti.template(), q: ti.template(), alpha, shift, acc: ti.template(), box, serial: ti.template()):
+              d: ti.template(), q: ti.template(), alpha, shift, columns: ti.template(), rows: ti.template(), box,
+              serial: ti.template()):
     """s += alpha d; r -= alpha q, and the next V-cycle's first half sweep of r into z (wasted
     work only on the last iteration); returns |r|^2."""
-    acc[0] = 0.0
     a = ti.cast(alpha, ti.f32)
     ti.loop_config(serialize=serial)
     for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
@@ -547,9 +544,8 @@ def cg_update(info: ti.template(), span: ti.template(), s: ti.template(), r: ti.
                 r[I] = ti.cast(rr, ti.f32)
                 r2 += rr * rr
             first_half_sweep(info, r, z, I, shift)
-        if hi > lo:  # one atomic add per column that holds fluid
-            acc[0] += r2
-    return acc[0]
+        columns[i, j] = ti.Vector([r2, 0.0], ACC)
+    return fixed_order_total(columns, rows, box, serial)[0]
 
 
 @kernel

@@ -21,3 +21,25 @@ F64 = device_f64()
 ACC = ti.f64 if F64 else ti.f32  # the accumulators' float
 ACC_NAME = "f64" if F64 else "f32"  # its name in solver/declarations.py's terms
 
+
+
+@ti.func
+def fixed_order_total(columns: ti.template(), rows: ti.template(), box, serial: ti.template()):
+    """The sum of the column partials ``columns[i, j]`` over the box's columns, added in one
+    order in every run: each row's partials in j order (a thread a row), then the rows' sums
+    in i order (one thread). An atomic add per column would add them in the order the threads
+    happen to finish, so a sum, and all that follows from it (CG's step lengths, a rigid
+    group's motion), would differ in its last bits from run to run (docs/reliability.md,
+    *Repeatable bakes*). Call it at a kernel's top level: its loops run after the loop that
+    filled ``columns`` and before the next, within one launch."""
+    ti.loop_config(serialize=serial)
+    for i in range(box[0], box[3]):
+        row = ti.zero(rows[i])
+        for j in range(box[1], box[4]):
+            row += columns[i, j]
+        rows[i] = row
+    total = ti.zero(rows[0])
+    ti.loop_config(serialize=True)
+    for i in range(box[0], box[3]):
+        total += rows[i]
+    return total
