@@ -8,6 +8,9 @@ written atomically (``simcore.io.atomic.atomic_output``).
 
 from __future__ import annotations
 
+import hashlib
+import re
+import uuid
 from pathlib import Path
 
 import numpy as np
@@ -18,6 +21,10 @@ from simcore.io.openvdb_shim import import_openvdb
 
 DENSITY = "density"
 VELOCITY = "velocity"
+# The header's UUID (OpenVDB's io::Archive::writeHeader: magic i64, file version u32, library
+# major and minor u32, has-grid-offsets char, then the UUID as 36 ASCII characters).
+UUID_AT = 21
+UUID_TEXT = re.compile(rb"[0-9A-Fa-f]{8}-[0-9A-Fa-f]{4}-[0-9A-Fa-f]{4}-[0-9A-Fa-f]{4}-[0-9A-Fa-f]{12}")
 
 
 class DustFileError(ValueError):
@@ -38,7 +45,24 @@ def write_dust(path: str | Path, density: np.ndarray, velocity: np.ndarray, orig
     grids = [_density_grid(vdb, density, transform), _velocity_grid(vdb, density, velocity, transform)]
     with atomic_output(path) as tmp:
         vdb.write(str(tmp), grids=grids)
+        _content_uuid(tmp)
     return Path(path)
+
+
+def _content_uuid(path: Path) -> None:
+    """Replace the random UUID OpenVDB writes into a file's header with one derived from the
+    rest of the file (a name-based UUID of its SHA-256), so that the same cloud gives the same
+    bytes: two deterministic bakes, or a resumed one, write identical files (docs/reliability.md,
+    *Repeatable bakes*). The UUID only tells files apart (OpenVDB's delayed loading); equal
+    contents sharing one is what it is for."""
+    data = bytearray(path.read_bytes())
+    random_id = data[UUID_AT:UUID_AT + 36]
+    if not UUID_TEXT.fullmatch(random_id):  # not the layout above: leave the file as OpenVDB wrote it
+        return
+    data[UUID_AT:UUID_AT + 36] = b"0" * 36
+    digest = hashlib.sha256(data).hexdigest()
+    data[UUID_AT:UUID_AT + 36] = str(uuid.uuid5(uuid.NAMESPACE_URL, f"simcore-dust:{digest}")).encode()
+    path.write_bytes(data)
 
 
 def read_dust(path: str | Path, shape: tuple[int, int, int] | None = None) -> dict:
