@@ -78,11 +78,13 @@ class Simulation:
         self.density = (DensityCorrection(solver.density_correction, solver.granular_density_correction, materials,
                                           grid)
                         if scene.corrects_density else None)
-        self.granular = (GranularSolver(grid, materials, domain.wall_friction, scene.info.gravity)
+        deterministic = solver.deterministic
+        self.granular = (GranularSolver(grid, materials, domain.wall_friction, scene.info.gravity, deterministic)
                          if any(m.kind == "granular" or m.viscous_liquid for m in materials) else None)
         self.air = AirForces(scene.forces, scene.materials, lambda m: particle_radius(m, self.dx))
-        self.moisture = Moisture(scene.moisture, materials, grid) if scene.moisture.enabled else None
-        self.cloud = DustCloud(grid, scene.dust, scene.info.gravity) if scene.dust.enabled else None
+        self.moisture = (Moisture(scene.moisture, materials, grid, deterministic) if scene.moisture.enabled
+                         else None)
+        self.cloud = DustCloud(grid, scene.dust, scene.info.gravity, deterministic) if scene.dust.enabled else None
         self.transitions = self._transitions(scene)
         self.frame = frame_start
         self.colliders.update(frame_start, frame_start, 0.0)
@@ -95,7 +97,8 @@ class Simulation:
             return None
         index, material = next((i, m) for i, m in enumerate(scene.materials.values()) if m.kind == "granular")
         return Transitions(scene.transitions, self.state.grid, self.cloud, index,
-                           particle_mass(material, self.dx), particle_radius(material, self.dx), material.density)
+                           particle_mass(material, self.dx), particle_radius(material, self.dx), material.density,
+                           scene.solver.deterministic)
 
     # -- clock --------------------------------------------------------------------------
     def frame_at(self, t: float) -> float:

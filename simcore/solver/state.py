@@ -155,12 +155,14 @@ class Particles:
         self.count[None] = n
 
 
-    def remove_flagged(self) -> int:
+    def remove_flagged(self, serial: bool = False) -> int:
         """Delete the particles whose ``flag`` is negative, keeping the rest packed at the
-        front (the order changes; ids do not). Returns how many were removed."""
+        front (the order changes; ids do not). Returns how many were removed. ``serial``: the
+        moves are found on one thread, so the order is the same in every run (the
+        deterministic mode)."""
         removed = _count_removed(self)
         if removed:
-            _find_moves(self, self.n - removed)
+            _find_moves(self, self.n - removed, serial)
             _move(self)
             self.count[None] = self.n - removed
         return removed
@@ -176,16 +178,33 @@ def _count_removed(particles: PARTICLES.type) -> ti.i32:
 
 
 @kernel
-def _find_moves(particles: PARTICLES.type, kept: ti.i32):
+def _find_moves(particles: PARTICLES.type, kept: ti.i32, serial: ti.template()):
     """Holes: removed particles below ``kept``; movers: kept particles at or above it. There
     are as many of each, and moving mover k into hole k packs the array."""
     particles.moves[0] = 0
     particles.moves[1] = 0
+    ti.loop_config(serialize=serial)
     for p in range(particles.count[None]):
         if p < kept and particles.flag[p] < 0:
-            particles.hole[ti.atomic_add(particles.moves[0], 1)] = p
+            particles.hole[take_slots(particles.moves, 0, 1, serial)] = p
         elif p >= kept and particles.flag[p] >= 0:
-            particles.mover[ti.atomic_add(particles.moves[1], 1)] = p
+            particles.mover[take_slots(particles.moves, 1, 1, serial)] = p
+
+
+@ti.func
+def take_slots(counters: ti.template(), c: ti.template(), k, serial: ti.template()) -> ti.i32:
+    """The first of ``k`` slots taken from the counter ``counters[c]`` (which grows by k). In
+    parallel an atomic add; in a serialised loop (``serial``, the deterministic mode: the
+    slots then follow the loop's order) a plain read and store, because an integer atomic in
+    a serial loop with run-time bounds loses iterations on Mesa's llvmpipe
+    (transitions.SERIAL_LOOPS). ``c = None`` for a 0-d counter (``particles.count``)."""
+    first = 0
+    if ti.static(serial):
+        first = counters[c]
+        counters[c] = first + k
+    else:
+        first = ti.atomic_add(counters[c], k)
+    return first
 
 
 @kernel

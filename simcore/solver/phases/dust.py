@@ -22,7 +22,7 @@ from simcore.solver.boundary import (
 from simcore.solver.declarations import DUST
 from simcore.solver.launch import Cells, Constant, Layout, cells, kernel
 from simcore.solver.phases.air import AIR_FORCES, explosion_kick, velocity
-from simcore.solver.reductions import ACC
+from simcore.solver.reductions import ACC, fixed_order_total
 from simcore.solver.state import (
     AIR,
     FLUID,
@@ -54,15 +54,15 @@ def minmod(a, b):
 
 # The cloud's arrays (DustCloud; ``u``, ``u_old``, ``flux`` and ``v_dust`` per axis) and its
 # placement and settling velocity. A kernel takes the grid's shape as ``cloud.rho.shape``.
-# ``u``, ``label`` and ``acc`` are the members ``air_u``, ``air_label`` and ``cloud_acc``:
-# Taichi (1.7.4) mixes up the ndarrays of two packs of one kernel that share a member's name,
-# and GRID has ``u`` and ``label``, pressure.SOLVER ``acc``.
+# ``u`` and ``label`` are the members ``air_u`` and ``air_label``: Taichi (1.7.4) mixes up
+# the ndarrays of two packs of one kernel that share a member's name, and GRID has ``u`` and
+# ``label``.
 CLOUD = Layout(
     rho=Cells(ti.f32), **per_axis("air_u", ti.f32), **per_axis("u_old", ti.f32),
     **per_axis("flux", ti.f32), **per_axis("v_dust", ti.f32), air_label=Cells(ti.i8),
     s_air=Cells(ti.f32), open_cells=Cells(ti.i8), outflow=Cells(ti.f32),
     add_mass=Cells(ti.f32), add_momentum=Cells(ti.math.vec3),
-    centre_velocity=Cells(ti.math.vec3), cloud_acc=array(dtype=ACC, ndim=1),
+    centre_velocity=Cells(ti.math.vec3),
     max_face=array(dtype=ti.f32, ndim=0), bounds=array(dtype=Box, ndim=0),
     origin=Constant(ti.math.vec3), dx=Constant(ti.f32), settling=ti.math.vec3)
 
@@ -72,8 +72,11 @@ class DustCloud:
     pressure solver projects (the air's own MAC grid). Kernels take it as a ``CLOUD.type``
     argument (its ``pack``)."""
 
-    def __init__(self, grid: MacGrid, settings, gravity):
+    def __init__(self, grid: MacGrid, settings, gravity, deterministic: bool = False):
+        """``deterministic``: the eviction from solids (float atomic adds into the cells it
+        moves dust to) runs on one thread (docs/reliability.md, *Repeatable bakes*)."""
         self.settings = settings
+        self.serial = bool(deterministic)
         self.shape = grid.shape
         self.dx = grid.dx
         self.origin = grid.origin
@@ -89,13 +92,13 @@ class DustCloud:
         self.pack = CLOUD.pack(
             **axis_members("air_u", self.u), **axis_members("u_old", self.u_old),
             **axis_members("flux", self.flux), **axis_members("v_dust", self.v_dust), air_label=self.label,
-            cloud_acc=self.acc, **{name: getattr(self, name) for name in arrays}, origin=self.origin, dx=self.dx,
+            **{name: getattr(self, name) for name in arrays}, origin=self.origin, dx=self.dx,
             settling=self.settling)
 
     # -- mass ---------------------------------------------------------------------------
     def mass(self) -> float:
         """The cloud's total mass, kg (summed on the device in reductions.ACC)."""
-        return float(_total(self.rho, self.acc)) * self.dx**3
+        return float(_total(self.rho, self.columns, self.rows, (0, 0, 0) + self.shape)) * self.dx**3
 
     def absorb_deposits(self) -> None:
         """Add the substep's deposits to the cloud: u takes the mass-weighted mean of its
@@ -132,15 +135,15 @@ class DustCloud:
         for a in range(3):
             _obstacle_faces(grid, self, a, box)
         iterations = pressure.project(self.u, self.label, box, self.s_air, AIR_TOLERANCE, AIR_SHIFT)
-        _evict_from_solids(grid, self, box)
+        _evict_from_solids(grid, self, box, self.serial)
         self._transport(grid, dt, box)
         if s.diffusion > 0.0:
             pressure.diffuse(self.rho, self.open_cells, self.dx**2 / (s.diffusion * dt), box)
             # Backward Euler keeps rho >= 0 exactly, an iterative solve only to its tolerance:
             # clamp its round-off (about 1e-19 kg/m^3) and book it, so the total stays exact.
-            self.discarded -= float(_clamp_negative(self.rho, self.acc, box)) * self.dx**3
+            self.discarded -= float(_clamp_negative(self.rho, self.columns, self.rows, box)) * self.dx**3
         if s.dissipation > 0.0:
-            lost = _dissipate(self.rho, math.exp(-s.dissipation * dt), self.acc, box)
+            lost = _dissipate(self.rho, math.exp(-s.dissipation * dt), self.columns, self.rows, box)
             self.discarded += float(lost) * self.dx**3
         return iterations
 
@@ -211,14 +214,17 @@ def deposit(cloud: ti.template(), grid: ti.template(), x, m, v):
             ti.atomic_add(cloud.add_momentum[J], share * m * v)
 
 
+# The cloud's sums go by column, then in a fixed order (reductions.fixed_order_total), so
+# that the mass accounting repeats itself to the last bit.
 @kernel
-def _total(values: cells(ti.f32), acc: array(dtype=ACC, ndim=1)) -> ACC:
-    acc[0] = 0.0
-    n = values.shape
-    for i, j in ti.ndrange(n[0], n[1]):
-        for k in range(n[2]):
-            acc[0] += ti.cast(values[i, j, k], ACC)
-    return acc[0]
+def _total(values: cells(ti.f32), columns: cells(ACC, 2), rows: array(dtype=ACC, ndim=1), box: Box) -> ACC:
+    """The sum of ``values`` over the box."""
+    for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
+        column = ACC(0.0)
+        for k in range(box[2], box[5]):
+            column += ti.cast(values[i, j, k], ACC)
+        columns[i, j] = column
+    return fixed_order_total(columns, rows, box, False)
 
 
 @kernel
@@ -334,9 +340,10 @@ def _obstacle_faces(grid: GRID.type, cloud: CLOUD.type, a: ti.template(), box: B
 
 
 @kernel
-def _evict_from_solids(grid: GRID.type, cloud: CLOUD.type, box: Box):
+def _evict_from_solids(grid: GRID.type, cloud: CLOUD.type, box: Box, serial: ti.template()):
     """Dust in a cell a collider has moved into goes to the first free cell along the
     collider's outward normal (beyond its depth); it stays put when there is none."""
+    ti.loop_config(serialize=serial)
     for I in ti.grouped(ti.ndrange((box[0], box[3]), (box[1], box[4]), (box[2], box[5]))):
         if grid.label[I] == SOLID and cloud.rho[I] > 0.0:
             x = cloud.origin + (I + 0.5) * cloud.dx
@@ -440,26 +447,30 @@ def _apply_flux(cloud: CLOUD.type, box: Box):
 
 
 @kernel
-def _clamp_negative(rho: cells(ti.f32), acc: array(dtype=ACC, ndim=1), box: Box) -> ACC:
+def _clamp_negative(rho: cells(ti.f32), columns: cells(ACC, 2), rows: array(dtype=ACC, ndim=1), box: Box) -> ACC:
     """rho = max(rho, 0); returns the density added (summed over cells, >= 0)."""
-    acc[1] = 0.0
-    for I in ti.grouped(ti.ndrange((box[0], box[3]), (box[1], box[4]), (box[2], box[5]))):
-        if rho[I] < 0.0:
-            acc[1] += ti.cast(-rho[I], ACC)
-            rho[I] = 0.0
-    return acc[1]
+    for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
+        column = ACC(0.0)
+        for k in range(box[2], box[5]):
+            if rho[i, j, k] < 0.0:
+                column += ti.cast(-rho[i, j, k], ACC)
+                rho[i, j, k] = 0.0
+        columns[i, j] = column
+    return fixed_order_total(columns, rows, box, False)
 
 
 @kernel
-def _dissipate(rho: cells(ti.f32), factor: ti.f32, acc: array(dtype=ACC, ndim=1),
+def _dissipate(rho: cells(ti.f32), factor: ti.f32, columns: cells(ACC, 2), rows: array(dtype=ACC, ndim=1),
                box: Box) -> ACC:
     """rho *= exp(-d dt); returns the density removed (summed over cells)."""
-    acc[1] = 0.0
-    for I in ti.grouped(ti.ndrange((box[0], box[3]), (box[1], box[4]), (box[2], box[5]))):
-        lost = rho[I] * (1.0 - factor)
-        rho[I] -= lost
-        acc[1] += ti.cast(lost, ACC)
-    return acc[1]
+    for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
+        column = ACC(0.0)
+        for k in range(box[2], box[5]):
+            lost = rho[i, j, k] * (1.0 - factor)
+            rho[i, j, k] -= lost
+            column += ti.cast(lost, ACC)
+        columns[i, j] = column
+    return fixed_order_total(columns, rows, box, False)
 
 
 @kernel

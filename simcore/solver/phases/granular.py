@@ -119,8 +119,11 @@ class GranularSolver:
     """Per-cell granular properties, the yield test, rigid groups and frictional flow of one grid.
     Kernels take it as a ``GRANULAR.type`` argument (its ``pack``)."""
 
-    def __init__(self, grid: MacGrid, materials, wall_friction: float, gravity):
+    def __init__(self, grid: MacGrid, materials, wall_friction: float, gravity, deterministic: bool = False):
+        """``deterministic``: the groups' sums (float atomic adds from many columns into one
+        group's) run on one thread, so they add in one order (docs/reliability.md)."""
         shape = grid.shape
+        self.serial_sums = bool(deterministic)
         # Per material (Scene.materials order) and phase slot (0: grains and dust particles,
         # 1: the liquid phase, paper §4.3): whether its particles yield, the friction
         # slope k (Eq. 8), c / rho and a kinematic viscosity (Eq. 12).
@@ -165,7 +168,7 @@ class GranularSolver:
         _components(grid, self.pocket, AHEAD_6, box)
         _seal_pockets(grid, self, box)
         self._label_groups(grid, box)
-        _contact_load(grid, self, s, self.down, self.wall_friction, box)
+        _contact_load(grid, self, s, self.down, self.wall_friction, box, self.serial_sums)
         _rigid_motion(grid, self, self.down * (self.gravity * dt), box)
         for a in range(3):
             _rigid_faces(grid, self, a, box)
@@ -174,7 +177,7 @@ class GranularSolver:
         """The rigid cells' groups, whether each is held and (``moments``) their sums."""
         _start_groups(grid, self, box)
         _components(grid, self.parent, AHEAD_6, box)
-        _accumulate(grid, self, self.down, self.wall_friction, moments, box)
+        _accumulate(grid, self, self.down, self.wall_friction, moments, box, self.serial_sums)
 
     @contextmanager
     def rigid_as_solid(self, grid: MacGrid, box):
@@ -504,13 +507,13 @@ def flush(root, sums, g_mass: ti.template(), g_mr: ti.template(), g_mu: ti.templ
 
 @kernel
 def _accumulate(grid: GRID.type, solver: GRANULAR.type, down: ti.math.vec3, wall_mu: ti.f32,
-                moments: ti.template(),
-                box: Box):
+                moments: ti.template(), box: Box, serial: ti.template()):
     """Whether each group rests on a still solid that holds it (supports) and, with
     ``moments``, its mass, first and second moments, momentum and angular momentum
     (positions in cells relative to the root cell, so the sums, in reductions.ACC, stay
     exact). A column's run of cells in one group is summed locally and added to the group once
-    (reductions.py: what keeps the f32 sums accurate).
+    (reductions.py: what keeps the f32 sums accurate). ``serial``: the columns on one thread,
+    so that a group's partial sums add in one order (the deterministic mode).
 
     A held group is marked with a plain store of 1, not an atomic: every writer writes the same
     value, and only later kernels act on it. An integer atomic inside the serial loop over k
@@ -519,6 +522,7 @@ def _accumulate(grid: GRID.type, solver: GRANULAR.type, down: ti.math.vec3, wall
     no mass at all (docs/backends.md, "Measured"); float atomics and plain stores there are
     fine."""
     n = grid.label.shape
+    ti.loop_config(serialize=serial)
     for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
         run_root = -1
         sums = ti.Vector.zero(ACC, 19)  # m, m r, m u, m r x u + spin, m r r^T
@@ -572,7 +576,7 @@ def predicted_velocity(solver: ti.template(), I):
 
 @kernel
 def _contact_load(grid: GRID.type, solver: GRANULAR.type, s: cells(ti.f32), down: ti.math.vec3, wall_mu: ti.f32,
-                  box: Box):
+                  box: Box, serial: ti.template()):
     """What the solids a rigid group touches do to it. Each rigid cell beside a solid (a face
     neighbour that is a SOLID cell or the domain's wall) is pushed by it with the first
     projection's pressure s (kinematic, m/s: the velocity it gives the cell in one substep).
@@ -587,7 +591,8 @@ def _contact_load(grid: GRID.type, solver: GRANULAR.type, s: cells(ti.f32), down
     carries its weight, _accumulate) counts only such contacts, the floors it rests on: the
     walls beside it squeeze it but do not tilt its contact normal. The normal force itself is
     the impulse the walls and the projection gave the group, sum m (u - u_star) over its cells
-    (g_impulse): a group at rest on a floor gets exactly its weight's, M g dt."""
+    (g_impulse): a group at rest on a floor gets exactly its weight's, M g dt. ``serial``: the
+    sums on one thread (the deterministic mode, as _accumulate's)."""
     for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
         for k in range(box[2], box[5]):
             f = flat(grid, ti.Vector([i, j, k]))
@@ -598,6 +603,7 @@ def _contact_load(grid: GRID.type, solver: GRANULAR.type, s: cells(ti.f32), down
                 solver.g_impulse[f] = ti.Vector.zero(ACC, 3)
                 solver.g_grip[f] = ti.Vector.zero(ACC, 3)
     n = grid.label.shape
+    ti.loop_config(serialize=serial)
     for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
         for k in range(box[2], box[5]):
             I = ti.Vector([i, j, k])

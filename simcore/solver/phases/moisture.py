@@ -55,8 +55,11 @@ class Moisture:
     """The moisture field of one grid and the phase flags it sets. Kernels take its arrays as
     a ``MOISTURE.type`` argument (its ``pack``)."""
 
-    def __init__(self, settings, materials, grid: MacGrid):
+    def __init__(self, settings, materials, grid: MacGrid, deterministic: bool = False):
+        """``deterministic``: Eq. 19's splat runs on one thread, so its float atomic adds come in
+        the particles' order (docs/reliability.md, *Repeatable bakes*)."""
         self.settings = settings
+        self.serial = bool(deterministic)
         self.dx = grid.dx
         shape = grid.shape
         vars(self).update(allocate(MOISTURE_ARRAYS, cells=shape, materials=len(materials)))
@@ -82,7 +85,7 @@ class Moisture:
         reset = _union(box, self._last_box)
         self._last_box = box
         _clear(self, reset)
-        _splat(particles, grid, self)
+        _splat(particles, grid, self, self.serial)
         self.concentrate(box)
 
     def concentrate(self, box) -> None:
@@ -125,9 +128,10 @@ def _clear(moisture: MOISTURE.type, box: Box):
 
 
 @kernel
-def _splat(particles: PARTICLES.type, grid: GRID.type, moisture: MOISTURE.type):
+def _splat(particles: PARTICLES.type, grid: GRID.type, moisture: MOISTURE.type, serial: ti.template()):
     """Eq. 19's sums: sum W V M and sum W V at the cell centres around each grain and liquid
     particle (V = m / rho), the filled fraction in units of dx^3."""
+    ti.loop_config(serialize=serial)
     for p in range(particles.count[None]):
         if particles.phase[p] != DUST:
             volume = particles.mass[p] / moisture.density_of[ti.cast(particles.material[p], ti.i32)] / grid.dx**3

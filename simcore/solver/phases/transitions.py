@@ -18,7 +18,18 @@ from simcore.solver.declarations import TRANSITIONS as TRANSITIONS_ARRAYS
 from simcore.solver.launch import Cells, Layout, cells, kernel
 from simcore.solver.phases.dust import CLOUD, DustCloud, centre_velocity, deposit
 from simcore.solver.reductions import ACC
-from simcore.solver.state import DUST, GRANULAR, GRID, LIQUID, PARTICLES, SOLID, Box, array, copy_particle
+from simcore.solver.state import (
+    DUST,
+    GRANULAR,
+    GRID,
+    LIQUID,
+    PARTICLES,
+    SOLID,
+    Box,
+    array,
+    copy_particle,
+    take_slots,
+)
 from simcore.solver.transfer import in_bounds
 
 REMOVE = -1  # a particle's flag: it becomes cloud
@@ -160,29 +171,37 @@ def scattered_in_ball(r, a, b, c):
 
 @kernel
 def _to_cloud(particles: PARTICLES.type, grid: GRID.type, cloud: CLOUD.type, n: ti.i32,
-              transitions: TRANSITIONS.type) -> ti.i32:
-    """Line 8: the mass and momentum of the REMOVE particles go to the cloud; returns how many."""
+              transitions: TRANSITIONS.type, serial: ti.template()) -> ti.i32:
+    """Line 8: the mass and momentum of the REMOVE particles go to the cloud; returns 1 when
+    there were some (a plain store of 1, not a count: no integer atomic in a loop that may be
+    serial, SERIAL_LOOPS). ``serial`` (the deterministic mode, as for the kernels below): on
+    one thread, so the float atomic adds come in the particles' order."""
     removed = 0
+    ti.loop_config(serialize=serial)
     for p in range(n):
         if particles.flag[p] == REMOVE:
             deposit(cloud, grid, particles.x[p], particles.mass[p], particles.v[p])
             transitions.moved[0] += ti.cast(particles.mass[p], ACC)
-            removed += 1
+            removed = 1
     return removed
 
 
 @kernel
-def _fragment(particles: PARTICLES.type, n: ti.i32, first_id: ti.i32, transitions: TRANSITIONS.type):
+def _fragment(particles: PARTICLES.type, n: ti.i32, first_id: ti.i32, transitions: TRANSITIONS.type,
+              serial: ti.template()):
     """Line 10, Eq. 15: a particle flagged n >= 2 becomes n dust particles of mass m / n and
     radius r n^(-1/3), scattered inside its radius with its velocity (it is the first). Its
-    n - 1 slots are taken with one atomic, outside the loop over them (SERIAL_LOOPS)."""
+    n - 1 slots are taken with one atomic, outside the loop over them (SERIAL_LOOPS); with
+    ``serial``, in the particles' order (state.take_slots), so the pieces' slots and ids are
+    the same in every run."""
+    ti.loop_config(serialize=serial)
     for p in range(n):
         fate = particles.flag[p]
         if fate >= 2:
             m = particles.mass[p]
             m_child = m / fate
             r_child = particles.radius[p] * ti.pow(ti.cast(fate, ti.f32), -1.0 / 3.0)
-            first = ti.atomic_add(particles.count[None], fate - 1)
+            first = take_slots(particles.count, None, fate - 1, serial)
             for c in range(fate - 1):
                 q = first + c
                 copy_particle(particles, p, q)
@@ -280,19 +299,20 @@ def _count_pieces(transitions: TRANSITIONS.type, m_piece: ti.f32) -> ti.i32:
 
 @kernel
 def _spawn(particles: PARTICLES.type, transitions: TRANSITIONS.type, m_piece: ti.f32, r_piece: ti.f32,
-           material: ti.i32, first_id: ti.i32, n: ti.i32, dx: ti.f32, quantum: ti.f32):
+           material: ti.i32, first_id: ti.i32, n: ti.i32, dx: ti.f32, quantum: ti.f32, serial: ti.template()):
     """Line 22: the condensed mass of each cell becomes dust particles (at most MAX_PIECES,
     none heavier than a grain unless capped), scattered within half a cell of its centre of
     mass, with the cloud's velocity, each a whole number of mass quanta. A thread a cell,
-    taking its k slots with one atomic (SERIAL_LOOPS)."""
+    taking its k slots with one atomic (SERIAL_LOOPS; with ``serial`` in the cells' order)."""
     cells = transitions.spawn_mass.shape
+    ti.loop_config(serialize=serial)
     for ci, cj, ck in ti.ndrange(cells[0], cells[1], cells[2]):
         I = ti.Vector([ci, cj, ck])
         m = transitions.spawn_mass[I]
         if m > 0.0:
             k = piece_count(m, m_piece)
             m_each = ti.floor(m / k / quantum) * quantum
-            first = ti.atomic_add(particles.count[None], k)
+            first = take_slots(particles.count, None, k, serial)
             cell = (ci * cells[1] + cj) * cells[2] + ck
             for j in range(k):
                 q = first + j
@@ -311,9 +331,10 @@ def _spawn(particles: PARTICLES.type, transitions: TRANSITIONS.type, m_piece: ti
 
 
 @kernel
-def _discard(cloud: CLOUD.type, floor: ti.f32, u_min: ti.f32, box: Box) -> ACC:
+def _discard(cloud: CLOUD.type, floor: ti.f32, u_min: ti.f32, box: Box, serial: ti.template()) -> ACC:
     """Still cloud too thin to ever condense is dropped; returns the density removed."""
     lost = ACC(0.0)
+    ti.loop_config(serialize=serial)
     for I in ti.grouped(ti.ndrange((box[0], box[3]), (box[1], box[4]), (box[2], box[5]))):
         r = cloud.rho[I]
         if 0.0 < r < floor:
@@ -328,8 +349,11 @@ class Transitions:
     arrays as a ``TRANSITIONS.type`` argument (its ``pack``)."""
 
     def __init__(self, settings, grid, cloud: DustCloud | None, dust_material: int, grain_mass: float,
-                 grain_radius: float, bulk_density: float):
+                 grain_radius: float, bulk_density: float, deterministic: bool = False):
+        """``deterministic``: the kernels that append particles or add floats from many
+        threads into one place run on one thread (docs/reliability.md, *Repeatable bakes*)."""
         self.settings = settings
+        self.serial = bool(deterministic)
         self.cloud = cloud
         self.dx = grid.dx
         self.h2 = 0.5 * grid.dx**2  # h = dx / sqrt(2)
@@ -374,11 +398,11 @@ class Transitions:
             _decide(state.particles, grid, self, *thresholds)
         p = state.particles
         n = p.n
-        if cloud_on and _to_cloud(p, grid, self.cloud, n, self):
+        if cloud_on and _to_cloud(p, grid, self.cloud, n, self, self.serial):
             self.cloud.absorb_deposits()
-        _fragment(p, n, p.next_id, self)
+        _fragment(p, n, p.next_id, self, self.serial)
         p.next_id += p.n - n
-        p.remove_flagged()
+        p.remove_flagged(self.serial)
 
     def condense(self, state, grid, ensure_capacity) -> None:
         """Lines 21-22, then drop the still cloud too thin to ever condense."""
@@ -389,7 +413,7 @@ class Transitions:
         if _any_condensing(cloud, s.rho_th, s.beta, s.u_min, reach, cloud.last_box):
             self._condense_passes(cloud, grid, reach)
             self._spawn_pieces(state, ensure_capacity)
-        lost = _discard(cloud, DISCARD_FRACTION * s.rho_th, s.u_min, cloud.last_box)
+        lost = _discard(cloud, DISCARD_FRACTION * s.rho_th, s.u_min, cloud.last_box, self.serial)
         cloud.discarded += float(lost) * self.dx**3
         cloud.active = cloud.mass() > 0.0
 
@@ -409,7 +433,7 @@ class Transitions:
             p = state.particles
             n = p.n
             _spawn(p, self, self.grain_mass, self.grain_radius, self.dust_material, p.next_id, n, self.dx,
-                   self.quantum)
+                   self.quantum, self.serial)
             p.next_id += p.n - n
 
     def state(self) -> dict:
