@@ -11,6 +11,7 @@ runs the paper's Table 1 instead (paper.py). Figures: docs/benchmarks.md.
 import argparse
 import tempfile
 import time
+from dataclasses import replace
 from pathlib import Path
 
 from simcore.commands.arguments import usage_errors
@@ -62,6 +63,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--arch", default="auto", choices=ARCHES, help="compute backend")
     parser.add_argument("--transfer", default="apic", choices=("apic", "flip", "pic"))
     parser.add_argument("--cfl", type=float, default=2.0)
+    parser.add_argument("--deterministic", action="store_true",
+                        help="time the deterministic mode (solver.deterministic, docs/reliability.md)")
     parser.add_argument("--material", default="liquid", choices=tuple(MATERIALS),
                         help="the block: water, or dry sand (the granular phase)")
     parser.add_argument("--case", default="block", choices=("block", "sandstorm", "explosion", "mudslide"),
@@ -217,6 +220,8 @@ def run(args) -> int:
                                    args.cfl)
         path.write_text(text)
         scene = load_scene(path)
+        if args.deterministic:
+            scene = replace(scene, solver=replace(scene.solver, deterministic=True))
         arch = init_taichi(args.arch)
         from simcore.solver.simulation import Simulation
 
@@ -225,7 +230,7 @@ def run(args) -> int:
         n = sim.state.particles.n
         what = args.material if args.case == "block" else f"{args.case}:"
         print(f"simcore bench: {what} {n} particles, grid {'x'.join(map(str, scene.domain.shape))}, "
-              f"{args.transfer}, arch {arch} ({device})")
+              f"{args.transfer}, arch {arch} ({device}){', deterministic' if args.deterministic else ''}")
         def surface() -> float:
             """Mesh the liquid as a bake does; seconds (0 without a surface layer)."""
             if not scene.surface.enabled:
