@@ -6,11 +6,12 @@ inside the shape, outside every solid and in sub-cells that no particle occupies
 ``particles_per_cell`` in each cell (a fill never doubles material already there). An inflow
 emitter refills its shape that way every substep, so it keeps its volume at the seeding
 density and its flux follows how fast the material leaves it; particles inside an active
-inflow take its velocity. The jitter is seeded by the emitter's index and the substep, so a
-resumed bake continues the same sequence. A keyframed emitter moves like a collider
-(geometry/transform.py): it seeds where it is at the time, and its particles add the
-velocity of its centre's motion to the emitter's own ``velocity``. Its particles start with
-the emitter's ``moisture``, else the material's.
+inflow take its velocity. The jitter is a function of the scene's ``seed``, the emitter's index
+and the frame (a fill) or the substep (an inflow) alone, so a resumed bake continues the same
+sequence and another seed gives another sample of the same scene (docs/reliability.md). A
+keyframed emitter moves like a collider (geometry/transform.py): it seeds where it is at the
+time, and its particles add the velocity of its centre's motion to the emitter's own
+``velocity``. Its particles start with the emitter's ``moisture``, else the material's.
 """
 
 import math
@@ -109,10 +110,13 @@ class EmitterSource:
     def active(self, frame: float) -> bool:
         return self.emitter.start_frame <= frame <= self.emitter.end_frame
 
-    def candidates(self, seed: tuple[int, ...]) -> np.ndarray:
+    def candidates(self, seed: tuple[int, ...], scene_seed: int = 0) -> np.ndarray:
         """Jittered sample points (float32, world) inside the shape, ``ppc`` per grid cell;
-        ``seed`` (non-negative integers) picks the jitter."""
-        points = self.lattice.jittered(np.random.default_rng([self.index, *seed]))
+        ``seed`` (non-negative integers: the fill or inflow, and its frame or substep) and the
+        scene's ``[scene] seed`` pick the jitter. Seed 0 leaves the key as it was before the
+        scene had a seed, so its bakes seed the particles they always did."""
+        key = [self.index, *seed, scene_seed] if scene_seed else [self.index, *seed]
+        points = self.lattice.jittered(np.random.default_rng(key))
         q = points @ self.to_local[:3, :3].T + self.to_local[:3, 3]
         inside = local_sdf(self.emitter.shape, q, self.level_set) < 0
         return points[inside].astype(np.float32)

@@ -95,7 +95,8 @@ class Simulation:
             return None
         index, material = next((i, m) for i, m in enumerate(scene.materials.values()) if m.kind == "granular")
         return Transitions(scene.transitions, self.state.grid, self.cloud, index,
-                           particle_mass(material, self.dx), particle_radius(material, self.dx), material.density)
+                           particle_mass(material, self.dx), particle_radius(material, self.dx), material.density,
+                           seed=scene.info.seed)
 
     # -- clock --------------------------------------------------------------------------
     def frame_at(self, t: float) -> float:
@@ -123,7 +124,7 @@ class Simulation:
     def _emit(self, source: EmitterSource, seed: tuple) -> None:
         """Fill the sub-cells of the source's shape that no particle occupies, each cell up
         to the seeding density."""
-        points = source.candidates(seed)
+        points = source.candidates(seed, self.scene.info.seed)
         if len(points) == 0:
             return
         mask = np.zeros(len(points), dtype=np.int32)

@@ -144,12 +144,15 @@ def pcg_hash(x):
 
 
 @ti.func
-def scattered_in_ball(r, a, b, c):
+def scattered_in_ball(r, a, b, c, seed):
     """A point uniform in the ball of radius r about 0, a function of the integer keys
-    (a, b, c) alone (rejection from the cube, each try three more hashes). Not ti.random():
-    its streams are per thread, so which thread took a particle moved its pieces, and a bake
-    did not repeat itself, on the CPU nor from backend to backend (docs/backends.md)."""
+    (a, b, c) and the scene's ``seed`` alone (rejection from the cube, each try three more
+    hashes). Not ti.random(): its streams are per thread, so which thread took a particle
+    moved its pieces, and a bake did not repeat itself, on the CPU nor from backend to
+    backend (docs/backends.md). The seed is xor'd into the keys' hash: seed 0 leaves it as
+    it was before scenes had a seed, another seed moves every piece (docs/reliability.md)."""
     h = pcg_hash(ti.cast(a, ti.u32) ^ pcg_hash(ti.cast(b, ti.u32) ^ pcg_hash(ti.cast(c, ti.u32))))
+    h ^= ti.cast(seed, ti.u32)
     d = ti.math.vec3(1.0)
     while d.norm_sqr() > 1.0:
         for q in ti.static(range(3)):
@@ -172,10 +175,12 @@ def _to_cloud(particles: PARTICLES.type, grid: GRID.type, cloud: CLOUD.type, n: 
 
 
 @kernel
-def _fragment(particles: PARTICLES.type, n: ti.i32, first_id: ti.i32, transitions: TRANSITIONS.type):
+def _fragment(particles: PARTICLES.type, n: ti.i32, first_id: ti.i32, transitions: TRANSITIONS.type,
+              seed: ti.u32):
     """Line 10, Eq. 15: a particle flagged n >= 2 becomes n dust particles of mass m / n and
-    radius r n^(-1/3), scattered inside its radius with its velocity (it is the first). Its
-    n - 1 slots are taken with one atomic, outside the loop over them (SERIAL_LOOPS)."""
+    radius r n^(-1/3), scattered inside its radius (keyed by its id, the piece and ``seed``)
+    with its velocity (it is the first). Its n - 1 slots are taken with one atomic, outside
+    the loop over them (SERIAL_LOOPS)."""
     for p in range(n):
         fate = particles.flag[p]
         if fate >= 2:
@@ -186,7 +191,7 @@ def _fragment(particles: PARTICLES.type, n: ti.i32, first_id: ti.i32, transition
             for c in range(fate - 1):
                 q = first + c
                 copy_particle(particles, p, q)
-                particles.x[q] += scattered_in_ball(particles.radius[p], particles.id[p], c, 0)
+                particles.x[q] += scattered_in_ball(particles.radius[p], particles.id[p], c, 0, seed)
                 particles.mass[q] = m_child
                 particles.radius[q] = r_child
                 particles.phase[q] = ti.cast(DUST, ti.u8)
@@ -280,11 +285,12 @@ def _count_pieces(transitions: TRANSITIONS.type, m_piece: ti.f32) -> ti.i32:
 
 @kernel
 def _spawn(particles: PARTICLES.type, transitions: TRANSITIONS.type, m_piece: ti.f32, r_piece: ti.f32,
-           material: ti.i32, first_id: ti.i32, n: ti.i32, dx: ti.f32, quantum: ti.f32):
+           material: ti.i32, first_id: ti.i32, n: ti.i32, dx: ti.f32, quantum: ti.f32, seed: ti.u32):
     """Line 22: the condensed mass of each cell becomes dust particles (at most MAX_PIECES,
     none heavier than a grain unless capped), scattered within half a cell of its centre of
-    mass, with the cloud's velocity, each a whole number of mass quanta. A thread a cell,
-    taking its k slots with one atomic (SERIAL_LOOPS)."""
+    mass (keyed by ``first_id``, the cell, the piece and ``seed``), with the cloud's velocity,
+    each a whole number of mass quanta. A thread a cell, taking its k slots with one atomic
+    (SERIAL_LOOPS)."""
     cells = transitions.spawn_mass.shape
     for ci, cj, ck in ti.ndrange(cells[0], cells[1], cells[2]):
         I = ti.Vector([ci, cj, ck])
@@ -296,7 +302,7 @@ def _spawn(particles: PARTICLES.type, transitions: TRANSITIONS.type, m_piece: ti
             cell = (ci * cells[1] + cj) * cells[2] + ck
             for j in range(k):
                 q = first + j
-                particles.x[q] = transitions.spawn_x[I] + scattered_in_ball(0.5 * dx, first_id, cell, j)
+                particles.x[q] = transitions.spawn_x[I] + scattered_in_ball(0.5 * dx, first_id, cell, j, seed)
                 particles.v[q] = transitions.spawn_v[I]
                 particles.c[q] = ti.math.mat3(0.0)
                 particles.mass[q] = m - (k - 1) * m_each if j == 0 else m_each
@@ -328,8 +334,9 @@ class Transitions:
     arrays as a ``TRANSITIONS.type`` argument (its ``pack``)."""
 
     def __init__(self, settings, grid, cloud: DustCloud | None, dust_material: int, grain_mass: float,
-                 grain_radius: float, bulk_density: float):
+                 grain_radius: float, bulk_density: float, seed: int = 0):
         self.settings = settings
+        self.seed = seed  # the scene's [scene] seed: a run-time argument, so one compile serves every seed
         self.cloud = cloud
         self.dx = grid.dx
         self.h2 = 0.5 * grid.dx**2  # h = dx / sqrt(2)
@@ -376,7 +383,7 @@ class Transitions:
         n = p.n
         if cloud_on and _to_cloud(p, grid, self.cloud, n, self):
             self.cloud.absorb_deposits()
-        _fragment(p, n, p.next_id, self)
+        _fragment(p, n, p.next_id, self, self.seed)
         p.next_id += p.n - n
         p.remove_flagged()
 
@@ -409,7 +416,7 @@ class Transitions:
             p = state.particles
             n = p.n
             _spawn(p, self, self.grain_mass, self.grain_radius, self.dust_material, p.next_id, n, self.dx,
-                   self.quantum)
+                   self.quantum, self.seed)
             p.next_id += p.n - n
 
     def state(self) -> dict:
