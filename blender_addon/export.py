@@ -147,7 +147,7 @@ def export_scene(context, domain) -> Export:
 def _scene_table(scene, domain, frames: int) -> dict:
     gravity = tuple(scene.gravity) if scene.use_gravity else (0.0, 0.0, 0.0)
     return {"name": domain.name, "fps": scene.render.fps / scene.render.fps_base, "frames": frames,
-            "gravity": list(gravity)}
+            "gravity": list(gravity), "seed": domain.simcore.domain.seed}
 
 
 def _domain_table(domain, depsgraph) -> dict:
@@ -161,7 +161,7 @@ def _solver_table(settings) -> dict:
     table = {"transfer": settings.transfer.lower()}
     if settings.transfer == "FLIP":
         table["flip_blend"] = settings.flip_blend
-    table.update(cfl=settings.cfl, max_substeps=settings.max_substeps)
+    table.update(cfl=settings.cfl, max_substeps=settings.max_substeps, deterministic=settings.deterministic)
     return table
 
 

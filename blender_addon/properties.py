@@ -214,6 +214,12 @@ class SimcoreDomain(bpy.types.PropertyGroup):
                              description="First frame of the bake (its initial state)")
     frame_end: IntProperty(name="End",
                            **scene_schema.prop("scene", "frames"), description="Last frame of the bake")
+    seed: IntProperty(name="Seed", **scene_schema.prop("scene", "seed"),
+                      description="Seed of the bake's random choices (the emitters' jitter, the transitions' "
+                                  "pieces): another seed gives another sample of the same shot")
+    deterministic: BoolProperty(name="Deterministic", **scene_schema.prop("solver", "deterministic"),
+                                description="Bit-for-bit repeatable bakes on this backend and machine "
+                                            "(fixed-order sums, a little slower)")
     transfer: EnumProperty(name="Transfer",
                            default=scene_schema.default("solver", "transfer").upper(), items=[
         ("APIC", "APIC", "Affine particle-in-cell: keeps rotation and detail, no noise (recommended)"),

@@ -23,11 +23,13 @@ def draw_domain_settings(layout, domain) -> None:
     sub = col.column(align=True)
     sub.prop(settings, "frame_start", text="Frame Start")
     sub.prop(settings, "frame_end", text="End")
+    col.prop(settings, "seed")
     col.prop(settings, "transfer")
     if settings.transfer == "FLIP":
         col.prop(settings, "flip_blend")
     col.prop(settings, "wall_friction")
     col.prop(settings, "backend")
+    col.prop(settings, "deterministic")
 
 
 def draw_bake(layout, domain) -> None:

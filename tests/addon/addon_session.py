@@ -319,9 +319,10 @@ def step_volume(args: dict) -> dict:
 
 def step_phases(args: dict) -> dict:
     """Switch the dust and the transitions on (Table 1's "Interaction 2" from its preset, one
-    test switched off), add a Wind and a Vortex force field and an explosion Empty (and two
-    fields that are not exported); export two set-ups the engine refuses (their errors name
-    the object), then the scene, which validates."""
+    test switched off), set the largest seed and the deterministic switch, add a Wind and a
+    Vortex force field and an explosion Empty (and two fields that are not exported); export
+    two set-ups the engine refuses (their errors name the object), then the scene, which
+    validates."""
     open_blend(args["blend"])
     domain = bpy.data.objects["Domain"]
     bpy.context.view_layer.objects.active = domain
@@ -331,6 +332,7 @@ def step_phases(args: dict) -> dict:
     bpy.ops.script.execute_preset(filepath=str(preset_path("Interaction_2.py", "transitions")),
                                   menu_idname="SIMCORE_MT_transition_presets")
     settings.transitions.use_u_rel = False  # its key is left out: that test off
+    settings.seed, settings.deterministic = 2**31 - 1, True  # the largest seed the engine takes
 
     wind = effector("Breeze", "WIND", 3.0, (0.3, 0.0, 0.5), rotation=(0.0, math.radians(90.0), 0.0))
     wind.simcore.force.use_frame_range = True

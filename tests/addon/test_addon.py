@@ -155,7 +155,9 @@ def test_export_writes_a_scene_that_validates(baked):
     assert scene_file == baked["cache"] / "scene.toml"
     assert baked["export"]["message"] == f"{scene_file}: ok"
     scene = validated(scene_file)
-    assert scene["scene"] == {"name": "Domain", "fps": 24.0, "frames": FRAMES, "gravity": [0.0, 0.0, -9.81]}
+    assert scene["scene"] == {"name": "Domain", "fps": 24.0, "frames": FRAMES, "gravity": [0.0, 0.0, -9.81],
+                              "seed": 0}
+    assert scene["solver"]["deterministic"] is False  # the engine's defaults
     assert scene["domain"] == {"min": [-0.5, -0.5, 0.0], "max": [0.5, 0.5, 1.0], "resolution": 14,
                                "wall_friction": 0.3}
     assert scene["materials"] == {"Sand": {"kind": "granular", "density": 1600.0, "particles_per_cell": 8,
@@ -219,6 +221,7 @@ def test_dust_transitions_and_forces_export_and_validate(phases):
     assert blast["radius"] == pytest.approx(0.3)  # size 0.2, scale 1.5
     assert phases["blast_display"] == "SPHERE"
     assert phases["labels"] == ["Wind 3 m/s along the object's +Z", "Vortex 2 m/s clockwise about +Z"]
+    assert scene["scene"]["seed"] == 2**31 - 1 and scene["solver"]["deterministic"] is True  # the domain's
 
 
 @pytest.fixture(scope="module")
@@ -322,6 +325,8 @@ def test_panels_draw_each_role(baked, home):
     surface = drawn["Domain"]["SIMCORE_PT_domain_surface"]
     assert ["label", "No liquid (a Liquid material or Moisture): exported as off"] in surface
     assert ["label", "Cell size 0.0714 m"] in drawn["Domain"]["SIMCORE_PT_domain_settings"]
+    assert ["prop", "Seed"] in drawn["Domain"]["SIMCORE_PT_domain_settings"]
+    assert ["prop", "Deterministic"] in drawn["Domain"]["SIMCORE_PT_domain_settings"]
     bake = drawn["Domain"]["SIMCORE_PT_domain_bake"]
     assert [entry[2] for entry in bake if entry[:2] == ["operator", "simcore.bake"]] == ["Bake", "Resume"]
     assert ["label", f"Baked: frames 1-{FRAMES}"] in bake

@@ -383,13 +383,14 @@ def test_resume_after_crash_between_checkpoint_and_manifest(tmp_path):
 # --- 3. resume refusals ----------------------------------------------------------------------
 
 
-def test_resume_refused_when_the_scene_changed(baked, tmp_path):
+@pytest.mark.parametrize("change", ["fps = 25", "fps = 24\nseed = 7"])  # another seed is another scene
+def test_resume_refused_when_the_scene_changed(baked, tmp_path, change):
     scene, out = copy_cache(baked, tmp_path)
     # an interrupted bake: roll the manifest back to frame 5 so that there is work to resume
     m = manifest(out)
     m.update(last_frame=5, frames_completed=5)
     (out / "manifest.json").write_text(json.dumps(m, indent=2, sort_keys=True) + "\n")
-    scene.write_text(SCENE.replace("fps = 24", "fps = 25"))
+    scene.write_text(SCENE.replace("fps = 24", change))
     before = tree(out)
     proc = bake(scene, out, "--resume")
     assert proc.returncode == 2

@@ -106,7 +106,7 @@ def assert_error(path: Path, key: str, *fragments: str) -> str:
 def test_full_scene_loads_with_values(tmp_path):
     (tmp_path / "cube.obj").write_text(CUBE_OBJ)
     data = {
-        "scene": {"name": "full", "fps": 25, "frames": 100, "gravity": [0, 0, -9.8]},
+        "scene": {"name": "full", "fps": 25, "frames": 100, "gravity": [0, 0, -9.8], "seed": 2**31 - 1},
         "domain": {"min": [-1, -1, 0], "max": [1, 1, 2.0], "resolution": 32, "wall_friction": 0.5},
         "solver": {
             "transfer": "flip",
@@ -156,6 +156,7 @@ def test_full_scene_loads_with_values(tmp_path):
     assert s.path == path.absolute() and s.path.is_absolute()
     assert s.sha256 == hashlib.sha256(path.read_bytes()).hexdigest()
     assert (s.info.name, s.info.fps, s.info.frames, s.info.gravity) == ("full", 25.0, 100, (0.0, 0.0, -9.8))
+    assert s.info.seed == 2**31 - 1
     assert isinstance(s.info.fps, float)
     assert s.domain.min == (-1.0, -1.0, 0.0) and s.domain.max == (1.0, 1.0, 2.0)
     assert all(isinstance(x, float) for x in s.domain.min)
@@ -205,6 +206,7 @@ max = [1, 1, 0.5]
 """, name="my_tank.toml")
     s = load_scene(path)
     assert (s.info.name, s.info.fps, s.info.frames, s.info.gravity) == ("my_tank", 24.0, 48, (0.0, 0.0, -9.81))
+    assert s.info.seed == 0
     assert (s.domain.resolution, s.domain.wall_friction) == (64, 0.3)
     sv = s.solver
     assert (sv.transfer, sv.flip_blend, sv.cfl, sv.max_substeps, sv.pressure_tolerance, sv.arch) == (
@@ -502,6 +504,8 @@ def test_unknown_top_level_key(tmp_path):
 @pytest.mark.parametrize("changes, key, fragments", [
     ({"scene.fps": "24"}, "scene.fps", ["must be a number", '"24" (string)', "(0, 1000]"]),
     ({"scene.frames": 10.0}, "scene.frames", ["must be an integer", "10.0 (float)", "[1, 100000]"]),
+    ({"scene.seed": 1.5}, "scene.seed", ["must be an integer", "1.5 (float)", "[0, 2147483647]"]),
+    ({"scene.seed": "a"}, "scene.seed", ["must be an integer", '"a" (string)', "[0, 2147483647]"]),
     ({"scene.name": 5}, "scene.name", ["string", "5 (integer)"]),
     ({"scene.name": ""}, "scene.name", ["non-empty string", '""']),
     ({"scene.gravity": -9.81}, "scene.gravity", ["array of 3 numbers", "-9.81 (float)"]),
@@ -524,6 +528,7 @@ def test_wrong_type(tmp_path, changes, key, fragments):
 @pytest.mark.parametrize("changes, key, fragments", [
     ({"scene.fps": True}, "scene.fps", ["must be a number", "true (boolean)", "(0, 1000]"]),
     ({"scene.frames": True}, "scene.frames", ["must be an integer", "true (boolean)", "[1, 100000]"]),
+    ({"scene.seed": True}, "scene.seed", ["must be an integer", "true (boolean)", "[0, 2147483647]"]),
     ({"domain.max": [2, True, 1]}, "domain.max", ["array of 3 numbers", "[2, true, 1]"]),
     ({"domain.wall_friction": False}, "domain.wall_friction", ["false (boolean)", "[0, 10]"]),
     ({"materials.water.particles_per_cell": True}, "materials.water.particles_per_cell",
@@ -548,6 +553,8 @@ def test_nan_and_inf_are_rejected(tmp_path, changes, key, fragments):
     ("scene.fps", 1000.5, "(0, 1000]"),
     ("scene.frames", 0, "[1, 100000]"),
     ("scene.frames", 100001, "[1, 100000]"),
+    ("scene.seed", -1, "[0, 2147483647]"),
+    ("scene.seed", 2**31, "[0, 2147483647]"),
     ("domain.resolution", 3, "[4, 1024]"),
     ("domain.resolution", 1025, "[4, 1024]"),
     ("domain.wall_friction", -0.1, "[0, 10]"),
