@@ -160,15 +160,17 @@ GRID = Arrays(
 # grid's own), per level the stencil words (_stencil_info), the fluid k range per column, the
 # residual and the correction; on the grid the solution s (kept as the warm start), the CG
 # direction d, q = A d, the right-hand side b and diffuse's unknowns x; the reductions'
-# accumulators; the level boxes the kernels read; one placeholder of each per-level array
-# for the levels below the depth.
+# accumulators, per column and per row of level 0 (reductions.fixed_order_total); the level
+# boxes the kernels read; one placeholder of each per-level array for the levels below the depth.
 PRESSURE = Arrays(
     _cells("label", "i8", shape=lambda levels: levels[1:], over="levels"),
     _cells("info", "i32", shape=list, over="levels"),
     _cells("span", "i32", (2,), lambda levels: [s[:2] for s in levels], "levels"),
     _cells("r", "f32", shape=list, over="levels"), _cells("z", "f32", shape=list, over="levels"),
     *(_cells(name, "f32", shape=lambda levels: levels[0], over="levels") for name in "sdqbx"),
-    Array("acc", "acc", (2,)), Array("level_box", "i32", lambda levels: (len(levels),), (6,), "levels"),
+    Array("level_box", "i32", lambda levels: (len(levels),), (6,), "levels"),
+    _cells("columns", "acc", (2,), lambda levels: levels[0][:2], "levels"),
+    Array("rows", "acc", lambda levels: levels[0][:1], (2,), "levels"),
     _cells("placeholder_info", "i32", shape=(1, 1, 1), over=None),
     _cells("placeholder_span", "i32", (2,), (1, 1), over=None),
     _cells("placeholder_r", "f32", shape=(1, 1, 1), over=None),
@@ -198,13 +200,15 @@ GRANULAR = Arrays(
 # flux and the dust's transport velocity; the air projection's labels (FLUID = air, an
 # unknown; SOLID = obstacle; AIR = sky), its pressure (the
 # warm start), the cells where dust may diffuse, the positivity factor; the substep's mass
-# and momentum deposits, the centre velocity for export; accumulators, the fastest
+# and momentum deposits, the centre velocity for export; the sums per column and row, the fastest
 # transport of the last substep, the dust's box.
 DUST = Arrays(
     _cells("rho", "f32"), *(_cells(name, "f32", shape=faces) for name in ("u", "u_old", "flux", "v_dust")),
     _cells("label", "i8"), _cells("s_air", "f32"), _cells("open_cells", "i8"), _cells("outflow", "f32"),
     _cells("add_mass", "f32"), _cells("add_momentum", "f32", (3,)), _cells("centre_velocity", "f32", (3,)),
-    Array("acc", "acc", (2,)), Array("max_face", "f32", ()), Array("bounds", "i32", (), (6,)))
+    _cells("columns", "acc", shape=lambda cells: cells[:2]),
+    Array("rows", "acc", lambda cells: cells[:1], over="cells"), Array("max_face", "f32", ()),
+    Array("bounds", "i32", (), (6,)))
 
 # moisture.py Moisture: sum W V M then M_g (Eq. 19), M_g before Eq. 20, Eq. 20's change per
 # unit of filled fraction, sum W V / dx^3, the labels (FLUID: an unknown of Eq. 20); per
