@@ -28,6 +28,35 @@ SCENES = REPO / "scenes"
 CUBE_OBJ = DATA / "unit_cube.obj"
 
 
+# Powder thrown into a corner with Table 2 (d)'s thresholds: its fast grains fragment in the
+# first substep, and by frame 2 part of it is cloud and part has condensed into dust particles.
+# The Vulkan tier's dust scene (solver/test_backends.py) and the seed's (solver/test_seed.py).
+THROWN_POWDER = """
+[scene]
+frames = 2
+[domain]
+min = [0.0, 0.0, 0.0]
+max = [0.6, 0.6, 0.6]
+resolution = 12
+[materials.powder]
+preset = "fine_powder"
+[[emitters]]
+material = "powder"
+shape = "box"
+min = [0.2, 0.2, 0.05]
+max = [0.35, 0.35, 0.2]
+velocity = [2.0, 1.2, 2.0]
+[dust]
+diffusion = 0.0005
+settling_speed = 0.1
+[transitions]
+u_max = 1.0
+u_rel = 0.2
+rho_th = 0.03
+u_min = 0.03
+"""
+
+
 def toml_string(s: str) -> str:
     """A TOML basic string: quote, backslash and control characters escaped."""
     out = []

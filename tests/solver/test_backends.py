@@ -17,7 +17,7 @@ import sys
 
 import numpy as np
 import pytest
-from support import write_scene
+from support import THROWN_POWDER, write_scene
 
 from simcore.commands.validation.experiments import heap_slope
 from simcore.io.liquid_mesh import read_liquid_mesh
@@ -74,30 +74,7 @@ max = [0.5, 0.1, 0.3]
 # which differ from backend to backend. At frame 2 every configuration has the same masses
 # bit for bit; later frames differ by a few quanta (a cell at a quantum's edge), so the scene
 # stops there.
-DUST = """
-[scene]
-frames = 2
-[domain]
-min = [0.0, 0.0, 0.0]
-max = [0.6, 0.6, 0.6]
-resolution = 12
-[materials.powder]
-preset = "fine_powder"
-[[emitters]]
-material = "powder"
-shape = "box"
-min = [0.2, 0.2, 0.05]
-max = [0.35, 0.35, 0.2]
-velocity = [2.0, 1.2, 2.0]
-[dust]
-diffusion = 0.0005
-settling_speed = 0.1
-[transitions]
-u_max = 1.0
-u_rel = 0.2
-rho_th = 0.03
-u_min = 0.03
-"""
+DUST = THROWN_POWDER
 
 # Wet mud beside drier sand: the mud turns liquid at once (Eq. 21), the water spreads into the
 # sand (Eq. 19-20), and the liquid's surface is meshed.

@@ -11,7 +11,7 @@ is the sample of the bakes from before scenes had a seed; and no seed compiles a
 import numpy as np
 import pytest
 import taichi as ti
-from support import make_scene
+from support import THROWN_POWDER, make_scene
 
 from simcore.geometry.shapes import local_sdf
 from simcore.solver.launch import COMPILES, kernel
@@ -102,33 +102,8 @@ def test_seed_0_seeds_what_the_bakes_before_the_seed_did(tmp_path):
 
 
 # -- the transitions' pieces --------------------------------------------------------------------
-# Powder thrown into a corner with Table 2 (d)'s thresholds (tests/solver/test_backends.py's
-# DUST scene): its fast grains fragment in the first substep.
-POWDER = """
-[scene]
-frames = 2
-seed = {seed}
-[domain]
-min = [0.0, 0.0, 0.0]
-max = [0.6, 0.6, 0.6]
-resolution = 12
-[materials.powder]
-preset = "fine_powder"
-[[emitters]]
-material = "powder"
-shape = "box"
-min = [0.2, 0.2, 0.05]
-max = [0.35, 0.35, 0.2]
-velocity = [2.0, 1.2, 2.0]
-[dust]
-diffusion = 0.0005
-settling_speed = 0.1
-[transitions]
-u_max = 1.0
-u_rel = 0.2
-rho_th = 0.03
-u_min = 0.03
-"""
+# Powder thrown into a corner (support.THROWN_POWDER): its fast grains fragment in the first substep.
+POWDER = THROWN_POWDER.replace("[scene]\n", "[scene]\nseed = {seed}\n", 1)
 
 
 def first_pieces(tmp_path, seed: int, grains: dict) -> tuple[dict, int]:
