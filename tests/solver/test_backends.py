@@ -132,9 +132,11 @@ location = [0.8, 0.25, 0.2]
 """
 
 SCENES = {"water": WATER, "sand": SAND, "dust": DUST, "mud": MUD, "collider": COLLIDER}
-# (backend, SIMCORE_DEVICE_F64) of each configuration; "cpu" is the reference.
-CONFIGS = {"cpu": ("cpu", "1"), "vulkan": ("vulkan", "1"), "vulkan-f32": ("vulkan", "0"), "cpu-f32": ("cpu", "0"),
-           "cpu-again": ("cpu", "1")}
+# (backend, SIMCORE_DEVICE_F64, more bake arguments) of each configuration; "cpu" is the reference.
+CONFIGS = {"cpu": ("cpu", "1", ()), "vulkan": ("vulkan", "1", ()), "vulkan-f32": ("vulkan", "0", ()),
+           "cpu-f32": ("cpu", "0", ()), "cpu-again": ("cpu", "1", ()),
+           "vulkan-deterministic": ("vulkan", "1", ("--deterministic",)),
+           "vulkan-deterministic-again": ("vulkan", "1", ("--deterministic",))}
 COMPARED = [pytest.param("vulkan", marks=pytest.mark.vulkan), pytest.param("vulkan-f32", marks=pytest.mark.vulkan),
             "cpu-f32"]
 class Bakes:
@@ -146,11 +148,11 @@ class Bakes:
     def __call__(self, scene: str, config: str):
         key = (scene, config)
         if key not in self.done:
-            arch, f64 = CONFIGS[config]
+            arch, f64, more = CONFIGS[config]
             path = write_scene(self.folder, SCENES[scene], f"{scene}.toml")
             out = self.folder / f"{scene}-{config}"
             proc = subprocess.run([sys.executable, "-m", "simcore", "bake", str(path), "--arch", arch, "--out",
-                                   str(out), "--progress", "none"],
+                                   str(out), "--progress", "none", *more],
                                   env={**os.environ, "SIMCORE_DEVICE_F64": f64}, capture_output=True, text=True)
             assert proc.returncode == 0, proc.stderr
             self.done[key] = Cache(out)
@@ -224,6 +226,21 @@ def test_a_bake_repeats_itself(bakes):
     for frame in range(1, a.last + 1):
         x, y = a.positions(frame), b.positions(frame)
         assert np.array_equal(x[np.lexsort(x.T)], y[np.lexsort(y.T)]), frame
+
+
+@pytest.mark.vulkan
+def test_a_deterministic_bake_repeats_itself_on_vulkan(bakes):
+    """Two deterministic bakes of the powder on Vulkan write the same particle and dust files
+    byte for byte and the same statistics (the mode's one-thread kernels take their slots
+    with plain stores, no integer atomic: SERIAL_LOOPS), with the CPU's particle counts."""
+    a, b = bakes("dust", "vulkan-deterministic"), bakes("dust", "vulkan-deterministic-again")
+    drop = ("wall_seconds",)
+    assert [{k: v for k, v in row.items() if k not in drop} for row in a.stats] == \
+        [{k: v for k, v in row.items() if k not in drop} for row in b.stats]
+    for layer in ("particles", "dust"):
+        for frame in range(1, a.last + 1):
+            assert layer_path(a.out, layer, frame).read_bytes() == layer_path(b.out, layer, frame).read_bytes()
+    assert [row["counts"] for row in a.stats] == [row["counts"] for row in bakes("dust", "cpu").stats]
 
 
 @pytest.mark.parametrize("config", COMPARED)
