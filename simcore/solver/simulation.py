@@ -34,7 +34,10 @@ from simcore.solver.profiling import PhaseTimers
 from simcore.solver.state import DUST, GRANULAR, LIQUID, MacGrid, Particles, State
 from simcore.solver.transfer import Transfer
 
-CHECKPOINT_VERSION = 3  # 2: particles carry their material index; 3: the dust cloud
+# 2: particles carry their material index; 3: the dust cloud; 4: complete (the particles'
+# device order, the rigid groups and the second projection's warm start, the cloud's last
+# transport speed and on flag, the moisture's last box).
+CHECKPOINT_VERSION = 4
 
 
 class SimulationError(RuntimeError):
@@ -247,34 +250,43 @@ class Simulation:
         return counts, masses
 
     # -- checkpoint ---------------------------------------------------------------------
+    # Everything a substep reads of the one before it (docs/reliability.md, "Complete
+    # checkpoints"), so that a resumed bake repeats the uninterrupted one: the clock and the
+    # substep count, the next id, the particles (in id order, from ``raw`` when the caller
+    # has it, plus their ids in device order), the pressure's warm start, and each phase's
+    # own ``state()`` (keyed ``<phase>_*``).
+    def _stateful_phases(self) -> tuple:
+        return (("cloud", self.cloud), ("transitions", self.transitions), ("granular", self.granular),
+                ("moisture", self.moisture))
+
     def checkpoint_bytes(self, raw: dict | None = None) -> bytes:
         p = self.state.particles
         raw = raw if raw is not None else p.to_numpy()
         buf = io.BytesIO()
         np.savez(buf, version=CHECKPOINT_VERSION, frame=self.frame, time=self.state.time,
                  substep=self.state.substep, next_id=p.next_id, pressure=self.pressure.s.to_numpy(),
-                 **{f"particle_{k}": v for k, v in raw.items()}, **self._phase_states())
+                 particle_order=p.device_ids(), **{f"particle_{k}": v for k, v in raw.items()},
+                 **self._phase_states())
         return buf.getvalue()
 
     def _phase_states(self) -> dict:
-        """The dust cloud's and the transitions' checkpoint arrays, keyed ``cloud_*`` and
-        ``transitions_*``."""
-        parts = (("cloud", self.cloud), ("transitions", self.transitions))
-        return {f"{name}_{k}": v for name, part in parts if part is not None for k, v in part.state().items()}
+        return {f"{name}_{k}": v for name, part in self._stateful_phases() if part is not None
+                for k, v in part.state().items()}
 
     def restore(self, data: bytes) -> None:
         with np.load(io.BytesIO(data), allow_pickle=False) as z:  # data, never a pickle
             if int(z["version"]) != CHECKPOINT_VERSION:
                 raise SimulationError("the checkpoint was written by another simcore version")
             arrays = {k[len("particle_"):]: z[k] for k in z.files if k.startswith("particle_")}
+            order = arrays.pop("order")
             self.ensure_capacity(len(arrays["x"]))
-            self.state.particles.from_numpy(arrays)
+            self.state.particles.from_numpy(arrays, device_ids=order)
             self.state.particles.next_id = int(z["next_id"])
             self.pressure.s.from_numpy(z["pressure"])
             self.frame = int(z["frame"])
             self.state.time = float(z["time"])
             self.state.substep = int(z["substep"])
-            for name, part in (("cloud", self.cloud), ("transitions", self.transitions)):
+            for name, part in self._stateful_phases():
                 if part is not None:
                     part.restore({k[len(name) + 1:]: z[k] for k in z.files if k.startswith(name + "_")})
         self.colliders.rasterized = False

@@ -142,8 +142,17 @@ class Particles:
                 out = {name: values[order] for name, values in out.items()}
         return out
 
-    def from_numpy(self, arrays: dict) -> None:
-        """Replace the live particles with ``arrays`` (as produced by :meth:`to_numpy`)."""
+    def device_ids(self) -> np.ndarray:
+        """The live particles' ids in device order, the order :meth:`to_numpy` sorts away (P2G's
+        binning and the transitions' removals leave it; the next substep's sums follow it)."""
+        return self.id.to_numpy()[:self.n]
+
+    def from_numpy(self, arrays: dict, device_ids: np.ndarray | None = None) -> None:
+        """Replace the live particles with ``arrays`` (as produced by :meth:`to_numpy`), in
+        their order or, given ``device_ids`` (:meth:`device_ids` of the same particles), in
+        the device order those ids were in."""
+        if device_ids is not None:
+            arrays = in_device_order(arrays, device_ids)
         n = len(arrays["x"])
         if n > self.capacity:
             raise ValueError(f"{n} particles exceed the capacity {self.capacity}")
@@ -166,6 +175,22 @@ class Particles:
             _move(self)
             self.count[None] = self.n - removed
         return removed
+
+
+def in_device_order(arrays: dict, device_ids: np.ndarray) -> dict:
+    """The rows of ``arrays`` (Particles.to_numpy: the device rows sorted stably by id) back
+    in the device order whose ids were ``device_ids``: row ``order[i]`` of the device held
+    row i, ``order`` the stable argsort of ``device_ids``. ValueError when the ids differ."""
+    device_ids = np.asarray(device_ids)
+    order = np.argsort(device_ids, kind="stable")
+    if not np.array_equal(np.asarray(arrays["id"]), device_ids[order]):
+        raise ValueError("the device order's ids are not those of the particles")
+    out = {}
+    for name, values in arrays.items():
+        rows = np.empty_like(values)
+        rows[order] = values
+        out[name] = rows
+    return out
 
 
 @kernel

@@ -173,8 +173,12 @@ class DustCloud:
         return self.rho.to_numpy(), self.centre_velocity.to_numpy()
 
     def state(self) -> dict:
+        """What the next substep reads of this one (the checkpoint's ``cloud_*``): the density,
+        the air's velocity and pressure (the solve's warm start), the fastest transport (it
+        sizes the next box), whether the cloud steps at all, and the mass discarded so far."""
         return {"rho": self.rho.to_numpy(), "s_air": self.s_air.to_numpy(),
                 **{f"u{a}": self.u[a].to_numpy() for a in range(3)},
+                "max_face": np.float32(self.max_face[None]), "active": np.bool_(self.active),
                 "discarded": np.float64(self.discarded)}
 
     def restore(self, state: dict) -> None:
@@ -182,8 +186,9 @@ class DustCloud:
         self.s_air.from_numpy(state["s_air"])
         for a in range(3):
             self.u[a].from_numpy(state[f"u{a}"])
+        self.max_face[None] = float(state["max_face"])
         self.discarded = float(state["discarded"])
-        self.active = self.mass() > 0.0
+        self.active = bool(state["active"])
 
 
 # -- kernels ----------------------------------------------------------------------------------

@@ -17,9 +17,10 @@ from simcore.solver.advection import midpoint_step
 from simcore.solver.allocation import allocate
 from simcore.solver.binning import cell_of, flat, unflat
 from simcore.solver.boundary import copy_faces
+from simcore.solver.declarations import DTYPES
 from simcore.solver.declarations import GRANULAR as GRANULAR_ARRAYS
 from simcore.solver.launch import Cells, Layout, cells, kernel
-from simcore.solver.reductions import ACC
+from simcore.solver.reductions import ACC, ACC_NAME
 from simcore.solver.state import (
     AIR,
     FLUID,
@@ -211,6 +212,38 @@ class GranularSolver:
         with their group exactly (their cells and groups are still those of that substep:
         nothing has moved since); the others by advection.midpoint_step."""
         _advect(particles, grid, self, dt)
+
+    # -- checkpoint ---------------------------------------------------------------------
+    def state(self) -> dict:
+        """What the next substep reads of this one (the checkpoint's ``granular_*``): the
+        rigid flags and the support flags of every cell (stale ones outside the last box
+        included: _support reads the cell under the box), the second projection's pressure
+        (its warm start), and the rigid groups that line 1 moves the particles with (advect):
+        each rigid cell's root, each root's centre, velocity and angular velocity."""
+        rigid = self.rigid.to_numpy()
+        members = np.flatnonzero(rigid).astype(np.int32)  # flat (C order) cell indices
+        parent = np.zeros(len(members), np.int32)
+        if len(members):
+            _parents_of(self, members, parent)
+        roots = np.unique(parent)
+        motion = np.zeros((len(roots), 3, 3), DTYPES[ACC_NAME])  # per root: c, v, w (reductions.ACC)
+        if len(roots):
+            _motion_of(self, roots, motion)
+        return {"rigid": rigid, "supported": self.supported.to_numpy(), "s_flow": self.s_flow.to_numpy(),
+                "rigid_cells": members, "rigid_parent": parent, "roots": roots, "motion": motion}
+
+    def restore(self, state: dict) -> None:
+        """The inverse of :meth:`state`."""
+        self.rigid.from_numpy(state["rigid"])
+        self.supported.from_numpy(state["supported"])
+        self.s_flow.from_numpy(state["s_flow"])
+        self.parent.fill(-1)
+        if len(state["rigid_cells"]):
+            _set_parents(self, np.ascontiguousarray(state["rigid_cells"], np.int32),
+                         np.ascontiguousarray(state["rigid_parent"], np.int32))
+        if len(state["roots"]):
+            _set_motion(self, np.ascontiguousarray(state["roots"], np.int32),
+                        np.ascontiguousarray(state["motion"], DTYPES[ACC_NAME]))
 
     def count_rigid(self, grid: MacGrid, box) -> tuple[int, int]:
         """(rigid cells, rigid groups) of the last step, for tests and statistics."""
@@ -890,3 +923,37 @@ def _advect(particles: PARTICLES.type, grid: GRID.type, solver: GRANULAR.type, d
             particles.v[p] = v_rigid + w.cross(r)
         else:
             particles.x[p] += midpoint_step(particles.v[p], particles.c[p], dt)
+
+
+# -- checkpoint (GranularSolver.state, restore) ------------------------------------------------
+@kernel
+def _parents_of(solver: GRANULAR.type, members: array(dtype=ti.i32, ndim=1), parent: array(dtype=ti.i32, ndim=1)):
+    for q in range(members.shape[0]):
+        parent[q] = solver.parent[members[q]]
+
+
+@kernel
+def _set_parents(solver: GRANULAR.type, members: array(dtype=ti.i32, ndim=1), parent: array(dtype=ti.i32, ndim=1)):
+    for q in range(members.shape[0]):
+        solver.parent[members[q]] = parent[q]
+
+
+@kernel
+def _motion_of(solver: GRANULAR.type, roots: array(dtype=ti.i32, ndim=1), motion: array(dtype=ACC, ndim=3)):
+    """motion[q] = (c, v, w) of group roots[q], as _rigid_motion left them in g_mr, g_mu, g_mrxu."""
+    for q in range(roots.shape[0]):
+        f = roots[q]
+        for a in ti.static(range(3)):
+            motion[q, 0, a] = solver.g_mr[f][a]
+            motion[q, 1, a] = solver.g_mu[f][a]
+            motion[q, 2, a] = solver.g_mrxu[f][a]
+
+
+@kernel
+def _set_motion(solver: GRANULAR.type, roots: array(dtype=ti.i32, ndim=1), motion: array(dtype=ACC, ndim=3)):
+    for q in range(roots.shape[0]):
+        f = roots[q]
+        for a in ti.static(range(3)):
+            solver.g_mr[f][a] = motion[q, 0, a]
+            solver.g_mu[f][a] = motion[q, 1, a]
+            solver.g_mrxu[f][a] = motion[q, 2, a]

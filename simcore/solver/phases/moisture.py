@@ -107,6 +107,17 @@ class Moisture:
                 s.threshold - s.hysteresis)
 
 
+    def state(self) -> dict:
+        """What the next substep reads of this one (the checkpoint's ``moisture_*``): the box
+        whose cells it clears first (to_grid), all -1 before the first substep. The fields
+        themselves are rebuilt from the particles each substep."""
+        return {"last_box": np.array(self._last_box if self._last_box is not None else (-1,) * 6, np.int32)}
+
+    def restore(self, state: dict) -> None:
+        box = tuple(int(v) for v in state["last_box"])
+        self._last_box = None if box[0] < 0 else box
+
+
 def screening(gamma: float, dt: float, dx: float) -> float:
     """Eq. 20 as the screened Poisson problem of PressureSolver.diffuse: (c + A) M = c M_old
     with A the 7-point Laplacian times dx^2 and c = dx^2 / (gamma dt)."""
