@@ -33,9 +33,10 @@ PLY_BYTES = 41  # io/ply.py PARTICLE_DTYPE
 # (the structured array, its tobytes and the header joined to it: three copies).
 FRAME_PARTICLE_BYTES = LAYOUT_BYTES + 8 + 3 + 3 * PLY_BYTES
 # Simulation.checkpoint_bytes: np.savez into a BytesIO, then getvalue: the particle arrays twice
-# more; the grid arrays (pressure, the cloud's rho, s_air and u) three times (to_numpy, the
-# buffer, the bytes).
-CHECKPOINT_PARTICLE_BYTES = 2 * LAYOUT_BYTES
+# more, and their ids in device order (Particles.device_ids: a slot's id, then the two
+# copies); the grid arrays (pressure, the cloud's rho, s_air and u, the granular solver's
+# rigid and support flags and s_flow) three times (to_numpy, the buffer, the bytes).
+CHECKPOINT_PARTICLE_BYTES = 2 * LAYOUT_BYTES + 3 * 4
 CHECKPOINT_COPIES = 3
 # DustCloud.arrays (rho, centre velocity) and io/vdb.write_dust (the masked velocity copy, the
 # mask, the two OpenVDB grids at worst dense).
@@ -422,6 +423,8 @@ def _host_parts(scene: Scene, particles: int, capacity: int, cells: int, faces: 
     grid = 4 * cells  # the pressure solution
     if scene.dust.enabled:
         grid += 8 * cells + 4 * faces  # the cloud's rho, s_air and u
+    if any(m.kind == "granular" or m.viscous_liquid for m in scene.materials.values()):
+        grid += 6 * cells  # GranularSolver.state: rigid, supported (i8), s_flow (f32)
     host["checkpoint"] = Part(particle=particles * CHECKPOINT_PARTICLE_BYTES, cell=CHECKPOINT_COPIES * grid)
     if scene.dust.enabled:
         host["dust"] = Part(cell=DUST_HOST_CELL_BYTES * cells)

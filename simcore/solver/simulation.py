@@ -252,9 +252,9 @@ class Simulation:
     # -- checkpoint ---------------------------------------------------------------------
     # Everything a substep reads of the one before it (docs/reliability.md, "Complete
     # checkpoints"), so that a resumed bake repeats the uninterrupted one: the clock and the
-    # substep count, the next id, the particles (in id order, from ``raw`` when the caller
-    # has it, plus their ids in device order), the pressure's warm start, and each phase's
-    # own ``state()`` (keyed ``<phase>_*``).
+    # substep count, the next id, the particle arrays' capacity, the particles (in id order,
+    # from ``raw`` when the caller has it, plus their ids in device order), the pressure's
+    # warm start, and each phase's own ``state()`` (keyed ``<phase>_*``).
     def _stateful_phases(self) -> tuple:
         return (("cloud", self.cloud), ("transitions", self.transitions), ("granular", self.granular),
                 ("moisture", self.moisture))
@@ -264,7 +264,8 @@ class Simulation:
         raw = raw if raw is not None else p.to_numpy()
         buf = io.BytesIO()
         np.savez(buf, version=CHECKPOINT_VERSION, frame=self.frame, time=self.state.time,
-                 substep=self.state.substep, next_id=p.next_id, pressure=self.pressure.s.to_numpy(),
+                 substep=self.state.substep, next_id=p.next_id, capacity=p.capacity,
+                 pressure=self.pressure.s.to_numpy(),
                  particle_order=p.device_ids(), **{f"particle_{k}": v for k, v in raw.items()},
                  **self._phase_states())
         return buf.getvalue()
@@ -279,7 +280,11 @@ class Simulation:
                 raise SimulationError("the checkpoint was written by another simcore version")
             arrays = {k[len("particle_"):]: z[k] for k in z.files if k.startswith("particle_")}
             order = arrays.pop("order")
-            self.ensure_capacity(len(arrays["x"]))
+            # The capacity too: a growth (ensure_capacity) reorders the particles, so it must
+            # come at the substep it came at in the bake that wrote the checkpoint.
+            capacity = max(int(z["capacity"]), len(arrays["x"]))
+            if capacity != self.state.particles.capacity:
+                self.state.particles = Particles(capacity)
             self.state.particles.from_numpy(arrays, device_ids=order)
             self.state.particles.next_id = int(z["next_id"])
             self.pressure.s.from_numpy(z["pressure"])

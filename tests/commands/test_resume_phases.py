@@ -3,7 +3,7 @@ killed with SIGKILL in the middle of a frame and resumed writes every later fram
 byte for byte as the uninterrupted deterministic bake does, for each phase that carries
 state from one substep to the next: water, dry sand held as a rigid group, powder that
 turns to cloud and dust particles (the transitions), and mud (moisture, rigid groups and
-the liquid's surface mesh).
+the liquid's surface mesh); the water's inflow grows the particle arrays.
 
 Each scene is a 16-cell cube of a few frames (the grid of test_bake.py, so Taichi's kernels
 come from its offline cache): about 50 ms a frame, so the kill, a random fraction of a
@@ -39,7 +39,9 @@ resolution = 16
 """
 
 SCENES = {
-    # The small dam break of test_bake.py.
+    # A shallow dam break with a jet of water poured onto it: the inflow is seeded every
+    # substep (by the substep count) and grows the particle arrays (ensure_capacity) from
+    # 2 200 slots to 17 600 by frame 8, so a resume must come back with the capacity too.
     "water": BOX + """
 [materials.water]
 kind = "liquid"
@@ -48,7 +50,15 @@ kind = "liquid"
 material = "water"
 shape = "box"
 min = [0.0, 0.0, 0.0]
-max = [0.25, 0.25, 0.125]
+max = [0.25, 0.25, 0.0625]
+
+[[emitters]]
+material = "water"
+shape = "box"
+min = [0.1, 0.16, 0.38]
+max = [0.29, 0.35, 0.44]
+velocity = [0.0, 0.0, -3.0]
+end_frame = 8
 """,
     # A slightly cohesive block of sand sliding on the floor: it stops and is held as one
     # rigid group (its grains at rest exactly, granular.coulomb), which line 1 of the next
@@ -189,12 +199,12 @@ def test_a_deterministic_bake_killed_mid_frame_resumes_byte_for_byte(tmp_path, m
     rng = np.random.default_rng(SEEDS[phase])
     out = tmp_path / "killed"
     run = Bake(scene, out, "--deterministic")
-    run.read_until("frame", int(rng.integers(2, FRAMES - 3)))
+    run.read_until("frame", int(rng.integers(3, FRAMES - 2)))
     time.sleep(rng.uniform(0.0, 0.06))  # into the next frame's substeps (about 50 ms a frame)
     run.proc.send_signal(signal.SIGKILL)
     assert run.finish() == -signal.SIGKILL
     done = manifest(out)["last_frame"]
-    assert 2 <= done < FRAMES, f"the kill should leave frames to resume (last frame {done})"
+    assert 3 <= done < FRAMES, f"the kill should leave frames to resume (last frame {done})"
 
     proc = bake(scene, out, "--resume", "--deterministic", progress="none")
     assert proc.returncode == 0, proc.stderr[-3000:]
