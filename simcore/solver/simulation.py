@@ -281,9 +281,11 @@ class Simulation:
             arrays = {k[len("particle_"):]: z[k] for k in z.files if k.startswith("particle_")}
             order = arrays.pop("order")
             # The capacity too: a growth (ensure_capacity) reorders the particles, so it must
-            # come at the substep it came at in the bake that wrote the checkpoint.
+            # come at the substep it came at in the bake that wrote the checkpoint. A fresh
+            # simulation has the scene's initial capacity, at most the checkpoint's; arrays
+            # already larger are kept (bench's rehearse goes back with the grown arrays).
             capacity = max(int(z["capacity"]), len(arrays["x"]))
-            if capacity != self.state.particles.capacity:
+            if capacity > self.state.particles.capacity:
                 self.state.particles = Particles(capacity)
             self.state.particles.from_numpy(arrays, device_ids=order)
             self.state.particles.next_id = int(z["next_id"])
