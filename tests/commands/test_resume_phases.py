@@ -6,7 +6,7 @@ turns to cloud and dust particles (the transitions), and mud (moisture, rigid gr
 the liquid's surface mesh); the water's inflow grows the particle arrays.
 
 Each scene is a 16-cell cube of a few frames (the grid of test_bake.py, so Taichi's kernels
-come from its offline cache): about 50 ms a frame, so the kill, a random fraction of a
+come from its offline cache): about 50 ms a frame once started, so the kill, a random fraction of a
 frame after the progress line of a random frame (a fixed seed per scene), lands in the
 next frame's substeps or its writes. The stats are compared without their times, the dust
 VDBs without the UUID OpenVDB writes into each file's header.
