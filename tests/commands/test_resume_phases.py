@@ -8,13 +8,15 @@ the liquid's surface mesh); the water's inflow grows the particle arrays.
 Each scene is a 16-cell cube of a few frames (the grid of test_bake.py, so Taichi's kernels
 come from its offline cache): about 50 ms a frame once started, so the kill, a random fraction of a
 frame after the progress line of a random frame (a fixed seed per scene), lands in the
-next frame's substeps or its writes. The stats are compared without their times, the dust
-VDBs without the UUID OpenVDB writes into each file's header.
+next frame's substeps or its writes. The stats are compared without their times.
+
+When one fails, run it with TI_CPU_MAX_NUM_THREADS=1 (Taichi's ti.init reads it): on one
+thread every sum runs in one order whatever the deterministic mode does, so a difference
+that remains is state the checkpoint lacks, and one that goes away is an order of sums.
 """
 
 from __future__ import annotations
 
-import hashlib
 import signal
 import time
 
@@ -139,23 +141,9 @@ def without_times(rows: list[dict]) -> list[dict]:
     return [{k: v for k, v in row.items() if not k.endswith("_seconds")} for row in rows]
 
 
-# OpenVDB writes a fresh UUID into every file's header (io::File: the magic, the file and
-# library versions, the grid-offsets flag, then 36 ASCII characters), so two writes of the
-# same grids differ there and only there; the comparison leaves those bytes out.
-VDB_UUID = slice(21, 57)
-
-
-def digest(path) -> str:
-    data = bytearray(path.read_bytes())
-    if path.suffix == ".vdb":
-        assert data[:4] == b" BDV", path
-        data[VDB_UUID] = bytes(VDB_UUID.stop - VDB_UUID.start)
-    return hashlib.sha256(data).hexdigest()
-
-
 def frame_files(out) -> dict[str, str]:
-    """{relative path: SHA-256} of the frames' files (a VDB's without its UUID)."""
-    return {rel: digest(out / rel) for rel in tree(out) if rel.startswith(LAYERS)}
+    """{relative path: SHA-256} of the frames' files."""
+    return {rel: digest for rel, digest in tree(out).items() if rel.startswith(LAYERS)}
 
 
 def assert_exercised(phase: str, out) -> None:
@@ -173,23 +161,8 @@ def assert_exercised(phase: str, out) -> None:
         assert any(rel.startswith("liquid/") for rel in tree(out))
 
 
-# On one CPU thread every sum of the solver runs in one order, so these bakes repeat
-# themselves whatever solver.deterministic does: what differs after a resume is state the
-# checkpoint lacks. On all threads they repeat only once deterministic mode fixes the order of
-# the parallel sums and of the particles (issue 26; two uninterrupted bakes of the water
-# already differed from frame 3 before it).
-THREADS = [pytest.param(1, id="one-thread"),
-           pytest.param(None, id="all-threads", marks=pytest.mark.xfail(
-               strict=False, reason="two uninterrupted deterministic bakes on all CPU threads still differ: the "
-                                    "parallel sums' order (P2G's binning, the pressure solve, the rigid groups' "
-                                    "moments) is the deterministic mode's part of issue 26"))]
-
-
-@pytest.mark.parametrize("threads", THREADS)
 @pytest.mark.parametrize("phase", list(SCENES))
-def test_a_deterministic_bake_killed_mid_frame_resumes_byte_for_byte(tmp_path, monkeypatch, phase, threads):
-    if threads is not None:
-        monkeypatch.setenv("TI_CPU_MAX_NUM_THREADS", str(threads))  # Taichi's ti.init reads it
+def test_a_deterministic_bake_killed_mid_frame_resumes_byte_for_byte(tmp_path, phase):
     scene = write_scene(tmp_path, SCENES[phase].format(name=phase), f"{phase}.toml")
     reference = tmp_path / "reference"
     proc = bake(scene, reference, "--deterministic", progress="none")
