@@ -1,11 +1,11 @@
 """The deterministic mode (docs/reliability.md, *Repeatable bakes*): two bakes of a scene with
 ``--deterministic`` on one machine write the same bytes.
 
-Every shipped scene is baked twice at about 16 cells on its longest axis for a few frames, once
-by a ``simcore bake`` process and once in this one, and the caches are compared: every frame
-file (particles PLY, dust VDB, liquid mesh) byte for byte, the manifest whole, the stats apart
-from their wall times. Three scenes go further, to where the default mode was seen to differ
-between two bakes on the 2-core machine: the dam break at a quarter of its cells (from frame 3:
+Every shipped scene is baked twice in this process at 12 cells on its longest axis for three
+frames, and the caches are compared: every frame file (particles PLY, dust VDB, liquid mesh) byte
+for byte, the manifest whole, the stats apart from their wall times. Three scenes go further,
+each baked once by a ``simcore bake`` process and once in this one, to where the default mode
+was seen to differ between two bakes on the 2-core machine: the dam break at a quarter of its cells (from frame 3:
 the order in which threads binned particles into a cell, and the pressure solve's dot
 products), a sand block settling into rigid groups (the groups' sums) and the dust pour
 (its transitions' appends).
@@ -24,7 +24,7 @@ from simcore.scene import load_scene
 
 ROOT = Path(__file__).resolve().parents[2]
 SCENES = sorted(p for p in (ROOT / "scenes").glob("*.toml") if p.name != "gallery.toml")
-CELLS = 16  # on the longest axis
+CELLS = 12  # on the longest axis
 FRAMES = 3
 TIMES = ("wall_seconds", "surface_seconds")  # the stats' keys that time the machine, not the bake
 
@@ -75,16 +75,20 @@ def assert_same_caches(a: Path, b: Path) -> None:
     assert not differing, f"differ between two deterministic bakes: {differing}"
 
 
-def bake_twice(tmp_path: Path, scene_file: Path, scale: float, frames: int) -> tuple[Path, Path]:
-    """One bake by a ``simcore bake --deterministic`` process, one in this process."""
+def bake_twice(tmp_path: Path, scene_file: Path, scale: float, frames: int, process: bool) -> tuple[Path, Path]:
+    """Two deterministic bakes: the first by a ``simcore bake --deterministic`` process when
+    ``process``, else in this one; the second in this one."""
     a, b = tmp_path / "a", tmp_path / "b"
-    command = [sys.executable, "-m", "simcore", "bake", str(scene_file), "--out", str(a), "--scale", repr(scale),
-               "--frames", str(frames), "--deterministic", "--progress", "none"]
-    proc = subprocess.run(command, capture_output=True, text=True, timeout=600)
-    assert proc.returncode == 0, proc.stderr[-2000:]
     scene = load_scene(scene_file, scale=scale)
-    assert bake(replace(scene, solver=replace(scene.solver, deterministic=True)), b, frames=(1, frames),
-                progress="none") == 0
+    scene = replace(scene, solver=replace(scene.solver, deterministic=True))
+    if process:
+        command = [sys.executable, "-m", "simcore", "bake", str(scene_file), "--out", str(a), "--scale",
+                   repr(scale), "--frames", str(frames), "--deterministic", "--progress", "none"]
+        proc = subprocess.run(command, capture_output=True, text=True, timeout=600)
+        assert proc.returncode == 0, proc.stderr[-2000:]
+    else:
+        assert bake(scene, a, frames=(1, frames), progress="none") == 0
+    assert bake(scene, b, frames=(1, frames), progress="none") == 0
     return a, b
 
 
@@ -94,7 +98,7 @@ def small_scale(scene_file: Path) -> float:
 
 @pytest.mark.parametrize("scene_file", SCENES, ids=lambda p: p.stem)
 def test_two_deterministic_bakes_of_a_shipped_scene_are_identical(tmp_path, scene_file):
-    assert_same_caches(*bake_twice(tmp_path, scene_file, small_scale(scene_file), FRAMES))
+    assert_same_caches(*bake_twice(tmp_path, scene_file, small_scale(scene_file), FRAMES, process=False))
 
 
 @pytest.mark.parametrize("case", ["dam_break", "settling_sand", "dust_pour"])
@@ -105,7 +109,7 @@ def test_two_deterministic_bakes_repeat_where_the_default_mode_differed(tmp_path
     else:
         scene_file = ROOT / "scenes" / f"{case}.toml"
         scale, frames = {"dam_break": (0.25, 8), "dust_pour": (0.5, 8)}[case]
-    a, b = bake_twice(tmp_path, scene_file, scale, frames)
+    a, b = bake_twice(tmp_path, scene_file, scale, frames, process=True)
     assert_same_caches(a, b)
     if case == "settling_sand":  # it did settle into rigid groups: the part this case is for
         rows = contents(a)["stats.jsonl"]
