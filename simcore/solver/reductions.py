@@ -4,13 +4,16 @@ The rigid groups' moments (granular.py), the pressure solve's dot products and r
 (pressure.py), the cloud's totals (dust.py) and the mass moved by the transitions
 (transitions.py) accumulate in ``ACC``: float64 where the device has it, else float32
 (device.device_f64: Metal, a Vulkan device without shaderFloat64, SIMCORE_DEVICE_F64=0).
-The pressure solve's dot products and the rigid groups' moments are blocked sums: each
-thread sums its column (or a column's run of one group's cells) in a local accumulator and
-adds it to the total once, so an f32 total of N cells adds N / n_z partial sums of n_z terms
-each, and its rounding error grows with those lengths, not with N (Higham, "Accuracy and
-Stability of Numerical Algorithms", 2nd ed., sec. 4.2). The cloud's totals and the
-transitions' tallies add one value a cell or particle (Taichi reduces them per thread or
-per subgroup before the atomic add). docs/backends.md gives the f32 path's measured accuracy.
+The pressure solve's dot products, the cloud's totals and the rigid groups' moments are
+blocked sums: each thread sums its column (or a column's run of one group's cells) in a local
+accumulator, so an f32 total of N cells adds N / n_z partial sums of n_z terms each, and its
+rounding error grows with those lengths, not with N (Higham, "Accuracy and Stability of
+Numerical Algorithms", 2nd ed., sec. 4.2). The solve's and the cloud's column sums are then
+added in a fixed order (``fixed_order_total``), so they repeat to the last bit; a group's
+runs are added to it with one atomic each (in one order only in the deterministic mode,
+which runs those loops on one thread), as are the transitions' tallies, one value a
+particle. docs/backends.md gives the f32 path's measured accuracy, docs/reliability.md what
+repeats.
 """
 
 import taichi as ti
