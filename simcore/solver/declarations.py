@@ -201,14 +201,16 @@ GRANULAR = Arrays(
 # unknown; SOLID = obstacle; AIR = sky), its pressure (the
 # warm start), the cells where dust may diffuse, the positivity factor; the substep's mass
 # and momentum deposits, the centre velocity for export; the sums per column and row, the fastest
-# transport of the last substep, the dust's box.
+# transport of the last substep, the dust's box, its peak density, and per column the k range
+# of the cloud's region (and the region grown along x only, on the way to it).
 DUST = Arrays(
     _cells("rho", "f32"), *(_cells(name, "f32", shape=faces) for name in ("u", "u_old", "flux", "v_dust")),
     _cells("label", "i8"), _cells("s_air", "f32"), _cells("open_cells", "i8"), _cells("outflow", "f32"),
     _cells("add_mass", "f32"), _cells("add_momentum", "f32", (3,)), _cells("centre_velocity", "f32", (3,)),
     _cells("columns", "acc", shape=lambda cells: cells[:2]),
     Array("rows", "acc", lambda cells: cells[:1], over="cells"), Array("max_face", "f32", ()),
-    Array("bounds", "i32", (), (6,)))
+    Array("bounds", "i32", (), (6,)), Array("peak", "f32", ()),
+    *(_cells(name, "i32", (2,), lambda cells: cells[:2]) for name in ("region", "region_i")))
 
 # moisture.py Moisture: sum W V M then M_g (Eq. 19), M_g before Eq. 20, Eq. 20's change per
 # unit of filled fraction, sum W V / dx^3, the labels (FLUID: an unknown of Eq. 20); per

@@ -411,15 +411,37 @@ def _plain_setter(anno):
             return lambda ctx, slot, v: ctx.set_arg_int(slot, int(v))
         return lambda ctx, slot, v: ctx.set_arg_uint(slot, int(v))
     if isinstance(anno, MatrixType):
-        cast = float if anno.dtype in primitive_types.real_types else int
-        if anno.ndim == 1:
-            return lambda ctx, slot, v: anno.set_kernel_struct_args(
-                anno(*(cast(v[i]) for i in range(anno.n))), ctx, slot)
-        return lambda ctx, slot, v: anno.set_kernel_struct_args(
-            anno(*(cast(v[i, j]) for i in range(anno.n) for j in range(anno.m))), ctx, slot)
+        return _vector_setter(anno)
     if isinstance(anno, ndarray_type.NdarrayType):
         return _set_ndarray
     return None
+
+
+def _vector_setter(anno):
+    """A vector or matrix argument written component by component into its struct slots
+    (what ``MatrixType.set_kernel_struct_args`` does, without building a Taichi Matrix first:
+    that took 70 us a launch, the box argument of most of the cloud's kernels)."""
+    if anno.dtype in primitive_types.real_types:
+        cast, name = float, "set_struct_arg_float"
+    elif is_signed(cook_dtype(anno.dtype)):
+        cast, name = int, "set_struct_arg_int"
+    else:
+        cast, name = int, "set_struct_arg_uint"
+    if anno.ndim == 1:
+        entries = [(i, (i,)) for i in range(anno.n)]
+    else:
+        entries = [((i, j), (i * anno.m + j,)) for i in range(anno.n) for j in range(anno.m)]
+
+    def setter(ctx, slot, v):
+        put = getattr(ctx, name)
+        if anno.ndim == 1 and isinstance(v, (tuple, list)):
+            for i, x in enumerate(v):
+                put(slot + (i,), cast(x))
+        else:
+            for index, sub in entries:
+                put(slot + sub, cast(v[index]))
+
+    return setter
 
 
 class _Launch:

@@ -4,6 +4,11 @@ Algorithm 1, lines 19-20: the dust-laden air (Eq. 13: advected, relaxed toward t
 projected around the material) and the density's conservative MUSCL transport, implicit
 diffusion and dissipation (Eq. 14); :func:`deposit` takes in grains that become cloud
 (transitions.py). docs/dust.md explains the schemes, the boundaries and the limits.
+
+The cloud works in its **region**: the cells within reach of dust (denser than REGION_CUTOFF
+of the peak), per column a k range like the fluid's spans. Every step of Eq. 13-14, the air's
+projection and diffusion included, runs there only; outside it the air is the ambient wind
+and holds no dust, so the cost follows the dusty cells and not the domain.
 """
 
 import math
@@ -22,11 +27,13 @@ from simcore.solver.boundary import (
 from simcore.solver.declarations import DUST
 from simcore.solver.launch import Cells, Constant, Layout, cells, kernel
 from simcore.solver.phases.air import AIR_FORCES, explosion_kick, velocity
+from simcore.solver.pressure import SPAN
 from simcore.solver.reductions import ACC, fixed_order_total
 from simcore.solver.state import (
     AIR,
     FLUID,
     GRID,
+    NEIGHBOURS,
     SOLID,
     Box,
     MacGrid,
@@ -40,6 +47,7 @@ from simcore.solver.transfer import in_bounds
 
 TRANSPORT_CFL = 0.5  # cells per transport sub-step
 BOX_MARGIN = 4  # cells around the dust (plus its travel) that the cloud's steps cover
+REGION_CUTOFF = 1e-6  # of the peak density: thinner dust does not hold the region open
 AIR_TOLERANCE = 1e-3  # relative residual of the air's projection: it only carries dust
 AIR_SHIFT = 1e-4  # the air solve's regularisation (pressure.PressureSolver.project's shift)
 
@@ -63,7 +71,8 @@ CLOUD = Layout(
     s_air=Cells(ti.f32), open_cells=Cells(ti.i8), outflow=Cells(ti.f32),
     add_mass=Cells(ti.f32), add_momentum=Cells(ti.math.vec3),
     centre_velocity=Cells(ti.math.vec3),
-    max_face=array(dtype=ti.f32, ndim=0), bounds=array(dtype=Box, ndim=0),
+    max_face=array(dtype=ti.f32, ndim=0), bounds=array(dtype=Box, ndim=0), peak=array(dtype=ti.f32, ndim=0),
+    region=Cells(SPAN, 2), region_i=Cells(SPAN, 2),
     origin=Constant(ti.math.vec3), dx=Constant(ti.f32), settling=ti.math.vec3)
 
 
@@ -88,7 +97,7 @@ class DustCloud:
         self.discarded = 0.0  # kg removed by dissipation and by transitions.discard (float64)
         self.active = False  # whether the cloud holds mass (else its steps are skipped)
         arrays = ("rho", "s_air", "open_cells", "outflow", "add_mass", "add_momentum", "centre_velocity",
-                  "max_face", "bounds")
+                  "max_face", "bounds", "peak", "region", "region_i")
         self.pack = CLOUD.pack(
             **axis_members("air_u", self.u), **axis_members("u_old", self.u_old),
             **axis_members("flux", self.flux), **axis_members("v_dust", self.v_dust), air_label=self.label,
@@ -109,29 +118,30 @@ class DustCloud:
 
     # -- Eq. 13-14 ----------------------------------------------------------------------
     def box(self, forces, dt: float) -> tuple[int, ...]:
-        """The cells the cloud's steps work in: those holding dust, grown by as many cells as
-        it can travel this substep (at the fastest of its last speed and the winds) plus
-        BOX_MARGIN for the stencils. Outside it the air is the ambient wind and holds no dust."""
-        _cloud_bounds(self.rho, self.bounds)
-        b = self.bounds[None]
+        """Mark the region the cloud's steps work in and return its bounding box: the cells
+        holding dust denser than REGION_CUTOFF of the peak, grown by as many cells as it can
+        travel this substep (at the fastest of its last speed and the winds) plus BOX_MARGIN
+        for the stencils. Outside it the air is the ambient wind and holds no dust: the
+        thinner dust found there is dropped and booked in ``discarded``."""
         speed = max(self.max_face[None], forces.max_speed)
-        pad = BOX_MARGIN + math.ceil(speed * dt / self.dx)
-        lo = [max(int(b[a]) - pad, 0) for a in range(3)]
-        hi = [min(int(b[a + 3]) + pad, self.shape[a]) for a in range(3)]
-        return tuple(lo + [max(h, l) for h, l in zip(hi, lo)])
+        pad = min(BOX_MARGIN + math.ceil(speed * dt / self.dx), max(self.shape))
+        lost = _mark_region(self, REGION_CUTOFF, pad, self.columns, self.rows)
+        self.discarded += float(lost) * self.dx**3
+        b = self.bounds[None]
+        return tuple(int(b[a]) for a in range(3)) + tuple(max(int(b[a + 3]), int(b[a])) for a in range(3))
 
     def step(self, grid: MacGrid, pressure, forces, dt: float) -> int:
         """Lines 19-20 of Algorithm 1 in the cloud's box; returns the air solve's CG iterations."""
         s = self.settings
         box = self.last_box = self.box(forces, dt)
-        _ambient(self, forces, box)
+        _ambient(self, forces)
         whole = (0, 0, 0) + self.shape  # the backtrace may read outside the box
         for a in range(3):
             copy_faces(self.u[a], self.u_old[a], a, whole)
         for a in range(3):
             _advect_face(self, a, dt, box)
         _relax_to_wind(self, forces, 1.0 - math.exp(-s.air_drag * dt), box)
-        _air_labels(grid, self.label, self.open_cells, box)
+        _air_labels(grid, self)
         for a in range(3):
             _obstacle_faces(grid, self, a, box)
         iterations = pressure.project(self.u, self.label, box, self.s_air, AIR_TOLERANCE, AIR_SHIFT)
@@ -141,9 +151,9 @@ class DustCloud:
             pressure.diffuse(self.rho, self.open_cells, self.dx**2 / (s.diffusion * dt), box)
             # Backward Euler keeps rho >= 0 exactly, an iterative solve only to its tolerance:
             # clamp its round-off (about 1e-19 kg/m^3) and book it, so the total stays exact.
-            self.discarded -= float(_clamp_negative(self.rho, self.columns, self.rows, box)) * self.dx**3
+            self.discarded -= float(_clamp_negative(self, self.columns, self.rows, box)) * self.dx**3
         if s.dissipation > 0.0:
-            lost = _dissipate(self.rho, math.exp(-s.dissipation * dt), self.columns, self.rows, box)
+            lost = _dissipate(self, math.exp(-s.dissipation * dt), self.columns, self.rows, box)
             self.discarded += float(lost) * self.dx**3
         return iterations
 
@@ -232,42 +242,117 @@ def _total(values: cells(ti.f32), columns: cells(ACC, 2), rows: array(dtype=ACC,
     return fixed_order_total(columns, rows, box, False)
 
 
-@kernel
-def _cloud_bounds(rho: cells(ti.f32), bounds: array(dtype=Box, ndim=0)):
-    """The bounding box of the cells holding dust (lo xyz, hi xyz exclusive; empty: lo > hi),
-    one column at a time (a few atomics per column, not per cell)."""
-    n = rho.shape
-    bounds[None] = ti.Vector([n[0], n[1], n[2], 0, 0, 0])
-    for i, j in ti.ndrange(n[0], n[1]):
-        k_lo, k_hi = n[2], 0
-        for k in range(n[2]):
-            if rho[i, j, k] > 0.0:
-                k_lo = ti.min(k_lo, k)
-                k_hi = k + 1
-        if k_hi > 0:
-            ti.atomic_min(bounds[None][0], i)
-            ti.atomic_max(bounds[None][3], i + 1)
-            ti.atomic_min(bounds[None][1], j)
-            ti.atomic_max(bounds[None][4], j + 1)
-            ti.atomic_min(bounds[None][2], k_lo)
-            ti.atomic_max(bounds[None][5], k_hi)
+@ti.func
+def region_of(cloud: ti.template(), i, j):
+    """The k range [lo, hi) of the region's cells in column (i, j) (empty: lo >= hi)."""
+    span = cloud.region[i, j]
+    return span[0], span[1]
 
 
-@kernel
-def _ambient(cloud: CLOUD.type, forces: AIR_FORCES.type, box: Box):
-    """Faces outside the box hold the ambient wind (they carry no dust)."""
-    for a in ti.static(range(3)):
+@ti.func
+def in_region(cloud: ti.template(), I) -> bool:
+    """Whether cell I (inside the grid) belongs to the region."""
+    lo, hi = region_of(cloud, I[0], I[1])
+    return lo <= I[2] < hi
+
+
+@ti.func
+def region_faces(cloud: ti.template(), a: ti.template(), i, j):
+    """The k range [lo, hi) of the axis-``a`` faces of the region's cells in face column
+    (i, j), those either of whose cells is in the region (empty: lo >= hi). A z-face column
+    is its cell column's range and one more face; an x- or y-face column the hull of the
+    two cell columns beside it."""
+    n = cloud.rho.shape
+    lo, hi = n[2], 0
+    if ti.static(a == 2):
+        if i < n[0] and j < n[1]:
+            c_lo, c_hi = region_of(cloud, i, j)
+            if c_lo < c_hi:
+                lo, hi = c_lo, c_hi + 1
+    else:
         e = ti.Vector.unit(3, a, ti.i32)
+        for side in ti.static(range(2)):
+            ci, cj = i - side * e[0], j - side * e[1]
+            if 0 <= ci < n[0] and 0 <= cj < n[1]:
+                lo, hi = grown(cloud.region[ci, cj], lo, hi)
+    return lo, hi
+
+
+@ti.func
+def grown(span, lo, hi):
+    """The hull of the k range [lo, hi) and a column's ``span`` (an empty span adds nothing)."""
+    if span[0] < span[1]:
+        lo = ti.min(lo, span[0])
+        hi = ti.max(hi, span[1])
+    return lo, hi
+
+
+@kernel
+def _mark_region(cloud: CLOUD.type, cutoff: ti.f32, pad: ti.i32, columns: cells(ACC, 2),
+                 rows: array(dtype=ACC, ndim=1)) -> ACC:
+    """The region (``cloud.region``, per column) and its bounding box (``cloud.bounds``):
+    the cells denser than ``cutoff`` x the peak density, grown by ``pad`` cells along each
+    axis (per column the hull, so a little more next to a slanted edge); then the dust left
+    outside it is dropped. Returns the density dropped (summed per column, then in a fixed
+    order). Whole columns at a time: a few atomics per column, not per cell."""
+    n = cloud.rho.shape
+    cloud.peak[None] = 0.0
+    for i, j in ti.ndrange(n[0], n[1]):
+        top = 0.0
+        for k in range(n[2]):
+            top = ti.max(top, cloud.rho[i, j, k])
+        ti.atomic_max(cloud.peak[None], top)
+    for i, j in ti.ndrange(n[0], n[1]):  # the dense cells' k range, into region_i
+        threshold = cutoff * cloud.peak[None]
+        lo, hi = n[2], 0
+        for k in range(n[2]):
+            if cloud.rho[i, j, k] > threshold:
+                lo = ti.min(lo, k)
+                hi = k + 1
+        cloud.region_i[i, j] = ti.Vector([lo, hi])
+    for i, j in ti.ndrange(n[0], n[1]):  # grown along x, into region
+        lo, hi = n[2], 0
+        for d in range(ti.max(i - pad, 0), ti.min(i + pad + 1, n[0])):
+            lo, hi = grown(cloud.region_i[d, j], lo, hi)
+        cloud.region[i, j] = ti.Vector([lo, hi])
+    cloud.bounds[None] = ti.Vector([n[0], n[1], n[2], 0, 0, 0])
+    for i, j in ti.ndrange(n[0], n[1]):  # grown along y, then along z, into region_i
+        lo, hi = n[2], 0
+        for d in range(ti.max(j - pad, 0), ti.min(j + pad + 1, n[1])):
+            lo, hi = grown(cloud.region[i, d], lo, hi)
+        span = ti.Vector([0, 0])
+        if lo < hi:
+            span = ti.Vector([ti.max(lo - pad, 0), ti.min(hi + pad, n[2])])
+            ti.atomic_min(cloud.bounds[None][0], i)
+            ti.atomic_max(cloud.bounds[None][3], i + 1)
+            ti.atomic_min(cloud.bounds[None][1], j)
+            ti.atomic_max(cloud.bounds[None][4], j + 1)
+            ti.atomic_min(cloud.bounds[None][2], span[0])
+            ti.atomic_max(cloud.bounds[None][5], span[1])
+        cloud.region_i[i, j] = span
+    for i, j in ti.ndrange(n[0], n[1]):  # the region; the dust outside it dropped
+        cloud.region[i, j] = cloud.region_i[i, j]
+        lo, hi = region_of(cloud, i, j)
+        column = ACC(0.0)
+        for k in range(n[2]):
+            if (k < lo or k >= hi) and cloud.rho[i, j, k] != 0.0:
+                column += ti.cast(cloud.rho[i, j, k], ACC)
+                cloud.rho[i, j, k] = 0.0
+        columns[i, j] = column
+    return fixed_order_total(columns, rows, ti.Vector([0, 0, 0, n[0], n[1], n[2]]), False)
+
+
+@kernel
+def _ambient(cloud: CLOUD.type, forces: AIR_FORCES.type):
+    """Faces outside the region's hold the ambient wind (they carry no dust)."""
+    for a in ti.static(range(3)):
         u = ti.static(axis(cloud, "air_u", a))
         n = u.shape
         for i, j in ti.ndrange(n[0], n[1]):
+            lo, hi = region_faces(cloud, a, i, j)
             for k in range(n[2]):
-                I = ti.Vector([i, j, k])
-                inside = True
-                for b in ti.static(range(3)):
-                    if I[b] < box[b] or I[b] > box[b + 3] - 1 + e[b]:
-                        inside = False
-                if not inside:
+                if k < lo or k >= hi:
+                    I = ti.Vector([i, j, k])
                     x = cloud.origin + (I + face_offset(a)) * cloud.dx
                     u[I] = velocity(forces, x)[a]
 
@@ -290,10 +375,13 @@ def _advect_face(cloud: CLOUD.type, a: ti.template(), dt: ti.f32, box: Box):
     """Semi-Lagrangian advection of u_a by the old velocity, midpoint backtrace."""
     e = ti.Vector.unit(3, a, ti.i32)
     u = ti.static(axis(cloud, "air_u", a))
-    for I in ti.grouped(ti.ndrange((box[0], box[3] + e[0]), (box[1], box[4] + e[1]), (box[2], box[5] + e[2]))):
-        x = cloud.origin + (I + face_offset(a)) * cloud.dx
-        mid = x - 0.5 * dt * air_velocity(cloud, x)
-        u[I] = face_value(cloud, a, x - dt * air_velocity(cloud, mid))
+    for i, j in ti.ndrange((box[0], box[3] + e[0]), (box[1], box[4] + e[1])):
+        k_lo, k_hi = region_faces(cloud, a, i, j)
+        for k in range(k_lo, k_hi):
+            I = ti.Vector([i, j, k])
+            x = cloud.origin + (I + face_offset(a)) * cloud.dx
+            mid = x - 0.5 * dt * air_velocity(cloud, x)
+            u[I] = face_value(cloud, a, x - dt * air_velocity(cloud, mid))
 
 
 @kernel
@@ -302,33 +390,45 @@ def _relax_to_wind(cloud: CLOUD.type, forces: AIR_FORCES.type, blend: ti.f32, bo
     for a in ti.static(range(3)):
         e = ti.Vector.unit(3, a, ti.i32)
         u = ti.static(axis(cloud, "air_u", a))
-        for I in ti.grouped(ti.ndrange((box[0], box[3] + e[0]), (box[1], box[4] + e[1]), (box[2], box[5] + e[2]))):
-            x = cloud.origin + (I + face_offset(a)) * cloud.dx
-            u[I] += blend * (velocity(forces, x)[a] - u[I])
+        for i, j in ti.ndrange((box[0], box[3] + e[0]), (box[1], box[4] + e[1])):
+            k_lo, k_hi = region_faces(cloud, a, i, j)
+            for k in range(k_lo, k_hi):
+                I = ti.Vector([i, j, k])
+                x = cloud.origin + (I + face_offset(a)) * cloud.dx
+                u[I] += blend * (velocity(forces, x)[a] - u[I])
+
+
+@ti.func
+def on_region_edge(cloud: ti.template(), I) -> bool:
+    """Whether a neighbour of region cell I inside the grid lies outside the region (the
+    floor, outside the grid, is no edge: the walls are the grid's own)."""
+    n = cloud.rho.shape
+    edge = False
+    for q in ti.static(range(6)):
+        J = I + ti.Vector(NEIGHBOURS[q])
+        if in_bounds(J, n) and not in_region(cloud, J):
+            edge = True
+    return edge
 
 
 @kernel
-def _air_labels(grid: GRID.type, label: cells(ti.i8), open_cells: cells(ti.i8),
-                box: Box):
+def _air_labels(grid: GRID.type, cloud: CLOUD.type):
     """The air solve's labels (obstacles: solids and cells holding particles; the outer layer
     of air cells on the sides and the top is open, pressure zero), and the cells the dust may
-    diffuse through (all non-solid). Outside the box the air is ambient (open) and the dust
-    walled off: it holds none. The box's own outer layer is open too, except on the floor,
-    so that the solve's unknowns keep a cell of margin inside it."""
-    n = label.shape
+    diffuse through (all non-solid). Outside the region the air is ambient (open) and the
+    dust walled off: it holds none. The region's own edge is open too, so that the solve's
+    unknowns keep a cell of margin inside it."""
+    n = cloud.rho.shape
     for i, j in ti.ndrange(n[0], n[1]):
         for k in range(n[2]):
             I = ti.Vector([i, j, k])
             lab = grid.label[I]
-            inside = box[0] <= I[0] < box[3] and box[1] <= I[1] < box[4] and box[2] <= I[2] < box[5]
-            edge = (I[0] == box[0] or I[0] == box[3] - 1 or I[1] == box[1] or I[1] == box[4] - 1
-                    or I[2] == box[5] - 1 or (I[2] == box[2] and box[2] > 0))
             outer = I[0] == 0 or I[0] == n[0] - 1 or I[1] == 0 or I[1] == n[1] - 1 or I[2] == n[2] - 1
-            label[I] = AIR
-            open_cells[I] = SOLID
-            if inside:
-                label[I] = SOLID if lab != AIR else (AIR if outer or edge else FLUID)
-                open_cells[I] = FLUID if lab != SOLID else SOLID
+            cloud.air_label[I] = AIR
+            cloud.open_cells[I] = SOLID
+            if in_region(cloud, I):
+                cloud.air_label[I] = SOLID if lab != AIR else (AIR if outer or on_region_edge(cloud, I) else FLUID)
+                cloud.open_cells[I] = FLUID if lab != SOLID else SOLID
 
 
 @kernel
@@ -336,12 +436,15 @@ def _obstacle_faces(grid: GRID.type, cloud: CLOUD.type, a: ti.template(), box: B
     """Faces of an obstacle carry its velocity: the solid's, or the particles' (grid.u)."""
     e = ti.Vector.unit(3, a, ti.i32)
     u, grid_u = ti.static(axis(cloud, "air_u", a), axis(grid, "u", a))
-    for I in ti.grouped(ti.ndrange((box[0], box[3] + e[0]), (box[1], box[4] + e[1]), (box[2], box[5] + e[2]))):
-        lo, hi = face_neighbour_labels(grid, a, I)
-        if lo == SOLID or hi == SOLID:
-            u[I] = solid_face_velocity(grid, a, I, lo, hi)
-        elif lo == FLUID or hi == FLUID:
-            u[I] = grid_u[I]
+    for i, j in ti.ndrange((box[0], box[3] + e[0]), (box[1], box[4] + e[1])):
+        k_lo, k_hi = region_faces(cloud, a, i, j)
+        for k in range(k_lo, k_hi):
+            I = ti.Vector([i, j, k])
+            lo, hi = face_neighbour_labels(grid, a, I)
+            if lo == SOLID or hi == SOLID:
+                u[I] = solid_face_velocity(grid, a, I, lo, hi)
+            elif lo == FLUID or hi == FLUID:
+                u[I] = grid_u[I]
 
 
 @kernel
@@ -349,15 +452,18 @@ def _evict_from_solids(grid: GRID.type, cloud: CLOUD.type, box: Box, serial: ti.
     """Dust in a cell a collider has moved into goes to the first free cell along the
     collider's outward normal (beyond its depth); it stays put when there is none."""
     ti.loop_config(serialize=serial)
-    for I in ti.grouped(ti.ndrange((box[0], box[3]), (box[1], box[4]), (box[2], box[5]))):
-        if grid.label[I] == SOLID and cloud.rho[I] > 0.0:
-            x = cloud.origin + (I + 0.5) * cloud.dx
-            target = ti.cast(ti.floor((x + grid.solid_n[I] * (-grid.solid_phi[I] + 0.75 * cloud.dx) - cloud.origin)
-                                      / cloud.dx), ti.i32)
-            if in_bounds(target, cloud.rho.shape):
-                if grid.label[target] != SOLID:
-                    ti.atomic_add(cloud.rho[target], cloud.rho[I])
-                    cloud.rho[I] = 0.0
+    for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
+        k_lo, k_hi = region_of(cloud, i, j)
+        for k in range(k_lo, k_hi):
+            I = ti.Vector([i, j, k])
+            if grid.label[I] == SOLID and cloud.rho[I] > 0.0:
+                x = cloud.origin + (I + 0.5) * cloud.dx
+                out = x + grid.solid_n[I] * (-grid.solid_phi[I] + 0.75 * cloud.dx)
+                target = ti.cast(ti.floor((out - cloud.origin) / cloud.dx), ti.i32)
+                if in_bounds(target, cloud.rho.shape):
+                    if grid.label[target] != SOLID:
+                        ti.atomic_add(cloud.rho[target], cloud.rho[I])
+                        cloud.rho[I] = 0.0
 
 
 @ti.func
@@ -387,45 +493,54 @@ def _transport_velocity(grid: GRID.type, cloud: CLOUD.type, a: ti.template(), bo
     """v_dust on the box's axis-a faces, and the fastest next to dust (it sets the sub-steps)."""
     e = ti.Vector.unit(3, a, ti.i32)
     v_dust = ti.static(axis(cloud, "v_dust", a))
-    for I in ti.grouped(ti.ndrange((box[0], box[3] + e[0]), (box[1], box[4] + e[1]), (box[2], box[5] + e[2]))):
-        v = transport_velocity(grid, cloud, a, I)
-        v_dust[I] = v
-        if rho_at(cloud, I) > 0.0 or rho_at(cloud, I - e) > 0.0:
-            ti.atomic_max(cloud.max_face[None], ti.abs(v))
+    for i, j in ti.ndrange((box[0], box[3] + e[0]), (box[1], box[4] + e[1])):
+        k_lo, k_hi = region_faces(cloud, a, i, j)
+        for k in range(k_lo, k_hi):
+            I = ti.Vector([i, j, k])
+            v = transport_velocity(grid, cloud, a, I)
+            v_dust[I] = v
+            if rho_at(cloud, I) > 0.0 or rho_at(cloud, I - e) > 0.0:
+                ti.atomic_max(cloud.max_face[None], ti.abs(v))
 
 
 @kernel
 def _face_flux(grid: GRID.type, cloud: CLOUD.type, a: ti.template(), h: ti.f32, box: Box):
     """Eq. 14's advective flux through every axis-a face over h, in kg/m^3 of the upwind cell:
     c rho_face with c = v h / dx and the MUSCL face value rho_L + (1 - c)/2 minmod. None
-    crosses the box's faces."""
+    crosses the region's faces."""
     e = ti.Vector.unit(3, a, ti.i32)
     v_dust, flux = ti.static(axis(cloud, "v_dust", a), axis(cloud, "flux", a))
-    for I in ti.grouped(ti.ndrange((box[0], box[3] + e[0]), (box[1], box[4] + e[1]), (box[2], box[5] + e[2]))):
-        v = v_dust[I]
-        f = 0.0
-        if v != 0.0 and box[a] < I[a] < box[a + 3]:
-            up, down, far = I - e, I, I - 2 * e  # upwind cell, downwind cell, the one behind
-            if v < 0.0:
-                up, down, far = I, I - e, I + e
-            r_up = cloud.rho[up]  # inside the grid: the face is inside the box
-            if r_up > 0.0:  # (an empty upwind cell sends nothing: its minmod slope is 0)
-                c = ti.abs(v) * h / cloud.dx
-                slope = minmod(r_up - rho_at(cloud, far), rho_at(cloud, down) - r_up)
-                f = ti.math.sign(v) * c * (r_up + 0.5 * (1.0 - c) * slope)
-        flux[I] = f
+    for i, j in ti.ndrange((box[0], box[3] + e[0]), (box[1], box[4] + e[1])):
+        k_lo, k_hi = region_faces(cloud, a, i, j)
+        for k in range(k_lo, k_hi):
+            I = ti.Vector([i, j, k])
+            v = v_dust[I]
+            f = 0.0
+            if v != 0.0 and box[a] < I[a] < box[a + 3] and in_region(cloud, I - e) and in_region(cloud, I):
+                up, down, far = I - e, I, I - 2 * e  # upwind cell, downwind cell, the one behind
+                if v < 0.0:
+                    up, down, far = I, I - e, I + e
+                r_up = cloud.rho[up]  # inside the grid: both cells are in the region
+                if r_up > 0.0:  # (an empty upwind cell sends nothing: its minmod slope is 0)
+                    c = ti.abs(v) * h / cloud.dx
+                    slope = minmod(r_up - rho_at(cloud, far), rho_at(cloud, down) - r_up)
+                    f = ti.math.sign(v) * c * (r_up + 0.5 * (1.0 - c) * slope)
+            flux[I] = f
 
 
 @kernel
 def _outflow_limit(cloud: CLOUD.type, box: Box):
     """Per cell, the factor (<= 1) that keeps its outflow within what it holds."""
-    for I in ti.grouped(ti.ndrange((box[0], box[3]), (box[1], box[4]), (box[2], box[5]))):
-        out = 0.0
-        for a in ti.static(range(3)):
-            e = ti.Vector.unit(3, a, ti.i32)
-            flux = ti.static(axis(cloud, "flux", a))
-            out += ti.max(flux[I + e], 0.0) + ti.max(-flux[I], 0.0)
-        cloud.outflow[I] = 1.0 if out <= cloud.rho[I] else cloud.rho[I] / out
+    for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
+        k_lo, k_hi = region_of(cloud, i, j)
+        for k in range(k_lo, k_hi):
+            I = ti.Vector([i, j, k])
+            out = 0.0
+            for a in ti.static(range(3)):
+                e = ti.Vector.unit(3, a, ti.i32)
+                flux = ti.static(axis(cloud, "flux", a))
+                out += ti.max(flux[I + e], 0.0) + ti.max(-flux[I], 0.0)
+            cloud.outflow[I] = 1.0 if out <= cloud.rho[I] else cloud.rho[I] / out
 
 
 @ti.func
@@ -443,36 +558,41 @@ def limited_flux(cloud: ti.template(), a: ti.template(), I):
 
 @kernel
 def _apply_flux(cloud: CLOUD.type, box: Box):
-    for I in ti.grouped(ti.ndrange((box[0], box[3]), (box[1], box[4]), (box[2], box[5]))):
-        change = 0.0
-        for a in ti.static(range(3)):
-            e = ti.Vector.unit(3, a, ti.i32)
-            change += limited_flux(cloud, a, I) - limited_flux(cloud, a, I + e)
-        cloud.rho[I] = ti.max(cloud.rho[I] + change, 0.0)
+    for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
+        k_lo, k_hi = region_of(cloud, i, j)
+        for k in range(k_lo, k_hi):
+            I = ti.Vector([i, j, k])
+            change = 0.0
+            for a in ti.static(range(3)):
+                e = ti.Vector.unit(3, a, ti.i32)
+                change += limited_flux(cloud, a, I) - limited_flux(cloud, a, I + e)
+            cloud.rho[I] = ti.max(cloud.rho[I] + change, 0.0)
 
 
 @kernel
-def _clamp_negative(rho: cells(ti.f32), columns: cells(ACC, 2), rows: array(dtype=ACC, ndim=1), box: Box) -> ACC:
-    """rho = max(rho, 0); returns the density added (summed over cells, >= 0)."""
+def _clamp_negative(cloud: CLOUD.type, columns: cells(ACC, 2), rows: array(dtype=ACC, ndim=1), box: Box) -> ACC:
+    """rho = max(rho, 0) in the region; returns the density added (summed over cells, >= 0)."""
     for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
         column = ACC(0.0)
-        for k in range(box[2], box[5]):
-            if rho[i, j, k] < 0.0:
-                column += ti.cast(-rho[i, j, k], ACC)
-                rho[i, j, k] = 0.0
+        k_lo, k_hi = region_of(cloud, i, j)
+        for k in range(k_lo, k_hi):
+            if cloud.rho[i, j, k] < 0.0:
+                column += ti.cast(-cloud.rho[i, j, k], ACC)
+                cloud.rho[i, j, k] = 0.0
         columns[i, j] = column
     return fixed_order_total(columns, rows, box, False)
 
 
 @kernel
-def _dissipate(rho: cells(ti.f32), factor: ti.f32, columns: cells(ACC, 2), rows: array(dtype=ACC, ndim=1),
+def _dissipate(cloud: CLOUD.type, factor: ti.f32, columns: cells(ACC, 2), rows: array(dtype=ACC, ndim=1),
                box: Box) -> ACC:
-    """rho *= exp(-d dt); returns the density removed (summed over cells)."""
+    """rho *= exp(-d dt) in the region; returns the density removed (summed over cells)."""
     for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
         column = ACC(0.0)
-        for k in range(box[2], box[5]):
-            lost = rho[i, j, k] * (1.0 - factor)
-            rho[i, j, k] -= lost
+        k_lo, k_hi = region_of(cloud, i, j)
+        for k in range(k_lo, k_hi):
+            lost = cloud.rho[i, j, k] * (1.0 - factor)
+            cloud.rho[i, j, k] -= lost
             column += ti.cast(lost, ACC)
         columns[i, j] = column
     return fixed_order_total(columns, rows, box, False)

@@ -16,7 +16,7 @@ from simcore.solver.binning import bin_particles, cell_of, flat
 from simcore.solver.declarations import NO_CLOUD
 from simcore.solver.declarations import TRANSITIONS as TRANSITIONS_ARRAYS
 from simcore.solver.launch import Cells, Layout, cells, kernel
-from simcore.solver.phases.dust import CLOUD, DustCloud, centre_velocity, deposit
+from simcore.solver.phases.dust import CLOUD, DustCloud, centre_velocity, deposit, region_of
 from simcore.solver.reductions import ACC
 from simcore.solver.state import (
     DUST,
@@ -51,15 +51,34 @@ TRANSITIONS = Layout(
     spawn_v=Cells(ti.math.vec3))
 
 
+CULL_MARGIN = 1e-3  # relative: a cell is skipped only when all of it lies beyond h (f32 round-off)
+
+
+@ti.func
+def within_reach(grid: ti.template(), x, J, h2) -> bool:
+    """Whether cell J of the grid comes within h of x (h2 = h^2): the squared distance from x
+    to the cell's box, in cells, against h^2 / dx^2. A particle binned in a cell it does not
+    lie in (clamped to the grid) is farther from x than the cell, so a cell this rejects holds
+    no particle of weight W(d, h) > 0. With h = dx / sqrt(2), 11.4 of the 27 cells around a
+    particle on average (the volume of a cell grown by h)."""
+    g = (x - grid.origin) / grid.dx
+    d2 = 0.0
+    for a in ti.static(range(3)):
+        d = ti.max(0.0, ti.max(J[a] - g[a], g[a] - (J[a] + 1)))
+        d2 += d * d
+    return in_bounds(J, grid.label.shape) and d2 * grid.dx**2 <= h2 * (1.0 + CULL_MARGIN)
+
+
 @ti.func
 def relative_velocity(particles: ti.template(), grid: ti.template(), p, h2):
-    """Eq. 16: u_p minus the m W(d, h)-weighted mean velocity of the particles around it."""
+    """Eq. 16: u_p minus the m W(d, h)-weighted mean velocity of the particles around it
+    (W = max(0, 1 - d^2 / h^2), over the cells within h of x_p)."""
     x = particles.x[p]
     c = cell_of(grid, x)
     sw, swv = 0.0, ti.math.vec3(0.0)
     for off in ti.grouped(ti.ndrange((-1, 2), (-1, 2), (-1, 2))):
         J = c + off
-        if in_bounds(J, grid.label.shape):
+        if within_reach(grid, x, J, h2):
             start = grid.cell_start[flat(grid, J)]
             for q in range(start, start + grid.particle_count[J]):
                 i = particles.sorted[q]
@@ -88,14 +107,14 @@ def _velocity_bounds(particles: PARTICLES.type, grid: GRID.type, transitions: TR
 
 
 @ti.func
-def relative_speed_bound(grid: ti.template(), v_lo: ti.template(), v_hi: ti.template(), c, u):
-    """An upper bound of |u_rel| (Eq. 16) for a particle of velocity u in cell c: the farthest
-    corner of its 27 cells' velocity box (a weighted mean lies inside it). It skips the
-    neighbour sums wherever the material moves as one."""
+def relative_speed_bound(grid: ti.template(), v_lo: ti.template(), v_hi: ti.template(), x, c, u, h2):
+    """An upper bound of |u_rel| (Eq. 16) for a particle at x, in cell c, of velocity u: the
+    farthest corner of the velocity box of the cells within h of it (a weighted mean lies
+    inside it). It skips the neighbour sums wherever the material moves as one."""
     lo, hi = u, u
     for off in ti.grouped(ti.ndrange((-1, 2), (-1, 2), (-1, 2))):
         J = c + off
-        if in_bounds(J, grid.label.shape):
+        if within_reach(grid, x, J, h2):
             lo = ti.min(lo, v_lo[J])
             hi = ti.max(hi, v_hi[J])
     return ti.max(u - lo, hi - u).norm()
@@ -125,17 +144,19 @@ def _decide(particles: PARTICLES.type, grid: GRID.type, transitions: TRANSITIONS
             speed = particles.v[p].norm()
             fast = u_max > 0.0 and speed > u_max
             cell = cell_of(grid, particles.x[p])
+            room = False  # is the cloud here thinner than the cap?
+            if ti.static(cloud_on):
+                room = cloud_rho[cell] < rho_cap
+            to_cloud = grid.exposed[cell] == 1 and room  # where a fast particle goes to the cloud
             excess = 0.0
-            if u_rel > 0.0 and not fast:
-                if relative_speed_bound(grid, transitions.v_lo, transitions.v_hi, cell, particles.v[p]) > u_rel:
+            # Eq. 16 only where it can change the fate: a dust particle away from the air stays
+            # what it is (in a settled pile, most of them: it skips their neighbour sums).
+            if u_rel > 0.0 and not fast and (to_cloud or phase_p == GRANULAR):
+                if relative_speed_bound(grid, transitions.v_lo, transitions.v_hi, particles.x[p], cell,
+                                        particles.v[p], h2) > u_rel:
                     excess = relative_velocity(particles, grid, p, h2).norm() / u_rel
-            rel_fast = excess > 1.0
-            at_air = grid.exposed[cell] == 1
-            if rel_fast or fast:
-                room = False  # is the cloud here thinner than the cap?
-                if ti.static(cloud_on):
-                    room = cloud_rho[cell] < rho_cap
-                if at_air and room:
+            if excess > 1.0 or fast:
+                if to_cloud:
                     fate = REMOVE
                 elif phase_p == GRANULAR:
                     fate = pieces(ti.max(excess, speed / u_max if fast else 0.0), alpha_min, alpha_max)
@@ -241,38 +262,49 @@ def piece_count(m, m_piece) -> ti.i32:
     return ti.min(MAX_PIECES, ti.cast(ti.ceil(m / m_piece), ti.i32))
 
 
-@kernel
-def _condense_pass(cloud: CLOUD.type, grid: GRID.type, colour: ti.types.vector(3, ti.i32),
-                   reach: ti.template(), beta: ti.f32, rho_th: ti.f32, u_min: ti.f32, quantum: ti.f32,
-                   transitions: TRANSITIONS.type):
-    """Eq. 17-18 at the cells I = colour + span B (neighbourhoods of one pass are disjoint):
-    rho_c = beta sum_N rho; when rho_c >= rho_th and |u_d| < u_min, take beta of each of
-    the N cells (Eq. 18) into a spawn at their centre of mass. The spawn takes a whole number
-    of mass quanta (Transitions.quantum); the rest, less than one, goes back to the cell I."""
-    span = 2 if ti.static(reach == 0) else 3
+@ti.func
+def condense_at(cloud: ti.template(), grid: ti.template(), transitions: ti.template(), I, reach: ti.template(),
+                beta, rho_th, u_min, quantum):
+    """Eq. 17-18 at cell I: rho_c = beta sum_N rho; when rho_c >= rho_th and |u_d| < u_min,
+    take beta of each of the N cells (Eq. 18) into a spawn at their centre of mass. The spawn
+    takes a whole number of mass quanta (Transitions.quantum); the rest, less than one, goes
+    back to the cell I."""
     lo = 0 if ti.static(reach == 0) else -1
-    m = (ti.Vector(cloud.rho.shape) + span - 1) // span
-    for B in ti.grouped(ti.ndrange(m[0], m[1], m[2])):
-        I = colour + span * B
-        if in_bounds(I, cloud.rho.shape):
-            total, moment = neighbourhood(cloud, I, reach)
-            rho_c = beta * total
-            if rho_c >= rho_th and grid.label[I] != SOLID:
-                v = centre_velocity(cloud, I)
-                if v.norm() < u_min:
-                    taken = 0.0
-                    for off in ti.grouped(ti.ndrange((lo, 2), (lo, 2), (lo, 2))):
-                        J = I + off
-                        if in_bounds(J, cloud.rho.shape):
-                            dm = beta * cloud.rho[J]
-                            cloud.rho[J] -= dm
-                            taken += dm
-                    m_taken = taken * cloud.dx**3
-                    m_spawn = ti.floor(m_taken / quantum) * quantum
-                    cloud.rho[I] += (m_taken - m_spawn) / cloud.dx**3
-                    transitions.spawn_mass[I] = m_spawn
-                    transitions.spawn_x[I] = cloud.origin + moment / total * cloud.dx
-                    transitions.spawn_v[I] = v
+    total, moment = neighbourhood(cloud, I, reach)
+    rho_c = beta * total
+    if rho_c >= rho_th and grid.label[I] != SOLID:
+        v = centre_velocity(cloud, I)
+        if v.norm() < u_min:
+            taken = 0.0
+            for off in ti.grouped(ti.ndrange((lo, 2), (lo, 2), (lo, 2))):
+                J = I + off
+                if in_bounds(J, cloud.rho.shape):
+                    dm = beta * cloud.rho[J]
+                    cloud.rho[J] -= dm
+                    taken += dm
+            m_taken = taken * cloud.dx**3
+            m_spawn = ti.floor(m_taken / quantum) * quantum
+            cloud.rho[I] += (m_taken - m_spawn) / cloud.dx**3
+            transitions.spawn_mass[I] = m_spawn
+            transitions.spawn_x[I] = cloud.origin + moment / total * cloud.dx
+            transitions.spawn_v[I] = v
+
+
+@kernel
+def _condense(cloud: CLOUD.type, grid: GRID.type, reach: ti.template(), beta: ti.f32, rho_th: ti.f32,
+              u_min: ti.f32, quantum: ti.f32, transitions: TRANSITIONS.type, box: Box):
+    """Eq. 17-18 in 27 (reach 1; reach 0: 8) ordered passes, one launch: pass ``colour``
+    visits the cells I = colour + span B of the box grown by one cell, whose neighbourhoods
+    are disjoint, and each pass sees the ones before it."""
+    span = ti.static(2 if reach == 0 else 3)
+    lo = ti.max(ti.Vector([box[0], box[1], box[2]]) - 1, 0)
+    hi = ti.min(ti.Vector([box[3], box[4], box[5]]) + 1, ti.Vector(cloud.rho.shape))
+    m = (hi - lo + span - 1) // span
+    for colour in ti.static(list(np.ndindex((span,) * 3))):
+        for B in ti.grouped(ti.ndrange(m[0], m[1], m[2])):
+            I = lo + ti.Vector(colour) + span * B
+            if (I < hi).all():
+                condense_at(cloud, grid, transitions, I, reach, beta, rho_th, u_min, quantum)
 
 
 @kernel
@@ -281,11 +313,14 @@ def _any_condensing(cloud: CLOUD.type, rho_th: ti.f32, beta: ti.f32, u_min: ti.f
     """Whether some still cell's neighbourhood holds rho_th / beta: one launch that lets
     the 27 (or 8) ordered passes be skipped when none does."""
     found = 0
-    for I in ti.grouped(ti.ndrange((box[0], box[3]), (box[1], box[4]), (box[2], box[5]))):
-        total, _ = neighbourhood(cloud, I, reach)
-        if beta * total >= rho_th:
-            if centre_velocity(cloud, I).norm() < u_min:
-                found = 1
+    for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
+        k_lo, k_hi = region_of(cloud, i, j)
+        for k in range(k_lo, k_hi):
+            I = ti.Vector([i, j, k])
+            total, _ = neighbourhood(cloud, I, reach)
+            if beta * total >= rho_th:
+                if centre_velocity(cloud, I).norm() < u_min:
+                    found = 1
     return found
 
 
@@ -340,12 +375,15 @@ def _discard(cloud: CLOUD.type, floor: ti.f32, u_min: ti.f32, box: Box, serial: 
     """Still cloud too thin to ever condense is dropped; returns the density removed."""
     lost = ACC(0.0)
     ti.loop_config(serialize=serial)
-    for I in ti.grouped(ti.ndrange((box[0], box[3]), (box[1], box[4]), (box[2], box[5]))):
-        r = cloud.rho[I]
-        if 0.0 < r < floor:
-            if centre_velocity(cloud, I).norm() < u_min:
-                lost += ti.cast(r, ACC)
-                cloud.rho[I] = 0.0
+    for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
+        k_lo, k_hi = region_of(cloud, i, j)
+        for k in range(k_lo, k_hi):
+            I = ti.Vector([i, j, k])
+            r = cloud.rho[I]
+            if 0.0 < r < floor:
+                if centre_velocity(cloud, I).norm() < u_min:
+                    lost += ti.cast(r, ACC)
+                    cloud.rho[I] = 0.0
     return lost
 
 
@@ -418,19 +456,11 @@ class Transitions:
             return
         reach = 1 if s.neighbourhood == 27 else 0
         if _any_condensing(cloud, s.rho_th, s.beta, s.u_min, reach, cloud.last_box):
-            self._condense_passes(cloud, grid, reach)
+            _condense(cloud, grid, reach, s.beta, s.rho_th, s.u_min, self.quantum, self, cloud.last_box)
             self._spawn_pieces(state, ensure_capacity)
         lost = _discard(cloud, DISCARD_FRACTION * s.rho_th, s.u_min, cloud.last_box, self.serial)
         cloud.discarded += float(lost) * self.dx**3
         cloud.active = cloud.mass() > 0.0
-
-    def _condense_passes(self, cloud, grid, reach: int) -> None:
-        """Eq. 17-18 in 27 (or 8) ordered passes of disjoint neighbourhoods."""
-        s = self.settings
-        span = 3 if reach else 2
-        for colour in np.ndindex(span, span, span):
-            _condense_pass(cloud, grid, ti.Vector(colour, ti.i32), reach, s.beta, s.rho_th, s.u_min, self.quantum,
-                           self)
 
     def _spawn_pieces(self, state, ensure_capacity) -> None:
         """Line 22: the passes' spawns become dust particles."""

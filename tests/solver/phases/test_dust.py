@@ -289,3 +289,38 @@ def test_still_dense_cloud_condenses_into_dust_that_falls_and_piles(tmp_path):
     # They land at sqrt(2 g h) = 2.4 m/s and then settle: 5% of it on average, 20% at most.
     speed = np.linalg.norm(a["velocity"][dust], axis=1)
     assert speed.mean() < 0.12 and speed.max() < 0.5
+
+
+def test_the_cloud_works_in_its_region_and_books_what_it_drops():
+    """A puff in a corner of a 48^3 domain, and a wisp far from it thinner than REGION_CUTOFF
+    of the peak. After one step the region (the cells the cloud's kernels visit) holds the
+    puff's dust at least BOX_MARGIN cells inside its edge and covers under a tenth of the
+    domain; the faces outside it carry the wind; the wisp and the puff's far tail were
+    dropped and booked in ``discarded`` to the float's round-off, so the mass adds up."""
+    from simcore.solver.phases.dust import BOX_MARGIN, REGION_CUTOFF
+
+    n, dx, wind = 48, 1.0 / 48, (0.5, 0.0, 0.0)
+    settings = DustSettings(enabled=True, diffusion=1e-3, settling_speed=0.1)
+    grid, cloud, pressure, forces = bare_cloud(n, dx, settings, [Wind(velocity=wind, end_frame=1e9)])
+    forces.set_frame(1.0)
+    rho0 = gaussian_puff(n, dx, (0.2, 0.2, 0.25), 0.03)
+    rho0[40, 40, 40] = 0.1 * REGION_CUTOFF
+    cloud.rho.from_numpy(rho0)
+    m0 = rho0.sum(dtype=np.float64) * dx**3
+    cloud.step(grid, pressure, forces, 0.01)
+    span = cloud.region.to_numpy()
+    k = np.arange(n)
+    inside = (span[:, :, :1] <= k) & (k < span[:, :, 1:])
+    assert inside.mean() < 0.1
+    dense = np.argwhere(rho0 > REGION_CUTOFF * rho0.max())
+    for offset in np.ndindex(3, 3, 3):  # the dense cells' neighbours within BOX_MARGIN
+        d = (np.array(offset) - 1) * BOX_MARGIN
+        near = np.clip(dense + d, 0, n - 1)
+        assert inside[tuple(near.T)].all()
+    dropped = rho0[~inside].sum(dtype=np.float64) * dx**3
+    assert dropped > 0.0 and cloud.discarded == pytest.approx(dropped, rel=1e-6)
+    assert cloud.rho.to_numpy()[40, 40, 40] == 0.0
+    assert cloud.mass() + cloud.discarded == pytest.approx(m0, rel=1e-6)
+    u = cloud.u[0].to_numpy()
+    outside_faces = ~inside[:-1] & ~inside[1:]  # x-faces between two cells outside the region
+    np.testing.assert_allclose(u[1:-1][outside_faces], wind[0], rtol=1e-6)
