@@ -302,24 +302,24 @@ def _mark_region(cloud: CLOUD.type, cutoff: ti.f32, pad: ti.i32, columns: cells(
         for k in range(n[2]):
             top = ti.max(top, cloud.rho[i, j, k])
         ti.atomic_max(cloud.peak[None], top)
-    for i, j in ti.ndrange(n[0], n[1]):  # the dense cells' k range, into region_i
+    for i, j in ti.ndrange(n[0], n[1]):  # the dense cells' k range
         threshold = cutoff * cloud.peak[None]
         lo, hi = n[2], 0
         for k in range(n[2]):
             if cloud.rho[i, j, k] > threshold:
                 lo = ti.min(lo, k)
                 hi = k + 1
-        cloud.region_i[i, j] = ti.Vector([lo, hi])
-    for i, j in ti.ndrange(n[0], n[1]):  # grown along x, into region
+        cloud.region[i, j] = ti.Vector([lo, hi])
+    for i, j in ti.ndrange(n[0], n[1]):  # grown along x, into region_i
         lo, hi = n[2], 0
         for d in range(ti.max(i - pad, 0), ti.min(i + pad + 1, n[0])):
-            lo, hi = grown(cloud.region_i[d, j], lo, hi)
-        cloud.region[i, j] = ti.Vector([lo, hi])
+            lo, hi = grown(cloud.region[d, j], lo, hi)
+        cloud.region_i[i, j] = ti.Vector([lo, hi])
     cloud.bounds[None] = ti.Vector([n[0], n[1], n[2], 0, 0, 0])
-    for i, j in ti.ndrange(n[0], n[1]):  # grown along y, then along z, into region_i
+    for i, j in ti.ndrange(n[0], n[1]):  # grown along y, then along z: the region
         lo, hi = n[2], 0
         for d in range(ti.max(j - pad, 0), ti.min(j + pad + 1, n[1])):
-            lo, hi = grown(cloud.region[i, d], lo, hi)
+            lo, hi = grown(cloud.region_i[i, d], lo, hi)
         span = ti.Vector([0, 0])
         if lo < hi:
             span = ti.Vector([ti.max(lo - pad, 0), ti.min(hi + pad, n[2])])
@@ -329,9 +329,8 @@ def _mark_region(cloud: CLOUD.type, cutoff: ti.f32, pad: ti.i32, columns: cells(
             ti.atomic_max(cloud.bounds[None][4], j + 1)
             ti.atomic_min(cloud.bounds[None][2], span[0])
             ti.atomic_max(cloud.bounds[None][5], span[1])
-        cloud.region_i[i, j] = span
-    for i, j in ti.ndrange(n[0], n[1]):  # the region; the dust outside it dropped
-        cloud.region[i, j] = cloud.region_i[i, j]
+        cloud.region[i, j] = span
+    for i, j in ti.ndrange(n[0], n[1]):  # the dust outside the region dropped
         lo, hi = region_of(cloud, i, j)
         column = ACC(0.0)
         for k in range(n[2]):
@@ -558,6 +557,8 @@ def limited_flux(cloud: ti.template(), a: ti.template(), I):
 
 @kernel
 def _apply_flux(cloud: CLOUD.type, box: Box):
+    """Eq. 14's advection over one sub-step: each region cell gains its limited inflows and
+    loses its limited outflows (every face's flux leaves one cell and enters the other)."""
     for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
         k_lo, k_hi = region_of(cloud, i, j)
         for k in range(k_lo, k_hi):
