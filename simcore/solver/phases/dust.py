@@ -18,7 +18,6 @@ import taichi as ti
 
 from simcore.solver.allocation import allocate
 from simcore.solver.boundary import (
-    copy_faces,
     corner_weight,
     face_neighbour_labels,
     solid_face_velocity,
@@ -135,15 +134,8 @@ class DustCloud:
         s = self.settings
         box = self.last_box = self.box(forces, dt)
         _ambient(self, forces)
-        whole = (0, 0, 0) + self.shape  # the backtrace may read outside the box
-        for a in range(3):
-            copy_faces(self.u[a], self.u_old[a], a, whole)
-        for a in range(3):
-            _advect_face(self, a, dt, box)
-        _relax_to_wind(self, forces, 1.0 - math.exp(-s.air_drag * dt), box)
+        _air_faces(grid, self, forces, dt, 1.0 - math.exp(-s.air_drag * dt), box)
         _air_labels(grid, self)
-        for a in range(3):
-            _obstacle_faces(grid, self, a, box)
         iterations = pressure.project(self.u, self.label, box, self.s_air, AIR_TOLERANCE, AIR_SHIFT)
         _evict_from_solids(grid, self, box, self.serial)
         self._transport(grid, dt, box)
@@ -160,16 +152,12 @@ class DustCloud:
     def _transport(self, grid: MacGrid, dt: float, box) -> None:
         """Eq. 14's advection term, sub-cycled at TRANSPORT_CFL cells per sub-step."""
         self.max_face[None] = 0.0
-        for a in range(3):
-            _transport_velocity(grid, self, a, box)
+        _transport_velocity(grid, self, box)
         cells = self.max_face[None] * dt / self.dx
         steps = max(1, math.ceil(cells / TRANSPORT_CFL))
         h = dt / steps
         for _ in range(steps):
-            for a in range(3):
-                _face_flux(grid, self, a, h, box)
-            _outflow_limit(self, box)
-            _apply_flux(self, box)
+            _transport_substep(self, h, box)
 
     def kick(self, center, strength: float, radius: float) -> None:
         """An explosion's radial impulse on the air."""
@@ -343,17 +331,19 @@ def _mark_region(cloud: CLOUD.type, cutoff: ti.f32, pad: ti.i32, columns: cells(
 
 @kernel
 def _ambient(cloud: CLOUD.type, forces: AIR_FORCES.type):
-    """Faces outside the region's hold the ambient wind (they carry no dust)."""
+    """The old velocity (``u_old``, what Eq. 13's backtrace reads) of every face: outside the
+    region's faces the ambient wind, in ``u`` too (they carry no dust), inside it ``u``."""
     for a in ti.static(range(3)):
-        u = ti.static(axis(cloud, "air_u", a))
+        u, u_old = ti.static(axis(cloud, "air_u", a), axis(cloud, "u_old", a))
         n = u.shape
         for i, j in ti.ndrange(n[0], n[1]):
             lo, hi = region_faces(cloud, a, i, j)
             for k in range(n[2]):
+                I = ti.Vector([i, j, k])
                 if k < lo or k >= hi:
-                    I = ti.Vector([i, j, k])
                     x = cloud.origin + (I + face_offset(a)) * cloud.dx
                     u[I] = velocity(forces, x)[a]
+                u_old[I] = u[I]
 
 
 @ti.func
@@ -369,32 +359,56 @@ def air_velocity(cloud: ti.template(), x):
     return ti.math.vec3(face_value(cloud, 0, x), face_value(cloud, 1, x), face_value(cloud, 2, x))
 
 
-@kernel
-def _advect_face(cloud: CLOUD.type, a: ti.template(), dt: ti.f32, box: Box):
-    """Semi-Lagrangian advection of u_a by the old velocity, midpoint backtrace."""
-    e = ti.Vector.unit(3, a, ti.i32)
-    u = ti.static(axis(cloud, "air_u", a))
-    for i, j in ti.ndrange((box[0], box[3] + e[0]), (box[1], box[4] + e[1])):
-        k_lo, k_hi = region_faces(cloud, a, i, j)
-        for k in range(k_lo, k_hi):
-            I = ti.Vector([i, j, k])
-            x = cloud.origin + (I + face_offset(a)) * cloud.dx
-            mid = x - 0.5 * dt * air_velocity(cloud, x)
-            u[I] = face_value(cloud, a, x - dt * air_velocity(cloud, mid))
+@ti.func
+def face_centre_velocity(cloud: ti.template(), a: ti.template(), I):
+    """The old air velocity at the centre of axis-``a`` face I: its own u_a, and for each
+    other axis b the mean of the four b-faces around it (the trilinear interpolant there,
+    with the lattice clamped at the walls like face_value's)."""
+    v = ti.math.vec3(0.0)
+    for b in ti.static(range(3)):
+        u = ti.static(axis(cloud, "u_old", b))
+        if ti.static(b == a):
+            v[b] = u[I]
+        else:
+            e_b = ti.Vector.unit(3, b, ti.i32)
+            lo, hi = I, I  # the two b-face columns beside the face, along a
+            lo[a] = ti.max(I[a] - 1, 0)
+            hi[a] = ti.min(I[a], u.shape[a] - 1)
+            v[b] = 0.25 * (u[lo] + u[lo + e_b] + u[hi] + u[hi + e_b])
+    return v
+
+
+@ti.func
+def advected_face(cloud: ti.template(), a: ti.template(), I, dt):
+    """Eq. 13's semi-Lagrangian advection of u_a at face I by the old velocity, midpoint
+    backtrace."""
+    x = cloud.origin + (I + face_offset(a)) * cloud.dx
+    mid = x - 0.5 * dt * face_centre_velocity(cloud, a, I)
+    return face_value(cloud, a, x - dt * air_velocity(cloud, mid))
 
 
 @kernel
-def _relax_to_wind(cloud: CLOUD.type, forces: AIR_FORCES.type, blend: ti.f32, box: Box):
-    """Air drag: u += (1 - exp(-k dt)) (w - u), per face."""
+def _air_faces(grid: GRID.type, cloud: CLOUD.type, forces: AIR_FORCES.type, dt: ti.f32, blend: ti.f32,
+               box: Box):
+    """Eq. 13 on the region's faces of the three axes: a face of an obstacle carries its
+    velocity (the solid's, or the particles' grid.u); every other face is advected and then
+    relaxed toward the wind by air drag, u += (1 - exp(-k dt)) (w - u)."""
     for a in ti.static(range(3)):
         e = ti.Vector.unit(3, a, ti.i32)
-        u = ti.static(axis(cloud, "air_u", a))
+        u, grid_u = ti.static(axis(cloud, "air_u", a), axis(grid, "u", a))
         for i, j in ti.ndrange((box[0], box[3] + e[0]), (box[1], box[4] + e[1])):
             k_lo, k_hi = region_faces(cloud, a, i, j)
             for k in range(k_lo, k_hi):
                 I = ti.Vector([i, j, k])
-                x = cloud.origin + (I + face_offset(a)) * cloud.dx
-                u[I] += blend * (velocity(forces, x)[a] - u[I])
+                lo, hi = face_neighbour_labels(grid, a, I)
+                if lo == SOLID or hi == SOLID:
+                    u[I] = solid_face_velocity(grid, a, I, lo, hi)
+                elif lo == FLUID or hi == FLUID:
+                    u[I] = grid_u[I]
+                else:
+                    advected = advected_face(cloud, a, I, dt)
+                    x = cloud.origin + (I + face_offset(a)) * cloud.dx
+                    u[I] = advected + blend * (velocity(forces, x)[a] - advected)
 
 
 @ti.func
@@ -428,22 +442,6 @@ def _air_labels(grid: GRID.type, cloud: CLOUD.type):
             if in_region(cloud, I):
                 cloud.air_label[I] = SOLID if lab != AIR else (AIR if outer or on_region_edge(cloud, I) else FLUID)
                 cloud.open_cells[I] = FLUID if lab != SOLID else SOLID
-
-
-@kernel
-def _obstacle_faces(grid: GRID.type, cloud: CLOUD.type, a: ti.template(), box: Box):
-    """Faces of an obstacle carry its velocity: the solid's, or the particles' (grid.u)."""
-    e = ti.Vector.unit(3, a, ti.i32)
-    u, grid_u = ti.static(axis(cloud, "air_u", a), axis(grid, "u", a))
-    for i, j in ti.ndrange((box[0], box[3] + e[0]), (box[1], box[4] + e[1])):
-        k_lo, k_hi = region_faces(cloud, a, i, j)
-        for k in range(k_lo, k_hi):
-            I = ti.Vector([i, j, k])
-            lo, hi = face_neighbour_labels(grid, a, I)
-            if lo == SOLID or hi == SOLID:
-                u[I] = solid_face_velocity(grid, a, I, lo, hi)
-            elif lo == FLUID or hi == FLUID:
-                u[I] = grid_u[I]
 
 
 @kernel
@@ -488,25 +486,27 @@ def rho_at(cloud: ti.template(), I):
 
 
 @kernel
-def _transport_velocity(grid: GRID.type, cloud: CLOUD.type, a: ti.template(), box: Box):
-    """v_dust on the box's axis-a faces, and the fastest next to dust (it sets the sub-steps)."""
-    e = ti.Vector.unit(3, a, ti.i32)
-    v_dust = ti.static(axis(cloud, "v_dust", a))
-    for i, j in ti.ndrange((box[0], box[3] + e[0]), (box[1], box[4] + e[1])):
-        k_lo, k_hi = region_faces(cloud, a, i, j)
-        for k in range(k_lo, k_hi):
-            I = ti.Vector([i, j, k])
-            v = transport_velocity(grid, cloud, a, I)
-            v_dust[I] = v
-            if rho_at(cloud, I) > 0.0 or rho_at(cloud, I - e) > 0.0:
-                ti.atomic_max(cloud.max_face[None], ti.abs(v))
+def _transport_velocity(grid: GRID.type, cloud: CLOUD.type, box: Box):
+    """v_dust on the region's faces of the three axes, and the fastest next to dust (it sets
+    the sub-steps)."""
+    for a in ti.static(range(3)):
+        e = ti.Vector.unit(3, a, ti.i32)
+        v_dust = ti.static(axis(cloud, "v_dust", a))
+        for i, j in ti.ndrange((box[0], box[3] + e[0]), (box[1], box[4] + e[1])):
+            k_lo, k_hi = region_faces(cloud, a, i, j)
+            for k in range(k_lo, k_hi):
+                I = ti.Vector([i, j, k])
+                v = transport_velocity(grid, cloud, a, I)
+                v_dust[I] = v
+                if rho_at(cloud, I) > 0.0 or rho_at(cloud, I - e) > 0.0:
+                    ti.atomic_max(cloud.max_face[None], ti.abs(v))
 
 
-@kernel
-def _face_flux(grid: GRID.type, cloud: CLOUD.type, a: ti.template(), h: ti.f32, box: Box):
+@ti.func
+def face_flux(cloud: ti.template(), a: ti.template(), h, box):
     """Eq. 14's advective flux through every axis-a face over h, in kg/m^3 of the upwind cell:
     c rho_face with c = v h / dx and the MUSCL face value rho_L + (1 - c)/2 minmod. None
-    crosses the region's faces."""
+    crosses the region's faces. (A loop: call it at a kernel's top level.)"""
     e = ti.Vector.unit(3, a, ti.i32)
     v_dust, flux = ti.static(axis(cloud, "v_dust", a), axis(cloud, "flux", a))
     for i, j in ti.ndrange((box[0], box[3] + e[0]), (box[1], box[4] + e[1])):
@@ -527,9 +527,10 @@ def _face_flux(grid: GRID.type, cloud: CLOUD.type, a: ti.template(), h: ti.f32, 
             flux[I] = f
 
 
-@kernel
-def _outflow_limit(cloud: CLOUD.type, box: Box):
-    """Per cell, the factor (<= 1) that keeps its outflow within what it holds."""
+@ti.func
+def outflow_limit(cloud: ti.template(), box):
+    """Per region cell, the factor (<= 1) that keeps its outflow within what it holds. (A
+    loop: call it at a kernel's top level.)"""
     for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
         k_lo, k_hi = region_of(cloud, i, j)
         for k in range(k_lo, k_hi):
@@ -555,10 +556,11 @@ def limited_flux(cloud: ti.template(), a: ti.template(), I):
     return result
 
 
-@kernel
-def _apply_flux(cloud: CLOUD.type, box: Box):
-    """Eq. 14's advection over one sub-step: each region cell gains its limited inflows and
-    loses its limited outflows (every face's flux leaves one cell and enters the other)."""
+@ti.func
+def apply_flux(cloud: ti.template(), box):
+    """Each region cell gains its limited inflows and loses its limited outflows (every
+    face's flux leaves one cell and enters the other). (A loop: call it at a kernel's top
+    level.)"""
     for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
         k_lo, k_hi = region_of(cloud, i, j)
         for k in range(k_lo, k_hi):
@@ -568,6 +570,17 @@ def _apply_flux(cloud: CLOUD.type, box: Box):
                 e = ti.Vector.unit(3, a, ti.i32)
                 change += limited_flux(cloud, a, I) - limited_flux(cloud, a, I + e)
             cloud.rho[I] = ti.max(cloud.rho[I] + change, 0.0)
+
+
+@kernel
+def _transport_substep(cloud: CLOUD.type, h: ti.f32, box: Box):
+    """One sub-step of Eq. 14's advection over h, in one launch: the fluxes of the three
+    axes, the outflow limits, then the limited fluxes applied (each loop reads what the one
+    before wrote at the neighbours, so they run one after another)."""
+    for a in ti.static(range(3)):
+        face_flux(cloud, a, h, box)
+    outflow_limit(cloud, box)
+    apply_flux(cloud, box)
 
 
 @kernel
