@@ -473,8 +473,7 @@ def apply_friction(grid: MacGrid, box, s, rigid, u_star) -> None:
     ``s`` the pressure that carries them (cells, kinematic), ``rigid`` the rigid cells (int8
     cells, 1: left alone) and ``u_star`` the three axes' face velocities before the walls."""
     _coulomb_friction(grid, s, rigid, *u_star, box, faces_serially(box))
-    for a in range(3):
-        copy_faces(grid.u_next[a], grid.u[a], a, box)
+    copy_faces(grid.u_next, grid.u, box)
 
 
 def mark_exposed(grid: MacGrid, box) -> None:
@@ -556,18 +555,29 @@ def _extrapolate_velocity(grid: GRID.type, box: Box, serial: ti.template()):
                         u[I] = s / cnt
 
 
-def copy_faces(src, dst, a: int, box) -> None:
-    """dst = src on the axis-``a`` faces of the cells of ``box``."""
-    _copy_faces(src, dst, a, box, run_serially(box_cells(box)))
+def copy_faces(src, dst, box) -> None:
+    """dst = src on the faces of the cells of ``box``, of the three axes (``src`` and ``dst``:
+    the axes' face arrays, e.g. a MacGrid's ``u``), in one launch."""
+    _copy_faces(*src, *dst, box, run_serially(3 * box_cells(box)))
 
 
-@kernel
-def _copy_faces(src: cells(ti.f32), dst: cells(ti.f32), a: ti.template(), box: Box, serial: ti.template()):
+@ti.func
+def copy_axis_faces(src: ti.template(), dst: ti.template(), a: ti.template(), box, serial: ti.template()):
+    """dst = src on the axis-``a`` faces of the cells of ``box`` (a loop: call it at a
+    kernel's top level)."""
     e = ti.Vector.unit(3, a, ti.i32)
     ti.loop_config(serialize=serial)
     for i, j in ti.ndrange((box[0], box[3] + e[0]), (box[1], box[4] + e[1])):
         for k in range(box[2], box[5] + e[2]):
             dst[i, j, k] = src[i, j, k]
+
+
+@kernel
+def _copy_faces(src0: cells(ti.f32), src1: cells(ti.f32), src2: cells(ti.f32), dst0: cells(ti.f32),
+                dst1: cells(ti.f32), dst2: cells(ti.f32), box: Box, serial: ti.template()):
+    for a in ti.static(range(3)):
+        src, dst = ti.static(views(src0, src1, src2)[a], views(dst0, dst1, dst2)[a])
+        copy_axis_faces(src, dst, a, box, serial)
 
 
 # -- particles --------------------------------------------------------------------------------

@@ -16,7 +16,7 @@ import taichi as ti
 from simcore.solver.advection import midpoint_step
 from simcore.solver.allocation import allocate
 from simcore.solver.binning import cell_of, flat, unflat
-from simcore.solver.boundary import copy_faces
+from simcore.solver.boundary import copy_axis_faces, copy_faces
 from simcore.solver.declarations import DTYPES
 from simcore.solver.declarations import GRANULAR as GRANULAR_ARRAYS
 from simcore.solver.launch import Cells, Layout, cells, kernel
@@ -151,8 +151,7 @@ class GranularSolver:
         """Keep the velocities about to be projected (after gravity, before the walls: the
         faces on solids are never read back, _rigid_faces, but their approach is part of the
         normal force of _contact_load)."""
-        for a in range(3):
-            copy_faces(grid.u[a], self.u_star[a], a, box)
+        copy_faces(grid.u, self.u_star, box)
 
     def rigidify(self, grid: MacGrid, s, dt: float, box) -> None:
         """Lines 11-13 on the projected velocities of ``grid`` (``s``: the projection's
@@ -171,8 +170,7 @@ class GranularSolver:
         self._label_groups(grid, box)
         _contact_load(grid, self, s, self.down, self.wall_friction, box, self.serial_sums)
         _rigid_motion(grid, self, self.down * (self.gravity * dt), box)
-        for a in range(3):
-            _rigid_faces(grid, self, a, box)
+        _rigid_faces(grid, self, box)
 
     def _label_groups(self, grid: MacGrid, box, moments: bool = True) -> None:
         """The rigid cells' groups, whether each is held and (``moments``) their sums."""
@@ -196,10 +194,7 @@ class GranularSolver:
         (``s_flow``) decelerates the flowing material (Eq. 12)."""
         _viscosity(grid, self, dt, box)
         for _ in range(FLOW_ITERATIONS):
-            for a in range(3):
-                _frictional_flow(grid, self, a, dt / FLOW_ITERATIONS, box)
-            for a in range(3):
-                copy_faces(grid.u_next[a], grid.u[a], a, box)
+            _frictional_flow(grid, self, dt / FLOW_ITERATIONS, box)
 
     def move_rigid_particles(self, particles: Particles, grid: MacGrid) -> None:
         """After G2P: particles in a rigid cell take its group's motion exactly (Eq. 11 at
@@ -757,31 +752,32 @@ def group_velocity(grid: ti.template(), root, g_c: ti.template(), g_v: ti.templa
 
 
 @kernel
-def _rigid_faces(grid: GRID.type, solver: GRANULAR.type, a: ti.template(), box: Box):
+def _rigid_faces(grid: GRID.type, solver: GRANULAR.type, box: Box):
     """Faces of a rigid group's cells take its motion (Eq. 11): inside the group, at its
     surface and where other material meets it (which must not flow into it). Other faces
-    not on a solid go back to u_star."""
-    u, u_star = ti.static(axis(grid, "u", a), axis(solver, "u_star", a))
+    not on a solid go back to u_star. The three axes in one launch."""
     g_c, g_v, g_w = ti.static(solver.g_mr, solver.g_mu, solver.g_mrxu)
     n = grid.label.shape
-    e = ti.Vector.unit(3, a, ti.i32)
-    for i, j in ti.ndrange((box[0], box[3] + e[0]), (box[1], box[4] + e[1])):
-        for k in range(box[2], box[5] + e[2]):
-            I = ti.Vector([i, j, k])
-            if in_bounds(I, n) and in_bounds(I - e, n):
-                lo, hi = I - e, I
-                if grid.label[lo] != SOLID and grid.label[hi] != SOLID:
-                    root = -1
-                    if solver.rigid[lo] == 1:
-                        root = solver.parent[flat(grid, lo)]
-                    elif solver.rigid[hi] == 1:
-                        root = solver.parent[flat(grid, hi)]
-                    if root >= 0:
-                        x = ti.cast(I, ACC) + ti.cast(face_offset(a), ACC)
-                        v, _ = group_velocity(grid, root, g_c, g_v, g_w, x)
-                        u[I] = ti.cast(v[a], ti.f32)
-                    else:
-                        u[I] = u_star[I]
+    for a in ti.static(range(3)):
+        u, u_star = ti.static(axis(grid, "u", a), axis(solver, "u_star", a))
+        e = ti.Vector.unit(3, a, ti.i32)
+        for i, j in ti.ndrange((box[0], box[3] + e[0]), (box[1], box[4] + e[1])):
+            for k in range(box[2], box[5] + e[2]):
+                I = ti.Vector([i, j, k])
+                if in_bounds(I, n) and in_bounds(I - e, n):
+                    lo, hi = I - e, I
+                    if grid.label[lo] != SOLID and grid.label[hi] != SOLID:
+                        root = -1
+                        if solver.rigid[lo] == 1:
+                            root = solver.parent[flat(grid, lo)]
+                        elif solver.rigid[hi] == 1:
+                            root = solver.parent[flat(grid, hi)]
+                        if root >= 0:
+                            x = ti.cast(I, ACC) + ti.cast(face_offset(a), ACC)
+                            v, _ = group_velocity(grid, root, g_c, g_v, g_w, x)
+                            u[I] = ti.cast(v[a], ti.f32)
+                        else:
+                            u[I] = u_star[I]
 
 
 @kernel
@@ -831,11 +827,12 @@ def edge_stress(grid: ti.template(), nu: ti.template(), a: ti.template(), b: ti.
     return result
 
 
-@kernel
-def _frictional_flow(grid: GRID.type, solver: GRANULAR.type, a: ti.template(), dt: ti.f32, box: Box):
-    """Eq. 12, u_a += dt (div sigma)_a, on the faces of flowing granular cells (not on a
-    solid, not on a rigid group). The normal stress lives at cell centres, the shear stress
-    on edges, so that a flowing layer one cell thick still feels the friction at its base."""
+@ti.func
+def frictional_flow(grid: ti.template(), solver: ti.template(), a: ti.template(), dt, box):
+    """Eq. 12, u_a += dt (div sigma)_a, into u_next, on the faces of flowing granular cells
+    (not on a solid, not on a rigid group); every other face of the box keeps u_a. The normal
+    stress lives at cell centres, the shear stress on edges, so that a flowing layer one cell
+    thick still feels the friction at its base. (A loop: call it at a kernel's top level.)"""
     u_a, u_next = ti.static(axis(grid, "u", a), axis(grid, "u_next", a))
     n = grid.label.shape
     ea = ti.Vector.unit(3, a, ti.i32)
@@ -857,6 +854,17 @@ def _frictional_flow(grid: GRID.type, solver: GRANULAR.type, a: ti.template(), d
                                     - edge_stress(grid, solver.nu, a, b, I)) / grid.dx
                     u += dt * div
             u_next[I] = u
+
+
+@kernel
+def _frictional_flow(grid: GRID.type, solver: GRANULAR.type, dt: ti.f32, box: Box):
+    """One explicit sweep of Eq. 12 over dt, in one launch: the three axes from the same
+    velocities into u_next, then copied back to u."""
+    for a in ti.static(range(3)):
+        frictional_flow(grid, solver, a, dt, box)
+    for a in ti.static(range(3)):
+        u_next, u = ti.static(axis(grid, "u_next", a), axis(grid, "u", a))
+        copy_axis_faces(u_next, u, a, box, False)
 
 
 @kernel
