@@ -73,9 +73,10 @@ def substep(sim, dt: float) -> int:
             boundary.apply_friction(grid, box, sim.granular.s_flow, sim.granular.rigid, sim.granular.u_star)
     with timed("g2p"):
         boundary.extrapolate_velocity(grid, box)
-        sim.transfer.g2p(p, grid)  # line 23 (Eq. 5-6)
         if sim.granular:
-            sim.granular.move_rigid_particles(p, grid)
+            sim.granular.g2p(p, grid, sim.transfer)  # line 23, rigid groups' particles exactly
+        else:
+            sim.transfer.g2p(p, grid)  # line 23 (Eq. 5-6)
     if sim.air.any_air_motion or sim.transitions or (sim.moisture and sim.moisture.settings.evaporation > 0):
         boundary.mark_exposed(grid, box)
     if sim.moisture:

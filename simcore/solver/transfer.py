@@ -1,7 +1,8 @@
 """Particle <-> MAC-grid transfers: APIC (paper Eq. 3-6), with FLIP and PIC as alternatives.
 
-All three schemes share one P2G and one G2P kernel; the scheme is a compile-time switch, so
-the difference between them is exactly the affine term (APIC) or the grid delta (FLIP):
+All three schemes share one P2G kernel and one G2P function (``g2p_particle``, which the
+granular phase's G2P calls too); the scheme is a compile-time switch, so the difference
+between them is exactly the affine term (APIC) or the grid delta (FLIP):
 
 - APIC: P2G carries ``u_a + c_a . (x_a - x_p)`` (Eq. 4); G2P sets ``u_p`` by Eq. 5 and
   ``c_a`` to the gradient of the trilinear interpolant (Eq. 6).
@@ -217,33 +218,40 @@ def trilinear(q: ti.template(), f):
     return value, gradient
 
 
+@ti.func
+def g2p_particle(particles: ti.template(), grid: ti.template(), mode: ti.template(), blend, p):
+    """Particle p's u_p = sum_a w_a u_a (Eq. 5); APIC's c_a = sum_a grad w_a u_a (Eq. 6), the
+    gradient of the trilinear interpolant at x_p; FLIP adds the interpolated grid change
+    instead."""
+    inv_dx = 1.0 / grid.dx
+    xp = particles.x[p]
+    v_pic = ti.math.vec3(0.0)
+    dv = ti.math.vec3(0.0)
+    affine = ti.math.mat3(0.0)
+    for a in ti.static(range(3)):
+        u, u_p2g = ti.static(axis(grid, "u", a), axis(grid, "u_p2g", a))
+        base, f, _ = trilinear_stencil(xp, grid.origin, inv_dx, a)
+        # A node past a wall (tangential axes, within dx/2 of it) takes the value of the
+        # face inside: a free-slip ghost, so walls are only as sticky as Eq. 22 says.
+        last = ti.Vector(u.shape) - 1
+        lo = ti.min(ti.max(base, 0), last)
+        hi = ti.min(ti.max(base + 1, 0), last)
+        value, gradient = trilinear(corners(u, lo, hi), f)
+        v_pic[a] = value
+        if ti.static(mode == FLIP):  # the interpolant is linear in the node values
+            dv[a] = value - trilinear(corners(u_p2g, lo, hi), f)[0]
+        if ti.static(mode == APIC):
+            for b in ti.static(range(3)):  # Eq. 6: the interpolant's gradient
+                affine[a, b] = gradient[b]
+    if ti.static(mode == FLIP):
+        particles.v[p] = blend * (particles.v[p] + dv) + (1.0 - blend) * v_pic
+    else:
+        particles.v[p] = v_pic
+    particles.c[p] = affine * inv_dx
+
+
 @kernel
 def _g2p(particles: PARTICLES.type, grid: GRID.type, mode: ti.template(), blend: ti.f32):
-    """u_p = sum_a w_a u_a (Eq. 5); APIC's c_a = sum_a grad w_a u_a (Eq. 6), the gradient of
-    the trilinear interpolant at x_p; FLIP adds the interpolated grid change instead."""
-    inv_dx = 1.0 / grid.dx
+    """Eq. 5-6 (APIC), or the PIC / FLIP update, for every particle."""
     for p in range(particles.count[None]):
-        xp = particles.x[p]
-        v_pic = ti.math.vec3(0.0)
-        dv = ti.math.vec3(0.0)
-        affine = ti.math.mat3(0.0)
-        for a in ti.static(range(3)):
-            u, u_p2g = ti.static(axis(grid, "u", a), axis(grid, "u_p2g", a))
-            base, f, _ = trilinear_stencil(xp, grid.origin, inv_dx, a)
-            # A node past a wall (tangential axes, within dx/2 of it) takes the value of the
-            # face inside: a free-slip ghost, so walls are only as sticky as Eq. 22 says.
-            last = ti.Vector(u.shape) - 1
-            lo = ti.min(ti.max(base, 0), last)
-            hi = ti.min(ti.max(base + 1, 0), last)
-            value, gradient = trilinear(corners(u, lo, hi), f)
-            v_pic[a] = value
-            if ti.static(mode == FLIP):  # the interpolant is linear in the node values
-                dv[a] = value - trilinear(corners(u_p2g, lo, hi), f)[0]
-            if ti.static(mode == APIC):
-                for b in ti.static(range(3)):  # Eq. 6: the interpolant's gradient
-                    affine[a, b] = gradient[b]
-        if ti.static(mode == FLIP):
-            particles.v[p] = blend * (particles.v[p] + dv) + (1.0 - blend) * v_pic
-        else:
-            particles.v[p] = v_pic
-        particles.c[p] = affine * inv_dx
+        g2p_particle(particles, grid, mode, blend, p)

@@ -38,7 +38,7 @@ from simcore.solver.state import (
     face_offset,
     per_axis,
 )
-from simcore.solver.transfer import in_bounds
+from simcore.solver.transfer import g2p_particle, in_bounds
 
 REPOSE_CALIBRATION = 0.82  # see friction_slope
 NU_MAX = 1.0  # the frictional viscosity's cap, in dx^2 / dt: what Eq. 10 allows a flowing cell
@@ -196,11 +196,12 @@ class GranularSolver:
         for _ in range(FLOW_ITERATIONS):
             _frictional_flow(grid, self, dt / FLOW_ITERATIONS, box)
 
-    def move_rigid_particles(self, particles: Particles, grid: MacGrid) -> None:
-        """After G2P: particles in a rigid cell take its group's motion exactly (Eq. 11 at
-        the particle, and its gradient as APIC's c), rather than an interpolation that near
-        the group's surface would mix in extrapolated air faces."""
-        _move_rigid_particles(particles, grid, self)
+    def g2p(self, particles: Particles, grid: MacGrid, transfer) -> None:
+        """Line 23 with ``transfer``'s scheme (Eq. 5-6); particles in a rigid cell take its
+        group's motion exactly instead (Eq. 11 at the particle, and its gradient as APIC's c),
+        rather than an interpolation that near the group's surface would mix in extrapolated
+        air faces."""
+        _g2p(particles, grid, self, transfer.mode, transfer.flip_blend)
 
     def advect(self, particles: Particles, grid: MacGrid, dt: float) -> None:
         """Algorithm 1, line 1: particles of the last substep's rigid groups turn and move
@@ -888,7 +889,9 @@ def _relabel_rigid(label: cells(ti.i8), rigid: cells(ti.i8), value: ti.i8, box: 
 
 
 @kernel
-def _move_rigid_particles(particles: PARTICLES.type, grid: GRID.type, solver: GRANULAR.type):
+def _g2p(particles: PARTICLES.type, grid: GRID.type, solver: GRANULAR.type, mode: ti.template(), blend: ti.f32):
+    """G2P (transfer.g2p_particle) for the particles outside rigid groups; the velocity and
+    velocity gradient of their group's motion for those in a rigid cell."""
     g_c, g_v, g_w = ti.static(solver.g_mr, solver.g_mu, solver.g_mrxu)
     for p in range(particles.count[None]):
         I = cell_of(grid, particles.x[p])
@@ -900,6 +903,8 @@ def _move_rigid_particles(particles: PARTICLES.type, grid: GRID.type, solver: GR
             # grad (w x r) = [w]_x, per cell: divide by dx for per meter.
             skew = ti.Matrix([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]], ACC)
             particles.c[p] = ti.cast(skew / grid.dx, ti.f32)
+        else:
+            g2p_particle(particles, grid, mode, blend, p)
 
 
 @ti.func
