@@ -270,11 +270,10 @@ def condense_at(cloud: ti.template(), grid: ti.template(), transitions: ti.templ
     takes a whole number of mass quanta (Transitions.quantum); the rest, less than one, goes
     back to the cell I."""
     lo = 0 if ti.static(reach == 0) else -1
-    total, moment = neighbourhood(cloud, I, reach)
-    rho_c = beta * total
-    if rho_c >= rho_th and grid.label[I] != SOLID:
-        v = centre_velocity(cloud, I)
-        if v.norm() < u_min:
+    v = centre_velocity(cloud, I)  # (the cheap tests first: most cells fail one)
+    if grid.label[I] != SOLID and v.norm() < u_min:
+        total, moment = neighbourhood(cloud, I, reach)
+        if beta * total >= rho_th:
             taken = 0.0
             for off in ti.grouped(ti.ndrange((lo, 2), (lo, 2), (lo, 2))):
                 J = I + off
@@ -317,9 +316,9 @@ def _any_condensing(cloud: CLOUD.type, rho_th: ti.f32, beta: ti.f32, u_min: ti.f
         k_lo, k_hi = region_of(cloud, i, j)
         for k in range(k_lo, k_hi):
             I = ti.Vector([i, j, k])
-            total, _ = neighbourhood(cloud, I, reach)
-            if beta * total >= rho_th:
-                if centre_velocity(cloud, I).norm() < u_min:
+            if centre_velocity(cloud, I).norm() < u_min:
+                total, _ = neighbourhood(cloud, I, reach)
+                if beta * total >= rho_th:
                     found = 1
     return found
 
