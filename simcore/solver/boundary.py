@@ -372,13 +372,15 @@ def solid_face_velocity(grid: ti.template(), a: ti.template(), I, lo, hi):
 
 
 @ti.func
-def face_velocity(grid: ti.template(), a: ti.template(), I):
-    """Full velocity vector at face I of axis a: own component, others averaged from 4 faces."""
+def face_velocity(grid: ti.template(), a: ti.template(), I, name: ti.template()):
+    """Full velocity vector at face I of axis a: own component, others averaged from the 4
+    faces around it inside the grid (the trilinear interpolant there). ``name``: the pack's
+    per-axis face members to read (a MacGrid's ``u``, a dust cloud's ``u_old``)."""
     v = ti.math.vec3(0.0)
-    v[a] = ti.static(axis(grid, "u", a))[I]
+    v[a] = ti.static(axis(grid, name, a))[I]
     for b in ti.static(range(3)):
         if ti.static(b != a):
-            ub = ti.static(axis(grid, "u", b))
+            ub = ti.static(axis(grid, name, b))
             eb = ti.Vector.unit(3, b, ti.i32)
             ea = ti.Vector.unit(3, a, ti.i32)
             s = 0.0
@@ -460,7 +462,7 @@ def _coulomb_friction(grid: GRID.type, s: cells(ti.f32), rigid: cells(ti.i8), u_
                         n = (grid.solid_n[c0] + grid.solid_n[c1]).normalized(1e-12)
                         vs = 0.5 * (grid.solid_v[c0] + grid.solid_v[c1])
                         mu = 0.5 * (grid.solid_mu[c0] + grid.solid_mu[c1])
-                        rel = face_velocity(grid, a, I) - vs
+                        rel = face_velocity(grid, a, I, "u") - vs
                         ut = rel - rel.dot(n) * n
                         ut_norm = ut.norm()
                         if load > 0.0 and ut_norm > 1e-12:

@@ -20,6 +20,7 @@ from simcore.solver.allocation import allocate
 from simcore.solver.boundary import (
     corner_weight,
     face_neighbour_labels,
+    face_velocity,
     solid_face_velocity,
     trilinear,
 )
@@ -360,30 +361,11 @@ def air_velocity(cloud: ti.template(), x):
 
 
 @ti.func
-def face_centre_velocity(cloud: ti.template(), a: ti.template(), I):
-    """The old air velocity at the centre of axis-``a`` face I: its own u_a, and for each
-    other axis b the mean of the four b-faces around it (the trilinear interpolant there,
-    with the lattice clamped at the walls like face_value's)."""
-    v = ti.math.vec3(0.0)
-    for b in ti.static(range(3)):
-        u = ti.static(axis(cloud, "u_old", b))
-        if ti.static(b == a):
-            v[b] = u[I]
-        else:
-            e_b = ti.Vector.unit(3, b, ti.i32)
-            lo, hi = I, I  # the two b-face columns beside the face, along a
-            lo[a] = ti.max(I[a] - 1, 0)
-            hi[a] = ti.min(I[a], u.shape[a] - 1)
-            v[b] = 0.25 * (u[lo] + u[lo + e_b] + u[hi] + u[hi + e_b])
-    return v
-
-
-@ti.func
 def advected_face(cloud: ti.template(), a: ti.template(), I, dt):
     """Eq. 13's semi-Lagrangian advection of u_a at face I by the old velocity, midpoint
     backtrace."""
     x = cloud.origin + (I + face_offset(a)) * cloud.dx
-    mid = x - 0.5 * dt * face_centre_velocity(cloud, a, I)
+    mid = x - 0.5 * dt * face_velocity(cloud, a, I, "u_old")  # at the face itself: exact
     return face_value(cloud, a, x - dt * air_velocity(cloud, mid))
 
 
