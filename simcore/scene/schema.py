@@ -127,9 +127,10 @@ SOLVER = Section("[solver]", (
     _number("density_correction", "Fraction of a cell's excess particle volume (over the materials' rest "
             "density) the pressure projection removes each substep, so that poured and piled material keeps "
             "its volume (docs/pressure.md, *Density correction*); `0` turns it off.", 1.0, 0, 1),
-    _number("granular_density_correction", "The same for cells that hold mostly grains. Off by default: on, "
-            "poured sand keeps its volume but its heaps settle far below their friction angle (docs/pressure.md, "
-            "*Density correction*).", 0.0, 0, 1),
+    _number("granular_density_correction", "The same for cells that hold mostly grains, as a displacement of "
+            "the flowing grains each substep (their velocities untouched, rigid groups left alone), so that "
+            "poured sand keeps its bulk density and its heaps their angle (docs/pressure.md, *Density "
+            "correction*); `0` turns it off.", 1.0, 0, 1),
     Key("deterministic", "boolean", "Bit-for-bit repeatable bakes on one backend and machine: fixed-order sums "
         "and particle orders (docs/reliability.md, *Repeatable bakes*); `simcore bake --deterministic` sets it.",
         False),

@@ -560,26 +560,32 @@ def _extrapolate_velocity(grid: GRID.type, box: Box, serial: ti.template()):
 def copy_faces(src, dst, box) -> None:
     """dst = src on the faces of the cells of ``box``, of the three axes (``src`` and ``dst``:
     the axes' face arrays, e.g. a MacGrid's ``u``), in one launch."""
-    _copy_faces(*src, *dst, box, run_serially(3 * box_cells(box)))
+    _copy_faces(*src, *dst, box, run_serially(3 * box_cells(box)), False)
+
+
+def clear_faces(faces, box) -> None:
+    """faces = 0 on the faces of the cells of ``box``, of the three axes, in one launch."""
+    _copy_faces(*faces, *faces, box, run_serially(3 * box_cells(box)), True)
 
 
 @ti.func
-def copy_axis_faces(src: ti.template(), dst: ti.template(), a: ti.template(), box, serial: ti.template()):
-    """dst = src on the axis-``a`` faces of the cells of ``box`` (a loop: call it at a
-    kernel's top level)."""
+def copy_axis_faces(src: ti.template(), dst: ti.template(), a: ti.template(), box, serial: ti.template(),
+                    clear: ti.template()):
+    """dst = src (or 0, with ``clear``) on the axis-``a`` faces of the cells of ``box`` (a
+    loop: call it at a kernel's top level)."""
     e = ti.Vector.unit(3, a, ti.i32)
     ti.loop_config(serialize=serial)
     for i, j in ti.ndrange((box[0], box[3] + e[0]), (box[1], box[4] + e[1])):
         for k in range(box[2], box[5] + e[2]):
-            dst[i, j, k] = src[i, j, k]
+            dst[i, j, k] = 0.0 if ti.static(clear) else src[i, j, k]
 
 
 @kernel
 def _copy_faces(src0: cells(ti.f32), src1: cells(ti.f32), src2: cells(ti.f32), dst0: cells(ti.f32),
-                dst1: cells(ti.f32), dst2: cells(ti.f32), box: Box, serial: ti.template()):
+                dst1: cells(ti.f32), dst2: cells(ti.f32), box: Box, serial: ti.template(), clear: ti.template()):
     for a in ti.static(range(3)):
         src, dst = ti.static(views(src0, src1, src2)[a], views(dst0, dst1, dst2)[a])
-        copy_axis_faces(src, dst, a, box, serial)
+        copy_axis_faces(src, dst, a, box, serial, clear)
 
 
 # -- particles --------------------------------------------------------------------------------

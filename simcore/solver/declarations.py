@@ -221,9 +221,10 @@ MOISTURE = Arrays(
     Array("turns_liquid", "i8", per_item, over="materials"))
 
 # density.py DensityCorrection: per cell the particles' volume fraction sum W V / dx^3 (V = m / rho,
-# rho the material's rest density) and whether grains carry most of its mass; per material that
+# rho the material's rest density), whether grains carry most of its mass and the potential of
+# the grains' displacement (the warm start of its solve); per material that
 # density (indexed by a particle's ``material``).
-DENSITY = Arrays(_cells("fraction", "f32"), _cells("grains", "i8"),
+DENSITY = Arrays(_cells("fraction", "f32"), _cells("grains", "i8"), _cells("potential", "f32"),
                  Array("rest_density_of", "f32", per_item, over="materials"))
 
 # transitions.py Transitions: the kg moved (to the cloud, fragmented, condensed), the per cell

@@ -36,10 +36,13 @@ import numpy as np
 import taichi as ti
 
 from simcore.solver.allocation import allocate
+from simcore.solver.binning import cell_of
+from simcore.solver.boundary import clear_faces
 from simcore.solver.declarations import DENSITY as DENSITY_ARRAYS
 from simcore.solver.device import run_serially
 from simcore.solver.launch import Cells, Layout, cells, kernel
 from simcore.solver.pressure import SELF_FLUID, SPAN
+from simcore.solver.transfer import corners, face_stencil, trilinear
 from simcore.solver.state import (
     DUST,
     FLUID,
@@ -67,6 +70,9 @@ UNDER_BAND = 0.2  # under-full with fluid on all six sides: corrected below phi 
 # solid pushes, never pulls), and pulling material back into it held a water block leaving a
 # wall at 0.95 of its speed (tests/solver/test_walls.py asks 0.98) and stirred still water.
 DENSITY = Layout(fraction=Cells(ti.f32), grains=Cells(ti.i8), rest_density_of=array(dtype=ti.f32, ndim=1))
+# The grains' displacement (Eq. 2) needs no precision: it removes a fraction of an excess that
+# the bands already leave a margin around, so its solve stops at this relative residual.
+DISPLACEMENT_TOLERANCE = 0.1
 
 
 class DensityCorrection:
@@ -95,11 +101,44 @@ class DensityCorrection:
         _volume_fraction(particles, grid, self.pack, self.uniform, int(self.has_grains), box,
                          run_serially(box_cells(box)))
 
+    @property
+    def displaces_grains(self) -> bool:
+        """Do grains take their correction as a displacement (Eq. 2)?"""
+        return self.has_grains and self.granular_strength > 0.0
+
     def add_to(self, b, info, span, box, serial: bool) -> None:
         """b += beta e_c dx / dt (Eq. 1) on the solve's unknowns (``info``: pressure.py's
-        stencil words, ``span``: its columns' k ranges)."""
-        _add_source(b, self.fraction, self.grains, self.solid_phi, info, span, self.strength * self.scale,
-                    self.granular_strength * self.scale, box, serial)
+        stencil words, ``span``: its columns' k ranges), in the cells that are not mostly
+        grains (those are displaced instead: displace_grains)."""
+        _add_source(b, self.fraction, self.grains, self.solid_phi, info, span, self.strength * self.scale, 0.0,
+                    box, serial)
+
+    def displace_grains(self, pressure, grid: MacGrid, box) -> int:
+        """Eq. 2: the displacement field d (into ``grid.u_next``, metres on the faces) whose
+        divergence is beta_g e_c in the grains' cells and 0 elsewhere, d = -grad q, by one
+        solve of ``pressure`` on the grid's current labels (the flow's: rigid groups SOLID, so
+        their faces keep d = 0); returns its CG iterations. move_grains applies it."""
+        clear_faces(grid.u_next, box)
+        return pressure.project(grid.u_next, grid.label, box, self.potential, tolerance=DISPLACEMENT_TOLERANCE,
+                                source=_GrainShare(self))
+
+    def move_grains(self, particles: Particles, grid: MacGrid, rigid) -> None:
+        """x_p += d(x_p) (Eq. 2's field, trilinear as G2P's) for the grains outside the rigid
+        cells ``rigid``; their velocities stay what G2P gave them."""
+        _move_grains(particles, grid, rigid)
+
+
+class _GrainShare:
+    """The source of displace_grains' solve: beta_g e_c dx in the grains' cells (Eq. 2's
+    divergence times one cell, the unit of pressure.py's right-hand side for a field in
+    metres), nothing elsewhere."""
+
+    def __init__(self, correction: DensityCorrection):
+        self.c = correction
+
+    def add_to(self, b, info, span, box, serial: bool) -> None:
+        c = self.c
+        _add_source(b, c.fraction, c.grains, c.solid_phi, info, span, 0.0, c.granular_strength * c.dx, box, serial)
 
 
 @ti.func
@@ -218,3 +257,20 @@ def against_wall(solid_phi: ti.template(), I) -> bool:
         elif solid_phi[J] < 0.0:
             wall = True
     return wall
+
+
+@kernel
+def _move_grains(particles: PARTICLES.type, grid: GRID.type, rigid: cells(ti.i8)):
+    """Eq. 2's x_p += d(x_p) for the GRANULAR particles outside rigid cells, d trilinear from
+    the faces of grid.u_next (transfer.face_stencil: walls are free-slip ghosts)."""
+    inv_dx = 1.0 / grid.dx
+    for p in range(particles.count[None]):
+        if particles.phase[p] == GRANULAR:
+            xp = particles.x[p]
+            if rigid[cell_of(grid, xp)] == 0:
+                shift = ti.math.vec3(0.0)
+                for a in ti.static(range(3)):
+                    d = ti.static(axis(grid, "u_next", a))
+                    lo, hi, f = face_stencil(d, xp, grid.origin, inv_dx, a)
+                    shift[a] = trilinear(corners(d, lo, hi), f)[0]
+                particles.x[p] = xp + shift

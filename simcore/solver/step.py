@@ -71,10 +71,18 @@ def substep(sim, dt: float) -> int:
             # Line 16 (Eq. 22): Coulomb friction from the pressure that carries the flowing
             # cells on the solids (the rigid groups had theirs in rigidify).
             boundary.apply_friction(grid, box, sim.granular.s_flow, sim.granular.rigid, sim.granular.u_star)
+        displaces = sim.density is not None and sim.density.displaces_grains
+        if displaces:
+            with timed("projection"), sim.granular.rigid_as_solid(grid, box):
+                # The grains' density correction moves them (density.py, Eq. 2): as a velocity
+                # it would keep a heap's flanks flowing past what the yield test allows.
+                iterations += sim.density.displace_grains(sim.pressure, grid, box)
     with timed("g2p"):
         boundary.extrapolate_velocity(grid, box)
         if sim.granular:
             sim.granular.g2p(p, grid, sim.transfer)  # line 23, rigid groups' particles exactly
+            if displaces:
+                sim.density.move_grains(p, grid, sim.granular.rigid)
         else:
             sim.transfer.g2p(p, grid)  # line 23 (Eq. 5-6)
     if sim.air.any_air_motion or sim.transitions or (sim.moisture and sim.moisture.settings.evaporation > 0):

@@ -219,6 +219,17 @@ def trilinear(q: ti.template(), f):
 
 
 @ti.func
+def face_stencil(u: ti.template(), x, origin, inv_dx, a: ti.template()):
+    """The nodes (``lo``, ``hi``) and fractional position of the trilinear stencil of the
+    axis-``a`` face array ``u`` at ``x``. A node past a wall (tangential axes, within dx/2 of
+    it) takes the value of the face inside: a free-slip ghost, so walls are only as sticky as
+    Eq. 22 says."""
+    base, f, _ = trilinear_stencil(x, origin, inv_dx, a)
+    last = ti.Vector(u.shape) - 1
+    return ti.min(ti.max(base, 0), last), ti.min(ti.max(base + 1, 0), last), f
+
+
+@ti.func
 def g2p_particle(particles: ti.template(), grid: ti.template(), mode: ti.template(), blend, p):
     """Particle p's u_p = sum_a w_a u_a (Eq. 5); APIC's c_a = sum_a grad w_a u_a (Eq. 6), the
     gradient of the trilinear interpolant at x_p; FLIP adds the interpolated grid change
@@ -230,12 +241,7 @@ def g2p_particle(particles: ti.template(), grid: ti.template(), mode: ti.templat
     affine = ti.math.mat3(0.0)
     for a in ti.static(range(3)):
         u, u_p2g = ti.static(axis(grid, "u", a), axis(grid, "u_p2g", a))
-        base, f, _ = trilinear_stencil(xp, grid.origin, inv_dx, a)
-        # A node past a wall (tangential axes, within dx/2 of it) takes the value of the
-        # face inside: a free-slip ghost, so walls are only as sticky as Eq. 22 says.
-        last = ti.Vector(u.shape) - 1
-        lo = ti.min(ti.max(base, 0), last)
-        hi = ti.min(ti.max(base + 1, 0), last)
+        lo, hi, f = face_stencil(u, xp, grid.origin, inv_dx, a)
         value, gradient = trilinear(corners(u, lo, hi), f)
         v_pic[a] = value
         if ti.static(mode == FLIP):  # the interpolant is linear in the node values

@@ -865,7 +865,7 @@ def _frictional_flow(grid: GRID.type, solver: GRANULAR.type, dt: ti.f32, box: Bo
         frictional_flow(grid, solver, a, dt, box)
     for a in ti.static(range(3)):
         u_next, u = ti.static(axis(grid, "u_next", a), axis(grid, "u", a))
-        copy_axis_faces(u_next, u, a, box, False)
+        copy_axis_faces(u_next, u, a, box, False, False)
 
 
 @kernel
