@@ -245,9 +245,14 @@ class Scene:
     scale: float = 1.0  # the --scale it was loaded at: domain.resolution is the file's times this
 
     @property
+    def can_be_liquid(self) -> bool:
+        """Is some material liquid, or can it turn liquid (moisture, a viscous liquid phase)?"""
+        return self.moisture.enabled or any(m.kind != "granular" or m.viscous_liquid for m in self.materials.values())
+
+    @property
     def corrects_density(self) -> bool:
         """Does the density correction (solver/density.py) act on anything: grains with their
         own strength on, or material that is or can turn liquid with the liquids' on?"""
-        liquid = self.moisture.enabled or any(m.kind != "granular" or m.viscous_liquid
-                                              for m in self.materials.values())
-        return self.solver.granular_density_correction > 0 or (self.solver.density_correction > 0 and liquid)
+        grains = any(m.kind == "granular" for m in self.materials.values())
+        return ((self.solver.granular_density_correction > 0 and grains)
+                or (self.solver.density_correction > 0 and self.can_be_liquid))

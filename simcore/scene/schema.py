@@ -278,8 +278,9 @@ MOISTURE = Section("[moisture]", (
 SURFACE = Section("[surface]", (
     Key("enabled", "boolean", "Switch.", False, default_doc="`true` when some particle can be liquid, else "
         "`false`"),
-    _integer("refinement", "SDF grid points per simulation cell along an axis: 2 follows the particles "
-             "closely; each step up costs about 2.5× the meshing time.", 2, 1, 4),
+    _integer("refinement", "SDF grid points per simulation cell along an axis: 3 resolves the particles' "
+             "radius, so that thin sheets and drops keep their volume (2 loses up to 3.5 % of a splash's); "
+             "each step up costs about 2.5× the meshing time.", 3, 1, 4),
     _number("adaptivity", "OpenVDB's mesh adaptivity: 0 keeps every triangle; 0.5 leaves about an eighth of "
             "them and loses a few percent of the volume.", 0.0, 0, 1),
     Key("velocity", "boolean", "Write each vertex's velocity (`vx vy vz`), for motion blur.", True),

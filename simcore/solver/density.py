@@ -19,12 +19,21 @@ AIR neighbour and no wall: the material closes the gap; at the free surface an u
 cell is just the surface, at a wall material leaving it). The bands (OVER_BAND, UNDER_BAND)
 leave the sampling noise alone.
 ``beta`` is the scene's ``solver.density_correction``: the fraction of a cell's excess
-volume one substep removes (0 turns the correction off); cells whose mass is mostly grains
-take ``solver.granular_density_correction`` (default 0: on, it keeps a heap's flanks flowing
-and breaks the repose calibration, docs/pressure.md). In the solver's units (pressure.py:
+volume one substep removes (0 turns the correction off). In the solver's units (pressure.py:
 the right-hand side is ``-sum_a (u_a[i + e_a] - u_a[i])``, velocities times one cell) Eq. 1
 adds ``beta e_c dx / dt`` to the right-hand side of cell c; the system and its
-preconditioner are unchanged, so the one solve does both. docs/pressure.md, "Density
+preconditioner are unchanged, so the one solve does both.
+
+Cells whose mass is mostly grains take their share as a displacement instead, with
+``beta_g`` = ``solver.granular_density_correction`` (the position-based form of Kugelstadt
+et al.): after the flow's projection, on its labels (rigid groups SOLID),
+
+    div d = beta_g e_c,     d = -grad q,     x_p += d(x_p)                              (2)
+
+for the grains outside rigid cells, whose velocities are left as G2P made them. As a
+velocity (Eq. 1) the correction would keep a heap's flanks flowing past what the yield
+test allows; moved, the grains keep their bulk density and the heap its angle. Eq. 2 is
+one more solve of the same system, to a loose tolerance. docs/pressure.md, "Density
 correction", explains the choices and measures them.
 
 P2G sees no particle beyond a wall, so _volume_fraction compensates the faces next to one:
@@ -110,17 +119,18 @@ class DensityCorrection:
         """b += beta e_c dx / dt (Eq. 1) on the solve's unknowns (``info``: pressure.py's
         stencil words, ``span``: its columns' k ranges), in the cells that are not mostly
         grains (those are displaced instead: displace_grains)."""
-        _add_source(b, self.fraction, self.grains, self.solid_phi, info, span, self.strength * self.scale, 0.0,
-                    box, serial)
+        if self.strength > 0.0:
+            _add_source(b, self.fraction, self.grains, self.solid_phi, info, span, self.strength * self.scale,
+                        0.0, box, serial)
 
     def displace_grains(self, pressure, grid: MacGrid, box) -> int:
         """Eq. 2: the displacement field d (into ``grid.u_next``, metres on the faces) whose
         divergence is beta_g e_c in the grains' cells and 0 elsewhere, d = -grad q, by one
-        solve of ``pressure`` on the grid's current labels (the flow's: rigid groups SOLID, so
-        their faces keep d = 0); returns its CG iterations. move_grains applies it."""
+        solve of ``pressure`` on the labels of its last solve, the flow's (rigid groups SOLID,
+        so their faces keep d = 0); returns its CG iterations. move_grains applies it."""
         clear_faces(grid.u_next, box)
         return pressure.project(grid.u_next, grid.label, box, self.potential, tolerance=DISPLACEMENT_TOLERANCE,
-                                source=_GrainShare(self))
+                                source=_GrainShare(self), same_labels=True)
 
     def move_grains(self, particles: Particles, grid: MacGrid, rigid) -> None:
         """x_p += d(x_p) (Eq. 2's field, trilinear as G2P's) for the grains outside the rigid

@@ -139,7 +139,7 @@ class PressureSolver:
                                      for l in range(1, MAX_LEVELS) for name in LEVEL_MEMBERS})
 
     def project(self, u, label, box, s=None, tolerance: float | None = None, shift: float = 0.0,
-                source=None) -> int:
+                source=None, same_labels: bool = False) -> int:
         """Make the face velocities ``u`` (the three axes' arrays, e.g. a MacGrid's ``u``) of
         the cells labelled ``label`` divergence-free; return the CG iterations.
 
@@ -150,9 +150,12 @@ class PressureSolver:
         regions with no free surface (the air's sealed pockets): their constant pressure mode
         is then finite, and its gradient, which is all the velocities see, is still zero.
         ``source`` (density.DensityCorrection) adds a divergence source to the right-hand side:
-        then ``sum_a (u_a[i + e_a] - u_a[i])`` becomes the source's value rather than zero."""
+        then ``sum_a (u_a[i + e_a] - u_a[i])`` becomes the source's value rather than zero.
+        ``same_labels``: ``label`` and ``box`` are the last solve's, unchanged since, so its
+        multigrid hierarchy serves again."""
         s = self.s if s is None else s
-        self._levels(label, box)
+        if not (same_labels and self.label[0] is label and self.boxes and self.boxes[0] == tuple(box)):
+            self._levels(label, box)
         b0, serial = self.boxes[0], self.serial_levels[0]
         _negative_divergence(*u, self.info[0], self.span[0], self.b, b0, serial)
         if source is not None:

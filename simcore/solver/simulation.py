@@ -78,8 +78,8 @@ class Simulation:
         self.pressure = PressureSolver(domain.shape, scene.solver.pressure_tolerance)
         materials = list(scene.materials.values())
         solver = scene.solver
-        self.density = (DensityCorrection(solver.density_correction, solver.granular_density_correction, materials,
-                                          grid)
+        self.density = (DensityCorrection(solver.density_correction if scene.can_be_liquid else 0.0,
+                                          solver.granular_density_correction, materials, grid)
                         if scene.corrects_density else None)
         deterministic = solver.deterministic
         self.granular = (GranularSolver(grid, materials, domain.wall_friction, scene.info.gravity, deterministic)

@@ -436,7 +436,7 @@ def test_a_liquid_bake_loads_its_surface_and_rebuilds_it(liquid_baked, home):
     blend, cache = liquid_baked["blend"], liquid_baked["cache"]
     assert (liquid_baked["bake"]["state"], liquid_baked["bake"]["error"]) == ("done", "")
     scene = tomllib.loads((cache / "scene.toml").read_text())
-    assert scene["surface"] == {"enabled": True, "refinement": 2, "adaptivity": 0.0, "velocity": True}
+    assert scene["surface"] == {"enabled": True, "refinement": 3, "adaptivity": 0.0, "velocity": True}
     manifest = json.loads((cache / "manifest.json").read_text())
     assert manifest["layers"]["liquid"] == "liquid/liquid_{frame:04d}.ply"
     meshes = {frame: read_liquid_mesh(cache / "liquid" / f"liquid_{frame:04d}.ply") for frame in (1, 3)}
@@ -519,7 +519,7 @@ def test_setups_that_cannot_bake_say_why_in_one_line(home, tmp_path):
                                  "liquid_friction_angle": 0.0, "liquid_cohesion": 0.0,
                                  "liquid_viscosity": 0.0}}  # no granular keys
     assert moisture == {"enabled": False}  # switched on, but only grains turn liquid
-    assert surface == {"enabled": True, "refinement": 2, "adaptivity": 0.0, "velocity": True}  # a liquid
+    assert surface == {"enabled": True, "refinement": 3, "adaptivity": 0.0, "velocity": True}  # a liquid
     solver = f"solver not found: {missing} is not a file (see the add-on's preferences)"
     assert errors["no solver"] == f"Error: {solver}"
     assert errors["state"] == ["failed", solver]

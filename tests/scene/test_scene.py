@@ -1180,7 +1180,7 @@ def test_moisture_and_surface_defaults(tmp_path):
     assert not dry.moisture.enabled and not dry.surface.enabled  # nothing can be liquid
     assert dry.materials["sand"].moisture == 0.0 and not dry.materials["sand"].viscous_liquid
     water = load_scene(scene_with(tmp_path, {}))
-    assert water.surface.enabled and water.surface.refinement == 2 and water.surface.velocity
+    assert water.surface.enabled and water.surface.refinement == 3 and water.surface.velocity
     wet = load_scene(scene_with(tmp_path, {"materials": {"sand": {"kind": "granular"}},
                                            "emitters[0].material": "sand", "moisture": {}}))
     assert wet.moisture.enabled and wet.moisture.threshold == 0.4 and wet.moisture.gamma == 0.01

@@ -114,6 +114,38 @@ def test_the_solve_meets_the_divergence_source(tmp_path):
     np.testing.assert_allclose(div[cells], expected[cells], atol=1e-3 * np.abs(expected).max())
 
 
+def test_the_grains_displacement_meets_its_source(tmp_path):
+    """Grains take their correction as a displacement d (Eq. 2): with the inner cells of a
+    sand block twice as heavy, one solve leaves every interior cell with
+    sum_a (d_a[i + e_a] - d_a[i]) = beta e_c dx (metres) to the solve's tolerance, and the
+    grains then move out of the heavy cells while their velocities stay as they were."""
+    sim = block(tmp_path, kind="granular")
+    p = sim.state.particles
+    a = p.to_numpy()
+    inner = np.all((a["x"] > 0.08) & (a["x"] < 0.17), axis=1)
+    a["mass"][inner] *= 2.0
+    a["v"][:] = [0.1, -0.2, 0.3]
+    p.from_numpy(a)
+    box = label_and_count(sim, 2e-3)
+    grid = sim.state.grid
+    sim.density.displace_grains(sim.pressure, grid, box)
+    d = [grid.u_next[axis].to_numpy() for axis in range(3)]
+    div = (d[0][1:] - d[0][:-1]) + (d[1][:, 1:] - d[1][:, :-1]) + (d[2][:, :, 1:] - d[2][:, :, :-1])
+    e = np.minimum(sim.density.fraction.to_numpy() - 1.0, density.LIMIT)
+    e = np.where(e > 0, np.maximum(e - density.OVER_BAND, 0), np.minimum(e + density.UNDER_BAND, 0))
+    expected = sim.density.granular_strength * sim.dx * e
+    cells = interior_cells(grid.label.to_numpy())
+    assert (expected[cells] > 0.1 * sim.dx).sum() >= 8  # the heavy cells ask for a real spreading
+    np.testing.assert_allclose(div[cells], expected[cells], atol=density.DISPLACEMENT_TOLERANCE * expected.max())
+
+    sim.density.move_grains(p, grid, sim.granular.rigid)
+    b = p.to_numpy()
+    centre = a["x"][inner].mean(axis=0)
+    outward = np.einsum("ij,ij->i", b["x"][inner] - a["x"][inner], a["x"][inner] - centre)
+    assert outward.mean() > 0 and np.abs(b["x"] - a["x"]).max() < density.LIMIT * sim.dx
+    assert np.array_equal(b["v"], a["v"])
+
+
 def test_a_rigid_group_is_not_pushed_apart(tmp_path):
     """A cohesive sand block, twice over-full, resting on the floor: below its yield stress it
     moves as one rigid group, which the correction leaves alone; the same block as a liquid
@@ -141,9 +173,9 @@ def test_a_poured_tap_keeps_its_volume(tmp_path, kind):
     """Issue 21: sand or water poured from a tap for 1 s into a 0.6 m box at 32 cells and left
     for 1 s: the 95th percentile of particles per occupied cell at most twice the seeded 8;
     the grains' occupied volume (their surface mesh's) within 10 % and the water's surface
-    mesh within 5 % of mass / density. Without the correction: 26 grains a cell and -47 %
-    for sand, +13 % for water (docs/pressure.md)."""
-    run = volume.tap(tmp_path, kind, correction=1.0)  # the grains' correction is off by default
+    mesh within 5 % of mass / density, with the scene's default corrections. Without them:
+    22 grains a cell and -38 % for sand, +25 % for water (docs/pressure.md)."""
+    run = volume.tap(tmp_path, kind)
     tolerance = volume.GRANULAR_VOLUME_TOLERANCE if kind == "granular" else volume.LIQUID_VOLUME_TOLERANCE
     assert run.crowding[-1] <= volume.CROWDING_TOLERANCE * run.seeded
     assert abs(run.volume_error[-1]) <= tolerance, run.summary()
@@ -171,11 +203,9 @@ def test_the_dam_break_keeps_its_front(dam):
         assert abs(fronts[frame] / reference - 1.0) <= FRONT_TOLERANCE, (frame, fronts[frame])
 
 
-@pytest.mark.xfail(reason="issue 21's 3 % target is missed: the mesh's worst volume error over the bake is "
-                   "-3.4 % (without the correction +7.2 %); an over-full band of 0.05 met it (-1.8 %) but stirred "
-                   "still water (docs/pressure.md)", strict=False)
 def test_the_dam_break_keeps_its_volume(dam):
-    """The surface mesh's volume within 3 % of mass / density every 4th frame."""
+    """The surface mesh's volume within 3 % of mass / density every 4th frame (at the default
+    refinement 3; at 2 the mesh of its splash sheets loses up to 3.5 %, docs/pressure.md)."""
     assert np.abs(dam.volume_error).max() <= DAM_VOLUME_TOLERANCE, dam.summary()
 
 
