@@ -138,6 +138,16 @@ class DensityCorrection:
         _move_grains(particles, grid, rigid)
 
 
+    # -- checkpoint ---------------------------------------------------------------------
+    def state(self) -> dict:
+        """What the next substep reads of this one (the checkpoint's ``density_*``): the
+        grains' displacement potential, its solve's warm start."""
+        return {"potential": self.potential.to_numpy()}
+
+    def restore(self, state: dict) -> None:
+        self.potential.from_numpy(state["potential"])
+
+
 class _GrainShare:
     """The source of displace_grains' solve: beta_g e_c dx in the grains' cells (Eq. 2's
     divergence times one cell, the unit of pressure.py's right-hand side for a field in

@@ -36,8 +36,9 @@ from simcore.solver.transfer import Transfer
 
 # 2: particles carry their material index; 3: the dust cloud; 4: complete (the particles'
 # device order, the rigid groups and the second projection's warm start, the cloud's last
-# transport speed and on flag, the moisture's last box).
-CHECKPOINT_VERSION = 4
+# transport speed and on flag, the moisture's last box); 5: the grains' displacement potential
+# (the warm start of the density correction's second solve).
+CHECKPOINT_VERSION = 5
 
 
 class SimulationError(RuntimeError):
@@ -257,7 +258,7 @@ class Simulation:
     # warm start, and each phase's own ``state()`` (keyed ``<phase>_*``).
     def _stateful_phases(self) -> tuple:
         return (("cloud", self.cloud), ("transitions", self.transitions), ("granular", self.granular),
-                ("moisture", self.moisture))
+                ("moisture", self.moisture), ("density", self.density))
 
     def checkpoint_bytes(self, raw: dict | None = None) -> bytes:
         p = self.state.particles

@@ -216,9 +216,7 @@ def run_volume(folder: Path, grid: Grid) -> tuple[list[Measurement], dict]:
     scenes = REPO / "scenes"
     bakes = {}
     for correction, key in ((None, "on"), (0.0, "off")):
-        # The grains' correction is off by default (docs/pressure.md): "on" turns it on for the sand.
-        sand_correction = 1.0 if correction is None else correction
-        bakes["sand", key] = volume.tap(folder / key, "granular", correction=sand_correction)
+        bakes["sand", key] = volume.tap(folder / key, "granular", correction=correction)
         bakes["water", key] = volume.tap(folder / key, "liquid", correction=correction)
         bakes["dam break", key] = volume.dam_break(scenes, folder=folder / key, correction=correction)
         bakes["concrete", key] = volume.concrete(scenes, folder=folder / key, correction=correction)
@@ -303,8 +301,8 @@ SECTIONS = (
             "within 10 % and the water's surface mesh within 5 % of mass / density; the concrete pool "
             "(scenes/concrete.toml at its cpu_scale 0.5) within 10 % at the end of its pour; the dam break within "
             "3 % over its whole bake, its surge front within 5 % of the solver's without the correction "
-            "(volume.py). On: the scenes' defaults, and for the tap's sand `granular_density_correction = 1` "
-            "(off by default); off: both 0, the solver before it, for comparison.",
+            "(volume.py). On: the scenes' defaults (both corrections on; the grains' moves them, docs/pressure.md); "
+            "off: both 0, the solver before it, for comparison.",
             run_volume, (plot_volume, plot_crowding, plot_front)),
 )
 
