@@ -45,7 +45,6 @@ import numpy as np
 import taichi as ti
 
 from simcore.solver.allocation import allocate
-from simcore.solver.binning import cell_of
 from simcore.solver.boundary import clear_faces
 from simcore.solver.declarations import DENSITY as DENSITY_ARRAYS
 from simcore.solver.device import run_serially
@@ -82,6 +81,7 @@ DENSITY = Layout(fraction=Cells(ti.f32), grains=Cells(ti.i8), rest_density_of=ar
 # The grains' displacement (Eq. 2) needs no precision: it removes a fraction of an excess that
 # the bands already leave a margin around, so its solve stops at this relative residual.
 DISPLACEMENT_TOLERANCE = 0.1
+GRAIN_CELLS_ALL = 2  # DensityCorrection.grain_cells: every cell that holds material
 
 
 class DensityCorrection:
@@ -89,7 +89,10 @@ class DensityCorrection:
     per cell (once a substep, after the cells are labelled); the pressure solver then calls
     ``add_to`` on its right-hand side (PressureSolver.project's ``source``)."""
 
-    def __init__(self, strength: float, granular_strength: float, materials, grid: MacGrid):
+    def __init__(self, strength: float, granular_strength: float, materials, grid: MacGrid,
+                 only_grains: bool = False):
+        """``only_grains``: nothing in the scene is or can turn liquid, so every cell that
+        holds material is a grains' cell (no per-cell count of who carries its mass)."""
         self.strength = float(strength)
         self.granular_strength = float(granular_strength)
         self.dx = grid.dx
@@ -100,6 +103,8 @@ class DensityCorrection:
         self.uniform = float(densities[0]) if len(set(densities)) == 1 else 0.0
         self.pack = DENSITY.pack(fraction=self.fraction, grains=self.grains, rest_density_of=self.rest_density_of)
         self.has_grains = any(m.kind == "granular" for m in materials)
+        # Which cells are the grains' (_volume_fraction): none, by their particles, or all.
+        self.grain_cells = GRAIN_CELLS_ALL if only_grains and self.has_grains else int(self.has_grains)
         self.scale = 0.0  # dx / dt of the substep in progress
         self.solid_phi = grid.solid_phi
 
@@ -107,7 +112,7 @@ class DensityCorrection:
         """phi_c on the FLUID cells of ``box`` (boundary.classify_cells' box and labels, this
         substep's) from P2G's face masses, for a substep of ``dt`` seconds."""
         self.scale = self.dx / dt
-        _volume_fraction(particles, grid, self.pack, self.uniform, int(self.has_grains), box,
+        _volume_fraction(particles, grid, self.pack, self.uniform, self.grain_cells, box,
                          run_serially(box_cells(box)))
 
     @property
@@ -127,16 +132,11 @@ class DensityCorrection:
         """Eq. 2: the displacement field d (into ``grid.u_next``, metres on the faces) whose
         divergence is beta_g e_c in the grains' cells and 0 elsewhere, d = -grad q, by one
         solve of ``pressure`` on the labels of its last solve, the flow's (rigid groups SOLID,
-        so their faces keep d = 0); returns its CG iterations. move_grains applies it."""
+        so their faces keep d = 0); returns its CG iterations. G2P applies it
+        (granular.g2p with ``displace``)."""
         clear_faces(grid.u_next, box)
         return pressure.project(grid.u_next, grid.label, box, self.potential, tolerance=DISPLACEMENT_TOLERANCE,
                                 source=_GrainShare(self), same_labels=True)
-
-    def move_grains(self, particles: Particles, grid: MacGrid, rigid) -> None:
-        """x_p += d(x_p) (Eq. 2's field, trilinear as G2P's) for the grains outside the rigid
-        cells ``rigid``; their velocities stay what G2P gave them."""
-        _move_grains(particles, grid, rigid)
-
 
     # -- checkpoint ---------------------------------------------------------------------
     def state(self) -> dict:
@@ -193,14 +193,15 @@ def rest_density(particles: ti.template(), grid: ti.template(), density: ti.temp
 
 @kernel
 def _volume_fraction(particles: PARTICLES.type, grid: GRID.type, density: DENSITY.type, uniform: ti.f32,
-                     has_grains: ti.i32, box: Box, serial: ti.template()):
+                     grain_cells: ti.i32, box: Box, serial: ti.template()):
     """phi_c = sum_p W V_p / dx^3 from P2G's face masses, m_a = sum_p W_a m_p (Eq. 3): the
     mean over the cell's six faces of m_a / (rho_c dx^3), rho_c the rest density (``uniform``,
     or its particles' when 0). P2G sees no particle beyond a wall: a wall face's mass counts
     twice (a particle reaches it from one side only), and a face whose cell has a wall across
     a tangential axis is divided by 1 - 1/8 a wall side (the share of its trilinear weight
-    that lies in the wall), so that an evenly filled cell reads 1 against walls too. With
-    ``has_grains``, ``grains`` marks the cells whose mass is mostly grains."""
+    that lies in the wall), so that an evenly filled cell reads 1 against walls too.
+    ``grains`` marks the cells whose mass is mostly grains: none (``grain_cells`` 0), those
+    whose particles say so (1), or every FLUID cell (GRAIN_CELLS_ALL)."""
     ti.loop_config(serialize=serial)
     for i, j in ti.ndrange((box[0], box[3]), (box[1], box[4])):
         lohi = grid.fluid_span[i, j]
@@ -225,10 +226,11 @@ def _volume_fraction(particles: PARTICLES.type, grid: GRID.type, density: DENSIT
                             face /= 1.0 - 0.125 * walls[b]
                     phi += face
                 rho = uniform
-                mostly_grains = False
-                if rho <= 0.0 or has_grains:
+                mostly_grains = grain_cells == GRAIN_CELLS_ALL
+                if rho <= 0.0 or grain_cells == 1:
                     rho_c, grains_c = rest_density(particles, grid, density, I)
-                    mostly_grains = grains_c
+                    if grain_cells == 1:
+                        mostly_grains = grains_c
                     if rho <= 0.0:
                         rho = rho_c
                 phi /= 3.0 * rho * grid.dx**3
@@ -279,18 +281,15 @@ def against_wall(solid_phi: ti.template(), I) -> bool:
     return wall
 
 
-@kernel
-def _move_grains(particles: PARTICLES.type, grid: GRID.type, rigid: cells(ti.i8)):
-    """Eq. 2's x_p += d(x_p) for the GRANULAR particles outside rigid cells, d trilinear from
-    the faces of grid.u_next (transfer.face_stencil: walls are free-slip ghosts)."""
+@ti.func
+def displacement(grid: ti.template(), x):
+    """Eq. 2's d at x, trilinear from the faces of grid.u_next as G2P's velocity is
+    (transfer.face_stencil: walls are free-slip ghosts): a grain's move, G2P adds it
+    (granular._g2p)."""
     inv_dx = 1.0 / grid.dx
-    for p in range(particles.count[None]):
-        if particles.phase[p] == GRANULAR:
-            xp = particles.x[p]
-            if rigid[cell_of(grid, xp)] == 0:
-                shift = ti.math.vec3(0.0)
-                for a in ti.static(range(3)):
-                    d = ti.static(axis(grid, "u_next", a))
-                    lo, hi, f = face_stencil(d, xp, grid.origin, inv_dx, a)
-                    shift[a] = trilinear(corners(d, lo, hi), f)[0]
-                particles.x[p] = xp + shift
+    shift = ti.math.vec3(0.0)
+    for a in ti.static(range(3)):
+        d = ti.static(axis(grid, "u_next", a))
+        lo, hi, f = face_stencil(d, x, grid.origin, inv_dx, a)
+        shift[a] = trilinear(corners(d, lo, hi), f)[0]
+    return shift

@@ -80,7 +80,8 @@ class Simulation:
         materials = list(scene.materials.values())
         solver = scene.solver
         self.density = (DensityCorrection(solver.density_correction if scene.can_be_liquid else 0.0,
-                                          solver.granular_density_correction, materials, grid)
+                                          solver.granular_density_correction, materials, grid,
+                                          only_grains=not scene.can_be_liquid)
                         if scene.corrects_density else None)
         deterministic = solver.deterministic
         self.granular = (GranularSolver(grid, materials, domain.wall_friction, scene.info.gravity, deterministic)

@@ -80,9 +80,7 @@ def substep(sim, dt: float) -> int:
     with timed("g2p"):
         boundary.extrapolate_velocity(grid, box)
         if sim.granular:
-            sim.granular.g2p(p, grid, sim.transfer)  # line 23, rigid groups' particles exactly
-            if displaces:
-                sim.density.move_grains(p, grid, sim.granular.rigid)
+            sim.granular.g2p(p, grid, sim.transfer, displaces)  # line 23, rigid groups' particles exactly
         else:
             sim.transfer.g2p(p, grid)  # line 23 (Eq. 5-6)
     if sim.air.any_air_motion or sim.transitions or (sim.moisture and sim.moisture.settings.evaporation > 0):

@@ -118,7 +118,8 @@ def test_the_grains_displacement_meets_its_source(tmp_path):
     """Grains take their correction as a displacement d (Eq. 2): with the inner cells of a
     sand block twice as heavy, one solve leaves every interior cell with
     sum_a (d_a[i + e_a] - d_a[i]) = beta e_c dx (metres) to the solve's tolerance, and the
-    grains then move out of the heavy cells while their velocities stay as they were."""
+    grains then move out of the heavy cells in G2P, which gives them the velocities it gives
+    without the displacement."""
     sim = block(tmp_path, kind="granular")
     p = sim.state.particles
     a = p.to_numpy()
@@ -138,12 +139,15 @@ def test_the_grains_displacement_meets_its_source(tmp_path):
     assert (expected[cells] > 0.1 * sim.dx).sum() >= 8  # the heavy cells ask for a real spreading
     np.testing.assert_allclose(div[cells], expected[cells], atol=density.DISPLACEMENT_TOLERANCE * expected.max())
 
-    sim.density.move_grains(p, grid, sim.granular.rigid)
+    sim.granular.g2p(p, grid, sim.transfer)  # G2P alone: the velocities it gives
+    plain = p.to_numpy()
+    p.from_numpy(a)
+    sim.granular.g2p(p, grid, sim.transfer, displace=True)
     b = p.to_numpy()
     centre = a["x"][inner].mean(axis=0)
     outward = np.einsum("ij,ij->i", b["x"][inner] - a["x"][inner], a["x"][inner] - centre)
     assert outward.mean() > 0 and np.abs(b["x"] - a["x"]).max() < density.LIMIT * sim.dx
-    assert np.array_equal(b["v"], a["v"])
+    assert np.array_equal(plain["x"], a["x"]) and np.array_equal(b["v"], plain["v"])
 
 
 def test_a_rigid_group_is_not_pushed_apart(tmp_path):

@@ -18,9 +18,11 @@ from simcore.solver.allocation import allocate
 from simcore.solver.binning import cell_of, flat, unflat
 from simcore.solver.boundary import copy_axis_faces, copy_faces
 from simcore.solver.declarations import DTYPES
+from simcore.solver.density import displacement
 from simcore.solver.declarations import GRANULAR as GRANULAR_ARRAYS
 from simcore.solver.launch import Cells, Layout, cells, kernel
 from simcore.solver.reductions import ACC, ACC_NAME
+from simcore.solver.state import GRANULAR as GRAINS
 from simcore.solver.state import (
     AIR,
     FLUID,
@@ -196,12 +198,14 @@ class GranularSolver:
         for _ in range(FLOW_ITERATIONS):
             _frictional_flow(grid, self, dt / FLOW_ITERATIONS, box)
 
-    def g2p(self, particles: Particles, grid: MacGrid, transfer) -> None:
+    def g2p(self, particles: Particles, grid: MacGrid, transfer, displace: bool = False) -> None:
         """Line 23 with ``transfer``'s scheme (Eq. 5-6); particles in a rigid cell take its
         group's motion exactly instead (Eq. 11 at the particle, and its gradient as APIC's c),
         rather than an interpolation that near the group's surface would mix in extrapolated
-        air faces."""
-        _g2p(particles, grid, self, transfer.mode, transfer.flip_blend)
+        air faces. With ``displace``, the grains outside rigid cells also move by the density
+        correction's displacement (density.displace_grains, Eq. 2 there), their velocities
+        untouched."""
+        _g2p(particles, grid, self, transfer.mode, transfer.flip_blend, bool(displace))
 
     def advect(self, particles: Particles, grid: MacGrid, dt: float) -> None:
         """Algorithm 1, line 1: particles of the last substep's rigid groups turn and move
@@ -889,8 +893,10 @@ def _relabel_rigid(label: cells(ti.i8), rigid: cells(ti.i8), value: ti.i8, box: 
 
 
 @kernel
-def _g2p(particles: PARTICLES.type, grid: GRID.type, solver: GRANULAR.type, mode: ti.template(), blend: ti.f32):
-    """G2P (transfer.g2p_particle) for the particles outside rigid groups; the velocity and
+def _g2p(particles: PARTICLES.type, grid: GRID.type, solver: GRANULAR.type, mode: ti.template(), blend: ti.f32,
+         displace: ti.template()):
+    """G2P (transfer.g2p_particle) for the particles outside rigid groups, and with
+    ``displace`` the grains among them moved by density.displacement; the velocity and
     velocity gradient of their group's motion for those in a rigid cell."""
     g_c, g_v, g_w = ti.static(solver.g_mr, solver.g_mu, solver.g_mrxu)
     for p in range(particles.count[None]):
@@ -905,6 +911,9 @@ def _g2p(particles: PARTICLES.type, grid: GRID.type, solver: GRANULAR.type, mode
             particles.c[p] = ti.cast(skew / grid.dx, ti.f32)
         else:
             g2p_particle(particles, grid, mode, blend, p)
+            if ti.static(displace):
+                if particles.phase[p] == GRAINS:
+                    particles.x[p] += displacement(grid, particles.x[p])
 
 
 @ti.func
