@@ -11,15 +11,17 @@ from simcore.commands.validation import experiments
 
 pytestmark = pytest.mark.usefixtures("taichi_cpu")
 
-CI_OPENINGS = {6: None, 8: 0.5}  # cells: s of draining (None: until the fill is down to 1.5 D)
+CI_OPENINGS = (6, 8)  # cells: each drains until its fill is down to 1.5 D
 WATER_OPENING = 6
 
 
 @pytest.fixture(scope="module")
 def drains(tmp_path_factory, taichi_cpu):
-    """The 6-cell opening drains until the fill is down to 1.5 D, the 8-cell one for 0.5 s (its rate)."""
+    """The 6- and 8-cell openings drain until the fill is down to 1.5 D: the rate of each is the
+    one over that band, as the report's (a shorter drain measures only the band's upper part,
+    where the rate is lower: its dependence on the height, the report's silo_height)."""
     folder = tmp_path_factory.mktemp("silo")
-    return [experiments.discharge(folder, opening, duration=duration) for opening, duration in CI_OPENINGS.items()]
+    return [experiments.discharge(folder, opening) for opening in CI_OPENINGS]
 
 
 def test_rate_grows_as_the_opening_to_the_five_halves(drains):
