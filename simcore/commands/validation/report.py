@@ -316,8 +316,8 @@ ABOUT = """\
   and 2, with the pour below (`experiments.poured_heap`). Half of that grid misses the ±3°
   target (the table below), so it is not a CI test yet: it goes into the suite, at 32 cells,
   when the model meets it (issue 20).
-- **silo** (tests/solver/phases/test_silo.py): CI drains openings of 6 and 8 cells (each until
-  its fill is down to 1.5 D), and water through 6 cells (about 40 s);
+- **silo** (tests/solver/phases/test_silo.py): CI drains openings of 6, 8 and 10 cells (each
+  until its fill is down to 1.5 D), and water through 6 cells (about 40 s);
   this page openings of 6-16 cells (the command's `--openings`) and water through 8.
 - **volume** (tests/solver/test_density.py): CI pours the tap's sand and water (32 cells) and
   bakes the dam break with the correction on; this page adds the concrete pool (scenes/concrete.toml

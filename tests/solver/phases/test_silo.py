@@ -1,7 +1,7 @@
 """A silo draining through an opening in its floor (Beverloo's law), with water as the control.
 
 The quarter silo of simcore/commands/validation/experiments.py (the opening in the corner of
-frictionless walls, its planes of symmetry). CI drains openings of 6 and 8 cells; the report
+frictionless walls, its planes of symmetry). CI drains openings of 6, 8 and 10 cells; the report
 (`python -m simcore.commands.validation`, docs/validation.md) drains 6 to 16.
 """
 
@@ -11,15 +11,19 @@ from simcore.commands.validation import experiments
 
 pytestmark = pytest.mark.usefixtures("taichi_cpu")
 
-CI_OPENINGS = (6, 8)  # cells: each drains until its fill is down to 1.5 D
+# cells: each drains until its fill is down to 1.5 D. Three openings, not two: one drain's rate
+# scatters by about 10 % with the floats' rounding (D = 8: 10.6 and 11.9 kg/s with run-time
+# and with shape-specialised kernels), which two openings 8/6 apart turn into +-0.4 of the
+# exponent, and 6 to 10 into +-0.2.
+CI_OPENINGS = (6, 8, 10)
 WATER_OPENING = 6
 
 
 @pytest.fixture(scope="module")
 def drains(tmp_path_factory, taichi_cpu):
-    """The 6- and 8-cell openings drain until the fill is down to 1.5 D: the rate of each is the
-    one over that band, as the report's (a shorter drain measures only the band's upper part,
-    where the rate is lower: its dependence on the height, the report's silo_height)."""
+    """The 6-, 8- and 10-cell openings drain until the fill is down to 1.5 D: the rate of each
+    is the one over that band, as the report's (a shorter drain measures only the band's upper
+    part, where the rate differs: its dependence on the height, the report's silo_height)."""
     folder = tmp_path_factory.mktemp("silo")
     return [experiments.discharge(folder, opening) for opening in CI_OPENINGS]
 
