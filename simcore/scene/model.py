@@ -247,7 +247,8 @@ class Scene:
     @property
     def can_be_liquid(self) -> bool:
         """Is some material liquid, or can it turn liquid (moisture, a viscous liquid phase)?"""
-        return self.moisture.enabled or any(m.kind != "granular" or m.viscous_liquid for m in self.materials.values())
+        return self.moisture.enabled or any(m.kind != "granular" or m.viscous_liquid
+                                            for m in self.materials.values())
 
     @property
     def corrects_density(self) -> bool:

@@ -50,7 +50,6 @@ from simcore.solver.declarations import DENSITY as DENSITY_ARRAYS
 from simcore.solver.device import run_serially
 from simcore.solver.launch import Cells, Layout, cells, kernel
 from simcore.solver.pressure import SELF_FLUID, SPAN
-from simcore.solver.transfer import corners, face_stencil, trilinear
 from simcore.solver.state import (
     DUST,
     FLUID,
@@ -66,6 +65,7 @@ from simcore.solver.state import (
     axis,
     box_cells,
 )
+from simcore.solver.transfer import corners, face_stencil, trilinear
 
 # Eq. 1's e_c: phi_c - 1 clamped to [-LIMIT, LIMIT], then shrunk towards 0 by a band that
 # lets the particles' sampling noise (a few percent a cell) go uncorrected: chasing it would

@@ -301,8 +301,8 @@ SECTIONS = (
             "within 10 % and the water's surface mesh within 5 % of mass / density; the concrete pool "
             "(scenes/concrete.toml at its cpu_scale 0.5) within 10 % at the end of its pour; the dam break within "
             "3 % over its whole bake, its surge front within 5 % of the solver's without the correction "
-            "(volume.py). On: the scenes' defaults (both corrections on; the grains' moves them, docs/pressure.md); "
-            "off: both 0, the solver before it, for comparison.",
+            "(volume.py). On: the scenes' defaults (both corrections on; the grains' moves them, "
+            "docs/pressure.md); off: both 0, the solver before it, for comparison.",
             run_volume, (plot_volume, plot_crowding, plot_front)),
 )
 

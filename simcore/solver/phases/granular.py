@@ -18,11 +18,10 @@ from simcore.solver.allocation import allocate
 from simcore.solver.binning import cell_of, flat, unflat
 from simcore.solver.boundary import copy_axis_faces, copy_faces
 from simcore.solver.declarations import DTYPES
-from simcore.solver.density import displacement
 from simcore.solver.declarations import GRANULAR as GRANULAR_ARRAYS
+from simcore.solver.density import displacement
 from simcore.solver.launch import Cells, Layout, cells, kernel
 from simcore.solver.reductions import ACC, ACC_NAME
-from simcore.solver.state import GRANULAR as GRAINS
 from simcore.solver.state import (
     AIR,
     FLUID,
@@ -40,6 +39,7 @@ from simcore.solver.state import (
     face_offset,
     per_axis,
 )
+from simcore.solver.state import GRANULAR as GRAINS
 from simcore.solver.transfer import g2p_particle, in_bounds
 
 REPOSE_CALIBRATION = 0.82  # see friction_slope
