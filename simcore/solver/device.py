@@ -162,6 +162,10 @@ def init_taichi(arch: str = "auto", debug: bool = False) -> str:
     ti.set_logging_level(ti.ERROR)
     for name, f64 in _candidates(arch):
         device_f64(name)
+        if name == "cpu":
+            from simcore.solver.llvm_codegen import skip_repeated_strength_reduction
+
+            skip_repeated_strength_reduction()  # a kernel's load from the cache: llvm_codegen.py
         with contextlib.redirect_stdout(io.StringIO()):  # Taichi's banner; stdout stays ours
             ti.reset()
             ti.init(arch=getattr(ti, name), default_fp=ti.f32, debug=debug, log_level=ti.ERROR,

@@ -3,7 +3,8 @@
 The front end runs for every kernel instance in every process, even when the offline cache
 holds the compiled kernel. Importing this module remembers two things it redoes for nothing
 (``_remember_source_positions``: the source excerpts of AST nodes; ``_remember_sources``: each
-``ti.func``'s source) and reads the one source line ``ti.kernel`` and ``ti.func`` look at when
+``ti.func``'s source), wraps an excerpt's short lines without textwrap's chunking
+(``ShortLineWrapper``) and reads the one source line ``ti.kernel`` and ``ti.func`` look at when
 they decorate a function without ``inspect.getframeinfo`` (``_look_up_decorating_lines``);
 the results are the same objects or text as before, so cache keys and error messages do not
 change. What they cost: docs/compilation.md, "The first frame".
@@ -77,6 +78,27 @@ def _look_up_decorating_lines() -> None:
         return any(pattern.match(first_statement) for pattern in patterns)
 
     kernel_impl._inside_class = _inside_class
+
+
+_OTHER_WHITESPACE = frozenset("\t\n\x0b\x0c\r")  # textwrap's whitespace other than the space
+
+
+class ShortLineWrapper(textwrap.TextWrapper):
+    """``TextWrapper`` whose ``wrap`` of a line no wider than ``width``, in ASCII with spaces for
+    its only whitespace, is computed directly: such a line is one chunk of output with its
+    trailing spaces dropped (none when it is blank), which is what textwrap's chunking gives
+    it. Every other text goes through textwrap. The source excerpt of each AST node is two
+    such wraps (the code, the caret line): 33k of them, 0.5 s of a mudslide's first frame."""
+
+    def wrap(self, text):
+        if len(text) <= self.width and text.isascii() and _OTHER_WHITESPACE.isdisjoint(text):
+            line = text.rstrip(" ")
+            return [line] if line else []
+        return super().wrap(text)
+
+
+def _wrap_short_lines_directly() -> None:
+    ast_transformer_utils.TextWrapper = ShortLineWrapper
 
 
 class _TextwrapWithMemory(types.ModuleType):
@@ -184,4 +206,5 @@ if not getattr(kernel_impl, "_simcore_front_end", False):
     _remember_source_positions()
     _remember_sources()
     _look_up_decorating_lines()
+    _wrap_short_lines_directly()
     kernel_impl._simcore_front_end = True

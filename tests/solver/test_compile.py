@@ -196,6 +196,27 @@ def test_a_kernel_error_still_names_its_line_twice(taichi_cpu):
 
 
 
+def test_the_short_line_wrapper_wraps_as_textwrap_does():
+    """taichi_front_end.ShortLineWrapper gives textwrap's lines for every line of the solver's
+    source, each caret line the front end makes for it, and the edge cases around its fast path
+    (80 and 81 columns, blank, trailing spaces, tabs, hyphens, non-ASCII)."""
+    import textwrap
+
+    import simcore
+    from simcore.solver.taichi_front_end import ShortLineWrapper
+
+    texts = ["", " ", " " * 80, " " * 81, "a" * 80, "a" * 81, "x = 1   ", "  y = -2 - z  ", "\tz = 3",
+             "a-b " * 20, "a-b " * 21, "é = 1", "w" + " " * 79 + "v", " " * 79 + "^"]
+    for path in sorted(Path(simcore.__file__).parent.rglob("*.py")):
+        for line in path.read_text().splitlines():
+            code = line.rstrip()
+            first = len(code) - len(code.lstrip())
+            texts += [line, code, " " * first + "^" * (len(code) - first)]
+    expected, fast = textwrap.TextWrapper(width=80), ShortLineWrapper(width=80)
+    for text in texts:
+        assert fast.wrap(text) == expected.wrap(text), repr(text)
+
+
 CONSTANTS_PROBE = """
 import taichi as ti
 from simcore.solver.device import init_taichi
@@ -302,3 +323,47 @@ def test_bound_views_read_the_right_shape_in_every_block(taichi_cpu):
         expected[:-1] += values[:-1]
         np.testing.assert_array_equal(out.to_numpy(), expected)
     assert shifted_sums.instances == 1
+
+
+LSR_PROBE = """
+import ctypes, platform
+import taichi as ti
+from taichi._lib.core import taichi_python
+from simcore.solver import llvm_codegen
+from simcore.solver.device import init_taichi
+option = b"_ZL10DisableLSR"  # LLVM's cl::opt<bool> behind -disable-lsr (TargetPassConfig.cpp)
+symbols = llvm_codegen.symbol_table(taichi_python.__file__, (option, llvm_codegen.ANCHOR))
+if symbols is None:
+    print("unavailable")
+    raise SystemExit
+at, size = symbols[option]
+storage = llvm_codegen.load_address(taichi_python.__file__, symbols) + at
+before = ctypes.string_at(storage, size)
+init_taichi("cpu")
+after = ctypes.string_at(storage, size)
+field = ti.field(ti.f32, 64)
+
+@ti.kernel
+def strided():
+    for i in range(8):
+        for k in range(8):
+            field[8 * i + k] = 3.0 * i + k
+
+strided()
+print(platform.machine(), before != after, llvm_codegen.skip_repeated_strength_reduction(),
+      sum(abs(field[8 * i + k] - (3.0 * i + k)) for i in range(8) for k in range(8)))
+"""
+
+
+def test_the_cpu_backend_loads_kernels_without_a_second_strength_reduction(tmp_path):
+    """init_taichi("cpu") turns off the JIT code generator's loop strength reduction
+    (simcore/solver/llvm_codegen.py): LLVM's own option changes, and kernels with strided loops
+    still compute what they should. Where the library has no symbol table (not a PyPI wheel on
+    Linux) it must say so rather than pass silently: the test skips."""
+    got = run_probe(tmp_path, LSR_PROBE, {})
+    if got == "unavailable":
+        pytest.skip("taichi_python has no symbol table here: kernels load with LLVM's defaults")
+    machine, changed, enabled, error = got.split()
+    assert (changed, enabled) == ("True", "True")
+    assert float(error) == 0.0
+
