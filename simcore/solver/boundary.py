@@ -422,7 +422,7 @@ def approach_removed(grid: ti.template(), u_star0: ti.template(), u_star1: ti.te
     return removed
 
 
-@kernel
+@kernel(cfg_optimization=False)
 def _coulomb_friction(grid: GRID.type, s: cells(ti.f32), rigid: cells(ti.i8), u_star0: cells(ti.f32),
                       u_star1: cells(ti.f32), u_star2: cells(ti.f32), box: Box, serial: ti.template()):
     """Coulomb friction (Eq. 22 with the wall's normal force) on the faces of flowing granular

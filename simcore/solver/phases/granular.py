@@ -861,7 +861,7 @@ def frictional_flow(grid: ti.template(), solver: ti.template(), a: ti.template()
             u_next[I] = u
 
 
-@kernel
+@kernel(cfg_optimization=False)
 def _frictional_flow(grid: GRID.type, solver: GRANULAR.type, dt: ti.f32, box: Box):
     """One explicit sweep of Eq. 12 over dt, in one launch: the three axes from the same
     velocities into u_next, then copied back to u."""
