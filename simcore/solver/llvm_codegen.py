@@ -23,6 +23,7 @@ reads it too.
 
 import ctypes
 import mmap
+import os
 import sys
 
 import numpy as np
@@ -54,12 +55,13 @@ def _pass_options(options: tuple[bytes, ...]) -> bool:
     path = taichi_python.__file__
     try:
         symbols = symbol_table(path, (ENTRY, ANCHOR))
+        if symbols is None:
+            return False
+        base = load_address(path, symbols)
     except (OSError, ValueError):
         return False
-    if symbols is None:
-        return False
-    parse = ctypes.CFUNCTYPE(None, ctypes.c_int, ctypes.POINTER(ctypes.c_char_p),
-                             ctypes.c_char_p)(load_address(path, symbols) + symbols[ENTRY][0])
+    parse = ctypes.CFUNCTYPE(None, ctypes.c_int, ctypes.POINTER(ctypes.c_char_p), ctypes.c_char_p)(
+        base + symbols[ENTRY][0])
     argv = (ctypes.c_char_p * (len(options) + 1))(b"simcore", *options)
     parse(len(argv), argv, b"")
     return True
@@ -68,7 +70,8 @@ def _pass_options(options: tuple[bytes, ...]) -> bool:
 def load_address(path: str, symbols: dict[bytes, tuple[int, int]]) -> int:
     """Where the loaded library ``path`` begins in this process (``symbols``: symbol_table's,
     with ANCHOR)."""
-    library = ctypes.CDLL(path)  # the loaded library again (dlopen of a loaded path)
+    # The loaded library's handle; RTLD_NOLOAD: never a second copy (OSError when not loaded).
+    library = ctypes.CDLL(path, mode=os.RTLD_LAZY | os.RTLD_NOLOAD)
     return ctypes.cast(getattr(library, ANCHOR.decode()), ctypes.c_void_p).value - symbols[ANCHOR][0]
 
 
