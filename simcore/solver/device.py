@@ -17,6 +17,8 @@ import io
 import os
 from dataclasses import dataclass
 
+from simcore.solver.llvm_codegen import skip_repeated_strength_reduction
+
 ORDER = ("cuda", "vulkan", "metal", "cpu")
 # On the CPU a parallel loop wakes Taichi's worker threads and waits for them: 0.1-0.3 ms a
 # loop on the 2-core reference VM when the threads have gone to sleep between loops (as they
@@ -163,8 +165,6 @@ def init_taichi(arch: str = "auto", debug: bool = False) -> str:
     for name, f64 in _candidates(arch):
         device_f64(name)
         if name == "cpu":
-            from simcore.solver.llvm_codegen import skip_repeated_strength_reduction
-
             skip_repeated_strength_reduction()  # a kernel's load from the cache: llvm_codegen.py
         with contextlib.redirect_stdout(io.StringIO()):  # Taichi's banner; stdout stays ours
             ti.reset()

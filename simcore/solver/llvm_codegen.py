@@ -22,6 +22,7 @@ reads it too.
 """
 
 import ctypes
+import functools
 import mmap
 import os
 import sys
@@ -36,18 +37,13 @@ _ELF_SYMBOL = np.dtype([("name", "<u4"), ("info", "u1"), ("other", "u1"), ("sect
                         ("value", "<u8"), ("size", "<u8")])
 _SHT_SYMTAB = 2
 _DEFINED = (1, 2)  # STT_OBJECT, STT_FUNC
-_done: list = []
 
 
+@functools.cache
 def skip_repeated_strength_reduction() -> bool:
-    """Turn off the JIT code generator's loop strength reduction in this process; True when it
-    is off (now or by an earlier call), False where taichi_python's LLVM could not be reached."""
-    if not _done:
-        _done.append(_pass_options(OPTIONS))
-    return _done[0]
-
-
-def _pass_options(options: tuple[bytes, ...]) -> bool:
+    """Turn off the JIT code generator's loop strength reduction in this process (once: later
+    calls return the first one's answer); True when it is off, False where taichi_python's
+    LLVM could not be reached."""
     if not sys.platform.startswith("linux") or sys.byteorder != "little":
         return False
     from taichi._lib.core import taichi_python
@@ -62,7 +58,7 @@ def _pass_options(options: tuple[bytes, ...]) -> bool:
         return False
     parse = ctypes.CFUNCTYPE(None, ctypes.c_int, ctypes.POINTER(ctypes.c_char_p), ctypes.c_char_p)(
         base + symbols[ENTRY][0])
-    argv = (ctypes.c_char_p * (len(options) + 1))(b"simcore", *options)
+    argv = (ctypes.c_char_p * (len(OPTIONS) + 1))(b"simcore", *OPTIONS)
     parse(len(argv), argv, b"")
     return True
 

@@ -326,7 +326,7 @@ def test_bound_views_read_the_right_shape_in_every_block(taichi_cpu):
 
 
 LSR_PROBE = """
-import ctypes, platform
+import ctypes
 import taichi as ti
 from taichi._lib.core import taichi_python
 from simcore.solver import llvm_codegen
@@ -350,7 +350,7 @@ def strided():
             field[8 * i + k] = 3.0 * i + k
 
 strided()
-print(platform.machine(), before != after, llvm_codegen.skip_repeated_strength_reduction(),
+print(before != after, llvm_codegen.skip_repeated_strength_reduction(),
       sum(abs(field[8 * i + k] - (3.0 * i + k)) for i in range(8) for k in range(8)))
 """
 
@@ -363,7 +363,7 @@ def test_the_cpu_backend_loads_kernels_without_a_second_strength_reduction(tmp_p
     got = run_probe(tmp_path, LSR_PROBE, {})
     if got == "unavailable":
         pytest.skip("taichi_python has no symbol table here: kernels load with LLVM's defaults")
-    machine, changed, enabled, error = got.split()
+    changed, enabled, error = got.split()
     assert (changed, enabled) == ("True", "True")
     assert float(error) == 0.0
 
