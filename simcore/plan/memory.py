@@ -361,6 +361,9 @@ def estimate(scene: Scene) -> MemoryEstimate:
         device["transitions"] = _part(declared.TRANSITIONS, cells=d.shape, spawns=spawns)
         if not scene.dust.enabled:
             device["transitions"] = _added(device["transitions"], _part(declared.NO_CLOUD))
+        # Eq. 16's neighbour table: made at the first substep, at the particles' capacity then.
+        rows = capacity if scene.transitions.u_rel is not None else 1
+        device["neighbours"] = _part(declared.NEIGHBOURS, neighbours=rows)
     device["forces"] = _part(declared.AIR, winds=sum(isinstance(f, Wind) for f in scene.forces),
                              vortices=sum(isinstance(f, Vortex) for f in scene.forces), materials=len(materials))
     device["emitters"] = Part(particle=sum(s.occupancy.particle for s in sizes),
@@ -368,7 +371,8 @@ def estimate(scene: Scene) -> MemoryEstimate:
     collider_sets = [_collider_level_set(c, d) for c in scene.colliders]
     device["colliders"] = Part(cell=sum(collider_sets))
     device_at_start = (_part(declared.PARTICLES, slots=first).total
-                       + sum(part.total for name, part in device.items() if name not in ("particles", "growth")))
+                       + sum(part.total for name, part in device.items()
+                             if name not in ("particles", "growth", "neighbours")))
 
     # Transients on the device: the surface's ndarrays while a frame is meshed, or the largest
     # emission's candidate points (never both at once).

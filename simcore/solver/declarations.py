@@ -32,6 +32,7 @@ SIZES = {
     "cells": "cell",  # the grid's shape (nx, ny, nz)
     "levels": "cell",  # the multigrid's shapes, the grid's own first (multigrid_levels)
     "spawns": "cell",  # the condensation's cells: the grid's shape, or one cell when it is off
+    "neighbours": "particle",  # Eq. 16's neighbour table: the particle slots, or one when the test is off
     "level_set": "cell",  # a shape's level-set lattice (3-D)
     "fine": "cell",  # the surface's fine grid (3-D)
     "fine_velocity": "cell",  # the fine grid when the mesh has velocities, else one point
@@ -233,6 +234,11 @@ TRANSITIONS = Arrays(
     Array("moved", "acc", (3,)), _cells("v_lo", "f32", (3,)), _cells("v_hi", "f32", (3,)),
     _cells("spawn_mass", "f32", over="spawns"), _cells("spawn_x", "f32", (3,), over="spawns"),
     _cells("spawn_v", "f32", (3,), over="spawns"))
+# transitions.py Transitions, while Eq. 16's relative test is on: the particles in the binned
+# order, per slot the position and mass and the velocity (the neighbour sums read them
+# contiguously); one slot when the test is off. Reallocated when the particle arrays grow.
+NEIGHBOURS = Arrays(Array("near_x", "f32", element=(4,), over="neighbours"),
+                    Array("near_v", "f32", element=(3,), over="neighbours"))
 # Without a cloud, the density the transitions read: a cell they never read.
 NO_CLOUD = Arrays(_cells("cloud_rho", "f32", shape=(1, 1, 1), over=None))
 

@@ -13,7 +13,7 @@ import taichi as ti
 
 from simcore.solver.allocation import allocate
 from simcore.solver.binning import bin_particles, cell_of, flat
-from simcore.solver.declarations import NO_CLOUD
+from simcore.solver.declarations import NEIGHBOURS, NO_CLOUD
 from simcore.solver.declarations import TRANSITIONS as TRANSITIONS_ARRAYS
 from simcore.solver.launch import Cells, Layout, cells, kernel
 from simcore.solver.phases.dust import CLOUD, DustCloud, centre_velocity, deposit, region_of
@@ -69,10 +69,26 @@ def within_reach(grid: ti.template(), x, J, h2) -> bool:
     return in_bounds(J, grid.label.shape) and d2 * grid.dx**2 <= h2 * (1.0 + CULL_MARGIN)
 
 
+@kernel
+def _neighbour_table(particles: PARTICLES.type, near_x: array(dtype=ti.math.vec4, ndim=1),
+                     near_v: array(dtype=ti.math.vec3, ndim=1)):
+    """Row q of the neighbour table is particle sorted[q] (the binned order): its position and
+    mass, and its velocity. Eq. 16's sums then read a cell's particles as one contiguous run of
+    two arrays, without the index through ``sorted`` and the three arrays it leads to (2.2x
+    faster sums in the sandstorm: docs/benchmarks.md)."""
+    for q in range(particles.count[None]):
+        i = particles.sorted[q]
+        near_x[q] = ti.math.vec4(particles.x[i], particles.mass[i])
+        near_v[q] = particles.v[i]
+
+
 @ti.func
-def relative_velocity(particles: ti.template(), grid: ti.template(), p, h2):
-    """Eq. 16: u_p minus the m W(d, h)-weighted mean velocity of the particles around it
-    (W = max(0, 1 - d^2 / h^2), over the cells within h of x_p)."""
+def relative_velocity(particles: ti.template(), grid: ti.template(), near_x: ti.template(), near_v: ti.template(),
+                      q_p, p, h2):
+    """Eq. 16: u_p minus the m W(d, h)-weighted mean velocity of the other particles around it
+    (W = max(0, 1 - d^2 / h^2), over the cells within h of x_p), for particle p, row q_p of the
+    neighbour table. Every particle of those cells is summed, with W = 0 for itself and beyond
+    h (an exact zero: the sums are those over the particles within h, without a branch)."""
     x = particles.x[p]
     c = cell_of(grid, x)
     sw, swv = 0.0, ti.math.vec3(0.0)
@@ -81,11 +97,13 @@ def relative_velocity(particles: ti.template(), grid: ti.template(), p, h2):
         if within_reach(grid, x, J, h2):
             start = grid.cell_start[flat(grid, J)]
             for q in range(start, start + grid.particle_count[J]):
-                i = particles.sorted[q]
-                w = ti.max(0.0, 1.0 - (particles.x[i] - x).norm_sqr() / h2)
-                if i != p and w > 0.0:
-                    sw += particles.mass[i] * w
-                    swv += particles.mass[i] * w * particles.v[i]
+                row = near_x[q]
+                d = ti.math.vec3(row[0], row[1], row[2]) - x
+                w = ti.max(0.0, 1.0 - d.norm_sqr() / h2)
+                if q == q_p:
+                    w = 0.0
+                sw += row[3] * w
+                swv += row[3] * w * near_v[q]
     u_rel = ti.math.vec3(0.0)
     if sw > 0.0:
         u_rel = particles.v[p] - swv / sw
@@ -130,13 +148,16 @@ def pieces(excess, alpha_min, alpha_max) -> ti.i32:
 
 @kernel
 def _decide(particles: PARTICLES.type, grid: GRID.type, transitions: TRANSITIONS.type,
+            near_x: array(dtype=ti.math.vec4, ndim=1), near_v: array(dtype=ti.math.vec3, ndim=1),
             cloud_rho: cells(ti.f32), rho_cap: ti.f32, cloud_on: ti.template(), u_max: ti.f32,
             u_rel: ti.f32, h2: ti.f32, alpha_min: ti.f32, alpha_max: ti.f32) -> ti.i32:
-    """Lines 5-9 per particle: flag = REMOVE (to the cloud), n >= 2 (fragments) or 0.
-    Returns the particles the fragments add. ``cloud_rho`` is the cloud's density (read only
-    when ``cloud_on``)."""
+    """Lines 5-9 per particle, in the binned order: flag = REMOVE (to the cloud), n >= 2
+    (fragments) or 0. Returns the particles the fragments add. ``cloud_rho`` is the cloud's
+    density (read only when ``cloud_on``); ``near_x``, ``near_v`` the neighbour table
+    (``_neighbour_table``, read only when ``u_rel`` > 0)."""
     added = 0
-    for p in range(particles.count[None]):
+    for q_p in range(particles.count[None]):
+        p = particles.sorted[q_p]
         # (Locals are not named like a pack's members, c, phase, exposed: Taichi forbids that.)
         fate = 0
         phase_p = particles.phase[p]
@@ -154,7 +175,7 @@ def _decide(particles: PARTICLES.type, grid: GRID.type, transitions: TRANSITIONS
             if u_rel > 0.0 and not fast and (to_cloud or phase_p == GRANULAR):
                 if relative_speed_bound(grid, transitions.v_lo, transitions.v_hi, particles.x[p], cell,
                                         particles.v[p], h2) > u_rel:
-                    excess = relative_velocity(particles, grid, p, h2).norm() / u_rel
+                    excess = relative_velocity(particles, grid, near_x, near_v, q_p, p, h2).norm() / u_rel
             if excess > 1.0 or fast:
                 if to_cloud:
                     fate = REMOVE
@@ -418,6 +439,7 @@ class Transitions:
         # _decide reads the cloud's density; without a cloud, a cell it never reads.
         self.cloud_rho = cloud.rho if cloud is not None else allocate(NO_CLOUD)["cloud_rho"]
         self.pack = TRANSITIONS.pack(**{name: getattr(self, name) for name in TRANSITIONS.members})
+        self.near_x = self.near_v = None  # the neighbour table (neighbour_table), made at first use
 
     @property
     def masses(self) -> dict:
@@ -433,13 +455,11 @@ class Transitions:
             return
         thresholds = (self.cloud_rho, self.rho_cap, cloud_on, s.u_max or OFF, s.u_rel or OFF,
                       self.h2, s.alpha_min, s.alpha_max)
-        if s.u_rel is not None:
-            _velocity_bounds(state.particles, grid, self)
-        added = _decide(state.particles, grid, self, *thresholds)
+        added = self._decide(state.particles, grid, thresholds)
         if state.particles.n + added > state.particles.capacity:
             ensure_capacity(state.particles.n + added)  # a new arrays object: bin and decide again
             bin_particles(state.particles, grid)
-            _decide(state.particles, grid, self, *thresholds)
+            self._decide(state.particles, grid, thresholds)
         p = state.particles
         n = p.n
         if cloud_on and _to_cloud(p, grid, self.cloud, n, self, self.serial):
@@ -447,6 +467,24 @@ class Transitions:
         _fragment(p, n, p.next_id, self, self.seed, self.serial)
         p.next_id += p.n - n
         p.remove_flagged(self.serial)
+
+    def _decide(self, particles, grid, thresholds) -> int:
+        """``_decide`` on the binned particles, with Eq. 16's velocity bounds and neighbour table
+        when the relative test is on; the particles the fragments will add."""
+        if self.settings.u_rel is not None:
+            _velocity_bounds(particles, grid, self)
+            _neighbour_table(particles, *self.neighbour_table(particles.capacity))
+        else:
+            self.neighbour_table(1)
+        return _decide(particles, grid, self, self.near_x, self.near_v, *thresholds)
+
+    def neighbour_table(self, slots: int) -> tuple:
+        """``near_x``, ``near_v`` with at least ``slots`` rows (declarations.NEIGHBOURS), made
+        again, the old table released first, when the particle arrays have outgrown them."""
+        if self.near_x is None or self.near_x.shape[0] < slots:
+            self.near_x = self.near_v = None
+            vars(self).update(allocate(NEIGHBOURS, neighbours=slots))
+        return self.near_x, self.near_v
 
     def condense(self, state, grid, ensure_capacity) -> None:
         """Lines 21-22, then drop the still cloud too thin to ever condense."""

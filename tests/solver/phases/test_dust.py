@@ -227,6 +227,50 @@ def test_every_transition_moves_exactly_the_mass_it_removes(tmp_path):
     assert totals["dust_particles"] > 0.0 and totals["cloud"] > 0.0
 
 
+def eq16_relative_speeds(x: np.ndarray, v: np.ndarray, m: np.ndarray, h: float) -> np.ndarray:
+    """Eq. 16 by brute force over every pair: |u_p - sum m W u / sum m W| with W = max(0,
+    1 - d^2 / h^2) over the other particles (0 where none lies within h)."""
+    d2 = ((x[:, None, :] - x[None, :, :]) ** 2).sum(axis=2)
+    w = np.maximum(0.0, 1.0 - d2 / h**2) * m[None, :]
+    np.fill_diagonal(w, 0.0)
+    sw = w.sum(axis=1)
+    mean = (w @ v) / np.where(sw > 0.0, sw, 1.0)[:, None]
+    return np.where(sw > 0.0, np.linalg.norm(v - mean, axis=1), 0.0)
+
+
+def test_the_relative_test_is_eq16_over_the_particles_within_h(tmp_path):
+    """Eq. 16's test on 1.7k grains of random positions, velocities and masses, binned as a
+    substep bins them: a grain is marked to break up exactly where the relative speed that a
+    brute-force sum over all pairs gives (float64) exceeds u_rel. u_rel is that speed's median,
+    so about half break; the grains within 1e-3 of it (float32 rounding) are not judged."""
+    from simcore.solver.binning import bin_particles
+    from simcore.solver.state import GRANULAR
+
+    sim = Simulation(make_scene(tmp_path, THROW.format(transitions="u_rel = 0.3")))
+    p, grid, tr = sim.state.particles, sim.state.grid, sim.transitions
+    n = p.n
+    rng = np.random.default_rng(7)
+    x, v, m, phase = p.x.to_numpy(), p.v.to_numpy(), p.mass.to_numpy(), p.phase.to_numpy()
+    x[:n] = rng.uniform((0.2, 0.2, 0.05), (0.35, 0.35, 0.2), (n, 3))
+    v[:n] = rng.normal(0.0, 0.5, (n, 3))
+    m[:n] *= rng.uniform(0.5, 1.5, n)
+    phase[:n] = GRANULAR
+    for array, values in ((p.x, x), (p.v, v), (p.mass, m), (p.phase, phase)):
+        array.from_numpy(values)
+    bin_particles(p, grid)
+    speeds = eq16_relative_speeds(x[:n].astype(np.float64), v[:n].astype(np.float64), m[:n].astype(np.float64),
+                                  np.sqrt(tr.h2))
+    u_rel = float(np.median(speeds))
+    thresholds = (tr.cloud_rho, tr.rho_cap, tr.cloud is not None, -1.0, u_rel, tr.h2,
+                  tr.settings.alpha_min, tr.settings.alpha_max)
+    tr._decide(p, grid, thresholds)
+    breaks = p.flag.to_numpy()[:n] != 0
+    judged = np.abs(speeds / u_rel - 1.0) > 1e-3
+    assert judged.sum() > 0.99 * n
+    assert np.array_equal(breaks[judged], speeds[judged] > u_rel)
+    assert 0.4 * n < breaks.sum() < 0.6 * n
+
+
 def test_table2_b_high_threshold_makes_no_dust(tmp_path):
     """Table 2 (b): u_max = 100 and the relative test off: the same throw makes no dust at all."""
     sim = Simulation(make_scene(tmp_path, THROW.format(transitions="u_max = 100.0")))
