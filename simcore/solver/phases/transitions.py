@@ -73,13 +73,15 @@ def within_reach(grid: ti.template(), x, J, h2) -> bool:
 def _neighbour_table(particles: PARTICLES.type, near_x: array(dtype=ti.math.vec4, ndim=1),
                      near_v: array(dtype=ti.math.vec3, ndim=1)):
     """Row q of the neighbour table is particle sorted[q] (the binned order): its position and
-    mass, and its velocity. Eq. 16's sums then read a cell's particles as one contiguous run of
-    two arrays, without the index through ``sorted`` and the three arrays it leads to (2.2x
-    faster sums in the sandstorm: docs/benchmarks.md)."""
+    mass, and its velocity; ``slot[i]`` becomes particle i's row (the binning's scratch, free
+    until the next binning). Eq. 16's sums then read a cell's particles as one contiguous run
+    of two arrays, without the index through ``sorted`` and the three arrays it leads to
+    (docs/benchmarks.md, "Eq. 16 over a neighbour table")."""
     for q in range(particles.count[None]):
         i = particles.sorted[q]
         near_x[q] = ti.math.vec4(particles.x[i], particles.mass[i])
         near_v[q] = particles.v[i]
+        particles.slot[i] = q
 
 
 @ti.func
@@ -151,13 +153,12 @@ def _decide(particles: PARTICLES.type, grid: GRID.type, transitions: TRANSITIONS
             near_x: array(dtype=ti.math.vec4, ndim=1), near_v: array(dtype=ti.math.vec3, ndim=1),
             cloud_rho: cells(ti.f32), rho_cap: ti.f32, cloud_on: ti.template(), u_max: ti.f32,
             u_rel: ti.f32, h2: ti.f32, alpha_min: ti.f32, alpha_max: ti.f32) -> ti.i32:
-    """Lines 5-9 per particle, in the binned order: flag = REMOVE (to the cloud), n >= 2
-    (fragments) or 0. Returns the particles the fragments add. ``cloud_rho`` is the cloud's
-    density (read only when ``cloud_on``); ``near_x``, ``near_v`` the neighbour table
-    (``_neighbour_table``, read only when ``u_rel`` > 0)."""
+    """Lines 5-9 per particle: flag = REMOVE (to the cloud), n >= 2 (fragments) or 0.
+    Returns the particles the fragments add. ``cloud_rho`` is the cloud's density (read only
+    when ``cloud_on``); ``near_x``, ``near_v`` the neighbour table and ``slot`` each particle's
+    row of it (``_neighbour_table``; read only when ``u_rel`` > 0)."""
     added = 0
-    for q_p in range(particles.count[None]):
-        p = particles.sorted[q_p]
+    for p in range(particles.count[None]):
         # (Locals are not named like a pack's members, c, phase, exposed: Taichi forbids that.)
         fate = 0
         phase_p = particles.phase[p]
@@ -175,7 +176,8 @@ def _decide(particles: PARTICLES.type, grid: GRID.type, transitions: TRANSITIONS
             if u_rel > 0.0 and not fast and (to_cloud or phase_p == GRANULAR):
                 if relative_speed_bound(grid, transitions.v_lo, transitions.v_hi, particles.x[p], cell,
                                         particles.v[p], h2) > u_rel:
-                    excess = relative_velocity(particles, grid, near_x, near_v, q_p, p, h2).norm() / u_rel
+                    excess = relative_velocity(particles, grid, near_x, near_v, particles.slot[p], p,
+                                               h2).norm() / u_rel
             if excess > 1.0 or fast:
                 if to_cloud:
                     fate = REMOVE
