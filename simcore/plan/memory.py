@@ -361,9 +361,9 @@ def estimate(scene: Scene) -> MemoryEstimate:
         device["transitions"] = _part(declared.TRANSITIONS, cells=d.shape, spawns=spawns)
         if not scene.dust.enabled:
             device["transitions"] = _added(device["transitions"], _part(declared.NO_CLOUD))
-        # Eq. 16's neighbour table: made at the first substep, at the particles' capacity then.
-        rows = capacity if scene.transitions.u_rel is not None else 1
-        device["neighbours"] = _part(declared.NEIGHBOURS, neighbours=rows)
+        # Eq. 16's neighbour table: a row per particle slot, one when the relative test is off.
+        relative = scene.transitions.u_rel is not None
+        device["neighbours"] = _part(declared.NEIGHBOURS, neighbours=capacity if relative else 1)
     device["forces"] = _part(declared.AIR, winds=sum(isinstance(f, Wind) for f in scene.forces),
                              vortices=sum(isinstance(f, Vortex) for f in scene.forces), materials=len(materials))
     device["emitters"] = Part(particle=sum(s.occupancy.particle for s in sizes),
@@ -373,6 +373,8 @@ def estimate(scene: Scene) -> MemoryEstimate:
     device_at_start = (_part(declared.PARTICLES, slots=first).total
                        + sum(part.total for name, part in device.items()
                              if name not in ("particles", "growth", "neighbours")))
+    if scene.transitions.enabled:
+        device_at_start += _part(declared.NEIGHBOURS, neighbours=first if relative else 1).total
 
     # Transients on the device: the surface's ndarrays while a frame is meshed, or the largest
     # emission's candidate points (never both at once).
@@ -647,5 +649,9 @@ def table(paths) -> str:
 
 if __name__ == "__main__":  # python -m simcore.plan.memory scenes/*.toml: the table of docs/memory.md
     import sys
+    from pathlib import Path
 
-    print(table(sys.argv[1:]))
+    from simcore.scene.gallery_registry import GALLERY
+
+    # scenes/gallery.toml, which the glob takes too, lists the gallery's bakes: it is no scene.
+    print(table([p for p in sys.argv[1:] if Path(p).resolve() != GALLERY.resolve()]))

@@ -103,7 +103,8 @@ class Simulation:
         index, material = next((i, m) for i, m in enumerate(scene.materials.values()) if m.kind == "granular")
         return Transitions(scene.transitions, self.state.grid, self.cloud, index,
                            particle_mass(material, self.dx), particle_radius(material, self.dx), material.density,
-                           seed=scene.info.seed, deterministic=scene.solver.deterministic)
+                           self.state.particles.capacity, seed=scene.info.seed,
+                           deterministic=scene.solver.deterministic)
 
     # -- clock --------------------------------------------------------------------------
     def frame_at(self, t: float) -> float:
@@ -127,6 +128,8 @@ class Simulation:
         grown.from_numpy(old.to_numpy())
         grown.next_id = old.next_id
         self.state.particles = grown
+        if self.transitions is not None:  # Eq. 16's neighbour table follows the capacity
+            self.transitions.neighbour_table(grown.capacity)
 
     def _emit(self, source: EmitterSource, seed: tuple) -> None:
         """Fill the sub-cells of the source's shape that no particle occupies, each cell up

@@ -414,10 +414,11 @@ class Transitions:
     arrays as a ``TRANSITIONS.type`` argument (its ``pack``)."""
 
     def __init__(self, settings, grid, cloud: DustCloud | None, dust_material: int, grain_mass: float,
-                 grain_radius: float, bulk_density: float, seed: int = 0, deterministic: bool = False):
-        """``seed``: the scene's [scene] seed, a run-time argument (one compile serves every
-        seed); ``deterministic``: the kernels that append particles or add floats from many
-        threads into one place run on one thread (docs/reliability.md, *Repeatable bakes*)."""
+                 grain_radius: float, bulk_density: float, slots: int, seed: int = 0, deterministic: bool = False):
+        """``slots``: the particle arrays' capacity (the neighbour table's rows); ``seed``: the
+        scene's [scene] seed, a run-time argument (one compile serves every seed);
+        ``deterministic``: the kernels that append particles or add floats from many threads
+        into one place run on one thread (docs/reliability.md, *Repeatable bakes*)."""
         self.settings = settings
         self.seed = seed
         self.serial = bool(deterministic)
@@ -441,7 +442,8 @@ class Transitions:
         # _decide reads the cloud's density; without a cloud, a cell it never reads.
         self.cloud_rho = cloud.rho if cloud is not None else allocate(NO_CLOUD)["cloud_rho"]
         self.pack = TRANSITIONS.pack(**{name: getattr(self, name) for name in TRANSITIONS.members})
-        self.near_x = self.near_v = None  # the neighbour table (neighbour_table), made at first use
+        self.near_x = self.near_v = None
+        self.neighbour_table(slots)
 
     @property
     def masses(self) -> dict:
@@ -476,16 +478,17 @@ class Transitions:
         if self.settings.u_rel is not None:
             _velocity_bounds(particles, grid, self)
             _neighbour_table(particles, *self.neighbour_table(particles.capacity))
-        else:
-            self.neighbour_table(1)
         return _decide(particles, grid, self, self.near_x, self.near_v, *thresholds)
 
     def neighbour_table(self, slots: int) -> tuple:
-        """``near_x``, ``near_v`` with at least ``slots`` rows (declarations.NEIGHBOURS), made
-        again, the old table released first, when the particle arrays have outgrown them."""
-        if self.near_x is None or self.near_x.shape[0] < slots:
+        """``near_x``, ``near_v`` (declarations.NEIGHBOURS) with a row for each of ``slots``
+        particle slots while the relative test is on (one row when it is off), made again when
+        the particle arrays have outgrown them (Simulation.ensure_capacity), the old table
+        released first."""
+        rows = slots if self.settings.u_rel is not None else 1
+        if self.near_x is None or self.near_x.shape[0] < rows:
             self.near_x = self.near_v = None
-            vars(self).update(allocate(NEIGHBOURS, neighbours=slots))
+            vars(self).update(allocate(NEIGHBOURS, neighbours=rows))
         return self.near_x, self.near_v
 
     def condense(self, state, grid, ensure_capacity) -> None:
