@@ -37,6 +37,24 @@ CPU_TASK_ITERATIONS = 512
 HEAVY_ITEMS_PER_TASK = 8
 
 
+# Taichi's offline cache drops the least recently used quarter of its kernels whenever a
+# process ends with the cache over offline_cache_max_size_of_files, 100 MB by default. The
+# kernels of a few shipped scenes pass that (Table 1's dusty rows and two blocks: 114 MB; the
+# test suite's: 143 MB), so with the default a bake of a scene baked before compiles again
+# (the dam break's first frame: 21.8 s instead of 4.3 s). Up to 1 GiB is kept;
+# TI_OFFLINE_CACHE_MAX_SIZE_OF_FILES (bytes) sets another limit, as it does for Taichi.
+OFFLINE_CACHE_BYTES = 1 << 30
+CACHE_SIZE_VARIABLE = "TI_OFFLINE_CACHE_MAX_SIZE_OF_FILES"
+
+
+def offline_cache_options() -> dict:
+    """``ti.init``'s offline-cache arguments: on, with simcore's size limit unless the
+    environment sets one."""
+    if os.environ.get(CACHE_SIZE_VARIABLE):
+        return {"offline_cache": True}
+    return {"offline_cache": True, "offline_cache_max_size_of_files": OFFLINE_CACHE_BYTES}
+
+
 F64_VARIABLE = "SIMCORE_DEVICE_F64"
 NO_F64 = ("metal",)  # backends whose devices have no 64-bit floats (Apple GPUs)
 
@@ -169,7 +187,7 @@ def init_taichi(arch: str = "auto", debug: bool = False) -> str:
         with contextlib.redirect_stdout(io.StringIO()):  # Taichi's banner; stdout stays ours
             ti.reset()
             ti.init(arch=getattr(ti, name), default_fp=ti.f32, debug=debug, log_level=ti.ERROR,
-                    offline_cache=True)
+                    **offline_cache_options())
         chosen = ti.lang.impl.current_cfg().arch
         if name == "cpu" or chosen not in (ti.x64, ti.arm64):
             _started[(arch, debug)] = chosen.name

@@ -37,3 +37,24 @@ def test_the_device_is_named_with_its_floats():
     assert result.stdout.strip().endswith(", device floats: f32 only"), result.stdout
     result = probe("cpu", os.environ)
     assert result.stdout.strip().endswith(", device floats: f64"), result.stdout
+
+
+CACHE_PROBE = ("import taichi as ti\nfrom simcore.solver.device import init_taichi\ninit_taichi('cpu')\n"
+               "c = ti.lang.impl.current_cfg()\n"
+               "print(c.offline_cache, c.offline_cache_cleaning_policy, c.offline_cache_max_size_of_files)\n")
+
+
+def test_the_offline_cache_keeps_a_gibibyte_of_kernels():
+    """Taichi drops the least recently used quarter of its cached kernels whenever a process
+    ends with more than 100 MB cached, less than the shipped scenes' kernels take: a bake of a
+    scene baked before would compile again. init_taichi keeps up to 1 GiB (still LRU beyond
+    it), and TI_OFFLINE_CACHE_MAX_SIZE_OF_FILES, Taichi's own variable, still sets the limit."""
+    from simcore.solver.device import CACHE_SIZE_VARIABLE, OFFLINE_CACHE_BYTES
+
+    env = {k: v for k, v in os.environ.items() if k != CACHE_SIZE_VARIABLE}
+    run = subprocess.run([sys.executable, "-c", CACHE_PROBE], capture_output=True, text=True, env=env, timeout=120)
+    assert run.stdout.strip().splitlines()[-1].split() == ["True", "lru", str(OFFLINE_CACHE_BYTES)], run.stderr
+    assert OFFLINE_CACHE_BYTES == 2**30
+    run = subprocess.run([sys.executable, "-c", CACHE_PROBE], capture_output=True, text=True,
+                         env={**env, CACHE_SIZE_VARIABLE: "5000000"}, timeout=120)
+    assert run.stdout.strip().splitlines()[-1].split() == ["True", "lru", "5000000"], run.stderr
