@@ -39,10 +39,10 @@ HEAVY_ITEMS_PER_TASK = 8
 
 # Taichi's offline cache drops the least recently used quarter of its kernels whenever a
 # process ends with the cache over offline_cache_max_size_of_files, 100 MB by default. The
-# kernels of a few shipped scenes pass that (Table 1's dusty rows and two blocks: 114 MB; the
-# test suite's: 143 MB), so with the default a bake of a scene baked before compiles again
-# (the dam break's first frame: 21.8 s instead of 4.3 s). Up to 1 GiB is kept;
-# TI_OFFLINE_CACHE_MAX_SIZE_OF_FILES (bytes) sets another limit, as it does for Taichi.
+# kernels of a few shipped scenes pass that: a cache that held the mudslide's, the dam break's
+# and the paper bench's dusty rows' lost the dam break's, whose next bake compiled again (its
+# first frame 21.8 s instead of 4.3 s); the test suite's kernels take 95 MB. Up to 1 GiB is
+# kept; TI_OFFLINE_CACHE_MAX_SIZE_OF_FILES (bytes) sets another limit, as it does for Taichi.
 OFFLINE_CACHE_BYTES = 1 << 30
 CACHE_SIZE_VARIABLE = "TI_OFFLINE_CACHE_MAX_SIZE_OF_FILES"
 
