@@ -341,6 +341,11 @@ def estimate(scene: Scene) -> MemoryEstimate:
     capacity, previous = _slots(first, particles)
     slots = capacity + previous
 
+    relative = scene.transitions.enabled and scene.transitions.u_rel is not None
+
+    def neighbour_table(slots: int) -> Part:  # Eq. 16's: a row per slot, one when the test is off
+        return _part(declared.NEIGHBOURS, neighbours=slots if relative else 1)
+
     device: dict[str, Part] = {}
     device["particles"] = _part(declared.PARTICLES, slots=capacity)
     if previous:  # the arrays before the last growth, while it copies them
@@ -361,9 +366,7 @@ def estimate(scene: Scene) -> MemoryEstimate:
         device["transitions"] = _part(declared.TRANSITIONS, cells=d.shape, spawns=spawns)
         if not scene.dust.enabled:
             device["transitions"] = _added(device["transitions"], _part(declared.NO_CLOUD))
-        # Eq. 16's neighbour table: a row per particle slot, one when the relative test is off.
-        relative = scene.transitions.u_rel is not None
-        device["neighbours"] = _part(declared.NEIGHBOURS, neighbours=capacity if relative else 1)
+        device["neighbours"] = neighbour_table(capacity)
     device["forces"] = _part(declared.AIR, winds=sum(isinstance(f, Wind) for f in scene.forces),
                              vortices=sum(isinstance(f, Vortex) for f in scene.forces), materials=len(materials))
     device["emitters"] = Part(particle=sum(s.occupancy.particle for s in sizes),
@@ -374,7 +377,7 @@ def estimate(scene: Scene) -> MemoryEstimate:
                        + sum(part.total for name, part in device.items()
                              if name not in ("particles", "growth", "neighbours")))
     if scene.transitions.enabled:
-        device_at_start += _part(declared.NEIGHBOURS, neighbours=first if relative else 1).total
+        device_at_start += neighbour_table(first).total
 
     # Transients on the device: the surface's ndarrays while a frame is meshed, or the largest
     # emission's candidate points (never both at once).

@@ -127,9 +127,14 @@ class Simulation:
         grown = Particles(max(n, 2 * old.capacity))
         grown.from_numpy(old.to_numpy())
         grown.next_id = old.next_id
-        self.state.particles = grown
-        if self.transitions is not None:  # Eq. 16's neighbour table follows the capacity
-            self.transitions.neighbour_table(grown.capacity)
+        self._take_particles(grown)
+
+    def _take_particles(self, particles: Particles) -> None:
+        """New particle arrays (a growth, a checkpoint's capacity), and with them Eq. 16's
+        neighbour table, a row per slot (Transitions.neighbour_table)."""
+        self.state.particles = particles
+        if self.transitions is not None:
+            self.transitions.neighbour_table(particles.capacity)
 
     def _emit(self, source: EmitterSource, seed: tuple) -> None:
         """Fill the sub-cells of the source's shape that no particle occupies, each cell up
@@ -291,7 +296,7 @@ class Simulation:
             # already larger are kept (bench's rehearse goes back with the grown arrays).
             capacity = max(int(z["capacity"]), len(arrays["x"]))
             if capacity > self.state.particles.capacity:
-                self.state.particles = Particles(capacity)
+                self._take_particles(Particles(capacity))
             self.state.particles.from_numpy(arrays, device_ids=order)
             self.state.particles.next_id = int(z["next_id"])
             self.pressure.s.from_numpy(z["pressure"])

@@ -86,12 +86,14 @@ def _neighbour_table(particles: PARTICLES.type, near_x: array(dtype=ti.math.vec4
 
 @ti.func
 def relative_velocity(particles: ti.template(), grid: ti.template(), near_x: ti.template(), near_v: ti.template(),
-                      q_p, p, h2):
+                      p, h2):
     """Eq. 16: u_p minus the m W(d, h)-weighted mean velocity of the other particles around it
-    (W = max(0, 1 - d^2 / h^2), over the cells within h of x_p), for particle p, row q_p of the
-    neighbour table. Every particle of those cells is summed, with W = 0 for itself and beyond
-    h (an exact zero: the sums are those over the particles within h, without a branch)."""
+    (W = max(0, 1 - d^2 / h^2), over the cells within h of x_p), from the neighbour table
+    (``_neighbour_table``: particle p is its row ``slot[p]``). Every particle of those cells is
+    summed, with W = 0 for itself and beyond h (an exact zero: the sums are those over the
+    particles within h, without a branch)."""
     x = particles.x[p]
+    q_p = particles.slot[p]
     c = cell_of(grid, x)
     sw, swv = 0.0, ti.math.vec3(0.0)
     for off in ti.grouped(ti.ndrange((-1, 2), (-1, 2), (-1, 2))):
@@ -176,8 +178,7 @@ def _decide(particles: PARTICLES.type, grid: GRID.type, transitions: TRANSITIONS
             if u_rel > 0.0 and not fast and (to_cloud or phase_p == GRANULAR):
                 if relative_speed_bound(grid, transitions.v_lo, transitions.v_hi, particles.x[p], cell,
                                         particles.v[p], h2) > u_rel:
-                    excess = relative_velocity(particles, grid, near_x, near_v, particles.slot[p], p,
-                                               h2).norm() / u_rel
+                    excess = relative_velocity(particles, grid, near_x, near_v, p, h2).norm() / u_rel
             if excess > 1.0 or fast:
                 if to_cloud:
                     fate = REMOVE
@@ -477,13 +478,13 @@ class Transitions:
         when the relative test is on; the particles the fragments will add."""
         if self.settings.u_rel is not None:
             _velocity_bounds(particles, grid, self)
-            _neighbour_table(particles, *self.neighbour_table(particles.capacity))
+            _neighbour_table(particles, self.near_x, self.near_v)
         return _decide(particles, grid, self, self.near_x, self.near_v, *thresholds)
 
     def neighbour_table(self, slots: int) -> tuple:
         """``near_x``, ``near_v`` (declarations.NEIGHBOURS) with a row for each of ``slots``
         particle slots while the relative test is on (one row when it is off), made again when
-        the particle arrays have outgrown them (Simulation.ensure_capacity), the old table
+        the particle arrays have outgrown them (Simulation._take_particles), the old table
         released first."""
         rows = slots if self.settings.u_rel is not None else 1
         if self.near_x is None or self.near_x.shape[0] < rows:

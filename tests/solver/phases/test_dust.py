@@ -271,6 +271,19 @@ def test_the_relative_test_is_eq16_over_the_particles_within_h(tmp_path):
     assert 0.4 * n < breaks.sum() < 0.6 * n
 
 
+def test_the_neighbour_table_follows_the_particle_arrays(tmp_path):
+    """Eq. 16's neighbour table has a row per particle slot after a growth and after a checkpoint
+    of a larger capacity is restored (Simulation._take_particles), so the sums of the next
+    substep read only rows that exist; a frame then runs."""
+    scene = make_scene(tmp_path, THROW.format(transitions="u_rel = 0.3"))
+    grown, fresh = Simulation(scene), Simulation(scene)
+    grown.ensure_capacity(4 * grown.state.particles.capacity)
+    fresh.restore(grown.checkpoint_bytes())
+    for sim in (grown, fresh):
+        assert sim.transitions.near_x.shape[0] == sim.transitions.near_v.shape[0] >= sim.state.particles.capacity
+    fresh.advance_frame()
+
+
 def test_table2_b_high_threshold_makes_no_dust(tmp_path):
     """Table 2 (b): u_max = 100 and the relative test off: the same throw makes no dust at all."""
     sim = Simulation(make_scene(tmp_path, THROW.format(transitions="u_max = 100.0")))
